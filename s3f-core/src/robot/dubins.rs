@@ -1,0 +1,60 @@
+use super::{DimKind, Dynamics, Footprint};
+use crate::Real;
+use core::f32::consts::PI;
+use num_traits::Float;
+
+/// Dubins car with acceleration (paper, "Robot Kinodynamics"):
+/// `X = [x, y, theta, v]`, `U = [a, k]`,
+/// `xdot = v cos theta, ydot = v sin theta, thetadot = v k, vdot = a`.
+///
+/// Bounds (supplementary material): x, y in [-5, 5] m, theta on the circle,
+/// v in [-3, 3] m/s, a in [-1, 1] m/s^2, k in [-1, 1] 1/m (1 m minimum
+/// turning radius). Footprint: a disc of 0.15 m at (x, y).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Dubins {
+    /// Footprint disc radius in metres.
+    pub radius: Real,
+}
+
+impl Default for Dubins {
+    fn default() -> Self {
+        Self { radius: 0.15 }
+    }
+}
+
+impl Dynamics<4, 2> for Dubins {
+    const NAME: &'static str = "dubins";
+    const STATE_NAMES: [&'static str; 4] = ["x", "y", "theta", "v"];
+    const CONTROL_NAMES: [&'static str; 2] = ["a", "k"];
+    const KINDS: [DimKind; 4] = [
+        DimKind::Position,
+        DimKind::Position,
+        DimKind::Angle { wrap: true },
+        DimKind::Velocity,
+    ];
+
+    fn derivative<S: Float>(&self, x: &[S; 4], u: &[S; 2]) -> [S; 4] {
+        let (th, v) = (x[2], x[3]);
+        [v * th.cos(), v * th.sin(), v * u[1], u[0]]
+    }
+
+    fn state_bounds(&self) -> [(Real, Real); 4] {
+        [(-5.0, 5.0), (-5.0, 5.0), (-PI, PI), (-3.0, 3.0)]
+    }
+
+    fn control_bounds(&self) -> [(Real, Real); 2] {
+        [(-1.0, 1.0), (-1.0, 1.0)]
+    }
+
+    fn footprint(&self, x: &[Real; 4]) -> Footprint {
+        Footprint::Discs {
+            centers: [[x[0], x[1]], [0.0, 0.0]],
+            count: 1,
+            radius: self.radius,
+        }
+    }
+
+    fn metric_weights(&self) -> [Real; 4] {
+        [1.0, 1.0, 0.5, 0.5]
+    }
+}

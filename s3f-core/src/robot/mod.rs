@@ -1,0 +1,103 @@
+//! Robot models: continuous dynamics `xdot = f(x, u)` written once, generic
+//! over the scalar, so the same function serves f32 onboard, f64 in the
+//! collocation solver and dual numbers for exact Jacobians on the host.
+
+mod dubins;
+mod quadrotor;
+mod trailer;
+
+pub use dubins::Dubins;
+pub use quadrotor::Quadrotor;
+pub use trailer::Trailer;
+
+use crate::rng::Rng;
+use crate::Real;
+use num_traits::Float;
+
+/// What a state dimension measures; the metric, the goal region and angle
+/// wrapping are all driven by it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum DimKind {
+    /// A position coordinate in metres (goal: Euclidean norm over all of them).
+    Position,
+    /// An angle in radians; `wrap` angles live on the circle `[-pi, pi)`,
+    /// the others (quadrotor pitch and roll) are bounded intervals.
+    Angle {
+        /// Whether values are taken modulo 2 pi.
+        wrap: bool,
+    },
+    /// A linear velocity in m/s (goal: Euclidean norm over all of them).
+    Velocity,
+    /// An angular rate in rad/s (goal: each on its own).
+    Rate,
+}
+
+/// The shape a state occupies, for collision checking.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Footprint {
+    /// One or two discs of a common radius in the plane (car, tractor trailer).
+    Discs {
+        /// Disc centres; only the first `count` are used.
+        centers: [[Real; 2]; 2],
+        /// Number of discs used.
+        count: usize,
+        /// Disc radius in metres.
+        radius: Real,
+    },
+    /// A sphere in space, checked against obstacle columns (quadrotor).
+    Sphere {
+        /// Sphere centre.
+        center: [Real; 3],
+        /// Sphere radius in metres.
+        radius: Real,
+    },
+}
+
+/// A robot: dimensions, bounds, continuous dynamics and footprint.
+///
+/// `NX` and `NU` are const generics (associated consts cannot size arrays on
+/// stable Rust). Bounds are closed intervals; wrapped angles use `[-pi, pi)`.
+pub trait Dynamics<const NX: usize, const NU: usize> {
+    /// Short name used on the command line and in files (`dubins`, ...).
+    const NAME: &'static str;
+    /// Names of the state dimensions, in order (CSV headers, plots).
+    const STATE_NAMES: [&'static str; NX];
+    /// Names of the controls, in order.
+    const CONTROL_NAMES: [&'static str; NU];
+    /// What each state dimension measures.
+    const KINDS: [DimKind; NX];
+
+    /// The state derivative under a control held constant.
+    fn derivative<S: Float>(&self, x: &[S; NX], u: &[S; NU]) -> [S; NX];
+
+    /// Closed bounds on every state dimension.
+    fn state_bounds(&self) -> [(Real, Real); NX];
+
+    /// Closed bounds on every control.
+    fn control_bounds(&self) -> [(Real, Real); NU];
+
+    /// The shape occupied at state `x`.
+    fn footprint(&self, x: &[Real; NX]) -> Footprint;
+
+    /// Per-dimension weights of the state metric (see [`crate::space::distance`]).
+    fn metric_weights(&self) -> [Real; NX];
+
+    /// A control for random propagation (RRT, SST). Uniform over the bounds
+    /// unless a robot knows better.
+    fn sample_control(&self, rng: &mut Rng) -> [Real; NU] {
+        let b = self.control_bounds();
+        let mut u = [0.0; NU];
+        for (ui, (lo, hi)) in u.iter_mut().zip(b) {
+            *ui = rng.uniform(lo, hi);
+        }
+        u
+    }
+}
+
+/// A constant in any scalar; `Float::from` cannot fail for the floats and
+/// dual numbers used here, and a NaN would surface in validation if it did.
+#[inline]
+pub(crate) fn c<S: Float>(v: f64) -> S {
+    S::from(v).unwrap_or_else(S::nan)
+}
