@@ -16,10 +16,11 @@ pub mod collision;
 pub mod error;
 pub mod integrate;
 pub mod map;
-//pub mod planner;
+pub mod planner;
 pub mod rng;
 pub mod robot;
 pub mod space;
+pub mod spatial;
 pub mod tree;
 pub mod verify;
 

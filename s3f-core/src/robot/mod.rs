@@ -58,7 +58,7 @@ pub enum Footprint {
 ///
 /// `NX` and `NU` are const generics (associated consts cannot size arrays on
 /// stable Rust). Bounds are closed intervals; wrapped angles use `[-pi, pi)`.
-pub trait Dynamics<const NX: usize, const NU: usize> {
+pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
     /// Short name used on the command line and in files (`dubins`, ...).
     const NAME: &'static str;
     /// Names of the state dimensions, in order (CSV headers, plots).

@@ -1,0 +1,388 @@
+//! Anytime kinodynamic planners behind one interface.
+//!
+//! A planner owns its tree and does bounded work per [`Planner::step`] call,
+//! so a control loop can run it in its slack; the caller owns the budget
+//! (iterations, or its own clock via [`Planner::solve_until`]). The best
+//! solution only improves, and is verified before it is kept.
+
+mod rrt;
+mod sst;
+
+pub use rrt::{Rrt, RrtSettings};
+pub use sst::{Sst, SstSettings};
+
+use crate::collision::{propagate_checked, state_valid};
+use crate::rng::Rng;
+use crate::space::{distance_sq, sample_uniform};
+use crate::integrate::Propagator;
+use crate::map::MapRef;
+use crate::robot::Dynamics;
+use crate::space::{validate_state, GoalRegion};
+use crate::tree::{NodeId, Tree};
+use crate::verify::{verify_path, Leg, Path, MAX_LEGS};
+use crate::{Error, Real};
+
+/// What one [`Planner::step`] call achieved.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Step {
+    /// Still searching; no better solution in this call.
+    Searching,
+    /// A better (verified) solution was found; its cost in seconds.
+    Improved {
+        /// Duration of the new best solution.
+        cost: Real,
+    },
+    /// The tree is full: the planner keeps going within capacity, but this
+    /// call could not add every node it wanted to.
+    TreeFull,
+}
+
+/// Counters a planner reports.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Stats {
+    /// Iterations run so far.
+    pub iterations: u64,
+    /// Live tree nodes.
+    pub nodes: usize,
+    /// Tree capacity.
+    pub capacity: usize,
+    /// Times an insertion was refused for lack of room.
+    pub full_events: u64,
+}
+
+/// A planning problem: robot, map, start, goal region, propagation.
+#[derive(Clone, Copy, Debug)]
+pub struct Problem<'a, D, const NX: usize, const NU: usize> {
+    /// The robot.
+    pub robot: D,
+    /// The obstacle map.
+    pub map: MapRef<'a>,
+    /// The start state (validated, angles wrapped).
+    pub start: [Real; NX],
+    /// Where the robot must end.
+    pub goal: GoalRegion<NX>,
+    /// How controls are integrated and trajectories checked.
+    pub prop: Propagator,
+}
+
+impl<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Problem<'a, D, NX, NU> {
+    /// Check and build a problem: finite, in-bounds, collision-free start and
+    /// goal, and a valid propagator.
+    pub fn new(
+        robot: D,
+        map: MapRef<'a>,
+        start: [Real; NX],
+        goal: GoalRegion<NX>,
+        prop: Propagator,
+    ) -> Result<Self, Error> {
+        prop.validate()?;
+        let start = validate_state(&robot, &start)?;
+        if !state_valid(&robot, &map, &start) {
+            return Err(Error::StartInCollision);
+        }
+        let g = validate_state(&robot, &goal.state)?;
+        if !state_valid(&robot, &map, &g) {
+            return Err(Error::GoalInCollision);
+        }
+        let tol = goal.tol;
+        if ![tol.position, tol.angle, tol.velocity, tol.rate]
+            .iter()
+            .all(|t| t.is_finite() && *t >= 0.0)
+        {
+            return Err(Error::InvalidSetting("goal tolerance"));
+        }
+        Ok(Self {
+            robot,
+            map,
+            start,
+            goal: GoalRegion { state: g, tol },
+            prop,
+        })
+    }
+
+    /// Verify a path against this problem; returns its duration.
+    pub fn verify<const MAX: usize>(&self, path: &Path<NX, NU, MAX>) -> Result<Real, Error> {
+        Ok(verify_path(&self.robot, &self.map, &self.prop, &self.goal, path)?)
+    }
+}
+
+/// The interface shared by RRT, SST and the RRT* variants.
+pub trait Planner<const NX: usize, const NU: usize> {
+    /// Run at most `iterations` iterations.
+    fn step(&mut self, iterations: u32) -> Step;
+
+    /// The best verified solution so far.
+    fn best(&self) -> Option<&Path<NX, NU, MAX_LEGS>>;
+
+    /// Counters.
+    fn stats(&self) -> Stats;
+
+    /// Visit every tree edge: parent state, the edge's constant control, its
+    /// number of control steps, child state.
+    fn for_each_edge(&self, f: &mut dyn FnMut(&[Real; NX], &[Real; NU], u16, &[Real; NX]));
+
+    /// Cost (duration, s) of the best solution.
+    fn best_cost(&self) -> Option<Real> {
+        self.best().map(|p| p.duration())
+    }
+
+    /// Step in batches of `batch` iterations until `stop` says so (given the
+    /// planner, e.g. to read a clock or check a cost). Returns the best cost.
+    fn solve_until(&mut self, batch: u32, mut stop: impl FnMut(&Self) -> bool) -> Option<Real>
+    where
+        Self: Sized,
+    {
+        while !stop(self) {
+            self.step(batch);
+        }
+        self.best_cost()
+    }
+}
+
+/// Node payload of the propagation-based planners (RRT, SST).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PropNode<const NX: usize, const NU: usize> {
+    /// State at the node.
+    pub state: [Real; NX],
+    /// Duration from the root, seconds.
+    pub cost: Real,
+    /// Control of the edge from the parent.
+    pub u: [Real; NU],
+    /// Control steps of that edge.
+    pub steps: u16,
+    /// SST: whether the node is a witness' representative (RRT: always).
+    pub active: bool,
+}
+
+/// Walk from `node` to the root and copy the legs into a fresh path.
+pub(crate) fn extract_path<const NX: usize, const NU: usize, const CAP: usize>(
+    tree: &Tree<PropNode<NX, NU>, CAP>,
+    node: NodeId,
+    tau: Real,
+) -> Result<Path<NX, NU, MAX_LEGS>, Error> {
+    let root = tree.root().ok_or(Error::CapacityExceeded("tree"))?;
+    let start = tree.get(root).ok_or(Error::CapacityExceeded("tree"))?.state;
+    let mut path = Path::new(start, tau);
+    let mut n = node;
+    while let Some(p) = tree.parent(n) {
+        let d = tree.get(n).ok_or(Error::CapacityExceeded("tree"))?;
+        path.legs
+            .push(Leg {
+                u: d.u,
+                steps: d.steps,
+                end: d.state,
+            })
+            .map_err(|_| Error::CapacityExceeded("path legs"))?;
+        n = p;
+    }
+    path.legs.reverse();
+    Ok(path)
+}
+
+/// Visit the edges of a propagation tree (shared by RRT and SST).
+pub(crate) fn visit_edges<const NX: usize, const NU: usize, const CAP: usize>(
+    tree: &Tree<PropNode<NX, NU>, CAP>,
+    f: &mut dyn FnMut(&[Real; NX], &[Real; NU], u16, &[Real; NX]),
+) {
+    for (id, d) in tree.iter() {
+        if let Some(p) = tree.parent(id).and_then(|p| tree.get(p)) {
+            f(&p.state, &d.u, d.steps, &d.state);
+        }
+    }
+}
+
+/// Control-step counts for random propagation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Propagation {
+    /// Fewest control steps per random edge.
+    pub min_steps: u16,
+    /// Most control steps per random edge.
+    pub max_steps: u16,
+    /// Probability of sampling the goal state instead of a uniform state.
+    pub goal_bias: Real,
+    /// Random (control, duration) pairs tried per extension; the valid one
+    /// ending nearest the sample is kept (OMPL's directed control sampler).
+    /// 1 is plain random propagation.
+    pub control_samples: u16,
+}
+
+impl Default for Propagation {
+    /// 1 to 10 steps of `tau` (OMPL's defaults, as in FINDINGS.md) and a 5 % goal bias.
+    fn default() -> Self {
+        Self {
+            min_steps: 1,
+            max_steps: 10,
+            goal_bias: 0.05,
+            control_samples: 1,
+        }
+    }
+}
+
+impl Propagation {
+    /// Refuse empty or inverted step ranges and biases outside [0, 1].
+    pub fn validate(&self) -> Result<(), Error> {
+        if self.min_steps == 0 || self.max_steps < self.min_steps {
+            return Err(Error::InvalidSetting("min_steps/max_steps"));
+        }
+        if !(0.0..=1.0).contains(&self.goal_bias) {
+            return Err(Error::InvalidSetting("goal_bias"));
+        }
+        if self.control_samples == 0 {
+            return Err(Error::InvalidSetting("control_samples"));
+        }
+        Ok(())
+    }
+
+    /// Sample a target: the goal with probability `goal_bias`, else uniform.
+    pub(crate) fn target<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+        &self,
+        p: &Problem<'_, D, NX, NU>,
+        rng: &mut Rng,
+    ) -> [Real; NX] {
+        if rng.unit() < self.goal_bias {
+            p.goal.state
+        } else {
+            sample_uniform(&p.robot, rng)
+        }
+    }
+
+    /// Propagate `control_samples` random controls from `from` and keep the
+    /// valid end state nearest `target`: (control, steps, end state).
+    pub(crate) fn extend<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+        &self,
+        p: &Problem<'_, D, NX, NU>,
+        rng: &mut Rng,
+        from: &[Real; NX],
+        target: &[Real; NX],
+    ) -> Option<([Real; NU], u16, [Real; NX])> {
+        let mut best: Option<(Real, [Real; NU], u16, [Real; NX])> = None;
+        for _ in 0..self.control_samples {
+            let u = p.robot.sample_control(rng);
+            let steps = rng.range_inclusive(self.min_steps as u32, self.max_steps as u32);
+            if let Ok(end) = propagate_checked(&p.robot, &p.map, &p.prop, from, &u, steps) {
+                let d = if self.control_samples > 1 {
+                    distance_sq(&p.robot, &end, target)
+                } else {
+                    0.0
+                };
+                if best.is_none_or(|b| d < b.0) {
+                    best = Some((d, u, steps as u16, end));
+                }
+            }
+        }
+        best.map(|(_, u, s, e)| (u, s, e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::map::Grid;
+    use crate::robot::{Dubins, Quadrotor, Trailer};
+
+    fn solve<P: Planner<NX, NU>, const NX: usize, const NU: usize>(p: &mut P, max_iter: u32) -> Real {
+        let mut it = 0;
+        while p.best().is_none() && it < max_iter {
+            p.step(100);
+            it += 100;
+        }
+        std::eprintln!("solved after {it} iterations, nodes {}", p.stats().nodes);
+        p.best_cost().expect("no solution")
+    }
+
+    #[test]
+    fn rrt_and_sst_solve_an_empty_map_for_the_car() {
+        let g = Grid::<900>::new(30).unwrap();
+        let goal = GoalRegion::new([1.0, 0.5, 0.0, 0.0]);
+        let pr = Problem::new(Dubins::default(), g.view(), [-1.0, -0.5, 0.0, 0.0], goal, Propagator::default()).unwrap();
+        let mut rrt = Rrt::<_, 4, 2, 20000>::new(pr, RrtSettings::default()).unwrap();
+        let c = solve(&mut rrt, 400000);
+        assert!(pr.verify(rrt.best().unwrap()).is_ok() && c > 2.0, "{c}");
+        let mut sst = Sst::<_, 4, 2, 20000, 20000>::new(pr, SstSettings::default()).unwrap();
+        let c = solve(&mut sst, 400000);
+        assert!(pr.verify(sst.best().unwrap()).is_ok() && c > 2.0, "{c}");
+    }
+
+    #[test]
+    fn sst_retires_dominated_nodes_and_improves() {
+        let g = Grid::<900>::new(30).unwrap();
+        let goal = GoalRegion::new([1.0, 0.0, 0.0, 0.0]);
+        let pr = Problem::new(Dubins::default(), g.view(), [-1.0, 0.0, 0.0, 0.0], goal, Propagator::default()).unwrap();
+        let mut sst = Sst::<_, 4, 2, 8000, 8000>::new(pr, SstSettings::default()).unwrap();
+        let first = solve(&mut sst, 20000);
+        sst.step(20000);
+        let s = sst.stats();
+        assert!(sst.pruned() > 0, "SST never pruned");
+        // Pruning bounds the tree: far fewer live nodes than iterations.
+        assert!(s.nodes < (s.iterations / 4) as usize, "{s:?}");
+        let later = sst.best_cost().unwrap();
+        assert!(later <= first);
+        // Every active node is the representative of exactly one witness.
+        let active = sst.tree().iter().filter(|(_, n)| n.active).count();
+        let reps = sst.witness_reps().filter(|w| w.is_some()).count();
+        assert_eq!(active, reps);
+        for w in sst.witness_reps() {
+            if let Some(r) = w {
+                assert!(sst.tree().get(r).is_some_and(|n| n.active));
+            }
+        }
+    }
+
+    #[test]
+    fn full_rrt_reports_and_keeps_its_solution() {
+        let g = Grid::<900>::new(30).unwrap();
+        let goal = GoalRegion::new([-1.5, 0.0, 0.0, 0.0]);
+        let pr = Problem::new(Dubins::default(), g.view(), [-2.0, 0.0, 0.0, 0.0], goal, Propagator::default()).unwrap();
+        let mut rrt = Rrt::<_, 4, 2, 64>::new(pr, RrtSettings::default()).unwrap();
+        let mut saw_full = false;
+        for _ in 0..100 {
+            if rrt.step(50) == Step::TreeFull {
+                saw_full = true;
+            }
+        }
+        assert!(saw_full && rrt.stats().nodes == 64);
+    }
+
+    #[test]
+    fn bad_problems_are_refused() {
+        let mut g = Grid::<900>::new(30).unwrap();
+        let (c, r) = g.view().cell_of(0.0, 0.0);
+        g.set(c as usize, r as usize, crate::map::FULL).unwrap();
+        let d = Dubins::default();
+        let p = Propagator::default();
+        let ok_goal = GoalRegion::new([2.0, 2.0, 0.0, 0.0]);
+        assert_eq!(
+            Problem::new(d, g.view(), [0.0, 0.0, 0.0, 0.0], ok_goal, p).err(),
+            Some(Error::StartInCollision)
+        );
+        assert_eq!(
+            Problem::new(d, g.view(), [1.0, 1.0, 0.0, 0.0], GoalRegion::new([0.0, 0.0, 0.0, 0.0]), p).err(),
+            Some(Error::GoalInCollision)
+        );
+        assert_eq!(
+            Problem::new(d, g.view(), [f32::NAN, 1.0, 0.0, 0.0], ok_goal, p).err(),
+            Some(Error::NonFiniteState(0))
+        );
+        assert_eq!(
+            Problem::new(d, g.view(), [1.0, 1.0, 0.0, 0.0], ok_goal, Propagator { tau: 0.0, substeps: 1 }).err(),
+            Some(Error::InvalidSetting("tau"))
+        );
+        let t = Trailer::default();
+        let pt = Problem::new(t, g.view(), [1.0, 1.0, 0.0, 0.0, 0.0], GoalRegion::new([3.0, 3.0, 0.0, 0.0, 0.0]), p).unwrap();
+        let bad = RrtSettings {
+            propagation: Propagation { min_steps: 0, ..Propagation::default() },
+            seed: 0,
+        };
+        assert!(Rrt::<_, 5, 2, 16>::new(pt, bad).is_err());
+        let q = Quadrotor::default();
+        let mut s = [0.0; 12];
+        s[2] = 6.0;
+        assert_eq!(
+            Problem::new(q, g.view(), s, GoalRegion::new([0.0; 12]), p).err(),
+            Some(Error::OutOfBounds(2))
+        );
+    }
+}
