@@ -1,1 +1,406 @@
-fn main() {}
+//! `s3f`: plan, generate problems, benchmark planners.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use host_tools::io::map::load_map;
+use host_tools::io::problems::{generate, read_problems, write_problem_set, GenSettings};
+use host_tools::plot::{plan_svg, PlanPicture};
+use host_tools::robot::RobotKind;
+use host_tools::run::{run, with_big_stack, PlannerKind, Report, RunSettings};
+use host_tools::{with_robot, HostMap};
+use s3f_core::collision::state_valid;
+use s3f_core::map::{cells_connected, CaSettings};
+use s3f_core::planner::Propagation;
+use s3f_core::robot::Dynamics;
+use s3f_core::Real;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(name = "s3f", version, about = "Kinodynamic planning with learned steering functions (S3F)")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Plan once and draw the tree and path (defaults: dubins, generated map).
+    Plan(PlanArgs),
+    /// Generate BARN-style maps and a problems file.
+    Problems(ProblemsArgs),
+    /// Run a planner on every problem of a file and write CSV results.
+    Bench(BenchArgs),
+}
+
+#[derive(Args, Clone)]
+struct PlannerOpts {
+    /// Planner seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Seconds per control step (tau).
+    #[arg(long, default_value_t = 0.05)]
+    tau: Real,
+    /// RK4 sub-steps per control step (also the collision-check resolution).
+    #[arg(long, default_value_t = 2)]
+    substeps: u16,
+    /// Most control steps per random propagation.
+    #[arg(long, default_value_t = 10)]
+    max_steps: u16,
+    /// Random controls tried per extension (best toward the sample is kept).
+    #[arg(long, default_value_t = Propagation::default().control_samples)]
+    control_samples: u16,
+    /// Probability of sampling the goal.
+    #[arg(long, default_value_t = 0.05)]
+    goal_bias: Real,
+    /// SST best-near selection radius (state metric).
+    #[arg(long, default_value_t = s3f_core::planner::SstSettings::default().selection_radius)]
+    selection_radius: Real,
+    /// SST witness pruning radius (state metric).
+    #[arg(long, default_value_t = s3f_core::planner::SstSettings::default().pruning_radius)]
+    pruning_radius: Real,
+}
+
+impl PlannerOpts {
+    fn settings(&self, planner: PlannerKind, time: f64) -> Result<RunSettings> {
+        if !(time.is_finite() && time > 0.0) {
+            bail!("--time must be a positive number of seconds");
+        }
+        let mut s = RunSettings {
+            planner,
+            time_limit: Duration::from_secs_f64(time),
+            seed: self.seed,
+            ..RunSettings::default()
+        };
+        s.prop.tau = self.tau;
+        s.prop.substeps = self.substeps;
+        s.propagation.max_steps = self.max_steps;
+        s.propagation.control_samples = self.control_samples;
+        s.propagation.goal_bias = self.goal_bias;
+        s.sst.selection_radius = self.selection_radius;
+        s.sst.pruning_radius = self.pruning_radius;
+        Ok(s)
+    }
+}
+
+#[derive(Args)]
+struct PlanArgs {
+    /// Robot.
+    #[arg(long, value_enum, default_value_t = RobotKind::Dubins)]
+    robot: RobotKind,
+    /// Planner (default: the best available).
+    #[arg(long, value_enum, default_value_t = PlannerKind::Sst)]
+    planner: PlannerKind,
+    /// Map file (text map or BARN grid); default: a generated BARN-style map.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Seed of the generated map.
+    #[arg(long, default_value_t = 7)]
+    map_seed: u64,
+    /// Start state, values separated by spaces or commas (default: left side, at rest).
+    #[arg(long, allow_hyphen_values = true)]
+    start: Option<String>,
+    /// Goal state (default: right side, at rest).
+    #[arg(long, allow_hyphen_values = true)]
+    goal: Option<String>,
+    /// Wall-clock budget in seconds.
+    #[arg(long, default_value_t = 5.0)]
+    time: f64,
+    /// Output picture.
+    #[arg(long, default_value = "plan.svg")]
+    out: PathBuf,
+    #[command(flatten)]
+    opts: PlannerOpts,
+}
+
+#[derive(Args)]
+struct ProblemsArgs {
+    /// Robot.
+    #[arg(long, value_enum)]
+    robot: RobotKind,
+    /// Number of problems.
+    #[arg(long, default_value_t = 25)]
+    count: usize,
+    /// Number of maps they are spread over.
+    #[arg(long, default_value_t = 5)]
+    maps: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Initial fill probability of the map generator.
+    #[arg(long, default_value_t = CaSettings::default().fill)]
+    fill: Real,
+    /// Smoothing passes of the map generator.
+    #[arg(long, default_value_t = CaSettings::default().smoothing)]
+    smoothing: u32,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Planner.
+    #[arg(long, value_enum)]
+    planner: PlannerKind,
+    /// Problems file.
+    #[arg(long)]
+    problems: PathBuf,
+    /// Wall-clock seconds per problem.
+    #[arg(long, default_value_t = 10.0)]
+    time: f64,
+    /// Results CSV.
+    #[arg(long, default_value = "results.csv")]
+    out: PathBuf,
+    /// Best-cost trace CSV (a row per improvement).
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    /// Best solutions CSV (piecewise-constant controls).
+    #[arg(long)]
+    solutions: Option<PathBuf>,
+    #[command(flatten)]
+    opts: PlannerOpts,
+}
+
+fn parse_state(s: &str, robot: RobotKind, what: &str) -> Result<Vec<Real>> {
+    let vals: Vec<Real> = s
+        .split(|c: char| c == ',' || c.is_whitespace())
+        .filter(|t| !t.is_empty())
+        .map(|t| t.parse::<Real>().with_context(|| format!("{what}: `{t}` is not a number")))
+        .collect::<Result<_>>()?;
+    if vals.len() != robot.nx() {
+        bail!(
+            "{what}: {robot} needs {} values ({}), got {}",
+            robot.nx(),
+            robot.state_names().join(" "),
+            vals.len()
+        );
+    }
+    Ok(vals)
+}
+
+/// A free state at rest near (x, 0), searching outward in y, for the defaults.
+fn default_state<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(robot: D, map: &HostMap, x: Real, heading: Real) -> Option<Vec<Real>> {
+    for k in 0..100 {
+        let dy = (k as Real) * 0.1;
+        for y in [dy, -dy] {
+            let mut s = [0.0; NX];
+            s[0] = x;
+            s[1] = y;
+            if NX == 12 {
+                s[2] = 1.5;
+                s[8] = heading;
+            } else {
+                s[2] = heading;
+                if NX == 5 {
+                    s[4] = heading;
+                }
+            }
+            if state_valid(&robot, &map.view(), &s) {
+                return Some(s.to_vec());
+            }
+        }
+    }
+    None
+}
+
+fn cmd_plan(a: PlanArgs) -> Result<()> {
+    let map = match &a.map {
+        Some(p) => load_map(p).with_context(|| format!("cannot load map {}", p.display()))?,
+        None => HostMap::generate(&CaSettings::default(), a.map_seed)?,
+    };
+    let robot = a.robot;
+    let start = match &a.start {
+        Some(s) => parse_state(s, robot, "--start")?,
+        None => with_robot!(robot, |r| default_state(r, &map, -4.3, 0.0))
+            .context("no free default start on this map; pass --start")?,
+    };
+    let goal = match &a.goal {
+        Some(s) => parse_state(s, robot, "--goal")?,
+        None => {
+            let g = with_robot!(robot, |r| default_state(r, &map, 4.3, 0.0))
+                .context("no free default goal on this map; pass --goal")?;
+            let v = map.view();
+            let (ca, ra) = v.cell_of(start[0], start[1]);
+            let (cb, rb) = v.cell_of(g[0], g[1]);
+            if !cells_connected::<{ host_tools::MAX_CELLS }>(&v, (ca as usize, ra as usize), (cb as usize, rb as usize), 0)? {
+                eprintln!("warning: the default start and goal are not connected on this map");
+            }
+            g
+        }
+    };
+    let mut settings = a.opts.settings(a.planner, a.time)?;
+    settings.collect_edges = true;
+    println!(
+        "planning: {robot} with {} on {} ({}x{}), {:.1} s budget",
+        a.planner.name(),
+        a.map.as_ref().map_or_else(|| format!("generated map (seed {})", a.map_seed), |p| p.display().to_string()),
+        map.width(),
+        map.width(),
+        a.time
+    );
+    println!("  start {:?}\n  goal  {:?}", start, goal);
+    let report = with_big_stack(|| with_robot!(robot, |r| run(r, &map, &start, &goal, &settings)))?;
+    print_report(&report);
+    let title = match report.best_cost {
+        Some(c) => format!("{} / {}: best {c:.2} s, {} nodes, {} iterations", robot, a.planner.name(), report.nodes, report.iterations),
+        None => format!("{} / {}: no solution in {:.1} s, {} nodes", robot, a.planner.name(), a.time, report.nodes),
+    };
+    plan_svg(
+        &PlanPicture {
+            map: &map,
+            edges: &report.edges,
+            nodes: &report.nodes_xyz,
+            path: &report.path_states,
+            start: &start,
+            goal: &goal,
+            title,
+        },
+        &a.out,
+    )?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+fn print_report(r: &Report) {
+    match (r.time_to_first, r.first_cost, r.best_cost) {
+        (Some(t), Some(f), Some(b)) => println!(
+            "solved (verified): first solution after {t:.3} s with cost {f:.2} s; best cost {b:.2} s ({} legs); {} iterations, {} nodes",
+            r.legs.len(),
+            r.iterations,
+            r.nodes
+        ),
+        _ => println!("no solution: {} iterations, {} nodes", r.iterations, r.nodes),
+    }
+}
+
+fn cmd_problems(a: ProblemsArgs) -> Result<()> {
+    let s = GenSettings {
+        count: a.count,
+        maps: a.maps,
+        seed: a.seed,
+        ca: CaSettings {
+            fill: a.fill,
+            smoothing: a.smoothing,
+            ..CaSettings::default()
+        },
+        ..GenSettings::default()
+    };
+    let (maps, problems) = generate(a.robot, &s)?;
+    let header = format!(
+        "s3f problems --robot {} --count {} --maps {} --seed {} --fill {} --smoothing {}",
+        a.robot, a.count, a.maps, a.seed, a.fill, a.smoothing
+    );
+    let path = write_problem_set(&a.out, a.robot, &maps, &problems, &header)?;
+    println!("wrote {} maps and {} problems to {}", maps.len(), problems.len(), path.display());
+    Ok(())
+}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or(String::new(), |x| format!("{x:.6}"))
+}
+
+fn cmd_bench(a: BenchArgs) -> Result<()> {
+    let problems = read_problems(&a.problems)?;
+    if problems.is_empty() {
+        bail!("{} holds no problems", a.problems.display());
+    }
+    let settings = a.opts.settings(a.planner, a.time)?;
+    let mut out = csv::Writer::from_path(&a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    out.write_record(["problem", "planner", "solved", "time_to_first_s", "first_cost_s", "best_cost_s", "iterations", "nodes"])?;
+    let mut trace = a.trace.as_ref().map(csv::Writer::from_path).transpose()?;
+    if let Some(t) = trace.as_mut() {
+        t.write_record(["problem", "planner", "t_s", "best_cost_s"])?;
+    }
+    let max_nu = problems.iter().map(|p| p.robot.control_names().len()).max().unwrap_or(0);
+    let mut sol = a.solutions.as_ref().map(csv::Writer::from_path).transpose()?;
+    if let Some(w) = sol.as_mut() {
+        let mut h = vec!["problem".to_string(), "segment".into(), "duration_s".into()];
+        h.extend((1..=max_nu).map(|i| format!("u{i}")));
+        w.write_record(&h)?;
+    }
+    let mut maps: std::collections::HashMap<PathBuf, HostMap> = Default::default();
+    let (mut solved, mut firsts) = (0usize, Vec::new());
+    let name = a.planner.name();
+    for (i, p) in problems.iter().enumerate() {
+        if !maps.contains_key(&p.map_path) {
+            let m = load_map(&p.map_path).with_context(|| format!("line {}: cannot load map {}", p.line, p.map_path.display()))?;
+            maps.insert(p.map_path.clone(), m);
+        }
+        let map = &maps[&p.map_path];
+        let mut s = settings.clone();
+        s.seed = settings.seed.wrapping_add(i as u64);
+        let r = with_big_stack(|| with_robot!(p.robot, |rb| run(rb, map, &p.start, &p.goal, &s)))
+            .with_context(|| format!("{}:{}", a.problems.display(), p.line))?;
+        out.write_record([
+            i.to_string(),
+            name.to_string(),
+            r.solved.to_string(),
+            opt(r.time_to_first),
+            opt(r.first_cost),
+            opt(r.best_cost),
+            r.iterations.to_string(),
+            r.nodes.to_string(),
+        ])?;
+        out.flush()?;
+        if let Some(t) = trace.as_mut() {
+            for (ts, c) in &r.trace {
+                t.write_record([i.to_string(), name.to_string(), format!("{ts:.6}"), format!("{c:.6}")])?;
+            }
+            t.flush()?;
+        }
+        if let Some(w) = sol.as_mut() {
+            for (k, (d, u)) in r.legs.iter().enumerate() {
+                let mut row = vec![i.to_string(), k.to_string(), format!("{d:.6}")];
+                row.extend(u.iter().map(|v| format!("{v}")));
+                row.resize(3 + max_nu, String::new());
+                w.write_record(&row)?;
+            }
+            w.flush()?;
+        }
+        if r.solved {
+            solved += 1;
+            firsts.extend(r.time_to_first);
+        }
+        print!(
+            "\r[{}/{}] {} solved so far",
+            i + 1,
+            problems.len(),
+            solved
+        );
+        std::io::stdout().flush()?;
+    }
+    println!();
+    let n = problems.len();
+    let fail = 100.0 * (n - solved) as f64 / n as f64;
+    println!(
+        "{name}: failure rate {fail:.1}% ({} of {n} unsolved), median time to first solution {}",
+        n - solved,
+        median(&mut firsts).map_or("n/a".to_string(), |m| format!("{m:.3} s"))
+    );
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let r = match cli.cmd {
+        Cmd::Plan(a) => cmd_plan(a),
+        Cmd::Problems(a) => cmd_problems(a),
+        Cmd::Bench(a) => cmd_bench(a),
+    };
+    if let Err(e) = r {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

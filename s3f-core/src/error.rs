@@ -61,3 +61,5 @@ impl From<crate::verify::VerifyError> for Error {
         Error::Verify(e)
     }
 }
+
+impl core::error::Error for Error {}

@@ -113,6 +113,8 @@ impl fmt::Display for VerifyError {
     }
 }
 
+impl core::error::Error for VerifyError {}
+
 /// Largest metric distance tolerated between a recorded leg end and the
 /// re-integrated one (floating-point noise only: same code, same inputs).
 pub const STATE_MATCH_TOL: Real = 1e-3;

@@ -1,0 +1,207 @@
+//! Planner runs on the host: build a problem from file values, drive a
+//! planner against the wall clock, and report what happened in plain
+//! vectors (so the CLI, benches and plots need no const generics).
+
+use crate::{HostMap, HOST_CAP};
+use s3f_core::integrate::Propagator;
+use s3f_core::planner::{Planner, Problem, Propagation, Rrt, RrtSettings, Sst, SstSettings, Step};
+use s3f_core::robot::Dynamics;
+use s3f_core::space::GoalRegion;
+use s3f_core::Real;
+use std::time::{Duration, Instant};
+
+/// The planners the CLI offers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlannerKind {
+    /// Kinodynamic RRT (random propagation).
+    Rrt,
+    /// Stable Sparse RRT.
+    Sst,
+}
+
+impl PlannerKind {
+    /// The name written in CSV files.
+    pub fn name(self) -> &'static str {
+        match self {
+            PlannerKind::Rrt => "rrt",
+            PlannerKind::Sst => "sst",
+        }
+    }
+}
+
+/// Everything a run needs besides the problem.
+#[derive(Clone, Debug)]
+pub struct RunSettings {
+    /// Which planner.
+    pub planner: PlannerKind,
+    /// Wall-clock budget.
+    pub time_limit: Duration,
+    /// Planner seed.
+    pub seed: u64,
+    /// Integration and collision-check resolution.
+    pub prop: Propagator,
+    /// Random propagation settings (RRT, SST).
+    pub propagation: Propagation,
+    /// SST radii (its propagation and seed fields are overridden).
+    pub sst: SstSettings,
+    /// Iterations per `step()` call between clock reads.
+    pub batch: u32,
+    /// Keep the tree's edges for a plot.
+    pub collect_edges: bool,
+}
+
+impl Default for RunSettings {
+    fn default() -> Self {
+        Self {
+            planner: PlannerKind::Sst,
+            time_limit: Duration::from_secs(5),
+            seed: 0,
+            prop: Propagator::default(),
+            propagation: Propagation::default(),
+            sst: SstSettings::default(),
+            batch: 32,
+            collect_edges: false,
+        }
+    }
+}
+
+/// What a run produced.
+#[derive(Clone, Debug, Default)]
+pub struct Report {
+    /// Whether a verified solution was found.
+    pub solved: bool,
+    /// Seconds until the first solution.
+    pub time_to_first: Option<f64>,
+    /// Cost (s) of the first solution.
+    pub first_cost: Option<f64>,
+    /// Cost (s) of the best solution.
+    pub best_cost: Option<f64>,
+    /// Iterations run.
+    pub iterations: u64,
+    /// Live tree nodes at the end.
+    pub nodes: usize,
+    /// (seconds since start, best cost) at every improvement.
+    pub trace: Vec<(f64, f64)>,
+    /// Best solution: (duration in s, control) per leg.
+    pub legs: Vec<(f64, Vec<Real>)>,
+    /// Best solution re-integrated at sub-step resolution.
+    pub path_states: Vec<Vec<Real>>,
+    /// Tree edges as (parent, child) planar positions, if collected.
+    pub edges: Vec<([Real; 2], [Real; 2])>,
+    /// Tree node positions (x, y, and z for the quadrotor), if collected.
+    pub nodes_xyz: Vec<[Real; 3]>,
+}
+
+fn to_array<const N: usize>(v: &[Real], what: &str) -> anyhow::Result<[Real; N]> {
+    <[Real; N]>::try_from(v).map_err(|_| anyhow::anyhow!("{what} has {} values, expected {N}", v.len()))
+}
+
+/// Drive `planner` until the time limit; fill the report.
+fn drive<P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    planner: &mut P,
+    problem: &Problem<'_, D, NX, NU>,
+    s: &RunSettings,
+) -> anyhow::Result<Report> {
+    let mut r = Report::default();
+    let t0 = Instant::now();
+    loop {
+        let elapsed = t0.elapsed();
+        if elapsed >= s.time_limit {
+            break;
+        }
+        if let Step::Improved { cost } = planner.step(s.batch) {
+            let t = t0.elapsed().as_secs_f64();
+            if r.time_to_first.is_none() {
+                r.time_to_first = Some(t);
+                r.first_cost = Some(cost as f64);
+            }
+            r.trace.push((t, cost as f64));
+        }
+    }
+    let stats = planner.stats();
+    r.iterations = stats.iterations;
+    r.nodes = stats.nodes;
+    if let Some(best) = planner.best() {
+        // Every reported solution is verified once more here.
+        let cost = problem
+            .verify(best)
+            .map_err(|e| anyhow::anyhow!("internal error: the planner's best solution fails verification: {e}"))?;
+        r.solved = true;
+        r.best_cost = Some(cost as f64);
+        if r.time_to_first.is_none() {
+            // Start already in the goal region.
+            r.time_to_first = Some(0.0);
+            r.first_cost = Some(cost as f64);
+        }
+        r.legs = best
+            .legs
+            .iter()
+            .map(|l| (l.steps as f64 * problem.prop.tau as f64, l.u.to_vec()))
+            .collect();
+        let mut x = best.start;
+        r.path_states.push(x.to_vec());
+        let sub = Propagator {
+            tau: problem.prop.h(),
+            substeps: 1,
+        };
+        for l in &best.legs {
+            for _ in 0..l.steps as u32 * problem.prop.substeps as u32 {
+                x = sub.propagate(&problem.robot, &x, &l.u, 1);
+                r.path_states.push(x.to_vec());
+            }
+        }
+    }
+    if s.collect_edges {
+        planner.for_each_edge(&mut |a, _, _, b| {
+            r.edges.push(([a[0], a[1]], [b[0], b[1]]));
+            r.nodes_xyz.push([b[0], b[1], if NX == 12 { b[2] } else { 0.0 }]);
+        });
+    }
+    Ok(r)
+}
+
+/// Plan for `robot` on `map` from `start` to `goal` (file values) with the
+/// default goal tolerances. Needs a large stack: see [`with_big_stack`].
+pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    map: &HostMap,
+    start: &[Real],
+    goal: &[Real],
+    s: &RunSettings,
+) -> anyhow::Result<Report> {
+    let start = to_array::<NX>(start, "start")?;
+    let goal = to_array::<NX>(goal, "goal")?;
+    let problem = Problem::new(robot, map.view(), start, GoalRegion::new(goal), s.prop)?;
+    match s.planner {
+        PlannerKind::Rrt => {
+            let settings = RrtSettings {
+                propagation: s.propagation,
+                seed: s.seed,
+            };
+            let mut p = Box::new(Rrt::<D, NX, NU, HOST_CAP>::new(problem, settings)?);
+            drive(p.as_mut(), &problem, s)
+        }
+        PlannerKind::Sst => {
+            let settings = SstSettings {
+                propagation: s.propagation,
+                seed: s.seed,
+                ..s.sst
+            };
+            let mut p = Box::new(Sst::<D, NX, NU, HOST_CAP, HOST_CAP>::new(problem, settings)?);
+            drive(p.as_mut(), &problem, s)
+        }
+    }
+}
+
+/// Run `f` on a thread with a 1 GiB stack: the planners keep their trees
+/// inline (no allocator in s3f-core), which is too large for a default stack.
+pub fn with_big_stack<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    std::thread::scope(|sc| {
+        std::thread::Builder::new()
+            .stack_size(1 << 30)
+            .spawn_scoped(sc, f)
+            .expect("cannot spawn the planning thread")
+            .join()
+            .unwrap_or_else(|e| std::panic::resume_unwind(e))
+    })
+}
