@@ -236,13 +236,14 @@ pub struct CaSettings {
 }
 
 impl Default for CaSettings {
-    /// 30x30, 15 % fill, 3 smoothing passes, connectivity with one cell of
+    /// 30x30, 25 % initial fill (final obstacle fill about 0.2 to 0.3, BARN's
+    /// mean is 0.2), 3 smoothing passes, connectivity with one cell of
     /// inflation (0.33 m, more than the 0.15 m footprints) so that the car's
     /// 1 m turning radius has room.
     fn default() -> Self {
         Self {
             width: 30,
-            fill: 0.15,
+            fill: 0.25,
             smoothing: 3,
             inflate: 1,
             attempts: 200,

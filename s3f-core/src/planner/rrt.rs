@@ -94,7 +94,6 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize> Pl
         let p = self.problem;
         let prop = self.settings.propagation;
         for _ in 0..iterations {
-            self.stats.iterations += 1;
             if self.tree.is_full() {
                 self.stats.full_events += 1;
                 if result == Step::Searching {
@@ -103,6 +102,7 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize> Pl
                 // A full RRT cannot grow: the remaining budget is moot.
                 break;
             }
+            self.stats.iterations += 1;
             let target = prop.target(&p, &mut self.rng);
             let near = self.nearest(&target);
             let Some(from) = self.tree.get(near).copied() else {

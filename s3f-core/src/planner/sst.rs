@@ -77,6 +77,7 @@ pub struct Sst<'a, D, const NX: usize, const NU: usize, const CAP: usize, const 
     best: Option<Path<NX, NU, MAX_LEGS>>,
     stats: Stats,
     pruned: u64,
+    inserted: u64,
 }
 
 impl<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize, const W: usize>
@@ -125,6 +126,7 @@ impl<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize
                 ..Stats::default()
             },
             pruned: 0,
+            inserted: 0,
         })
     }
 
@@ -141,6 +143,11 @@ impl<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize
     /// Each witness' representative node, if it has one.
     pub fn witness_reps(&self) -> impl Iterator<Item = Option<NodeId>> + '_ {
         self.witnesses.iter().map(|w| w.rep)
+    }
+
+    /// Nodes inserted so far (the root excluded).
+    pub fn inserted(&self) -> u64 {
+        self.inserted
     }
 
     /// Nodes retired by pruning so far.
@@ -271,6 +278,7 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize, co
                     continue;
                 }
             };
+            self.inserted += 1;
             self.witnesses[w].rep = Some(id);
             self.active_index.insert(id.0, end[0], end[1]);
             if let Some(old) = old {

@@ -83,6 +83,12 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
     /// Per-dimension weights of the state metric (see [`crate::space::distance`]).
     fn metric_weights(&self) -> [Real; NX];
 
+    /// A control that holds a state at rest (zero for the ground robots;
+    /// hover thrust for the quadrotor). Used by a controller waiting for a plan.
+    fn hold_control(&self) -> [Real; NU] {
+        [0.0; NU]
+    }
+
     /// A control for random propagation (RRT, SST). Uniform over the bounds
     /// unless a robot knows better.
     fn sample_control(&self, rng: &mut Rng) -> [Real; NU] {

@@ -150,6 +150,10 @@ impl Dynamics<12, 4> for Quadrotor {
         ]
     }
 
+    fn hold_control(&self) -> [Real; 4] {
+        [self.hover_thrust(); 4]
+    }
+
     /// Thrusts around hover: uniform thrusts average 24 N against the 11.8 N
     /// that hovers, so most uniform propagations climb out of the bounds
     /// (FINDINGS.md). Hover plus a shared N(0, 0.6 N) and a per-motor
