@@ -248,7 +248,10 @@ impl<'a, P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usi
             _ => self.problem.robot.hold_control(),
         };
         // Plant.
-        self.plant = self.problem.prop.propagate(&self.problem.robot, &self.plant, &u, 1);
+        self.plant = self
+            .problem
+            .prop
+            .propagate(&self.problem.robot, &self.plant, &u, 1);
         s3f_core::space::normalize::<D, NX, NU>(&mut self.plant);
         if !state_valid(&self.problem.robot, &self.problem.map, &self.plant) {
             self.phase = Phase::Failed(Fault::Unsafe);
@@ -257,7 +260,10 @@ impl<'a, P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usi
         if self.phase == Phase::Executing {
             if let Some(p) = &self.plan {
                 self.step_in_leg += 1;
-                if p.legs.get(self.leg).is_some_and(|l| self.step_in_leg >= l.steps) {
+                if p.legs
+                    .get(self.leg)
+                    .is_some_and(|l| self.step_in_leg >= l.steps)
+                {
                     self.leg += 1;
                     self.step_in_leg = 0;
                 }
@@ -315,7 +321,8 @@ mod tests {
             Propagator::default(),
         )
         .unwrap();
-        let mut planner = Box::new(Sst::<_, 4, 2, 8000, 8000>::new(pr, SstSettings::default()).unwrap());
+        let mut planner =
+            Box::new(Sst::<_, 4, 2, 8000, 8000>::new(pr, SstSettings::default()).unwrap());
         let mut fw = Firmware::new(pr, planner.as_mut(), FirmwareSettings::default());
         // Each batch of 8 iterations costs 1 ms of a 50 ms tick.
         let clock = MockClock::new(1000);
@@ -331,7 +338,10 @@ mod tests {
         assert_eq!(fw.phase(), Phase::Arrived, "after {} ticks", fw.ticks());
         assert!(pr.goal.contains::<Dubins, 2>(fw.plant()));
         let plan = fw.plan().unwrap();
-        assert_eq!(fw.ticks() as usize, ticks_planning + plan.total_steps() as usize);
+        assert_eq!(
+            fw.ticks() as usize,
+            ticks_planning + plan.total_steps() as usize
+        );
     }
 
     #[test]
@@ -348,7 +358,8 @@ mod tests {
             Propagator::default(),
         )
         .unwrap();
-        let mut planner = Box::new(Sst::<_, 4, 2, 2000, 2000>::new(pr, SstSettings::default()).unwrap());
+        let mut planner =
+            Box::new(Sst::<_, 4, 2, 2000, 2000>::new(pr, SstSettings::default()).unwrap());
         let settings = FirmwareSettings {
             max_plan_ticks: 50,
             ..FirmwareSettings::default()

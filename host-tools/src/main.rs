@@ -18,7 +18,11 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 #[derive(Parser)]
-#[command(name = "s3f", version, about = "Kinodynamic planning with learned steering functions (S3F)")]
+#[command(
+    name = "s3f",
+    version,
+    about = "Kinodynamic planning with learned steering functions (S3F)"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -95,8 +99,9 @@ struct PlanArgs {
     /// Map file (text map or BARN grid); default: a generated BARN-style map.
     #[arg(long)]
     map: Option<PathBuf>,
-    /// Seed of the generated map.
-    #[arg(long, default_value_t = 7)]
+    /// Seed of the generated map (6: a default where both baselines find a
+    /// path within a few seconds).
+    #[arg(long, default_value_t = 6)]
     map_seed: u64,
     /// Start state, values separated by spaces or commas (default: left side, at rest).
     #[arg(long, allow_hyphen_values = true)]
@@ -167,7 +172,10 @@ fn parse_state(s: &str, robot: RobotKind, what: &str) -> Result<Vec<Real>> {
     let vals: Vec<Real> = s
         .split(|c: char| c == ',' || c.is_whitespace())
         .filter(|t| !t.is_empty())
-        .map(|t| t.parse::<Real>().with_context(|| format!("{what}: `{t}` is not a number")))
+        .map(|t| {
+            t.parse::<Real>()
+                .with_context(|| format!("{what}: `{t}` is not a number"))
+        })
         .collect::<Result<_>>()?;
     if vals.len() != robot.nx() {
         bail!(
@@ -181,7 +189,12 @@ fn parse_state(s: &str, robot: RobotKind, what: &str) -> Result<Vec<Real>> {
 }
 
 /// A free state at rest near (x, 0), searching outward in y, for the defaults.
-fn default_state<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(robot: D, map: &HostMap, x: Real, heading: Real) -> Option<Vec<Real>> {
+fn default_state<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    map: &HostMap,
+    x: Real,
+    heading: Real,
+) -> Option<Vec<Real>> {
     for k in 0..100 {
         let dy = (k as Real) * 0.1;
         for y in [dy, -dy] {
@@ -224,7 +237,12 @@ fn cmd_plan(a: PlanArgs) -> Result<()> {
             let v = map.view();
             let (ca, ra) = v.cell_of(start[0], start[1]);
             let (cb, rb) = v.cell_of(g[0], g[1]);
-            if !cells_connected::<{ host_tools::MAX_CELLS }>(&v, (ca as usize, ra as usize), (cb as usize, rb as usize), 0)? {
+            if !cells_connected::<{ host_tools::MAX_CELLS }>(
+                &v,
+                (ca as usize, ra as usize),
+                (cb as usize, rb as usize),
+                0,
+            )? {
                 eprintln!("warning: the default start and goal are not connected on this map");
             }
             g
@@ -235,7 +253,10 @@ fn cmd_plan(a: PlanArgs) -> Result<()> {
     println!(
         "planning: {robot} with {} on {} ({}x{}), {:.1} s budget",
         a.planner.name(),
-        a.map.as_ref().map_or_else(|| format!("generated map (seed {})", a.map_seed), |p| p.display().to_string()),
+        a.map.as_ref().map_or_else(
+            || format!("generated map (seed {})", a.map_seed),
+            |p| p.display().to_string()
+        ),
         map.width(),
         map.width(),
         a.time
@@ -244,8 +265,20 @@ fn cmd_plan(a: PlanArgs) -> Result<()> {
     let report = with_big_stack(|| with_robot!(robot, |r| run(r, &map, &start, &goal, &settings)))?;
     print_report(&report);
     let title = match report.best_cost {
-        Some(c) => format!("{} / {}: best {c:.2} s, {} nodes, {} iterations", robot, a.planner.name(), report.nodes, report.iterations),
-        None => format!("{} / {}: no solution in {:.1} s, {} nodes", robot, a.planner.name(), a.time, report.nodes),
+        Some(c) => format!(
+            "{} / {}: best {c:.2} s, {} nodes, {} iterations",
+            robot,
+            a.planner.name(),
+            report.nodes,
+            report.iterations
+        ),
+        None => format!(
+            "{} / {}: no solution in {:.1} s, {} nodes",
+            robot,
+            a.planner.name(),
+            a.time,
+            report.nodes
+        ),
     };
     plan_svg(
         &PlanPicture {
@@ -293,7 +326,12 @@ fn cmd_problems(a: ProblemsArgs) -> Result<()> {
         a.robot, a.count, a.maps, a.seed, a.fill, a.smoothing
     );
     let path = write_problem_set(&a.out, a.robot, &maps, &problems, &header)?;
-    println!("wrote {} maps and {} problems to {}", maps.len(), problems.len(), path.display());
+    println!(
+        "wrote {} maps and {} problems to {}",
+        maps.len(),
+        problems.len(),
+        path.display()
+    );
     Ok(())
 }
 
@@ -303,7 +341,11 @@ fn median(v: &mut [f64]) -> Option<f64> {
     }
     v.sort_by(|a, b| a.total_cmp(b));
     let n = v.len();
-    Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -316,14 +358,32 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
         bail!("{} holds no problems", a.problems.display());
     }
     let settings = a.opts.settings(a.planner, a.time)?;
-    let mut out = csv::Writer::from_path(&a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
-    out.write_record(["problem", "planner", "solved", "time_to_first_s", "first_cost_s", "best_cost_s", "iterations", "nodes"])?;
+    let mut out = csv::Writer::from_path(&a.out)
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
+    out.write_record([
+        "problem",
+        "planner",
+        "solved",
+        "time_to_first_s",
+        "first_cost_s",
+        "best_cost_s",
+        "iterations",
+        "nodes",
+    ])?;
     let mut trace = a.trace.as_ref().map(csv::Writer::from_path).transpose()?;
     if let Some(t) = trace.as_mut() {
         t.write_record(["problem", "planner", "t_s", "best_cost_s"])?;
     }
-    let max_nu = problems.iter().map(|p| p.robot.control_names().len()).max().unwrap_or(0);
-    let mut sol = a.solutions.as_ref().map(csv::Writer::from_path).transpose()?;
+    let max_nu = problems
+        .iter()
+        .map(|p| p.robot.control_names().len())
+        .max()
+        .unwrap_or(0);
+    let mut sol = a
+        .solutions
+        .as_ref()
+        .map(csv::Writer::from_path)
+        .transpose()?;
     if let Some(w) = sol.as_mut() {
         let mut h = vec!["problem".to_string(), "segment".into(), "duration_s".into()];
         h.extend((1..=max_nu).map(|i| format!("u{i}")));
@@ -334,7 +394,9 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     let name = a.planner.name();
     for (i, p) in problems.iter().enumerate() {
         if !maps.contains_key(&p.map_path) {
-            let m = load_map(&p.map_path).with_context(|| format!("line {}: cannot load map {}", p.line, p.map_path.display()))?;
+            let m = load_map(&p.map_path).with_context(|| {
+                format!("line {}: cannot load map {}", p.line, p.map_path.display())
+            })?;
             maps.insert(p.map_path.clone(), m);
         }
         let map = &maps[&p.map_path];
@@ -355,7 +417,12 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
         out.flush()?;
         if let Some(t) = trace.as_mut() {
             for (ts, c) in &r.trace {
-                t.write_record([i.to_string(), name.to_string(), format!("{ts:.6}"), format!("{c:.6}")])?;
+                t.write_record([
+                    i.to_string(),
+                    name.to_string(),
+                    format!("{ts:.6}"),
+                    format!("{c:.6}"),
+                ])?;
             }
             t.flush()?;
         }
@@ -372,12 +439,7 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
             solved += 1;
             firsts.extend(r.time_to_first);
         }
-        print!(
-            "\r[{}/{}] {} solved so far",
-            i + 1,
-            problems.len(),
-            solved
-        );
+        print!("\r[{}/{}] {} solved so far", i + 1, problems.len(), solved);
         std::io::stdout().flush()?;
     }
     println!();

@@ -52,14 +52,20 @@ const SIZE: u32 = 800;
 pub fn plan_svg(pic: &PlanPicture<'_>, out: &Path) -> anyhow::Result<()> {
     register_fonts();
     let dims = (SIZE, SIZE + 30);
-    if out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+    if out
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+    {
         draw_plan(pic, BitMapBackend::new(out, dims).into_drawing_area())
     } else {
         draw_plan(pic, SVGBackend::new(out, dims).into_drawing_area())
     }
 }
 
-fn draw_plan<DB: DrawingBackend>(pic: &PlanPicture<'_>, root: DrawingArea<DB, plotters::coord::Shift>) -> anyhow::Result<()>
+fn draw_plan<DB: DrawingBackend>(
+    pic: &PlanPicture<'_>,
+    root: DrawingArea<DB, plotters::coord::Shift>,
+) -> anyhow::Result<()>
 where
     DB::ErrorType: 'static,
 {
@@ -80,30 +86,56 @@ where
                 continue;
             };
             let (x0, y0, x1, y1) = v.cell_rect(col, row);
-            let shade = if h.is_finite() { (200.0 - 30.0 * h).clamp(60.0, 200.0) as u8 } else { 40 };
+            let shade = if h.is_finite() {
+                (200.0 - 30.0 * h).clamp(60.0, 200.0) as u8
+            } else {
+                40
+            };
             area.draw(&Rectangle::new(
                 [px(x0, y1), px(x1, y0)],
                 RGBColor(shade, shade, shade).filled(),
             ))?;
         }
     }
-    area.draw(&Rectangle::new([px(-5.0, 5.0), px(5.0, -5.0)], BLACK.stroke_width(1)))?;
+    area.draw(&Rectangle::new(
+        [px(-5.0, 5.0), px(5.0, -5.0)],
+        BLACK.stroke_width(1),
+    ))?;
     let orange = RGBColor(245, 140, 30).mix(0.6);
     for (a, b) in pic.edges {
-        area.draw(&PathElement::new(vec![px(a[0], a[1]), px(b[0], b[1])], orange.stroke_width(1)))?;
+        area.draw(&PathElement::new(
+            vec![px(a[0], a[1]), px(b[0], b[1])],
+            orange.stroke_width(1),
+        ))?;
     }
     for n in pic.nodes {
-        area.draw(&Circle::new(px(n[0], n[1]), 1, RGBColor(90, 90, 90).filled()))?;
+        area.draw(&Circle::new(
+            px(n[0], n[1]),
+            1,
+            RGBColor(90, 90, 90).filled(),
+        ))?;
     }
     if !pic.path.is_empty() {
         let pts: Vec<_> = pic.path.iter().map(|s| px(s[0], s[1])).collect();
-        area.draw(&PathElement::new(pts.clone(), RGBColor(30, 80, 220).stroke_width(3)))?;
+        area.draw(&PathElement::new(
+            pts.clone(),
+            RGBColor(30, 80, 220).stroke_width(3),
+        ))?;
         for p in pts.iter().step_by(4) {
             area.draw(&Circle::new(*p, 2, RGBColor(120, 120, 120).filled()))?;
         }
     }
-    area.draw(&Circle::new(px(pic.start[0], pic.start[1]), 7, RGBColor(20, 170, 60).filled()))?;
-    area.draw(&Circle::new(px(pic.goal[0], pic.goal[1]), 7, RGBColor(220, 30, 30).filled()))?;
-    root.present().map_err(|e| anyhow::anyhow!("cannot write the picture: {e}"))?;
+    area.draw(&Circle::new(
+        px(pic.start[0], pic.start[1]),
+        7,
+        RGBColor(20, 170, 60).filled(),
+    ))?;
+    area.draw(&Circle::new(
+        px(pic.goal[0], pic.goal[1]),
+        7,
+        RGBColor(220, 30, 30).filled(),
+    ))?;
+    root.present()
+        .map_err(|e| anyhow::anyhow!("cannot write the picture: {e}"))?;
     Ok(())
 }

@@ -93,7 +93,8 @@ pub struct Report {
 }
 
 fn to_array<const N: usize>(v: &[Real], what: &str) -> anyhow::Result<[Real; N]> {
-    <[Real; N]>::try_from(v).map_err(|_| anyhow::anyhow!("{what} has {} values, expected {N}", v.len()))
+    <[Real; N]>::try_from(v)
+        .map_err(|_| anyhow::anyhow!("{what} has {} values, expected {N}", v.len()))
 }
 
 /// Drive `planner` until the time limit; fill the report.
@@ -123,9 +124,9 @@ fn drive<P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usi
     r.nodes = stats.nodes;
     if let Some(best) = planner.best() {
         // Every reported solution is verified once more here.
-        let cost = problem
-            .verify(best)
-            .map_err(|e| anyhow::anyhow!("internal error: the planner's best solution fails verification: {e}"))?;
+        let cost = problem.verify(best).map_err(|e| {
+            anyhow::anyhow!("internal error: the planner's best solution fails verification: {e}")
+        })?;
         r.solved = true;
         r.best_cost = Some(cost as f64);
         if r.time_to_first.is_none() {
@@ -154,7 +155,8 @@ fn drive<P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usi
     if s.collect_edges {
         planner.for_each_edge(&mut |a, _, _, b| {
             r.edges.push(([a[0], a[1]], [b[0], b[1]]));
-            r.nodes_xyz.push([b[0], b[1], if NX == 12 { b[2] } else { 0.0 }]);
+            r.nodes_xyz
+                .push([b[0], b[1], if NX == 12 { b[2] } else { 0.0 }]);
         });
     }
     Ok(r)
@@ -187,7 +189,9 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 seed: s.seed,
                 ..s.sst
             };
-            let mut p = Box::new(Sst::<D, NX, NU, HOST_CAP, HOST_CAP>::new(problem, settings)?);
+            let mut p = Box::new(Sst::<D, NX, NU, HOST_CAP, HOST_CAP>::new(
+                problem, settings,
+            )?);
             drive(p.as_mut(), &problem, s)
         }
     }

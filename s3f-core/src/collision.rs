@@ -146,11 +146,20 @@ mod tests {
         assert!(!disc_collides(&m, -0.15, 0.5, 0.15), "touching is free");
         // Corner at (0, 0): along the diagonal the clearance is sqrt(2) d.
         let d = 0.15 / 2f32.sqrt();
-        assert!(disc_collides(&m, -d + 0.01, -d + 0.01, 0.15), "corner overlap");
-        assert!(!disc_collides(&m, -d - 0.01, -d - 0.01, 0.15), "corner clear");
+        assert!(
+            disc_collides(&m, -d + 0.01, -d + 0.01, 0.15),
+            "corner overlap"
+        );
+        assert!(
+            !disc_collides(&m, -d - 0.01, -d - 0.01, 0.15),
+            "corner clear"
+        );
         // Bounding box touches the cell but the disc does not (corner case).
         assert!(!disc_collides(&m, -0.12, -0.12, 0.15));
-        assert!(disc_collides(&m, -4.9, 0.0, 0.15), "outside the world is an obstacle");
+        assert!(
+            disc_collides(&m, -4.9, 0.0, 0.15),
+            "outside the world is an obstacle"
+        );
         assert!(!disc_collides(&m, -4.8, 0.0, 0.15));
     }
 
@@ -161,7 +170,10 @@ mod tests {
         let m = g.view();
         assert!(sphere_collides(&m, [0.5, 0.5, 0.5], 0.15));
         assert!(sphere_collides(&m, [0.5, 0.5, 1.1], 0.15));
-        assert!(!sphere_collides(&m, [0.5, 0.5, 1.2], 0.15), "above the column");
+        assert!(
+            !sphere_collides(&m, [0.5, 0.5, 1.2], 0.15),
+            "above the column"
+        );
         assert!(!sphere_collides(&m, [-0.2, 0.5, 0.5], 0.15));
         g.set(5, 4, FULL).unwrap();
         assert!(sphere_collides(&g.view(), [0.5, 0.5, 4.9], 0.15));
@@ -174,7 +186,11 @@ mod tests {
         // Tractor clear at x = -0.5 facing +x with the trailer behind: free.
         assert!(state_valid(&t, &g.view(), &[-0.5, 0.5, 0.0, 0.0, 0.0]));
         // Trailer swung to point -x puts its disc at x = 0.0: collides.
-        assert!(!state_valid(&t, &g.view(), &[-0.5, 0.5, 0.0, 0.0, core::f32::consts::PI]));
+        assert!(!state_valid(
+            &t,
+            &g.view(),
+            &[-0.5, 0.5, 0.0, 0.0, core::f32::consts::PI]
+        ));
     }
 
     #[test]
@@ -188,7 +204,10 @@ mod tests {
         let r = propagate_checked(&d, &g.view(), &p, &[-2.0, 2.5, 0.0, 2.0], &[0.0, 0.0], 20);
         assert!(r.is_ok());
         let r = propagate_checked(&d, &g.view(), &p, &[4.0, 2.5, 0.0, 2.9], &[1.0, 0.0], 20);
-        assert!(matches!(r, Err(Blocked::OutOfBounds(_)) | Err(Blocked::Collision(_))));
+        assert!(matches!(
+            r,
+            Err(Blocked::OutOfBounds(_)) | Err(Blocked::Collision(_))
+        ));
     }
 
     #[test]

@@ -46,7 +46,10 @@ impl fmt::Display for Error {
             Error::StartInCollision => write!(f, "the start state is in collision"),
             Error::GoalInCollision => write!(f, "the goal state is in collision"),
             Error::MapSize { width, height } => {
-                write!(f, "a {width}x{height} map does not fit this grid's capacity")
+                write!(
+                    f,
+                    "a {width}x{height} map does not fit this grid's capacity"
+                )
             }
             Error::InvalidSetting(name) => write!(f, "setting `{name}` is out of range"),
             Error::CapacityExceeded(what) => write!(f, "{what} is full"),

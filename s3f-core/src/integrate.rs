@@ -181,7 +181,12 @@ mod tests {
 
     #[test]
     fn works_in_f64_too() {
-        let x = rk4_step(&Dubins::default(), &[0.0f64, 0.0, 0.0, 1.0], &[0.0, 0.0], 0.5);
+        let x = rk4_step(
+            &Dubins::default(),
+            &[0.0f64, 0.0, 0.0, 1.0],
+            &[0.0, 0.0],
+            0.5,
+        );
         assert!((x[0] - 0.5).abs() < 1e-12);
     }
 }

@@ -106,9 +106,8 @@ impl<'a> MapRef<'a> {
         let inside = |c: isize, r: isize| (0..w).contains(&c) && (0..w).contains(&r);
         inside(col, row)
             && (-inflate..=inflate).all(|dr| {
-                (-inflate..=inflate).all(|dc| {
-                    !inside(col + dc, row + dr) || !self.occupied(col + dc, row + dr)
-                })
+                (-inflate..=inflate)
+                    .all(|dc| !inside(col + dc, row + dr) || !self.occupied(col + dc, row + dr))
             })
     }
 }
@@ -300,7 +299,12 @@ fn bfs(
         if target(c, r) {
             return true;
         }
-        let nbrs = [(c.wrapping_sub(1), r), (c + 1, r), (c, r.wrapping_sub(1)), (c, r + 1)];
+        let nbrs = [
+            (c.wrapping_sub(1), r),
+            (c + 1, r),
+            (c, r.wrapping_sub(1)),
+            (c, r + 1),
+        ];
         for (nc, nr) in nbrs {
             if nc < w && nr < w && !visited[nr * w + nc] && ok(nc, nr) {
                 visited[nr * w + nc] = true;
@@ -315,10 +319,20 @@ fn bfs(
 /// Whether the left edge connects to the right edge through free cells
 /// inflated by `inflate` (BARN's acceptance test). `N` sizes the search's
 /// scratch (kept on the stack): at least the map's cell count.
-pub fn connects_left_right<const N: usize>(map: &MapRef<'_>, inflate: isize) -> Result<bool, Error> {
+pub fn connects_left_right<const N: usize>(
+    map: &MapRef<'_>,
+    inflate: isize,
+) -> Result<bool, Error> {
     let w = map.width();
     let (mut visited, mut queue) = scratch::<N>(map)?;
-    Ok(bfs(map, inflate, |c, _| c == 0, |c, _| c == w - 1, &mut visited, &mut queue))
+    Ok(bfs(
+        map,
+        inflate,
+        |c, _| c == 0,
+        |c, _| c == w - 1,
+        &mut visited,
+        &mut queue,
+    ))
 }
 
 /// Whether cell `a` reaches cell `b` (col, row) through free cells inflated
@@ -330,7 +344,14 @@ pub fn cells_connected<const N: usize>(
     inflate: isize,
 ) -> Result<bool, Error> {
     let (mut visited, mut queue) = scratch::<N>(map)?;
-    Ok(bfs(map, inflate, |c, r| (c, r) == a, |c, r| (c, r) == b, &mut visited, &mut queue))
+    Ok(bfs(
+        map,
+        inflate,
+        |c, r| (c, r) == a,
+        |c, r| (c, r) == b,
+        &mut visited,
+        &mut queue,
+    ))
 }
 
 fn scratch<const N: usize>(map: &MapRef<'_>) -> Result<([bool; N], [u32; N]), Error> {
@@ -353,9 +374,7 @@ fn filled_neighbours(map: &MapRef<'_>, col: usize, row: usize) -> usize {
                 continue;
             }
             let (r, c) = (row as isize + dr, col as isize + dc);
-            if r < 0 || r >= w {
-                n += 1;
-            } else if (0..w).contains(&c) && map.occupied(c, r) {
+            if r < 0 || r >= w || ((0..w).contains(&c) && map.occupied(c, r)) {
                 n += 1;
             }
         }
@@ -412,7 +431,10 @@ mod tests {
             attempts: 3,
             ..CaSettings::default()
         };
-        assert_eq!(Grid::<900>::generate(&s, 1).unwrap_err(), Error::NoConnectedMap);
+        assert_eq!(
+            Grid::<900>::generate(&s, 1).unwrap_err(),
+            Error::NoConnectedMap
+        );
     }
 
     #[test]

@@ -1,8 +1,8 @@
 //! State spaces: validation, angle wrapping, the metric, uniform sampling and
 //! goal regions, all derived from a robot's [`DimKind`]s and bounds.
 
-use crate::robot::{DimKind, Dynamics};
 use crate::rng::Rng;
+use crate::robot::{DimKind, Dynamics};
 use crate::{Error, Real};
 use core::f32::consts::PI;
 

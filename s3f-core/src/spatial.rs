@@ -124,7 +124,11 @@ impl<const CAP: usize> SpatialIndex<CAP> {
                     }
                 }
                 // Interior rows of the ring only have their two end cells.
-                x += if on_edge_row || r == 0 { 1 } else { 2 * r.max(1) };
+                x += if on_edge_row || r == 0 {
+                    1
+                } else {
+                    2 * r.max(1)
+                };
             }
         }
     }

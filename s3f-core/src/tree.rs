@@ -35,7 +35,10 @@ impl<T: Copy, const CAP: usize> Default for Tree<T, CAP> {
 }
 
 impl<T: Copy, const CAP: usize> Tree<T, CAP> {
-    const CAP_OK: () = assert!(CAP < u16::MAX as usize, "Tree capacity must fit a u16 handle");
+    const CAP_OK: () = assert!(
+        CAP < u16::MAX as usize,
+        "Tree capacity must fit a u16 handle"
+    );
 
     /// An empty tree.
     pub const fn new() -> Self {

@@ -100,13 +100,18 @@ impl fmt::Display for VerifyError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             VerifyError::BadStart => write!(f, "the start state is invalid"),
-            VerifyError::BadControl { leg } => write!(f, "leg {leg} has an invalid control or no steps"),
+            VerifyError::BadControl { leg } => {
+                write!(f, "leg {leg} has an invalid control or no steps")
+            }
             VerifyError::OutOfBounds { leg, step } => {
                 write!(f, "leg {leg} leaves the state bounds at step {step}")
             }
             VerifyError::Collision { leg, step } => write!(f, "leg {leg} collides at step {step}"),
             VerifyError::StateMismatch { leg } => {
-                write!(f, "leg {leg}'s recorded end state does not match its control")
+                write!(
+                    f,
+                    "leg {leg}'s recorded end state does not match its control"
+                )
             }
             VerifyError::MissesGoal => write!(f, "the path does not end in the goal region"),
         }
@@ -136,11 +141,14 @@ pub fn verify_path<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const 
         if leg.steps == 0 || validate_control(robot, &leg.u).is_err() {
             return Err(VerifyError::BadControl { leg: i });
         }
-        x = propagate_checked(robot, map, prop, &x, &leg.u, leg.steps as u32).map_err(|b| match b {
-            Blocked::OutOfBounds(step) => VerifyError::OutOfBounds { leg: i, step },
-            Blocked::Collision(step) => VerifyError::Collision { leg: i, step },
-        })?;
-        if !(distance(robot, &x, &leg.end) <= STATE_MATCH_TOL) {
+        x = propagate_checked(robot, map, prop, &x, &leg.u, leg.steps as u32).map_err(
+            |b| match b {
+                Blocked::OutOfBounds(step) => VerifyError::OutOfBounds { leg: i, step },
+                Blocked::Collision(step) => VerifyError::Collision { leg: i, step },
+            },
+        )?;
+        let d = distance(robot, &x, &leg.end);
+        if d.is_nan() || d > STATE_MATCH_TOL {
             return Err(VerifyError::StateMismatch { leg: i });
         }
     }
@@ -172,7 +180,10 @@ mod tests {
     #[test]
     fn accepts_a_good_path() {
         let (g, p, goal, path) = straight();
-        assert_eq!(verify_path(&Dubins::default(), &g.view(), &p, &goal, &path), Ok(2.0));
+        assert_eq!(
+            verify_path(&Dubins::default(), &g.view(), &p, &goal, &path),
+            Ok(2.0)
+        );
     }
 
     #[test]
@@ -181,15 +192,27 @@ mod tests {
         let (mut g, p, goal, path) = straight();
         let mut t = path.clone();
         t.legs[0].u[0] = 0.9;
-        assert_eq!(verify_path(&d, &g.view(), &p, &goal, &t), Err(VerifyError::StateMismatch { leg: 0 }));
+        assert_eq!(
+            verify_path(&d, &g.view(), &p, &goal, &t),
+            Err(VerifyError::StateMismatch { leg: 0 })
+        );
         let mut t = path.clone();
         t.legs[1].steps = 10;
-        assert_eq!(verify_path(&d, &g.view(), &p, &goal, &t), Err(VerifyError::StateMismatch { leg: 1 }));
+        assert_eq!(
+            verify_path(&d, &g.view(), &p, &goal, &t),
+            Err(VerifyError::StateMismatch { leg: 1 })
+        );
         let mut t = path.clone();
         t.legs[0].u[1] = 2.0;
-        assert_eq!(verify_path(&d, &g.view(), &p, &goal, &t), Err(VerifyError::BadControl { leg: 0 }));
+        assert_eq!(
+            verify_path(&d, &g.view(), &p, &goal, &t),
+            Err(VerifyError::BadControl { leg: 0 })
+        );
         let far = GoalRegion::new([3.0, 0.5, 0.0, 0.0]);
-        assert_eq!(verify_path(&d, &g.view(), &p, &far, &path), Err(VerifyError::MissesGoal));
+        assert_eq!(
+            verify_path(&d, &g.view(), &p, &far, &path),
+            Err(VerifyError::MissesGoal)
+        );
         g.set(3, 4, FULL).unwrap(); // x in [-2, -1], y in [0, 1]
         assert!(matches!(
             verify_path(&d, &g.view(), &p, &goal, &path),

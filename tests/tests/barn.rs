@@ -19,7 +19,9 @@ fn reference_path(dir: &std::path::Path, i: usize) -> Vec<(usize, usize)> {
     let bytes = std::fs::read(dir.join(format!("path_files/path_{i}.npy"))).unwrap();
     let npy = npyz::NpyFile::new(&bytes[..]).unwrap();
     let v: Vec<i64> = npy.into_vec().unwrap();
-    v.chunks(2).map(|c| (c[0] as usize, c[1] as usize)).collect()
+    v.chunks(2)
+        .map(|c| (c[0] as usize, c[1] as usize))
+        .collect()
 }
 
 #[test]
@@ -38,7 +40,10 @@ fn barn_formats_agree_and_look_like_barn() {
             assert!(v.occupied(c, 0) && v.occupied(c, 29), "grid_{i}: walls");
         }
         for (r, c) in reference_path(&dir, i) {
-            assert!(!v.occupied(c as isize, r as isize), "grid_{i}: path cell ({r}, {c}) occupied");
+            assert!(
+                !v.occupied(c as isize, r as isize),
+                "grid_{i}: path cell ({r}, {c}) occupied"
+            );
         }
     }
 }
@@ -66,8 +71,26 @@ fn rrt_and_sst_cross_barn_maps() {
             Propagator::default(),
         )
         .unwrap();
-        let mut rrt = Box::new(Rrt::<_, 4, 2, 60_000>::new(pr, RrtSettings { seed: i as u64, ..RrtSettings::default() }).unwrap());
-        let mut sst = Box::new(Sst::<_, 4, 2, 60_000, 60_000>::new(pr, SstSettings { seed: i as u64, ..SstSettings::default() }).unwrap());
+        let mut rrt = Box::new(
+            Rrt::<_, 4, 2, 60_000>::new(
+                pr,
+                RrtSettings {
+                    seed: i as u64,
+                    ..RrtSettings::default()
+                },
+            )
+            .unwrap(),
+        );
+        let mut sst = Box::new(
+            Sst::<_, 4, 2, 60_000, 60_000>::new(
+                pr,
+                SstSettings {
+                    seed: i as u64,
+                    ..SstSettings::default()
+                },
+            )
+            .unwrap(),
+        );
         let planners: [&mut dyn Planner<4, 2>; 2] = [rrt.as_mut(), sst.as_mut()];
         for p in planners {
             let mut it = 0;
@@ -84,5 +107,8 @@ fn rrt_and_sst_cross_barn_maps() {
     eprintln!("RRT and SST solved {solved} of 6 runs on 3 BARN maps");
     // Measured: 1 of 6 at this budget (random propagation is the baseline
     // S3F-RRT* must beat); the bound guards against regressions to zero.
-    assert!(solved >= 1, "RRT and SST solved {solved} of 6 runs on 3 BARN maps");
+    assert!(
+        solved >= 1,
+        "RRT and SST solved {solved} of 6 runs on 3 BARN maps"
+    );
 }

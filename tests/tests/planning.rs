@@ -46,11 +46,27 @@ fn both<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     max_iter: u32,
 ) -> (usize, usize) {
     let rrt = successes(pr, max_iter, |seed| {
-        Box::new(Rrt::<D, NX, NU, CAP>::new(*pr, RrtSettings { seed, ..RrtSettings::default() }).unwrap())
+        Box::new(
+            Rrt::<D, NX, NU, CAP>::new(
+                *pr,
+                RrtSettings {
+                    seed,
+                    ..RrtSettings::default()
+                },
+            )
+            .unwrap(),
+        )
     });
     let sst = successes(pr, max_iter, |seed| {
         Box::new(
-            Sst::<D, NX, NU, CAP, CAP>::new(*pr, SstSettings { seed, ..SstSettings::default() }).unwrap(),
+            Sst::<D, NX, NU, CAP, CAP>::new(
+                *pr,
+                SstSettings {
+                    seed,
+                    ..SstSettings::default()
+                },
+            )
+            .unwrap(),
         )
     });
     (rrt, sst)
@@ -63,7 +79,14 @@ fn empty() -> Grid<900> {
 #[test]
 fn empty_map_dubins() {
     let g = empty();
-    let pr = Problem::new(Dubins::default(), g.view(), [-1.0, 0.0, 0.0, 0.0], GoalRegion::new([1.0, 0.0, 0.0, 0.0]), Propagator::default()).unwrap();
+    let pr = Problem::new(
+        Dubins::default(),
+        g.view(),
+        [-1.0, 0.0, 0.0, 0.0],
+        GoalRegion::new([1.0, 0.0, 0.0, 0.0]),
+        Propagator::default(),
+    )
+    .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
     assert!(rrt >= 2 && sst >= 3, "rrt {rrt}/5, sst {sst}/5");
 }
@@ -71,7 +94,14 @@ fn empty_map_dubins() {
 #[test]
 fn empty_map_trailer() {
     let g = empty();
-    let pr = Problem::new(Trailer::default(), g.view(), [-1.0, 0.0, 0.0, 0.0, 0.0], GoalRegion::new([1.0, 0.0, 0.0, 0.0, 0.0]), Propagator::default()).unwrap();
+    let pr = Problem::new(
+        Trailer::default(),
+        g.view(),
+        [-1.0, 0.0, 0.0, 0.0, 0.0],
+        GoalRegion::new([1.0, 0.0, 0.0, 0.0, 0.0]),
+        Propagator::default(),
+    )
+    .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
     assert!(rrt >= 4 && sst >= 4, "rrt {rrt}/5, sst {sst}/5");
 }
@@ -89,7 +119,14 @@ fn empty_map_quadrotor_climb() {
     // Random propagation rarely reaches a 12-D goal region (FINDINGS.md):
     // a 1 m climb from hover to hover is what the baselines can do.
     let g = empty();
-    let pr = Problem::new(Quadrotor::default(), g.view(), hover(0.0, 0.0, 1.0), GoalRegion::new(hover(0.0, 0.0, 2.0)), Propagator::default()).unwrap();
+    let pr = Problem::new(
+        Quadrotor::default(),
+        g.view(),
+        hover(0.0, 0.0, 1.0),
+        GoalRegion::new(hover(0.0, 0.0, 2.0)),
+        Propagator::default(),
+    )
+    .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
     assert!(rrt + sst >= 2, "rrt {rrt}/5, sst {sst}/5");
 }
@@ -105,14 +142,21 @@ fn generated(robot: RobotKind, min_sep: Real) -> (HostMap, Vec<Real>, Vec<Real>)
         ..GenSettings::default()
     };
     let (mut maps, probs) = generate(robot, &s).unwrap();
-    let (_, a, b) = probs.into_iter().next().unwrap();
-    (maps.remove(0), a, b)
+    let g = probs.into_iter().next().unwrap();
+    (maps.remove(0), g.start, g.goal)
 }
 
 #[test]
 fn generated_map_dubins() {
     let (m, a, b) = generated(RobotKind::Dubins, 5.0);
-    let pr = Problem::new(Dubins::default(), m.view(), a.try_into().unwrap(), GoalRegion::new(b.try_into().unwrap()), Propagator::default()).unwrap();
+    let pr = Problem::new(
+        Dubins::default(),
+        m.view(),
+        a.try_into().unwrap(),
+        GoalRegion::new(b.try_into().unwrap()),
+        Propagator::default(),
+    )
+    .unwrap();
     let (rrt, sst) = both(&pr, 60_000);
     assert!(rrt + sst >= 3, "rrt {rrt}/5, sst {sst}/5");
 }
@@ -120,7 +164,14 @@ fn generated_map_dubins() {
 #[test]
 fn generated_map_trailer() {
     let (m, a, b) = generated(RobotKind::Trailer, 5.0);
-    let pr = Problem::new(Trailer::default(), m.view(), a.try_into().unwrap(), GoalRegion::new(b.try_into().unwrap()), Propagator::default()).unwrap();
+    let pr = Problem::new(
+        Trailer::default(),
+        m.view(),
+        a.try_into().unwrap(),
+        GoalRegion::new(b.try_into().unwrap()),
+        Propagator::default(),
+    )
+    .unwrap();
     // Measured 1/5 each: the trailer's 1 m/s and tight goal make random
     // propagation slow (FINDINGS.md: OMPL fails 68-84 % in 10 s).
     let (rrt, sst) = both(&pr, 60_000);
@@ -132,7 +183,14 @@ fn generated_map_quadrotor_climb() {
     let (m, a, _) = generated(RobotKind::Quadrotor, 5.0);
     let mut b = a.clone();
     b[2] = if a[2] < 3.0 { a[2] + 1.0 } else { a[2] - 1.0 };
-    let pr = Problem::new(Quadrotor::default(), m.view(), a.try_into().unwrap(), GoalRegion::new(b.try_into().unwrap()), Propagator::default()).unwrap();
+    let pr = Problem::new(
+        Quadrotor::default(),
+        m.view(),
+        a.try_into().unwrap(),
+        GoalRegion::new(b.try_into().unwrap()),
+        Propagator::default(),
+    )
+    .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
     assert!(rrt + sst >= 2, "rrt {rrt}/5, sst {sst}/5");
 }

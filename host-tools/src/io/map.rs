@@ -83,7 +83,10 @@ fn grid(rows: &[Vec<u8>], last_line: usize) -> Result<HostMap, MapError> {
         });
     }
     if n * n > MAX_CELLS {
-        return Err(MapError::TooLarge { rows: n, max: MAX_CELLS });
+        return Err(MapError::TooLarge {
+            rows: n,
+            max: MAX_CELLS,
+        });
     }
     let flat: Vec<u8> = rows.concat();
     HostMap::from_cells(n, &flat).map_err(|e| MapError::Io(e.to_string()))
@@ -181,7 +184,9 @@ pub fn read_barn_npy(bytes: &[u8]) -> Result<HostMap, MapError> {
     let npy = npyz::NpyFile::new(bytes).map_err(|e| MapError::Npy(e.to_string()))?;
     let shape = npy.shape().to_vec();
     if shape.len() != 2 || shape[0] != shape[1] {
-        return Err(MapError::Npy(format!("expected a square 2-D array, found shape {shape:?}")));
+        return Err(MapError::Npy(format!(
+            "expected a square 2-D array, found shape {shape:?}"
+        )));
     }
     let n = shape[0] as usize;
     let data: Vec<u8> = npy
@@ -200,7 +205,8 @@ pub fn read_barn_npy(bytes: &[u8]) -> Result<HostMap, MapError> {
 /// Load a map file: `.npy` as a BARN array, a text file of space-separated
 /// 0/1 rows as a BARN grid, anything else as the text map format.
 pub fn load_map(path: &Path) -> Result<HostMap, MapError> {
-    let bytes = std::fs::read(path).map_err(|e| MapError::Io(format!("{}: {e}", path.display())))?;
+    let bytes =
+        std::fs::read(path).map_err(|e| MapError::Io(format!("{}: {e}", path.display())))?;
     if path.extension().is_some_and(|e| e == "npy") {
         return read_barn_npy(&bytes);
     }
@@ -253,17 +259,73 @@ mod tests {
     #[test]
     fn every_error_says_where() {
         use MapError::*;
-        assert_eq!(parse_text_map("..\n.x\n"), Err(BadChar { line: 2, col: 2, ch: 'x' }));
-        assert_eq!(parse_text_map("...\n..\n...\n"), Err(Ragged { line: 2, col: 3, expected: 3, found: 2 }));
-        assert_eq!(parse_text_map("..\n..\n..\n"), Err(NotSquare { line: 4, rows: 3, cols: 2 }));
-        assert_eq!(parse_text_map(""), Err(Empty));
-        assert_eq!(parse_text_map("\n"), Err(Empty));
-        assert_eq!(parse_text_map("..\n\n"), Err(Ragged { line: 2, col: 1, expected: 2, found: 0 }));
-        assert_eq!(parse_text_map(".0\n..\n"), Err(BadChar { line: 1, col: 2, ch: '0' }));
-        assert_eq!(parse_text_map("..\t\n"), Err(BadChar { line: 1, col: 3, ch: '\t' }));
+        assert_eq!(
+            parse_text_map("..\n.x\n").err(),
+            Some(BadChar {
+                line: 2,
+                col: 2,
+                ch: 'x'
+            })
+        );
+        assert_eq!(
+            parse_text_map("...\n..\n...\n").err(),
+            Some(Ragged {
+                line: 2,
+                col: 3,
+                expected: 3,
+                found: 2
+            })
+        );
+        assert_eq!(
+            parse_text_map("..\n..\n..\n").err(),
+            Some(NotSquare {
+                line: 4,
+                rows: 3,
+                cols: 2
+            })
+        );
+        assert_eq!(parse_text_map("").err(), Some(Empty));
+        assert_eq!(parse_text_map("\n").err(), Some(Empty));
+        assert_eq!(
+            parse_text_map("..\n\n").err(),
+            Some(Ragged {
+                line: 2,
+                col: 1,
+                expected: 2,
+                found: 0
+            })
+        );
+        assert_eq!(
+            parse_text_map(".0\n..\n").err(),
+            Some(BadChar {
+                line: 1,
+                col: 2,
+                ch: '0'
+            })
+        );
+        assert_eq!(
+            parse_text_map("..\t\n").err(),
+            Some(BadChar {
+                line: 1,
+                col: 3,
+                ch: '\t'
+            })
+        );
         let big = format!("{}\n", ".".repeat(300)).repeat(300);
         assert!(matches!(parse_text_map(&big), Err(TooLarge { .. })));
-        for e in [BadChar { line: 2, col: 5, ch: 'x' }, Ragged { line: 3, col: 1, expected: 2, found: 1 }] {
+        for e in [
+            BadChar {
+                line: 2,
+                col: 5,
+                ch: 'x',
+            },
+            Ragged {
+                line: 3,
+                col: 1,
+                expected: 2,
+                found: 1,
+            },
+        ] {
             let s = e.to_string();
             assert!(s.contains("line") && s.contains("column"), "{s}");
         }
@@ -271,9 +333,17 @@ mod tests {
 
     #[test]
     fn barn_formats() {
+        use npyz::WriterBuilder;
         let m = parse_barn_text("1 1 1\n0 0 1\n1 1 1\n").unwrap();
         assert_eq!(m.cells(), &[FULL, FULL, FULL, 0, 0, FULL, FULL, FULL, FULL]);
-        assert!(matches!(parse_barn_text("1 2\n0 0\n"), Err(MapError::BadChar { line: 1, col: 3, .. })));
+        assert!(matches!(
+            parse_barn_text("1 2\n0 0\n"),
+            Err(MapError::BadChar {
+                line: 1,
+                col: 3,
+                ..
+            })
+        ));
         let mut buf = Vec::new();
         {
             let mut w = npyz::WriteOptions::new()

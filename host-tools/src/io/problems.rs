@@ -46,7 +46,11 @@ pub struct ProblemError {
 }
 
 /// Parse a problem file's text; `base` is the folder map paths are relative to.
-pub fn parse_problems(text: &str, base: &Path, file: &str) -> Result<Vec<ProblemSpec>, ProblemError> {
+pub fn parse_problems(
+    text: &str,
+    base: &Path,
+    file: &str,
+) -> Result<Vec<ProblemSpec>, ProblemError> {
     let mut out = Vec::new();
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
@@ -174,17 +178,31 @@ fn valid_on<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     state_valid(&robot, &map.view(), &x)
 }
 
+/// A generated problem: which map, start and goal state values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Generated {
+    /// Index of its map.
+    pub map: usize,
+    /// Start state values.
+    pub start: Vec<Real>,
+    /// Goal state values.
+    pub goal: Vec<Real>,
+}
+
 /// Generate `maps` BARN-style maps and `count` problems on them (problem i
 /// on map i mod maps): start and goal collision-free, at least
 /// `min_separation` apart, in the same free-space component of the grid.
-pub fn generate(robot: RobotKind, s: &GenSettings) -> anyhow::Result<(Vec<HostMap>, Vec<(usize, Vec<Real>, Vec<Real>)>)> {
+pub fn generate(
+    robot: RobotKind,
+    s: &GenSettings,
+) -> anyhow::Result<(Vec<HostMap>, Vec<Generated>)> {
     anyhow::ensure!(s.maps > 0, "--maps must be at least 1");
     let mut maps = Vec::with_capacity(s.maps);
     for m in 0..s.maps {
         let seed = s.seed.wrapping_mul(1_000_003).wrapping_add(m as u64);
         maps.push(HostMap::generate(&s.ca, seed).map_err(|e| anyhow::anyhow!("map {m}: {e}"))?);
     }
-    let mut rng = Rng::new(s.seed ^ 0x5eed_0f_9b0b1e5);
+    let mut rng = Rng::new(s.seed ^ 0x5eed_0f9b_0b1e);
     let mut problems = Vec::with_capacity(s.count);
     for i in 0..s.count {
         let mi = i % s.maps;
@@ -215,8 +233,13 @@ pub fn generate(robot: RobotKind, s: &GenSettings) -> anyhow::Result<(Vec<HostMa
                 break;
             }
         }
-        let (a, b) = found.ok_or_else(|| anyhow::anyhow!("no valid start/goal pair found on map {mi}"))?;
-        problems.push((mi, a, b));
+        let (a, b) =
+            found.ok_or_else(|| anyhow::anyhow!("no valid start/goal pair found on map {mi}"))?;
+        problems.push(Generated {
+            map: mi,
+            start: a,
+            goal: b,
+        });
     }
     Ok((maps, problems))
 }
@@ -226,16 +249,24 @@ pub fn write_problem_set(
     dir: &Path,
     robot: RobotKind,
     maps: &[HostMap],
-    problems: &[(usize, Vec<Real>, Vec<Real>)],
+    problems: &[Generated],
     header: &str,
 ) -> anyhow::Result<PathBuf> {
     std::fs::create_dir_all(dir)?;
     for (k, m) in maps.iter().enumerate() {
         std::fs::write(dir.join(format!("map_{k}.txt")), TextMap(m).to_string())?;
     }
-    let mut text = format!("# {header}\n# map_path robot {} | goal\n", robot.state_names().join(" "));
-    for (mi, a, b) in problems {
-        text.push_str(&problem_line(&format!("map_{mi}.txt"), robot, a, b));
+    let mut text = format!(
+        "# {header}\n# map_path robot {} | goal\n",
+        robot.state_names().join(" ")
+    );
+    for g in problems {
+        text.push_str(&problem_line(
+            &format!("map_{}.txt", g.map),
+            robot,
+            &g.start,
+            &g.goal,
+        ));
         text.push('\n');
     }
     let path = dir.join("problems.txt");
@@ -284,15 +315,18 @@ mod tests {
             };
             let (maps, probs) = generate(robot, &s).unwrap();
             assert_eq!((maps.len(), probs.len()), (2, 4));
-            let path = write_problem_set(&dir.path().join(robot.name()), robot, &maps, &probs, "test").unwrap();
+            let path =
+                write_problem_set(&dir.path().join(robot.name()), robot, &maps, &probs, "test")
+                    .unwrap();
             let back = read_problems(&path).unwrap();
             assert_eq!(back.len(), 4);
-            for (b, (mi, a, g)) in back.iter().zip(&probs) {
+            for (b, gp) in back.iter().zip(&probs) {
+                let (a, g) = (&gp.start, &gp.goal);
                 assert_eq!(b.robot, robot);
                 assert_eq!(&b.start, a);
                 assert_eq!(&b.goal, g);
                 let m = crate::io::map::load_map(&b.map_path).unwrap();
-                assert_eq!(m.cells(), maps[*mi].cells());
+                assert_eq!(m.cells(), maps[gp.map].cells());
                 let sep = ((a[0] - g[0]).powi(2) + (a[1] - g[1]).powi(2)).sqrt();
                 assert!(sep >= 5.0);
             }

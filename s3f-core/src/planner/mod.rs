@@ -12,11 +12,11 @@ pub use rrt::{Rrt, RrtSettings};
 pub use sst::{Sst, SstSettings};
 
 use crate::collision::{propagate_checked, state_valid};
-use crate::rng::Rng;
-use crate::space::{distance_sq, sample_uniform};
 use crate::integrate::Propagator;
 use crate::map::MapRef;
+use crate::rng::Rng;
 use crate::robot::Dynamics;
+use crate::space::{distance_sq, sample_uniform};
 use crate::space::{validate_state, GoalRegion};
 use crate::tree::{NodeId, Tree};
 use crate::verify::{verify_path, Leg, Path, MAX_LEGS};
@@ -104,9 +104,20 @@ impl<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Problem<'a, D, N
 
     /// Verify a path against this problem; returns its duration.
     pub fn verify<const MAX: usize>(&self, path: &Path<NX, NU, MAX>) -> Result<Real, Error> {
-        Ok(verify_path(&self.robot, &self.map, &self.prop, &self.goal, path)?)
+        Ok(verify_path(
+            &self.robot,
+            &self.map,
+            &self.prop,
+            &self.goal,
+            path,
+        )?)
     }
 }
+
+/// A callback over tree edges: parent state, the edge's constant control,
+/// its number of control steps, child state.
+pub type EdgeVisitor<'f, const NX: usize, const NU: usize> =
+    dyn FnMut(&[Real; NX], &[Real; NU], u16, &[Real; NX]) + 'f;
 
 /// The interface shared by RRT, SST and the RRT* variants.
 pub trait Planner<const NX: usize, const NU: usize> {
@@ -121,7 +132,7 @@ pub trait Planner<const NX: usize, const NU: usize> {
 
     /// Visit every tree edge: parent state, the edge's constant control, its
     /// number of control steps, child state.
-    fn for_each_edge(&self, f: &mut dyn FnMut(&[Real; NX], &[Real; NU], u16, &[Real; NX]));
+    fn for_each_edge(&self, f: &mut EdgeVisitor<'_, NX, NU>);
 
     /// Cost (duration, s) of the best solution.
     fn best_cost(&self) -> Option<Real> {
@@ -153,7 +164,7 @@ impl<P: Planner<NX, NU> + ?Sized, const NX: usize, const NU: usize> Planner<NX, 
     fn stats(&self) -> Stats {
         (**self).stats()
     }
-    fn for_each_edge(&self, f: &mut dyn FnMut(&[Real; NX], &[Real; NU], u16, &[Real; NX])) {
+    fn for_each_edge(&self, f: &mut EdgeVisitor<'_, NX, NU>) {
         (**self).for_each_edge(f)
     }
 }
@@ -201,7 +212,7 @@ pub(crate) fn extract_path<const NX: usize, const NU: usize, const CAP: usize>(
 /// Visit the edges of a propagation tree (shared by RRT and SST).
 pub(crate) fn visit_edges<const NX: usize, const NU: usize, const CAP: usize>(
     tree: &Tree<PropNode<NX, NU>, CAP>,
-    f: &mut dyn FnMut(&[Real; NX], &[Real; NU], u16, &[Real; NX]),
+    f: &mut EdgeVisitor<'_, NX, NU>,
 ) {
     for (id, d) in tree.iter() {
         if let Some(p) = tree.parent(id).and_then(|p| tree.get(p)) {
@@ -303,7 +314,10 @@ mod tests {
     use crate::map::Grid;
     use crate::robot::{Dubins, Quadrotor, Trailer};
 
-    fn solve<P: Planner<NX, NU>, const NX: usize, const NU: usize>(p: &mut P, max_iter: u32) -> Real {
+    fn solve<P: Planner<NX, NU>, const NX: usize, const NU: usize>(
+        p: &mut P,
+        max_iter: u32,
+    ) -> Real {
         let mut it = 0;
         while p.best().is_none() && it < max_iter {
             p.step(100);
@@ -314,7 +328,11 @@ mod tests {
 
     /// Seeds (of 5) on which `make(seed)` solves within `max_iter`; every
     /// solution must verify.
-    fn successes<P: Planner<4, 2>>(pr: &Problem<'_, Dubins, 4, 2>, max_iter: u32, mut make: impl FnMut(u64) -> std::boxed::Box<P>) -> usize {
+    fn successes<P: Planner<4, 2>>(
+        pr: &Problem<'_, Dubins, 4, 2>,
+        max_iter: u32,
+        mut make: impl FnMut(u64) -> std::boxed::Box<P>,
+    ) -> usize {
         (0..5)
             .filter(|&seed| {
                 let mut boxed = make(seed);
@@ -324,7 +342,8 @@ mod tests {
                     p.step(500);
                     it += 500;
                 }
-                p.best().is_some_and(|b| pr.verify(b).is_ok_and(|c| c >= 2.0))
+                p.best()
+                    .is_some_and(|b| pr.verify(b).is_ok_and(|c| c >= 2.0))
             })
             .count()
     }
@@ -333,18 +352,49 @@ mod tests {
     fn rrt_and_sst_solve_an_empty_map_for_the_car() {
         let g = Grid::<900>::new(30).unwrap();
         let goal = GoalRegion::new([1.0, 0.0, 0.0, 0.0]);
-        let pr = Problem::new(Dubins::default(), g.view(), [-1.0, 0.0, 0.0, 0.0], goal, Propagator::default()).unwrap();
+        let pr = Problem::new(
+            Dubins::default(),
+            g.view(),
+            [-1.0, 0.0, 0.0, 0.0],
+            goal,
+            Propagator::default(),
+        )
+        .unwrap();
         let rrt = successes(&pr, 30_000, |seed| {
-            Box::new(Rrt::<_, 4, 2, 20000>::new(pr, RrtSettings { seed, ..RrtSettings::default() }).unwrap())
+            Box::new(
+                Rrt::<_, 4, 2, 20000>::new(
+                    pr,
+                    RrtSettings {
+                        seed,
+                        ..RrtSettings::default()
+                    },
+                )
+                .unwrap(),
+            )
         });
         assert!(rrt >= 2, "RRT solved {rrt} of 5");
         let sst = successes(&pr, 30_000, |seed| {
-            Box::new(Sst::<_, 4, 2, 20000, 20000>::new(pr, SstSettings { seed, ..SstSettings::default() }).unwrap())
+            Box::new(
+                Sst::<_, 4, 2, 20000, 20000>::new(
+                    pr,
+                    SstSettings {
+                        seed,
+                        ..SstSettings::default()
+                    },
+                )
+                .unwrap(),
+            )
         });
         assert!(sst >= 3, "SST solved {sst} of 5");
     }
 
-    fn inserted<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const C: usize, const W: usize>(
+    fn inserted<
+        D: Dynamics<NX, NU>,
+        const NX: usize,
+        const NU: usize,
+        const C: usize,
+        const W: usize,
+    >(
         s: &Sst<'_, D, NX, NU, C, W>,
     ) -> u64 {
         s.inserted()
@@ -354,7 +404,14 @@ mod tests {
     fn sst_retires_dominated_nodes_and_improves() {
         let g = Grid::<900>::new(30).unwrap();
         let goal = GoalRegion::new([1.0, 0.0, 0.0, 0.0]);
-        let pr = Problem::new(Dubins::default(), g.view(), [-1.0, 0.0, 0.0, 0.0], goal, Propagator::default()).unwrap();
+        let pr = Problem::new(
+            Dubins::default(),
+            g.view(),
+            [-1.0, 0.0, 0.0, 0.0],
+            goal,
+            Propagator::default(),
+        )
+        .unwrap();
         let mut sst = Sst::<_, 4, 2, 8000, 8000>::new(pr, SstSettings::default()).unwrap();
         let first = solve(&mut sst, 20000);
         sst.step(20000);
@@ -372,10 +429,8 @@ mod tests {
         let active = sst.tree().iter().filter(|(_, n)| n.active).count();
         let reps = sst.witness_reps().filter(|w| w.is_some()).count();
         assert_eq!(active, reps);
-        for w in sst.witness_reps() {
-            if let Some(r) = w {
-                assert!(sst.tree().get(r).is_some_and(|n| n.active));
-            }
+        for r in sst.witness_reps().flatten() {
+            assert!(sst.tree().get(r).is_some_and(|n| n.active));
         }
     }
 
@@ -383,7 +438,14 @@ mod tests {
     fn full_rrt_reports_and_keeps_its_solution() {
         let g = Grid::<900>::new(30).unwrap();
         let goal = GoalRegion::new([-1.5, 0.0, 0.0, 0.0]);
-        let pr = Problem::new(Dubins::default(), g.view(), [-2.0, 0.0, 0.0, 0.0], goal, Propagator::default()).unwrap();
+        let pr = Problem::new(
+            Dubins::default(),
+            g.view(),
+            [-2.0, 0.0, 0.0, 0.0],
+            goal,
+            Propagator::default(),
+        )
+        .unwrap();
         let mut rrt = Rrt::<_, 4, 2, 64>::new(pr, RrtSettings::default()).unwrap();
         let mut saw_full = false;
         for _ in 0..100 {
@@ -407,7 +469,14 @@ mod tests {
             Some(Error::StartInCollision)
         );
         assert_eq!(
-            Problem::new(d, g.view(), [1.0, 1.0, 0.0, 0.0], GoalRegion::new([0.0, 0.0, 0.0, 0.0]), p).err(),
+            Problem::new(
+                d,
+                g.view(),
+                [1.0, 1.0, 0.0, 0.0],
+                GoalRegion::new([0.0, 0.0, 0.0, 0.0]),
+                p
+            )
+            .err(),
             Some(Error::GoalInCollision)
         );
         assert_eq!(
@@ -415,13 +484,33 @@ mod tests {
             Some(Error::NonFiniteState(0))
         );
         assert_eq!(
-            Problem::new(d, g.view(), [1.0, 1.0, 0.0, 0.0], ok_goal, Propagator { tau: 0.0, substeps: 1 }).err(),
+            Problem::new(
+                d,
+                g.view(),
+                [1.0, 1.0, 0.0, 0.0],
+                ok_goal,
+                Propagator {
+                    tau: 0.0,
+                    substeps: 1
+                }
+            )
+            .err(),
             Some(Error::InvalidSetting("tau"))
         );
         let t = Trailer::default();
-        let pt = Problem::new(t, g.view(), [1.0, 1.0, 0.0, 0.0, 0.0], GoalRegion::new([3.0, 3.0, 0.0, 0.0, 0.0]), p).unwrap();
+        let pt = Problem::new(
+            t,
+            g.view(),
+            [1.0, 1.0, 0.0, 0.0, 0.0],
+            GoalRegion::new([3.0, 3.0, 0.0, 0.0, 0.0]),
+            p,
+        )
+        .unwrap();
         let bad = RrtSettings {
-            propagation: Propagation { min_steps: 0, ..Propagation::default() },
+            propagation: Propagation {
+                min_steps: 0,
+                ..Propagation::default()
+            },
             seed: 0,
         };
         assert!(Rrt::<_, 5, 2, 16>::new(pt, bad).is_err());

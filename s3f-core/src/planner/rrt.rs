@@ -2,7 +2,9 @@
 //! nearest node by the metric, propagate a random control for a random
 //! number of steps, keep the edge if it is valid.
 
-use super::{extract_path, visit_edges, Planner, Problem, PropNode, Propagation, Stats, Step};
+use super::{
+    extract_path, visit_edges, EdgeVisitor, Planner, Problem, PropNode, Propagation, Stats, Step,
+};
 use crate::rng::Rng;
 use crate::robot::Dynamics;
 use crate::space::distance_sq;
@@ -38,14 +40,15 @@ impl<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize
     pub fn new(problem: Problem<'a, D, NX, NU>, settings: RrtSettings) -> Result<Self, Error> {
         settings.propagation.validate()?;
         let mut tree = Tree::new();
-        let root = tree.set_root(PropNode {
-            state: problem.start,
-            cost: 0.0,
-            u: [0.0; NU],
-            steps: 0,
-            active: true,
-        })
-        .map_err(|_| Error::CapacityExceeded("tree"))?;
+        let root = tree
+            .set_root(PropNode {
+                state: problem.start,
+                cost: 0.0,
+                u: [0.0; NU],
+                steps: 0,
+                active: true,
+            })
+            .map_err(|_| Error::CapacityExceeded("tree"))?;
         let mut index = SpatialIndex::new();
         index.insert(root.0, problem.start[0], problem.start[1]);
         let mut s = Self {
@@ -123,7 +126,9 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize> Pl
                 continue;
             };
             self.index.insert(id.0, end[0], end[1]);
-            if p.goal.contains::<D, NU>(&end) && self.best.as_ref().is_none_or(|b| cost < b.duration()) {
+            if p.goal.contains::<D, NU>(&end)
+                && self.best.as_ref().is_none_or(|b| cost < b.duration())
+            {
                 if let Ok(path) = extract_path(&self.tree, id, p.prop.tau) {
                     if p.verify(&path).is_ok() {
                         self.best = Some(path);
@@ -144,7 +149,7 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize> Pl
         self.stats
     }
 
-    fn for_each_edge(&self, f: &mut dyn FnMut(&[f32; NX], &[f32; NU], u16, &[f32; NX])) {
+    fn for_each_edge(&self, f: &mut EdgeVisitor<'_, NX, NU>) {
         visit_edges(&self.tree, f)
     }
 }

@@ -10,7 +10,9 @@
 //! leaves are removed, walking up the tree, so storage is returned: unlike
 //! OMPL's control SST (see CRATES.md), dominated nodes really are retired.
 
-use super::{extract_path, visit_edges, Planner, Problem, PropNode, Propagation, Stats, Step};
+use super::{
+    extract_path, visit_edges, EdgeVisitor, Planner, Problem, PropNode, Propagation, Stats, Step,
+};
 use crate::rng::Rng;
 use crate::robot::Dynamics;
 use crate::space::distance_sq;
@@ -80,8 +82,14 @@ pub struct Sst<'a, D, const NX: usize, const NU: usize, const CAP: usize, const 
     inserted: u64,
 }
 
-impl<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize, const W: usize>
-    Sst<'a, D, NX, NU, CAP, W>
+impl<
+        'a,
+        D: Dynamics<NX, NU>,
+        const NX: usize,
+        const NU: usize,
+        const CAP: usize,
+        const W: usize,
+    > Sst<'a, D, NX, NU, CAP, W>
 {
     /// A planner rooted at the problem's start.
     pub fn new(problem: Problem<'a, D, NX, NU>, settings: SstSettings) -> Result<Self, Error> {
@@ -166,7 +174,9 @@ impl<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize
         let mut best_cost: Option<(Real, NodeId)> = None;
         self.active_index.for_each_near(x[0], x[1], r, lb, |id| {
             if let Some(n) = tree.get(NodeId(id)) {
-                if distance_sq(robot, &n.state, x) <= r * r && best_cost.is_none_or(|(c, _)| n.cost < c) {
+                if distance_sq(robot, &n.state, x) <= r * r
+                    && best_cost.is_none_or(|(c, _)| n.cost < c)
+                {
                     best_cost = Some((n.cost, NodeId(id)));
                 }
             }
@@ -284,7 +294,9 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize, co
             if let Some(old) = old {
                 self.retire(old);
             }
-            if p.goal.contains::<D, NU>(&end) && self.best.as_ref().is_none_or(|b| cost < b.duration()) {
+            if p.goal.contains::<D, NU>(&end)
+                && self.best.as_ref().is_none_or(|b| cost < b.duration())
+            {
                 if let Ok(path) = extract_path(&self.tree, id, p.prop.tau) {
                     if p.verify(&path).is_ok() {
                         self.best = Some(path);
@@ -305,7 +317,7 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize, co
         self.stats
     }
 
-    fn for_each_edge(&self, f: &mut dyn FnMut(&[Real; NX], &[Real; NU], u16, &[Real; NX])) {
+    fn for_each_edge(&self, f: &mut EdgeVisitor<'_, NX, NU>) {
         visit_edges(&self.tree, f)
     }
 }

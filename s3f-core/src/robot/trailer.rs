@@ -68,7 +68,10 @@ impl Dynamics<5, 2> for Trailer {
     fn footprint(&self, x: &[Real; 5]) -> Footprint {
         let (s, co) = libm::sincosf(x[4]);
         Footprint::Discs {
-            centers: [[x[0], x[1]], [x[0] - self.hitch * co, x[1] - self.hitch * s]],
+            centers: [
+                [x[0], x[1]],
+                [x[0] - self.hitch * co, x[1] - self.hitch * s],
+            ],
             count: 2,
             radius: self.radius,
         }
