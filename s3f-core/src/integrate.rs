@@ -1,8 +1,7 @@
 //! Propagation: classic RK4 with the control held constant over each step.
 
-use crate::robot::{c, Dynamics};
+use crate::robot::{c, Dynamics, Scalar};
 use crate::Real;
-use num_traits::Float;
 
 /// One RK4 step of length `h` under constant control `u`, in any scalar.
 pub fn rk4_step<D, S, const NX: usize, const NU: usize>(
@@ -13,7 +12,7 @@ pub fn rk4_step<D, S, const NX: usize, const NU: usize>(
 ) -> [S; NX]
 where
     D: Dynamics<NX, NU>,
-    S: Float,
+    S: Scalar,
 {
     let half: S = c(0.5);
     let sixth: S = c(1.0 / 6.0);
@@ -30,7 +29,7 @@ where
 }
 
 #[inline]
-fn axpy<S: Float, const N: usize>(x: &[S; N], a: S, d: &[S; N]) -> [S; N] {
+fn axpy<S: Scalar, const N: usize>(x: &[S; N], a: S, d: &[S; N]) -> [S; N] {
     let mut out = *x;
     for i in 0..N {
         out[i] = x[i] + a * d[i];

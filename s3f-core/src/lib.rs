@@ -28,5 +28,5 @@ pub use error::Error;
 pub use robot::Dynamics;
 
 /// The scalar used by planners and onboard: single precision, as a Cortex-M4F
-/// FPU computes it. Dynamics themselves are generic over any [`num_traits::Float`].
+/// FPU computes it. Dynamics themselves are generic over any [`robot::Scalar`].
 pub type Real = f32;

@@ -1,7 +1,6 @@
-use super::{DimKind, Dynamics, Footprint};
+use super::{DimKind, Dynamics, Footprint, Scalar};
 use crate::Real;
 use core::f32::consts::PI;
-use num_traits::Float;
 
 /// Dubins car with acceleration (paper, "Robot Kinodynamics"):
 /// `X = [x, y, theta, v]`, `U = [a, k]`,
@@ -33,7 +32,7 @@ impl Dynamics<4, 2> for Dubins {
         DimKind::Velocity,
     ];
 
-    fn derivative<S: Float>(&self, x: &[S; 4], u: &[S; 2]) -> [S; 4] {
+    fn derivative<S: Scalar>(&self, x: &[S; 4], u: &[S; 2]) -> [S; 4] {
         let (th, v) = (x[2], x[3]);
         [v * th.cos(), v * th.sin(), v * u[1], u[0]]
     }

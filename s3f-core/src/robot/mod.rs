@@ -1,5 +1,5 @@
 //! Robot models: continuous dynamics `xdot = f(x, u)` written once, generic
-//! over the scalar, so the same function serves f32 onboard, f64 in the
+//! over the scalar ([`Scalar`]), so the same function serves f32 onboard, f64 in the
 //! collocation solver and dual numbers for exact Jacobians on the host.
 
 mod dubins;
@@ -12,7 +12,6 @@ pub use trailer::Trailer;
 
 use crate::rng::Rng;
 use crate::Real;
-use num_traits::Float;
 
 /// What a state dimension measures; the metric, the goal region and angle
 /// wrapping are all driven by it.
@@ -69,7 +68,7 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
     const KINDS: [DimKind; NX];
 
     /// The state derivative under a control held constant.
-    fn derivative<S: Float>(&self, x: &[S; NX], u: &[S; NU]) -> [S; NX];
+    fn derivative<S: Scalar>(&self, x: &[S; NX], u: &[S; NU]) -> [S; NX];
 
     /// Closed bounds on every state dimension.
     fn state_bounds(&self) -> [(Real, Real); NX];
@@ -101,9 +100,14 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
     }
 }
 
-/// A constant in any scalar; `Float::from` cannot fail for the floats and
-/// dual numbers used here, and a NaN would surface in validation if it did.
+/// The scalars dynamics are generic over: `f32` onboard, `f64` in the
+/// solver, and num-dual's dual numbers (which implement nalgebra's
+/// `RealField`) for exact Jacobians on the host.
+pub trait Scalar: nalgebra::RealField + Copy {}
+impl<T: nalgebra::RealField + Copy> Scalar for T {}
+
+/// A constant in any scalar.
 #[inline]
-pub(crate) fn c<S: Float>(v: f64) -> S {
-    S::from(v).unwrap_or_else(S::nan)
+pub fn c<S: Scalar>(v: f64) -> S {
+    nalgebra::convert(v)
 }

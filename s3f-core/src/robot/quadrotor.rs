@@ -1,8 +1,7 @@
-use super::{c, DimKind, Dynamics, Footprint};
+use super::{c, DimKind, Dynamics, Footprint, Scalar};
 use crate::rng::Rng;
 use crate::Real;
 use core::f32::consts::{FRAC_PI_2, PI};
-use num_traits::Float;
 
 /// Quadrotor (paper, "Robot Kinodynamics"):
 /// `X = [x, y, z, xd, yd, zd, theta, phi, gamma, thetad, phid, gammad]`
@@ -83,7 +82,7 @@ impl Dynamics<12, 4> for Quadrotor {
         DimKind::Rate,
     ];
 
-    fn derivative<S: Float>(&self, x: &[S; 12], u: &[S; 4]) -> [S; 12] {
+    fn derivative<S: Scalar>(&self, x: &[S; 12], u: &[S; 4]) -> [S; 12] {
         let w: S = c(self.mass as f64);
         let l: S = c(self.arm as f64);
         let r: S = c(self.body_radius as f64);

@@ -1,7 +1,6 @@
-use super::{c, DimKind, Dynamics, Footprint};
+use super::{c, DimKind, Dynamics, Footprint, Scalar};
 use crate::Real;
 use core::f32::consts::PI;
-use num_traits::Float;
 
 /// Tractor trailer (paper, "Robot Kinodynamics"): `X = [x, y, theta, v, alpha]`,
 /// `U = [a, phi]`, `xdot = v cos theta, ydot = v sin theta,
@@ -43,7 +42,7 @@ impl Dynamics<5, 2> for Trailer {
         DimKind::Angle { wrap: true },
     ];
 
-    fn derivative<S: Float>(&self, x: &[S; 5], u: &[S; 2]) -> [S; 5] {
+    fn derivative<S: Scalar>(&self, x: &[S; 5], u: &[S; 2]) -> [S; 5] {
         let l: S = c(self.wheelbase as f64);
         let d: S = c(self.hitch as f64);
         let (th, v, al) = (x[2], x[3], x[4]);
