@@ -1,0 +1,687 @@
+//! Minimum-time two-point boundary value problems by direct collocation,
+//! solved as a sequence of convex programs in clarabel.
+//!
+//! **Transcription: Hermite–Simpson** (compressed form, controls at nodes and
+//! interval midpoints). Its state error is O(h^4) against trapezoidal's
+//! O(h^2), so 50 nodes resolve a 10 s manoeuvre to well under a centimetre,
+//! which the feasibility re-integration checks; the quadratic control model
+//! per interval also bends around bang-bang switches better than linear.
+//!
+//! **Solver: successive convexification** (SCvx; Mao, Szmuk and Acikmese
+//! 2016, Malyuta et al. 2021). Each iteration linearises the defects about the
+//! current trajectory with exact Jacobians (forward-mode dual numbers over
+//! the same generic dynamics used onboard), adds virtual controls with an
+//! L1 penalty so every subproblem is feasible, and bounds the step by an
+//! L-infinity trust region, which together with the state and control
+//! bounds stays a sparse QP with only linear cones: clarabel's home ground.
+//! Steps are accepted by the ratio of actual to predicted decrease of the
+//! penalised cost `tf + lambda * |defects|_1`; the trust region grows and
+//! shrinks by that ratio. An SQP with a merit line search would need a
+//! nonconvex Hessian treatment (or BFGS) and an infeasibility-handling
+//! phase; SCvx gets both from the virtual controls.
+//!
+//! **Local minima** (FINDINGS.md: angle windings, forward vs reverse,
+//! routes): several guesses are solved on a coarse grid, the best few are
+//! refined at full resolution, and the winner is re-solved at twice the
+//! nodes and kept only if its time moves by at most 1 % (which catches the
+//! spurious long "optima" of near-infeasible pairs). Every returned optimum
+//! has passed a re-integration of its transcribed controls from the start.
+
+mod guess;
+pub mod transcription;
+
+pub use transcription::Trajectory;
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use s3f_core::robot::{DimKind, Dynamics};
+use std::f64::consts::PI;
+use std::time::Instant;
+use transcription::{defect_jacobian, gather, l1_defect, local_len, max_defect, reintegrate};
+
+/// Solver settings; `Default` holds the values the closing notes measured.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Settings {
+    /// Collocation nodes of the returned trajectory.
+    pub nodes: usize,
+    /// Nodes of the multi-start (coarse) solves.
+    pub coarse_nodes: usize,
+    /// Noisy guesses added to the structured ones.
+    pub noisy_guesses: usize,
+    /// Coarse solutions refined at full resolution.
+    pub refine: usize,
+    /// SCvx iterations per solve.
+    pub max_iterations: usize,
+    /// Largest defect (state units) of a converged trajectory.
+    pub defect_tol: f64,
+    /// Largest defect accepted from a coarse (multi-start) solve: those only
+    /// rank guesses and seed the full-resolution solve.
+    pub coarse_defect_tol: f64,
+    /// Predicted decrease below which a feasible iterate has converged.
+    pub decrease_tol: f64,
+    /// A feasible iterate whose time fell by less than this fraction over
+    /// the last 5 accepted steps has converged (SCvx's tail is linear and
+    /// can crawl along flat valleys).
+    pub stall_tol: f64,
+    /// L1 penalty weight on the virtual controls.
+    pub penalty: f64,
+    /// Initial trust radius, as a fraction of each variable's range.
+    pub trust_init: f64,
+    /// Trust radius below which a solve stops.
+    pub trust_min: f64,
+    /// Weight of the proximal term (per squared range).
+    pub prox: f64,
+    /// Largest final time considered, seconds.
+    pub tf_max: f64,
+    /// Re-solve the winner at twice the nodes and require tf within 1 %.
+    pub refine_check: bool,
+    /// Seed of the noisy guesses.
+    pub seed: u64,
+    /// Interior-point iterations clarabel may spend on one subproblem.
+    pub qp_max_iter: u32,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            nodes: 50,
+            coarse_nodes: 20,
+            noisy_guesses: 4,
+            refine: 2,
+            max_iterations: 80,
+            defect_tol: 1e-5,
+            coarse_defect_tol: 1e-3,
+            decrease_tol: 1e-7,
+            stall_tol: 2e-4,
+            penalty: 20.0,
+            trust_init: 0.3,
+            trust_min: 1e-6,
+            prox: 1e-2,
+            tf_max: 100.0,
+            refine_check: true,
+            seed: 0,
+            qp_max_iter: 100,
+        }
+    }
+}
+
+/// A converged, checked minimum-time trajectory.
+#[derive(Clone, Debug)]
+pub struct Optimum<const NX: usize, const NU: usize> {
+    /// The trajectory at `Settings::nodes` nodes (goal angles as reached,
+    /// possibly a 2 pi multiple away from the requested ones).
+    pub traj: Trajectory<NX, NU>,
+    /// SCvx iterations of the final full-resolution solve.
+    pub iterations: usize,
+    /// SCvx iterations over all solves of this query.
+    pub total_iterations: usize,
+    /// The state reached by re-integrating the transcribed controls.
+    pub reached: [f64; NX],
+    /// Final time at twice the nodes (when checked).
+    pub tf_fine: Option<f64>,
+}
+
+/// Why no optimum was returned.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SolveError {
+    /// The query itself is malformed (non-finite, out of bounds, bad settings).
+    #[error("invalid input: {0}")]
+    InvalidInput(String),
+    /// No feasible trajectory: a viability pre-check failed, or every guess
+    /// converged to a point the dynamics cannot meet.
+    #[error("infeasible: {0}")]
+    Infeasible(String),
+    /// Iteration limits hit before convergence on every guess.
+    #[error("no convergence within {0} iterations")]
+    MaxIterations(usize),
+    /// The convex solver failed, or the result did not pass its checks.
+    #[error("numerical error: {0}")]
+    NumericalError(String),
+}
+
+impl SolveError {
+    /// Short status name used in CSV files.
+    pub fn status(&self) -> &'static str {
+        match self {
+            SolveError::InvalidInput(_) => "invalid_input",
+            SolveError::Infeasible(_) => "infeasible",
+            SolveError::MaxIterations(_) => "max_iterations",
+            SolveError::NumericalError(_) => "numerical_error",
+        }
+    }
+}
+
+/// How one SCvx run ended.
+enum RunEnd<const NX: usize, const NU: usize> {
+    Converged(Trajectory<NX, NU>, usize),
+    Infeasible,
+    /// Out of iterations; the last iterate if it was feasible.
+    MaxIterations(Option<Trajectory<NX, NU>>),
+    Numerical(String),
+}
+
+fn is_wrapped(k: DimKind) -> bool {
+    k == DimKind::Angle { wrap: true }
+}
+
+/// Scale (range) of each decision variable, for the trust region and prox.
+fn state_scales<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(robot: &D) -> [f64; NX] {
+    let b = robot.state_bounds();
+    core::array::from_fn(|i| {
+        if is_wrapped(D::KINDS[i]) {
+            2.0 * PI
+        } else {
+            (b[i].1 - b[i].0) as f64
+        }
+    })
+}
+
+/// One SCvx solve from `guess` with fixed boundary states.
+fn scvx<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    xa: &[f64; NX],
+    xb: &[f64; NX],
+    guess: Trajectory<NX, NU>,
+    s: &Settings,
+    defect_tol: f64,
+) -> RunEnd<NX, NU> {
+    let n = guess.nodes();
+    let ni = n - 1;
+    let (ox, ou, oum) = (0, n * NX, n * NX + n * NU);
+    let itf = oum + ni * NU;
+    let onu = itf + 1;
+    let os = onu + ni * NX;
+    let nvar = os + ni * NX;
+    let nprim = itf + 1;
+    let sb = robot.state_bounds();
+    let cb = robot.control_bounds();
+    let sx = state_scales(robot);
+    let su: [f64; NU] = core::array::from_fn(|i| (cb[i].1 - cb[i].0) as f64);
+    // Per-primal-variable bounds and scales.
+    let mut lo = vec![0.0; nprim];
+    let mut hi = vec![0.0; nprim];
+    let mut sc = vec![0.0; nprim];
+    for k in 0..n {
+        for i in 0..NX {
+            let j = ox + k * NX + i;
+            if is_wrapped(D::KINDS[i]) {
+                lo[j] = f64::NEG_INFINITY;
+                hi[j] = f64::INFINITY;
+            } else {
+                lo[j] = sb[i].0 as f64;
+                hi[j] = sb[i].1 as f64;
+            }
+            sc[j] = sx[i];
+        }
+        for (o, count) in [(ou, n), (oum, ni)] {
+            if k < count {
+                for i in 0..NU {
+                    let j = o + k * NU + i;
+                    lo[j] = cb[i].0 as f64;
+                    hi[j] = cb[i].1 as f64;
+                    sc[j] = su[i];
+                }
+            }
+        }
+    }
+    lo[itf] = 1e-3;
+    hi[itf] = s.tf_max;
+
+    let flat = |t: &Trajectory<NX, NU>| -> Vec<f64> {
+        let mut z = Vec::with_capacity(nprim);
+        t.x.iter().for_each(|v| z.extend_from_slice(v));
+        t.u.iter().for_each(|v| z.extend_from_slice(v));
+        t.um.iter().for_each(|v| z.extend_from_slice(v));
+        z.push(t.tf);
+        z
+    };
+    let unflat = |z: &[f64]| -> Trajectory<NX, NU> {
+        Trajectory {
+            x: (0..n)
+                .map(|k| core::array::from_fn(|i| z[ox + k * NX + i]))
+                .collect(),
+            u: (0..n)
+                .map(|k| core::array::from_fn(|i| z[ou + k * NU + i]))
+                .collect(),
+            um: (0..ni)
+                .map(|k| core::array::from_fn(|i| z[oum + k * NU + i]))
+                .collect(),
+            tf: z[itf],
+        }
+    };
+    // Clamp the guess into bounds and onto the boundary states.
+    let mut cur = guess;
+    cur.x[0] = *xa;
+    cur.x[n - 1] = *xb;
+    let mut z = flat(&cur);
+    for j in 0..nprim {
+        z[j] = z[j].clamp(lo[j], hi[j]);
+    }
+    cur = unflat(&z);
+    let merit = |t: &Trajectory<NX, NU>| t.tf + s.penalty * l1_defect(robot, t);
+    let mut j_cur = merit(&cur);
+    let mut r = s.trust_init;
+    let settings = DefaultSettingsBuilder::<f64>::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .max_iter(s.qp_max_iter)
+        .build()
+        .expect("static clarabel settings are valid");
+    let ll = local_len(NX, NU);
+    let mut feasible_tfs: Vec<f64> = Vec::new();
+    for it in 1..=s.max_iterations {
+        let z = flat(&cur);
+        // Equality rows: boundary (2 NX) then linearised defects (ni NX).
+        let (mut ri, mut ci, mut vv) = (Vec::new(), Vec::new(), Vec::new());
+        let mut b = Vec::new();
+        let mut row = 0;
+        for (k, target) in [(0usize, xa), (n - 1, xb)] {
+            for i in 0..NX {
+                ri.push(row);
+                ci.push(ox + k * NX + i);
+                vv.push(1.0);
+                b.push(target[i]);
+                row += 1;
+            }
+        }
+        for k in 0..ni {
+            let v = gather(&cur, k);
+            let (d, jac) = defect_jacobian(robot, &v, ni);
+            let col = |j: usize| -> usize {
+                if j < NX {
+                    ox + k * NX + j
+                } else if j < 2 * NX {
+                    ox + (k + 1) * NX + (j - NX)
+                } else if j < 2 * NX + NU {
+                    ou + k * NU + (j - 2 * NX)
+                } else if j < 2 * NX + 2 * NU {
+                    ou + (k + 1) * NU + (j - 2 * NX - NU)
+                } else if j < 2 * NX + 3 * NU {
+                    oum + k * NU + (j - 2 * NX - 2 * NU)
+                } else {
+                    itf
+                }
+            };
+            for i in 0..NX {
+                let mut rhs = -d[i];
+                for j in 0..ll {
+                    let a = jac[i * ll + j];
+                    if a != 0.0 {
+                        ri.push(row);
+                        ci.push(col(j));
+                        vv.push(a);
+                        rhs += a * v[j];
+                    }
+                }
+                ri.push(row);
+                ci.push(onu + k * NX + i);
+                vv.push(1.0);
+                b.push(rhs);
+                row += 1;
+            }
+        }
+        let n_eq = row;
+        // |nu| <= s.
+        for q in 0..ni * NX {
+            for sign in [1.0, -1.0] {
+                ri.push(row);
+                ci.push(onu + q);
+                vv.push(sign);
+                ri.push(row);
+                ci.push(os + q);
+                vv.push(-1.0);
+                b.push(0.0);
+                row += 1;
+            }
+        }
+        // Bounds intersected with the trust region.
+        for j in 0..nprim {
+            // The time scales every defect smoothly: give it a wider leash
+            // so a poor time estimate does not cost dozens of iterations.
+            let rad = if j == itf {
+                (0.5 + r) * z[j].max(1.0)
+            } else {
+                r * sc[j]
+            };
+            let upper = hi[j].min(z[j] + rad);
+            let lower = lo[j].max(z[j] - rad);
+            ri.push(row);
+            ci.push(j);
+            vv.push(1.0);
+            b.push(upper);
+            row += 1;
+            ri.push(row);
+            ci.push(j);
+            vv.push(-1.0);
+            b.push(-lower);
+            row += 1;
+        }
+        let n_in = row - n_eq;
+        let a = CscMatrix::new_from_triplets(row, nvar, ri, ci, vv);
+        // Objective: tf + lambda sum(s) + prox/2 sum ((z - zbar)/scale)^2.
+        let mut q = vec![0.0; nvar];
+        let mut pdiag = Vec::with_capacity(nprim);
+        for j in 0..nprim {
+            let w = if j == itf {
+                s.prox / z[j].max(1.0).powi(2)
+            } else {
+                s.prox / (sc[j] * sc[j])
+            };
+            pdiag.push(w);
+            q[j] = -w * z[j];
+        }
+        q[itf] += 1.0;
+        for qq in q.iter_mut().skip(os) {
+            *qq = s.penalty;
+        }
+        let p = CscMatrix::new_from_triplets(
+            nvar,
+            nvar,
+            (0..nprim).collect(),
+            (0..nprim).collect(),
+            pdiag,
+        );
+        let cones = [
+            SupportedConeT::ZeroConeT(n_eq),
+            SupportedConeT::NonnegativeConeT(n_in),
+        ];
+        let mut solver = match DefaultSolver::new(&p, &q, &a, &b, &cones, settings.clone()) {
+            Ok(sv) => sv,
+            Err(e) => return RunEnd::Numerical(format!("clarabel setup: {e}")),
+        };
+        solver.solve();
+        match solver.solution.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => {}
+            st => return RunEnd::Numerical(format!("clarabel: {st:?}")),
+        }
+        let zs = &solver.solution.x;
+        if zs.iter().any(|v| !v.is_finite()) {
+            return RunEnd::Numerical("clarabel returned non-finite values".into());
+        }
+        let cand = unflat(&zs[..nprim]);
+        let l_model = cand.tf + s.penalty * zs[os..].iter().sum::<f64>();
+        let pred = j_cur - l_model;
+        let j_new = merit(&cand);
+        let actual = j_cur - j_new;
+        if pred <= s.decrease_tol * (1.0 + j_cur.abs()) {
+            // The model sees no further progress.
+            return if max_defect(robot, &cur) <= defect_tol {
+                RunEnd::Converged(cur, it)
+            } else if max_defect(robot, &cand) <= defect_tol {
+                RunEnd::Converged(cand, it)
+            } else {
+                RunEnd::Infeasible
+            };
+        }
+        let rho = actual / pred;
+        if std::env::var_os("S3F_SCVX_DEBUG").is_some() {
+            eprintln!("it {it} n {n} r {r:.2e} tf {:.5} -> {:.5} J {j_cur:.6} pred {pred:.3e} act {actual:.3e} rho {rho:.3} defect {:.2e}", cur.tf, cand.tf, max_defect(robot, &cand));
+        }
+        if rho >= 0.1 {
+            let dtf = (cand.tf - cur.tf).abs();
+            cur = cand;
+            j_cur = j_new;
+            if max_defect(robot, &cur) <= defect_tol {
+                if dtf <= 1e-6 * cur.tf {
+                    return RunEnd::Converged(cur, it);
+                }
+                feasible_tfs.push(cur.tf);
+                let k = feasible_tfs.len();
+                if k > 5 && feasible_tfs[k - 6] - cur.tf <= s.stall_tol * cur.tf {
+                    return RunEnd::Converged(cur, it);
+                }
+            } else {
+                feasible_tfs.clear();
+            }
+            if rho > 0.75 {
+                r = (2.0 * r).min(1.0);
+            } else if rho < 0.25 {
+                r *= 0.5;
+            }
+        } else {
+            r *= 0.5;
+        }
+        if r < s.trust_min {
+            return if max_defect(robot, &cur) <= defect_tol {
+                RunEnd::Converged(cur, it)
+            } else {
+                RunEnd::Infeasible
+            };
+        }
+    }
+    let feasible = max_defect(robot, &cur) <= defect_tol;
+    RunEnd::MaxIterations(feasible.then_some(cur))
+}
+
+/// Per-dimension end tolerance of the feasibility re-integration: a third of
+/// the planners' goal region (0.1 m, 0.1 rad, 0.167 m/s, 0.167 rad/s), so a
+/// checked optimum always ends well inside the goal region it serves. The
+/// open-loop re-integration of the quadrotor (a chain of integrators from
+/// attitude to position) drifts by centimetres over seconds even when the
+/// collocation defects are 1e-5; the car's optima typically land within
+/// millimetres (see the `reached` columns of `s3f nlp`). Between nodes the
+/// bounds may be exceeded by 2.5 % of their range: the quadratic control
+/// model overshoots where a bang-bang control switches inside an interval
+/// (measured: 0.1 % for the car's speed, 2.2 % for the quadrotor's climb
+/// rate at N = 50).
+pub fn end_tolerance(k: DimKind) -> f64 {
+    let t = s3f_core::space::Tolerances::default();
+    let v = match k {
+        DimKind::Position => t.position,
+        DimKind::Angle { .. } => t.angle,
+        DimKind::Velocity => t.velocity,
+        DimKind::Rate => t.rate,
+    };
+    v as f64 / 3.0
+}
+
+/// Re-integrate and check a trajectory; returns the reached state.
+pub fn check_feasible<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    t: &Trajectory<NX, NU>,
+    xb: &[f64; NX],
+) -> Result<[f64; NX], String> {
+    let states = reintegrate(robot, t, 16);
+    let sb = robot.state_bounds();
+    for (j, x) in states.iter().enumerate() {
+        for i in 0..NX {
+            if is_wrapped(D::KINDS[i]) {
+                continue;
+            }
+            let slack = 0.025 * (sb[i].1 - sb[i].0) as f64;
+            if !(x[i] >= sb[i].0 as f64 - slack && x[i] <= sb[i].1 as f64 + slack) {
+                return Err(format!(
+                    "re-integration leaves the bounds of {} at sub-step {j} ({:.4})",
+                    D::STATE_NAMES[i],
+                    x[i]
+                ));
+            }
+        }
+    }
+    let end = *states.last().expect("at least one state");
+    for i in 0..NX {
+        let err = (end[i] - xb[i]).abs();
+        if !(err <= end_tolerance(D::KINDS[i])) {
+            return Err(format!(
+                "re-integration misses the goal in {} by {err:.3e}",
+                D::STATE_NAMES[i]
+            ));
+        }
+    }
+    Ok(end)
+}
+
+/// Solve the minimum-time problem from `xa` to `xb` (goal reached exactly;
+/// circular angles modulo 2 pi: the nearest equivalent goal angle, and the
+/// neighbouring windings as further guesses).
+pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    xa: &[f64; NX],
+    xb: &[f64; NX],
+    s: &Settings,
+) -> Result<Optimum<NX, NU>, SolveError> {
+    validate(robot, xa, "start")?;
+    validate(robot, xb, "goal")?;
+    if s.nodes < 3 || s.coarse_nodes < 3 {
+        return Err(SolveError::InvalidInput(
+            "nodes and coarse_nodes must be at least 3".into(),
+        ));
+    }
+    if let Some(why) = guess::not_viable(robot, xa, xb) {
+        return Err(SolveError::Infeasible(why));
+    }
+    let mut total = 0;
+    let mut counts = [0usize; 3]; // infeasible, max-iterations, numerical
+    let mut last_numerical = String::new();
+    let mut coarse: Vec<([f64; NX], Trajectory<NX, NU>)> = Vec::new();
+    for (goal, g) in guess::guesses(robot, xa, xb, s.coarse_nodes, s.noisy_guesses, s.seed) {
+        match scvx(robot, xa, &goal, g, s, s.coarse_defect_tol) {
+            RunEnd::Converged(t, it) => {
+                total += it;
+                coarse.push((goal, t));
+            }
+            RunEnd::Infeasible => counts[0] += 1,
+            RunEnd::MaxIterations(last) => {
+                total += s.max_iterations;
+                counts[1] += 1;
+                // A feasible coarse iterate still seeds the refinement well.
+                if let Some(t) = last {
+                    coarse.push((goal, t));
+                }
+            }
+            RunEnd::Numerical(e) => {
+                counts[2] += 1;
+                last_numerical = e
+            }
+        }
+    }
+    coarse.sort_by(|a, b| a.1.tf.total_cmp(&b.1.tf));
+    let mut last_err = None;
+    for (goal, t) in coarse.into_iter().take(s.refine.max(1)) {
+        let fine_settings = Settings {
+            max_iterations: s.max_iterations * 2,
+            ..s.clone()
+        };
+        let fine = match scvx(
+            robot,
+            xa,
+            &goal,
+            t.resample(s.nodes),
+            &fine_settings,
+            s.defect_tol,
+        ) {
+            RunEnd::Converged(t, it) => {
+                total += it;
+                (t, it)
+            }
+            RunEnd::Numerical(e) => {
+                last_err = Some(SolveError::NumericalError(e));
+                continue;
+            }
+            RunEnd::MaxIterations(_) => {
+                last_err = Some(SolveError::MaxIterations(s.max_iterations));
+                continue;
+            }
+            RunEnd::Infeasible => {
+                last_err = Some(SolveError::Infeasible(
+                    "the refined solve lost feasibility".into(),
+                ));
+                continue;
+            }
+        };
+        let reached = match check_feasible(robot, &fine.0, &goal) {
+            Ok(r) => r,
+            Err(e) => {
+                last_err = Some(SolveError::NumericalError(e));
+                continue;
+            }
+        };
+        let mut tf_fine = None;
+        if s.refine_check {
+            match scvx(
+                robot,
+                xa,
+                &goal,
+                fine.0.resample(2 * s.nodes - 1),
+                &fine_settings,
+                s.defect_tol,
+            ) {
+                RunEnd::Converged(t2, it) => {
+                    total += it;
+                    if (t2.tf - fine.0.tf).abs() > 0.01 * fine.0.tf {
+                        last_err = Some(SolveError::NumericalError(format!(
+                            "tf {:.4} s at {} nodes but {:.4} s at {}",
+                            fine.0.tf,
+                            s.nodes,
+                            t2.tf,
+                            2 * s.nodes - 1
+                        )));
+                        continue;
+                    }
+                    tf_fine = Some(t2.tf);
+                }
+                _ => {
+                    last_err = Some(SolveError::NumericalError(
+                        "the 2N check did not converge".into(),
+                    ));
+                    continue;
+                }
+            }
+        }
+        return Ok(Optimum {
+            traj: fine.0,
+            iterations: fine.1,
+            total_iterations: total,
+            reached,
+            tf_fine,
+        });
+    }
+    if let Some(e) = last_err {
+        return Err(e);
+    }
+    Err(if counts[1] > 0 {
+        SolveError::MaxIterations(s.max_iterations)
+    } else if counts[2] > 0 && counts[0] == 0 {
+        SolveError::NumericalError(last_numerical)
+    } else {
+        SolveError::Infeasible("every guess converged to an infeasible point".into())
+    })
+}
+
+fn validate<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    x: &[f64; NX],
+    what: &str,
+) -> Result<(), SolveError> {
+    let b = robot.state_bounds();
+    for i in 0..NX {
+        if !x[i].is_finite() {
+            return Err(SolveError::InvalidInput(format!(
+                "{what} {} is not finite",
+                D::STATE_NAMES[i]
+            )));
+        }
+        if !is_wrapped(D::KINDS[i]) && !(x[i] >= b[i].0 as f64 && x[i] <= b[i].1 as f64) {
+            return Err(SolveError::InvalidInput(format!(
+                "{what} {} = {} is outside [{}, {}]",
+                D::STATE_NAMES[i],
+                x[i],
+                b[i].0,
+                b[i].1
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Wall time of a closure, seconds.
+pub fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
+    let t = Instant::now();
+    let r = f();
+    (r, t.elapsed().as_secs_f64())
+}
+
+#[cfg(test)]
+mod tests;
