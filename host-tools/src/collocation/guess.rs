@@ -175,9 +175,9 @@ pub fn guesses<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     let base = out.len();
     for j in 0..noisy {
         let (g, mut t) = out[j % base].clone();
-        for k in 1..n - 1 {
-            for i in 0..NX {
-                t.x[k][i] += 0.05 * sx[i] * rng.normal() as f64;
+        for x in &mut t.x[1..n - 1] {
+            for (xi, si) in x.iter_mut().zip(sx) {
+                *xi += 0.05 * si * rng.normal() as f64;
             }
         }
         t.tf *= 1.0 + 0.3 * rng.unit() as f64;

@@ -278,11 +278,11 @@ fn scvx<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         let mut b = Vec::new();
         let mut row = 0;
         for (k, target) in [(0usize, xa), (n - 1, xb)] {
-            for i in 0..NX {
+            for (i, &t) in target.iter().enumerate() {
                 ri.push(row);
                 ci.push(ox + k * NX + i);
                 vv.push(1.0);
-                b.push(target[i]);
+                b.push(t);
                 row += 1;
             }
         }
@@ -503,7 +503,7 @@ pub fn check_feasible<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     let end = *states.last().expect("at least one state");
     for i in 0..NX {
         let err = (end[i] - xb[i]).abs();
-        if !(err <= end_tolerance(D::KINDS[i])) {
+        if err.is_nan() || err > end_tolerance(D::KINDS[i]) {
             return Err(format!(
                 "re-integration misses the goal in {} by {err:.3e}",
                 D::STATE_NAMES[i]
@@ -663,7 +663,8 @@ fn validate<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 D::STATE_NAMES[i]
             )));
         }
-        if !is_wrapped(D::KINDS[i]) && !(x[i] >= b[i].0 as f64 && x[i] <= b[i].1 as f64) {
+        let inside = x[i] >= b[i].0 as f64 && x[i] <= b[i].1 as f64;
+        if !(is_wrapped(D::KINDS[i]) || inside) {
             return Err(SolveError::InvalidInput(format!(
                 "{what} {} = {} is outside [{}, {}]",
                 D::STATE_NAMES[i],
