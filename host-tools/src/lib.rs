@@ -5,7 +5,10 @@
 //! The `s3f` binary (`src/main.rs`) is a thin clap front end over this crate.
 
 pub mod collocation;
+pub mod dataset;
 pub mod io;
+pub mod nlp;
+pub mod pairs;
 pub mod plot;
 pub mod robot;
 pub mod run;

@@ -7,7 +7,14 @@ use host_tools::io::problems::{generate, read_problems, write_problem_set, GenSe
 use host_tools::plot::{plan_svg, PlanPicture};
 use host_tools::robot::RobotKind;
 use host_tools::run::{run, with_big_stack, PlannerKind, Report, RunSettings};
+use host_tools::collocation::Settings;
+use host_tools::dataset;
+use host_tools::nlp::{median_p95, solve_pair};
+use host_tools::pairs::{parse_pairs, random_pair};
 use host_tools::{with_robot, HostMap};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use std::sync::atomic::Ordering;
 use s3f_core::collision::state_valid;
 use s3f_core::map::{cells_connected, CaSettings};
 use s3f_core::planner::Propagation;
@@ -36,6 +43,115 @@ enum Cmd {
     Problems(ProblemsArgs),
     /// Run a planner on every problem of a file and write CSV results.
     Bench(BenchArgs),
+    /// Solve minimum-time boundary value problems by collocation.
+    Nlp(NlpArgs),
+    /// Generate a dataset of optimal trajectories (or `merge`, `stats`).
+    Dataset(DatasetArgs),
+}
+
+#[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
+struct DatasetArgs {
+    #[command(subcommand)]
+    action: Option<DatasetAction>,
+    #[command(flatten)]
+    gen: DatasetGen,
+}
+
+#[derive(Subcommand)]
+enum DatasetAction {
+    /// Join shard files (or folders of them) into OUT/shard-0-of-1.s3fd.
+    Merge {
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Shard files or folders.
+        inputs: Vec<PathBuf>,
+    },
+    /// Summarise the dataset files of a folder.
+    Stats {
+        /// Dataset folder.
+        dir: PathBuf,
+    },
+}
+
+#[derive(Args)]
+struct DatasetGen {
+    /// Robot.
+    #[arg(long, value_enum)]
+    robot: Option<RobotKind>,
+    /// Pairs in the whole dataset (all shards).
+    #[arg(long)]
+    count: Option<u64>,
+    /// Seed of the random pairs.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// This job's part of the index space, i/n (a job array's task).
+    #[arg(long, default_value = "0/1")]
+    shard: String,
+    /// Continue an interrupted run: keep its records, solve the rest.
+    #[arg(long)]
+    resume: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[command(flatten)]
+    nlp: NlpOpts,
+}
+
+#[derive(Args, Clone)]
+struct NlpOpts {
+    /// Collocation nodes.
+    #[arg(long, default_value_t = Settings::default().nodes)]
+    nodes: usize,
+    /// Nodes of the multi-start solves.
+    #[arg(long, default_value_t = Settings::default().coarse_nodes)]
+    coarse_nodes: usize,
+    /// Noisy guesses beyond the structured ones.
+    #[arg(long, default_value_t = Settings::default().noisy_guesses)]
+    noisy_guesses: usize,
+    /// Skip the re-solve at twice the nodes.
+    #[arg(long)]
+    no_refine_check: bool,
+}
+
+impl NlpOpts {
+    fn settings(&self) -> Settings {
+        Settings {
+            nodes: self.nodes,
+            coarse_nodes: self.coarse_nodes,
+            noisy_guesses: self.noisy_guesses,
+            refine_check: !self.no_refine_check,
+            ..Settings::default()
+        }
+    }
+}
+
+#[derive(Args)]
+struct NlpArgs {
+    /// Robot.
+    #[arg(long, value_enum)]
+    robot: RobotKind,
+    /// Pairs file (start values then goal values per line).
+    #[arg(long, conflicts_with = "random")]
+    pairs: Option<PathBuf>,
+    /// Solve this many random pairs instead (see `pairs::random_state`).
+    #[arg(long)]
+    random: Option<usize>,
+    /// Seed of the random pairs.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Results CSV.
+    #[arg(long, default_value = "nlp.csv")]
+    out: PathBuf,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[command(flatten)]
+    nlp: NlpOpts,
 }
 
 #[derive(Args, Clone)]
@@ -454,12 +570,189 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     Ok(())
 }
 
+fn progress(n: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(n);
+    pb.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+fn cmd_nlp(a: NlpArgs) -> Result<()> {
+    let pairs = match (&a.pairs, a.random) {
+        (Some(p), None) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+            parse_pairs(&text, a.robot, &p.display().to_string())?
+        }
+        (None, Some(k)) => (0..k as u64).map(|i| random_pair(a.robot, a.seed, i)).collect(),
+        _ => bail!("give --pairs FILE or --random K"),
+    };
+    let settings = a.nlp.settings();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build()?;
+    let pb = progress(pairs.len() as u64, &format!("nlp {}", a.robot));
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let ok = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<_> = pool.install(|| {
+        pairs
+            .par_iter()
+            .map(|p| {
+                let r = solve_pair(a.robot, p, &settings);
+                let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+                let o = ok.fetch_add((r.status == "converged") as usize, Ordering::Relaxed)
+                    + (r.status == "converged") as usize;
+                pb.inc(1);
+                pb.set_message(format!("{:.0}% converged", 100.0 * o as f64 / d as f64));
+                r
+            })
+            .collect()
+    });
+    pb.finish_and_clear();
+    let mut w = csv::Writer::from_path(&a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    let mut header: Vec<String> = ["index", "status", "tf", "solve_s", "iterations"].map(String::from).to_vec();
+    header.extend(a.robot.state_names().iter().map(|n| n.to_string()));
+    w.write_record(&header)?;
+    for (i, r) in results.iter().enumerate() {
+        let mut row = vec![
+            i.to_string(),
+            r.status.to_string(),
+            r.tf.map_or(String::new(), |t| format!("{t:.6}")),
+            format!("{:.6}", r.solve_s),
+            r.iterations.to_string(),
+        ];
+        match &r.reached {
+            Some(x) => row.extend(x.iter().map(|v| format!("{v:.6}"))),
+            None => row.extend(std::iter::repeat_n(String::new(), a.robot.nx())),
+        }
+        w.write_record(&row)?;
+    }
+    w.flush()?;
+    let n = results.len();
+    let conv: Vec<f64> = results.iter().filter(|r| r.status == "converged").map(|r| r.solve_s).collect();
+    let all: Vec<f64> = results.iter().map(|r| r.solve_s).collect();
+    let mut by_status: std::collections::BTreeMap<&str, usize> = Default::default();
+    for r in &results {
+        *by_status.entry(r.status).or_default() += 1;
+    }
+    println!(
+        "{}: {} of {n} converged ({:.1}%); {}",
+        a.robot,
+        conv.len(),
+        100.0 * conv.len() as f64 / n.max(1) as f64,
+        by_status.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
+    );
+    if let Some((m, p)) = median_p95(&all) {
+        println!("solve time over all pairs: median {m:.3} s, p95 {p:.3} s");
+    }
+    if let Some((m, p)) = median_p95(&conv) {
+        println!("solve time of converged pairs: median {m:.3} s, p95 {p:.3} s");
+    }
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+fn cmd_dataset(a: DatasetArgs) -> Result<()> {
+    match a.action {
+        Some(DatasetAction::Merge { out, inputs }) => {
+            let (n, h) = dataset::merge(&inputs, &out)?;
+            println!("merged {n} entries of a {} dataset into {}", h.robot, dataset::shard_path(&out, 0, 1).display());
+            Ok(())
+        }
+        Some(DatasetAction::Stats { dir }) => {
+            let s = dataset::stats(&dir)?;
+            let total: usize = s.by_status.values().sum();
+            println!("{} file(s), {} entries ({} distinct pairs of {} promised)", s.files, total, s.distinct, s.count);
+            for (k, v) in &s.by_status {
+                println!("  {k:16} {v:7} ({:.1}%)", 100.0 * *v as f64 / total.max(1) as f64);
+            }
+            if let Some((m, p)) = median_p95(&s.tfs) {
+                let max = s.tfs.iter().cloned().fold(0.0, f64::max);
+                let min = s.tfs.iter().cloned().fold(f64::INFINITY, f64::min);
+                println!("  tf: min {min:.3} s, median {m:.3} s, p95 {p:.3} s, max {max:.3} s");
+            }
+            if s.tail_bytes > 0 {
+                println!("  {} bytes of torn tail (an interrupted run; --resume cuts them)", s.tail_bytes);
+            }
+            Ok(())
+        }
+        None => dataset_generate(a.gen),
+    }
+}
+
+fn dataset_generate(g: DatasetGen) -> Result<()> {
+    let robot = g.robot.context("dataset needs --robot")?;
+    let count = g.count.context("dataset needs --count")?;
+    let out = g.out.context("dataset needs --out")?;
+    let (shard, shards) = dataset::parse_shard(&g.shard)?;
+    let settings = g.nlp.settings();
+    let header = dataset::Header {
+        robot: robot.name().to_string(),
+        nx: robot.nx() as u32,
+        nu: robot.control_names().len() as u32,
+        nodes: settings.nodes as u32,
+        seed: g.seed,
+        count,
+        shard,
+        shards,
+    };
+    let path = dataset::shard_path(&out, shard, shards);
+    let (mut writer, done) = dataset::Writer::open(&path, header.clone(), g.resume)?;
+    let todo = dataset::todo(robot, &header, &done);
+    if !done.is_empty() {
+        println!("resuming {}: {} pairs done, {} to go", path.display(), done.len(), todo.len());
+    }
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(g.threads.unwrap_or(0)).build()?;
+    let pb = progress(todo.len() as u64, &format!("dataset {robot} {shard}/{shards}"));
+    let (tx, rx) = std::sync::mpsc::channel();
+    let mut ok = 0usize;
+    let mut seen = 0usize;
+    std::thread::scope(|sc| -> Result<()> {
+        sc.spawn(|| {
+            pool.install(|| {
+                todo.par_iter().for_each_with(tx, |tx, (i, pair)| {
+                    let r = solve_pair(robot, pair, &settings);
+                    let _ = tx.send((*i, pair.clone(), r));
+                })
+            })
+        });
+        for (i, pair, r) in rx {
+            let e = match r.tf {
+                Some(tf) if r.status == "converged" => {
+                    ok += 1;
+                    dataset::Entry::Optimum(dataset::Record { index: i, tf, start: pair.0, goal: pair.1, x: r.x, u: r.u })
+                }
+                _ => dataset::Entry::Failure { index: i, status: r.status },
+            };
+            writer.append(&e)?;
+            seen += 1;
+            pb.inc(1);
+            pb.set_message(format!("{:.0}% converged", 100.0 * ok as f64 / seen as f64));
+        }
+        Ok(())
+    })?;
+    writer.sync()?;
+    pb.finish_and_clear();
+    let rate = pb.elapsed().as_secs_f64();
+    println!(
+        "{}: {seen} pairs solved in {rate:.1} s ({:.2} pairs/s), {ok} converged ({:.1}%); wrote {}",
+        robot,
+        seen as f64 / rate.max(1e-9),
+        100.0 * ok as f64 / seen.max(1) as f64,
+        path.display()
+    );
+    Ok(())
+}
+
 fn main() {
     let cli = Cli::parse();
     let r = match cli.cmd {
         Cmd::Plan(a) => cmd_plan(a),
         Cmd::Problems(a) => cmd_problems(a),
         Cmd::Bench(a) => cmd_bench(a),
+        Cmd::Nlp(a) => cmd_nlp(a),
+        Cmd::Dataset(a) => cmd_dataset(a),
     };
     if let Err(e) = r {
         eprintln!("error: {e:#}");
