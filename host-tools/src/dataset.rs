@@ -95,7 +95,13 @@ impl Entry {
     }
 }
 
-const STATUSES: [&str; 5] = ["converged", "infeasible", "max_iterations", "numerical_error", "invalid_input"];
+const STATUSES: [&str; 5] = [
+    "converged",
+    "infeasible",
+    "max_iterations",
+    "numerical_error",
+    "invalid_input",
+];
 
 fn status_code(s: &str) -> u8 {
     STATUSES.iter().position(|&x| x == s).unwrap_or(3) as u8
@@ -160,7 +166,10 @@ impl Header {
 
     fn decode(bytes: &[u8]) -> Result<(Header, usize)> {
         let mut c = Cur(bytes);
-        ensure!(c.take(8).ok() == Some(&MAGIC[..]), "not an s3f dataset (bad magic)");
+        ensure!(
+            c.take(8).ok() == Some(&MAGIC[..]),
+            "not an s3f dataset (bad magic)"
+        );
         let len = c.u32()? as usize;
         ensure!(len < 4096, "corrupt header length");
         let body = c.take(len).context("truncated header")?.to_vec();
@@ -184,8 +193,14 @@ impl Header {
 
     /// Whether two shards belong to one dataset.
     pub fn compatible(&self, o: &Header) -> bool {
-        (&self.robot, self.nx, self.nu, self.nodes, self.seed, self.count)
-            == (&o.robot, o.nx, o.nu, o.nodes, o.seed, o.count)
+        (
+            &self.robot,
+            self.nx,
+            self.nu,
+            self.nodes,
+            self.seed,
+            self.count,
+        ) == (&o.robot, o.nx, o.nu, o.nodes, o.seed, o.count)
     }
 }
 
@@ -196,8 +211,14 @@ fn encode_entry(e: &Entry) -> Vec<u8> {
             p.push(0);
             put_u64(&mut p, r.index);
             put_f64(&mut p, r.tf);
-            r.start.iter().chain(&r.goal).for_each(|&v| put_f64(&mut p, v));
-            r.x.iter().flatten().chain(r.u.iter().flatten()).for_each(|&v| put_f64(&mut p, v));
+            r.start
+                .iter()
+                .chain(&r.goal)
+                .for_each(|&v| put_f64(&mut p, v));
+            r.x.iter()
+                .flatten()
+                .chain(r.u.iter().flatten())
+                .for_each(|&v| put_f64(&mut p, v));
         }
         Entry::Failure { index, status } => {
             p.push(1);
@@ -225,13 +246,26 @@ fn decode_entry(h: &Header, p: &[u8]) -> Result<Entry> {
             let x = (0..n).map(|_| c.vec(nx)).collect::<Result<_>>()?;
             let u = (0..n).map(|_| c.vec(nu)).collect::<Result<_>>()?;
             ensure!(c.0.is_empty(), "record longer than its header says");
-            Ok(Entry::Optimum(Record { index, tf, start, goal, x, u }))
+            Ok(Entry::Optimum(Record {
+                index,
+                tf,
+                start,
+                goal,
+                x,
+                u,
+            }))
         }
         1 => {
             let index = c.u64()?;
             let code = c.u8()? as usize;
-            ensure!((1..STATUSES.len()).contains(&code), "bad status code {code}");
-            Ok(Entry::Failure { index, status: STATUSES[code] })
+            ensure!(
+                (1..STATUSES.len()).contains(&code),
+                "bad status code {code}"
+            );
+            Ok(Entry::Failure {
+                index,
+                status: STATUSES[code],
+            })
         }
         k => bail!("unknown record kind {k}"),
     }
@@ -256,7 +290,8 @@ pub fn read_log(path: &Path) -> Result<Log> {
     File::open(path)
         .with_context(|| format!("cannot open {}", path.display()))?
         .read_to_end(&mut bytes)?;
-    let (header, mut pos) = Header::decode(&bytes).with_context(|| format!("{}", path.display()))?;
+    let (header, mut pos) =
+        Header::decode(&bytes).with_context(|| format!("{}", path.display()))?;
     let mut entries = Vec::new();
     while pos + 4 <= bytes.len() {
         let len = u32::from_le_bytes(bytes[pos..pos + 4].try_into()?) as usize;
@@ -300,7 +335,11 @@ impl Writer {
     /// already holds are returned so they are not solved again.
     pub fn open(path: &Path, header: Header, resume: bool) -> Result<(Writer, Vec<u64>)> {
         if path.exists() {
-            ensure!(resume, "{} exists: pass --resume to continue it", path.display());
+            ensure!(
+                resume,
+                "{} exists: pass --resume to continue it",
+                path.display()
+            );
             let log = read_log(path)?;
             ensure!(
                 log.header == header,
@@ -330,7 +369,9 @@ impl Writer {
             ensure!(
                 r.start.len() == self.header.nx as usize
                     && r.x.len() == self.header.nodes as usize
-                    && r.u.first().is_none_or(|u| u.len() == self.header.nu as usize),
+                    && r.u
+                        .first()
+                        .is_none_or(|u| u.len() == self.header.nu as usize),
                 "record shape does not match the header"
             );
         }
@@ -429,11 +470,19 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(usize, Header)> {
         let log = read_log(f)?;
         match &header {
             None => header = Some(log.header.clone()),
-            Some(h) => ensure!(h.compatible(&log.header), "{} belongs to another dataset", f.display()),
+            Some(h) => ensure!(
+                h.compatible(&log.header),
+                "{} belongs to another dataset",
+                f.display()
+            ),
         }
         for e in log.entries {
             if let Some(prev) = all.get(&e.index()) {
-                ensure!(*prev == e, "index {} appears twice with different content", e.index());
+                ensure!(
+                    *prev == e,
+                    "index {} appears twice with different content",
+                    e.index()
+                );
             }
             all.insert(e.index(), e);
         }
@@ -495,21 +544,51 @@ mod tests {
         let (mut w, done) = Writer::open(&p, header(), false).unwrap();
         assert!(done.is_empty());
         w.append(&rec(0)).unwrap();
-        w.append(&Entry::Failure { index: 2, status: "infeasible" }).unwrap();
+        w.append(&Entry::Failure {
+            index: 2,
+            status: "infeasible",
+        })
+        .unwrap();
         w.append(&rec(4)).unwrap();
         drop(w);
         // Tear the last record as a kill -9 mid-write would.
         let len = std::fs::metadata(&p).unwrap().len();
-        OpenOptions::new().write(true).open(&p).unwrap().set_len(len - 5).unwrap();
+        OpenOptions::new()
+            .write(true)
+            .open(&p)
+            .unwrap()
+            .set_len(len - 5)
+            .unwrap();
         let log = read_log(&p).unwrap();
-        assert_eq!(log.entries, vec![rec(0), Entry::Failure { index: 2, status: "infeasible" }]);
+        assert_eq!(
+            log.entries,
+            vec![
+                rec(0),
+                Entry::Failure {
+                    index: 2,
+                    status: "infeasible"
+                }
+            ]
+        );
         assert!(log.tail_bytes > 0);
-        assert!(Writer::open(&p, header(), false).is_err(), "no silent overwrite");
-        let other = Header { nodes: 9, ..header() };
+        assert!(
+            Writer::open(&p, header(), false).is_err(),
+            "no silent overwrite"
+        );
+        let other = Header {
+            nodes: 9,
+            ..header()
+        };
         assert!(Writer::open(&p, other, true).is_err(), "no mixing settings");
         let (mut w, done) = Writer::open(&p, header(), true).unwrap();
         assert_eq!(done, vec![0, 2]);
-        assert_eq!(todo(RobotKind::Dubins, &header(), &done).iter().map(|t| t.0).collect::<Vec<_>>(), vec![4, 6, 8]);
+        assert_eq!(
+            todo(RobotKind::Dubins, &header(), &done)
+                .iter()
+                .map(|t| t.0)
+                .collect::<Vec<_>>(),
+            vec![4, 6, 8]
+        );
         w.append(&rec(4)).unwrap();
         drop(w);
         let log = read_log(&p).unwrap();
@@ -542,9 +621,21 @@ mod tests {
         let (mut a, _) = Writer::open(&shard_path(&d.join("a"), 0, 2), header(), false).unwrap();
         a.append(&rec(0)).unwrap();
         a.append(&rec(2)).unwrap();
-        let (mut b, _) = Writer::open(&shard_path(&d.join("b"), 1, 2), Header { shard: 1, ..header() }, false).unwrap();
+        let (mut b, _) = Writer::open(
+            &shard_path(&d.join("b"), 1, 2),
+            Header {
+                shard: 1,
+                ..header()
+            },
+            false,
+        )
+        .unwrap();
         b.append(&rec(1)).unwrap();
-        b.append(&Entry::Failure { index: 3, status: "max_iterations" }).unwrap();
+        b.append(&Entry::Failure {
+            index: 3,
+            status: "max_iterations",
+        })
+        .unwrap();
         drop((a, b));
         let (n, h) = merge(&[d.join("a"), d.join("b")], &d.join("m")).unwrap();
         assert_eq!((n, h.shards), (4, 1));
@@ -552,7 +643,10 @@ mod tests {
         assert_eq!(s.by_status["converged"], 3);
         assert_eq!(s.by_status["max_iterations"], 1);
         let log = read_log(&shard_path(&d.join("m"), 0, 1)).unwrap();
-        assert_eq!(log.entries.iter().map(Entry::index).collect::<Vec<_>>(), vec![0, 1, 2, 3]);
+        assert_eq!(
+            log.entries.iter().map(Entry::index).collect::<Vec<_>>(),
+            vec![0, 1, 2, 3]
+        );
         let (mut c, _) = Writer::open(&shard_path(&d.join("c"), 0, 2), header(), false).unwrap();
         let mut bad = rec(0);
         if let Entry::Optimum(r) = &mut bad {

@@ -8,6 +8,7 @@ pub mod collocation;
 pub mod dataset;
 pub mod io;
 pub mod nlp;
+pub mod nlp_steer;
 pub mod pairs;
 pub mod plot;
 pub mod robot;

@@ -2,19 +2,18 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
+use host_tools::collocation::Settings;
+use host_tools::dataset;
 use host_tools::io::map::load_map;
 use host_tools::io::problems::{generate, read_problems, write_problem_set, GenSettings};
+use host_tools::nlp::{median_p95, solve_pair};
+use host_tools::pairs::{parse_pairs, random_pair};
 use host_tools::plot::{plan_svg, PlanPicture};
 use host_tools::robot::RobotKind;
 use host_tools::run::{run, with_big_stack, PlannerKind, Report, RunSettings};
-use host_tools::collocation::Settings;
-use host_tools::dataset;
-use host_tools::nlp::{median_p95, solve_pair};
-use host_tools::pairs::{parse_pairs, random_pair};
 use host_tools::{with_robot, HostMap};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
-use std::sync::atomic::Ordering;
 use s3f_core::collision::state_valid;
 use s3f_core::map::{cells_connected, CaSettings};
 use s3f_core::planner::Propagation;
@@ -22,6 +21,7 @@ use s3f_core::robot::Dynamics;
 use s3f_core::Real;
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -584,14 +584,19 @@ fn progress(n: u64, what: &str) -> ProgressBar {
 fn cmd_nlp(a: NlpArgs) -> Result<()> {
     let pairs = match (&a.pairs, a.random) {
         (Some(p), None) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read {}", p.display()))?;
             parse_pairs(&text, a.robot, &p.display().to_string())?
         }
-        (None, Some(k)) => (0..k as u64).map(|i| random_pair(a.robot, a.seed, i)).collect(),
+        (None, Some(k)) => (0..k as u64)
+            .map(|i| random_pair(a.robot, a.seed, i))
+            .collect(),
         _ => bail!("give --pairs FILE or --random K"),
     };
     let settings = a.nlp.settings();
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads.unwrap_or(0))
+        .build()?;
     let pb = progress(pairs.len() as u64, &format!("nlp {}", a.robot));
     let done = std::sync::atomic::AtomicUsize::new(0);
     let ok = std::sync::atomic::AtomicUsize::new(0);
@@ -610,8 +615,11 @@ fn cmd_nlp(a: NlpArgs) -> Result<()> {
             .collect()
     });
     pb.finish_and_clear();
-    let mut w = csv::Writer::from_path(&a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
-    let mut header: Vec<String> = ["index", "status", "tf", "solve_s", "iterations"].map(String::from).to_vec();
+    let mut w = csv::Writer::from_path(&a.out)
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
+    let mut header: Vec<String> = ["index", "status", "tf", "solve_s", "iterations"]
+        .map(String::from)
+        .to_vec();
     header.extend(a.robot.state_names().iter().map(|n| n.to_string()));
     w.write_record(&header)?;
     for (i, r) in results.iter().enumerate() {
@@ -630,7 +638,11 @@ fn cmd_nlp(a: NlpArgs) -> Result<()> {
     }
     w.flush()?;
     let n = results.len();
-    let conv: Vec<f64> = results.iter().filter(|r| r.status == "converged").map(|r| r.solve_s).collect();
+    let conv: Vec<f64> = results
+        .iter()
+        .filter(|r| r.status == "converged")
+        .map(|r| r.solve_s)
+        .collect();
     let all: Vec<f64> = results.iter().map(|r| r.solve_s).collect();
     let mut by_status: std::collections::BTreeMap<&str, usize> = Default::default();
     for r in &results {
@@ -641,7 +653,11 @@ fn cmd_nlp(a: NlpArgs) -> Result<()> {
         a.robot,
         conv.len(),
         100.0 * conv.len() as f64 / n.max(1) as f64,
-        by_status.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
+        by_status
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     if let Some((m, p)) = median_p95(&all) {
         println!("solve time over all pairs: median {m:.3} s, p95 {p:.3} s");
@@ -657,15 +673,25 @@ fn cmd_dataset(a: DatasetArgs) -> Result<()> {
     match a.action {
         Some(DatasetAction::Merge { out, inputs }) => {
             let (n, h) = dataset::merge(&inputs, &out)?;
-            println!("merged {n} entries of a {} dataset into {}", h.robot, dataset::shard_path(&out, 0, 1).display());
+            println!(
+                "merged {n} entries of a {} dataset into {}",
+                h.robot,
+                dataset::shard_path(&out, 0, 1).display()
+            );
             Ok(())
         }
         Some(DatasetAction::Stats { dir }) => {
             let s = dataset::stats(&dir)?;
             let total: usize = s.by_status.values().sum();
-            println!("{} file(s), {} entries ({} distinct pairs of {} promised)", s.files, total, s.distinct, s.count);
+            println!(
+                "{} file(s), {} entries ({} distinct pairs of {} promised)",
+                s.files, total, s.distinct, s.count
+            );
             for (k, v) in &s.by_status {
-                println!("  {k:16} {v:7} ({:.1}%)", 100.0 * *v as f64 / total.max(1) as f64);
+                println!(
+                    "  {k:16} {v:7} ({:.1}%)",
+                    100.0 * *v as f64 / total.max(1) as f64
+                );
             }
             if let Some((m, p)) = median_p95(&s.tfs) {
                 let max = s.tfs.iter().cloned().fold(0.0, f64::max);
@@ -673,7 +699,10 @@ fn cmd_dataset(a: DatasetArgs) -> Result<()> {
                 println!("  tf: min {min:.3} s, median {m:.3} s, p95 {p:.3} s, max {max:.3} s");
             }
             if s.tail_bytes > 0 {
-                println!("  {} bytes of torn tail (an interrupted run; --resume cuts them)", s.tail_bytes);
+                println!(
+                    "  {} bytes of torn tail (an interrupted run; --resume cuts them)",
+                    s.tail_bytes
+                );
             }
             Ok(())
         }
@@ -701,10 +730,20 @@ fn dataset_generate(g: DatasetGen) -> Result<()> {
     let (mut writer, done) = dataset::Writer::open(&path, header.clone(), g.resume)?;
     let todo = dataset::todo(robot, &header, &done);
     if !done.is_empty() {
-        println!("resuming {}: {} pairs done, {} to go", path.display(), done.len(), todo.len());
+        println!(
+            "resuming {}: {} pairs done, {} to go",
+            path.display(),
+            done.len(),
+            todo.len()
+        );
     }
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(g.threads.unwrap_or(0)).build()?;
-    let pb = progress(todo.len() as u64, &format!("dataset {robot} {shard}/{shards}"));
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(g.threads.unwrap_or(0))
+        .build()?;
+    let pb = progress(
+        todo.len() as u64,
+        &format!("dataset {robot} {shard}/{shards}"),
+    );
     let (tx, rx) = std::sync::mpsc::channel();
     let mut ok = 0usize;
     let mut seen = 0usize;
@@ -721,9 +760,19 @@ fn dataset_generate(g: DatasetGen) -> Result<()> {
             let e = match r.tf {
                 Some(tf) if r.status == "converged" => {
                     ok += 1;
-                    dataset::Entry::Optimum(dataset::Record { index: i, tf, start: pair.0, goal: pair.1, x: r.x, u: r.u })
+                    dataset::Entry::Optimum(dataset::Record {
+                        index: i,
+                        tf,
+                        start: pair.0,
+                        goal: pair.1,
+                        x: r.x,
+                        u: r.u,
+                    })
                 }
-                _ => dataset::Entry::Failure { index: i, status: r.status },
+                _ => dataset::Entry::Failure {
+                    index: i,
+                    status: r.status,
+                },
             };
             writer.append(&e)?;
             seen += 1;

@@ -27,8 +27,15 @@ pub struct NlpResult {
     pub u: Vec<Vec<f64>>,
 }
 
-fn generic<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(robot: D, pair: &Pair, s: &Settings) -> NlpResult {
-    let (Ok(a), Ok(b)) = (<[f64; NX]>::try_from(pair.0.as_slice()), <[f64; NX]>::try_from(pair.1.as_slice())) else {
+fn generic<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    pair: &Pair,
+    s: &Settings,
+) -> NlpResult {
+    let (Ok(a), Ok(b)) = (
+        <[f64; NX]>::try_from(pair.0.as_slice()),
+        <[f64; NX]>::try_from(pair.1.as_slice()),
+    ) else {
         return NlpResult {
             status: "invalid_input",
             message: format!("expected {NX} values per state"),

@@ -29,10 +29,15 @@ pub fn parse_pairs(text: &str, robot: RobotKind, file: &str) -> anyhow::Result<V
         );
         let mut v = Vec::with_capacity(2 * n);
         for (k, t) in toks.iter().enumerate() {
-            let x: f64 = t
-                .parse()
-                .map_err(|_| anyhow::anyhow!("{file}:{}: value {} (`{t}`) is not a number", i + 1, k + 1))?;
-            anyhow::ensure!(x.is_finite(), "{file}:{}: value {} is not finite", i + 1, k + 1);
+            let x: f64 = t.parse().map_err(|_| {
+                anyhow::anyhow!("{file}:{}: value {} (`{t}`) is not a number", i + 1, k + 1)
+            })?;
+            anyhow::ensure!(
+                x.is_finite(),
+                "{file}:{}: value {} is not finite",
+                i + 1,
+                k + 1
+            );
             v.push(x);
         }
         out.push((v[..n].to_vec(), v[n..].to_vec()));
@@ -54,7 +59,13 @@ pub fn random_state(robot: RobotKind, rng: &mut Rng) -> Vec<f64> {
     let mut u = |lo: f64, hi: f64| rng.uniform(lo as f32, hi as f32) as f64;
     match robot {
         RobotKind::Dubins => vec![u(-5.0, 5.0), u(-5.0, 5.0), u(-PI, PI), u(-3.0, 3.0)],
-        RobotKind::Trailer => vec![u(-5.0, 5.0), u(-5.0, 5.0), u(-PI, PI), u(-1.0, 1.0), u(-PI, PI)],
+        RobotKind::Trailer => vec![
+            u(-5.0, 5.0),
+            u(-5.0, 5.0),
+            u(-PI, PI),
+            u(-1.0, 1.0),
+            u(-PI, PI),
+        ],
         RobotKind::Quadrotor => vec![
             u(-5.0, 5.0),
             u(-5.0, 5.0),
@@ -87,16 +98,26 @@ mod tests {
     fn pairs_parse_and_refuse() {
         let p = parse_pairs("# c\n0 0 0 0  4 0 0 0\n", RobotKind::Dubins, "f").unwrap();
         assert_eq!(p, vec![(vec![0.0; 4], vec![4.0, 0.0, 0.0, 0.0])]);
-        let e = parse_pairs("0 0 0\n", RobotKind::Dubins, "f").unwrap_err().to_string();
+        let e = parse_pairs("0 0 0\n", RobotKind::Dubins, "f")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("f:1") && e.contains("needs 4"), "{e}");
-        let e = parse_pairs("\n0 0 0 0 4 0 q 0\n", RobotKind::Dubins, "f").unwrap_err().to_string();
+        let e = parse_pairs("\n0 0 0 0 4 0 q 0\n", RobotKind::Dubins, "f")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("f:2") && e.contains("value 7"), "{e}");
     }
 
     #[test]
     fn random_pairs_are_reproducible_per_index() {
-        assert_eq!(random_pair(RobotKind::Trailer, 3, 17), random_pair(RobotKind::Trailer, 3, 17));
-        assert_ne!(random_pair(RobotKind::Trailer, 3, 17), random_pair(RobotKind::Trailer, 3, 18));
+        assert_eq!(
+            random_pair(RobotKind::Trailer, 3, 17),
+            random_pair(RobotKind::Trailer, 3, 17)
+        );
+        assert_ne!(
+            random_pair(RobotKind::Trailer, 3, 17),
+            random_pair(RobotKind::Trailer, 3, 18)
+        );
         let (a, _) = random_pair(RobotKind::Quadrotor, 1, 2);
         assert!(a[2] >= 0.5 && a[2] <= 4.5 && a[6].abs() <= 0.2);
     }

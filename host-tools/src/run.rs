@@ -2,9 +2,13 @@
 //! planner against the wall clock, and report what happened in plain
 //! vectors (so the CLI, benches and plots need no const generics).
 
+use crate::nlp_steer::NlpSteer;
 use crate::{HostMap, HOST_CAP};
 use s3f_core::integrate::Propagator;
-use s3f_core::planner::{Planner, Problem, Propagation, Rrt, RrtSettings, Sst, SstSettings, Step};
+use s3f_core::planner::{
+    Planner, Problem, Propagation, Rrt, RrtSettings, RrtStarSettings, Sst, SstSettings,
+    SteerRrtStar, Step,
+};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::GoalRegion;
 use s3f_core::Real;
@@ -17,6 +21,9 @@ pub enum PlannerKind {
     Rrt,
     /// Stable Sparse RRT.
     Sst,
+    /// RRT* steered by the collocation solver (host only, slow by nature).
+    #[value(name = "nlp-rrt*")]
+    NlpRrtStar,
 }
 
 impl PlannerKind {
@@ -25,6 +32,7 @@ impl PlannerKind {
         match self {
             PlannerKind::Rrt => "rrt",
             PlannerKind::Sst => "sst",
+            PlannerKind::NlpRrtStar => "nlp-rrt*",
         }
     }
 }
@@ -44,6 +52,8 @@ pub struct RunSettings {
     pub propagation: Propagation,
     /// SST radii (its propagation and seed fields are overridden).
     pub sst: SstSettings,
+    /// RRT* settings (its seed and goal bias are overridden).
+    pub rrt_star: RrtStarSettings,
     /// Iterations per `step()` call between clock reads.
     pub batch: u32,
     /// Keep the tree's edges for a plot.
@@ -59,6 +69,7 @@ impl Default for RunSettings {
             prop: Propagator::default(),
             propagation: Propagation::default(),
             sst: SstSettings::default(),
+            rrt_star: RrtStarSettings::default(),
             batch: 32,
             collect_edges: false,
         }
@@ -193,6 +204,25 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 problem, settings,
             )?);
             drive(p.as_mut(), &problem, s)
+        }
+        PlannerKind::NlpRrtStar => {
+            let settings = RrtStarSettings {
+                seed: s.seed,
+                goal_bias: s.propagation.goal_bias.max(0.1),
+                ..s.rrt_star
+            };
+            let steer = NlpSteer::new(robot, NlpSteer::<D>::fast_settings(), s.prop.tau);
+            let mut p = Box::new(
+                SteerRrtStar::<D, NlpSteer<D>, NX, NU, 4096, { 4096 * 64 }>::new(
+                    problem, steer, settings,
+                )?,
+            );
+            // One iteration is several solves: check the clock after each.
+            let s1 = RunSettings {
+                batch: 1,
+                ..s.clone()
+            };
+            drive(p.as_mut(), &problem, &s1)
         }
     }
 }

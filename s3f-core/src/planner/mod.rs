@@ -6,9 +6,13 @@
 //! solution only improves, and is verified before it is kept.
 
 mod rrt;
+mod rrt_star;
 mod sst;
 
 pub use rrt::{Rrt, RrtSettings};
+pub use rrt_star::{
+    Controls, RrtStarSettings, Segment, StarNode, Steer, SteerRrtStar, MAX_EDGE_SEGMENTS,
+};
 pub use sst::{Sst, SstSettings};
 
 use crate::collision::{propagate_checked, state_valid};
