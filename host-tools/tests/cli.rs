@@ -190,3 +190,37 @@ fn bad_input_is_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("p.txt:1"), "{err}");
 }
+
+#[test]
+fn nlp_writes_the_documented_columns() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(
+        d.join("pairs.txt"),
+        "# start then goal\n0 0 0 0  4 0 0 0\n4.9 0 0 3  0 0 0 0\n",
+    )
+    .unwrap();
+    let out = s3f()
+        .args(["nlp", "--robot", "dubins", "--threads", "1", "--pairs"])
+        .arg(d.join("pairs.txt"))
+        .arg("--out")
+        .arg(d.join("n.csv"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    assert!(
+        stdout.contains("1 of 2 converged") && stdout.contains("p95"),
+        "{stdout}"
+    );
+    let csv = std::fs::read_to_string(d.join("n.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "index,status,tf,solve_s,iterations,x,y,theta,v");
+    let row: Vec<&str> = lines[1].split(',').collect();
+    assert_eq!(row[1], "converged");
+    let tf: f64 = row[2].parse().unwrap();
+    assert!((tf - 4.0).abs() < 0.04, "{tf}");
+    let x: f64 = row[5].parse().unwrap();
+    assert!((x - 4.0).abs() < 0.01);
+    assert!(lines[2].starts_with("1,infeasible,,"), "{}", lines[2]);
+}
