@@ -16,6 +16,7 @@ pub mod collision;
 pub mod error;
 pub mod integrate;
 pub mod map;
+pub mod mlp;
 pub mod planner;
 pub mod rng;
 pub mod robot;

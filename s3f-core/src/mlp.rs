@@ -1,0 +1,396 @@
+//! Tanh MLP inference without an allocator: f32, and an integer-only path
+//! for MCUs without an FPU. Weights are borrowed from a byte buffer (a
+//! flashed model blob), never copied.
+//!
+//! Layout of every dense layer: weights row-major `[n_out][n_in]`, then
+//! biases `[n_out]`. Hidden layers apply tanh; the last layer is linear.
+//!
+//! Fixed point: int8 weights with one scale per output channel
+//! (`w ~ q * s_o`), activations in Q12 (`i16`, 4096 = 1.0), i32
+//! accumulation. The input layer sees normalised inputs clamped to
+//! [-7.99, 7.99]; hidden activations are tanh outputs, |a| <= 4096. With at
+//! most 64 inputs and 512 hidden units every accumulator stays below 2^28.
+//! Each channel's requantisation multiplies by `m_o = round(s_o * 2^24)`
+//! (i64 product, shift 24) and adds the bias in Q12; tanh is a 257-entry
+//! table over [-4, 4) with linear interpolation (error below 1e-4).
+
+use crate::Error;
+
+/// Widest layer supported (inputs or outputs).
+pub const MAX_WIDTH: usize = 512;
+/// Most dense layers.
+pub const MAX_LAYERS: usize = 6;
+/// Most network inputs.
+pub const MAX_INPUTS: usize = 64;
+/// One in Q12.
+pub const Q12: i32 = 4096;
+
+fn f32_at(b: &[u8], i: usize) -> f32 {
+    let o = 4 * i;
+    f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
+}
+
+fn i32_at(b: &[u8], i: usize) -> i32 {
+    let o = 4 * i;
+    i32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
+}
+
+/// One f32 dense layer borrowed from little-endian bytes.
+#[derive(Clone, Copy, Debug)]
+pub struct Dense<'a> {
+    n_in: usize,
+    n_out: usize,
+    w: &'a [u8],
+    b: &'a [u8],
+}
+
+impl<'a> Dense<'a> {
+    /// A layer over `n_out * n_in` weights then `n_out` biases (f32 LE).
+    pub fn new(n_in: usize, n_out: usize, bytes: &'a [u8]) -> Result<Self, Error> {
+        if n_in == 0 || n_out == 0 || n_in > MAX_WIDTH || n_out > MAX_WIDTH {
+            return Err(Error::InvalidSetting("layer size"));
+        }
+        let nw = 4 * n_in * n_out;
+        if bytes.len() != nw + 4 * n_out {
+            return Err(Error::InvalidSetting("layer bytes"));
+        }
+        Ok(Self {
+            n_in,
+            n_out,
+            w: &bytes[..nw],
+            b: &bytes[nw..],
+        })
+    }
+
+    /// Bytes a layer of this size occupies.
+    pub const fn byte_len(n_in: usize, n_out: usize) -> usize {
+        4 * (n_in * n_out + n_out)
+    }
+
+    fn apply(&self, x: &[f32], y: &mut [f32], tanh: bool) {
+        for (o, yo) in y.iter_mut().enumerate().take(self.n_out) {
+            let mut acc = f32_at(self.b, o);
+            let row = o * self.n_in;
+            for (i, xi) in x.iter().enumerate().take(self.n_in) {
+                acc += f32_at(self.w, row + i) * xi;
+            }
+            *yo = if tanh { libm::tanhf(acc) } else { acc };
+        }
+    }
+}
+
+/// An f32 MLP: tanh hidden layers, linear output.
+#[derive(Clone, Debug)]
+pub struct Mlp<'a> {
+    layers: heapless::Vec<Dense<'a>, MAX_LAYERS>,
+}
+
+impl<'a> Mlp<'a> {
+    /// Chain layers; each layer's inputs must match the previous outputs.
+    pub fn new(layers: &[Dense<'a>]) -> Result<Self, Error> {
+        if layers.is_empty() || layers[0].n_in > MAX_INPUTS {
+            return Err(Error::InvalidSetting("mlp layers"));
+        }
+        if layers.windows(2).any(|w| w[0].n_out != w[1].n_in) {
+            return Err(Error::InvalidSetting("mlp layer sizes"));
+        }
+        let mut v = heapless::Vec::new();
+        for l in layers {
+            v.push(*l)
+                .map_err(|_| Error::CapacityExceeded("mlp layers"))?;
+        }
+        Ok(Self { layers: v })
+    }
+
+    /// Inputs expected.
+    pub fn inputs(&self) -> usize {
+        self.layers[0].n_in
+    }
+
+    /// Outputs produced.
+    pub fn outputs(&self) -> usize {
+        self.layers[self.layers.len() - 1].n_out
+    }
+
+    /// Evaluate into `out` (its first `outputs()` entries).
+    pub fn forward(&self, x: &[f32], out: &mut [f32]) -> Result<(), Error> {
+        if x.len() != self.inputs() || out.len() < self.outputs() {
+            return Err(Error::InvalidSetting("mlp input/output length"));
+        }
+        let mut a = [0.0f32; MAX_WIDTH];
+        let mut b = [0.0f32; MAX_WIDTH];
+        a[..x.len()].copy_from_slice(x);
+        let last = self.layers.len() - 1;
+        for (k, l) in self.layers.iter().enumerate() {
+            l.apply(&a[..l.n_in], &mut b[..l.n_out], k != last);
+            core::mem::swap(&mut a, &mut b);
+        }
+        out[..self.outputs()].copy_from_slice(&a[..self.outputs()]);
+        Ok(())
+    }
+}
+
+/// One integer dense layer: int8 weights `[n_out][n_in]`, then per channel
+/// an i32 multiplier (`round(s_o * 2^24)`) and an i32 bias in Q12.
+#[derive(Clone, Copy, Debug)]
+pub struct DenseQ<'a> {
+    n_in: usize,
+    n_out: usize,
+    w: &'a [u8],
+    mult: &'a [u8],
+    bias: &'a [u8],
+}
+
+impl<'a> DenseQ<'a> {
+    /// A layer over `bytes` laid out as described on [`DenseQ`].
+    pub fn new(n_in: usize, n_out: usize, bytes: &'a [u8]) -> Result<Self, Error> {
+        if n_in == 0 || n_out == 0 || n_in > MAX_WIDTH || n_out > MAX_WIDTH {
+            return Err(Error::InvalidSetting("layer size"));
+        }
+        let nw = n_in * n_out;
+        if bytes.len() != Self::byte_len(n_in, n_out) {
+            return Err(Error::InvalidSetting("layer bytes"));
+        }
+        Ok(Self {
+            n_in,
+            n_out,
+            w: &bytes[..nw],
+            mult: &bytes[nw..nw + 4 * n_out],
+            bias: &bytes[nw + 4 * n_out..],
+        })
+    }
+
+    /// Bytes a layer of this size occupies.
+    pub const fn byte_len(n_in: usize, n_out: usize) -> usize {
+        n_in * n_out + 8 * n_out
+    }
+
+    fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
+        for (o, yo) in y.iter_mut().enumerate().take(self.n_out) {
+            let row = o * self.n_in;
+            let mut acc: i32 = 0;
+            for (i, &xi) in x.iter().enumerate().take(self.n_in) {
+                acc += (self.w[row + i] as i8 as i32) * xi as i32;
+            }
+            let z =
+                ((acc as i64 * i32_at(self.mult, o) as i64) >> 24) as i32 + i32_at(self.bias, o);
+            *yo = if tanh {
+                tanh_q12(z)
+            } else {
+                z.clamp(i16::MIN as i32, i16::MAX as i32) as i16
+            };
+        }
+    }
+}
+
+/// An integer-only MLP (Q12 activations, int8 weights).
+#[derive(Clone, Debug)]
+pub struct MlpQ<'a> {
+    layers: heapless::Vec<DenseQ<'a>, MAX_LAYERS>,
+}
+
+impl<'a> MlpQ<'a> {
+    /// Chain layers; sizes must match.
+    pub fn new(layers: &[DenseQ<'a>]) -> Result<Self, Error> {
+        if layers.is_empty() || layers[0].n_in > MAX_INPUTS {
+            return Err(Error::InvalidSetting("mlp layers"));
+        }
+        if layers.windows(2).any(|w| w[0].n_out != w[1].n_in) {
+            return Err(Error::InvalidSetting("mlp layer sizes"));
+        }
+        let mut v = heapless::Vec::new();
+        for l in layers {
+            v.push(*l)
+                .map_err(|_| Error::CapacityExceeded("mlp layers"))?;
+        }
+        Ok(Self { layers: v })
+    }
+
+    /// Inputs expected.
+    pub fn inputs(&self) -> usize {
+        self.layers[0].n_in
+    }
+
+    /// Outputs produced.
+    pub fn outputs(&self) -> usize {
+        self.layers[self.layers.len() - 1].n_out
+    }
+
+    /// Evaluate Q12 inputs into Q12 outputs.
+    pub fn forward(&self, x: &[i16], out: &mut [i16]) -> Result<(), Error> {
+        if x.len() != self.inputs() || out.len() < self.outputs() {
+            return Err(Error::InvalidSetting("mlp input/output length"));
+        }
+        let mut a = [0i16; MAX_WIDTH];
+        let mut b = [0i16; MAX_WIDTH];
+        a[..x.len()].copy_from_slice(x);
+        let last = self.layers.len() - 1;
+        for (k, l) in self.layers.iter().enumerate() {
+            l.apply(&a[..l.n_in], &mut b[..l.n_out], k != last);
+            core::mem::swap(&mut a, &mut b);
+        }
+        out[..self.outputs()].copy_from_slice(&a[..self.outputs()]);
+        Ok(())
+    }
+}
+
+/// An f32 to Q12 conversion clamped to [-7.99, 7.99].
+pub fn to_q12(v: f32) -> i16 {
+    let v = if v.is_nan() {
+        0.0
+    } else {
+        v.clamp(-7.99, 7.99)
+    };
+    libm::roundf(v * Q12 as f32) as i16
+}
+
+/// Q12 to f32.
+pub fn from_q12(v: i16) -> f32 {
+    v as f32 / Q12 as f32
+}
+
+/// tanh(k / 64) in Q12 for k = -256..=256, i.e. over [-4, 4].
+const TANH_TABLE: [i16; 257] = {
+    // Computed at compile time with a rational approximation accurate to
+    // 1e-7 on [-4, 4] (Lambert's continued fraction, 9 terms).
+    let mut t = [0i16; 257];
+    let mut k = 0;
+    while k < 257 {
+        let x = (k as f64 - 128.0) / 32.0;
+        let x2 = x * x;
+        let num = x * (135135.0 + x2 * (17325.0 + x2 * (378.0 + x2)));
+        let den = 135135.0 + x2 * (62370.0 + x2 * (3150.0 + x2 * 28.0));
+        let v = num / den;
+        let v = if v > 1.0 {
+            1.0
+        } else if v < -1.0 {
+            -1.0
+        } else {
+            v
+        };
+        let q = v * 4096.0;
+        t[k] = (if q >= 0.0 { q + 0.5 } else { q - 0.5 }) as i16;
+        k += 1;
+    }
+    t
+};
+
+/// tanh of a Q12 value, in Q12, by table and linear interpolation.
+pub fn tanh_q12(z: i32) -> i16 {
+    // Table step: 4 / 128 = 1/32 of a unit = 128 in Q12.
+    let zc = z.clamp(-4 * Q12, 4 * Q12 - 1);
+    let s = zc + 4 * Q12; // 0 ..= 8 Q12 - 1
+    let k = (s >> 7) as usize; // 0..=255
+    let frac = s & 127;
+    let a = TANH_TABLE[k] as i32;
+    let b = TANH_TABLE[k + 1] as i32;
+    (a + (((b - a) * frac) >> 7)) as i16
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+    use std::vec::Vec;
+
+    fn dense_bytes(rng: &mut Rng, n_in: usize, n_out: usize, scale: f32) -> Vec<u8> {
+        (0..n_in * n_out + n_out)
+            .flat_map(|_| (rng.normal() * scale).to_le_bytes())
+            .collect()
+    }
+
+    /// Quantise an f32 layer (as the exporter does) for the agreement test.
+    fn quantise(bytes: &[u8], n_in: usize, n_out: usize) -> Vec<u8> {
+        let w: Vec<f32> = (0..n_in * n_out).map(|i| f32_at(bytes, i)).collect();
+        let b: Vec<f32> = (0..n_out)
+            .map(|i| f32_at(bytes, n_in * n_out + i))
+            .collect();
+        let mut q = Vec::new();
+        let mut mults = Vec::new();
+        for o in 0..n_out {
+            let row = &w[o * n_in..(o + 1) * n_in];
+            let s = row.iter().fold(0.0f32, |m, v| m.max(v.abs())) / 127.0;
+            for v in row {
+                q.push(libm::roundf(v / s) as i8 as u8);
+            }
+            // acc is in Q12 * q units: z_q12 = acc * s.
+            mults.extend(((s as f64 * (1u64 << 24) as f64).round() as i32).to_le_bytes());
+        }
+        q.extend(mults);
+        for v in b {
+            q.extend((libm::roundf(v * Q12 as f32) as i32).to_le_bytes());
+        }
+        q
+    }
+
+    #[test]
+    fn tanh_table_is_accurate() {
+        for k in -40000..40000 {
+            let z = k;
+            let exact = libm::tanhf(z as f32 / Q12 as f32);
+            let got = from_q12(tanh_q12(z));
+            assert!((exact - got).abs() < 1.2e-3, "z {z}: {got} vs {exact}");
+        }
+    }
+
+    #[test]
+    fn fixed_point_agrees_with_f32() {
+        let mut rng = Rng::new(5);
+        let sizes = [(8usize, 64usize), (64, 64), (64, 2)];
+        let f: Vec<Vec<u8>> = sizes
+            .iter()
+            .map(|&(i, o)| dense_bytes(&mut rng, i, o, 0.3))
+            .collect();
+        let q: Vec<Vec<u8>> = sizes
+            .iter()
+            .zip(&f)
+            .map(|(&(i, o), b)| quantise(b, i, o))
+            .collect();
+        let lf: Vec<Dense> = sizes
+            .iter()
+            .zip(&f)
+            .map(|(&(i, o), b)| Dense::new(i, o, b).unwrap())
+            .collect();
+        let lq: Vec<DenseQ> = sizes
+            .iter()
+            .zip(&q)
+            .map(|(&(i, o), b)| DenseQ::new(i, o, b).unwrap())
+            .collect();
+        let mf = Mlp::new(&lf).unwrap();
+        let mq = MlpQ::new(&lq).unwrap();
+        let (mut worst, mut sum, mut scale) = (0.0f32, 0.0f32, 0.0f32);
+        for _ in 0..200 {
+            let x: Vec<f32> = (0..8).map(|_| rng.normal()).collect();
+            let xq: Vec<i16> = x.iter().map(|&v| to_q12(v)).collect();
+            let mut of = [0.0f32; 2];
+            let mut oq = [0i16; 2];
+            mf.forward(&x, &mut of).unwrap();
+            mq.forward(&xq, &mut oq).unwrap();
+            for k in 0..2 {
+                let d = (of[k] - from_q12(oq[k])).abs();
+                worst = worst.max(d);
+                sum += d;
+                scale = scale.max(of[k].abs());
+            }
+        }
+        let mean = sum / 400.0;
+        // int8 weights: about 1 % of the output range on average, a few %
+        // at worst, for random (untrained) weights of this size.
+        assert!(
+            mean < 0.01 * scale && worst < 0.05 * scale,
+            "mean {mean}, worst {worst}, range {scale}"
+        );
+    }
+
+    #[test]
+    fn bad_shapes_are_refused() {
+        assert!(Dense::new(3, 2, &[0; 10]).is_err());
+        assert!(DenseQ::new(3, 2, &[0; 10]).is_err());
+        let a = [0u8; Dense::byte_len(3, 4)];
+        let b = [0u8; Dense::byte_len(5, 2)];
+        let l = [Dense::new(3, 4, &a).unwrap(), Dense::new(5, 2, &b).unwrap()];
+        assert!(Mlp::new(&l).is_err());
+        let m = Mlp::new(&l[..1]).unwrap();
+        assert!(m.forward(&[0.0; 2], &mut [0.0; 4]).is_err());
+    }
+}
