@@ -22,6 +22,7 @@ pub mod rng;
 pub mod robot;
 pub mod space;
 pub mod spatial;
+pub mod steer;
 pub mod tree;
 pub mod verify;
 

@@ -1,0 +1,252 @@
+//! S3F steering (paper, "Steering Function Formulation"): roll a policy out
+//! for `n` steps of `tau` from `x_a` toward `x_b`, then cut the controls at
+//! the step that maximises the reward
+//!
+//! `R(t) = alpha (|x_a - x_b| - |G(t) - x_b|) / |x_a - x_b| - t + (beta if |G(t) - x_b| <= mu)`.
+//!
+//! Distances are the state metric ([`crate::space::distance`]: weighted,
+//! angles the short way round), the paper's "Euclidean distance" made
+//! consistent across dimensions of different units. Fixed-capacity buffers
+//! only; the policy is a trait (the learned MLP, or anything else).
+
+use crate::integrate::Propagator;
+use crate::planner::{Controls, Segment, Steer, MAX_EDGE_SEGMENTS};
+use crate::robot::Dynamics;
+use crate::space::{distance, normalize};
+use crate::{Error, Real};
+
+/// A feedback policy `pi(x, x_goal) -> u`, held constant for one `tau`.
+pub trait Policy<const NX: usize, const NU: usize> {
+    /// The control to apply at `x` on the way to `goal`.
+    fn control(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> [Real; NU];
+}
+
+/// Rollout settings (stored with a trained model).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct SteerSettings {
+    /// Steps rolled out (`n tau` must exceed the longest optimal connection).
+    pub steps: u16,
+    /// Weight of the normalised progress term.
+    pub alpha: Real,
+    /// Bonus for ending within `mu` of the goal.
+    pub beta: Real,
+    /// Radius of the bonus, in the state metric.
+    pub mu: Real,
+}
+
+impl Default for SteerSettings {
+    fn default() -> Self {
+        Self {
+            steps: 128,
+            alpha: 10.0,
+            beta: 5.0,
+            mu: 0.2,
+        }
+    }
+}
+
+impl SteerSettings {
+    /// Refuse settings the rollout cannot honour.
+    pub fn validate(&self) -> Result<(), Error> {
+        if self.steps == 0 || self.steps as usize > MAX_EDGE_SEGMENTS {
+            return Err(Error::InvalidSetting("steps"));
+        }
+        for (v, name) in [(self.alpha, "alpha"), (self.beta, "beta"), (self.mu, "mu")] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::InvalidSetting(name));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A rollout's result: controls up to the chosen end, and where it ends.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rollout<const NX: usize, const NU: usize> {
+    /// One control per step (consecutive equal controls merged).
+    pub controls: Controls<NU>,
+    /// States after each kept step (`[0]` is after the first step).
+    pub states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS>,
+    /// Duration of the kept controls, seconds.
+    pub duration: Real,
+    /// Reward of the chosen end.
+    pub reward: Real,
+}
+
+/// Roll `policy` out from `xa` toward `xb` and cut at the best reward.
+/// Returns `None` when `xa` already equals `xb` (nothing to steer) or the
+/// rollout leaves the finite numbers.
+pub fn rollout<D, P, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    policy: &mut P,
+    settings: &SteerSettings,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+) -> Option<Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    let ds = distance(robot, xa, xb);
+    if !(ds.is_finite() && ds > 0.0) {
+        return None;
+    }
+    let mut states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS> = heapless::Vec::new();
+    let mut us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS> = heapless::Vec::new();
+    let mut x = *xa;
+    let (mut best_k, mut best_r) = (0usize, Real::NEG_INFINITY);
+    let bounds = robot.control_bounds();
+    for k in 0..settings.steps as usize {
+        let mut u = policy.control(&x, xb);
+        for (ui, (lo, hi)) in u.iter_mut().zip(bounds) {
+            *ui = if ui.is_nan() { lo } else { ui.clamp(lo, hi) };
+        }
+        x = prop.propagate(robot, &x, &u, 1);
+        normalize::<D, NX, NU>(&mut x);
+        if x.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        let d = distance(robot, &x, xb);
+        let t = (k + 1) as Real * prop.tau;
+        let r =
+            settings.alpha * (ds - d) / ds - t + if d <= settings.mu { settings.beta } else { 0.0 };
+        states.push(x).ok()?;
+        us.push(u).ok()?;
+        if r > best_r {
+            best_r = r;
+            best_k = k + 1;
+        }
+    }
+    states.truncate(best_k);
+    let mut controls = Controls::new();
+    for u in us.iter().take(best_k) {
+        match controls.last_mut() {
+            Some(s) if s.u == *u && s.steps < u16::MAX => s.steps += 1,
+            _ => controls.push(Segment { u: *u, steps: 1 }).ok()?,
+        }
+    }
+    Some(Rollout {
+        controls,
+        states,
+        duration: best_k as Real * prop.tau,
+        reward: best_r,
+    })
+}
+
+/// A [`Steer`] from a policy: S3F's steering function for the RRT*.
+pub struct PolicySteer<D, P> {
+    /// The robot.
+    pub robot: D,
+    /// The policy.
+    pub policy: P,
+    /// Integration (must be the planner's).
+    pub prop: Propagator,
+    /// Rollout settings.
+    pub settings: SteerSettings,
+}
+
+impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> Steer<NX, NU>
+    for PolicySteer<D, P>
+{
+    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
+        match rollout(
+            &self.robot,
+            &self.prop,
+            &mut self.policy,
+            &self.settings,
+            from,
+            to,
+        ) {
+            Some(r) if !r.controls.is_empty() => {
+                *out = r.controls;
+                true
+            }
+            _ => false,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Dubins;
+
+    /// Along the x axis: full throttle until braking distance, then brake.
+    struct BangBang;
+    impl Policy<4, 2> for BangBang {
+        fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+            let d = g[0] - x[0];
+            let v = x[3];
+            let a = if d > v * v / 2.0 + 0.05 * v.abs() {
+                1.0
+            } else {
+                -1.0
+            };
+            [
+                if d.abs() < 0.02 && v.abs() < 0.05 {
+                    0.0
+                } else {
+                    a
+                },
+                0.0,
+            ]
+        }
+    }
+
+    #[test]
+    fn rollout_stops_at_the_goal() {
+        let d = Dubins::default();
+        let p = Propagator::default();
+        let r = rollout(
+            &d,
+            &p,
+            &mut BangBang,
+            &SteerSettings::default(),
+            &[0.0; 4],
+            &[4.0, 0.0, 0.0, 0.0],
+        )
+        .unwrap();
+        // Bang-bang rest to rest over 4 m takes 4 s; the reward cuts the
+        // rollout (6.4 s long) near there instead of running on.
+        assert!((r.duration - 4.0).abs() < 0.3, "{}", r.duration);
+        let end = r.states.last().unwrap();
+        assert!(distance(&d, end, &[4.0, 0.0, 0.0, 0.0]) < 0.2, "{end:?}");
+        assert_eq!(
+            r.controls.iter().map(|s| s.steps as usize).sum::<usize>(),
+            r.states.len()
+        );
+        // Replaying the controls lands on the recorded end state.
+        let mut x = [0.0; 4];
+        for s in &r.controls {
+            x = p.propagate(&d, &x, &s.u, s.steps as u32);
+        }
+        assert!(distance(&d, &x, end) < 1e-4);
+    }
+
+    #[test]
+    fn degenerate_queries_and_settings() {
+        let d = Dubins::default();
+        let p = Propagator::default();
+        assert!(rollout(
+            &d,
+            &p,
+            &mut BangBang,
+            &SteerSettings::default(),
+            &[1.0; 4],
+            &[1.0; 4]
+        )
+        .is_none());
+        let bad = SteerSettings {
+            steps: 0,
+            ..SteerSettings::default()
+        };
+        assert!(bad.validate().is_err());
+        let bad = SteerSettings {
+            mu: f32::NAN,
+            ..SteerSettings::default()
+        };
+        assert!(bad.validate().is_err());
+    }
+}
