@@ -637,6 +637,9 @@ fn cmd_nlp(a: NlpArgs) -> Result<()> {
         w.write_record(&row)?;
     }
     w.flush()?;
+    for (i, r) in results.iter().enumerate().filter(|(_, r)| r.status != "converged").take(5) {
+        eprintln!("pair {i}: {}", r.message);
+    }
     let n = results.len();
     let conv: Vec<f64> = results
         .iter()

@@ -52,7 +52,10 @@ pub struct Settings {
     pub noisy_guesses: usize,
     /// Coarse solutions refined at full resolution.
     pub refine: usize,
-    /// SCvx iterations per solve.
+    /// SCvx iterations per coarse (multi-start) solve: enough to rank the
+    /// guesses; a feasible iterate that runs out still seeds a refinement.
+    pub coarse_iterations: usize,
+    /// SCvx iterations per full-resolution solve.
     pub max_iterations: usize,
     /// Largest defect (state units) of a converged trajectory.
     pub defect_tol: f64,
@@ -90,7 +93,8 @@ impl Default for Settings {
             coarse_nodes: 20,
             noisy_guesses: 4,
             refine: 2,
-            max_iterations: 80,
+            coarse_iterations: 30,
+            max_iterations: 160,
             defect_tol: 1e-5,
             coarse_defect_tol: 1e-3,
             decrease_tol: 1e-7,
@@ -461,11 +465,12 @@ fn scvx<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 /// open-loop re-integration of the quadrotor (a chain of integrators from
 /// attitude to position) drifts by centimetres over seconds even when the
 /// collocation defects are 1e-5; the car's optima typically land within
-/// millimetres (see the `reached` columns of `s3f nlp`). Between nodes the
-/// bounds may be exceeded by 2.5 % of their range: the quadratic control
+/// millimetres (see the `reached` columns of `s3f nlp`). Along the way,
+/// positions and angles must stay within 1 mm (1 mrad) of their bounds;
+/// velocities and rates within 5 % of their range: the quadratic control
 /// model overshoots where a bang-bang control switches inside an interval
-/// (measured: 0.1 % for the car's speed, 2.2 % for the quadrotor's climb
-/// rate at N = 50).
+/// (measured: 0.1 % for the car's speed, 2.2 % and up to 5.1 % for the
+/// quadrotor's climb rate at N = 50).
 pub fn end_tolerance(k: DimKind) -> f64 {
     let t = s3f_core::space::Tolerances::default();
     let v = match k {
@@ -490,7 +495,12 @@ pub fn check_feasible<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             if is_wrapped(D::KINDS[i]) {
                 continue;
             }
-            let slack = 0.025 * (sb[i].1 - sb[i].0) as f64;
+            // Speeds overshoot at control switches (see `end_tolerance`);
+            // positions and angles must hold to 1 mm / 1 mrad.
+            let slack = match D::KINDS[i] {
+                DimKind::Velocity | DimKind::Rate => 0.05 * (sb[i].1 - sb[i].0) as f64,
+                _ => 1e-3,
+            };
             if !(x[i] >= sb[i].0 as f64 - slack && x[i] <= sb[i].1 as f64 + slack) {
                 return Err(format!(
                     "re-integration leaves the bounds of {} at sub-step {j} ({:.4})",
@@ -536,15 +546,19 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     let mut counts = [0usize; 3]; // infeasible, max-iterations, numerical
     let mut last_numerical = String::new();
     let mut coarse: Vec<([f64; NX], Trajectory<NX, NU>)> = Vec::new();
+    let coarse_settings = Settings {
+        max_iterations: s.coarse_iterations,
+        ..s.clone()
+    };
     for (goal, g) in guess::guesses(robot, xa, xb, s.coarse_nodes, s.noisy_guesses, s.seed) {
-        match scvx(robot, xa, &goal, g, s, s.coarse_defect_tol) {
+        match scvx(robot, xa, &goal, g, &coarse_settings, s.coarse_defect_tol) {
             RunEnd::Converged(t, it) => {
                 total += it;
                 coarse.push((goal, t));
             }
             RunEnd::Infeasible => counts[0] += 1,
             RunEnd::MaxIterations(last) => {
-                total += s.max_iterations;
+                total += s.coarse_iterations;
                 counts[1] += 1;
                 // A feasible coarse iterate still seeds the refinement well.
                 if let Some(t) = last {
@@ -560,10 +574,7 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     coarse.sort_by(|a, b| a.1.tf.total_cmp(&b.1.tf));
     let mut last_err = None;
     for (goal, t) in coarse.into_iter().take(s.refine.max(1)) {
-        let fine_settings = Settings {
-            max_iterations: s.max_iterations * 2,
-            ..s.clone()
-        };
+        let fine_settings = s;
         let fine = match scvx(
             robot,
             xa,
