@@ -637,7 +637,12 @@ fn cmd_nlp(a: NlpArgs) -> Result<()> {
         w.write_record(&row)?;
     }
     w.flush()?;
-    for (i, r) in results.iter().enumerate().filter(|(_, r)| r.status != "converged").take(5) {
+    for (i, r) in results
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.status != "converged")
+        .take(5)
+    {
         eprintln!("pair {i}: {}", r.message);
     }
     let n = results.len();

@@ -17,6 +17,7 @@ pub mod error;
 pub mod integrate;
 pub mod map;
 pub mod mlp;
+pub mod model;
 pub mod planner;
 pub mod rng;
 pub mod robot;

@@ -1,0 +1,266 @@
+//! Model blobs: the single source of a trained policy's numbers (weights,
+//! normalisation, rollout settings), flashed as bytes and loaded without
+//! allocating: every slice borrows from the blob.
+//!
+//! Layout (little-endian):
+//! ```text
+//! magic "S3FM" | version u16 | body length u32 | crc32(body) u32 | body
+//! ```
+//! where the body is a `postcard` encoding of [`ModelHeader`]. The f32
+//! weights are [`crate::mlp::Dense`] layers back to back; the fixed-point
+//! weights are [`crate::mlp::DenseQ`] layers back to back.
+
+use crate::mlp::{Dense, DenseQ, Mlp, MlpQ, MAX_INPUTS, MAX_LAYERS};
+use core::fmt;
+use serde::{Deserialize, Serialize};
+
+/// First bytes of every model blob.
+pub const MAGIC: [u8; 4] = *b"S3FM";
+/// The blob format this crate reads and writes.
+pub const FORMAT_VERSION: u16 = 1;
+const PREFIX: usize = 4 + 2 + 4 + 4;
+
+/// Everything a trained policy is made of.
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct ModelHeader<'a> {
+    /// Robot name (`dubins`, `trailer`, `quadrotor`).
+    #[serde(borrow)]
+    pub robot: &'a str,
+    /// Layer widths from the input to the output, e.g. `[14, 256, 256, 2]`.
+    pub widths: heapless::Vec<u16, 8>,
+    /// Input encoding identifier (see the training code's documentation).
+    pub encoding: u8,
+    /// Per-input offset subtracted before scaling.
+    pub input_mean: heapless::Vec<f32, MAX_INPUTS>,
+    /// Per-input factor applied after the offset.
+    pub input_scale: heapless::Vec<f32, MAX_INPUTS>,
+    /// Seconds per policy step.
+    pub tau: f32,
+    /// RK4 sub-steps per policy step.
+    pub substeps: u16,
+    /// Rollout length n.
+    pub steps: u16,
+    /// Reward weight alpha.
+    pub alpha: f32,
+    /// Reward bonus beta.
+    pub beta: f32,
+    /// Reward bonus radius mu.
+    pub mu: f32,
+    /// f32 layers, back to back.
+    #[serde(borrow)]
+    pub f32_weights: &'a [u8],
+    /// Fixed-point layers, back to back.
+    #[serde(borrow)]
+    pub q_weights: &'a [u8],
+}
+
+/// Why a blob was refused. Each failure has its own variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ModelError {
+    /// Shorter than its prefix or than the length it declares.
+    Truncated,
+    /// Not a model blob.
+    BadMagic,
+    /// Written in another format version.
+    UnsupportedVersion(u16),
+    /// The checksum does not match: corrupted.
+    Corrupted,
+    /// The body does not decode, or its sections are inconsistent.
+    Malformed,
+    /// A model for another robot.
+    WrongRobot,
+    /// Input or output sizes differ from what the caller needs.
+    WrongSizes,
+    /// The output buffer is too small to encode into.
+    BufferTooSmall,
+}
+
+impl fmt::Display for ModelError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ModelError::Truncated => write!(f, "model blob is truncated"),
+            ModelError::BadMagic => write!(f, "not an s3f model blob (bad magic)"),
+            ModelError::UnsupportedVersion(v) => {
+                write!(
+                    f,
+                    "model format version {v} is not supported (this build reads {FORMAT_VERSION})"
+                )
+            }
+            ModelError::Corrupted => write!(f, "model blob checksum mismatch (corrupted)"),
+            ModelError::Malformed => write!(f, "model blob body is malformed"),
+            ModelError::WrongRobot => write!(f, "model is for another robot"),
+            ModelError::WrongSizes => write!(f, "model input/output sizes do not match"),
+            ModelError::BufferTooSmall => write!(f, "buffer too small for the model blob"),
+        }
+    }
+}
+
+impl core::error::Error for ModelError {}
+
+/// A loaded model: header and both networks, borrowing from the blob.
+#[derive(Debug, Clone)]
+pub struct Model<'a> {
+    /// The header (rollout settings, normalisation).
+    pub header: ModelHeader<'a>,
+    /// The f32 network.
+    pub mlp: Mlp<'a>,
+    /// The fixed-point network.
+    pub mlp_q: MlpQ<'a>,
+}
+
+fn layers<'a, L>(
+    widths: &[u16],
+    bytes: &'a [u8],
+    make: impl Fn(usize, usize, &'a [u8]) -> Result<L, crate::Error>,
+    len: impl Fn(usize, usize) -> usize,
+) -> Result<heapless::Vec<L, MAX_LAYERS>, ModelError> {
+    let mut out = heapless::Vec::new();
+    let mut at = 0;
+    for w in widths.windows(2) {
+        let (i, o) = (w[0] as usize, w[1] as usize);
+        let n = len(i, o);
+        let slice = bytes.get(at..at + n).ok_or(ModelError::Malformed)?;
+        out.push(make(i, o, slice).map_err(|_| ModelError::Malformed)?)
+            .map_err(|_| ModelError::Malformed)?;
+        at += n;
+    }
+    if at != bytes.len() {
+        return Err(ModelError::Malformed);
+    }
+    Ok(out)
+}
+
+/// Check and load a blob for `robot` with `inputs` and `outputs`.
+pub fn load<'a>(
+    blob: &'a [u8],
+    robot: &str,
+    inputs: usize,
+    outputs: usize,
+) -> Result<Model<'a>, ModelError> {
+    if blob.len() < PREFIX {
+        return Err(ModelError::Truncated);
+    }
+    if blob[..4] != MAGIC {
+        return Err(ModelError::BadMagic);
+    }
+    let version = u16::from_le_bytes([blob[4], blob[5]]);
+    if version != FORMAT_VERSION {
+        return Err(ModelError::UnsupportedVersion(version));
+    }
+    let len = u32::from_le_bytes([blob[6], blob[7], blob[8], blob[9]]) as usize;
+    let crc = u32::from_le_bytes([blob[10], blob[11], blob[12], blob[13]]);
+    let body = blob
+        .get(PREFIX..PREFIX + len)
+        .ok_or(ModelError::Truncated)?;
+    if crc32fast::hash(body) != crc {
+        return Err(ModelError::Corrupted);
+    }
+    let header: ModelHeader<'a> = postcard::from_bytes(body).map_err(|_| ModelError::Malformed)?;
+    if header.robot != robot {
+        return Err(ModelError::WrongRobot);
+    }
+    let w = &header.widths;
+    if w.len() < 2 || w[0] as usize != inputs || w[w.len() - 1] as usize != outputs {
+        return Err(ModelError::WrongSizes);
+    }
+    if header.input_mean.len() != inputs || header.input_scale.len() != inputs {
+        return Err(ModelError::Malformed);
+    }
+    let f = layers(w, header.f32_weights, Dense::new, Dense::byte_len)?;
+    let q = layers(w, header.q_weights, DenseQ::new, DenseQ::byte_len)?;
+    let mlp = Mlp::new(&f).map_err(|_| ModelError::Malformed)?;
+    let mlp_q = MlpQ::new(&q).map_err(|_| ModelError::Malformed)?;
+    Ok(Model { header, mlp, mlp_q })
+}
+
+/// Encode a header into `buf`; returns the blob's length.
+pub fn encode(header: &ModelHeader<'_>, buf: &mut [u8]) -> Result<usize, ModelError> {
+    if buf.len() < PREFIX {
+        return Err(ModelError::BufferTooSmall);
+    }
+    let (prefix, rest) = buf.split_at_mut(PREFIX);
+    let body = postcard::to_slice(header, rest).map_err(|_| ModelError::BufferTooSmall)?;
+    let len = body.len();
+    let crc = crc32fast::hash(body);
+    prefix[..4].copy_from_slice(&MAGIC);
+    prefix[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    prefix[6..10].copy_from_slice(&(len as u32).to_le_bytes());
+    prefix[10..14].copy_from_slice(&crc.to_le_bytes());
+    Ok(PREFIX + len)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::vec;
+    use std::vec::Vec;
+
+    fn blob() -> Vec<u8> {
+        let widths = [3u16, 4, 2];
+        let f: Vec<u8> = (0..Dense::byte_len(3, 4) + Dense::byte_len(4, 2))
+            .map(|i| (i % 7) as u8)
+            .collect();
+        let q = vec![1u8; DenseQ::byte_len(3, 4) + DenseQ::byte_len(4, 2)];
+        let h = ModelHeader {
+            robot: "dubins",
+            widths: heapless::Vec::from_slice(&widths).unwrap(),
+            encoding: 1,
+            input_mean: heapless::Vec::from_slice(&[0.0; 3]).unwrap(),
+            input_scale: heapless::Vec::from_slice(&[1.0; 3]).unwrap(),
+            tau: 0.05,
+            substeps: 2,
+            steps: 128,
+            alpha: 10.0,
+            beta: 5.0,
+            mu: 0.2,
+            f32_weights: &f,
+            q_weights: &q,
+        };
+        let mut buf = vec![0u8; 4096];
+        let n = encode(&h, &mut buf).unwrap();
+        buf.truncate(n);
+        buf
+    }
+
+    #[test]
+    fn round_trip() {
+        let b = blob();
+        let m = load(&b, "dubins", 3, 2).unwrap();
+        assert_eq!(m.header.steps, 128);
+        assert_eq!((m.mlp.inputs(), m.mlp.outputs()), (3, 2));
+        assert_eq!((m.mlp_q.inputs(), m.mlp_q.outputs()), (3, 2));
+    }
+
+    #[test]
+    fn each_failure_has_its_own_error() {
+        let b = blob();
+        assert_eq!(
+            load(&b[..10], "dubins", 3, 2).err(),
+            Some(ModelError::Truncated)
+        );
+        assert_eq!(
+            load(&b[..b.len() - 1], "dubins", 3, 2).err(),
+            Some(ModelError::Truncated)
+        );
+        let mut m = b.clone();
+        m[0] = b'X';
+        assert_eq!(load(&m, "dubins", 3, 2).err(), Some(ModelError::BadMagic));
+        let mut v = b.clone();
+        v[4] = 9;
+        assert_eq!(
+            load(&v, "dubins", 3, 2).err(),
+            Some(ModelError::UnsupportedVersion(9))
+        );
+        let mut c = b.clone();
+        let last = c.len() - 1;
+        c[last] ^= 0x40;
+        assert_eq!(load(&c, "dubins", 3, 2).err(), Some(ModelError::Corrupted));
+        assert_eq!(
+            load(&b, "trailer", 3, 2).err(),
+            Some(ModelError::WrongRobot)
+        );
+        assert_eq!(load(&b, "dubins", 5, 2).err(), Some(ModelError::WrongSizes));
+        assert_eq!(load(&b, "dubins", 3, 4).err(), Some(ModelError::WrongSizes));
+    }
+}
