@@ -79,57 +79,6 @@ impl<'a> Dense<'a> {
     }
 }
 
-/// An f32 MLP: tanh hidden layers, linear output.
-#[derive(Clone, Debug)]
-pub struct Mlp<'a> {
-    layers: heapless::Vec<Dense<'a>, MAX_LAYERS>,
-}
-
-impl<'a> Mlp<'a> {
-    /// Chain layers; each layer's inputs must match the previous outputs.
-    pub fn new(layers: &[Dense<'a>]) -> Result<Self, Error> {
-        if layers.is_empty() || layers[0].n_in > MAX_INPUTS {
-            return Err(Error::InvalidSetting("mlp layers"));
-        }
-        if layers.windows(2).any(|w| w[0].n_out != w[1].n_in) {
-            return Err(Error::InvalidSetting("mlp layer sizes"));
-        }
-        let mut v = heapless::Vec::new();
-        for l in layers {
-            v.push(*l)
-                .map_err(|_| Error::CapacityExceeded("mlp layers"))?;
-        }
-        Ok(Self { layers: v })
-    }
-
-    /// Inputs expected.
-    pub fn inputs(&self) -> usize {
-        self.layers[0].n_in
-    }
-
-    /// Outputs produced.
-    pub fn outputs(&self) -> usize {
-        self.layers[self.layers.len() - 1].n_out
-    }
-
-    /// Evaluate into `out` (its first `outputs()` entries).
-    pub fn forward(&self, x: &[f32], out: &mut [f32]) -> Result<(), Error> {
-        if x.len() != self.inputs() || out.len() < self.outputs() {
-            return Err(Error::InvalidSetting("mlp input/output length"));
-        }
-        let mut a = [0.0f32; MAX_WIDTH];
-        let mut b = [0.0f32; MAX_WIDTH];
-        a[..x.len()].copy_from_slice(x);
-        let last = self.layers.len() - 1;
-        for (k, l) in self.layers.iter().enumerate() {
-            l.apply(&a[..l.n_in], &mut b[..l.n_out], k != last);
-            core::mem::swap(&mut a, &mut b);
-        }
-        out[..self.outputs()].copy_from_slice(&a[..self.outputs()]);
-        Ok(())
-    }
-}
-
 /// One integer dense layer: int8 weights `[n_out][n_in]`, then per channel
 /// an i32 multiplier (`round(s_o * 2^24)`) and an i32 bias in Q12.
 #[derive(Clone, Copy, Debug)]
@@ -183,19 +132,62 @@ impl<'a> DenseQ<'a> {
     }
 }
 
-/// An integer-only MLP (Q12 activations, int8 weights).
-#[derive(Clone, Debug)]
-pub struct MlpQ<'a> {
-    layers: heapless::Vec<DenseQ<'a>, MAX_LAYERS>,
+/// A dense layer of some number type: what [`Network`] chains.
+pub trait Layer: Copy {
+    /// The activation type (f32, or Q12 `i16`).
+    type A: Copy + Default;
+    /// Inputs.
+    fn n_in(&self) -> usize;
+    /// Outputs.
+    fn n_out(&self) -> usize;
+    /// `y = act(W x + b)`, tanh if `tanh`, else linear.
+    fn apply(&self, x: &[Self::A], y: &mut [Self::A], tanh: bool);
 }
 
-impl<'a> MlpQ<'a> {
-    /// Chain layers; sizes must match.
-    pub fn new(layers: &[DenseQ<'a>]) -> Result<Self, Error> {
-        if layers.is_empty() || layers[0].n_in > MAX_INPUTS {
+impl Layer for Dense<'_> {
+    type A = f32;
+    fn n_in(&self) -> usize {
+        self.n_in
+    }
+    fn n_out(&self) -> usize {
+        self.n_out
+    }
+    fn apply(&self, x: &[f32], y: &mut [f32], tanh: bool) {
+        Dense::apply(self, x, y, tanh)
+    }
+}
+
+impl Layer for DenseQ<'_> {
+    type A = i16;
+    fn n_in(&self) -> usize {
+        self.n_in
+    }
+    fn n_out(&self) -> usize {
+        self.n_out
+    }
+    fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
+        DenseQ::apply(self, x, y, tanh)
+    }
+}
+
+/// An MLP: tanh hidden layers, a linear output layer.
+#[derive(Clone, Debug)]
+pub struct Network<L> {
+    layers: heapless::Vec<L, MAX_LAYERS>,
+}
+
+/// The f32 network.
+pub type Mlp<'a> = Network<Dense<'a>>;
+/// The integer-only network (Q12 activations, int8 weights).
+pub type MlpQ<'a> = Network<DenseQ<'a>>;
+
+impl<L: Layer> Network<L> {
+    /// Chain layers; each layer's inputs must match the previous outputs.
+    pub fn new(layers: &[L]) -> Result<Self, Error> {
+        if layers.is_empty() || layers[0].n_in() > MAX_INPUTS {
             return Err(Error::InvalidSetting("mlp layers"));
         }
-        if layers.windows(2).any(|w| w[0].n_out != w[1].n_in) {
+        if layers.windows(2).any(|w| w[0].n_out() != w[1].n_in()) {
             return Err(Error::InvalidSetting("mlp layer sizes"));
         }
         let mut v = heapless::Vec::new();
@@ -208,25 +200,25 @@ impl<'a> MlpQ<'a> {
 
     /// Inputs expected.
     pub fn inputs(&self) -> usize {
-        self.layers[0].n_in
+        self.layers[0].n_in()
     }
 
     /// Outputs produced.
     pub fn outputs(&self) -> usize {
-        self.layers[self.layers.len() - 1].n_out
+        self.layers[self.layers.len() - 1].n_out()
     }
 
-    /// Evaluate Q12 inputs into Q12 outputs.
-    pub fn forward(&self, x: &[i16], out: &mut [i16]) -> Result<(), Error> {
+    /// Evaluate into `out` (its first `outputs()` entries).
+    pub fn forward(&self, x: &[L::A], out: &mut [L::A]) -> Result<(), Error> {
         if x.len() != self.inputs() || out.len() < self.outputs() {
             return Err(Error::InvalidSetting("mlp input/output length"));
         }
-        let mut a = [0i16; MAX_WIDTH];
-        let mut b = [0i16; MAX_WIDTH];
+        let mut a = [L::A::default(); MAX_WIDTH];
+        let mut b = [L::A::default(); MAX_WIDTH];
         a[..x.len()].copy_from_slice(x);
         let last = self.layers.len() - 1;
         for (k, l) in self.layers.iter().enumerate() {
-            l.apply(&a[..l.n_in], &mut b[..l.n_out], k != last);
+            l.apply(&a[..l.n_in()], &mut b[..l.n_out()], k != last);
             core::mem::swap(&mut a, &mut b);
         }
         out[..self.outputs()].copy_from_slice(&a[..self.outputs()]);

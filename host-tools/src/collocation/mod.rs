@@ -580,7 +580,7 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             xa,
             &goal,
             t.resample(s.nodes),
-            &fine_settings,
+            fine_settings,
             s.defect_tol,
         ) {
             RunEnd::Converged(t, it) => {
@@ -616,7 +616,7 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 xa,
                 &goal,
                 fine.0.resample(2 * s.nodes - 1),
-                &fine_settings,
+                fine_settings,
                 s.defect_tol,
             ) {
                 RunEnd::Converged(t2, it) => {

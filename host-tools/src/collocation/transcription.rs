@@ -151,15 +151,21 @@ pub fn gather<const NX: usize, const NU: usize>(t: &Trajectory<NX, NU>, k: usize
     v
 }
 
+/// Every defect component of every interval.
+fn defects<'t, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &'t D,
+    t: &'t Trajectory<NX, NU>,
+) -> impl Iterator<Item = f64> + 't {
+    let n = t.nodes() - 1;
+    (0..n).flat_map(move |k| defect::<D, f64, NX, NU>(robot, &gather(t, k), n))
+}
+
 /// Largest absolute defect over all intervals.
 pub fn max_defect<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
     t: &Trajectory<NX, NU>,
 ) -> f64 {
-    let n = t.nodes() - 1;
-    (0..n)
-        .flat_map(|k| defect::<D, f64, NX, NU>(robot, &gather(t, k), n))
-        .fold(0.0, |m, d| m.max(d.abs()))
+    defects(robot, t).fold(0.0, |m, d| m.max(d.abs()))
 }
 
 /// Sum of absolute defects (the penalty's nonlinear counterpart).
@@ -167,11 +173,7 @@ pub fn l1_defect<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
     t: &Trajectory<NX, NU>,
 ) -> f64 {
-    let n = t.nodes() - 1;
-    (0..n)
-        .flat_map(|k| defect::<D, f64, NX, NU>(robot, &gather(t, k), n))
-        .map(f64::abs)
-        .sum()
+    defects(robot, t).map(f64::abs).sum()
 }
 
 /// Integrate the transcribed controls (quadratic per interval) with RK4,

@@ -213,6 +213,31 @@ pub(crate) fn extract_path<const NX: usize, const NU: usize, const CAP: usize>(
     Ok(path)
 }
 
+/// If `id` (just inserted with `cost`) is in the goal region and beats
+/// `best`, extract and verify its path and keep it; returns the new cost.
+pub(crate) fn offer_goal<
+    D: Dynamics<NX, NU>,
+    const NX: usize,
+    const NU: usize,
+    const CAP: usize,
+>(
+    problem: &Problem<'_, D, NX, NU>,
+    tree: &Tree<PropNode<NX, NU>, CAP>,
+    id: NodeId,
+    best: &mut Option<Path<NX, NU, MAX_LEGS>>,
+) -> Option<Real> {
+    let n = tree.get(id)?;
+    if !problem.goal.contains::<D, NU>(&n.state)
+        || best.as_ref().is_some_and(|b| n.cost >= b.duration())
+    {
+        return None;
+    }
+    let path = extract_path(tree, id, problem.prop.tau).ok()?;
+    problem.verify(&path).ok()?;
+    *best = Some(path);
+    Some(n.cost)
+}
+
 /// Visit the edges of a propagation tree (shared by RRT and SST).
 pub(crate) fn visit_edges<const NX: usize, const NU: usize, const CAP: usize>(
     tree: &Tree<PropNode<NX, NU>, CAP>,

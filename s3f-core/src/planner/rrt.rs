@@ -3,7 +3,7 @@
 //! number of steps, keep the edge if it is valid.
 
 use super::{
-    extract_path, visit_edges, EdgeVisitor, Planner, Problem, PropNode, Propagation, Stats, Step,
+    offer_goal, visit_edges, EdgeVisitor, Planner, Problem, PropNode, Propagation, Stats, Step,
 };
 use crate::rng::Rng;
 use crate::robot::Dynamics;
@@ -126,15 +126,8 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize> Pl
                 continue;
             };
             self.index.insert(id.0, end[0], end[1]);
-            if p.goal.contains::<D, NU>(&end)
-                && self.best.as_ref().is_none_or(|b| cost < b.duration())
-            {
-                if let Ok(path) = extract_path(&self.tree, id, p.prop.tau) {
-                    if p.verify(&path).is_ok() {
-                        self.best = Some(path);
-                        result = Step::Improved { cost };
-                    }
-                }
+            if let Some(cost) = offer_goal(&p, &self.tree, id, &mut self.best) {
+                result = Step::Improved { cost };
             }
         }
         self.stats.nodes = self.tree.len();

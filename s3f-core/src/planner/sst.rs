@@ -11,7 +11,7 @@
 //! OMPL's control SST (see CRATES.md), dominated nodes really are retired.
 
 use super::{
-    extract_path, visit_edges, EdgeVisitor, Planner, Problem, PropNode, Propagation, Stats, Step,
+    offer_goal, visit_edges, EdgeVisitor, Planner, Problem, PropNode, Propagation, Stats, Step,
 };
 use crate::rng::Rng;
 use crate::robot::Dynamics;
@@ -294,15 +294,8 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize, const CAP: usize, co
             if let Some(old) = old {
                 self.retire(old);
             }
-            if p.goal.contains::<D, NU>(&end)
-                && self.best.as_ref().is_none_or(|b| cost < b.duration())
-            {
-                if let Ok(path) = extract_path(&self.tree, id, p.prop.tau) {
-                    if p.verify(&path).is_ok() {
-                        self.best = Some(path);
-                        result = Step::Improved { cost };
-                    }
-                }
+            if let Some(cost) = offer_goal(&p, &self.tree, id, &mut self.best) {
+                result = Step::Improved { cost };
             }
         }
         self.stats.nodes = self.tree.len();
