@@ -115,7 +115,8 @@ impl Default for Settings {
 #[derive(Clone, Debug)]
 pub struct Optimum<const NX: usize, const NU: usize> {
     /// The trajectory at `Settings::nodes` nodes (goal angles as reached,
-    /// possibly a 2 pi multiple away from the requested ones).
+    /// possibly a 2 pi multiple away from the requested ones). With the 2N
+    /// check on, these are every other node of the 2N - 1 node solution.
     pub traj: Trajectory<NX, NU>,
     /// SCvx iterations of the final full-resolution solve.
     pub iterations: usize,
@@ -459,7 +460,9 @@ fn scvx<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     RunEnd::MaxIterations(feasible.then_some(cur))
 }
 
-/// Per-dimension end tolerance of the feasibility re-integration: a third of
+/// Per-dimension end tolerance of the feasibility re-integration
+/// ([`check_feasible`]: one sweep from the start, or, for open-loop
+/// unstable motions, interval by interval within 1/30 of it): a third of
 /// the planners' goal region (0.1 m, 0.1 rad, 0.167 m/s, 0.167 rad/s), so a
 /// checked optimum always ends well inside the goal region it serves. The
 /// open-loop re-integration of the quadrotor (a chain of integrators from
@@ -482,13 +485,64 @@ pub fn end_tolerance(k: DimKind) -> f64 {
     v as f64 / 3.0
 }
 
-/// Re-integrate and check a trajectory; returns the reached state.
+/// Re-integrate and check a trajectory; returns the reached state. The
+/// transcribed (quadratic) controls are integrated with RK4, 16 steps per
+/// interval, from the start: the end must be within [`end_tolerance`] of
+/// the goal. If that single sweep fails, each interval is integrated from
+/// its own node and must land within 1/30 of that tolerance on the next
+/// node (multiple shooting), which is what decides for unstable motions.
+/// Bounds are checked along every integrated state either way.
 pub fn check_feasible<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
     t: &Trajectory<NX, NU>,
     xb: &[f64; NX],
 ) -> Result<[f64; NX], String> {
+    // One sweep from the start.
     let states = reintegrate(robot, t, 16);
+    let sweep = check_states::<D, NX, NU>(robot, &states).and_then(|()| {
+        let end = *states.last().expect("at least one state");
+        within::<D, NX, NU>(&end, xb, 1.0).map(|()| end)
+    });
+    if sweep.is_ok() {
+        return sweep;
+    }
+    // Multiple shooting: each interval from its own node must land on the
+    // next node within 1/30 of the end tolerance (so 30 intervals' worth of
+    // drift is the end tolerance). Open-loop unstable motions, a reversing
+    // trailer above all (its hitch angle diverges at v / D = 2 per second),
+    // amplify even 1e-6 defects beyond any tolerance in one sweep; a
+    // trajectory that holds interval by interval is still a solution of the
+    // dynamics under its controls.
+    let n = t.nodes() - 1;
+    let sub = 16;
+    let h = t.tf / (n * sub) as f64;
+    let mut end = t.x[0];
+    for k in 0..n {
+        let mut x = t.x[k];
+        let mut seg = vec![x];
+        for j in 0..sub {
+            let u = t.control_at((k * sub + j) as f64 * h + 0.5 * h);
+            x = s3f_core::integrate::rk4_step(robot, &x, &u, h);
+            seg.push(x);
+        }
+        check_states::<D, NX, NU>(robot, &seg).map_err(|e| format!("{e} (interval {k})"))?;
+        let next = if k + 1 == n { *xb } else { t.x[k + 1] };
+        within::<D, NX, NU>(&x, &next, 1.0 / 30.0).map_err(|e| {
+            format!(
+                "{} (single sweep: {})",
+                e.replace("misses the goal", &format!("misses node {}", k + 1)),
+                sweep.as_ref().err().map_or("", |s| s.as_str())
+            )
+        })?;
+        end = x;
+    }
+    Ok(end)
+}
+
+fn check_states<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    states: &[[f64; NX]],
+) -> Result<(), String> {
     let sb = robot.state_bounds();
     for (j, x) in states.iter().enumerate() {
         for i in 0..NX {
@@ -510,17 +564,24 @@ pub fn check_feasible<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             }
         }
     }
-    let end = *states.last().expect("at least one state");
+    Ok(())
+}
+
+fn within<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    x: &[f64; NX],
+    target: &[f64; NX],
+    fraction: f64,
+) -> Result<(), String> {
     for i in 0..NX {
-        let err = (end[i] - xb[i]).abs();
-        if err.is_nan() || err > end_tolerance(D::KINDS[i]) {
+        let err = (x[i] - target[i]).abs();
+        if err.is_nan() || err > fraction * end_tolerance(D::KINDS[i]) {
             return Err(format!(
                 "re-integration misses the goal in {} by {err:.3e}",
                 D::STATE_NAMES[i]
             ));
         }
     }
-    Ok(end)
+    Ok(())
 }
 
 /// Solve the minimum-time problem from `xa` to `xb` (goal reached exactly;
@@ -602,47 +663,73 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 continue;
             }
         };
-        let reached = match check_feasible(robot, &fine.0, &goal) {
+        // Without the 2N re-solve, the N-node solution is checked and kept.
+        if !s.refine_check {
+            match check_feasible(robot, &fine.0, &goal) {
+                Ok(reached) => {
+                    return Ok(Optimum {
+                        traj: fine.0,
+                        iterations: fine.1,
+                        total_iterations: total,
+                        reached,
+                        tf_fine: None,
+                    })
+                }
+                Err(e) => {
+                    last_err = Some(SolveError::NumericalError(e));
+                    continue;
+                }
+            }
+        }
+        // The 2N - 1 node grid contains the N-node grid (every other node),
+        // so the finer solution, 16x more accurate (O(h^4)), is what is kept
+        // (on the N nodes) and re-integrated: open-loop unstable motions
+        // (a reversing trailer) amplify the transcription error.
+        let fine2 = match scvx(
+            robot,
+            xa,
+            &goal,
+            fine.0.resample(2 * s.nodes - 1),
+            fine_settings,
+            s.defect_tol,
+        ) {
+            RunEnd::Converged(t2, it) => {
+                total += it;
+                if (t2.tf - fine.0.tf).abs() > 0.01 * fine.0.tf {
+                    last_err = Some(SolveError::NumericalError(format!(
+                        "tf {:.4} s at {} nodes but {:.4} s at {}",
+                        fine.0.tf,
+                        s.nodes,
+                        t2.tf,
+                        2 * s.nodes - 1
+                    )));
+                    continue;
+                }
+                t2
+            }
+            _ => {
+                last_err = Some(SolveError::NumericalError(
+                    "the 2N check did not converge".into(),
+                ));
+                continue;
+            }
+        };
+        let reached = match check_feasible(robot, &fine2, &goal) {
             Ok(r) => r,
             Err(e) => {
                 last_err = Some(SolveError::NumericalError(e));
                 continue;
             }
         };
-        let mut tf_fine = None;
-        if s.refine_check {
-            match scvx(
-                robot,
-                xa,
-                &goal,
-                fine.0.resample(2 * s.nodes - 1),
-                fine_settings,
-                s.defect_tol,
-            ) {
-                RunEnd::Converged(t2, it) => {
-                    total += it;
-                    if (t2.tf - fine.0.tf).abs() > 0.01 * fine.0.tf {
-                        last_err = Some(SolveError::NumericalError(format!(
-                            "tf {:.4} s at {} nodes but {:.4} s at {}",
-                            fine.0.tf,
-                            s.nodes,
-                            t2.tf,
-                            2 * s.nodes - 1
-                        )));
-                        continue;
-                    }
-                    tf_fine = Some(t2.tf);
-                }
-                _ => {
-                    last_err = Some(SolveError::NumericalError(
-                        "the 2N check did not converge".into(),
-                    ));
-                    continue;
-                }
-            }
-        }
+        let tf_fine = Some(fine2.tf);
+        let traj = Trajectory {
+            x: fine2.x.iter().step_by(2).copied().collect(),
+            u: fine2.u.iter().step_by(2).copied().collect(),
+            um: fine2.u.iter().skip(1).step_by(2).copied().collect(),
+            tf: fine2.tf,
+        };
         return Ok(Optimum {
-            traj: fine.0,
+            traj,
             iterations: fine.1,
             total_iterations: total,
             reached,
