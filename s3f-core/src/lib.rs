@@ -19,6 +19,7 @@ pub mod map;
 pub mod mlp;
 pub mod model;
 pub mod planner;
+pub mod policy;
 pub mod rng;
 pub mod robot;
 pub mod space;

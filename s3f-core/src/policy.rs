@@ -1,0 +1,234 @@
+//! The learned policy onboard: input encoding, normalisation, the network
+//! (f32 or fixed point) and the squashing of outputs into control bounds.
+//!
+//! Encoding 1 (invariant to where the robot is and which way it faces, so
+//! the network need not learn the symmetry from data):
+//! - car-like robots: the goal's position in the robot's frame, sin and
+//!   cos of the heading error, the current and goal speeds; the trailer adds
+//!   sin and cos of the hitch angle (theta - alpha) now and at the goal;
+//! - quadrotor: the goal's position, the current and goal velocities, all
+//!   rotated by minus the current yaw; sin and cos of the yaw error; pitch,
+//!   roll and rates now; pitch and roll at the goal.
+//!
+//! Outputs `y` map to controls by `u = lo + (hi - lo) (tanh(y) + 1) / 2`.
+
+use crate::mlp::{from_q12, to_q12, MAX_INPUTS};
+use crate::model::Model;
+use crate::robot::{DimKind, Dynamics};
+use crate::space::wrap_angle;
+use crate::steer::Policy;
+use crate::Real;
+
+/// The encoding identifier stored in model blobs for [`encode`].
+pub const ENCODING: u8 = 1;
+
+/// Inputs of [`encode`] for a robot of `nx` states (`None`: unsupported).
+pub const fn encoded_len(nx: usize) -> Option<usize> {
+    match nx {
+        4 => Some(6),
+        5 => Some(10),
+        12 => Some(18),
+        _ => None,
+    }
+}
+
+/// Encode (state, goal) into `out`; returns the number of inputs written
+/// (0 for a robot without an encoding).
+pub fn encode<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    x: &[Real; NX],
+    g: &[Real; NX],
+    out: &mut [Real; MAX_INPUTS],
+) -> usize {
+    let (dx, dy) = (g[0] - x[0], g[1] - x[1]);
+    if NX == 4 || NX == 5 {
+        let (s, c) = libm::sincosf(x[2]);
+        let e = wrap_angle(g[2] - x[2]);
+        let mut v = [
+            c * dx + s * dy,
+            -s * dx + c * dy,
+            libm::sinf(e),
+            libm::cosf(e),
+            x[3],
+            g[3],
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ];
+        let n = if NX == 5 {
+            let (h, hg) = (x[2] - x[4], g[2] - g[4]);
+            v[6] = libm::sinf(h);
+            v[7] = libm::cosf(h);
+            v[8] = libm::sinf(hg);
+            v[9] = libm::cosf(hg);
+            10
+        } else {
+            6
+        };
+        out[..n].copy_from_slice(&v[..n]);
+        return n;
+    }
+    if NX != 12 {
+        // No encoding for this robot (see `encoded_len`).
+        return 0;
+    }
+    // Quadrotor: the yaw is state 8 (the only circular angle).
+    let yaw = (0..NX)
+        .find(|&i| D::KINDS[i] == (DimKind::Angle { wrap: true }))
+        .map_or(0.0, |i| x[i]);
+    let (s, c) = libm::sincosf(yaw);
+    let rot = |a: Real, b: Real| (c * a + s * b, -s * a + c * b);
+    let (px, py) = rot(dx, dy);
+    let (vx, vy) = rot(x[3], x[4]);
+    let (gx, gy) = rot(g[3], g[4]);
+    let e = wrap_angle(g[8] - x[8]);
+    let v = [
+        px,
+        py,
+        g[2] - x[2],
+        vx,
+        vy,
+        x[5],
+        gx,
+        gy,
+        g[5],
+        libm::sinf(e),
+        libm::cosf(e),
+        x[6],
+        x[7],
+        x[9],
+        x[10],
+        x[11],
+        g[6],
+        g[7],
+    ];
+    out[..18].copy_from_slice(&v);
+    18
+}
+
+/// A model as a [`Policy`], in f32 or in fixed point.
+pub struct MlpPolicy<'m, 'a, D> {
+    /// The robot (for control bounds).
+    pub robot: D,
+    /// The loaded model.
+    pub model: &'m Model<'a>,
+    /// Use the integer-only network.
+    pub fixed_point: bool,
+}
+
+impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
+    for MlpPolicy<'_, '_, D>
+{
+    fn control(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> [Real; NU] {
+        let mut raw = [0.0; MAX_INPUTS];
+        let n = encode::<D, NX, NU>(x, goal, &mut raw);
+        let h = &self.model.header;
+        let mut inp = [0.0; MAX_INPUTS];
+        for i in 0..n.min(h.input_mean.len()) {
+            inp[i] = (raw[i] - h.input_mean[i]) * h.input_scale[i];
+        }
+        let mut y = [0.0; NU];
+        let ok = if self.fixed_point {
+            let mut q = [0i16; MAX_INPUTS];
+            for i in 0..n {
+                q[i] = to_q12(inp[i]);
+            }
+            let mut out = [0i16; NU];
+            let r = self.model.mlp_q.forward(&q[..n], &mut out);
+            for k in 0..NU {
+                y[k] = from_q12(out[k]);
+            }
+            r.is_ok()
+        } else {
+            self.model.mlp.forward(&inp[..n], &mut y).is_ok()
+        };
+        let b = self.robot.control_bounds();
+        // A model that does not fit the robot holds the middle of the
+        // bounds (load() already refuses mismatched sizes).
+        core::array::from_fn(|k| {
+            let t = if ok { libm::tanhf(y[k]) } else { 0.0 };
+            b[k].0 + (b[k].1 - b[k].0) * (t + 1.0) * 0.5
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::{Dubins, Quadrotor, Trailer};
+
+    #[test]
+    fn mlp_policy_maps_outputs_into_bounds_in_both_arithmetics() {
+        use crate::mlp::{Dense, DenseQ};
+        use crate::model::{encode as encode_blob, load, ModelHeader};
+        use std::vec;
+        use std::vec::Vec;
+        // Zero weights, output bias 0.5: u = lo + (hi - lo) (tanh(0.5) + 1) / 2.
+        let mut f = vec![0u8; Dense::byte_len(6, 8)];
+        let mut out = vec![0u8; Dense::byte_len(8, 2)];
+        let n = out.len();
+        for k in 0..2 {
+            out[n - 8 + 4 * k..n - 4 + 4 * k].copy_from_slice(&0.5f32.to_le_bytes());
+        }
+        f.extend(out);
+        let mut q = vec![0u8; DenseQ::byte_len(6, 8)];
+        let mut qo = vec![0u8; DenseQ::byte_len(8, 2)];
+        let n = qo.len();
+        for k in 0..2 {
+            qo[n - 8 + 4 * k..n - 4 + 4 * k].copy_from_slice(&2048i32.to_le_bytes());
+        }
+        q.extend(qo);
+        let h = ModelHeader {
+            robot: "dubins",
+            widths: heapless::Vec::from_slice(&[6, 8, 2]).unwrap(),
+            encoding: ENCODING,
+            input_mean: heapless::Vec::from_slice(&[0.0; 6]).unwrap(),
+            input_scale: heapless::Vec::from_slice(&[1.0; 6]).unwrap(),
+            tau: 0.05,
+            substeps: 2,
+            steps: 64,
+            alpha: 10.0,
+            beta: 5.0,
+            mu: 0.2,
+            f32_weights: &f,
+            q_weights: &q,
+        };
+        let mut buf: Vec<u8> = vec![0; 8192];
+        let len = encode_blob(&h, &mut buf).unwrap();
+        let m = load(&buf[..len], "dubins", 6, 2).unwrap();
+        let want = -1.0 + 2.0 * (libm::tanhf(0.5) + 1.0) * 0.5;
+        for fixed_point in [false, true] {
+            let mut p = MlpPolicy {
+                robot: Dubins::default(),
+                model: &m,
+                fixed_point,
+            };
+            let u = p.control(&[0.0, 0.0, 0.0, 1.0], &[1.0, 1.0, 0.0, 0.0]);
+            for v in u {
+                assert!(
+                    (v - want).abs() < 2e-3,
+                    "fixed {fixed_point}: {v} vs {want}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn encodings_are_frame_invariant() {
+        // The same relative situation, rotated and shifted, encodes the same.
+        let mut a = [0.0; MAX_INPUTS];
+        let mut b = [0.0; MAX_INPUTS];
+        let n = encode::<Dubins, 4, 2>(&[0.0, 0.0, 0.0, 1.0], &[1.0, 0.0, 0.5, 0.0], &mut a);
+        let q = core::f32::consts::FRAC_PI_2;
+        encode::<Dubins, 4, 2>(&[2.0, 3.0, q, 1.0], &[2.0, 4.0, q + 0.5, 0.0], &mut b);
+        assert_eq!(Some(n), encoded_len(4));
+        for i in 0..n {
+            assert!((a[i] - b[i]).abs() < 1e-5, "{i}: {} vs {}", a[i], b[i]);
+        }
+        assert_eq!(encode::<Trailer, 5, 2>(&[0.0; 5], &[1.0; 5], &mut a), 10);
+        let mut x = [0.0; 12];
+        x[8] = 1.0;
+        assert_eq!(encode::<Quadrotor, 12, 4>(&x, &[0.5; 12], &mut a), 18);
+        assert_eq!(encoded_len(12), Some(18));
+    }
+}
