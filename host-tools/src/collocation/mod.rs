@@ -276,6 +276,7 @@ fn scvx<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         .expect("static clarabel settings are valid");
     let ll = local_len(NX, NU);
     let mut feasible_tfs: Vec<f64> = Vec::new();
+    let debug = std::env::var_os("S3F_SCVX_DEBUG").is_some();
     for it in 1..=s.max_iterations {
         let z = flat(&cur);
         // Equality rows: boundary (2 NX) then linearised defects (ni NX).
@@ -421,7 +422,7 @@ fn scvx<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             };
         }
         let rho = actual / pred;
-        if std::env::var_os("S3F_SCVX_DEBUG").is_some() {
+        if debug {
             eprintln!("it {it} n {n} r {r:.2e} tf {:.5} -> {:.5} J {j_cur:.6} pred {pred:.3e} act {actual:.3e} rho {rho:.3} defect {:.2e}", cur.tf, cand.tf, max_defect(robot, &cand));
         }
         if rho >= 0.1 {
