@@ -13,6 +13,8 @@ pub mod pairs;
 pub mod plot;
 pub mod robot;
 pub mod run;
+pub mod steering;
+pub mod train;
 
 /// Cells a host-side map may have (256 x 256).
 pub const MAX_CELLS: usize = 256 * 256;

@@ -1,5 +1,7 @@
 //! `s3f`: plan, generate problems, benchmark planners.
 
+mod cmd_learn;
+
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use host_tools::collocation::Settings;
@@ -47,6 +49,8 @@ enum Cmd {
     Nlp(NlpArgs),
     /// Generate a dataset of optimal trajectories (or `merge`, `stats`).
     Dataset(DatasetArgs),
+    /// Train an S3F policy on a dataset and write a model blob.
+    Train(cmd_learn::TrainArgs),
 }
 
 #[derive(Args)]
@@ -810,6 +814,7 @@ fn main() {
         Cmd::Bench(a) => cmd_bench(a),
         Cmd::Nlp(a) => cmd_nlp(a),
         Cmd::Dataset(a) => cmd_dataset(a),
+        Cmd::Train(a) => cmd_learn::cmd_train(a),
     };
     if let Err(e) = r {
         eprintln!("error: {e:#}");

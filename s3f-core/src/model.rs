@@ -74,6 +74,8 @@ pub enum ModelError {
     WrongSizes,
     /// The output buffer is too small to encode into.
     BufferTooSmall,
+    /// An input encoding this build does not know (for this robot).
+    UnknownEncoding(u8),
 }
 
 impl fmt::Display for ModelError {
@@ -92,6 +94,9 @@ impl fmt::Display for ModelError {
             ModelError::WrongRobot => write!(f, "model is for another robot"),
             ModelError::WrongSizes => write!(f, "model input/output sizes do not match"),
             ModelError::BufferTooSmall => write!(f, "buffer too small for the model blob"),
+            ModelError::UnknownEncoding(e) => {
+                write!(f, "model input encoding {e} is unknown for this robot")
+            }
         }
     }
 }
@@ -138,6 +143,17 @@ pub fn load<'a>(
     inputs: usize,
     outputs: usize,
 ) -> Result<Model<'a>, ModelError> {
+    load_with(blob, robot, outputs, |_| Some(inputs))
+}
+
+/// Like [`load`], with the input count a function of the blob's input
+/// encoding (`None`: unknown encoding), as a policy knows it.
+pub fn load_with<'a>(
+    blob: &'a [u8],
+    robot: &str,
+    outputs: usize,
+    inputs_for: impl Fn(u8) -> Option<usize>,
+) -> Result<Model<'a>, ModelError> {
     if blob.len() < PREFIX {
         return Err(ModelError::Truncated);
     }
@@ -160,6 +176,7 @@ pub fn load<'a>(
     if header.robot != robot {
         return Err(ModelError::WrongRobot);
     }
+    let inputs = inputs_for(header.encoding).ok_or(ModelError::UnknownEncoding(header.encoding))?;
     let w = &header.widths;
     if w.len() < 2 || w[0] as usize != inputs || w[w.len() - 1] as usize != outputs {
         return Err(ModelError::WrongSizes);

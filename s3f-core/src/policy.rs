@@ -10,17 +10,24 @@
 //!   rotated by minus the current yaw; sin and cos of the yaw error; pitch,
 //!   roll and rates now; pitch and roll at the goal.
 //!
+//! Encoding 0 ("raw", the baseline it was measured against): the state
+//! then the goal, each dimension as it is except wrapped angles, which
+//! become their sine and cosine.
+//!
 //! Outputs `y` map to controls by `u = lo + (hi - lo) (tanh(y) + 1) / 2`.
 
 use crate::mlp::{from_q12, to_q12, MAX_INPUTS};
-use crate::model::Model;
+use crate::model::{Model, ModelError};
 use crate::robot::{DimKind, Dynamics};
 use crate::space::wrap_angle;
 use crate::steer::Policy;
-use crate::Real;
+use crate::{Error, Real};
 
-/// The encoding identifier stored in model blobs for [`encode`].
+/// The encoding identifier stored in model blobs for [`encode`] (the
+/// default: frame-invariant).
 pub const ENCODING: u8 = 1;
+/// The identifier of [`encode_raw`].
+pub const ENCODING_RAW: u8 = 0;
 
 /// Inputs of [`encode`] for a robot of `nx` states (`None`: unsupported).
 pub const fn encoded_len(nx: usize) -> Option<usize> {
@@ -30,6 +37,66 @@ pub const fn encoded_len(nx: usize) -> Option<usize> {
         12 => Some(18),
         _ => None,
     }
+}
+
+/// Inputs of encoding `encoding` for robot `D` (`None`: unknown encoding or
+/// no encoding for this robot).
+pub fn input_len<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    encoding: u8,
+) -> Option<usize> {
+    match encoding {
+        ENCODING_RAW => {
+            let wrapped = D::KINDS
+                .iter()
+                .filter(|k| **k == DimKind::Angle { wrap: true })
+                .count();
+            let n = 2 * (NX + wrapped);
+            (n <= MAX_INPUTS).then_some(n)
+        }
+        ENCODING => encoded_len(NX),
+        _ => None,
+    }
+}
+
+/// Encode with the encoding named by `encoding`; returns the inputs
+/// written (0 for an unknown encoding).
+pub fn encode_as<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    encoding: u8,
+    x: &[Real; NX],
+    g: &[Real; NX],
+    out: &mut [Real; MAX_INPUTS],
+) -> usize {
+    match encoding {
+        ENCODING_RAW => encode_raw::<D, NX, NU>(x, g, out),
+        ENCODING => encode::<D, NX, NU>(x, g, out),
+        _ => 0,
+    }
+}
+
+/// Encoding 0: state then goal, wrapped angles as sine and cosine.
+pub fn encode_raw<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    x: &[Real; NX],
+    g: &[Real; NX],
+    out: &mut [Real; MAX_INPUTS],
+) -> usize {
+    let Some(len) = input_len::<D, NX, NU>(ENCODING_RAW) else {
+        return 0;
+    };
+    let mut n = 0;
+    for s in [x, g] {
+        for (v, k) in s.iter().zip(D::KINDS) {
+            if k == (DimKind::Angle { wrap: true }) {
+                out[n] = libm::sinf(*v);
+                out[n + 1] = libm::cosf(*v);
+                n += 2;
+            } else {
+                out[n] = *v;
+                n += 1;
+            }
+        }
+    }
+    debug_assert_eq!(n, len);
+    n
 }
 
 /// Encode (state, goal) into `out`; returns the number of inputs written
@@ -106,7 +173,16 @@ pub fn encode<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     18
 }
 
-/// A model as a [`Policy`], in f32 or in fixed point.
+/// Load a model blob for robot `D`: the input count follows from the blob's
+/// encoding; every `model::load` check applies.
+pub fn load_model<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    blob: &[u8],
+) -> Result<Model<'_>, ModelError> {
+    crate::model::load_with(blob, D::NAME, NU, input_len::<D, NX, NU>)
+}
+
+/// A model as a [`Policy`], in f32 or in fixed point. Build it with
+/// [`MlpPolicy::new`], which checks the model fits the robot.
 pub struct MlpPolicy<'m, 'a, D> {
     /// The robot (for control bounds).
     pub robot: D,
@@ -116,12 +192,36 @@ pub struct MlpPolicy<'m, 'a, D> {
     pub fixed_point: bool,
 }
 
+impl<'m, 'a, D> MlpPolicy<'m, 'a, D> {
+    /// A policy over `model` for `robot`: refuses an unknown input encoding
+    /// or network sizes that do not fit the robot.
+    pub fn new<const NX: usize, const NU: usize>(
+        robot: D,
+        model: &'m Model<'a>,
+        fixed_point: bool,
+    ) -> Result<Self, Error>
+    where
+        D: Dynamics<NX, NU>,
+    {
+        let n = input_len::<D, NX, NU>(model.header.encoding)
+            .ok_or(Error::InvalidSetting("model input encoding"))?;
+        if model.mlp.inputs() != n || model.mlp.outputs() != NU {
+            return Err(Error::InvalidSetting("model sizes"));
+        }
+        Ok(Self {
+            robot,
+            model,
+            fixed_point,
+        })
+    }
+}
+
 impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
     for MlpPolicy<'_, '_, D>
 {
     fn control(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> [Real; NU] {
         let mut raw = [0.0; MAX_INPUTS];
-        let n = encode::<D, NX, NU>(x, goal, &mut raw);
+        let n = encode_as::<D, NX, NU>(self.model.header.encoding, x, goal, &mut raw);
         let h = &self.model.header;
         let mut inp = [0.0; MAX_INPUTS];
         for i in 0..n.min(h.input_mean.len()) {
@@ -198,11 +298,7 @@ mod tests {
         let m = load(&buf[..len], "dubins", 6, 2).unwrap();
         let want = -1.0 + 2.0 * (libm::tanhf(0.5) + 1.0) * 0.5;
         for fixed_point in [false, true] {
-            let mut p = MlpPolicy {
-                robot: Dubins::default(),
-                model: &m,
-                fixed_point,
-            };
+            let mut p = MlpPolicy::new(Dubins::default(), &m, fixed_point).unwrap();
             let u = p.control(&[0.0, 0.0, 0.0, 1.0], &[1.0, 1.0, 0.0, 0.0]);
             for v in u {
                 assert!(
@@ -230,5 +326,9 @@ mod tests {
         x[8] = 1.0;
         assert_eq!(encode::<Quadrotor, 12, 4>(&x, &[0.5; 12], &mut a), 18);
         assert_eq!(encoded_len(12), Some(18));
+        assert_eq!(input_len::<Quadrotor, 12, 4>(ENCODING_RAW), Some(26));
+        assert_eq!(input_len::<Trailer, 5, 2>(ENCODING_RAW), Some(14));
+        assert_eq!(encode_raw::<Dubins, 4, 2>(&[0.0; 4], &[1.0; 4], &mut a), 10);
+        assert_eq!(input_len::<Dubins, 4, 2>(7), None);
     }
 }

@@ -1,0 +1,125 @@
+//! S3F steering on the host, through s3f-core's onboard code: load a blob,
+//! wrap it as a policy (f32 or fixed point) and roll it out.
+
+use anyhow::{anyhow, Result};
+use s3f_core::integrate::Propagator;
+use s3f_core::model::Model;
+use s3f_core::policy::{load_model, MlpPolicy};
+use s3f_core::robot::Dynamics;
+use s3f_core::space::{distance, normalize, validate_state};
+use s3f_core::steer::{rollout, Policy, SteerSettings};
+use std::time::Instant;
+
+/// Load `blob` for robot `D` (encoding, sizes and checksum checked).
+pub fn load<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    blob: &[u8],
+) -> Result<Model<'_>> {
+    load_model::<D, NX, NU>(blob).map_err(|e| anyhow!("{e}"))
+}
+
+/// Rollout settings and integration a model was trained with.
+pub fn settings(m: &Model<'_>) -> (Propagator, SteerSettings) {
+    let h = &m.header;
+    (
+        Propagator {
+            tau: h.tau,
+            substeps: h.substeps,
+        },
+        SteerSettings {
+            steps: h.steps,
+            alpha: h.alpha,
+            beta: h.beta,
+            mu: h.mu,
+        },
+    )
+}
+
+/// One steering query's outcome.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    /// Where the chosen end is.
+    pub end: Vec<f64>,
+    /// Duration to the chosen end, seconds (the S3F cost).
+    pub duration: f64,
+    /// Start-goal distance (state metric).
+    pub ds: f64,
+    /// End-goal distance.
+    pub df: f64,
+    /// Wall time of the steer call, seconds.
+    pub secs: f64,
+}
+
+/// Steer from `start` to `goal` with s3f-core's rollout (the onboard code).
+pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    m: &Model<'_>,
+    fixed_point: bool,
+    start: &[f64],
+    goal: &[f64],
+) -> Result<Outcome> {
+    let to = |v: &[f64]| -> Result<[f32; NX]> {
+        let a: [f32; NX] = core::array::from_fn(|i| v.get(i).copied().unwrap_or(f64::NAN) as f32);
+        validate_state(&robot, &a).map_err(|e| anyhow!("{e}"))
+    };
+    let (xa, xb) = (to(start)?, to(goal)?);
+    let (prop, st) = settings(m);
+    let mut policy = MlpPolicy::new(robot, m, fixed_point).map_err(|e| anyhow!("{e}"))?;
+    let t0 = Instant::now();
+    let r = rollout(&robot, &prop, &mut policy, &st, &xa, &xb);
+    let secs = t0.elapsed().as_secs_f64();
+    let ds = distance(&robot, &xa, &xb) as f64;
+    let (end, duration) = match &r {
+        Some(r) if !r.states.is_empty() => (*r.states.last().unwrap_or(&xa), r.duration as f64),
+        _ => (xa, 0.0),
+    };
+    Ok(Outcome {
+        end: end.iter().map(|&v| v as f64).collect(),
+        duration,
+        ds,
+        df: distance(&robot, &end, &xb) as f64,
+        secs,
+    })
+}
+
+/// Distances to the goal after every step of a full rollout (no cut), for
+/// choosing alpha, beta and mu after training.
+pub fn distances<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    policy: &mut P,
+    steps: usize,
+    xa: &[f32; NX],
+    xb: &[f32; NX],
+) -> Vec<f32> {
+    let bounds = robot.control_bounds();
+    let mut x = *xa;
+    let mut out = Vec::with_capacity(steps);
+    for _ in 0..steps {
+        let mut u = policy.control(&x, xb);
+        for (ui, (lo, hi)) in u.iter_mut().zip(bounds) {
+            *ui = if ui.is_nan() { lo } else { ui.clamp(lo, hi) };
+        }
+        x = prop.propagate(robot, &x, &u, 1);
+        normalize::<D, NX, NU>(&mut x);
+        if x.iter().any(|v| !v.is_finite()) {
+            break;
+        }
+        out.push(distance(robot, &x, xb));
+    }
+    out
+}
+
+/// The step count the reward R(t) picks from a rollout's distances (the
+/// same rule as s3f-core's `rollout`; 0: stay).
+pub fn cut(d: &[f32], ds: f32, tau: f32, s: &SteerSettings) -> usize {
+    let (mut best_k, mut best_r) = (0usize, f32::NEG_INFINITY);
+    for (k, &dk) in d.iter().enumerate() {
+        let t = (k + 1) as f32 * tau;
+        let r = s.alpha * (ds - dk) / ds - t + if dk <= s.mu { s.beta } else { 0.0 };
+        if r > best_r {
+            best_r = r;
+            best_k = k + 1;
+        }
+    }
+    best_k
+}

@@ -1,0 +1,204 @@
+//! The training losses and their gradients with respect to the network's
+//! outputs.
+//!
+//! State supervision (the paper's equation): for a sample (G*(t), goal,
+//! G*(t + tau)), `L = |W (F(G*(t), u) - G*(t + tau))|^2 / tau^2` with
+//! `u = squash(pi(G*(t), goal))`, `F` the RK4 propagation for tau (the
+//! planners' integrator, sub-steps included), `W` the state metric's weights
+//! and angle differences taken the short way round. Dividing by tau^2 only
+//! puts the loss in velocity-like units. `dF/du` is exact: forward-mode dual
+//! numbers through the same generic dynamics code, one pass per control.
+//!
+//! Control supervision (the ablation): `L = |(u - u_avg) / half_range|^2`.
+
+use num_dual::Dual64;
+use s3f_core::integrate::rk4_step;
+use s3f_core::robot::{DimKind, Dynamics};
+
+/// What the policy is supervised by.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Supervise {
+    /// The state one step later (S3F).
+    State,
+    /// The tau-averaged optimal control (the paper's negative result).
+    Control,
+}
+
+impl Supervise {
+    /// Name in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Supervise::State => "state",
+            Supervise::Control => "control",
+        }
+    }
+}
+
+/// Network output to control: `lo + (hi - lo) (tanh(y) + 1) / 2`, and its
+/// derivative.
+pub fn squash(y: f64, (lo, hi): (f32, f32)) -> (f64, f64) {
+    let t = y.tanh();
+    let half = (hi - lo) as f64 / 2.0;
+    (lo as f64 + half * (t + 1.0), half * (1.0 - t * t))
+}
+
+/// F(x, u): `substeps` RK4 steps over `tau`, and dF/du (column k is the
+/// derivative with respect to u_k), exact.
+pub fn propagate_jacobian<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    x: &[f64; NX],
+    u: &[f64; NU],
+    tau: f64,
+    substeps: usize,
+) -> ([f64; NX], [[f64; NU]; NX]) {
+    let h = Dual64::new(tau / substeps as f64, 0.0);
+    let mut value = [0.0; NX];
+    let mut jac = [[0.0; NU]; NX];
+    for k in 0..NU {
+        let mut xs: [Dual64; NX] = core::array::from_fn(|i| Dual64::new(x[i], 0.0));
+        let us: [Dual64; NU] =
+            core::array::from_fn(|j| Dual64::new(u[j], if j == k { 1.0 } else { 0.0 }));
+        for _ in 0..substeps {
+            xs = rk4_step(robot, &xs, &us, h);
+        }
+        for i in 0..NX {
+            value[i] = xs[i].re;
+            jac[i][k] = xs[i].eps;
+        }
+    }
+    (value, jac)
+}
+
+fn angle_diff(d: f64) -> f64 {
+    use std::f64::consts::PI;
+    (d + PI).rem_euclid(2.0 * PI) - PI
+}
+
+/// Loss of one sample and its gradient with respect to the outputs `y`.
+#[allow(clippy::too_many_arguments)]
+pub fn sample_loss<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    supervise: Supervise,
+    tau: f64,
+    substeps: usize,
+    y: &[f32],
+    x: &[f64; NX],
+    target: &[f64; NX],
+    u_avg: &[f64; NU],
+    dy: &mut [f32],
+) -> f64 {
+    let b = robot.control_bounds();
+    let mut u = [0.0; NU];
+    let mut du = [0.0; NU];
+    for k in 0..NU {
+        (u[k], du[k]) = squash(y[k] as f64, b[k]);
+    }
+    match supervise {
+        Supervise::State => {
+            let (f, jac) = propagate_jacobian(robot, x, &u, tau, substeps);
+            let w = robot.metric_weights();
+            let mut loss = 0.0;
+            let mut g = [0.0; NU];
+            for i in 0..NX {
+                let mut d = f[i] - target[i];
+                if D::KINDS[i] == (DimKind::Angle { wrap: true }) {
+                    d = angle_diff(d);
+                }
+                let wi = w[i] as f64 / tau;
+                let r = wi * d;
+                loss += r * r;
+                for k in 0..NU {
+                    g[k] += 2.0 * r * wi * jac[i][k];
+                }
+            }
+            for k in 0..NU {
+                dy[k] = (g[k] * du[k]) as f32;
+            }
+            loss
+        }
+        Supervise::Control => {
+            let mut loss = 0.0;
+            for k in 0..NU {
+                let half = (b[k].1 - b[k].0) as f64 / 2.0;
+                let r = (u[k] - u_avg[k]) / half;
+                loss += r * r;
+                dy[k] = (2.0 * r / half * du[k]) as f32;
+            }
+            loss
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s3f_core::robot::{Dubins, Quadrotor, Trailer};
+
+    fn check<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+        robot: D,
+        x: [f64; NX],
+        u: [f64; NU],
+    ) {
+        let (f, jac) = propagate_jacobian(&robot, &x, &u, 0.05, 2);
+        let (f2, _) = propagate_jacobian(&robot, &x, &u, 0.05, 2);
+        assert_eq!(f, f2);
+        for k in 0..NU {
+            let eps = 1e-6;
+            let (mut a, mut b) = (u, u);
+            a[k] += eps;
+            b[k] -= eps;
+            let (fa, _) = propagate_jacobian(&robot, &x, &a, 0.05, 2);
+            let (fb, _) = propagate_jacobian(&robot, &x, &b, 0.05, 2);
+            for i in 0..NX {
+                let fd = (fa[i] - fb[i]) / (2.0 * eps);
+                assert!(
+                    (fd - jac[i][k]).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "{} dF{i}/du{k}: {fd} vs {}",
+                    D::NAME,
+                    jac[i][k]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn control_jacobian_matches_finite_differences() {
+        check(Dubins::default(), [0.3, -1.0, 0.7, 1.5], [0.4, -0.2]);
+        check(Trailer::default(), [0.3, -1.0, 0.7, -0.5, 0.2], [-0.4, 0.3]);
+        let q = Quadrotor::default();
+        let mut x = [0.0; 12];
+        for (i, v) in x.iter_mut().enumerate() {
+            *v = 0.05 * i as f64 - 0.2;
+        }
+        x[2] = 2.0;
+        check(q, x, [3.0, 3.5, 2.5, 3.2]);
+    }
+
+    #[test]
+    fn output_gradients_match_finite_differences() {
+        let d = Dubins::default();
+        let x = [0.0, 0.0, 0.3, 1.0];
+        let target = [0.06, 0.01, 0.33, 1.02];
+        let ua = [0.5, -0.3];
+        for sup in [Supervise::State, Supervise::Control] {
+            let y = [0.2f32, -0.4];
+            let mut dy = [0.0f32; 2];
+            sample_loss(&d, sup, 0.05, 2, &y, &x, &target, &ua, &mut dy);
+            for k in 0..2 {
+                let eps = 1e-3;
+                let (mut a, mut b) = (y, y);
+                a[k] += eps;
+                b[k] -= eps;
+                let mut s = [0.0f32; 2];
+                let la = sample_loss(&d, sup, 0.05, 2, &a, &x, &target, &ua, &mut s);
+                let lb = sample_loss(&d, sup, 0.05, 2, &b, &x, &target, &ua, &mut s);
+                let fd = (la - lb) / (2.0 * eps as f64);
+                assert!(
+                    (fd - dy[k] as f64).abs() < 1e-3 * (1.0 + fd.abs()),
+                    "{sup:?} {k}: {fd} vs {}",
+                    dy[k]
+                );
+            }
+        }
+    }
+}

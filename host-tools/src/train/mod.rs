@@ -1,0 +1,688 @@
+//! Training S3F's policy by state supervision (paper, "Learning the
+//! Policy"), and the control-supervised ablation.
+//!
+//! Data path: dataset shards → [`samples`] (G*(t), goal, G*(t + tau),
+//! tau-averaged control) → inputs encoded exactly as s3f-core encodes them
+//! onboard, normalised by training-set mean and standard deviation →
+//! mini-batch Adam on [`net::Net`] with the [`loss`] gradients. After every
+//! epoch the network is exported to a blob and rolled out *through
+//! s3f-core* on held-out trajectories (the validation split); the blob kept
+//! is the epoch with the best validation steering, and alpha, beta and mu
+//! of the reward are then chosen on the same validation rollouts.
+//!
+//! Determinism: every random draw comes from the seed; gradients are summed
+//! over fixed chunks of a batch in a fixed order, so the thread count does
+//! not change the result.
+
+pub mod export;
+pub mod loss;
+pub mod net;
+pub mod samples;
+
+use crate::dataset::{files_in, read_log, Entry};
+use crate::steering;
+use anyhow::{bail, ensure, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use loss::{sample_loss, Supervise};
+use net::{Adam, Net};
+use rayon::prelude::*;
+use s3f_core::integrate::Propagator;
+use s3f_core::mlp::MAX_INPUTS;
+use s3f_core::policy::{encode_as, input_len, MlpPolicy};
+use s3f_core::rng::Rng;
+use s3f_core::robot::Dynamics;
+use s3f_core::space::{distance, validate_state};
+use s3f_core::steer::SteerSettings;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Training settings (`s3f train` flags).
+#[derive(Clone, Debug)]
+pub struct TrainSettings {
+    /// Hidden layer widths.
+    pub hidden: Vec<usize>,
+    /// Passes over the training samples.
+    pub epochs: usize,
+    /// Samples per Adam step.
+    pub batch: usize,
+    /// Initial learning rate (cosine decay to `lr_final`).
+    pub lr: f32,
+    /// Final learning rate.
+    pub lr_final: f32,
+    /// Sample times drawn per trajectory.
+    pub samples_per_traj: usize,
+    /// Fraction of trajectories held out (by pair index).
+    pub val_fraction: f64,
+    /// Held-out trajectories rolled out after each epoch (at most).
+    pub val_queries: usize,
+    /// Seed of initialisation, sampling and shuffling.
+    pub seed: u64,
+    /// State (S3F) or control (ablation) supervision.
+    pub supervise: Supervise,
+    /// Input encoding (see `s3f_core::policy`).
+    pub encoding: u8,
+    /// Policy step and its RK4 sub-steps.
+    pub prop: Propagator,
+    /// Rollout length (alpha, beta, mu are tuned after training).
+    pub steps: u16,
+    /// Tune alpha, beta, mu on the validation rollouts.
+    pub tune_reward: bool,
+}
+
+impl TrainSettings {
+    /// The paper's sizes: two hidden layers of 256 (three for the quadrotor).
+    pub fn for_robot(nx: usize) -> Self {
+        Self {
+            hidden: if nx >= 12 {
+                vec![256, 256, 256]
+            } else {
+                vec![256, 256]
+            },
+            epochs: 40,
+            batch: 256,
+            lr: 1e-3,
+            lr_final: 2e-5,
+            samples_per_traj: 64,
+            val_fraction: 0.1,
+            val_queries: 300,
+            seed: 0,
+            supervise: Supervise::State,
+            encoding: s3f_core::policy::ENCODING,
+            prop: Propagator::default(),
+            steps: SteerSettings::default().steps,
+            tune_reward: true,
+        }
+    }
+
+    /// Everything that must match for a checkpoint to be resumed.
+    fn fingerprint(&self, robot: &str, data: &str) -> String {
+        format!(
+            "{robot}|{data}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
+            self.hidden,
+            self.epochs,
+            self.batch,
+            self.lr,
+            self.lr_final,
+            self.samples_per_traj,
+            self.val_fraction,
+            self.seed,
+            self.supervise.name(),
+            self.encoding,
+            self.prop.tau
+        )
+    }
+}
+
+/// Validation steering figures of one model.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SteerScore {
+    /// Fraction of queries with d_f / d_s <= 0.1.
+    pub reach: f64,
+    /// Fraction with cost below 1.25 x the optimum.
+    pub cost: f64,
+}
+
+impl SteerScore {
+    fn key(&self) -> f64 {
+        self.reach.min(self.cost) + 1e-3 * (self.reach + self.cost)
+    }
+}
+
+/// What `train` returns.
+#[derive(Clone, Debug)]
+pub struct Trained {
+    /// The blob written.
+    pub blob: Vec<u8>,
+    /// Validation score of the kept blob (after reward tuning).
+    pub score: SteerScore,
+    /// Epoch kept (1-based).
+    pub epoch: usize,
+    /// Training trajectories and samples.
+    pub train_size: (usize, usize),
+    /// Validation trajectories.
+    pub val_size: usize,
+    /// Wall time, seconds (this run; a resumed run counts its own part).
+    pub secs: f64,
+    /// The reward settings chosen.
+    pub steer: SteerSettings,
+}
+
+struct Data {
+    inputs: Vec<f32>,
+    x: Vec<f64>,
+    target: Vec<f64>,
+    u_avg: Vec<f64>,
+    n: usize,
+}
+
+fn encode_all<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    s: &samples::Samples,
+    encoding: u8,
+    n_in: usize,
+) -> Vec<f32> {
+    let n = s.len(NX);
+    let mut out = Vec::with_capacity(n * n_in);
+    let mut buf = [0.0f32; MAX_INPUTS];
+    for k in 0..n {
+        let x: [f32; NX] = core::array::from_fn(|i| s.x[k * NX + i] as f32);
+        let g: [f32; NX] = core::array::from_fn(|i| s.goal[k * NX + i] as f32);
+        let m = encode_as::<D, NX, NU>(encoding, &x, &g, &mut buf);
+        debug_assert_eq!(m, n_in);
+        out.extend_from_slice(&buf[..n_in]);
+    }
+    out
+}
+
+/// Read every shard of `dir` for `robot`.
+pub fn read_dataset(dir: &Path, robot: &str) -> Result<Vec<Entry>> {
+    let files = files_in(dir)?;
+    ensure!(!files.is_empty(), "no dataset files in {}", dir.display());
+    let mut all = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for f in files {
+        let log = read_log(&f)?;
+        ensure!(
+            log.header.robot == robot,
+            "{} holds {} trajectories, not {robot}",
+            f.display(),
+            log.header.robot
+        );
+        for e in log.entries {
+            if seen.insert((log.header.seed, e.index())) {
+                all.push(e);
+            }
+        }
+    }
+    Ok(all)
+}
+
+const CKPT_MAGIC: &[u8; 8] = b"S3FCKPT1";
+
+struct Checkpoint {
+    epoch: usize,
+    net: Net,
+    adam: Adam,
+    best: Option<(usize, f64, Net)>,
+}
+
+fn put_vecs(b: &mut Vec<u8>, v: &[Vec<f32>]) {
+    b.extend((v.len() as u64).to_le_bytes());
+    for x in v {
+        b.extend((x.len() as u64).to_le_bytes());
+        for f in x {
+            b.extend(f.to_le_bytes());
+        }
+    }
+}
+
+struct Cur<'a>(&'a [u8], usize);
+impl Cur<'_> {
+    fn take(&mut self, n: usize) -> Result<&[u8]> {
+        let s = self
+            .0
+            .get(self.1..self.1 + n)
+            .context("checkpoint is truncated")?;
+        self.1 += n;
+        Ok(s)
+    }
+    fn u64(&mut self) -> Result<u64> {
+        Ok(u64::from_le_bytes(self.take(8)?.try_into()?))
+    }
+    fn vecs(&mut self) -> Result<Vec<Vec<f32>>> {
+        let n = self.u64()? as usize;
+        ensure!(n < 64, "checkpoint is malformed");
+        (0..n)
+            .map(|_| {
+                let m = self.u64()? as usize;
+                let b = self.take(4 * m)?;
+                Ok(b.chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect())
+            })
+            .collect()
+    }
+}
+
+fn save_checkpoint(path: &Path, fp: &str, c: &Checkpoint) -> Result<()> {
+    let mut b = CKPT_MAGIC.to_vec();
+    b.extend((fp.len() as u64).to_le_bytes());
+    b.extend(fp.as_bytes());
+    b.extend((c.epoch as u64).to_le_bytes());
+    put_vecs(&mut b, &c.net.params);
+    put_vecs(&mut b, &c.adam.m);
+    put_vecs(&mut b, &c.adam.v);
+    b.extend(c.adam.t.to_le_bytes());
+    match &c.best {
+        Some((e, k, n)) => {
+            b.push(1);
+            b.extend((*e as u64).to_le_bytes());
+            b.extend(k.to_le_bytes());
+            put_vecs(&mut b, &n.params);
+        }
+        None => b.push(0),
+    }
+    b.extend(crc32fast::hash(&b).to_le_bytes());
+    // Write then rename: a kill mid-write leaves the previous checkpoint.
+    let tmp = path.with_extension("ckpt.tmp");
+    std::fs::write(&tmp, &b)?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
+fn load_checkpoint(path: &Path, fp: &str, widths: &[usize]) -> Result<Checkpoint> {
+    let b = std::fs::read(path)?;
+    ensure!(
+        b.len() > 12 && &b[..8] == CKPT_MAGIC,
+        "{} is not a checkpoint",
+        path.display()
+    );
+    let (body, crc) = b.split_at(b.len() - 4);
+    ensure!(
+        crc32fast::hash(body).to_le_bytes() == crc,
+        "{} is corrupted (checksum)",
+        path.display()
+    );
+    let mut c = Cur(body, 8);
+    let n = c.u64()? as usize;
+    let got = std::str::from_utf8(c.take(n)?)?.to_string();
+    ensure!(
+        got == fp,
+        "{} was written with other settings or data ({got}); remove it or match them",
+        path.display()
+    );
+    let epoch = c.u64()? as usize;
+    let mk = |p: Vec<Vec<f32>>| Net {
+        widths: widths.to_vec(),
+        params: p,
+    };
+    let net = mk(c.vecs()?);
+    let adam = Adam {
+        m: c.vecs()?,
+        v: c.vecs()?,
+        t: c.u64()?,
+    };
+    let best = match c.take(1)?[0] {
+        1 => {
+            let e = c.u64()? as usize;
+            let k = f64::from_le_bytes(c.take(8)?.try_into()?);
+            Some((e, k, mk(c.vecs()?)))
+        }
+        _ => None,
+    };
+    let ok = |p: &[Vec<f32>]| {
+        p.len() + 1 == widths.len()
+            && p.iter()
+                .zip(widths.windows(2))
+                .all(|(l, w)| l.len() == w[0] * w[1] + w[1])
+    };
+    ensure!(
+        ok(&net.params) && ok(&adam.m) && ok(&adam.v),
+        "checkpoint sizes do not match the network"
+    );
+    Ok(Checkpoint {
+        epoch,
+        net,
+        adam,
+        best,
+    })
+}
+
+/// A validation query in the onboard number type.
+struct ValQuery<const NX: usize> {
+    start: [f32; NX],
+    goal: [f32; NX],
+    tf: f64,
+}
+
+/// Roll the blob out on every query (f32): the distances after each step.
+fn val_rollouts<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize>(
+    robot: D,
+    blob: &[u8],
+    queries: &[ValQuery<NX>],
+    prop: &Propagator,
+    steps: usize,
+    fixed_point: bool,
+) -> Result<Vec<Vec<f32>>> {
+    let m = steering::load::<D, NX, NU>(blob)?;
+    queries
+        .par_iter()
+        .map(|q| {
+            let mut p = MlpPolicy::new(robot, &m, fixed_point).map_err(|e| anyhow::anyhow!("{e}"))?;
+            Ok(steering::distances(
+                &robot, prop, &mut p, steps, &q.start, &q.goal,
+            ))
+        })
+        .collect()
+}
+
+/// Score rollouts under reward settings `s`.
+fn score<const NX: usize>(
+    d: &[Vec<f32>],
+    queries: &[ValQuery<NX>],
+    ds: &[f32],
+    tau: f32,
+    s: &SteerSettings,
+) -> SteerScore {
+    let (mut reach, mut cost) = (0usize, 0usize);
+    for ((dq, q), &dsq) in d.iter().zip(queries).zip(ds) {
+        let k = steering::cut(dq, dsq, tau, s);
+        let df = if k == 0 { dsq } else { dq[k - 1] };
+        if df <= 0.1 * dsq {
+            reach += 1;
+        }
+        if (k as f64 * tau as f64) <= 1.25 * q.tf {
+            cost += 1;
+        }
+    }
+    let n = queries.len().max(1) as f64;
+    SteerScore {
+        reach: reach as f64 / n,
+        cost: cost as f64 / n,
+    }
+}
+
+/// Train a policy for robot `D` on the dataset in `data`; write the blob to
+/// `out`, a checkpoint to `out.ckpt` after each epoch, and a per-epoch log to
+/// `out.train.csv`. With `resume`, continue from the checkpoint.
+pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize>(
+    robot: D,
+    data: &Path,
+    out: &Path,
+    s: &TrainSettings,
+    resume: bool,
+) -> Result<Trained> {
+    let t0 = Instant::now();
+    let n_in = input_len::<D, NX, NU>(s.encoding)
+        .with_context(|| format!("input encoding {} is unknown for {}", s.encoding, D::NAME))?;
+    ensure!(s.batch > 0 && s.epochs > 0, "batch and epochs must be positive");
+    ensure!(
+        s.hidden.iter().all(|&h| (1..=s3f_core::mlp::MAX_WIDTH).contains(&h))
+            && s.hidden.len() + 1 <= s3f_core::mlp::MAX_LAYERS,
+        "hidden widths must be 1..={} and at most {} layers",
+        s3f_core::mlp::MAX_WIDTH,
+        s3f_core::mlp::MAX_LAYERS - 1
+    );
+    let entries = read_dataset(data, D::NAME)?;
+    let (tr, va) = samples::split(&entries, s.val_fraction);
+    ensure!(
+        tr.len() >= 10,
+        "{} has {} converged training trajectories; at least 10 are needed",
+        data.display(),
+        tr.len()
+    );
+    ensure!(!va.is_empty(), "no validation trajectories (raise --val-fraction or the dataset)");
+    let tau = s.prop.tau as f64;
+    let substeps = s.prop.substeps as usize;
+    let train_s = samples::build::<D, NX, NU>(robot, &tr, tau, s.samples_per_traj, s.seed);
+    let val_s = samples::build::<D, NX, NU>(robot, &va, tau, 16, s.seed ^ 1);
+    let mut tr_in = encode_all::<D, NX, NU>(&train_s, s.encoding, n_in);
+    let mut va_in = encode_all::<D, NX, NU>(&val_s, s.encoding, n_in);
+    let n = train_s.len(NX);
+    // Normalisation from the training inputs.
+    let mut mean = vec![0.0f64; n_in];
+    let mut var = vec![0.0f64; n_in];
+    for r in tr_in.chunks_exact(n_in) {
+        for i in 0..n_in {
+            mean[i] += r[i] as f64 / n as f64;
+        }
+    }
+    for r in tr_in.chunks_exact(n_in) {
+        for i in 0..n_in {
+            var[i] += (r[i] as f64 - mean[i]).powi(2) / n as f64;
+        }
+    }
+    let mean: Vec<f32> = mean.iter().map(|&m| m as f32).collect();
+    let scale: Vec<f32> = var
+        .iter()
+        .map(|&v| if v > 1e-12 { (1.0 / v.sqrt()) as f32 } else { 1.0 })
+        .collect();
+    for buf in [&mut tr_in, &mut va_in] {
+        for r in buf.chunks_exact_mut(n_in) {
+            for i in 0..n_in {
+                r[i] = (r[i] - mean[i]) * scale[i];
+            }
+        }
+    }
+    let train = Data {
+        inputs: tr_in,
+        x: train_s.x,
+        target: train_s.target,
+        u_avg: train_s.u_avg,
+        n,
+    };
+    let val = Data {
+        inputs: va_in,
+        n: val_s.len(NX),
+        x: val_s.x,
+        target: val_s.target,
+        u_avg: val_s.u_avg,
+    };
+    let queries: Vec<ValQuery<NX>> = samples::queries::<NX>(&va)
+        .into_iter()
+        .filter_map(|q| {
+            let a: [f32; NX] = core::array::from_fn(|i| q.start[i] as f32);
+            let b: [f32; NX] = core::array::from_fn(|i| q.goal[i] as f32);
+            Some(ValQuery {
+                start: validate_state(&robot, &a).ok()?,
+                goal: validate_state(&robot, &b).ok()?,
+                tf: q.tf,
+            })
+        })
+        .take(s.val_queries)
+        .collect();
+    let ds: Vec<f32> = queries
+        .iter()
+        .map(|q| distance(&robot, &q.start, &q.goal))
+        .collect();
+
+    let mut widths = vec![n_in];
+    widths.extend(&s.hidden);
+    widths.push(NU);
+    let fp = s.fingerprint(D::NAME, &format!("{}:{}", data.display(), entries.len()));
+    let ckpt_path = PathBuf::from(format!("{}.ckpt", out.display()));
+    let mut ck = if resume && ckpt_path.exists() {
+        let c = load_checkpoint(&ckpt_path, &fp, &widths)?;
+        eprintln!("resuming from {} after epoch {}", ckpt_path.display(), c.epoch);
+        c
+    } else {
+        if ckpt_path.exists() && !resume {
+            bail!(
+                "{} exists: pass --resume to continue it, or remove it",
+                ckpt_path.display()
+            );
+        }
+        let net = Net::new(&widths, s.seed);
+        let adam = Adam::new(&net);
+        Checkpoint {
+            epoch: 0,
+            net,
+            adam,
+            best: None,
+        }
+    };
+    let info = |st: SteerSettings| export::BlobInfo {
+        robot: D::NAME,
+        encoding: s.encoding,
+        mean: &mean,
+        scale: &scale,
+        tau: s.prop.tau,
+        substeps: s.prop.substeps,
+        steer: st,
+    };
+    let base_steer = SteerSettings {
+        steps: s.steps,
+        ..SteerSettings::default()
+    };
+    base_steer.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let log_path = PathBuf::from(format!("{}.train.csv", out.display()));
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("cannot write {}", log_path.display()))?;
+    if ck.epoch == 0 {
+        log.set_len(0)?;
+        writeln!(log, "epoch,train_loss,val_loss,val_reach,val_cost,seconds")?;
+    }
+    let batches = n.div_ceil(s.batch);
+    let total = s.epochs * batches;
+    let bar = ProgressBar::new(total as u64).with_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] epoch {msg} ({eta} left)",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_position((ck.epoch * batches) as u64);
+    const CHUNK: usize = 64;
+    while ck.epoch < s.epochs {
+        let epoch = ck.epoch;
+        let mut order: Vec<usize> = (0..n).collect();
+        let mut rng = Rng::new(s.seed.wrapping_add(1 + epoch as u64));
+        for i in (1..n).rev() {
+            let j = rng.below(i as u32 + 1) as usize;
+            order.swap(i, j);
+        }
+        let mut loss_sum = 0.0;
+        for (b, idx) in order.chunks(s.batch).enumerate() {
+            let step = (epoch * batches + b) as f32 / total as f32;
+            let lr = s.lr_final
+                + 0.5 * (s.lr - s.lr_final) * (1.0 + (std::f32::consts::PI * step).cos());
+            let parts: Vec<(f64, Vec<Vec<f32>>)> = idx
+                .par_chunks(CHUNK)
+                .map(|rows| batch_grad(&robot, s.supervise, tau, substeps, &ck.net, &train, rows, n_in))
+                .collect();
+            let mut grads = parts[0].1.clone();
+            let mut l = parts[0].0;
+            for (pl, pg) in &parts[1..] {
+                l += pl;
+                for (g, h) in grads.iter_mut().zip(pg) {
+                    for (a, b) in g.iter_mut().zip(h) {
+                        *a += b;
+                    }
+                }
+            }
+            let inv = 1.0 / idx.len() as f32;
+            grads.iter_mut().for_each(|g| g.iter_mut().for_each(|v| *v *= inv));
+            ck.adam.step(&mut ck.net, &grads, lr);
+            loss_sum += l;
+            bar.inc(1);
+            bar.set_message(format!(
+                "{}/{} loss {:.4}",
+                epoch + 1,
+                s.epochs,
+                l / idx.len() as f64
+            ));
+        }
+        let train_loss = loss_sum / n as f64;
+        let all: Vec<usize> = (0..val.n).collect();
+        let val_loss: f64 = all
+            .par_chunks(CHUNK)
+            .map(|rows| batch_grad(&robot, s.supervise, tau, substeps, &ck.net, &val, rows, n_in).0)
+            .sum::<f64>()
+            / val.n.max(1) as f64;
+        let b = export::blob(&ck.net, &info(base_steer))?;
+        let d = val_rollouts::<D, NX, NU>(robot, &b, &queries, &s.prop, s.steps as usize, false)?;
+        let sc = score(&d, &queries, &ds, s.prop.tau, &base_steer);
+        ck.epoch += 1;
+        if ck.best.as_ref().is_none_or(|(_, k, _)| sc.key() > *k) {
+            ck.best = Some((ck.epoch, sc.key(), ck.net.clone()));
+        }
+        writeln!(
+            log,
+            "{},{train_loss:.6},{val_loss:.6},{:.4},{:.4},{:.1}",
+            ck.epoch,
+            sc.reach,
+            sc.cost,
+            t0.elapsed().as_secs_f64()
+        )?;
+        bar.println(format!(
+            "epoch {:>3}: train loss {train_loss:.5}, val loss {val_loss:.5}, val steering: reach {:.1}%, cost {:.1}%",
+            ck.epoch,
+            100.0 * sc.reach,
+            100.0 * sc.cost
+        ));
+        save_checkpoint(&ckpt_path, &fp, &ck)?;
+    }
+    bar.finish_and_clear();
+    let (best_epoch, _, best) = ck.best.clone().context("no epoch was trained")?;
+    // Reward settings: a grid over alpha, beta, mu on the validation rollouts.
+    let b = export::blob(&best, &info(base_steer))?;
+    let d = val_rollouts::<D, NX, NU>(robot, &b, &queries, &s.prop, s.steps as usize, false)?;
+    let mut steer = base_steer;
+    let mut best_score = score(&d, &queries, &ds, s.prop.tau, &steer);
+    if s.tune_reward {
+        for alpha in [2.0f32, 5.0, 10.0, 20.0, 40.0, 80.0] {
+            for beta in [0.0f32, 2.0, 5.0, 10.0, 20.0] {
+                for mu in [0.05f32, 0.1, 0.2, 0.3, 0.5] {
+                    let st = SteerSettings {
+                        steps: s.steps,
+                        alpha,
+                        beta,
+                        mu,
+                    };
+                    let sc = score(&d, &queries, &ds, s.prop.tau, &st);
+                    if sc.key() > best_score.key() {
+                        best_score = sc;
+                        steer = st;
+                    }
+                }
+            }
+        }
+    }
+    let blob = export::blob(&best, &info(steer))?;
+    if let Some(dir) = out.parent() {
+        if !dir.as_os_str().is_empty() {
+            std::fs::create_dir_all(dir)?;
+        }
+    }
+    std::fs::write(out, &blob).with_context(|| format!("cannot write {}", out.display()))?;
+    Ok(Trained {
+        blob,
+        score: best_score,
+        epoch: best_epoch,
+        train_size: (tr.len(), n),
+        val_size: va.len(),
+        secs: t0.elapsed().as_secs_f64(),
+        steer,
+    })
+}
+
+/// Loss sum and parameter gradients (not yet averaged) over `rows`.
+#[allow(clippy::too_many_arguments)]
+fn batch_grad<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    sup: Supervise,
+    tau: f64,
+    substeps: usize,
+    net: &Net,
+    data: &Data,
+    rows: &[usize],
+    n_in: usize,
+) -> (f64, Vec<Vec<f32>>) {
+    let mut x = Vec::with_capacity(rows.len() * n_in);
+    for &r in rows {
+        x.extend_from_slice(&data.inputs[r * n_in..(r + 1) * n_in]);
+    }
+    let act = net.forward(&x, rows.len());
+    let y = act.a.last().map(Vec::as_slice).unwrap_or(&[]);
+    let mut dy = vec![0.0f32; rows.len() * NU];
+    let mut loss = 0.0;
+    for (j, &r) in rows.iter().enumerate() {
+        let xs: [f64; NX] = core::array::from_fn(|i| data.x[r * NX + i]);
+        let tg: [f64; NX] = core::array::from_fn(|i| data.target[r * NX + i]);
+        let ua: [f64; NU] = core::array::from_fn(|i| data.u_avg[r * NU + i]);
+        loss += sample_loss(
+            robot,
+            sup,
+            tau,
+            substeps,
+            &y[j * NU..(j + 1) * NU],
+            &xs,
+            &tg,
+            &ua,
+            &mut dy[j * NU..(j + 1) * NU],
+        );
+    }
+    (loss, net.backward(&act, &dy))
+}

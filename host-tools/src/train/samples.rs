@@ -1,0 +1,259 @@
+//! Training samples from optimal trajectories: at times t in [0, tf - tau]
+//! the state G*(t), the goal, the state G*(t + tau) one policy step later
+//! (state supervision) and the tau-average of the optimal control (the
+//! control-supervised ablation).
+//!
+//! G* between collocation nodes is the cubic Hermite interpolant through the
+//! node states and their derivatives f(x_k, u_k): the state polynomial of the
+//! Hermite-Simpson transcription that produced the data, so no re-integration
+//! (and none of its drift on unstable motions) enters the targets.
+
+use crate::dataset::{Entry, Record};
+use s3f_core::rng::Rng;
+use s3f_core::robot::{DimKind, Dynamics};
+
+/// Flat sample arrays (row-major per sample).
+#[derive(Clone, Debug, Default)]
+pub struct Samples {
+    /// G*(t), `nx` per sample.
+    pub x: Vec<f64>,
+    /// The trajectory's goal, `nx` per sample.
+    pub goal: Vec<f64>,
+    /// G*(t + tau), `nx` per sample.
+    pub target: Vec<f64>,
+    /// Mean optimal control over [t, t + tau], `nu` per sample.
+    pub u_avg: Vec<f64>,
+}
+
+impl Samples {
+    /// Number of samples.
+    pub fn len(&self, nx: usize) -> usize {
+        self.x.len() / nx
+    }
+}
+
+/// A trajectory held out for rollout validation.
+#[derive(Clone, Debug)]
+pub struct Query<const NX: usize> {
+    /// Start state.
+    pub start: [f64; NX],
+    /// Goal state.
+    pub goal: [f64; NX],
+    /// Optimal time.
+    pub tf: f64,
+}
+
+fn arr<const N: usize>(v: &[f64]) -> Option<[f64; N]> {
+    v.try_into().ok()
+}
+
+/// A record's nodes as fixed arrays, or `None` if its sizes are wrong.
+fn nodes<const NX: usize, const NU: usize>(
+    r: &Record,
+) -> Option<(Vec<[f64; NX]>, Vec<[f64; NU]>)> {
+    let x: Option<Vec<[f64; NX]>> = r.x.iter().map(|v| arr(v)).collect();
+    let u: Option<Vec<[f64; NU]>> = r.u.iter().map(|v| arr(v)).collect();
+    let (x, u) = (x?, u?);
+    (x.len() >= 2 && x.len() == u.len() && r.tf > 0.0).then_some((x, u))
+}
+
+/// The Hermite state interpolant of a trajectory.
+pub struct Interp<'a, D, const NX: usize, const NU: usize> {
+    x: &'a [[f64; NX]],
+    u: &'a [[f64; NU]],
+    f: Vec<[f64; NX]>,
+    h: f64,
+    _robot: D,
+}
+
+impl<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Interp<'a, D, NX, NU> {
+    /// Over nodes uniform in time on [0, tf].
+    pub fn new(robot: D, x: &'a [[f64; NX]], u: &'a [[f64; NU]], tf: f64) -> Self {
+        let f = x
+            .iter()
+            .zip(u)
+            .map(|(x, u)| robot.derivative(x, u))
+            .collect();
+        Self {
+            x,
+            u,
+            f,
+            h: tf / (x.len() - 1) as f64,
+            _robot: robot,
+        }
+    }
+
+    fn locate(&self, t: f64) -> (usize, f64) {
+        let n = self.x.len();
+        let s = (t / self.h).clamp(0.0, (n - 1) as f64);
+        let k = (s.floor() as usize).min(n - 2);
+        (k, s - k as f64)
+    }
+
+    /// G*(t).
+    pub fn state(&self, t: f64) -> [f64; NX] {
+        let (k, s) = self.locate(t);
+        let (s2, s3) = (s * s, s * s * s);
+        let h00 = 2.0 * s3 - 3.0 * s2 + 1.0;
+        let h10 = s3 - 2.0 * s2 + s;
+        let h01 = -2.0 * s3 + 3.0 * s2;
+        let h11 = s3 - s2;
+        core::array::from_fn(|i| {
+            h00 * self.x[k][i]
+                + h10 * self.h * self.f[k][i]
+                + h01 * self.x[k + 1][i]
+                + h11 * self.h * self.f[k + 1][i]
+        })
+    }
+
+    /// The optimal control at t (linear between nodes).
+    pub fn control(&self, t: f64) -> [f64; NU] {
+        let (k, s) = self.locate(t);
+        core::array::from_fn(|i| (1.0 - s) * self.u[k][i] + s * self.u[k + 1][i])
+    }
+}
+
+/// Wrap circular angles of `x` into [-pi, pi).
+pub fn wrap<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(x: &mut [f64; NX]) {
+    use std::f64::consts::PI;
+    for (v, k) in x.iter_mut().zip(D::KINDS) {
+        if k == (DimKind::Angle { wrap: true }) {
+            *v = (*v + PI).rem_euclid(2.0 * PI) - PI;
+        }
+    }
+}
+
+/// Whether a record belongs to the validation split (by its pair index, so
+/// the split does not depend on file order or sharding).
+pub fn is_validation(index: u64, fraction: f64) -> bool {
+    let h = index.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11;
+    (h as f64 / (1u64 << 53) as f64) < fraction
+}
+
+/// Draw `per_traj` sample times on every converged record (uniform on
+/// [0, tf - tau], a fresh generator per record so the set is reproducible).
+pub fn build<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    records: &[&Record],
+    tau: f64,
+    per_traj: usize,
+    seed: u64,
+) -> Samples {
+    let mut out = Samples::default();
+    for r in records {
+        let Some((x, u)) = nodes::<NX, NU>(r) else {
+            continue;
+        };
+        if r.tf <= tau {
+            continue;
+        }
+        let Some(goal) = arr::<NX>(&r.goal) else {
+            continue;
+        };
+        let g = Interp::new(robot, &x, &u, r.tf);
+        let mut rng = Rng::new(seed ^ r.index.wrapping_mul(0xD1B5_4A32_D192_ED03));
+        for _ in 0..per_traj {
+            let t = rng.unit() as f64 * (r.tf - tau);
+            let mut a = g.state(t);
+            let mut b = g.state(t + tau);
+            wrap::<D, NX, NU>(&mut a);
+            wrap::<D, NX, NU>(&mut b);
+            // Five-point Simpson-free average: the control is linear per
+            // interval, a midpoint rule over 4 sub-intervals is ample.
+            let mut ua = [0.0; NU];
+            for j in 0..4 {
+                let c = g.control(t + tau * (j as f64 + 0.5) / 4.0);
+                for i in 0..NU {
+                    ua[i] += c[i] / 4.0;
+                }
+            }
+            out.x.extend_from_slice(&a);
+            out.goal.extend_from_slice(&goal);
+            out.target.extend_from_slice(&b);
+            out.u_avg.extend_from_slice(&ua);
+        }
+    }
+    out
+}
+
+/// The converged records of entries, split into (training, validation).
+pub fn split(entries: &[Entry], val_fraction: f64) -> (Vec<&Record>, Vec<&Record>) {
+    let mut tr = Vec::new();
+    let mut va = Vec::new();
+    for e in entries {
+        if let Entry::Optimum(r) = e {
+            if is_validation(r.index, val_fraction) {
+                va.push(r);
+            } else {
+                tr.push(r);
+            }
+        }
+    }
+    (tr, va)
+}
+
+/// Validation queries (start, goal, optimal time) of records.
+pub fn queries<const NX: usize>(records: &[&Record]) -> Vec<Query<NX>> {
+    records
+        .iter()
+        .filter_map(|r| {
+            Some(Query {
+                start: arr(&r.start)?,
+                goal: arr(&r.goal)?,
+                tf: r.tf,
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s3f_core::robot::Dubins;
+
+    #[test]
+    fn hermite_interpolant_tracks_the_dynamics() {
+        // Straight acceleration at 1 m/s^2 from rest: x = t^2 / 2 exactly
+        // representable by the cubic.
+        let d = Dubins::default();
+        let n = 5;
+        let tf = 2.0;
+        let x: Vec<[f64; 4]> = (0..n)
+            .map(|k| {
+                let t = tf * k as f64 / (n - 1) as f64;
+                [t * t / 2.0, 0.0, 0.0, t]
+            })
+            .collect();
+        let u = vec![[1.0, 0.0]; n];
+        let g = Interp::new(d, &x, &u, tf);
+        for t in [0.1, 0.77, 1.3, 1.99] {
+            let s = g.state(t);
+            assert!((s[0] - t * t / 2.0).abs() < 1e-12 && (s[3] - t).abs() < 1e-12);
+        }
+        let r = Record {
+            index: 3,
+            tf,
+            start: x[0].to_vec(),
+            goal: x[n - 1].to_vec(),
+            x: x.iter().map(|v| v.to_vec()).collect(),
+            u: u.iter().map(|v| v.to_vec()).collect(),
+        };
+        let s = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 1);
+        assert_eq!(s.len(4), 10);
+        for k in 0..10 {
+            let (a, b) = (s.x[4 * k + 3], s.target[4 * k + 3]);
+            assert!((b - a - 0.05).abs() < 1e-12);
+            assert!((s.u_avg[2 * k] - 1.0).abs() < 1e-12);
+        }
+        // Same seed, same samples.
+        let again = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 1);
+        assert_eq!(s.x, again.x);
+    }
+
+    #[test]
+    fn split_is_by_index() {
+        let n = (0..10000).filter(|&i| is_validation(i, 0.1)).count();
+        assert!((800..1200).contains(&n), "{n}");
+        assert_eq!(is_validation(17, 0.1), is_validation(17, 0.1));
+    }
+}
