@@ -66,15 +66,21 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
     macro_rules! set {
         ($($f:ident),*) => { $(if let Some(v) = a.$f { s.$f = v; })* };
     }
-    set!(epochs, batch, lr, samples_per_traj, val_fraction, encoding, steps);
+    set!(
+        epochs,
+        batch,
+        lr,
+        samples_per_traj,
+        val_fraction,
+        encoding,
+        steps
+    );
     s.seed = a.seed;
     s.supervise = a.supervise;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.threads.unwrap_or(0))
         .build()?;
-    let t = pool.install(|| {
-        with_robot!(a.robot, |r| train(r, &a.data, &a.out, &s, a.resume))
-    })?;
+    let t = pool.install(|| with_robot!(a.robot, |r| train(r, &a.data, &a.out, &s, a.resume)))?;
     println!(
         "{}: kept epoch {} of {}; validation steering (f32, {} held-out trajectories): d_f/d_s <= 0.1 on {:.1}%, cost <= 1.25 x NLP on {:.1}%",
         a.robot,
@@ -89,10 +95,399 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
         t.steer.alpha, t.steer.beta, t.steer.mu, t.steer.steps, s.prop.tau, t.train_size.0, t.train_size.1, t.secs
     );
     println!("wrote {} ({} bytes)", a.out.display(), t.blob.len());
-    let _ = std::fs::metadata(&a.out).with_context(|| "model not written")?;
-    let _ = a.robot.name();
     Ok(())
 }
 
-#[allow(dead_code)]
-fn _uses<D: Dynamics<4, 2>>() {}
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Robot of each model (repeat with --model; the same robot may repeat).
+    #[arg(long, value_enum, required = true)]
+    robot: Vec<RobotKind>,
+    /// Model blobs, one per --robot, in order.
+    #[arg(long, required = true)]
+    model: Vec<PathBuf>,
+    /// Queries per robot (converged NLP references).
+    #[arg(long, default_value_t = 1500)]
+    queries: usize,
+    /// Seed of the random pairs (use one the training data did not).
+    #[arg(long, default_value_t = 9001)]
+    seed: u64,
+    /// Output folder (CSV per model, plots, the NLP reference cache).
+    #[arg(long)]
+    out: PathBuf,
+    /// Worker threads for the NLP references (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// One NLP reference: pair index, status, optimal time, solve time.
+#[derive(Clone, Debug)]
+struct Reference {
+    index: u64,
+    status: String,
+    tf: f64,
+    solve_s: f64,
+}
+
+/// Solve (or read back) NLP references for `robot` until `want` converged.
+/// Each solve is appended to `path` as it finishes, so a killed run resumes.
+fn references(
+    robot: RobotKind,
+    seed: u64,
+    want: usize,
+    path: &std::path::Path,
+    threads: Option<usize>,
+) -> Result<Vec<Reference>> {
+    let mut have: Vec<Reference> = Vec::new();
+    if path.exists() {
+        let mut r = csv::Reader::from_path(path)?;
+        for row in r.records() {
+            let Ok(row) = row else { break };
+            let (Some(s), Some(i), Some(st), Some(tf), Some(t)) =
+                (row.get(0), row.get(1), row.get(2), row.get(3), row.get(4))
+            else {
+                continue;
+            };
+            anyhow::ensure!(
+                s.parse::<u64>().ok() == Some(seed),
+                "{} holds references of seed {s}, not {seed}: use another --out",
+                path.display()
+            );
+            have.push(Reference {
+                index: i.parse()?,
+                status: st.to_string(),
+                tf: tf.parse().unwrap_or(f64::NAN),
+                solve_s: t.parse()?,
+            });
+        }
+    }
+    let fresh = !path.exists();
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    let w = std::sync::Mutex::new(csv::Writer::from_writer(file));
+    if fresh {
+        let mut g = w.lock().map_err(|_| anyhow::anyhow!("lock"))?;
+        g.write_record(["seed", "index", "status", "tf", "solve_s"])?;
+        g.flush()?;
+    }
+    let settings = host_tools::collocation::Settings::default();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.unwrap_or(0))
+        .build()?;
+    let done: std::collections::HashSet<u64> = have.iter().map(|r| r.index).collect();
+    let mut next = 0u64;
+    loop {
+        let ok = have.iter().filter(|r| r.status == "converged").count();
+        if ok >= want {
+            break;
+        }
+        let need = ((want - ok) as f64 * 1.15).ceil() as u64 + 4;
+        let mut batch = Vec::new();
+        while (batch.len() as u64) < need {
+            if !done.contains(&next) {
+                batch.push(next);
+            }
+            next += 1;
+        }
+        let pb = crate::progress(batch.len() as u64, &format!("nlp references {robot}"));
+        let got: Vec<Result<Reference>> = pool.install(|| {
+            use rayon::prelude::*;
+            batch
+                .par_iter()
+                .map(|&i| {
+                    let pair = host_tools::pairs::random_pair(robot, seed, i);
+                    let r = host_tools::nlp::solve_pair(robot, &pair, &settings);
+                    let rf = Reference {
+                        index: i,
+                        status: r.status.to_string(),
+                        tf: r.tf.unwrap_or(f64::NAN),
+                        solve_s: r.solve_s,
+                    };
+                    let mut g = w.lock().map_err(|_| anyhow::anyhow!("lock"))?;
+                    g.write_record([
+                        seed.to_string(),
+                        i.to_string(),
+                        rf.status.clone(),
+                        format!("{:.6}", rf.tf),
+                        format!("{:.6}", rf.solve_s),
+                    ])?;
+                    g.flush()?;
+                    pb.inc(1);
+                    Ok(rf)
+                })
+                .collect()
+        });
+        pb.finish_and_clear();
+        for r in got {
+            have.push(r?);
+        }
+    }
+    have.sort_by_key(|r| r.index);
+    Ok(have)
+}
+
+/// Per-query figures of one model in one arithmetic.
+struct Steered {
+    df: Vec<f64>,
+    cost: Vec<f64>,
+    secs: Vec<f64>,
+}
+
+fn eval_model<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    kind: RobotKind,
+    blob: &[u8],
+    seed: u64,
+    refs: &[&Reference],
+    fixed_point: bool,
+) -> Result<(Vec<f64>, Steered)> {
+    let m = host_tools::steering::load::<D, NX, NU>(blob)?;
+    let mut out = Steered {
+        df: vec![],
+        cost: vec![],
+        secs: vec![],
+    };
+    let mut ds = vec![];
+    // One thread: the steer times are the figures.
+    for r in refs {
+        let (a, b) = host_tools::pairs::random_pair(kind, seed, r.index);
+        let o = host_tools::steering::steer(robot, &m, fixed_point, &a, &b)?;
+        ds.push(o.ds);
+        out.df.push(o.df);
+        out.cost.push(o.duration);
+        out.secs.push(o.secs);
+    }
+    Ok((ds, out))
+}
+
+fn frac(v: impl Iterator<Item = bool>) -> f64 {
+    let (mut k, mut n) = (0usize, 0usize);
+    for b in v {
+        k += b as usize;
+        n += 1;
+    }
+    k as f64 / n.max(1) as f64
+}
+
+pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
+    use host_tools::plot::{cdf_plot, Curve};
+    anyhow::ensure!(
+        a.robot.len() == a.model.len(),
+        "give one --model per --robot ({} robots, {} models)",
+        a.robot.len(),
+        a.model.len()
+    );
+    anyhow::ensure!(a.queries > 0, "--queries must be positive");
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let mut dist_curves = Vec::new();
+    let mut cost_curves = Vec::new();
+    let mut summary = csv::Writer::from_path(a.out.join("summary.csv"))?;
+    summary.write_record([
+        "label",
+        "robot",
+        "queries",
+        "reach_f32",
+        "cost_f32",
+        "reach_fixed",
+        "cost_fixed",
+        "steer_ms_f32",
+        "steer_ms_fixed",
+        "nlp_ms",
+        "nlp_over_steer",
+    ])?;
+    for (k, (&robot, model)) in a.robot.iter().zip(&a.model).enumerate() {
+        let blob = std::fs::read(model)
+            .with_context(|| format!("cannot read model {}", model.display()))?;
+        let refs = references(
+            robot,
+            a.seed,
+            a.queries,
+            &a.out.join(format!("{robot}-nlp-seed{}.csv", a.seed)),
+            a.threads,
+        )?;
+        let conv: Vec<&Reference> = refs
+            .iter()
+            .filter(|r| r.status == "converged" && r.tf.is_finite())
+            .take(a.queries)
+            .collect();
+        let attempted = refs
+            .iter()
+            .take_while(|r| conv.last().is_none_or(|l| r.index <= l.index))
+            .count();
+        let (ds, f) = with_robot!(robot, |r| eval_model(r, robot, &blob, a.seed, &conv, false))?;
+        let (_, q) = with_robot!(robot, |r| eval_model(r, robot, &blob, a.seed, &conv, true))?;
+        let stem = model
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_else(|| robot.to_string());
+        let label = if a
+            .model
+            .iter()
+            .filter(|m| m.file_stem() == model.file_stem())
+            .count()
+            > 1
+        {
+            format!("{stem}#{k}")
+        } else {
+            stem
+        };
+        let mut w = csv::Writer::from_path(a.out.join(format!("{label}.csv")))?;
+        w.write_record([
+            "index",
+            "d_s",
+            "d_f",
+            "s3f_cost",
+            "nlp_cost",
+            "d_f_fixed",
+            "s3f_cost_fixed",
+            "steer_s",
+            "steer_s_fixed",
+            "nlp_s",
+        ])?;
+        for (i, r) in conv.iter().enumerate() {
+            w.write_record([
+                r.index.to_string(),
+                format!("{:.6}", ds[i]),
+                format!("{:.6}", f.df[i]),
+                format!("{:.4}", f.cost[i]),
+                format!("{:.6}", r.tf),
+                format!("{:.6}", q.df[i]),
+                format!("{:.4}", q.cost[i]),
+                format!("{:.6}", f.secs[i]),
+                format!("{:.6}", q.secs[i]),
+                format!("{:.6}", r.solve_s),
+            ])?;
+        }
+        w.flush()?;
+        let ratio_d =
+            |s: &Steered| -> Vec<f64> { s.df.iter().zip(&ds).map(|(f, d)| f / d).collect() };
+        let ratio_c =
+            |s: &Steered| -> Vec<f64> { s.cost.iter().zip(&conv).map(|(c, r)| c / r.tf).collect() };
+        let reach = |s: &Steered| frac(ratio_d(s).into_iter().map(|v| v <= 0.1));
+        let cost = |s: &Steered| frac(ratio_c(s).into_iter().map(|v| v <= 1.25));
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let nlp_s = mean(&conv.iter().map(|r| r.solve_s).collect::<Vec<_>>());
+        let (sf, sq) = (mean(&f.secs), mean(&q.secs));
+        println!(
+            "{label} ({robot}, {} queries of {attempted} random pairs; the rest had no NLP optimum):",
+            conv.len()
+        );
+        println!(
+            "  f32:         d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, mean steer {:.3} ms",
+            100.0 * reach(&f),
+            100.0 * cost(&f),
+            1e3 * sf
+        );
+        println!(
+            "  fixed point: d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, mean steer {:.3} ms",
+            100.0 * reach(&q),
+            100.0 * cost(&q),
+            1e3 * sq
+        );
+        println!(
+            "  NLP mean solve {:.1} ms: S3F (f32) steers {:.0}x faster",
+            1e3 * nlp_s,
+            nlp_s / sf.max(1e-12)
+        );
+        summary.write_record([
+            label.clone(),
+            robot.to_string(),
+            conv.len().to_string(),
+            format!("{:.4}", reach(&f)),
+            format!("{:.4}", cost(&f)),
+            format!("{:.4}", reach(&q)),
+            format!("{:.4}", cost(&q)),
+            format!("{:.4}", 1e3 * sf),
+            format!("{:.4}", 1e3 * sq),
+            format!("{:.2}", 1e3 * nlp_s),
+            format!("{:.1}", nlp_s / sf.max(1e-12)),
+        ])?;
+        for (s, dashed, tag) in [(&f, false, "f32"), (&q, true, "fixed")] {
+            dist_curves.push(Curve {
+                label: format!("{label} {tag}"),
+                values: ratio_d(s),
+                dashed,
+                colour: k,
+            });
+            cost_curves.push(Curve {
+                label: format!("{label} {tag}"),
+                values: ratio_c(s),
+                dashed,
+                colour: k,
+            });
+        }
+    }
+    summary.flush()?;
+    cdf_plot(
+        &a.out.join("dist_cdf.svg"),
+        "S3F steering: distance left to the goal",
+        "d_f / d_s",
+        &dist_curves,
+        (0.0, 0.5),
+        Some(0.1),
+    )?;
+    cdf_plot(
+        &a.out.join("cost_cdf.svg"),
+        "S3F steering: cost against the NLP optimum",
+        "S3F cost / NLP cost",
+        &cost_curves,
+        (0.5, 2.0),
+        Some(1.25),
+    )?;
+    println!(
+        "wrote {}/{{summary.csv, dist_cdf.svg, cost_cdf.svg}} and one CSV per model",
+        a.out.display()
+    );
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct SteerArgs {
+    /// Robot.
+    #[arg(long, value_enum)]
+    robot: RobotKind,
+    /// Model blob.
+    #[arg(long)]
+    model: PathBuf,
+    /// Pairs file (same format as `s3f nlp --pairs`).
+    #[arg(long)]
+    pairs: PathBuf,
+    /// Results CSV: `index,tf,` then the end state.
+    #[arg(long, default_value = "steer.csv")]
+    out: PathBuf,
+    /// Use the fixed-point network.
+    #[arg(long)]
+    fixed_point: bool,
+}
+
+pub fn cmd_steer(a: SteerArgs) -> Result<()> {
+    let text = std::fs::read_to_string(&a.pairs)
+        .with_context(|| format!("cannot read {}", a.pairs.display()))?;
+    let pairs = host_tools::pairs::parse_pairs(&text, a.robot, &a.pairs.display().to_string())?;
+    let blob = std::fs::read(&a.model)
+        .with_context(|| format!("cannot read model {}", a.model.display()))?;
+    let mut w = csv::Writer::from_path(&a.out)
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
+    let mut header = vec!["index".to_string(), "tf".to_string()];
+    header.extend(a.robot.state_names().iter().map(|s| s.to_string()));
+    w.write_record(&header)?;
+    let rows = with_robot!(a.robot, |r| host_tools::steering::steer_pairs(
+        r,
+        &blob,
+        &pairs,
+        a.fixed_point
+    ))
+    .with_context(|| format!("model {}", a.model.display()))?;
+    for (i, o) in rows.into_iter().enumerate() {
+        let mut row = vec![i.to_string(), format!("{:.4}", o.duration)];
+        row.extend(o.end.iter().map(|v| format!("{v:.6}")));
+        w.write_record(&row)?;
+    }
+    w.flush()?;
+    println!("steered {} pairs; wrote {}", pairs.len(), a.out.display());
+    Ok(())
+}

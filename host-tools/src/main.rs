@@ -51,6 +51,10 @@ enum Cmd {
     Dataset(DatasetArgs),
     /// Train an S3F policy on a dataset and write a model blob.
     Train(cmd_learn::TrainArgs),
+    /// Evaluate models against NLP optima on fresh random pairs (CSV, CDF plots).
+    EvalSteer(cmd_learn::EvalArgs),
+    /// Steer with a model between the pairs of a file (CSV of end states).
+    Steer(cmd_learn::SteerArgs),
 }
 
 #[derive(Args)]
@@ -184,9 +188,62 @@ struct PlannerOpts {
     /// SST witness pruning radius (state metric).
     #[arg(long, default_value_t = s3f_core::planner::SstSettings::default().pruning_radius)]
     pruning_radius: Real,
+    /// Model blob for s3f-rrt* (default: the shipped models/ROBOT.s3f).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Run s3f-rrt*'s policy in fixed point.
+    #[arg(long)]
+    fixed_point: bool,
+}
+
+/// The shipped model of `robot`: `models/ROBOT.s3f` under the current
+/// folder, else under the workspace this binary was built from.
+fn shipped_model(robot: RobotKind) -> Option<PathBuf> {
+    let name = format!("{robot}.s3f");
+    [
+        PathBuf::from("models").join(&name),
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../models")
+            .join(&name),
+    ]
+    .into_iter()
+    .find(|p| p.is_file())
 }
 
 impl PlannerOpts {
+    /// The planner to use when none is named: S3F-RRT* when a model exists.
+    fn default_planner(&self, robot: RobotKind) -> PlannerKind {
+        if self.model.is_some() || shipped_model(robot).is_some() {
+            PlannerKind::S3fRrtStar
+        } else {
+            eprintln!("note: no model for {robot} (models/{robot}.s3f); planning with SST");
+            PlannerKind::Sst
+        }
+    }
+
+    fn settings_for(
+        &self,
+        robot: RobotKind,
+        planner: PlannerKind,
+        time: f64,
+    ) -> Result<RunSettings> {
+        let mut s = self.settings(planner, time)?;
+        if planner == PlannerKind::S3fRrtStar {
+            let path = self
+                .model
+                .clone()
+                .or_else(|| shipped_model(robot))
+                .with_context(|| {
+                    format!("s3f-rrt* needs a model: no models/{robot}.s3f, pass --model")
+                })?;
+            let blob = std::fs::read(&path)
+                .with_context(|| format!("cannot read model {}", path.display()))?;
+            s.model = Some(blob.into());
+            s.fixed_point = self.fixed_point;
+        }
+        Ok(s)
+    }
+
     fn settings(&self, planner: PlannerKind, time: f64) -> Result<RunSettings> {
         if !(time.is_finite() && time > 0.0) {
             bail!("--time must be a positive number of seconds");
@@ -213,9 +270,9 @@ struct PlanArgs {
     /// Robot.
     #[arg(long, value_enum, default_value_t = RobotKind::Dubins)]
     robot: RobotKind,
-    /// Planner (default: the best available).
-    #[arg(long, value_enum, default_value_t = PlannerKind::Sst)]
-    planner: PlannerKind,
+    /// Planner (default: s3f-rrt* with the shipped model, else sst).
+    #[arg(long, value_enum)]
+    planner: Option<PlannerKind>,
     /// Map file (text map or BARN grid); default: a generated BARN-style map.
     #[arg(long)]
     map: Option<PathBuf>,
@@ -368,11 +425,12 @@ fn cmd_plan(a: PlanArgs) -> Result<()> {
             g
         }
     };
-    let mut settings = a.opts.settings(a.planner, a.time)?;
+    let planner = a.planner.unwrap_or_else(|| a.opts.default_planner(robot));
+    let mut settings = a.opts.settings_for(robot, planner, a.time)?;
     settings.collect_edges = true;
     println!(
         "planning: {robot} with {} on {} ({}x{}), {:.1} s budget",
-        a.planner.name(),
+        planner.name(),
         a.map.as_ref().map_or_else(
             || format!("generated map (seed {})", a.map_seed),
             |p| p.display().to_string()
@@ -388,14 +446,14 @@ fn cmd_plan(a: PlanArgs) -> Result<()> {
         Some(c) => format!(
             "{} / {}: best {c:.2} s, {} nodes, {} iterations",
             robot,
-            a.planner.name(),
+            planner.name(),
             report.nodes,
             report.iterations
         ),
         None => format!(
             "{} / {}: no solution in {:.1} s, {} nodes",
             robot,
-            a.planner.name(),
+            planner.name(),
             a.time,
             report.nodes
         ),
@@ -477,7 +535,12 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     if problems.is_empty() {
         bail!("{} holds no problems", a.problems.display());
     }
-    let settings = a.opts.settings(a.planner, a.time)?;
+    let robots: std::collections::BTreeSet<&str> =
+        problems.iter().map(|p| p.robot.name()).collect();
+    if a.planner == PlannerKind::S3fRrtStar && robots.len() > 1 {
+        bail!("s3f-rrt* benches one robot per problems file (its model); this one has {robots:?}");
+    }
+    let settings = a.opts.settings_for(problems[0].robot, a.planner, a.time)?;
     let mut out = csv::Writer::from_path(&a.out)
         .with_context(|| format!("cannot write {}", a.out.display()))?;
     out.write_record([
@@ -815,6 +878,8 @@ fn main() {
         Cmd::Nlp(a) => cmd_nlp(a),
         Cmd::Dataset(a) => cmd_dataset(a),
         Cmd::Train(a) => cmd_learn::cmd_train(a),
+        Cmd::EvalSteer(a) => cmd_learn::cmd_eval_steer(a),
+        Cmd::Steer(a) => cmd_learn::cmd_steer(a),
     };
     if let Err(e) = r {
         eprintln!("error: {e:#}");

@@ -139,3 +139,132 @@ where
         .map_err(|e| anyhow::anyhow!("cannot write the picture: {e}"))?;
     Ok(())
 }
+
+/// One curve of a CDF plot.
+pub struct Curve {
+    /// Legend label.
+    pub label: String,
+    /// The sample (any order).
+    pub values: Vec<f64>,
+    /// Dashed (e.g. the fixed-point twin of a curve).
+    pub dashed: bool,
+    /// Palette index (a curve and its dashed twin share one).
+    pub colour: usize,
+}
+
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(30, 80, 220),
+    RGBColor(220, 60, 30),
+    RGBColor(20, 150, 60),
+    RGBColor(150, 60, 190),
+    RGBColor(200, 140, 0),
+    RGBColor(60, 60, 60),
+];
+
+/// Empirical CDFs of several samples on one figure (like the paper's
+/// steering figures), SVG or PNG by extension; `marker` draws a vertical
+/// line at a threshold of interest.
+pub fn cdf_plot(
+    out: &Path,
+    title: &str,
+    x_label: &str,
+    curves: &[Curve],
+    x_range: (f64, f64),
+    marker: Option<f64>,
+) -> anyhow::Result<()> {
+    register_fonts();
+    let dims = (760, 520);
+    if out
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+    {
+        draw_cdf(
+            BitMapBackend::new(out, dims).into_drawing_area(),
+            title,
+            x_label,
+            curves,
+            x_range,
+            marker,
+        )
+    } else {
+        draw_cdf(
+            SVGBackend::new(out, dims).into_drawing_area(),
+            title,
+            x_label,
+            curves,
+            x_range,
+            marker,
+        )
+    }
+}
+
+fn draw_cdf<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    x_label: &str,
+    curves: &[Curve],
+    (x0, x1): (f64, f64),
+    marker: Option<f64>,
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(14)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(x0..x1, 0.0..1.0)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc("fraction of queries")
+        .label_style(("sans-serif", 13))
+        .draw()?;
+    if let Some(m) = marker {
+        chart.draw_series(std::iter::once(PathElement::new(
+            vec![(m, 0.0), (m, 1.0)],
+            RGBColor(150, 150, 150).stroke_width(1),
+        )))?;
+    }
+    for c in curves {
+        let mut v: Vec<f64> = c.values.iter().copied().filter(|x| !x.is_nan()).collect();
+        v.sort_by(|a, b| a.total_cmp(b));
+        let n = v.len().max(1) as f64;
+        let mut pts = vec![(x0, 0.0)];
+        for (i, x) in v.iter().enumerate() {
+            let x = x.clamp(x0, x1);
+            pts.push((x, i as f64 / n));
+            pts.push((x, (i + 1) as f64 / n));
+        }
+        pts.push((x1, v.iter().filter(|&&x| x <= x1).count() as f64 / n));
+        let col = PALETTE[c.colour % PALETTE.len()];
+        let style = col.stroke_width(2);
+        if c.dashed {
+            chart
+                .draw_series(DashedLineSeries::new(pts, 6, 4, style))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(1))
+                });
+        } else {
+            chart
+                .draw_series(LineSeries::new(pts, style))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2))
+                });
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()?;
+    root.present()
+        .map_err(|e| anyhow::anyhow!("cannot write the plot: {e}"))?;
+    Ok(())
+}

@@ -9,8 +9,10 @@ use s3f_core::planner::{
     Planner, Problem, Propagation, Rrt, RrtSettings, RrtStarSettings, Sst, SstSettings,
     SteerRrtStar, Step,
 };
+use s3f_core::policy::MlpPolicy;
 use s3f_core::robot::Dynamics;
 use s3f_core::space::GoalRegion;
+use s3f_core::steer::PolicySteer;
 use s3f_core::Real;
 use std::time::{Duration, Instant};
 
@@ -24,6 +26,9 @@ pub enum PlannerKind {
     /// RRT* steered by the collocation solver (host only, slow by nature).
     #[value(name = "nlp-rrt*")]
     NlpRrtStar,
+    /// S3F-RRT*: RRT* steered by a learned policy (needs a model blob).
+    #[value(name = "s3f-rrt*")]
+    S3fRrtStar,
 }
 
 impl PlannerKind {
@@ -33,6 +38,7 @@ impl PlannerKind {
             PlannerKind::Rrt => "rrt",
             PlannerKind::Sst => "sst",
             PlannerKind::NlpRrtStar => "nlp-rrt*",
+            PlannerKind::S3fRrtStar => "s3f-rrt*",
         }
     }
 }
@@ -58,6 +64,10 @@ pub struct RunSettings {
     pub batch: u32,
     /// Keep the tree's edges for a plot.
     pub collect_edges: bool,
+    /// Model blob for S3F-RRT*.
+    pub model: Option<std::sync::Arc<[u8]>>,
+    /// Run S3F's policy in fixed point.
+    pub fixed_point: bool,
 }
 
 impl Default for RunSettings {
@@ -72,6 +82,8 @@ impl Default for RunSettings {
             rrt_star: RrtStarSettings::default(),
             batch: 32,
             collect_edges: false,
+            model: None,
+            fixed_point: false,
         }
     }
 }
@@ -224,8 +236,50 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             };
             drive(p.as_mut(), &problem, &s1)
         }
+        PlannerKind::S3fRrtStar => {
+            let blob = s
+                .model
+                .as_deref()
+                .ok_or_else(|| anyhow::anyhow!("s3f-rrt* needs a model (--model)"))?;
+            let m = crate::steering::load::<D, NX, NU>(blob)?;
+            let (mprop, steer_settings) = crate::steering::settings(&m);
+            anyhow::ensure!(
+                mprop == s.prop,
+                "the model steps tau = {} s in {} sub-steps; plan with the same (--tau, --substeps)",
+                mprop.tau,
+                mprop.substeps
+            );
+            let policy = MlpPolicy::new(robot, &m, s.fixed_point)?;
+            let steer = PolicySteer {
+                robot,
+                policy,
+                prop: s.prop,
+                settings: steer_settings,
+            };
+            let settings = RrtStarSettings {
+                seed: s.seed,
+                goal_bias: s.propagation.goal_bias.max(0.1),
+                ..s.rrt_star
+            };
+            let mut p = Box::new(SteerRrtStar::<
+                D,
+                PolicySteer<D, MlpPolicy<'_, '_, D>>,
+                NX,
+                NU,
+                S3F_CAP,
+                { S3F_CAP * 48 },
+            >::new(problem, steer, settings)?);
+            let s1 = RunSettings {
+                batch: 1,
+                ..s.clone()
+            };
+            drive(p.as_mut(), &problem, &s1)
+        }
     }
 }
+
+/// Tree capacity of S3F-RRT* runs (every node keeps its edge's controls).
+pub const S3F_CAP: usize = 16_384;
 
 /// Run `f` on a thread with a 1 GiB stack: the planners keep their trees
 /// inline (no allocator in s3f-core), which is too large for a default stack.

@@ -123,3 +123,20 @@ pub fn cut(d: &[f32], ds: f32, tau: f32, s: &SteerSettings) -> usize {
     }
     best_k
 }
+
+/// Steer every pair with `blob` (loaded once).
+pub fn steer_pairs<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    blob: &[u8],
+    pairs: &[crate::pairs::Pair],
+    fixed_point: bool,
+) -> Result<Vec<Outcome>> {
+    let m = load::<D, NX, NU>(blob)?;
+    pairs
+        .iter()
+        .enumerate()
+        .map(|(i, (s, g))| {
+            steer(robot, &m, fixed_point, s, g).map_err(|e| anyhow!("pair {}: {e}", i + 1))
+        })
+        .collect()
+}

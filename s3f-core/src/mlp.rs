@@ -68,13 +68,32 @@ impl<'a> Dense<'a> {
     }
 
     fn apply(&self, x: &[f32], y: &mut [f32], tanh: bool) {
-        for (o, yo) in y.iter_mut().enumerate().take(self.n_out) {
-            let mut acc = f32_at(self.b, o);
-            let row = o * self.n_in;
-            for (i, xi) in x.iter().enumerate().take(self.n_in) {
-                acc += f32_at(self.w, row + i) * xi;
+        let x = &x[..self.n_in.min(x.len())];
+        for (o, (yo, row)) in y
+            .iter_mut()
+            .zip(self.w.chunks_exact(4 * self.n_in))
+            .enumerate()
+        {
+            // Eight independent partial sums: no bounds checks in the loop,
+            // and room for the CPU to overlap the multiply-adds.
+            let mut acc = [0.0f32; 8];
+            let mut xs = x.chunks_exact(8);
+            let mut ws = row.chunks_exact(32);
+            for (xc, wc) in (&mut xs).zip(&mut ws) {
+                for j in 0..8 {
+                    let b = &wc[4 * j..4 * j + 4];
+                    acc[j] += f32::from_le_bytes([b[0], b[1], b[2], b[3]]) * xc[j];
+                }
             }
-            *yo = if tanh { libm::tanhf(acc) } else { acc };
+            let mut tail = 0.0;
+            for (xi, b) in xs.remainder().iter().zip(ws.remainder().chunks_exact(4)) {
+                tail += f32::from_le_bytes([b[0], b[1], b[2], b[3]]) * xi;
+            }
+            let sum = ((acc[0] + acc[1]) + (acc[2] + acc[3]))
+                + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
+                + tail;
+            let z = f32_at(self.b, o) + sum;
+            *yo = if tanh { libm::tanhf(z) } else { z };
         }
     }
 }
@@ -115,12 +134,14 @@ impl<'a> DenseQ<'a> {
     }
 
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
-        for (o, yo) in y.iter_mut().enumerate().take(self.n_out) {
-            let row = o * self.n_in;
-            let mut acc: i32 = 0;
-            for (i, &xi) in x.iter().enumerate().take(self.n_in) {
-                acc += (self.w[row + i] as i8 as i32) * xi as i32;
-            }
+        let x = &x[..self.n_in.min(x.len())];
+        for (o, (yo, row)) in y.iter_mut().zip(self.w.chunks_exact(self.n_in)).enumerate() {
+            // Integer sums are exact in any order: let the compiler vectorise.
+            let acc: i32 = row
+                .iter()
+                .zip(x)
+                .map(|(&w, &xi)| (w as i8 as i32) * xi as i32)
+                .sum();
             let z =
                 ((acc as i64 * i32_at(self.mult, o) as i64) >> 24) as i32 + i32_at(self.bias, o);
             *yo = if tanh {

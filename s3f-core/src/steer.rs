@@ -120,6 +120,12 @@ where
             best_r = r;
             best_k = k + 1;
         }
+        // No later step can beat the best: its reward is at most
+        // alpha + beta - t' with t' > t. Stopping here changes nothing but
+        // the work done (short edges end soon after they arrive).
+        if settings.alpha + settings.beta - (t + prop.tau) <= best_r {
+            break;
+        }
     }
     states.truncate(best_k);
     let mut controls = Controls::new();

@@ -47,7 +47,9 @@ pub fn quantise(p: &[f32], n_in: usize, n_out: usize) -> Vec<u8> {
                 .map(|v| (v / s).round().clamp(-127.0, 127.0) as i8 as u8),
         );
         // The accumulator is in Q12 times weight units: z = acc * s.
-        let m = (s as f64 * (1u64 << 24) as f64).round().min(i32::MAX as f64) as i32;
+        let m = (s as f64 * (1u64 << 24) as f64)
+            .round()
+            .min(i32::MAX as f64) as i32;
         mults.extend(m.to_le_bytes());
     }
     q.extend(mults);

@@ -348,7 +348,8 @@ fn val_rollouts<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: us
     queries
         .par_iter()
         .map(|q| {
-            let mut p = MlpPolicy::new(robot, &m, fixed_point).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut p =
+                MlpPolicy::new(robot, &m, fixed_point).map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(steering::distances(
                 &robot, prop, &mut p, steps, &q.start, &q.goal,
             ))
@@ -395,9 +396,14 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     let t0 = Instant::now();
     let n_in = input_len::<D, NX, NU>(s.encoding)
         .with_context(|| format!("input encoding {} is unknown for {}", s.encoding, D::NAME))?;
-    ensure!(s.batch > 0 && s.epochs > 0, "batch and epochs must be positive");
     ensure!(
-        s.hidden.iter().all(|&h| (1..=s3f_core::mlp::MAX_WIDTH).contains(&h))
+        s.batch > 0 && s.epochs > 0,
+        "batch and epochs must be positive"
+    );
+    ensure!(
+        s.hidden
+            .iter()
+            .all(|&h| (1..=s3f_core::mlp::MAX_WIDTH).contains(&h))
             && s.hidden.len() + 1 <= s3f_core::mlp::MAX_LAYERS,
         "hidden widths must be 1..={} and at most {} layers",
         s3f_core::mlp::MAX_WIDTH,
@@ -411,7 +417,10 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         data.display(),
         tr.len()
     );
-    ensure!(!va.is_empty(), "no validation trajectories (raise --val-fraction or the dataset)");
+    ensure!(
+        !va.is_empty(),
+        "no validation trajectories (raise --val-fraction or the dataset)"
+    );
     let tau = s.prop.tau as f64;
     let substeps = s.prop.substeps as usize;
     let train_s = samples::build::<D, NX, NU>(robot, &tr, tau, s.samples_per_traj, s.seed);
@@ -435,7 +444,13 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     let mean: Vec<f32> = mean.iter().map(|&m| m as f32).collect();
     let scale: Vec<f32> = var
         .iter()
-        .map(|&v| if v > 1e-12 { (1.0 / v.sqrt()) as f32 } else { 1.0 })
+        .map(|&v| {
+            if v > 1e-12 {
+                (1.0 / v.sqrt()) as f32
+            } else {
+                1.0
+            }
+        })
         .collect();
     for buf in [&mut tr_in, &mut va_in] {
         for r in buf.chunks_exact_mut(n_in) {
@@ -483,7 +498,11 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     let ckpt_path = PathBuf::from(format!("{}.ckpt", out.display()));
     let mut ck = if resume && ckpt_path.exists() {
         let c = load_checkpoint(&ckpt_path, &fp, &widths)?;
-        eprintln!("resuming from {} after epoch {}", ckpt_path.display(), c.epoch);
+        eprintln!(
+            "resuming from {} after epoch {}",
+            ckpt_path.display(),
+            c.epoch
+        );
         c
     } else {
         if ckpt_path.exists() && !resume {
@@ -528,10 +547,8 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     let batches = n.div_ceil(s.batch);
     let total = s.epochs * batches;
     let bar = ProgressBar::new(total as u64).with_style(
-        ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] epoch {msg} ({eta} left)",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] epoch {msg} ({eta} left)")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar.set_position((ck.epoch * batches) as u64);
     const CHUNK: usize = 64;
@@ -550,7 +567,18 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
                 + 0.5 * (s.lr - s.lr_final) * (1.0 + (std::f32::consts::PI * step).cos());
             let parts: Vec<(f64, Vec<Vec<f32>>)> = idx
                 .par_chunks(CHUNK)
-                .map(|rows| batch_grad(&robot, s.supervise, tau, substeps, &ck.net, &train, rows, n_in))
+                .map(|rows| {
+                    batch_grad(
+                        &robot,
+                        s.supervise,
+                        tau,
+                        substeps,
+                        &ck.net,
+                        &train,
+                        rows,
+                        n_in,
+                    )
+                })
                 .collect();
             let mut grads = parts[0].1.clone();
             let mut l = parts[0].0;
@@ -563,7 +591,9 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
                 }
             }
             let inv = 1.0 / idx.len() as f32;
-            grads.iter_mut().for_each(|g| g.iter_mut().for_each(|v| *v *= inv));
+            grads
+                .iter_mut()
+                .for_each(|g| g.iter_mut().for_each(|v| *v *= inv));
             ck.adam.step(&mut ck.net, &grads, lr);
             loss_sum += l;
             bar.inc(1);
@@ -578,7 +608,19 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         let all: Vec<usize> = (0..val.n).collect();
         let val_loss: f64 = all
             .par_chunks(CHUNK)
-            .map(|rows| batch_grad(&robot, s.supervise, tau, substeps, &ck.net, &val, rows, n_in).0)
+            .map(|rows| {
+                batch_grad(
+                    &robot,
+                    s.supervise,
+                    tau,
+                    substeps,
+                    &ck.net,
+                    &val,
+                    rows,
+                    n_in,
+                )
+                .0
+            })
             .sum::<f64>()
             / val.n.max(1) as f64;
         let b = export::blob(&ck.net, &info(base_steer))?;

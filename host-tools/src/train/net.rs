@@ -233,7 +233,11 @@ mod tests {
         let x: Vec<f32> = (0..rows * 3).map(|i| (i as f32 * 0.37).sin()).collect();
         let loss = |n: &Net| -> f64 {
             let a = n.forward(&x, rows);
-            a.a.last().unwrap().iter().map(|v| 0.5 * (*v as f64).powi(2)).sum()
+            a.a.last()
+                .unwrap()
+                .iter()
+                .map(|v| 0.5 * (*v as f64).powi(2))
+                .sum()
         };
         let act = net.forward(&x, rows);
         let dy = act.a.last().unwrap().clone();

@@ -48,9 +48,7 @@ fn arr<const N: usize>(v: &[f64]) -> Option<[f64; N]> {
 }
 
 /// A record's nodes as fixed arrays, or `None` if its sizes are wrong.
-fn nodes<const NX: usize, const NU: usize>(
-    r: &Record,
-) -> Option<(Vec<[f64; NX]>, Vec<[f64; NU]>)> {
+fn nodes<const NX: usize, const NU: usize>(r: &Record) -> Option<(Vec<[f64; NX]>, Vec<[f64; NU]>)> {
     let x: Option<Vec<[f64; NX]>> = r.x.iter().map(|v| arr(v)).collect();
     let u: Option<Vec<[f64; NU]>> = r.u.iter().map(|v| arr(v)).collect();
     let (x, u) = (x?, u?);
