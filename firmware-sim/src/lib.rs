@@ -11,6 +11,8 @@
 //! a verified plan executed open loop must arrive in the goal region: the
 //! sim checks bounds and collisions at every tick, as a safety monitor would.
 
+pub mod boot;
+
 use s3f_core::collision::state_valid;
 use s3f_core::planner::{Planner, Problem, Step};
 use s3f_core::robot::Dynamics;

@@ -56,6 +56,9 @@ pub struct TrainArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Stop after this many epochs, as if killed (tests resumption).
+    #[arg(long, hide = true)]
+    stop_after: Option<usize>,
 }
 
 pub fn cmd_train(a: TrainArgs) -> Result<()> {
@@ -77,6 +80,7 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
     );
     s.seed = a.seed;
     s.supervise = a.supervise;
+    s.stop_after = a.stop_after;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.threads.unwrap_or(0))
         .build()?;
@@ -465,11 +469,13 @@ pub struct SteerArgs {
 }
 
 pub fn cmd_steer(a: SteerArgs) -> Result<()> {
+    let blob = std::fs::read(&a.model)
+        .with_context(|| format!("cannot read model {}", a.model.display()))?;
+    host_tools::steering::check_blob(a.robot, &blob)
+        .with_context(|| format!("model {}", a.model.display()))?;
     let text = std::fs::read_to_string(&a.pairs)
         .with_context(|| format!("cannot read {}", a.pairs.display()))?;
     let pairs = host_tools::pairs::parse_pairs(&text, a.robot, &a.pairs.display().to_string())?;
-    let blob = std::fs::read(&a.model)
-        .with_context(|| format!("cannot read model {}", a.model.display()))?;
     let mut w = csv::Writer::from_path(&a.out)
         .with_context(|| format!("cannot write {}", a.out.display()))?;
     let mut header = vec!["index".to_string(), "tf".to_string()];

@@ -140,3 +140,60 @@ pub fn steer_pairs<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         })
         .collect()
 }
+
+/// Check that `blob` is a usable model for `robot`.
+pub fn check_blob(robot: crate::robot::RobotKind, blob: &[u8]) -> Result<()> {
+    fn go<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(_: D, b: &[u8]) -> Result<()> {
+        load::<D, NX, NU>(b).map(|_| ())
+    }
+    crate::with_robot!(robot, |r| go(r, blob))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::export::{blob, BlobInfo};
+    use crate::train::net::Net;
+    use s3f_core::robot::Dubins;
+
+    /// The host-side reward cut over full rollouts (used to tune alpha,
+    /// beta, mu) picks the same end as s3f-core's rollout, early exit and
+    /// all, for several reward settings.
+    #[test]
+    fn cut_agrees_with_the_onboard_rollout() {
+        let net = Net::new(&[6, 16, 2], 2);
+        for (alpha, beta, mu) in [(10.0, 5.0, 0.2), (40.0, 0.0, 0.1), (2.0, 20.0, 0.5)] {
+            let st = SteerSettings {
+                steps: 150,
+                alpha,
+                beta,
+                mu,
+            };
+            let info = BlobInfo {
+                robot: "dubins",
+                encoding: 1,
+                mean: &[0.0; 6],
+                scale: &[0.3; 6],
+                tau: 0.05,
+                substeps: 2,
+                steer: st,
+            };
+            let b = blob(&net, &info).unwrap();
+            let m = load::<Dubins, 4, 2>(&b).unwrap();
+            let (prop, st) = settings(&m);
+            let d = Dubins::default();
+            for g in [
+                [2.0, 1.0, 0.3, 0.0],
+                [-1.0, 0.5, 2.0, 1.0],
+                [0.3, 0.0, 0.0, 0.5],
+            ] {
+                let xa = [0.0f32, 0.0, 0.0, 0.5];
+                let mut p = MlpPolicy::new(d, &m, false).unwrap();
+                let full = distances(&d, &prop, &mut p, st.steps as usize, &xa, &g);
+                let k = cut(&full, distance(&d, &xa, &g), prop.tau, &st);
+                let r = rollout(&d, &prop, &mut p, &st, &xa, &g).unwrap();
+                assert_eq!(r.states.len(), k, "{alpha} {beta} {mu} {g:?}");
+            }
+        }
+    }
+}

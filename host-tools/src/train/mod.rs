@@ -68,6 +68,9 @@ pub struct TrainSettings {
     pub steps: u16,
     /// Tune alpha, beta, mu on the validation rollouts.
     pub tune_reward: bool,
+    /// Stop (as if killed) after this many epochs of the run, checkpoint
+    /// written; for testing resumption.
+    pub stop_after: Option<usize>,
 }
 
 impl TrainSettings {
@@ -92,6 +95,7 @@ impl TrainSettings {
             prop: Propagator::default(),
             steps: SteerSettings::default().steps,
             tune_reward: true,
+            stop_after: None,
         }
     }
 
@@ -552,7 +556,14 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     );
     bar.set_position((ck.epoch * batches) as u64);
     const CHUNK: usize = 64;
+    let first_epoch = ck.epoch;
     while ck.epoch < s.epochs {
+        if s.stop_after.is_some_and(|k| ck.epoch - first_epoch >= k) {
+            bail!(
+                "stopped after {} epochs as asked (--stop-after); resume with --resume",
+                ck.epoch - first_epoch
+            );
+        }
         let epoch = ck.epoch;
         let mut order: Vec<usize> = (0..n).collect();
         let mut rng = Rng::new(s.seed.wrapping_add(1 + epoch as u64));

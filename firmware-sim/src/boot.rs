@@ -1,0 +1,61 @@
+//! Boot: take the model blob from "flash" (a `&'static [u8]`), check it and
+//! build S3F's steering function from it, without allocating. A bad blob is
+//! a boot fault with the loader's reason, never a panic.
+
+use s3f_core::integrate::Propagator;
+use s3f_core::model::{Model, ModelError};
+use s3f_core::policy::{load_model, MlpPolicy};
+use s3f_core::robot::Dynamics;
+use s3f_core::steer::{PolicySteer, SteerSettings};
+
+/// Why boot refused the flashed model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BootError {
+    /// The blob itself (truncated, corrupted, wrong robot, ...).
+    Model(ModelError),
+    /// The blob loads but its policy does not fit the robot.
+    Policy(s3f_core::Error),
+    /// The model was trained with another control period than the loop's.
+    WrongTau,
+}
+
+impl From<ModelError> for BootError {
+    fn from(e: ModelError) -> Self {
+        BootError::Model(e)
+    }
+}
+
+/// Check the flashed blob for robot `D`.
+pub fn load<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    flash: &'static [u8],
+) -> Result<Model<'static>, BootError> {
+    Ok(load_model::<D, NX, NU>(flash)?)
+}
+
+/// S3F's steering function over a loaded model, for a loop ticking at
+/// `prop` (which must be the model's control period).
+pub fn steer<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    model: &'m Model<'static>,
+    prop: Propagator,
+    fixed_point: bool,
+) -> Result<PolicySteer<D, MlpPolicy<'m, 'static, D>>, BootError> {
+    let h = &model.header;
+    if h.tau != prop.tau || h.substeps != prop.substeps {
+        return Err(BootError::WrongTau);
+    }
+    let policy = MlpPolicy::new(robot, model, fixed_point).map_err(BootError::Policy)?;
+    let settings = SteerSettings {
+        steps: h.steps,
+        alpha: h.alpha,
+        beta: h.beta,
+        mu: h.mu,
+    };
+    settings.validate().map_err(BootError::Policy)?;
+    Ok(PolicySteer {
+        robot,
+        policy,
+        prop,
+        settings,
+    })
+}

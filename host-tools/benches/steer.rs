@@ -1,0 +1,112 @@
+//! criterion benches of S3F onboard inference: one forward pass of the
+//! policy network (f32 and fixed point) per robot, and one full steer call.
+//!
+//! Uses the shipped `models/ROBOT.s3f` when present; otherwise an untrained
+//! network of the paper's sizes (same cost per forward pass; a steer call
+//! then runs its full n steps, the worst case).
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use host_tools::train::export::{blob, BlobInfo};
+use host_tools::train::net::Net;
+use s3f_core::integrate::Propagator;
+use s3f_core::mlp::{to_q12, MAX_INPUTS};
+use s3f_core::policy::{input_len, load_model, MlpPolicy, ENCODING};
+use s3f_core::robot::{Dubins, Dynamics, Quadrotor, Trailer};
+use s3f_core::steer::{rollout, SteerSettings};
+use s3f_core::Real;
+use std::hint::black_box;
+
+fn model_bytes<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> (Vec<u8>, &'static str) {
+    let path = format!("{}/../models/{}.s3f", env!("CARGO_MANIFEST_DIR"), D::NAME);
+    if let Ok(b) = std::fs::read(&path) {
+        if load_model::<D, NX, NU>(&b).is_ok() {
+            return (b, "shipped");
+        }
+    }
+    let n_in = input_len::<D, NX, NU>(ENCODING).unwrap();
+    let hidden = if NX >= 12 { 3 } else { 2 };
+    let mut widths = vec![n_in];
+    widths.extend(std::iter::repeat_n(256, hidden));
+    widths.push(NU);
+    let net = Net::new(&widths, 1);
+    let info = BlobInfo {
+        robot: D::NAME,
+        encoding: ENCODING,
+        mean: &vec![0.0; n_in],
+        scale: &vec![1.0; n_in],
+        tau: 0.05,
+        substeps: 2,
+        steer: SteerSettings::default(),
+    };
+    (blob(&net, &info).unwrap(), "untrained")
+}
+
+fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    c: &mut Criterion,
+    robot: D,
+    xa: [Real; NX],
+    xb: [Real; NX],
+) {
+    let (bytes, kind) = model_bytes::<D, NX, NU>();
+    let m = load_model::<D, NX, NU>(&bytes).unwrap();
+    let n = m.mlp.inputs();
+    let x: Vec<f32> = (0..n).map(|i| ((i as f32) * 0.37).sin()).collect();
+    let xq: Vec<i16> = x.iter().map(|&v| to_q12(v)).collect();
+    let mut g = c.benchmark_group(format!("s3f_{}_{kind}", D::NAME));
+    g.bench_function("forward_f32", |b| {
+        let mut out = [0.0f32; MAX_INPUTS];
+        b.iter(|| m.mlp.forward(black_box(&x), &mut out[..NU]).unwrap())
+    });
+    g.bench_function("forward_fixed_point", |b| {
+        let mut out = [0i16; MAX_INPUTS];
+        b.iter(|| m.mlp_q.forward(black_box(&xq), &mut out[..NU]).unwrap())
+    });
+    let h = &m.header;
+    let prop = Propagator {
+        tau: h.tau,
+        substeps: h.substeps,
+    };
+    let st = SteerSettings {
+        steps: h.steps,
+        alpha: h.alpha,
+        beta: h.beta,
+        mu: h.mu,
+    };
+    for fixed in [false, true] {
+        let name = if fixed {
+            "steer_fixed_point"
+        } else {
+            "steer_f32"
+        };
+        g.bench_function(name, |b| {
+            let mut p = MlpPolicy::new(robot, &m, fixed).unwrap();
+            b.iter(|| rollout(&robot, &prop, &mut p, &st, black_box(&xa), black_box(&xb)))
+        });
+    }
+    g.finish();
+}
+
+fn steering(c: &mut Criterion) {
+    robot_benches(
+        c,
+        Dubins::default(),
+        [0.0, 0.0, 0.0, 0.0],
+        [2.5, 1.0, 0.8, 0.0],
+    );
+    robot_benches(
+        c,
+        Trailer::default(),
+        [0.0, 0.0, 0.0, 0.0, 0.0],
+        [2.0, 1.0, 0.5, 0.0, 0.5],
+    );
+    let mut a = [0.0; 12];
+    a[2] = 2.0;
+    let mut b = a;
+    b[0] = 1.5;
+    b[1] = -1.0;
+    b[2] = 2.5;
+    robot_benches(c, Quadrotor::default(), a, b);
+}
+
+criterion_group!(benches, steering);
+criterion_main!(benches);

@@ -1,0 +1,215 @@
+//! The learning pipeline end to end through the `s3f` binary: a small
+//! dataset, training (deterministic across thread counts, resumable after
+//! a stop), the blob loaded by s3f-core, `steer` columns, `eval-steer`
+//! outputs, and clear errors for bad models.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn s3f() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_s3f"))
+}
+
+fn ok(out: Output) -> String {
+    let s = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "{s}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    s
+}
+
+fn train(data: &Path, out: &Path, extra: &[&str]) -> Output {
+    s3f()
+        .args(["train", "--robot", "dubins", "--data"])
+        .arg(data)
+        .arg("--out")
+        .arg(out)
+        .args([
+            "--epochs",
+            "3",
+            "--hidden",
+            "24,24",
+            "--samples-per-traj",
+            "16",
+            "--val-fraction",
+            "0.2",
+            "--steps",
+            "120",
+            "--seed",
+            "5",
+        ])
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn dataset_train_steer_and_evaluate() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let data = d.join("data");
+    ok(s3f()
+        .args([
+            "dataset",
+            "--robot",
+            "dubins",
+            "--count",
+            "40",
+            "--seed",
+            "3",
+            "--noisy-guesses",
+            "0",
+            "--no-refine-check",
+            "--out",
+        ])
+        .arg(&data)
+        .output()
+        .unwrap());
+
+    // Same seed, one or two threads: the same bytes.
+    let a = d.join("a.s3f");
+    let stdout = ok(train(&data, &a, &["--threads", "1"]));
+    assert!(stdout.contains("validation steering"), "{stdout}");
+    let b = d.join("b.s3f");
+    ok(train(&data, &b, &["--threads", "2"]));
+    let blob = std::fs::read(&a).unwrap();
+    assert_eq!(
+        blob,
+        std::fs::read(&b).unwrap(),
+        "training is not deterministic"
+    );
+    let log = std::fs::read_to_string(d.join("a.s3f.train.csv")).unwrap();
+    assert_eq!(log.lines().count(), 4, "{log}");
+
+    // Stopped after one epoch, resumed: the same model as uninterrupted.
+    let c = d.join("c.s3f");
+    let out = train(&data, &c, &["--stop-after", "1"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--resume"));
+    assert!(!c.exists() && d.join("c.s3f.ckpt").exists());
+    let out = train(&data, &c, &[]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--resume"),
+        "refuses to overwrite"
+    );
+    ok(train(&data, &c, &["--resume"]));
+    assert_eq!(
+        blob,
+        std::fs::read(&c).unwrap(),
+        "resume changed the result"
+    );
+    let log = std::fs::read_to_string(d.join("c.s3f.train.csv")).unwrap();
+    assert_eq!(log.lines().count(), 4, "{log}");
+
+    // s3f-core loads it, in both arithmetics.
+    let m = s3f_core::policy::load_model::<s3f_core::robot::Dubins, 4, 2>(&blob).unwrap();
+    assert_eq!(m.header.steps, 120);
+    assert_eq!(m.mlp.inputs(), 6);
+
+    // steer: columns exactly index,tf, then the end state.
+    std::fs::write(
+        d.join("pairs.txt"),
+        "0 0 0 0  2 1 0.5 0\n1 1 1 1  -1 -1 0 0\n",
+    )
+    .unwrap();
+    let res = d.join("steer.csv");
+    ok(s3f()
+        .args(["steer", "--robot", "dubins", "--model"])
+        .arg(&a)
+        .arg("--pairs")
+        .arg(d.join("pairs.txt"))
+        .arg("--out")
+        .arg(&res)
+        .output()
+        .unwrap());
+    let csv = std::fs::read_to_string(&res).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "index,tf,x,y,theta,v");
+    assert_eq!(lines.len(), 3);
+    let row: Vec<f64> = lines[1].split(',').map(|v| v.parse().unwrap()).collect();
+    assert_eq!(row.len(), 6);
+    assert!(row[1] > 0.0 && row[1] <= 120.0 * 0.05 + 1e-6, "{row:?}");
+
+    // eval-steer: per-query CSV, summary, both plots; resumes its NLP cache.
+    let ev = d.join("eval");
+    let run = || {
+        s3f()
+            .args(["eval-steer", "--robot", "dubins", "--model"])
+            .arg(&a)
+            .args(["--queries", "3", "--seed", "77", "--threads", "2", "--out"])
+            .arg(&ev)
+            .output()
+            .unwrap()
+    };
+    let stdout = ok(run());
+    assert!(
+        stdout.contains("fixed point:") && stdout.contains("faster"),
+        "{stdout}"
+    );
+    let q = std::fs::read_to_string(ev.join("a.csv")).unwrap();
+    assert!(q.starts_with("index,d_s,d_f,s3f_cost,nlp_cost,"), "{q}");
+    assert_eq!(q.lines().count(), 4);
+    for f in ["summary.csv", "dist_cdf.svg", "cost_cdf.svg"] {
+        assert!(ev.join(f).exists(), "{f}");
+    }
+    let cache = std::fs::read_to_string(ev.join("dubins-nlp-seed77.csv")).unwrap();
+    ok(run());
+    assert_eq!(
+        cache,
+        std::fs::read_to_string(ev.join("dubins-nlp-seed77.csv")).unwrap(),
+        "the second run must reuse the references"
+    );
+}
+
+#[test]
+fn bad_models_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("pairs.txt"), "0 0 0 0  2 1 0.5 0\n").unwrap();
+    let steer = |model: &Path| {
+        let out = s3f()
+            .args(["steer", "--robot", "dubins", "--model"])
+            .arg(model)
+            .arg("--pairs")
+            .arg(d.join("pairs.txt"))
+            .arg("--out")
+            .arg(d.join("o.csv"))
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    std::fs::write(d.join("junk.s3f"), b"not a model at all").unwrap();
+    assert!(steer(&d.join("junk.s3f")).contains("bad magic"));
+    assert!(steer(&d.join("missing.s3f")).contains("cannot read model"));
+    // A real blob, one byte flipped: corrupted.
+    let net = host_tools::train::net::Net::new(&[6, 8, 2], 1);
+    let info = host_tools::train::export::BlobInfo {
+        robot: "dubins",
+        encoding: 1,
+        mean: &[0.0; 6],
+        scale: &[1.0; 6],
+        tau: 0.05,
+        substeps: 2,
+        steer: s3f_core::steer::SteerSettings::default(),
+    };
+    let mut b = host_tools::train::export::blob(&net, &info).unwrap();
+    std::fs::write(d.join("good.s3f"), &b).unwrap();
+    let out = s3f()
+        .args(["steer", "--robot", "trailer", "--model"])
+        .arg(d.join("good.s3f"))
+        .arg("--pairs")
+        .arg(d.join("pairs.txt"))
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("another robot"));
+    let n = b.len();
+    b[n / 2] ^= 0x40;
+    std::fs::write(d.join("bad.s3f"), &b).unwrap();
+    assert!(steer(&d.join("bad.s3f")).contains("corrupted"));
+    b.truncate(n / 3);
+    std::fs::write(d.join("short.s3f"), &b).unwrap();
+    assert!(steer(&d.join("short.s3f")).contains("truncated"));
+}
