@@ -35,13 +35,16 @@ fn i32_at(b: &[u8], i: usize) -> i32 {
     i32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
 }
 
-/// One f32 dense layer borrowed from little-endian bytes.
+/// One f32 dense layer borrowed from little-endian bytes. When the bytes
+/// are 4-aligned (as the model encoder arranges) on a little-endian target,
+/// the weights are read in place as `&[f32]`, which the compiler vectorises.
 #[derive(Clone, Copy, Debug)]
 pub struct Dense<'a> {
     n_in: usize,
     n_out: usize,
     w: &'a [u8],
     b: &'a [u8],
+    aligned: Option<&'a [f32]>,
 }
 
 impl<'a> Dense<'a> {
@@ -54,11 +57,17 @@ impl<'a> Dense<'a> {
         if bytes.len() != nw + 4 * n_out {
             return Err(Error::InvalidSetting("layer bytes"));
         }
+        let aligned = if cfg!(target_endian = "little") {
+            bytemuck::try_cast_slice::<u8, f32>(&bytes[..nw]).ok()
+        } else {
+            None
+        };
         Ok(Self {
             n_in,
             n_out,
             w: &bytes[..nw],
             b: &bytes[nw..],
+            aligned,
         })
     }
 
@@ -69,6 +78,30 @@ impl<'a> Dense<'a> {
 
     fn apply(&self, x: &[f32], y: &mut [f32], tanh: bool) {
         let x = &x[..self.n_in.min(x.len())];
+        if let Some(w) = self.aligned {
+            for (o, (yo, row)) in y.iter_mut().zip(w.chunks_exact(self.n_in)).enumerate() {
+                let mut acc = [0.0f32; 8];
+                let mut xs = x.chunks_exact(8);
+                let mut ws = row.chunks_exact(8);
+                for (xc, wc) in (&mut xs).zip(&mut ws) {
+                    for j in 0..8 {
+                        acc[j] += wc[j] * xc[j];
+                    }
+                }
+                let tail: f32 = xs
+                    .remainder()
+                    .iter()
+                    .zip(ws.remainder())
+                    .map(|(a, b)| a * b)
+                    .sum();
+                let sum = ((acc[0] + acc[1]) + (acc[2] + acc[3]))
+                    + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
+                    + tail;
+                let z = f32_at(self.b, o) + sum;
+                *yo = if tanh { libm::tanhf(z) } else { z };
+            }
+            return;
+        }
         for (o, (yo, row)) in y
             .iter_mut()
             .zip(self.w.chunks_exact(4 * self.n_in))
@@ -393,6 +426,32 @@ mod tests {
             mean < 0.01 * scale && worst < 0.05 * scale,
             "mean {mean}, worst {worst}, range {scale}"
         );
+    }
+
+    #[test]
+    fn aligned_and_unaligned_weights_agree() {
+        let mut rng = Rng::new(9);
+        let bytes = dense_bytes(&mut rng, 13, 5, 0.4);
+        // A u32 buffer is 4-aligned; one byte in is not.
+        let words: Vec<u32> = vec![0; bytes.len() / 4 + 1];
+        let mut store: Vec<u8> = bytemuck::cast_slice(&words).to_vec();
+        let base = store.as_ptr() as usize % 4;
+        let at = (4 - base) % 4;
+        store.resize(bytes.len() + 8, 0);
+        store[at..at + bytes.len()].copy_from_slice(&bytes);
+        let mut other = store.clone();
+        other.copy_within(at..at + bytes.len(), at + 1);
+        let base2 = other.as_ptr() as usize % 4;
+        let at2 = (4 - base2) % 4 + 1;
+        other[at2..at2 + bytes.len()].copy_from_slice(&bytes);
+        let a = Dense::new(13, 5, &store[at..at + bytes.len()]).unwrap();
+        let b = Dense::new(13, 5, &other[at2..at2 + bytes.len()]).unwrap();
+        assert!(a.aligned.is_some() && b.aligned.is_none());
+        let x: Vec<f32> = (0..13).map(|_| rng.normal()).collect();
+        let (mut ya, mut yb) = ([0.0f32; 5], [0.0f32; 5]);
+        a.apply(&x, &mut ya, true);
+        b.apply(&x, &mut yb, true);
+        assert_eq!(ya, yb);
     }
 
     #[test]

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 /// First bytes of every model blob.
 pub const MAGIC: [u8; 4] = *b"S3FM";
 /// The blob format this crate reads and writes.
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 const PREFIX: usize = 4 + 2 + 4 + 4;
 
 /// Everything a trained policy is made of.
@@ -46,6 +46,11 @@ pub struct ModelHeader<'a> {
     pub beta: f32,
     /// Reward bonus radius mu.
     pub mu: f32,
+    /// Zero bytes that put the f32 weights at a multiple of 4 from the
+    /// blob's start, so a 4-aligned blob is read as `&[f32]` in place.
+    /// [`encode`] sets it; whatever is given is ignored.
+    #[serde(borrow)]
+    pub align: &'a [u8],
     /// f32 layers, back to back.
     #[serde(borrow)]
     pub f32_weights: &'a [u8],
@@ -191,14 +196,40 @@ pub fn load_with<'a>(
     Ok(Model { header, mlp, mlp_q })
 }
 
-/// Encode a header into `buf`; returns the blob's length.
+/// Bytes of postcard's varint for `n`.
+fn varint_len(mut n: usize) -> usize {
+    let mut k = 1;
+    while n >= 0x80 {
+        n >>= 7;
+        k += 1;
+    }
+    k
+}
+
+/// Encode a header into `buf`; returns the blob's length. The f32 weights
+/// land 4-aligned relative to the blob's start (see [`ModelHeader::align`]).
 pub fn encode(header: &ModelHeader<'_>, buf: &mut [u8]) -> Result<usize, ModelError> {
+    const ZEROS: [u8; 3] = [0; 3];
     if buf.len() < PREFIX {
         return Err(ModelError::BufferTooSmall);
     }
     let (prefix, rest) = buf.split_at_mut(PREFIX);
-    let body = postcard::to_slice(header, rest).map_err(|_| ModelError::BufferTooSmall)?;
-    let len = body.len();
+    let mut h = header.clone();
+    let mut len = 0;
+    for pad in 0..4 {
+        h.align = &ZEROS[..pad.min(3)];
+        len = postcard::to_slice(&h, &mut *rest)
+            .map_err(|_| ModelError::BufferTooSmall)?
+            .len();
+        // The body ends with the fixed-point section (varint length, bytes),
+        // just after the f32 section.
+        let q = h.q_weights.len();
+        let f_start = PREFIX + len - q - varint_len(q) - h.f32_weights.len();
+        if f_start % 4 == 0 {
+            break;
+        }
+    }
+    let body = &rest[..len];
     let crc = crc32fast::hash(body);
     prefix[..4].copy_from_slice(&MAGIC);
     prefix[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -231,6 +262,7 @@ mod tests {
             alpha: 10.0,
             beta: 5.0,
             mu: 0.2,
+            align: &[],
             f32_weights: &f,
             q_weights: &q,
         };
@@ -244,6 +276,8 @@ mod tests {
     fn round_trip() {
         let b = blob();
         let m = load(&b, "dubins", 3, 2).unwrap();
+        let off = m.header.f32_weights.as_ptr() as usize - b.as_ptr() as usize;
+        assert_eq!(off % 4, 0, "f32 weights at offset {off}");
         assert_eq!(m.header.steps, 128);
         assert_eq!((m.mlp.inputs(), m.mlp.outputs()), (3, 2));
         assert_eq!((m.mlp_q.inputs(), m.mlp_q.outputs()), (3, 2));

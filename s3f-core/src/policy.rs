@@ -290,6 +290,7 @@ mod tests {
             alpha: 10.0,
             beta: 5.0,
             mu: 0.2,
+            align: &[],
             f32_weights: &f,
             q_weights: &q,
         };

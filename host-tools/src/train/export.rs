@@ -93,6 +93,7 @@ pub fn blob(net: &Net, info: &BlobInfo<'_>) -> Result<Vec<u8>> {
         alpha: info.steer.alpha,
         beta: info.steer.beta,
         mu: info.steer.mu,
+        align: &[],
         f32_weights: &f,
         q_weights: &q,
     };
