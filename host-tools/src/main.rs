@@ -194,6 +194,9 @@ struct PlannerOpts {
     /// Run s3f-rrt*'s policy in fixed point.
     #[arg(long)]
     fixed_point: bool,
+    /// Most policy steps per s3f-rrt* steer call.
+    #[arg(long, default_value_t = RunSettings::default().steer_steps)]
+    steer_steps: u16,
 }
 
 /// The shipped model of `robot`: `models/ROBOT.s3f` under the current
@@ -240,6 +243,7 @@ impl PlannerOpts {
                 .with_context(|| format!("cannot read model {}", path.display()))?;
             s.model = Some(blob.into());
             s.fixed_point = self.fixed_point;
+            s.steer_steps = self.steer_steps;
         }
         Ok(s)
     }

@@ -68,6 +68,10 @@ pub struct RunSettings {
     pub model: Option<std::sync::Arc<[u8]>>,
     /// Run S3F's policy in fixed point.
     pub fixed_point: bool,
+    /// Most policy steps per S3F steer inside the planner (its connections
+    /// span the near radius, a few seconds; the model's n covers the whole
+    /// state space).
+    pub steer_steps: u16,
 }
 
 impl Default for RunSettings {
@@ -84,6 +88,7 @@ impl Default for RunSettings {
             collect_edges: false,
             model: None,
             fixed_point: false,
+            steer_steps: 80,
         }
     }
 }
@@ -242,7 +247,8 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 .as_deref()
                 .ok_or_else(|| anyhow::anyhow!("s3f-rrt* needs a model (--model)"))?;
             let m = crate::steering::load::<D, NX, NU>(blob)?;
-            let (mprop, steer_settings) = crate::steering::settings(&m);
+            let (mprop, mut steer_settings) = crate::steering::settings(&m);
+            steer_settings.steps = steer_settings.steps.min(s.steer_steps.max(1));
             anyhow::ensure!(
                 mprop == s.prop,
                 "the model steps tau = {} s in {} sub-steps; plan with the same (--tau, --substeps)",
