@@ -91,6 +91,25 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
+    rollout_valid(robot, prop, policy, settings, xa, xb, &mut |_| true)
+}
+
+/// [`rollout`] that stops at the first step whose state `valid` refuses (a
+/// planner's collision check) and cuts among the steps before it, so a
+/// rollout into an obstacle costs only the steps up to it.
+pub fn rollout_valid<D, P, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    policy: &mut P,
+    settings: &SteerSettings,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+) -> Option<Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
     let ds = distance(robot, xa, xb);
     if !(ds.is_finite() && ds > 0.0) {
         return None;
@@ -109,6 +128,12 @@ where
         normalize::<D, NX, NU>(&mut x);
         if x.iter().any(|v| !v.is_finite()) {
             return None;
+        }
+        if !valid(&x) {
+            // The trajectory is unusable from here: cut among the steps
+            // before (the planner rejects the edge unless that cut still
+            // ends near its target).
+            break;
         }
         let d = distance(robot, &x, xb);
         let t = (k + 1) as Real * prop.tau;
@@ -159,13 +184,24 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
     for PolicySteer<D, P>
 {
     fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
-        match rollout(
+        self.steer_valid(from, to, out, &mut |_| true)
+    }
+
+    fn steer_valid(
+        &mut self,
+        from: &[Real; NX],
+        to: &[Real; NX],
+        out: &mut Controls<NU>,
+        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    ) -> bool {
+        match rollout_valid(
             &self.robot,
             &self.prop,
             &mut self.policy,
             &self.settings,
             from,
             to,
+            valid,
         ) {
             Some(r) if !r.controls.is_empty() => {
                 *out = r.controls;

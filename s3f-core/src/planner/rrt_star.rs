@@ -41,6 +41,21 @@ pub trait Steer<const NX: usize, const NU: usize> {
     /// Fill `out` with controls from `from` toward `to` (in steps of the
     /// problem's `tau`); `false` if no connection was found.
     fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool;
+
+    /// Like [`Steer::steer`], but a steering function that produces its
+    /// trajectory step by step may give up as soon as `valid` refuses a
+    /// state on it (the planner would reject the edge anyway). The planner
+    /// still checks every edge at sub-step resolution.
+    fn steer_valid(
+        &mut self,
+        from: &[Real; NX],
+        to: &[Real; NX],
+        out: &mut Controls<NU>,
+        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    ) -> bool {
+        let _ = valid;
+        self.steer(from, to, out)
+    }
 }
 
 /// Settings of the steering RRT*.
@@ -453,7 +468,8 @@ where
             };
             ctl.clear();
             self.steer_calls += 1;
-            if !self.steer.steer(&n.state, &target, &mut ctl) || ctl.is_empty() {
+            let mut valid = |x: &[Real; NX]| state_valid(&p.robot, &p.map, x);
+            if !self.steer.steer_valid(&n.state, &target, &mut ctl, &mut valid) || ctl.is_empty() {
                 continue;
             }
             let c = n.cost + self.duration(&ctl);
@@ -515,7 +531,12 @@ where
             };
             ctl.clear();
             self.steer_calls += 1;
-            if !self.steer.steer(&end, &target.state, &mut ctl) || ctl.is_empty() {
+            let mut valid = |x: &[Real; NX]| state_valid(&p.robot, &p.map, x);
+            if !self
+                .steer
+                .steer_valid(&end, &target.state, &mut ctl, &mut valid)
+                || ctl.is_empty()
+            {
                 continue;
             }
             let c = cost + self.duration(&ctl);
