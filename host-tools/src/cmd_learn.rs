@@ -108,7 +108,7 @@ pub struct EvalArgs {
     #[arg(long, value_enum, required = true)]
     robot: Vec<RobotKind>,
     /// Model blobs, one per --robot, in order.
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present = "references_only")]
     model: Vec<PathBuf>,
     /// Queries per robot (converged NLP references).
     #[arg(long, default_value_t = 1500)]
@@ -122,6 +122,9 @@ pub struct EvalArgs {
     /// Worker threads for the NLP references (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Only solve (and cache) the NLP references, e.g. ahead of training.
+    #[arg(long)]
+    references_only: bool,
 }
 
 /// One NLP reference: pair index, status, optimal time, solve time.
@@ -279,7 +282,7 @@ fn frac(v: impl Iterator<Item = bool>) -> f64 {
 pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
     use host_tools::plot::{cdf_plot, Curve};
     anyhow::ensure!(
-        a.robot.len() == a.model.len(),
+        a.references_only || a.robot.len() == a.model.len(),
         "give one --model per --robot ({} robots, {} models)",
         a.robot.len(),
         a.model.len()
@@ -287,6 +290,18 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.queries > 0, "--queries must be positive");
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
+    if a.references_only {
+        for &robot in &a.robot {
+            let path = a.out.join(format!("{robot}-nlp-seed{}.csv", a.seed));
+            let refs = references(robot, a.seed, a.queries, &path, a.threads)?;
+            let n = refs.iter().filter(|r| r.status == "converged").count();
+            println!(
+                "{robot}: {n} converged NLP references in {}",
+                path.display()
+            );
+        }
+        return Ok(());
+    }
     let mut dist_curves = Vec::new();
     let mut cost_curves = Vec::new();
     let mut summary = csv::Writer::from_path(a.out.join("summary.csv"))?;
@@ -318,6 +333,7 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             .filter(|r| r.status == "converged" && r.tf.is_finite())
             .take(a.queries)
             .collect();
+
         let attempted = refs
             .iter()
             .take_while(|r| conv.last().is_none_or(|l| r.index <= l.index))

@@ -249,6 +249,11 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             let m = crate::steering::load::<D, NX, NU>(blob)?;
             let (mprop, mut steer_settings) = crate::steering::settings(&m);
             steer_settings.steps = steer_settings.steps.min(s.steer_steps.max(1));
+            // The planner keeps an edge only if it ends within r_error of
+            // its target: pay the reward's bonus inside that radius, and
+            // enough of it that the rollout is cut there, not before.
+            steer_settings.mu = 0.9 * s.rrt_star.r_error;
+            steer_settings.beta = steer_settings.beta.max(10.0);
             anyhow::ensure!(
                 mprop == s.prop,
                 "the model steps tau = {} s in {} sub-steps; plan with the same (--tau, --substeps)",

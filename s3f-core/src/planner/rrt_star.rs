@@ -469,7 +469,11 @@ where
             ctl.clear();
             self.steer_calls += 1;
             let mut valid = |x: &[Real; NX]| state_valid(&p.robot, &p.map, x);
-            if !self.steer.steer_valid(&n.state, &target, &mut ctl, &mut valid) || ctl.is_empty() {
+            if !self
+                .steer
+                .steer_valid(&n.state, &target, &mut ctl, &mut valid)
+                || ctl.is_empty()
+            {
                 continue;
             }
             let c = n.cost + self.duration(&ctl);
