@@ -12,7 +12,7 @@ use s3f_core::planner::{
 use s3f_core::policy::MlpPolicy;
 use s3f_core::robot::Dynamics;
 use s3f_core::space::GoalRegion;
-use s3f_core::steer::PolicySteer;
+use s3f_core::steer::{PolicySteer, SteerSettings};
 use s3f_core::Real;
 use std::time::{Duration, Instant};
 
@@ -247,13 +247,8 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 .as_deref()
                 .ok_or_else(|| anyhow::anyhow!("s3f-rrt* needs a model (--model)"))?;
             let m = crate::steering::load::<D, NX, NU>(blob)?;
-            let (mprop, mut steer_settings) = crate::steering::settings(&m);
-            steer_settings.steps = steer_settings.steps.min(s.steer_steps.max(1));
-            // The planner keeps an edge only if it ends within r_error of
-            // its target: pay the reward's bonus inside that radius, and
-            // enough of it that the rollout is cut there, not before.
-            steer_settings.mu = 0.9 * s.rrt_star.r_error;
-            steer_settings.beta = steer_settings.beta.max(10.0);
+            let (mprop, model_steer) = crate::steering::settings(&m);
+            let steer_settings = planner_steer(model_steer, s.rrt_star.r_error, s.steer_steps);
             anyhow::ensure!(
                 mprop == s.prop,
                 "the model steps tau = {} s in {} sub-steps; plan with the same (--tau, --substeps)",
@@ -286,6 +281,19 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             };
             drive(p.as_mut(), &problem, &s1)
         }
+    }
+}
+
+/// S3F's rollout settings inside S3F-RRT*: the model's, capped at
+/// `max_steps` per call, with the reward's bonus paid inside 0.9 `r_error`
+/// (the planner keeps an edge only if it ends within `r_error` of its
+/// target) and large enough that the rollout is cut there, not before.
+pub fn planner_steer(model: SteerSettings, r_error: Real, max_steps: u16) -> SteerSettings {
+    SteerSettings {
+        steps: model.steps.min(max_steps.max(1)),
+        mu: 0.9 * r_error,
+        beta: model.beta.max(10.0),
+        ..model
     }
 }
 

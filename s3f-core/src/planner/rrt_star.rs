@@ -58,6 +58,10 @@ pub trait Steer<const NX: usize, const NU: usize> {
     }
 }
 
+/// Iterations without a new node before [`RrtStarSettings::extend_partial`]
+/// accepts a miss.
+pub const STALL_ITERATIONS: u32 = 20;
+
 /// Settings of the steering RRT*.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RrtStarSettings {
@@ -71,6 +75,13 @@ pub struct RrtStarSettings {
     pub goal_bias: Real,
     /// Seed of the sampler.
     pub seed: u64,
+    /// After `STALL_ITERATIONS` iterations in a row added nothing, keep the
+    /// collision-free edge that got closest to the sample (if closer than
+    /// its parent was) even though it misses `r_error`: an RRT-style
+    /// extension. Not in the paper's algorithm: from a cramped start a
+    /// learned steer rarely lands within `r_error` of a random target, and
+    /// without this the tree can stall there for good.
+    pub extend_partial: bool,
 }
 
 impl Default for RrtStarSettings {
@@ -81,6 +92,7 @@ impl Default for RrtStarSettings {
             r_error: 0.25,
             goal_bias: 0.05,
             seed: 0,
+            extend_partial: true,
         }
     }
 }
@@ -226,6 +238,7 @@ pub struct SteerRrtStar<
     stats: Stats,
     steer_calls: u64,
     rewired: u64,
+    stalled: u32,
 }
 
 impl<'a, D, S, const NX: usize, const NU: usize, const CAP: usize, const POOL: usize>
@@ -271,6 +284,7 @@ where
             },
             steer_calls: 0,
             rewired: 0,
+            stalled: 0,
         })
     }
 
@@ -461,6 +475,8 @@ where
             x
         };
         let mut best: Option<(Real, NodeId, Controls<NU>, [Real; NX])> = None;
+        // The closest miss: (distance to the target, cost, parent, controls, end).
+        let mut miss: Option<(Real, Real, NodeId, Controls<NU>, [Real; NX])> = None;
         let mut ctl = Controls::new();
         for &(_, id) in self.near(&target, true).iter() {
             let Some(n) = self.tree.get(id).copied() else {
@@ -481,14 +497,25 @@ where
                 continue;
             }
             if let Some(end) = self.integrate(&n.state, ctl.iter().copied()) {
-                if distance(&p.robot, &end, &target) < self.settings.r_error {
+                let d = distance(&p.robot, &end, &target);
+                if d < self.settings.r_error {
                     best = Some((c, id, ctl.clone(), end));
+                } else if self.settings.extend_partial
+                    && best.is_none()
+                    && self.stalled >= STALL_ITERATIONS
+                    && d < distance(&p.robot, &n.state, &target)
+                    && miss.as_ref().is_none_or(|m| d < m.0)
+                {
+                    miss = Some((d, c, id, ctl.clone(), end));
                 }
             }
         }
+        let best = best.or_else(|| miss.map(|(_, c, id, ctl, end)| (c, id, ctl, end)));
         let Some((cost, parent, controls, end)) = best else {
+            self.stalled = self.stalled.saturating_add(1);
             return true;
         };
+        self.stalled = 0;
         let Some(head) = self.pool.store(&controls) else {
             self.stats.full_events += 1;
             return false;
