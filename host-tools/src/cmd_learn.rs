@@ -442,24 +442,26 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
         }
     }
     summary.flush()?;
-    cdf_plot(
-        &a.out.join("dist_cdf.svg"),
-        "S3F steering: distance left to the goal",
-        "d_f / d_s",
-        &dist_curves,
-        (0.0, 0.5),
-        Some(0.1),
-    )?;
-    cdf_plot(
-        &a.out.join("cost_cdf.svg"),
-        "S3F steering: cost against the NLP optimum",
-        "S3F cost / NLP cost",
-        &cost_curves,
-        (0.5, 2.0),
-        Some(1.25),
-    )?;
+    for ext in ["svg", "png"] {
+        cdf_plot(
+            &a.out.join(format!("dist_cdf.{ext}")),
+            "S3F steering: distance left to the goal",
+            "d_f / d_s",
+            &dist_curves,
+            (0.0, 0.5),
+            Some(0.1),
+        )?;
+        cdf_plot(
+            &a.out.join(format!("cost_cdf.{ext}")),
+            "S3F steering: cost against the NLP optimum",
+            "S3F cost / NLP cost",
+            &cost_curves,
+            (0.5, 2.0),
+            Some(1.25),
+        )?;
+    }
     println!(
-        "wrote {}/{{summary.csv, dist_cdf.svg, cost_cdf.svg}} and one CSV per model",
+        "wrote {}/{{summary.csv, dist_cdf.svg, cost_cdf.svg}} (and .png) and one CSV per model",
         a.out.display()
     );
     Ok(())

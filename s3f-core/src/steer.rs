@@ -27,7 +27,8 @@ pub trait Policy<const NX: usize, const NU: usize> {
 pub struct SteerSettings {
     /// Steps rolled out (`n tau` must exceed the longest optimal connection:
     /// 200 steps of 0.05 s are 10 s, beyond the longest dubins optimum over
-    /// the full state space, 9.2 s in a 3000-pair dataset).
+    /// the full state space, 9.2 s in a 2500-pair dataset; the trailer, at
+    /// most 1 m/s, needs about 22 s, so its model stores n = 480).
     pub steps: u16,
     /// Weight of the normalised progress term.
     pub alpha: Real,

@@ -22,7 +22,7 @@ use crate::verify::{Leg, Path, MAX_LEGS};
 use crate::{Error, Real};
 
 /// Most control segments one steered edge may have.
-pub const MAX_EDGE_SEGMENTS: usize = 256;
+pub const MAX_EDGE_SEGMENTS: usize = 512;
 
 /// A constant control held for a number of propagator steps.
 #[derive(Clone, Copy, Debug, PartialEq)]
