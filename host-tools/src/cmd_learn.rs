@@ -38,6 +38,9 @@ pub struct TrainArgs {
     /// Sample times per trajectory.
     #[arg(long)]
     samples_per_traj: Option<usize>,
+    /// Decoupled weight decay (AdamW).
+    #[arg(long)]
+    weight_decay: Option<f32>,
     /// Fraction of trajectories held out for validation.
     #[arg(long)]
     val_fraction: Option<f64>,
@@ -110,9 +113,10 @@ pub struct EvalArgs {
     /// Model blobs, one per --robot, in order.
     #[arg(long, required_unless_present = "references_only")]
     model: Vec<PathBuf>,
-    /// Queries per robot (converged NLP references).
-    #[arg(long, default_value_t = 1500)]
-    queries: usize,
+    /// Queries per robot (converged NLP references); one value for all, or
+    /// one per --robot, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "1500")]
+    queries: Vec<usize>,
     /// Seed of the random pairs (use one the training data did not).
     #[arg(long, default_value_t = 9001)]
     seed: u64,
@@ -287,13 +291,18 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
         a.robot.len(),
         a.model.len()
     );
-    anyhow::ensure!(a.queries > 0, "--queries must be positive");
+    anyhow::ensure!(
+        a.queries.iter().all(|&q| q > 0)
+            && (a.queries.len() == 1 || a.queries.len() == a.robot.len()),
+        "--queries: positive counts, one for all robots or one per --robot"
+    );
+    let queries = |k: usize| a.queries[k.min(a.queries.len() - 1)];
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     if a.references_only {
-        for &robot in &a.robot {
+        for (k, &robot) in a.robot.iter().enumerate() {
             let path = a.out.join(format!("{robot}-nlp-seed{}.csv", a.seed));
-            let refs = references(robot, a.seed, a.queries, &path, a.threads)?;
+            let refs = references(robot, a.seed, queries(k), &path, a.threads)?;
             let n = refs.iter().filter(|r| r.status == "converged").count();
             println!(
                 "{robot}: {n} converged NLP references in {}",
@@ -324,14 +333,14 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
         let refs = references(
             robot,
             a.seed,
-            a.queries,
+            queries(k),
             &a.out.join(format!("{robot}-nlp-seed{}.csv", a.seed)),
             a.threads,
         )?;
         let conv: Vec<&Reference> = refs
             .iter()
             .filter(|r| r.status == "converged" && r.tf.is_finite())
-            .take(a.queries)
+            .take(queries(k))
             .collect();
 
         let attempted = refs

@@ -50,6 +50,8 @@ pub struct TrainSettings {
     pub lr: f32,
     /// Final learning rate.
     pub lr_final: f32,
+    /// Decoupled weight decay (AdamW), 0 for none.
+    pub weight_decay: f32,
     /// Sample times drawn per trajectory.
     pub samples_per_traj: usize,
     /// Fraction of trajectories held out (by pair index).
@@ -86,6 +88,7 @@ impl TrainSettings {
             batch: 256,
             lr: 1e-3,
             lr_final: 2e-5,
+            weight_decay: 0.0,
             samples_per_traj: 64,
             val_fraction: 0.1,
             val_queries: 300,
@@ -102,8 +105,9 @@ impl TrainSettings {
     /// Everything that must match for a checkpoint to be resumed.
     fn fingerprint(&self, robot: &str, data: &str) -> String {
         format!(
-            "{robot}|{data}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
+            "{robot}|{data}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
             self.hidden,
+            self.weight_decay,
             self.epochs,
             self.batch,
             self.lr,
@@ -605,7 +609,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
             grads
                 .iter_mut()
                 .for_each(|g| g.iter_mut().for_each(|v| *v *= inv));
-            ck.adam.step(&mut ck.net, &grads, lr);
+            ck.adam.step(&mut ck.net, &grads, lr, s.weight_decay);
             loss_sum += l;
             bar.inc(1);
             bar.set_message(format!(

@@ -201,8 +201,9 @@ impl Adam {
         }
     }
 
-    /// One step of size `lr` along `grads`.
-    pub fn step(&mut self, net: &mut Net, grads: &[Vec<f32>], lr: f32) {
+    /// One step of size `lr` along `grads`, with decoupled weight decay
+    /// `wd` (AdamW; 0 for plain Adam).
+    pub fn step(&mut self, net: &mut Net, grads: &[Vec<f32>], lr: f32, wd: f32) {
         const B1: f32 = 0.9;
         const B2: f32 = 0.999;
         const EPS: f32 = 1e-8;
@@ -214,7 +215,7 @@ impl Adam {
             for j in 0..g.len() {
                 m[j] = B1 * m[j] + (1.0 - B1) * g[j];
                 v[j] = B2 * v[j] + (1.0 - B2) * g[j] * g[j];
-                p[j] -= lr * (m[j] / c1) / ((v[j] / c2).sqrt() + EPS);
+                p[j] -= lr * ((m[j] / c1) / ((v[j] / c2).sqrt() + EPS) + wd * p[j]);
             }
         }
     }
@@ -273,7 +274,7 @@ mod tests {
                 .map(|(y, x)| (y - (2.0 * x - 1.0)) / 16.0)
                 .collect();
             let g = net.backward(&act, &dy);
-            adam.step(&mut net, &g, 0.01);
+            adam.step(&mut net, &g, 0.01, 0.0);
         }
         assert!((net.params[0][0] - 2.0).abs() < 1e-2, "{:?}", net.params);
         assert!((net.params[0][1] + 1.0).abs() < 1e-2, "{:?}", net.params);
