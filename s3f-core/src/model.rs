@@ -225,7 +225,7 @@ pub fn encode(header: &ModelHeader<'_>, buf: &mut [u8]) -> Result<usize, ModelEr
         // just after the f32 section.
         let q = h.q_weights.len();
         let f_start = PREFIX + len - q - varint_len(q) - h.f32_weights.len();
-        if f_start % 4 == 0 {
+        if f_start.is_multiple_of(4) {
             break;
         }
     }

@@ -44,6 +44,7 @@ pub fn squash(y: f64, (lo, hi): (f32, f32)) -> (f64, f64) {
 
 /// F(x, u): `substeps` RK4 steps over `tau`, and dF/du (column k is the
 /// derivative with respect to u_k), exact.
+#[allow(clippy::needless_range_loop)] // one dual pass per column k
 pub fn propagate_jacobian<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
     x: &[f64; NX],

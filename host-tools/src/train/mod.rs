@@ -412,7 +412,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         s.hidden
             .iter()
             .all(|&h| (1..=s3f_core::mlp::MAX_WIDTH).contains(&h))
-            && s.hidden.len() + 1 <= s3f_core::mlp::MAX_LAYERS,
+            && s.hidden.len() < s3f_core::mlp::MAX_LAYERS,
         "hidden widths must be 1..={} and at most {} layers",
         s3f_core::mlp::MAX_WIDTH,
         s3f_core::mlp::MAX_LAYERS - 1

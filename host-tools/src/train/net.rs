@@ -228,6 +228,7 @@ mod tests {
     /// Loss = sum of outputs squared / 2; compare the backward pass with
     /// central finite differences on every parameter of a small net.
     #[test]
+    #[allow(clippy::needless_range_loop)] // perturbs params[l][j] in copies
     fn backward_matches_finite_differences() {
         let net = Net::new(&[3, 5, 4, 2], 1);
         let rows = 3;

@@ -47,8 +47,11 @@ fn arr<const N: usize>(v: &[f64]) -> Option<[f64; N]> {
     v.try_into().ok()
 }
 
+/// Node states and controls.
+type Nodes<const NX: usize, const NU: usize> = (Vec<[f64; NX]>, Vec<[f64; NU]>);
+
 /// A record's nodes as fixed arrays, or `None` if its sizes are wrong.
-fn nodes<const NX: usize, const NU: usize>(r: &Record) -> Option<(Vec<[f64; NX]>, Vec<[f64; NU]>)> {
+fn nodes<const NX: usize, const NU: usize>(r: &Record) -> Option<Nodes<NX, NU>> {
     let x: Option<Vec<[f64; NX]>> = r.x.iter().map(|v| arr(v)).collect();
     let u: Option<Vec<[f64; NU]>> = r.u.iter().map(|v| arr(v)).collect();
     let (x, u) = (x?, u?);
