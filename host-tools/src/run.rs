@@ -181,11 +181,17 @@ fn drive<P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usi
         }
     }
     if s.collect_edges {
-        planner.for_each_edge(&mut |a, _, _, b| {
+        // Edges come as control segments; a steered edge is several in a
+        // row, each starting where the last ended. A node ends a chain.
+        let mut segs: Vec<([Real; NX], [Real; NX])> = Vec::new();
+        planner.for_each_edge(&mut |a, _, _, b| segs.push((*a, *b)));
+        for (i, (a, b)) in segs.iter().enumerate() {
             r.edges.push(([a[0], a[1]], [b[0], b[1]]));
-            r.nodes_xyz
-                .push([b[0], b[1], if NX == 12 { b[2] } else { 0.0 }]);
-        });
+            if segs.get(i + 1).is_none_or(|(next, _)| next != b) {
+                r.nodes_xyz
+                    .push([b[0], b[1], if NX == 12 { b[2] } else { 0.0 }]);
+            }
+        }
     }
     Ok(r)
 }

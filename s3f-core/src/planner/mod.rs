@@ -134,8 +134,9 @@ pub trait Planner<const NX: usize, const NU: usize> {
     /// Counters.
     fn stats(&self) -> Stats;
 
-    /// Visit every tree edge: parent state, the edge's constant control, its
-    /// number of control steps, child state.
+    /// Visit every tree edge as its constant-control segments, in order:
+    /// segment start state, control, number of control steps, end state
+    /// (RRT and SST edges are one segment; a steered edge is a chain).
     fn for_each_edge(&self, f: &mut EdgeVisitor<'_, NX, NU>);
 
     /// Cost (duration, s) of the best solution.

@@ -643,16 +643,19 @@ where
             let Some(parent) = self.tree.parent(id).and_then(|p| self.tree.get(p)) else {
                 continue;
             };
-            // One visit per edge: its first control, total steps, end state.
-            let mut segs = self.pool.chain(n.head);
-            if let Some(first) = segs.next() {
-                let steps = first.steps as u32 + segs.map(|s| s.steps as u32).sum::<u32>();
-                f(
-                    &parent.state,
-                    &first.u,
-                    steps.min(u16::MAX as u32) as u16,
-                    &n.state,
-                );
+            // One visit per control segment (a steered edge is a curve of
+            // many), re-integrated from the parent; the last ends at the node.
+            let p = &self.problem;
+            let mut x = parent.state;
+            let mut segs = self.pool.chain(n.head).peekable();
+            while let Some(seg) = segs.next() {
+                let y = if segs.peek().is_none() {
+                    n.state
+                } else {
+                    p.prop.propagate(&p.robot, &x, &seg.u, seg.steps as u32)
+                };
+                f(&x, &seg.u, seg.steps, &y);
+                x = y;
             }
         }
     }
