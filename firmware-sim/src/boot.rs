@@ -6,7 +6,7 @@ use s3f_core::integrate::Propagator;
 use s3f_core::model::{Model, ModelError};
 use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::robot::Dynamics;
-use s3f_core::steer::{PolicySteer, SteerSettings};
+use s3f_core::steer::PolicySteer;
 
 /// Why boot refused the flashed model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -40,17 +40,11 @@ pub fn steer<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     prop: Propagator,
     fixed_point: bool,
 ) -> Result<PolicySteer<D, MlpPolicy<'m, 'static, D>>, BootError> {
-    let h = &model.header;
-    if h.tau != prop.tau || h.substeps != prop.substeps {
+    if model.header.propagator() != prop {
         return Err(BootError::WrongTau);
     }
     let policy = MlpPolicy::new(robot, model, fixed_point).map_err(BootError::Policy)?;
-    let settings = SteerSettings {
-        steps: h.steps,
-        alpha: h.alpha,
-        beta: h.beta,
-        mu: h.mu,
-    };
+    let settings = model.header.steer_settings();
     settings.validate().map_err(BootError::Policy)?;
     Ok(PolicySteer {
         robot,

@@ -8,7 +8,6 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use host_tools::train::export::{blob, BlobInfo};
 use host_tools::train::net::Net;
-use s3f_core::integrate::Propagator;
 use s3f_core::mlp::{to_q12, MAX_INPUTS};
 use s3f_core::policy::{input_len, load_model, MlpPolicy, ENCODING};
 use s3f_core::robot::{Dubins, Dynamics, Quadrotor, Trailer};
@@ -61,17 +60,7 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         let mut out = [0i16; MAX_INPUTS];
         b.iter(|| m.mlp_q.forward(black_box(&xq), &mut out[..NU]).unwrap())
     });
-    let h = &m.header;
-    let prop = Propagator {
-        tau: h.tau,
-        substeps: h.substeps,
-    };
-    let st = SteerSettings {
-        steps: h.steps,
-        alpha: h.alpha,
-        beta: h.beta,
-        mu: h.mu,
-    };
+    let (prop, st) = (m.header.propagator(), m.header.steer_settings());
     for fixed in [false, true] {
         let name = if fixed {
             "steer_fixed_point"

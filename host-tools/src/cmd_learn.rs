@@ -247,29 +247,34 @@ struct Steered {
     secs: Vec<f64>,
 }
 
+/// Steer every reference query in f32 and in fixed point (model loaded
+/// once); returns the start distances and both arithmetics' figures.
 fn eval_model<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     kind: RobotKind,
     blob: &[u8],
     seed: u64,
     refs: &[&Reference],
-    fixed_point: bool,
-) -> Result<(Vec<f64>, Steered)> {
+) -> Result<(Vec<f64>, [Steered; 2])> {
     let m = host_tools::steering::load::<D, NX, NU>(blob)?;
-    let mut out = Steered {
+    let mut out = [false, true].map(|_| Steered {
         df: vec![],
         cost: vec![],
         secs: vec![],
-    };
+    });
     let mut ds = vec![];
     // One thread: the steer times are the figures.
     for r in refs {
         let (a, b) = host_tools::pairs::random_pair(kind, seed, r.index);
-        let o = host_tools::steering::steer(robot, &m, fixed_point, &a, &b)?;
-        ds.push(o.ds);
-        out.df.push(o.df);
-        out.cost.push(o.duration);
-        out.secs.push(o.secs);
+        for (fixed_point, st) in [false, true].into_iter().zip(out.iter_mut()) {
+            let o = host_tools::steering::steer(robot, &m, fixed_point, &a, &b)?;
+            if !fixed_point {
+                ds.push(o.ds);
+            }
+            st.df.push(o.df);
+            st.cost.push(o.duration);
+            st.secs.push(o.secs);
+        }
     }
     Ok((ds, out))
 }
@@ -347,8 +352,7 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             .iter()
             .take_while(|r| conv.last().is_none_or(|l| r.index <= l.index))
             .count();
-        let (ds, f) = with_robot!(robot, |r| eval_model(r, robot, &blob, a.seed, &conv, false))?;
-        let (_, q) = with_robot!(robot, |r| eval_model(r, robot, &blob, a.seed, &conv, true))?;
+        let (ds, [f, q]) = with_robot!(robot, |r| eval_model(r, robot, &blob, a.seed, &conv))?;
         let stem = model
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())

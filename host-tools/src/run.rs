@@ -253,7 +253,7 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 .as_deref()
                 .ok_or_else(|| anyhow::anyhow!("s3f-rrt* needs a model (--model)"))?;
             let m = crate::steering::load::<D, NX, NU>(blob)?;
-            let (mprop, model_steer) = crate::steering::settings(&m);
+            let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
             let steer_settings = planner_steer(model_steer, s.rrt_star.r_error, s.steer_steps);
             anyhow::ensure!(
                 mprop == s.prop,

@@ -6,8 +6,8 @@ use s3f_core::integrate::Propagator;
 use s3f_core::model::Model;
 use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::robot::Dynamics;
-use s3f_core::space::{distance, normalize, validate_state};
-use s3f_core::steer::{rollout, Policy, SteerSettings};
+use s3f_core::space::{distance, validate_state};
+use s3f_core::steer::{policy_step, rollout, Policy, SteerSettings};
 use std::time::Instant;
 
 /// Load `blob` for robot `D` (encoding, sizes and checksum checked).
@@ -15,23 +15,6 @@ pub fn load<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     blob: &[u8],
 ) -> Result<Model<'_>> {
     load_model::<D, NX, NU>(blob).map_err(|e| anyhow!("{e}"))
-}
-
-/// Rollout settings and integration a model was trained with.
-pub fn settings(m: &Model<'_>) -> (Propagator, SteerSettings) {
-    let h = &m.header;
-    (
-        Propagator {
-            tau: h.tau,
-            substeps: h.substeps,
-        },
-        SteerSettings {
-            steps: h.steps,
-            alpha: h.alpha,
-            beta: h.beta,
-            mu: h.mu,
-        },
-    )
 }
 
 /// One steering query's outcome.
@@ -62,7 +45,7 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         validate_state(&robot, &a).map_err(|e| anyhow!("{e}"))
     };
     let (xa, xb) = (to(start)?, to(goal)?);
-    let (prop, st) = settings(m);
+    let (prop, st) = (m.header.propagator(), m.header.steer_settings());
     let mut policy = MlpPolicy::new(robot, m, fixed_point).map_err(|e| anyhow!("{e}"))?;
     let t0 = Instant::now();
     let r = rollout(&robot, &prop, &mut policy, &st, &xa, &xb);
@@ -91,16 +74,10 @@ pub fn distances<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const 
     xa: &[f32; NX],
     xb: &[f32; NX],
 ) -> Vec<f32> {
-    let bounds = robot.control_bounds();
     let mut x = *xa;
     let mut out = Vec::with_capacity(steps);
     for _ in 0..steps {
-        let mut u = policy.control(&x, xb);
-        for (ui, (lo, hi)) in u.iter_mut().zip(bounds) {
-            *ui = if ui.is_nan() { lo } else { ui.clamp(lo, hi) };
-        }
-        x = prop.propagate(robot, &x, &u, 1);
-        normalize::<D, NX, NU>(&mut x);
+        x = policy_step(robot, prop, policy, &x, xb).0;
         if x.iter().any(|v| !v.is_finite()) {
             break;
         }
@@ -114,8 +91,7 @@ pub fn distances<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const 
 pub fn cut(d: &[f32], ds: f32, tau: f32, s: &SteerSettings) -> usize {
     let (mut best_k, mut best_r) = (0usize, f32::NEG_INFINITY);
     for (k, &dk) in d.iter().enumerate() {
-        let t = (k + 1) as f32 * tau;
-        let r = s.alpha * (ds - dk) / ds - t + if dk <= s.mu { s.beta } else { 0.0 };
+        let r = s.reward(ds, dk, (k + 1) as f32 * tau);
         if r > best_r {
             best_r = r;
             best_k = k + 1;
@@ -180,7 +156,7 @@ mod tests {
             };
             let b = blob(&net, &info).unwrap();
             let m = load::<Dubins, 4, 2>(&b).unwrap();
-            let (prop, st) = settings(&m);
+            let (prop, st) = (m.header.propagator(), m.header.steer_settings());
             let d = Dubins::default();
             for g in [
                 [2.0, 1.0, 0.3, 0.0],

@@ -59,6 +59,26 @@ pub struct ModelHeader<'a> {
     pub q_weights: &'a [u8],
 }
 
+impl ModelHeader<'_> {
+    /// The integration the model was trained with (one policy step).
+    pub fn propagator(&self) -> crate::integrate::Propagator {
+        crate::integrate::Propagator {
+            tau: self.tau,
+            substeps: self.substeps,
+        }
+    }
+
+    /// The rollout settings stored with the model.
+    pub fn steer_settings(&self) -> crate::steer::SteerSettings {
+        crate::steer::SteerSettings {
+            steps: self.steps,
+            alpha: self.alpha,
+            beta: self.beta,
+            mu: self.mu,
+        }
+    }
+}
+
 /// Why a blob was refused. Each failure has its own variant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

@@ -50,6 +50,12 @@ impl Default for SteerSettings {
 }
 
 impl SteerSettings {
+    /// The reward R(t) of ending at distance `d` from the goal after `t`
+    /// seconds, for a start at distance `ds`.
+    pub fn reward(&self, ds: Real, d: Real, t: Real) -> Real {
+        self.alpha * (ds - d) / ds - t + if d <= self.mu { self.beta } else { 0.0 }
+    }
+
     /// Refuse settings the rollout cannot honour.
     pub fn validate(&self) -> Result<(), Error> {
         if self.steps == 0 || self.steps as usize > MAX_EDGE_SEGMENTS {
@@ -119,14 +125,9 @@ where
     let mut us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS> = heapless::Vec::new();
     let mut x = *xa;
     let (mut best_k, mut best_r) = (0usize, Real::NEG_INFINITY);
-    let bounds = robot.control_bounds();
     for k in 0..settings.steps as usize {
-        let mut u = policy.control(&x, xb);
-        for (ui, (lo, hi)) in u.iter_mut().zip(bounds) {
-            *ui = if ui.is_nan() { lo } else { ui.clamp(lo, hi) };
-        }
-        x = prop.propagate(robot, &x, &u, 1);
-        normalize::<D, NX, NU>(&mut x);
+        let u;
+        (x, u) = policy_step(robot, prop, policy, &x, xb);
         if x.iter().any(|v| !v.is_finite()) {
             return None;
         }
@@ -138,8 +139,7 @@ where
         }
         let d = distance(robot, &x, xb);
         let t = (k + 1) as Real * prop.tau;
-        let r =
-            settings.alpha * (ds - d) / ds - t + if d <= settings.mu { settings.beta } else { 0.0 };
+        let r = settings.reward(ds, d, t);
         states.push(x).ok()?;
         us.push(u).ok()?;
         if r > best_r {
@@ -167,6 +167,29 @@ where
         duration: best_k as Real * prop.tau,
         reward: best_r,
     })
+}
+
+/// One policy step from `x` toward `goal`: the policy's control (NaN to the
+/// lower bound, clamped into the bounds) held for one `tau`, angles wrapped.
+/// Returns the new state and the control applied.
+pub fn policy_step<D, P, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    policy: &mut P,
+    x: &[Real; NX],
+    goal: &[Real; NX],
+) -> ([Real; NX], [Real; NU])
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    let mut u = policy.control(x, goal);
+    for (ui, (lo, hi)) in u.iter_mut().zip(robot.control_bounds()) {
+        *ui = if ui.is_nan() { lo } else { ui.clamp(lo, hi) };
+    }
+    let mut y = prop.propagate(robot, x, &u, 1);
+    normalize::<D, NX, NU>(&mut y);
+    (y, u)
 }
 
 /// A [`Steer`] from a policy: S3F's steering function for the RRT*.

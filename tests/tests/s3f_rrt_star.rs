@@ -18,7 +18,7 @@ const BLOB: &[u8] = include_bytes!("../../models/dubins.s3f");
 
 fn solved(pr: &Problem<'_, Dubins, 4, 2>, seed: u64, max_iter: u32, fixed: bool) -> Option<f32> {
     let m = steering::load::<Dubins, 4, 2>(BLOB).unwrap();
-    let (prop, st) = steering::settings(&m);
+    let (prop, st) = (m.header.propagator(), m.header.steer_settings());
     assert_eq!(prop, pr.prop);
     let settings = RrtStarSettings {
         seed,

@@ -560,6 +560,13 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     );
     bar.set_position((ck.epoch * batches) as u64);
     const CHUNK: usize = 64;
+    let lf = LossFn {
+        robot: &robot,
+        supervise: s.supervise,
+        tau,
+        substeps,
+        n_in,
+    };
     let first_epoch = ck.epoch;
     while ck.epoch < s.epochs {
         if s.stop_after.is_some_and(|k| ck.epoch - first_epoch >= k) {
@@ -582,18 +589,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
                 + 0.5 * (s.lr - s.lr_final) * (1.0 + (std::f32::consts::PI * step).cos());
             let parts: Vec<(f64, Vec<Vec<f32>>)> = idx
                 .par_chunks(CHUNK)
-                .map(|rows| {
-                    batch_grad(
-                        &robot,
-                        s.supervise,
-                        tau,
-                        substeps,
-                        &ck.net,
-                        &train,
-                        rows,
-                        n_in,
-                    )
-                })
+                .map(|rows| lf.grad::<NX, NU>(&ck.net, &train, rows))
                 .collect();
             let mut grads = parts[0].1.clone();
             let mut l = parts[0].0;
@@ -623,19 +619,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         let all: Vec<usize> = (0..val.n).collect();
         let val_loss: f64 = all
             .par_chunks(CHUNK)
-            .map(|rows| {
-                batch_grad(
-                    &robot,
-                    s.supervise,
-                    tau,
-                    substeps,
-                    &ck.net,
-                    &val,
-                    rows,
-                    n_in,
-                )
-                .0
-            })
+            .map(|rows| lf.loss::<NX, NU>(&ck.net, &val, rows))
             .sum::<f64>()
             / val.n.max(1) as f64;
         let b = export::blob(&ck.net, &info(base_steer))?;
@@ -705,41 +689,75 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     })
 }
 
-/// Loss sum and parameter gradients (not yet averaged) over `rows`.
-#[allow(clippy::too_many_arguments)]
-fn batch_grad<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
-    robot: &D,
-    sup: Supervise,
+/// What every loss evaluation shares: the robot, the supervision, the
+/// integration and the input width.
+struct LossFn<'r, D> {
+    robot: &'r D,
+    supervise: Supervise,
     tau: f64,
     substeps: usize,
-    net: &Net,
-    data: &Data,
-    rows: &[usize],
     n_in: usize,
-) -> (f64, Vec<Vec<f32>>) {
-    let mut x = Vec::with_capacity(rows.len() * n_in);
-    for &r in rows {
-        x.extend_from_slice(&data.inputs[r * n_in..(r + 1) * n_in]);
+}
+
+impl<D> LossFn<'_, D> {
+    /// Loss sum over `rows`, the forward pass, and the loss gradient with
+    /// respect to the outputs.
+    fn forward<const NX: usize, const NU: usize>(
+        &self,
+        net: &Net,
+        data: &Data,
+        rows: &[usize],
+    ) -> (f64, net::Activations, Vec<f32>)
+    where
+        D: Dynamics<NX, NU>,
+    {
+        let n_in = self.n_in;
+        let mut x = Vec::with_capacity(rows.len() * n_in);
+        for &r in rows {
+            x.extend_from_slice(&data.inputs[r * n_in..(r + 1) * n_in]);
+        }
+        let act = net.forward(&x, rows.len());
+        let y = act.a.last().map(Vec::as_slice).unwrap_or(&[]);
+        let mut dy = vec![0.0f32; rows.len() * NU];
+        let mut loss = 0.0;
+        for (j, &r) in rows.iter().enumerate() {
+            let xs: [f64; NX] = core::array::from_fn(|i| data.x[r * NX + i]);
+            let tg: [f64; NX] = core::array::from_fn(|i| data.target[r * NX + i]);
+            let ua: [f64; NU] = core::array::from_fn(|i| data.u_avg[r * NU + i]);
+            loss += sample_loss(
+                self.robot,
+                self.supervise,
+                self.tau,
+                self.substeps,
+                &y[j * NU..(j + 1) * NU],
+                &xs,
+                &tg,
+                &ua,
+                &mut dy[j * NU..(j + 1) * NU],
+            );
+        }
+        (loss, act, dy)
     }
-    let act = net.forward(&x, rows.len());
-    let y = act.a.last().map(Vec::as_slice).unwrap_or(&[]);
-    let mut dy = vec![0.0f32; rows.len() * NU];
-    let mut loss = 0.0;
-    for (j, &r) in rows.iter().enumerate() {
-        let xs: [f64; NX] = core::array::from_fn(|i| data.x[r * NX + i]);
-        let tg: [f64; NX] = core::array::from_fn(|i| data.target[r * NX + i]);
-        let ua: [f64; NU] = core::array::from_fn(|i| data.u_avg[r * NU + i]);
-        loss += sample_loss(
-            robot,
-            sup,
-            tau,
-            substeps,
-            &y[j * NU..(j + 1) * NU],
-            &xs,
-            &tg,
-            &ua,
-            &mut dy[j * NU..(j + 1) * NU],
-        );
+
+    /// Loss sum over `rows` (validation: no backward pass).
+    fn loss<const NX: usize, const NU: usize>(&self, net: &Net, data: &Data, rows: &[usize]) -> f64
+    where
+        D: Dynamics<NX, NU>,
+    {
+        self.forward::<NX, NU>(net, data, rows).0
     }
-    (loss, net.backward(&act, &dy))
+
+    /// Loss sum and parameter gradients (not yet averaged) over `rows`.
+    fn grad<const NX: usize, const NU: usize>(
+        &self,
+        net: &Net,
+        data: &Data,
+        rows: &[usize],
+    ) -> (f64, Vec<Vec<f32>>)
+    where
+        D: Dynamics<NX, NU>,
+    {
+        let (loss, act, dy) = self.forward::<NX, NU>(net, data, rows);
+        (loss, net.backward(&act, &dy))
+    }
 }
