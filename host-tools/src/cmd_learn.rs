@@ -41,6 +41,13 @@ pub struct TrainArgs {
     /// Decoupled weight decay (AdamW).
     #[arg(long)]
     weight_decay: Option<f32>,
+    /// Fraction of samples aimed at a later state of their own optimal
+    /// trajectory instead of its goal (principle of optimality), 0..1.
+    #[arg(long)]
+    subgoal: Option<f64>,
+    /// Draw fresh sample times every epoch.
+    #[arg(long)]
+    resample: bool,
     /// Fraction of trajectories held out for validation.
     #[arg(long)]
     val_fraction: Option<f64>,
@@ -77,10 +84,13 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
         batch,
         lr,
         samples_per_traj,
+        weight_decay,
+        subgoal,
         val_fraction,
         encoding,
         steps
     );
+    s.resample |= a.resample;
     s.seed = a.seed;
     s.supervise = a.supervise;
     s.stop_after = a.stop_after;

@@ -103,6 +103,22 @@ fn dataset_train_steer_and_evaluate() {
     let log = std::fs::read_to_string(d.join("c.s3f.train.csv")).unwrap();
     assert_eq!(log.lines().count(), 4, "{log}");
 
+    // Sub-goals with fresh samples every epoch: a different model, and a
+    // stopped run resumes to the same bytes (the draws follow the epoch).
+    let sub = ["--subgoal", "0.5", "--resample", "--weight-decay", "0.01"];
+    let e = d.join("e.s3f");
+    ok(train(&data, &e, &sub));
+    let sub_blob = std::fs::read(&e).unwrap();
+    assert_ne!(sub_blob, blob, "--subgoal/--resample changed nothing");
+    let f = d.join("f.s3f");
+    let stop: Vec<&str> = sub.iter().copied().chain(["--stop-after", "1"]).collect();
+    assert!(!train(&data, &f, &stop).status.success());
+    let resume: Vec<&str> = sub.iter().copied().chain(["--resume"]).collect();
+    ok(train(&data, &f, &resume));
+    assert_eq!(sub_blob, std::fs::read(&f).unwrap(), "resampled resume");
+    let out = train(&data, &d.join("g.s3f"), &["--subgoal", "1.5"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("sub-goal fraction"));
+
     // s3f-core loads it, in both arithmetics.
     let m = s3f_core::policy::load_model::<s3f_core::robot::Dubins, 4, 2>(&blob).unwrap();
     assert_eq!(m.header.steps, 120);

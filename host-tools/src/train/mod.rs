@@ -54,6 +54,11 @@ pub struct TrainSettings {
     pub weight_decay: f32,
     /// Sample times drawn per trajectory.
     pub samples_per_traj: usize,
+    /// Fraction of samples whose goal is a later state of their trajectory
+    /// (see `samples`), 0 for the paper's x_f only.
+    pub subgoal: f64,
+    /// Draw fresh sample times (and sub-goals) every epoch instead of once.
+    pub resample: bool,
     /// Fraction of trajectories held out (by pair index).
     pub val_fraction: f64,
     /// Held-out trajectories rolled out after each epoch (at most).
@@ -90,6 +95,8 @@ impl TrainSettings {
             lr_final: 2e-5,
             weight_decay: 0.0,
             samples_per_traj: 64,
+            subgoal: 0.0,
+            resample: false,
             val_fraction: 0.1,
             val_queries: 300,
             seed: 0,
@@ -105,8 +112,10 @@ impl TrainSettings {
     /// Everything that must match for a checkpoint to be resumed.
     fn fingerprint(&self, robot: &str, data: &str) -> String {
         format!(
-            "{robot}|{data}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
+            "{robot}|{data}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
             self.hidden,
+            self.subgoal,
+            self.resample,
             self.weight_decay,
             self.epochs,
             self.batch,
@@ -431,8 +440,16 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     );
     let tau = s.prop.tau as f64;
     let substeps = s.prop.substeps as usize;
-    let train_s = samples::build::<D, NX, NU>(robot, &tr, tau, s.samples_per_traj, s.seed);
-    let val_s = samples::build::<D, NX, NU>(robot, &va, tau, 16, s.seed ^ 1);
+    ensure!(
+        (0.0..=1.0).contains(&s.subgoal),
+        "the sub-goal fraction must be in [0, 1]"
+    );
+    let draw = |seed: u64| {
+        samples::build::<D, NX, NU>(robot, &tr, tau, s.samples_per_traj, s.subgoal, seed)
+    };
+    let train_s = draw(s.seed);
+    // Validation keeps the real task: the trajectory's own goal.
+    let val_s = samples::build::<D, NX, NU>(robot, &va, tau, 16, 0.0, s.seed ^ 1);
     let mut tr_in = encode_all::<D, NX, NU>(&train_s, s.encoding, n_in);
     let mut va_in = encode_all::<D, NX, NU>(&val_s, s.encoding, n_in);
     let n = train_s.len(NX);
@@ -460,14 +477,16 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
             }
         })
         .collect();
-    for buf in [&mut tr_in, &mut va_in] {
+    let normalise = |buf: &mut Vec<f32>| {
         for r in buf.chunks_exact_mut(n_in) {
             for i in 0..n_in {
                 r[i] = (r[i] - mean[i]) * scale[i];
             }
         }
-    }
-    let train = Data {
+    };
+    normalise(&mut tr_in);
+    normalise(&mut va_in);
+    let mut train = Data {
         inputs: tr_in,
         x: train_s.x,
         target: train_s.target,
@@ -576,6 +595,20 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
             );
         }
         let epoch = ck.epoch;
+        if s.resample && epoch > 0 {
+            // A function of the epoch alone, so a resumed run draws the same.
+            let fresh = draw(s.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let mut inputs = encode_all::<D, NX, NU>(&fresh, s.encoding, n_in);
+            normalise(&mut inputs);
+            ensure!(fresh.len(NX) == n, "resampling changed the sample count");
+            train = Data {
+                inputs,
+                x: fresh.x,
+                target: fresh.target,
+                u_avg: fresh.u_avg,
+                n,
+            };
+        }
         let mut order: Vec<usize> = (0..n).collect();
         let mut rng = Rng::new(s.seed.wrapping_add(1 + epoch as u64));
         for i in (1..n).rev() {

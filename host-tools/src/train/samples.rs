@@ -3,6 +3,12 @@
 //! (state supervision) and the tau-average of the optimal control (the
 //! control-supervised ablation).
 //!
+//! Sub-goals: a piece G*[t, t1] of a minimum-time trajectory is itself the
+//! minimum-time connection from G*(t) to G*(t1) (principle of optimality; the
+//! boundary conditions fix the full state), so a fraction of the samples take
+//! G*(t1), t1 uniform in [t + tau, tf], as their goal instead of x_f. Every
+//! trajectory then teaches many connections, short ones included, for free.
+//!
 //! G* between collocation nodes is the cubic Hermite interpolant through the
 //! node states and their derivatives f(x_k, u_k): the state polynomial of the
 //! Hermite-Simpson transcription that produced the data, so no re-integration
@@ -132,12 +138,14 @@ pub fn is_validation(index: u64, fraction: f64) -> bool {
 }
 
 /// Draw `per_traj` sample times on every converged record (uniform on
-/// [0, tf - tau], a fresh generator per record so the set is reproducible).
+/// [0, tf - tau], a fresh generator per record so the set is reproducible);
+/// a `subgoal` fraction of them aim at a later state of the same trajectory.
 pub fn build<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     records: &[&Record],
     tau: f64,
     per_traj: usize,
+    subgoal: f64,
     seed: u64,
 ) -> Samples {
     let mut out = Samples::default();
@@ -159,6 +167,15 @@ pub fn build<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             let mut b = g.state(t + tau);
             wrap::<D, NX, NU>(&mut a);
             wrap::<D, NX, NU>(&mut b);
+            // Drawn for every sample so the times do not depend on `subgoal`.
+            let (pick, w) = (rng.unit() as f64, rng.unit() as f64);
+            let goal = if pick < subgoal {
+                let mut c = g.state(t + tau + w * (r.tf - t - tau));
+                wrap::<D, NX, NU>(&mut c);
+                c
+            } else {
+                goal
+            };
             // Five-point Simpson-free average: the control is linear per
             // interval, a midpoint rule over 4 sub-intervals is ample.
             let mut ua = [0.0; NU];
@@ -239,7 +256,7 @@ mod tests {
             x: x.iter().map(|v| v.to_vec()).collect(),
             u: u.iter().map(|v| v.to_vec()).collect(),
         };
-        let s = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 1);
+        let s = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 0.0, 1);
         assert_eq!(s.len(4), 10);
         for k in 0..10 {
             let (a, b) = (s.x[4 * k + 3], s.target[4 * k + 3]);
@@ -247,8 +264,18 @@ mod tests {
             assert!((s.u_avg[2 * k] - 1.0).abs() < 1e-12);
         }
         // Same seed, same samples.
-        let again = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 1);
+        let again = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 0.0, 1);
         assert_eq!(s.x, again.x);
+        assert!(s.goal.chunks(4).all(|g| g == r.goal.as_slice()));
+        // Sub-goals: same sample times, goals on the trajectory after t + tau.
+        let sub = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 1.0, 1);
+        assert_eq!(s.x, sub.x);
+        for k in 0..10 {
+            let (v0, vg) = (sub.x[4 * k + 3], sub.goal[4 * k + 3]);
+            // On this trajectory speed = time, so the goal's speed is its time.
+            assert!(vg >= v0 + 0.05 - 1e-12 && vg <= tf + 1e-12, "{v0} {vg}");
+            assert!((sub.goal[4 * k] - vg * vg / 2.0).abs() < 1e-12);
+        }
     }
 
     #[test]
