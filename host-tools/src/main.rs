@@ -874,6 +874,14 @@ fn dataset_generate(g: DatasetGen) -> Result<()> {
 }
 
 fn main() {
+    // A closed pipe (`s3f dataset stats | head`) ends the process quietly, as
+    // for any Unix filter, instead of println! panicking on EPIPE.
+    #[cfg(unix)]
+    // SAFETY: called first thing, before any thread exists; SIG_DFL is a
+    // valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let r = match cli.cmd {
         Cmd::Plan(a) => cmd_plan(a),
