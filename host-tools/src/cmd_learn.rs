@@ -48,12 +48,19 @@ pub struct TrainArgs {
     /// Draw fresh sample times every epoch.
     #[arg(long)]
     resample: bool,
+    /// Perturb the sampled states by this much (state-metric units, standard
+    /// deviation); the targets stay on the optimum.
+    #[arg(long)]
+    state_noise: Option<f64>,
     /// Fraction of trajectories held out for validation.
     #[arg(long)]
     val_fraction: Option<f64>,
     /// What supervises the policy.
     #[arg(long, value_enum, default_value = "state")]
     supervise: Supervise,
+    /// Weight of the control term with `--supervise both`.
+    #[arg(long)]
+    control_weight: Option<f64>,
     /// Input encoding: 1 frame-invariant (default), 0 raw.
     #[arg(long)]
     encoding: Option<u8>,
@@ -86,6 +93,8 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
         samples_per_traj,
         weight_decay,
         subgoal,
+        state_noise,
+        control_weight,
         val_fraction,
         encoding,
         steps

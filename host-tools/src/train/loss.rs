@@ -10,6 +10,7 @@
 //! numbers through the same generic dynamics code, one pass per control.
 //!
 //! Control supervision (the ablation): `L = |(u - u_avg) / half_range|^2`.
+//! `Both` adds the two, the control term scaled by a weight.
 
 use num_dual::Dual64;
 use s3f_core::integrate::rk4_step;
@@ -22,6 +23,8 @@ pub enum Supervise {
     State,
     /// The tau-averaged optimal control (the paper's negative result).
     Control,
+    /// State supervision plus a weighted control term.
+    Both,
 }
 
 impl Supervise {
@@ -30,6 +33,17 @@ impl Supervise {
         match self {
             Supervise::State => "state",
             Supervise::Control => "control",
+            Supervise::Both => "both",
+        }
+    }
+
+    /// Weights of the (state, control) terms, given the control weight of
+    /// `Both`.
+    pub fn weights(self, control_weight: f64) -> (f64, f64) {
+        match self {
+            Supervise::State => (1.0, 0.0),
+            Supervise::Control => (0.0, 1.0),
+            Supervise::Both => (1.0, control_weight),
         }
     }
 }
@@ -75,11 +89,12 @@ fn angle_diff(d: f64) -> f64 {
     (d + PI).rem_euclid(2.0 * PI) - PI
 }
 
-/// Loss of one sample and its gradient with respect to the outputs `y`.
+/// Loss of one sample and its gradient with respect to the outputs `y`;
+/// `(ws, wc)` weigh the state and the control terms ([`Supervise::weights`]).
 #[allow(clippy::too_many_arguments)]
 pub fn sample_loss<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
-    supervise: Supervise,
+    (ws, wc): (f64, f64),
     tau: f64,
     substeps: usize,
     y: &[f32],
@@ -94,40 +109,36 @@ pub fn sample_loss<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     for k in 0..NU {
         (u[k], du[k]) = squash(y[k] as f64, b[k]);
     }
-    match supervise {
-        Supervise::State => {
-            let (f, jac) = propagate_jacobian(robot, x, &u, tau, substeps);
-            let w = robot.metric_weights();
-            let mut loss = 0.0;
-            let mut g = [0.0; NU];
-            for i in 0..NX {
-                let mut d = f[i] - target[i];
-                if D::KINDS[i] == (DimKind::Angle { wrap: true }) {
-                    d = angle_diff(d);
-                }
-                let wi = w[i] as f64 / tau;
-                let r = wi * d;
-                loss += r * r;
-                for k in 0..NU {
-                    g[k] += 2.0 * r * wi * jac[i][k];
-                }
+    let mut loss = 0.0;
+    let mut g = [0.0; NU];
+    if ws != 0.0 {
+        let (f, jac) = propagate_jacobian(robot, x, &u, tau, substeps);
+        let w = robot.metric_weights();
+        for i in 0..NX {
+            let mut d = f[i] - target[i];
+            if D::KINDS[i] == (DimKind::Angle { wrap: true }) {
+                d = angle_diff(d);
             }
+            let wi = w[i] as f64 / tau;
+            let r = wi * d;
+            loss += ws * r * r;
             for k in 0..NU {
-                dy[k] = (g[k] * du[k]) as f32;
+                g[k] += ws * 2.0 * r * wi * jac[i][k];
             }
-            loss
-        }
-        Supervise::Control => {
-            let mut loss = 0.0;
-            for k in 0..NU {
-                let half = (b[k].1 - b[k].0) as f64 / 2.0;
-                let r = (u[k] - u_avg[k]) / half;
-                loss += r * r;
-                dy[k] = (2.0 * r / half * du[k]) as f32;
-            }
-            loss
         }
     }
+    if wc != 0.0 {
+        for k in 0..NU {
+            let half = (b[k].1 - b[k].0) as f64 / 2.0;
+            let r = (u[k] - u_avg[k]) / half;
+            loss += wc * r * r;
+            g[k] += wc * 2.0 * r / half;
+        }
+    }
+    for k in 0..NU {
+        dy[k] = (g[k] * du[k]) as f32;
+    }
+    loss
 }
 
 #[cfg(test)]
@@ -181,7 +192,8 @@ mod tests {
         let x = [0.0, 0.0, 0.3, 1.0];
         let target = [0.06, 0.01, 0.33, 1.02];
         let ua = [0.5, -0.3];
-        for sup in [Supervise::State, Supervise::Control] {
+        for sup in [Supervise::State, Supervise::Control, Supervise::Both] {
+            let sup = sup.weights(0.3);
             let y = [0.2f32, -0.4];
             let mut dy = [0.0f32; 2];
             sample_loss(&d, sup, 0.05, 2, &y, &x, &target, &ua, &mut dy);

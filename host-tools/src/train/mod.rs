@@ -59,14 +59,18 @@ pub struct TrainSettings {
     pub subgoal: f64,
     /// Draw fresh sample times (and sub-goals) every epoch instead of once.
     pub resample: bool,
+    /// Perturbation of the sampled states (metric units), 0 for none.
+    pub state_noise: f64,
     /// Fraction of trajectories held out (by pair index).
     pub val_fraction: f64,
     /// Held-out trajectories rolled out after each epoch (at most).
     pub val_queries: usize,
     /// Seed of initialisation, sampling and shuffling.
     pub seed: u64,
-    /// State (S3F) or control (ablation) supervision.
+    /// State (S3F) or control (ablation) supervision, or both.
     pub supervise: Supervise,
+    /// Weight of the control term under `Supervise::Both`.
+    pub control_weight: f64,
     /// Input encoding (see `s3f_core::policy`).
     pub encoding: u8,
     /// Policy step and its RK4 sub-steps.
@@ -97,10 +101,12 @@ impl TrainSettings {
             samples_per_traj: 64,
             subgoal: 0.0,
             resample: false,
+            state_noise: 0.0,
             val_fraction: 0.1,
             val_queries: 300,
             seed: 0,
             supervise: Supervise::State,
+            control_weight: 0.1,
             encoding: s3f_core::policy::ENCODING,
             prop: Propagator::default(),
             steps: SteerSettings::default().steps,
@@ -112,8 +118,10 @@ impl TrainSettings {
     /// Everything that must match for a checkpoint to be resumed.
     fn fingerprint(&self, robot: &str, data: &str) -> String {
         format!(
-            "{robot}|{data}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
+            "{robot}|{data}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
             self.hidden,
+            self.supervise.weights(self.control_weight).1,
+            self.state_noise,
             self.subgoal,
             self.resample,
             self.weight_decay,
@@ -444,12 +452,28 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         (0.0..=1.0).contains(&s.subgoal),
         "the sub-goal fraction must be in [0, 1]"
     );
+    ensure!(
+        s.state_noise.is_finite() && s.state_noise >= 0.0,
+        "the state noise must be finite and non-negative"
+    );
+    ensure!(
+        s.control_weight.is_finite() && s.control_weight >= 0.0,
+        "the control weight must be finite and non-negative"
+    );
     let draw = |seed: u64| {
-        samples::build::<D, NX, NU>(robot, &tr, tau, s.samples_per_traj, s.subgoal, seed)
+        samples::build::<D, NX, NU>(
+            robot,
+            &tr,
+            tau,
+            s.samples_per_traj,
+            s.subgoal,
+            s.state_noise,
+            seed,
+        )
     };
     let train_s = draw(s.seed);
     // Validation keeps the real task: the trajectory's own goal.
-    let val_s = samples::build::<D, NX, NU>(robot, &va, tau, 16, 0.0, s.seed ^ 1);
+    let val_s = samples::build::<D, NX, NU>(robot, &va, tau, 16, 0.0, 0.0, s.seed ^ 1);
     let mut tr_in = encode_all::<D, NX, NU>(&train_s, s.encoding, n_in);
     let mut va_in = encode_all::<D, NX, NU>(&val_s, s.encoding, n_in);
     let n = train_s.len(NX);
@@ -581,7 +605,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     const CHUNK: usize = 64;
     let lf = LossFn {
         robot: &robot,
-        supervise: s.supervise,
+        weights: s.supervise.weights(s.control_weight),
         tau,
         substeps,
         n_in,
@@ -726,7 +750,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
 /// integration and the input width.
 struct LossFn<'r, D> {
     robot: &'r D,
-    supervise: Supervise,
+    weights: (f64, f64),
     tau: f64,
     substeps: usize,
     n_in: usize,
@@ -759,7 +783,7 @@ impl<D> LossFn<'_, D> {
             let ua: [f64; NU] = core::array::from_fn(|i| data.u_avg[r * NU + i]);
             loss += sample_loss(
                 self.robot,
-                self.supervise,
+                self.weights,
                 self.tau,
                 self.substeps,
                 &y[j * NU..(j + 1) * NU],

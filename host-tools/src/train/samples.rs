@@ -9,6 +9,11 @@
 //! G*(t1), t1 uniform in [t + tau, tf], as their goal instead of x_f. Every
 //! trajectory then teaches many connections, short ones included, for free.
 //!
+//! State noise: the policy input (and F's start) may be G*(t) plus a small
+//! perturbation, `noise` in the state metric's units per dimension, while the
+//! target stays G*(t + tau): the policy then also learns to steer back onto
+//! the optimum from where its own rollout drifts to.
+//!
 //! G* between collocation nodes is the cubic Hermite interpolant through the
 //! node states and their derivatives f(x_k, u_k): the state polynomial of the
 //! Hermite-Simpson transcription that produced the data, so no re-integration
@@ -139,16 +144,20 @@ pub fn is_validation(index: u64, fraction: f64) -> bool {
 
 /// Draw `per_traj` sample times on every converged record (uniform on
 /// [0, tf - tau], a fresh generator per record so the set is reproducible);
-/// a `subgoal` fraction of them aim at a later state of the same trajectory.
+/// a `subgoal` fraction of them aim at a later state of the same trajectory,
+/// and the start is perturbed by `noise` (metric units, standard deviation).
+#[allow(clippy::too_many_arguments)]
 pub fn build<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     records: &[&Record],
     tau: f64,
     per_traj: usize,
     subgoal: f64,
+    noise: f64,
     seed: u64,
 ) -> Samples {
     let mut out = Samples::default();
+    let w = robot.metric_weights();
     for r in records {
         let Some((x, u)) = nodes::<NX, NU>(r) else {
             continue;
@@ -168,9 +177,9 @@ pub fn build<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             wrap::<D, NX, NU>(&mut a);
             wrap::<D, NX, NU>(&mut b);
             // Drawn for every sample so the times do not depend on `subgoal`.
-            let (pick, w) = (rng.unit() as f64, rng.unit() as f64);
+            let (pick, at) = (rng.unit() as f64, rng.unit() as f64);
             let goal = if pick < subgoal {
-                let mut c = g.state(t + tau + w * (r.tf - t - tau));
+                let mut c = g.state(t + tau + at * (r.tf - t - tau));
                 wrap::<D, NX, NU>(&mut c);
                 c
             } else {
@@ -178,6 +187,12 @@ pub fn build<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             };
             // Five-point Simpson-free average: the control is linear per
             // interval, a midpoint rule over 4 sub-intervals is ample.
+            if noise > 0.0 {
+                for (v, wi) in a.iter_mut().zip(w) {
+                    *v += noise / (wi as f64).max(1e-6) * rng.normal() as f64;
+                }
+                wrap::<D, NX, NU>(&mut a);
+            }
             let mut ua = [0.0; NU];
             for j in 0..4 {
                 let c = g.control(t + tau * (j as f64 + 0.5) / 4.0);
@@ -256,7 +271,7 @@ mod tests {
             x: x.iter().map(|v| v.to_vec()).collect(),
             u: u.iter().map(|v| v.to_vec()).collect(),
         };
-        let s = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 0.0, 1);
+        let s = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 0.0, 0.0, 1);
         assert_eq!(s.len(4), 10);
         for k in 0..10 {
             let (a, b) = (s.x[4 * k + 3], s.target[4 * k + 3]);
@@ -264,11 +279,11 @@ mod tests {
             assert!((s.u_avg[2 * k] - 1.0).abs() < 1e-12);
         }
         // Same seed, same samples.
-        let again = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 0.0, 1);
+        let again = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 0.0, 0.0, 1);
         assert_eq!(s.x, again.x);
         assert!(s.goal.chunks(4).all(|g| g == r.goal.as_slice()));
         // Sub-goals: same sample times, goals on the trajectory after t + tau.
-        let sub = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 1.0, 1);
+        let sub = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 1.0, 0.0, 1);
         assert_eq!(s.x, sub.x);
         for k in 0..10 {
             let (v0, vg) = (sub.x[4 * k + 3], sub.goal[4 * k + 3]);
