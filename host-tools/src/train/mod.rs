@@ -181,6 +181,19 @@ struct Data {
     n: usize,
 }
 
+impl Data {
+    /// Samples with their encoded, normalised inputs.
+    fn new(s: samples::Samples, inputs: Vec<f32>, nx: usize) -> Self {
+        Self {
+            n: s.len(nx),
+            inputs,
+            x: s.x,
+            target: s.target,
+            u_avg: s.u_avg,
+        }
+    }
+}
+
 fn encode_all<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     s: &samples::Samples,
     encoding: u8,
@@ -510,20 +523,8 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     };
     normalise(&mut tr_in);
     normalise(&mut va_in);
-    let mut train = Data {
-        inputs: tr_in,
-        x: train_s.x,
-        target: train_s.target,
-        u_avg: train_s.u_avg,
-        n,
-    };
-    let val = Data {
-        inputs: va_in,
-        n: val_s.len(NX),
-        x: val_s.x,
-        target: val_s.target,
-        u_avg: val_s.u_avg,
-    };
+    let mut train = Data::new(train_s, tr_in, NX);
+    let val = Data::new(val_s, va_in, NX);
     let queries: Vec<ValQuery<NX>> = samples::queries::<NX>(&va)
         .into_iter()
         .filter_map(|q| {
@@ -625,13 +626,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
             let mut inputs = encode_all::<D, NX, NU>(&fresh, s.encoding, n_in);
             normalise(&mut inputs);
             ensure!(fresh.len(NX) == n, "resampling changed the sample count");
-            train = Data {
-                inputs,
-                x: fresh.x,
-                target: fresh.target,
-                u_avg: fresh.u_avg,
-                n,
-            };
+            train = Data::new(fresh, inputs, NX);
         }
         let mut order: Vec<usize> = (0..n).collect();
         let mut rng = Rng::new(s.seed.wrapping_add(1 + epoch as u64));
