@@ -52,6 +52,12 @@ pub struct TrainArgs {
     /// deviation); the targets stay on the optimum.
     #[arg(long)]
     state_noise: Option<f64>,
+    /// Also train on every trajectory's images under the robot's
+    /// symmetries (mirror, time reversal, ...: `Dynamics::SYMMETRIES`), each
+    /// with its own sample times; scale `--samples-per-traj` down to keep the
+    /// epoch's size.
+    #[arg(long)]
+    symmetries: bool,
     /// Fraction of trajectories held out for validation.
     #[arg(long)]
     val_fraction: Option<f64>,
@@ -100,6 +106,7 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
         steps
     );
     s.resample |= a.resample;
+    s.symmetries |= a.symmetries;
     s.seed = a.seed;
     s.supervise = a.supervise;
     s.stop_after = a.stop_after;
@@ -117,8 +124,8 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
         100.0 * t.score.cost
     );
     println!(
-        "reward: alpha {}, beta {}, mu {}, n {} steps of {} s; trained on {} trajectories ({} samples) in {:.0} s",
-        t.steer.alpha, t.steer.beta, t.steer.mu, t.steer.steps, s.prop.tau, t.train_size.0, t.train_size.1, t.secs
+        "reward: alpha {}, beta {}, mu {}, n {} steps of {} s; trained on {} trajectories (+{} symmetric images, {} samples an epoch) in {:.0} s",
+        t.steer.alpha, t.steer.beta, t.steer.mu, t.steer.steps, s.prop.tau, t.train_size.0, t.images, t.train_size.1, t.secs
     );
     println!("wrote {} ({} bytes)", a.out.display(), t.blob.len());
     Ok(())

@@ -61,6 +61,9 @@ pub struct TrainSettings {
     pub resample: bool,
     /// Perturbation of the sampled states (metric units), 0 for none.
     pub state_noise: f64,
+    /// Add every training trajectory's images under the robot's symmetries
+    /// (`Dynamics::SYMMETRIES`) to the training set.
+    pub symmetries: bool,
     /// Fraction of trajectories held out (by pair index).
     pub val_fraction: f64,
     /// Held-out trajectories rolled out after each epoch (at most).
@@ -102,6 +105,7 @@ impl TrainSettings {
             subgoal: 0.0,
             resample: false,
             state_noise: 0.0,
+            symmetries: false,
             val_fraction: 0.1,
             val_queries: 300,
             seed: 0,
@@ -118,8 +122,9 @@ impl TrainSettings {
     /// Everything that must match for a checkpoint to be resumed.
     fn fingerprint(&self, robot: &str, data: &str) -> String {
         format!(
-            "{robot}|{data}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
+            "{robot}|{data}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
             self.hidden,
+            self.symmetries,
             self.supervise.weights(self.control_weight).1,
             self.state_noise,
             self.subgoal,
@@ -163,8 +168,11 @@ pub struct Trained {
     pub score: SteerScore,
     /// Epoch kept (1-based).
     pub epoch: usize,
-    /// Training trajectories and samples.
+    /// Training trajectories (solved, not counting symmetric images) and
+    /// samples per epoch.
     pub train_size: (usize, usize),
+    /// Symmetric images added to the training trajectories.
+    pub images: usize,
     /// Validation trajectories.
     pub val_size: usize,
     /// Wall time, seconds (this run; a resumed run counts its own part).
@@ -448,7 +456,12 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         s3f_core::mlp::MAX_LAYERS - 1
     );
     let entries = read_dataset(data, D::NAME)?;
-    let (tr, va) = samples::split(&entries, s.val_fraction);
+    let (mut tr, va) = samples::split(&entries, s.val_fraction);
+    let images = if s.symmetries {
+        samples::images::<D, NX, NU>(&tr)
+    } else {
+        Vec::new()
+    };
     ensure!(
         tr.len() >= 10,
         "{} has {} converged training trajectories; at least 10 are needed",
@@ -459,6 +472,8 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         !va.is_empty(),
         "no validation trajectories (raise --val-fraction or the dataset)"
     );
+    let originals = tr.len();
+    tr.extend(images.iter());
     let tau = s.prop.tau as f64;
     let substeps = s.prop.substeps as usize;
     ensure!(
@@ -734,7 +749,8 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         blob,
         score: best_score,
         epoch: best_epoch,
-        train_size: (tr.len(), n),
+        train_size: (originals, n),
+        images: images.len(),
         val_size: va.len(),
         secs: t0.elapsed().as_secs_f64(),
         steer,

@@ -21,7 +21,7 @@
 
 use crate::dataset::{Entry, Record};
 use s3f_core::rng::Rng;
-use s3f_core::robot::{DimKind, Dynamics};
+use s3f_core::robot::{DimKind, Dynamics, Symmetry};
 
 /// Flat sample arrays (row-major per sample).
 #[derive(Clone, Debug, Default)]
@@ -133,6 +133,56 @@ pub fn wrap<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(x: &mut [f64;
             *v = (*v + PI).rem_euclid(2.0 * PI) - PI;
         }
     }
+}
+
+/// The image of a record under a symmetry of its robot (see
+/// `s3f_core::robot::Symmetry`): nodes mapped, and for a time-reversing map
+/// also read backwards with start and goal exchanged. `k` tags the image's
+/// index (high bits) so it draws its own sample times. `None` if the record's
+/// sizes are wrong.
+pub fn image<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    sym: &Symmetry<NX, NU>,
+    r: &Record,
+    k: usize,
+) -> Option<Record> {
+    let (x, u) = nodes::<NX, NU>(r)?;
+    let (start, goal) = (arr::<NX>(&r.start)?, arr::<NX>(&r.goal)?);
+    let map = |v: &[f64; NX]| {
+        let mut m = sym.state(v);
+        wrap::<D, NX, NU>(&mut m);
+        m.to_vec()
+    };
+    let mut xs: Vec<Vec<f64>> = x.iter().map(map).collect();
+    let mut us: Vec<Vec<f64>> = u.iter().map(|v| sym.control(v).to_vec()).collect();
+    let (mut s, mut g) = (map(&start), map(&goal));
+    if sym.reverses_time {
+        xs.reverse();
+        us.reverse();
+        core::mem::swap(&mut s, &mut g);
+    }
+    Some(Record {
+        index: r.index ^ ((k as u64 + 1) << 56),
+        tf: r.tf,
+        start: s,
+        goal: g,
+        x: xs,
+        u: us,
+    })
+}
+
+/// Every record's images under all of the robot's symmetries.
+pub fn images<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    records: &[&Record],
+) -> Vec<Record> {
+    D::SYMMETRIES
+        .iter()
+        .enumerate()
+        .flat_map(|(k, sym)| {
+            records
+                .iter()
+                .filter_map(move |r| image::<D, NX, NU>(sym, r, k))
+        })
+        .collect()
 }
 
 /// Whether a record belongs to the validation split (by its pair index, so
@@ -291,6 +341,98 @@ mod tests {
             assert!(vg >= v0 + 0.05 - 1e-12 && vg <= tf + 1e-12, "{v0} {vg}");
             assert!((sub.goal[4 * k] - vg * vg / 2.0).abs() < 1e-12);
         }
+    }
+
+    #[test]
+    fn images_are_trajectories_of_the_robot() {
+        use s3f_core::robot::{Quadrotor, Trailer};
+        // A trajectory from the dataset code's own integrator: RK4 under
+        // piecewise-constant controls, nodes every h.
+        fn check<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+            robot: D,
+            x0: [f64; NX],
+            u: &[[f64; NU]],
+        ) {
+            let h = 0.05;
+            let rk4 = |x: &[f64; NX], u: &[f64; NU]| {
+                let add = |a: &[f64; NX], b: &[f64; NX], s: f64| -> [f64; NX] {
+                    core::array::from_fn(|i| a[i] + s * b[i])
+                };
+                let k1 = robot.derivative(x, u);
+                let k2 = robot.derivative(&add(x, &k1, h / 2.0), u);
+                let k3 = robot.derivative(&add(x, &k2, h / 2.0), u);
+                let k4 = robot.derivative(&add(x, &k3, h), u);
+                core::array::from_fn(|i| {
+                    x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+                })
+            };
+            let mut xs = vec![x0];
+            for uk in u {
+                let next = rk4(xs.last().unwrap(), uk);
+                xs.push(next);
+            }
+            let mut us = u.to_vec();
+            us.push(*u.last().unwrap());
+            let r = Record {
+                index: 5,
+                tf: h * u.len() as f64,
+                start: xs[0].to_vec(),
+                goal: xs.last().unwrap().to_vec(),
+                x: xs.iter().map(|v| v.to_vec()).collect(),
+                u: us.iter().map(|v| v.to_vec()).collect(),
+            };
+            let imgs = images::<D, NX, NU>(&[&r]);
+            assert_eq!(imgs.len(), D::SYMMETRIES.len());
+            for (img, sym) in imgs.iter().zip(D::SYMMETRIES) {
+                assert_eq!(img.x.first().unwrap(), &img.start, "{}", sym.name);
+                assert_eq!(img.x.last().unwrap(), &img.goal, "{}", sym.name);
+                assert_ne!(img.index, r.index);
+                // Each node follows from the previous one under the image's
+                // controls: forwards under the control of the interval, or,
+                // reversed, backwards (RK4 with -h) under the later node's.
+                for k in 0..u.len() {
+                    let a: [f64; NX] = img.x[k].as_slice().try_into().unwrap();
+                    let b: [f64; NX] = img.x[k + 1].as_slice().try_into().unwrap();
+                    let uk: [f64; NU] = if sym.reverses_time {
+                        img.u[k + 1].as_slice().try_into().unwrap()
+                    } else {
+                        img.u[k].as_slice().try_into().unwrap()
+                    };
+                    // The reversed RK4 step is the forward step's inverse only
+                    // to O(h^5): compare with that tolerance.
+                    let mut step = rk4(&a, &uk);
+                    wrap::<D, NX, NU>(&mut step);
+                    let m = s3f_core::space::distance(
+                        &robot,
+                        &step.map(|v| v as f32),
+                        &b.map(|v| v as f32),
+                    );
+                    assert!(m < 1e-4, "{} {}: node {k} off by {m}", D::NAME, sym.name);
+                }
+            }
+        }
+        let dubins_u: Vec<[f64; 2]> = (0..30).map(|k| [0.8 - 0.05 * k as f64, 0.6]).collect();
+        check(Dubins::default(), [0.5, -1.0, 0.3, 0.4], &dubins_u);
+        let trailer_u: Vec<[f64; 2]> = (0..30).map(|k| [0.5, 0.4 - 0.03 * k as f64]).collect();
+        check(Trailer::default(), [0.5, -1.0, 0.3, 0.2, 0.1], &trailer_u);
+        let q = Quadrotor::default();
+        let hv = q.hover_thrust() as f64;
+        let quad_u: Vec<[f64; 4]> = (0..30)
+            .map(|k| {
+                [
+                    hv + 0.3,
+                    hv - 0.1 * (k % 3) as f64,
+                    hv + 0.05 * k as f64 / 30.0,
+                    hv,
+                ]
+            })
+            .collect();
+        let mut x0 = [0.0; 12];
+        x0[2] = 2.0;
+        x0[3] = 0.4;
+        x0[8] = 0.7;
+        x0[11] = 0.2;
+        check(q, x0, &quad_u);
     }
 
     #[test]

@@ -4,10 +4,12 @@
 
 mod dubins;
 mod quadrotor;
+mod symmetry;
 mod trailer;
 
 pub use dubins::Dubins;
 pub use quadrotor::Quadrotor;
+pub use symmetry::Symmetry;
 pub use trailer::Trailer;
 
 use crate::rng::Rng;
@@ -66,6 +68,9 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
     const CONTROL_NAMES: [&'static str; NU];
     /// What each state dimension measures.
     const KINDS: [DimKind; NX];
+    /// Symmetries of the dynamics other than the identity, translations and
+    /// yaw rotations (see [`Symmetry`]); training multiplies its data by them.
+    const SYMMETRIES: &'static [Symmetry<NX, NU>] = &[];
 
     /// The state derivative under a control held constant.
     fn derivative<S: Scalar>(&self, x: &[S; NX], u: &[S; NU]) -> [S; NX];

@@ -1,4 +1,4 @@
-use super::{c, DimKind, Dynamics, Footprint, Scalar};
+use super::{c, DimKind, Dynamics, Footprint, Scalar, Symmetry};
 use crate::rng::Rng;
 use crate::Real;
 use core::f32::consts::{FRAC_PI_2, PI};
@@ -61,6 +61,10 @@ impl Quadrotor {
     }
 }
 
+const IDENTITY: [usize; 12] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11];
+/// Yaw plus half a turn.
+const HALF_TURN: [Real; 12] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, PI, 0.0, 0.0, 0.0];
+
 impl Dynamics<12, 4> for Quadrotor {
     const NAME: &'static str = "quadrotor";
     const STATE_NAMES: [&'static str; 12] = [
@@ -80,6 +84,41 @@ impl Dynamics<12, 4> for Quadrotor {
         DimKind::Rate,
         DimKind::Rate,
         DimKind::Rate,
+    ];
+    const SYMMETRIES: &'static [Symmetry<12, 4>] = &[
+        Symmetry {
+            name: "half-turn",
+            state_src: IDENTITY,
+            state_sign: [
+                1.0, 1.0, 1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, -1.0, -1.0, 1.0,
+            ],
+            state_offset: HALF_TURN,
+            control_src: [2, 3, 0, 1],
+            control_sign: [1.0; 4],
+            reverses_time: false,
+        },
+        Symmetry {
+            name: "reverse",
+            state_src: IDENTITY,
+            state_sign: [
+                1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0,
+            ],
+            state_offset: [0.0; 12],
+            control_src: [0, 1, 2, 3],
+            control_sign: [1.0; 4],
+            reverses_time: true,
+        },
+        Symmetry {
+            name: "half-turn-reverse",
+            state_src: IDENTITY,
+            state_sign: [
+                1.0, 1.0, 1.0, -1.0, -1.0, -1.0, -1.0, -1.0, 1.0, 1.0, 1.0, -1.0,
+            ],
+            state_offset: HALF_TURN,
+            control_src: [2, 3, 0, 1],
+            control_sign: [1.0; 4],
+            reverses_time: true,
+        },
     ];
 
     fn derivative<S: Scalar>(&self, x: &[S; 12], u: &[S; 4]) -> [S; 12] {

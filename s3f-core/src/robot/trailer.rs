@@ -1,4 +1,4 @@
-use super::{c, DimKind, Dynamics, Footprint, Scalar};
+use super::{c, DimKind, Dynamics, Footprint, Scalar, Symmetry};
 use crate::Real;
 use core::f32::consts::PI;
 
@@ -40,6 +40,35 @@ impl Dynamics<5, 2> for Trailer {
         DimKind::Angle { wrap: true },
         DimKind::Velocity,
         DimKind::Angle { wrap: true },
+    ];
+    const SYMMETRIES: &'static [Symmetry<5, 2>] = &[
+        Symmetry {
+            name: "mirror",
+            state_src: [0, 1, 2, 3, 4],
+            state_sign: [1.0, -1.0, -1.0, 1.0, -1.0],
+            state_offset: [0.0; 5],
+            control_src: [0, 1],
+            control_sign: [1.0, -1.0],
+            reverses_time: false,
+        },
+        Symmetry {
+            name: "reverse",
+            state_src: [0, 1, 2, 3, 4],
+            state_sign: [1.0, 1.0, 1.0, -1.0, 1.0],
+            state_offset: [0.0; 5],
+            control_src: [0, 1],
+            control_sign: [1.0, 1.0],
+            reverses_time: true,
+        },
+        Symmetry {
+            name: "mirror-reverse",
+            state_src: [0, 1, 2, 3, 4],
+            state_sign: [1.0, -1.0, -1.0, -1.0, -1.0],
+            state_offset: [0.0; 5],
+            control_src: [0, 1],
+            control_sign: [1.0, -1.0],
+            reverses_time: true,
+        },
     ];
 
     fn derivative<S: Scalar>(&self, x: &[S; 5], u: &[S; 2]) -> [S; 5] {
