@@ -152,7 +152,9 @@ pub fn image<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         wrap::<D, NX, NU>(&mut m);
         m.to_vec()
     };
-    let mut xs: Vec<Vec<f64>> = x.iter().map(map).collect();
+    // Nodes stay unwrapped, as the solver wrote them: the interpolant
+    // between a node at pi - e and one at -pi + e would swing the long way.
+    let mut xs: Vec<Vec<f64>> = x.iter().map(|v| sym.state(v).to_vec()).collect();
     let mut us: Vec<Vec<f64>> = u.iter().map(|v| sym.control(v).to_vec()).collect();
     let (mut s, mut g) = (map(&start), map(&goal));
     if sym.reverses_time {
@@ -384,8 +386,18 @@ mod tests {
             let imgs = images::<D, NX, NU>(&[&r]);
             assert_eq!(imgs.len(), D::SYMMETRIES.len());
             for (img, sym) in imgs.iter().zip(D::SYMMETRIES) {
-                assert_eq!(img.x.first().unwrap(), &img.start, "{}", sym.name);
-                assert_eq!(img.x.last().unwrap(), &img.goal, "{}", sym.name);
+                let wrapped = |v: &Vec<f64>| {
+                    let mut a: [f64; NX] = v.as_slice().try_into().unwrap();
+                    wrap::<D, NX, NU>(&mut a);
+                    a.to_vec()
+                };
+                assert_eq!(wrapped(img.x.first().unwrap()), img.start, "{}", sym.name);
+                assert_eq!(wrapped(img.x.last().unwrap()), img.goal, "{}", sym.name);
+                // Nodes are continuous (unwrapped) like the solver's.
+                for w in img.x.windows(2) {
+                    let jump = w[0].iter().zip(&w[1]).map(|(a, b)| (a - b).abs());
+                    assert!(jump.fold(0.0, f64::max) < 1.0, "{}", sym.name);
+                }
                 assert_ne!(img.index, r.index);
                 // Each node follows from the previous one under the image's
                 // controls: forwards under the control of the interval, or,
@@ -410,11 +422,27 @@ mod tests {
                     assert!(m < 1e-4, "{} {}: node {k} off by {m}", D::NAME, sym.name);
                 }
             }
+            // Samples drawn on the images: one tau of RK4 under the averaged
+            // control lands on the target (the controls vary slowly here).
+            let refs: Vec<&Record> = imgs.iter().collect();
+            let s = build::<D, NX, NU>(robot, &refs, 0.05, 8, 0.5, 0.0, 3);
+            for i in 0..s.len(NX) {
+                let a: [f64; NX] = s.x[NX * i..NX * (i + 1)].try_into().unwrap();
+                let u: [f64; NU] = s.u_avg[NU * i..NU * (i + 1)].try_into().unwrap();
+                let b: [f64; NX] = s.target[NX * i..NX * (i + 1)].try_into().unwrap();
+                let m = s3f_core::space::distance(
+                    &robot,
+                    &rk4(&a, &u).map(|v| v as f32),
+                    &b.map(|v| v as f32),
+                );
+                assert!(m < 1e-2, "{}: sample {i} off by {m}", D::NAME);
+            }
         }
         let dubins_u: Vec<[f64; 2]> = (0..30).map(|k| [0.8 - 0.05 * k as f64, 0.6]).collect();
-        check(Dubins::default(), [0.5, -1.0, 0.3, 0.4], &dubins_u);
+        // Heading from 3.0 across pi: images must not wrap their nodes.
+        check(Dubins::default(), [0.5, -1.0, 3.0, 0.4], &dubins_u);
         let trailer_u: Vec<[f64; 2]> = (0..30).map(|k| [0.5, 0.4 - 0.03 * k as f64]).collect();
-        check(Trailer::default(), [0.5, -1.0, 0.3, 0.2, 0.1], &trailer_u);
+        check(Trailer::default(), [0.5, -1.0, 3.0, 0.6, 2.9], &trailer_u);
         let q = Quadrotor::default();
         let hv = q.hover_thrust() as f64;
         let quad_u: Vec<[f64; 4]> = (0..30)
