@@ -58,6 +58,10 @@ pub struct TrainArgs {
     /// epoch's size.
     #[arg(long)]
     symmetries: bool,
+    /// Weigh each training sample by 1 / (d + D0), d its metric distance to
+    /// its goal (mean weight 1): precision where it reaches the end state.
+    #[arg(long, value_name = "D0")]
+    near_goal: Option<f64>,
     /// Fraction of trajectories held out for validation.
     #[arg(long)]
     val_fraction: Option<f64>,
@@ -107,6 +111,7 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
     );
     s.resample |= a.resample;
     s.symmetries |= a.symmetries;
+    s.near_goal = a.near_goal;
     s.seed = a.seed;
     s.supervise = a.supervise;
     s.stop_after = a.stop_after;

@@ -61,6 +61,10 @@ pub struct TrainSettings {
     pub resample: bool,
     /// Perturbation of the sampled states (metric units), 0 for none.
     pub state_noise: f64,
+    /// Weigh training samples by `1 / (d + near_goal)`, d their metric
+    /// distance to their goal (mean weight 1), to buy precision at the end
+    /// of a connection; `None` for equal weights.
+    pub near_goal: Option<f64>,
     /// Add every training trajectory's images under the robot's symmetries
     /// (`Dynamics::SYMMETRIES`) to the training set.
     pub symmetries: bool,
@@ -106,6 +110,7 @@ impl TrainSettings {
             resample: false,
             state_noise: 0.0,
             symmetries: false,
+            near_goal: None,
             val_fraction: 0.1,
             val_queries: 300,
             seed: 0,
@@ -122,8 +127,9 @@ impl TrainSettings {
     /// Everything that must match for a checkpoint to be resumed.
     fn fingerprint(&self, robot: &str, data: &str) -> String {
         format!(
-            "{robot}|{data}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
+            "{robot}|{data}|{:?}|{:?}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
             self.hidden,
+            self.near_goal,
             self.symmetries,
             self.supervise.weights(self.control_weight).1,
             self.state_noise,
@@ -183,6 +189,8 @@ pub struct Trained {
 
 struct Data {
     inputs: Vec<f32>,
+    /// Per-sample loss weights (empty: all 1).
+    weight: Vec<f64>,
     x: Vec<f64>,
     target: Vec<f64>,
     u_avg: Vec<f64>,
@@ -195,6 +203,7 @@ impl Data {
         Self {
             n: s.len(nx),
             inputs,
+            weight: Vec::new(),
             x: s.x,
             target: s.target,
             u_avg: s.u_avg,
@@ -485,6 +494,10 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         "the state noise must be finite and non-negative"
     );
     ensure!(
+        s.near_goal.is_none_or(|d| d.is_finite() && d > 0.0),
+        "the near-goal offset must be finite and positive"
+    );
+    ensure!(
         s.control_weight.is_finite() && s.control_weight >= 0.0,
         "the control weight must be finite and non-negative"
     );
@@ -538,7 +551,13 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     };
     normalise(&mut tr_in);
     normalise(&mut va_in);
+    let weigh = |d: &samples::Samples| match s.near_goal {
+        Some(d0) => samples::near_goal_weights::<D, NX, NU>(robot, d, d0),
+        None => Vec::new(),
+    };
+    let w0 = weigh(&train_s);
     let mut train = Data::new(train_s, tr_in, NX);
+    train.weight = w0;
     let val = Data::new(val_s, va_in, NX);
     let queries: Vec<ValQuery<NX>> = samples::queries::<NX>(&va)
         .into_iter()
@@ -641,7 +660,9 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
             let mut inputs = encode_all::<D, NX, NU>(&fresh, s.encoding, n_in);
             normalise(&mut inputs);
             ensure!(fresh.len(NX) == n, "resampling changed the sample count");
+            let w = weigh(&fresh);
             train = Data::new(fresh, inputs, NX);
+            train.weight = w;
         }
         let mut order: Vec<usize> = (0..n).collect();
         let mut rng = Rng::new(s.seed.wrapping_add(1 + epoch as u64));
@@ -792,7 +813,9 @@ impl<D> LossFn<'_, D> {
             let xs: [f64; NX] = core::array::from_fn(|i| data.x[r * NX + i]);
             let tg: [f64; NX] = core::array::from_fn(|i| data.target[r * NX + i]);
             let ua: [f64; NU] = core::array::from_fn(|i| data.u_avg[r * NU + i]);
-            loss += sample_loss(
+            let w = data.weight.get(r).copied().unwrap_or(1.0);
+            let dyj = &mut dy[j * NU..(j + 1) * NU];
+            let l = sample_loss(
                 self.robot,
                 self.weights,
                 self.tau,
@@ -801,8 +824,12 @@ impl<D> LossFn<'_, D> {
                 &xs,
                 &tg,
                 &ua,
-                &mut dy[j * NU..(j + 1) * NU],
+                dyj,
             );
+            if w != 1.0 {
+                dyj.iter_mut().for_each(|d| *d *= w as f32);
+            }
+            loss += w * l;
         }
         (loss, act, dy)
     }

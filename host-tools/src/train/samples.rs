@@ -135,6 +135,31 @@ pub fn wrap<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(x: &mut [f64;
     }
 }
 
+/// Sample weights `1 / (d + d0)`, d the metric distance from the sample's
+/// state to its goal, scaled to mean 1. Why: the one-step loss counts an
+/// error the same anywhere, but only errors near the goal survive into the
+/// end state (farther ones are corrected on the way), and the evaluation
+/// asks for precision relative to the start distance.
+pub fn near_goal_weights<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    s: &Samples,
+    d0: f64,
+) -> Vec<f64> {
+    let n = s.len(NX);
+    let mut w: Vec<f64> = (0..n)
+        .map(|k| {
+            let a: [f32; NX] = core::array::from_fn(|i| s.x[k * NX + i] as f32);
+            let g: [f32; NX] = core::array::from_fn(|i| s.goal[k * NX + i] as f32);
+            1.0 / (s3f_core::space::distance(&robot, &a, &g) as f64 + d0)
+        })
+        .collect();
+    let mean = w.iter().sum::<f64>() / n.max(1) as f64;
+    if mean > 0.0 {
+        w.iter_mut().for_each(|v| *v /= mean);
+    }
+    w
+}
+
 /// The image of a record under a symmetry of its robot (see
 /// `s3f_core::robot::Symmetry`): nodes mapped, and for a time-reversing map
 /// also read backwards with start and goal exchanged. `k` tags the image's
@@ -461,6 +486,23 @@ mod tests {
         x0[8] = 0.7;
         x0[11] = 0.2;
         check(q, x0, &quad_u);
+    }
+
+    #[test]
+    fn near_goal_weights_favour_the_end_and_average_one() {
+        let d = Dubins::default();
+        let g = [2.0, 0.0, 0.0, 0.0];
+        let s = Samples {
+            x: [[0.0; 4], [1.0, 0.0, 0.0, 0.0], [1.9, 0.0, 0.0, 0.0]].concat(),
+            goal: [g, g, g].concat(),
+            target: vec![0.0; 12],
+            u_avg: vec![0.0; 6],
+        };
+        let w = near_goal_weights::<Dubins, 4, 2>(d, &s, 0.5);
+        assert!((w.iter().sum::<f64>() / 3.0 - 1.0).abs() < 1e-12);
+        assert!(w[0] < w[1] && w[1] < w[2]);
+        // 1 / (2 + 0.5) against 1 / (0.1 + 0.5): a ratio of 2.5 / 0.6.
+        assert!((w[2] / w[0] - 2.5 / 0.6).abs() < 1e-5, "{w:?}");
     }
 
     #[test]
