@@ -105,9 +105,21 @@ fn dataset_train_steer_and_evaluate() {
 
     // Sub-goals with fresh samples every epoch: a different model, and a
     // stopped run resumes to the same bytes (the draws follow the epoch).
-    let sub = ["--subgoal", "0.5", "--resample", "--weight-decay", "0.01"];
+    // Symmetric images and near-goal weights ride along.
+    let sub = [
+        "--subgoal",
+        "0.5",
+        "--resample",
+        "--weight-decay",
+        "0.01",
+        "--symmetries",
+        "--near-goal",
+        "1",
+    ];
     let e = d.join("e.s3f");
-    ok(train(&data, &e, &sub));
+    let said = ok(train(&data, &e, &sub));
+    assert!(said.contains("symmetric images"), "{said}");
+    assert!(!said.contains("(+0 symmetric"), "{said}");
     let sub_blob = std::fs::read(&e).unwrap();
     assert_ne!(sub_blob, blob, "--subgoal/--resample changed nothing");
     let f = d.join("f.s3f");
@@ -118,6 +130,8 @@ fn dataset_train_steer_and_evaluate() {
     assert_eq!(sub_blob, std::fs::read(&f).unwrap(), "resampled resume");
     let out = train(&data, &d.join("g.s3f"), &["--subgoal", "1.5"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("sub-goal fraction"));
+    let out = train(&data, &d.join("g.s3f"), &["--near-goal", "0"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("near-goal offset"));
 
     // s3f-core loads it, in both arithmetics.
     let m = s3f_core::policy::load_model::<s3f_core::robot::Dubins, 4, 2>(&blob).unwrap();
