@@ -410,10 +410,12 @@ pub struct Stats {
     pub files: usize,
     /// Bytes of torn tails seen.
     pub tail_bytes: u64,
-    /// Pairs the headers promise.
+    /// Pairs the headers promise, summed over the seeds present.
     pub count: u64,
-    /// Distinct indices present.
+    /// Distinct (seed, index) pairs present.
     pub distinct: usize,
+    /// Seeds present (a folder may hold several runs side by side).
+    pub seeds: usize,
 }
 
 /// The dataset files of a folder, sorted.
@@ -430,14 +432,17 @@ pub fn files_in(dir: &Path) -> Result<Vec<PathBuf>> {
 /// Summarise the dataset files in `dir`.
 pub fn stats(dir: &Path) -> Result<Stats> {
     let mut s = Stats::default();
+    // Keyed by seed and index, as training reads them: two runs side by side
+    // are two sets of pairs, shards of one run one set.
     let mut seen = std::collections::BTreeSet::new();
+    let mut promised = BTreeMap::new();
     for f in files_in(dir)? {
         let log = read_log(&f)?;
         s.files += 1;
         s.tail_bytes += log.tail_bytes;
-        s.count = log.header.count;
+        promised.insert(log.header.seed, log.header.count);
         for e in &log.entries {
-            seen.insert(e.index());
+            seen.insert((log.header.seed, e.index()));
             match e {
                 Entry::Optimum(r) => {
                     *s.by_status.entry("converged").or_default() += 1;
@@ -448,6 +453,8 @@ pub fn stats(dir: &Path) -> Result<Stats> {
         }
     }
     s.distinct = seen.len();
+    s.seeds = promised.len();
+    s.count = promised.values().sum();
     Ok(s)
 }
 
@@ -612,6 +619,35 @@ mod tests {
         b[3] = b'X';
         std::fs::write(&p, &b).unwrap();
         assert!(read_log(&p).is_err(), "bad magic");
+    }
+
+    #[test]
+    fn stats_keys_pairs_by_seed_and_index() {
+        // Two runs side by side (seeds 1 and 2, same indices) and the second
+        // shard of run 1: 3 + 2 distinct pairs of 10 + 10 promised.
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let (mut a, _) = Writer::open(&shard_path(d, 0, 2), header(), false).unwrap();
+        a.append(&rec(0)).unwrap();
+        a.append(&rec(2)).unwrap();
+        let one = Header {
+            shard: 1,
+            ..header()
+        };
+        let (mut b, _) = Writer::open(&shard_path(d, 1, 2), one, false).unwrap();
+        b.append(&rec(1)).unwrap();
+        let two = Header {
+            seed: 2,
+            shards: 1,
+            ..header()
+        };
+        let (mut c, _) = Writer::open(&d.join("seed2.s3fd"), two, false).unwrap();
+        c.append(&rec(0)).unwrap();
+        c.append(&rec(2)).unwrap();
+        drop((a, b, c));
+        let s = stats(d).unwrap();
+        assert_eq!((s.files, s.distinct, s.count, s.seeds), (3, 5, 20, 2));
+        assert_eq!(s.by_status["converged"], 5);
     }
 
     #[test]

@@ -763,8 +763,8 @@ fn cmd_dataset(a: DatasetArgs) -> Result<()> {
             let s = dataset::stats(&dir)?;
             let total: usize = s.by_status.values().sum();
             println!(
-                "{} file(s), {} entries ({} distinct pairs of {} promised)",
-                s.files, total, s.distinct, s.count
+                "{} file(s), {} entries ({} distinct pairs of {} promised, {} seed(s))",
+                s.files, total, s.distinct, s.count, s.seeds
             );
             for (k, v) in &s.by_status {
                 println!(
