@@ -358,6 +358,8 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
         "cost_f32",
         "reach_fixed",
         "cost_fixed",
+        "both_f32",
+        "both_fixed",
         "steer_ms_f32",
         "steer_ms_fixed",
         "nlp_ms",
@@ -433,6 +435,16 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             |s: &Steered| -> Vec<f64> { s.cost.iter().zip(&conv).map(|(c, r)| c / r.tf).collect() };
         let reach = |s: &Steered| frac(ratio_d(s).into_iter().map(|v| v <= 0.1));
         let cost = |s: &Steered| frac(ratio_c(s).into_iter().map(|v| v <= 1.25));
+        // Queries meeting both criteria at once (reach and cost can trade
+        // against each other through the reward; this cannot).
+        let both = |s: &Steered| {
+            frac(
+                ratio_d(s)
+                    .into_iter()
+                    .zip(ratio_c(s))
+                    .map(|(d, c)| d <= 0.1 && c <= 1.25),
+            )
+        };
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         let nlp_s = mean(&conv.iter().map(|r| r.solve_s).collect::<Vec<_>>());
         let (sf, sq) = (mean(&f.secs), mean(&q.secs));
@@ -441,15 +453,17 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             conv.len()
         );
         println!(
-            "  f32:         d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, mean steer {:.3} ms",
+            "  f32:         d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, both {:5.1}%, mean steer {:.3} ms",
             100.0 * reach(&f),
             100.0 * cost(&f),
+            100.0 * both(&f),
             1e3 * sf
         );
         println!(
-            "  fixed point: d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, mean steer {:.3} ms",
+            "  fixed point: d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, both {:5.1}%, mean steer {:.3} ms",
             100.0 * reach(&q),
             100.0 * cost(&q),
+            100.0 * both(&q),
             1e3 * sq
         );
         println!(
@@ -465,6 +479,8 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             format!("{:.4}", cost(&f)),
             format!("{:.4}", reach(&q)),
             format!("{:.4}", cost(&q)),
+            format!("{:.4}", both(&f)),
+            format!("{:.4}", both(&q)),
             format!("{:.4}", 1e3 * sf),
             format!("{:.4}", 1e3 * sq),
             format!("{:.2}", 1e3 * nlp_s),
