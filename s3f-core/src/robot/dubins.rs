@@ -32,33 +32,9 @@ impl Dynamics<4, 2> for Dubins {
         DimKind::Velocity,
     ];
     const SYMMETRIES: &'static [Symmetry<4, 2>] = &[
-        Symmetry {
-            name: "mirror",
-            state_src: [0, 1, 2, 3],
-            state_sign: [1.0, -1.0, -1.0, 1.0],
-            state_offset: [0.0; 4],
-            control_src: [0, 1],
-            control_sign: [1.0, -1.0],
-            reverses_time: false,
-        },
-        Symmetry {
-            name: "reverse",
-            state_src: [0, 1, 2, 3],
-            state_sign: [1.0, 1.0, 1.0, -1.0],
-            state_offset: [0.0; 4],
-            control_src: [0, 1],
-            control_sign: [1.0, 1.0],
-            reverses_time: true,
-        },
-        Symmetry {
-            name: "mirror-reverse",
-            state_src: [0, 1, 2, 3],
-            state_sign: [1.0, -1.0, -1.0, -1.0],
-            state_offset: [0.0; 4],
-            control_src: [0, 1],
-            control_sign: [1.0, -1.0],
-            reverses_time: true,
-        },
+        Symmetry::signs("mirror", [1.0, -1.0, -1.0, 1.0], [1.0, -1.0], false),
+        Symmetry::signs("reverse", [1.0, 1.0, 1.0, -1.0], [1.0, 1.0], true),
+        Symmetry::signs("mirror-reverse", [1.0, -1.0, -1.0, -1.0], [1.0, -1.0], true),
     ];
 
     fn derivative<S: Scalar>(&self, x: &[S; 4], u: &[S; 2]) -> [S; 4] {

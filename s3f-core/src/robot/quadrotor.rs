@@ -1,3 +1,4 @@
+use super::symmetry::identity;
 use super::{c, DimKind, Dynamics, Footprint, Scalar, Symmetry};
 use crate::rng::Rng;
 use crate::Real;
@@ -61,7 +62,6 @@ impl Quadrotor {
     }
 }
 
-const IDENTITY: [usize; 12] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11];
 /// Yaw plus half a turn.
 const HALF_TURN: [Real; 12] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, PI, 0.0, 0.0, 0.0];
 
@@ -88,7 +88,7 @@ impl Dynamics<12, 4> for Quadrotor {
     const SYMMETRIES: &'static [Symmetry<12, 4>] = &[
         Symmetry {
             name: "half-turn",
-            state_src: IDENTITY,
+            state_src: identity(),
             state_sign: [
                 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, -1.0, -1.0, 1.0,
             ],
@@ -99,7 +99,7 @@ impl Dynamics<12, 4> for Quadrotor {
         },
         Symmetry {
             name: "reverse",
-            state_src: IDENTITY,
+            state_src: identity(),
             state_sign: [
                 1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0,
             ],
@@ -110,7 +110,7 @@ impl Dynamics<12, 4> for Quadrotor {
         },
         Symmetry {
             name: "half-turn-reverse",
-            state_src: IDENTITY,
+            state_src: identity(),
             state_sign: [
                 1.0, 1.0, 1.0, -1.0, -1.0, -1.0, -1.0, -1.0, 1.0, 1.0, 1.0, -1.0,
             ],

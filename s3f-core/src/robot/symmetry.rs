@@ -43,6 +43,25 @@ pub struct Symmetry<const NX: usize, const NU: usize> {
 }
 
 impl<const NX: usize, const NU: usize> Symmetry<NX, NU> {
+    /// A map that only changes signs (no permutation, no offset): every
+    /// car-like symmetry.
+    pub const fn signs(
+        name: &'static str,
+        state_sign: [Real; NX],
+        control_sign: [Real; NU],
+        reverses_time: bool,
+    ) -> Self {
+        Self {
+            name,
+            state_src: identity(),
+            state_sign,
+            state_offset: [0.0; NX],
+            control_src: identity(),
+            control_sign,
+            reverses_time,
+        }
+    }
+
     /// The image of a state (wrapped angles are not re-wrapped).
     pub fn state<S: Scalar>(&self, x: &[S; NX]) -> [S; NX] {
         core::array::from_fn(|i| {
@@ -98,6 +117,17 @@ impl<const NX: usize, const NU: usize> Symmetry<NX, NU> {
         });
         states && controls
     }
+}
+
+/// `[0, 1, ..., N - 1]`.
+pub const fn identity<const N: usize>() -> [usize; N] {
+    let mut v = [0; N];
+    let mut i = 0;
+    while i < N {
+        v[i] = i;
+        i += 1;
+    }
+    v
 }
 
 #[cfg(test)]

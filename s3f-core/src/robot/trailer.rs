@@ -42,33 +42,14 @@ impl Dynamics<5, 2> for Trailer {
         DimKind::Angle { wrap: true },
     ];
     const SYMMETRIES: &'static [Symmetry<5, 2>] = &[
-        Symmetry {
-            name: "mirror",
-            state_src: [0, 1, 2, 3, 4],
-            state_sign: [1.0, -1.0, -1.0, 1.0, -1.0],
-            state_offset: [0.0; 5],
-            control_src: [0, 1],
-            control_sign: [1.0, -1.0],
-            reverses_time: false,
-        },
-        Symmetry {
-            name: "reverse",
-            state_src: [0, 1, 2, 3, 4],
-            state_sign: [1.0, 1.0, 1.0, -1.0, 1.0],
-            state_offset: [0.0; 5],
-            control_src: [0, 1],
-            control_sign: [1.0, 1.0],
-            reverses_time: true,
-        },
-        Symmetry {
-            name: "mirror-reverse",
-            state_src: [0, 1, 2, 3, 4],
-            state_sign: [1.0, -1.0, -1.0, -1.0, -1.0],
-            state_offset: [0.0; 5],
-            control_src: [0, 1],
-            control_sign: [1.0, -1.0],
-            reverses_time: true,
-        },
+        Symmetry::signs("mirror", [1.0, -1.0, -1.0, 1.0, -1.0], [1.0, -1.0], false),
+        Symmetry::signs("reverse", [1.0, 1.0, 1.0, -1.0, 1.0], [1.0, 1.0], true),
+        Symmetry::signs(
+            "mirror-reverse",
+            [1.0, -1.0, -1.0, -1.0, -1.0],
+            [1.0, -1.0],
+            true,
+        ),
     ];
 
     fn derivative<S: Scalar>(&self, x: &[S; 5], u: &[S; 2]) -> [S; 5] {
