@@ -198,12 +198,13 @@ struct Data {
 }
 
 impl Data {
-    /// Samples with their encoded, normalised inputs.
-    fn new(s: samples::Samples, inputs: Vec<f32>, nx: usize) -> Self {
+    /// Samples with their encoded, normalised inputs and loss weights
+    /// (empty: all 1).
+    fn new(s: samples::Samples, inputs: Vec<f32>, weight: Vec<f64>, nx: usize) -> Self {
         Self {
             n: s.len(nx),
             inputs,
-            weight: Vec::new(),
+            weight,
             x: s.x,
             target: s.target,
             u_avg: s.u_avg,
@@ -556,9 +557,8 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         None => Vec::new(),
     };
     let w0 = weigh(&train_s);
-    let mut train = Data::new(train_s, tr_in, NX);
-    train.weight = w0;
-    let val = Data::new(val_s, va_in, NX);
+    let mut train = Data::new(train_s, tr_in, w0, NX);
+    let val = Data::new(val_s, va_in, Vec::new(), NX);
     let queries: Vec<ValQuery<NX>> = samples::queries::<NX>(&va)
         .into_iter()
         .filter_map(|q| {
@@ -661,8 +661,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
             normalise(&mut inputs);
             ensure!(fresh.len(NX) == n, "resampling changed the sample count");
             let w = weigh(&fresh);
-            train = Data::new(fresh, inputs, NX);
-            train.weight = w;
+            train = Data::new(fresh, inputs, w, NX);
         }
         let mut order: Vec<usize> = (0..n).collect();
         let mut rng = Rng::new(s.seed.wrapping_add(1 + epoch as u64));

@@ -372,8 +372,9 @@ mod tests {
 
     #[test]
     fn images_are_trajectories_of_the_robot() {
+        use s3f_core::integrate::rk4_step;
         use s3f_core::robot::{Quadrotor, Trailer};
-        // A trajectory from the dataset code's own integrator: RK4 under
+        // A trajectory from the planners' integrator: RK4 under
         // piecewise-constant controls, nodes every h.
         fn check<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             robot: D,
@@ -381,18 +382,7 @@ mod tests {
             u: &[[f64; NU]],
         ) {
             let h = 0.05;
-            let rk4 = |x: &[f64; NX], u: &[f64; NU]| {
-                let add = |a: &[f64; NX], b: &[f64; NX], s: f64| -> [f64; NX] {
-                    core::array::from_fn(|i| a[i] + s * b[i])
-                };
-                let k1 = robot.derivative(x, u);
-                let k2 = robot.derivative(&add(x, &k1, h / 2.0), u);
-                let k3 = robot.derivative(&add(x, &k2, h / 2.0), u);
-                let k4 = robot.derivative(&add(x, &k3, h), u);
-                core::array::from_fn(|i| {
-                    x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-                })
-            };
+            let rk4 = |x: &[f64; NX], u: &[f64; NU]| rk4_step(&robot, x, u, h);
             let mut xs = vec![x0];
             for uk in u {
                 let next = rk4(xs.last().unwrap(), uk);

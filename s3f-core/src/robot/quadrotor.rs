@@ -97,17 +97,14 @@ impl Dynamics<12, 4> for Quadrotor {
             control_sign: [1.0; 4],
             reverses_time: false,
         },
-        Symmetry {
-            name: "reverse",
-            state_src: identity(),
-            state_sign: [
+        Symmetry::signs(
+            "reverse",
+            [
                 1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0,
             ],
-            state_offset: [0.0; 12],
-            control_src: [0, 1, 2, 3],
-            control_sign: [1.0; 4],
-            reverses_time: true,
-        },
+            [1.0; 4],
+            true,
+        ),
         Symmetry {
             name: "half-turn-reverse",
             state_src: identity(),
