@@ -160,6 +160,10 @@ pub struct EvalArgs {
     /// Only solve (and cache) the NLP references, e.g. ahead of training.
     #[arg(long)]
     references_only: bool,
+    /// Roll out without holding the velocity and rate bounds (the paper's
+    /// plain rollout, and this project's before session 5).
+    #[arg(long)]
+    unbounded: bool,
 }
 
 /// One NLP reference: pair index, status, optimal time, solve time.
@@ -275,6 +279,7 @@ fn references(
 struct Steered {
     df: Vec<f64>,
     cost: Vec<f64>,
+    admissible: Vec<bool>,
     secs: Vec<f64>,
 }
 
@@ -285,12 +290,14 @@ fn eval_model<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     kind: RobotKind,
     blob: &[u8],
     seed: u64,
+    bounded: bool,
     refs: &[&Reference],
 ) -> Result<(Vec<f64>, [Steered; 2])> {
     let m = host_tools::steering::load::<D, NX, NU>(blob)?;
     let mut out = [false, true].map(|_| Steered {
         df: vec![],
         cost: vec![],
+        admissible: vec![],
         secs: vec![],
     });
     let mut ds = vec![];
@@ -298,12 +305,13 @@ fn eval_model<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     for r in refs {
         let (a, b) = host_tools::pairs::random_pair(kind, seed, r.index);
         for (fixed_point, st) in [false, true].into_iter().zip(out.iter_mut()) {
-            let o = host_tools::steering::steer(robot, &m, fixed_point, &a, &b)?;
+            let o = host_tools::steering::steer(robot, &m, fixed_point, bounded, &a, &b)?;
             if !fixed_point {
                 ds.push(o.ds);
             }
             st.df.push(o.df);
             st.cost.push(o.duration);
+            st.admissible.push(o.admissible);
             st.secs.push(o.secs);
         }
     }
@@ -360,6 +368,10 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
         "cost_fixed",
         "both_f32",
         "both_fixed",
+        "admissible_f32",
+        "admissible_fixed",
+        "all_f32",
+        "all_fixed",
         "steer_ms_f32",
         "steer_ms_fixed",
         "nlp_ms",
@@ -385,7 +397,14 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             .iter()
             .take_while(|r| conv.last().is_none_or(|l| r.index <= l.index))
             .count();
-        let (ds, [f, q]) = with_robot!(robot, |r| eval_model(r, robot, &blob, a.seed, &conv))?;
+        let (ds, [f, q]) = with_robot!(robot, |r| eval_model(
+            r,
+            robot,
+            &blob,
+            a.seed,
+            !a.unbounded,
+            &conv
+        ))?;
         let stem = model
             .file_stem()
             .map(|s| s.to_string_lossy().to_string())
@@ -413,6 +432,8 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             "steer_s",
             "steer_s_fixed",
             "nlp_s",
+            "admissible",
+            "admissible_fixed",
         ])?;
         for (i, r) in conv.iter().enumerate() {
             w.write_record([
@@ -426,6 +447,8 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
                 format!("{:.6}", f.secs[i]),
                 format!("{:.6}", q.secs[i]),
                 format!("{:.6}", r.solve_s),
+                (f.admissible[i] as u8).to_string(),
+                (q.admissible[i] as u8).to_string(),
             ])?;
         }
         w.flush()?;
@@ -445,6 +468,18 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
                     .map(|(d, c)| d <= 0.1 && c <= 1.25),
             )
         };
+        // Trajectories within the state bounds (the paper does not say; the
+        // NLP's always are), and queries meeting both criteria admissibly.
+        let admissible = |s: &Steered| frac(s.admissible.iter().copied());
+        let all = |s: &Steered| {
+            frac(
+                ratio_d(s)
+                    .into_iter()
+                    .zip(ratio_c(s))
+                    .zip(&s.admissible)
+                    .map(|((d, c), &ok)| ok && d <= 0.1 && c <= 1.25),
+            )
+        };
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         let nlp_s = mean(&conv.iter().map(|r| r.solve_s).collect::<Vec<_>>());
         let (sf, sq) = (mean(&f.secs), mean(&q.secs));
@@ -453,17 +488,21 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             conv.len()
         );
         println!(
-            "  f32:         d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, both {:5.1}%, mean steer {:.3} ms",
+            "  f32:         d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, both {:5.1}%; within the state bounds {:5.1}%, all three {:5.1}%; mean steer {:.3} ms",
             100.0 * reach(&f),
             100.0 * cost(&f),
             100.0 * both(&f),
+            100.0 * admissible(&f),
+            100.0 * all(&f),
             1e3 * sf
         );
         println!(
-            "  fixed point: d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, both {:5.1}%, mean steer {:.3} ms",
+            "  fixed point: d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, both {:5.1}%; within the state bounds {:5.1}%, all three {:5.1}%; mean steer {:.3} ms",
             100.0 * reach(&q),
             100.0 * cost(&q),
             100.0 * both(&q),
+            100.0 * admissible(&q),
+            100.0 * all(&q),
             1e3 * sq
         );
         println!(
@@ -481,6 +520,10 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             format!("{:.4}", cost(&q)),
             format!("{:.4}", both(&f)),
             format!("{:.4}", both(&q)),
+            format!("{:.4}", admissible(&f)),
+            format!("{:.4}", admissible(&q)),
+            format!("{:.4}", all(&f)),
+            format!("{:.4}", all(&q)),
             format!("{:.4}", 1e3 * sf),
             format!("{:.4}", 1e3 * sq),
             format!("{:.2}", 1e3 * nlp_s),
@@ -544,6 +587,10 @@ pub struct SteerArgs {
     /// Use the fixed-point network.
     #[arg(long)]
     fixed_point: bool,
+    /// Roll out without holding the velocity and rate bounds (the paper's
+    /// plain rollout; see s3f-core's `steer::bounded_step`).
+    #[arg(long)]
+    unbounded: bool,
 }
 
 pub fn cmd_steer(a: SteerArgs) -> Result<()> {
@@ -563,7 +610,8 @@ pub fn cmd_steer(a: SteerArgs) -> Result<()> {
         r,
         &blob,
         &pairs,
-        a.fixed_point
+        a.fixed_point,
+        !a.unbounded
     ))
     .with_context(|| format!("model {}", a.model.display()))?;
     for (i, o) in rows.into_iter().enumerate() {

@@ -6,7 +6,7 @@ use s3f_core::integrate::Propagator;
 use s3f_core::model::Model;
 use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::robot::Dynamics;
-use s3f_core::space::{distance, validate_state};
+use s3f_core::space::{distance, in_bounds, validate_state};
 use s3f_core::steer::{policy_step, rollout, Policy, SteerSettings};
 use std::time::Instant;
 
@@ -28,15 +28,20 @@ pub struct Outcome {
     pub ds: f64,
     /// End-goal distance.
     pub df: f64,
+    /// Whether every state of the kept trajectory is within the state bounds
+    /// (the NLP's connection always is).
+    pub admissible: bool,
     /// Wall time of the steer call, seconds.
     pub secs: f64,
 }
 
-/// Steer from `start` to `goal` with s3f-core's rollout (the onboard code).
+/// Steer from `start` to `goal` with s3f-core's rollout (the onboard code);
+/// `bounded` as [`SteerSettings::bounded`].
 pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     m: &Model<'_>,
     fixed_point: bool,
+    bounded: bool,
     start: &[f64],
     goal: &[f64],
 ) -> Result<Outcome> {
@@ -45,21 +50,30 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         validate_state(&robot, &a).map_err(|e| anyhow!("{e}"))
     };
     let (xa, xb) = (to(start)?, to(goal)?);
-    let (prop, st) = (m.header.propagator(), m.header.steer_settings());
+    let prop = m.header.propagator();
+    let st = SteerSettings {
+        bounded,
+        ..m.header.steer_settings()
+    };
     let mut policy = MlpPolicy::new(robot, m, fixed_point).map_err(|e| anyhow!("{e}"))?;
     let t0 = Instant::now();
     let r = rollout(&robot, &prop, &mut policy, &st, &xa, &xb);
     let secs = t0.elapsed().as_secs_f64();
     let ds = distance(&robot, &xa, &xb) as f64;
-    let (end, duration) = match &r {
-        Some(r) if !r.states.is_empty() => (*r.states.last().unwrap_or(&xa), r.duration as f64),
-        _ => (xa, 0.0),
+    let (end, duration, admissible) = match &r {
+        Some(r) if !r.states.is_empty() => (
+            *r.states.last().unwrap_or(&xa),
+            r.duration as f64,
+            r.states.iter().all(|x| in_bounds(&robot, x)),
+        ),
+        _ => (xa, 0.0, true),
     };
     Ok(Outcome {
         end: end.iter().map(|&v| v as f64).collect(),
         duration,
         ds,
         df: distance(&robot, &end, &xb) as f64,
+        admissible,
         secs,
     })
 }
@@ -70,6 +84,7 @@ pub fn distances<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const 
     robot: &D,
     prop: &Propagator,
     policy: &mut P,
+    bounded: bool,
     steps: usize,
     xa: &[f32; NX],
     xb: &[f32; NX],
@@ -77,7 +92,7 @@ pub fn distances<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const 
     let mut x = *xa;
     let mut out = Vec::with_capacity(steps);
     for _ in 0..steps {
-        x = policy_step(robot, prop, policy, &x, xb).0;
+        x = policy_step(robot, prop, policy, bounded, &x, xb).0;
         if x.iter().any(|v| !v.is_finite()) {
             break;
         }
@@ -106,13 +121,14 @@ pub fn steer_pairs<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     blob: &[u8],
     pairs: &[crate::pairs::Pair],
     fixed_point: bool,
+    bounded: bool,
 ) -> Result<Vec<Outcome>> {
     let m = load::<D, NX, NU>(blob)?;
     pairs
         .iter()
         .enumerate()
         .map(|(i, (s, g))| {
-            steer(robot, &m, fixed_point, s, g).map_err(|e| anyhow!("pair {}: {e}", i + 1))
+            steer(robot, &m, fixed_point, bounded, s, g).map_err(|e| anyhow!("pair {}: {e}", i + 1))
         })
         .collect()
 }
@@ -144,6 +160,7 @@ mod tests {
                 alpha,
                 beta,
                 mu,
+                bounded: true,
             };
             let info = BlobInfo {
                 robot: "dubins",
@@ -165,7 +182,7 @@ mod tests {
             ] {
                 let xa = [0.0f32, 0.0, 0.0, 0.5];
                 let mut p = MlpPolicy::new(d, &m, false).unwrap();
-                let full = distances(&d, &prop, &mut p, st.steps as usize, &xa, &g);
+                let full = distances(&d, &prop, &mut p, st.bounded, st.steps as usize, &xa, &g);
                 let k = cut(&full, distance(&d, &xa, &g), prop.tau, &st);
                 let r = rollout(&d, &prop, &mut p, &st, &xa, &g).unwrap();
                 assert_eq!(r.states.len(), k, "{alpha} {beta} {mu} {g:?}");

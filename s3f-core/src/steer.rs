@@ -11,9 +11,10 @@
 
 use crate::integrate::Propagator;
 use crate::planner::{Controls, Segment, Steer, MAX_EDGE_SEGMENTS};
-use crate::robot::Dynamics;
-use crate::space::{distance, normalize};
+use crate::robot::{DimKind, Dynamics};
+use crate::space::{difference, distance, in_bounds, normalize};
 use crate::{Error, Real};
+use nalgebra::{SMatrix, SVector};
 
 /// A feedback policy `pi(x, x_goal) -> u`, held constant for one `tau`.
 pub trait Policy<const NX: usize, const NU: usize> {
@@ -36,6 +37,9 @@ pub struct SteerSettings {
     pub beta: Real,
     /// Radius of the bonus, in the state metric.
     pub mu: Real,
+    /// Hold the velocity and rate bounds by projecting the policy's control
+    /// ([`bounded_step`]); a runtime choice, not stored in a model.
+    pub bounded: bool,
 }
 
 impl Default for SteerSettings {
@@ -45,6 +49,7 @@ impl Default for SteerSettings {
             alpha: 10.0,
             beta: 5.0,
             mu: 0.2,
+            bounded: true,
         }
     }
 }
@@ -127,7 +132,7 @@ where
     let (mut best_k, mut best_r) = (0usize, Real::NEG_INFINITY);
     for k in 0..settings.steps as usize {
         let u;
-        (x, u) = policy_step(robot, prop, policy, &x, xb);
+        (x, u) = policy_step(robot, prop, policy, settings.bounded, &x, xb);
         if x.iter().any(|v| !v.is_finite()) {
             return None;
         }
@@ -170,12 +175,14 @@ where
 }
 
 /// One policy step from `x` toward `goal`: the policy's control (NaN to the
-/// lower bound, clamped into the bounds) held for one `tau`, angles wrapped.
-/// Returns the new state and the control applied.
+/// lower bound, clamped into the bounds) held for one `tau`, angles wrapped;
+/// with `bounded`, through [`bounded_step`]. Returns the new state and the
+/// control applied.
 pub fn policy_step<D, P, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
     policy: &mut P,
+    bounded: bool,
     x: &[Real; NX],
     goal: &[Real; NX],
 ) -> ([Real; NX], [Real; NU])
@@ -187,8 +194,139 @@ where
     for (ui, (lo, hi)) in u.iter_mut().zip(robot.control_bounds()) {
         *ui = if ui.is_nan() { lo } else { ui.clamp(lo, hi) };
     }
+    if bounded {
+        return bounded_step(robot, prop, x, u);
+    }
     let mut y = prop.propagate(robot, x, &u, 1);
     normalize::<D, NX, NU>(&mut y);
+    (y, u)
+}
+
+/// One step from `x` under `u`; when it would leave the state bounds, under
+/// the control nearest `u` (controls scaled by their half-ranges) that puts
+/// the violated dimensions back on their bounds, to first order, within the
+/// control bounds (three Gauss-Newton corrections at most). Returns the new
+/// state (angles wrapped) and the control applied.
+///
+/// Why: time-optimal connections ride the speed bounds, and a learned policy
+/// overshoots them slightly (measured before this existed: 97 % of trailer
+/// rollouts exceeded 1 m/s, by up to 0.9 %; quadrotor climbs reached 1.28 m/s
+/// against 1 m/s), which makes the trajectory inadmissible and a planner's
+/// bounds check cuts the edge there. Dimensions the controls reach only
+/// through the state (positions, attitude) cannot be held within one step;
+/// their violation is left for the caller's check.
+pub fn bounded_step<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    x: &[Real; NX],
+    u: [Real; NU],
+) -> ([Real; NX], [Real; NU]) {
+    let step = |u: &[Real; NU]| {
+        let mut y = prop.propagate(robot, x, u, 1);
+        normalize::<D, NX, NU>(&mut y);
+        y
+    };
+    let (mut u, mut y) = (u, step(&u));
+    if in_bounds(robot, &y) {
+        return (y, u);
+    }
+    let (sb, cb) = (robot.state_bounds(), robot.control_bounds());
+    let half: [Real; NU] = core::array::from_fn(|j| 0.5 * (cb[j].1 - cb[j].0));
+    let w = robot.metric_weights();
+    for _ in 0..3 {
+        // Violated dimensions go back on their bounds; the others stay where
+        // the policy's control sent them, as far as they can (weighted least
+        // squares on the next state's change, in the state metric).
+        let mut gap = SVector::<Real, NX>::zeros();
+        let mut q = SVector::<Real, NX>::zeros();
+        let mut any = false;
+        for i in 0..NX {
+            let (lo, hi) = sb[i];
+            q[i] = w[i] * w[i];
+            // Only velocities and rates: the controls move them within one
+            // step; a position or angle past its bound cannot be pulled back
+            // in a step (asking would throw the controls around).
+            if !matches!(D::KINDS[i], DimKind::Velocity | DimKind::Rate) || !y[i].is_finite() {
+                continue;
+            }
+            let margin = 1e-4 * (hi - lo);
+            if y[i] > hi {
+                gap[i] = hi - margin - y[i];
+            } else if y[i] < lo {
+                gap[i] = lo + margin - y[i];
+            } else {
+                continue;
+            }
+            q[i] = 1e4;
+            any = true;
+        }
+        if !any {
+            break;
+        }
+        let mut jac = SMatrix::<Real, NX, NU>::zeros();
+        for j in 0..NU {
+            let mut up = u;
+            let h = 1e-3
+                * half[j]
+                * if u[j] + 1e-3 * half[j] > cb[j].1 {
+                    -1.0
+                } else {
+                    1.0
+                };
+            up[j] += h;
+            let yp = step(&up);
+            let d = difference::<D, NX, NU>(&y, &yp);
+            for i in 0..NX {
+                jac[(i, j)] = d[i] / h * half[j];
+            }
+        }
+        // Normal equations in double precision: a climb's collective thrust
+        // dominates them by four orders of magnitude, beyond f32.
+        let jac: SMatrix<f64, NX, NU> = jac.cast();
+        let qj = SMatrix::<f64, NX, NX>::from_diagonal(&q.cast()) * jac;
+        let (normal, rhs) = (jac.transpose() * qj, qj.transpose() * gap.cast::<f64>());
+        let ridge = 1e-9 * normal.trace().max(1e-12);
+        // Controls at a bound that the correction pushes further out stay
+        // there (a small active set: at most NU passes).
+        let mut held = [false; NU];
+        let mut dz = SVector::<f64, NU>::zeros();
+        for _ in 0..NU {
+            let (mut m, mut r) = (normal, rhs);
+            for j in 0..NU {
+                if held[j] {
+                    m.row_mut(j).fill(0.0);
+                    m.column_mut(j).fill(0.0);
+                    m[(j, j)] = 1.0;
+                    r[j] = 0.0;
+                }
+                m[(j, j)] += ridge;
+            }
+            let Some(ch) = m.cholesky() else {
+                break;
+            };
+            dz = ch.solve(&r);
+
+            let mut changed = false;
+            for j in 0..NU {
+                let at_lo = u[j] <= cb[j].0 && dz[j] < 0.0;
+                let at_hi = u[j] >= cb[j].1 && dz[j] > 0.0;
+                if !held[j] && (at_lo || at_hi) {
+                    held[j] = true;
+                    changed = true;
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+        for j in 0..NU {
+            u[j] = (u[j] + dz[j] as Real * half[j]).clamp(cb[j].0, cb[j].1);
+        }
+        y = step(&u);
+        if in_bounds(robot, &y) {
+            break;
+        }
+    }
     (y, u)
 }
 
@@ -291,6 +429,50 @@ mod tests {
             x = p.propagate(&d, &x, &s.u, s.steps as u32);
         }
         assert!(distance(&d, &x, end) < 1e-4);
+    }
+
+    #[test]
+    fn bounded_step_holds_speed_bounds() {
+        use crate::robot::{Quadrotor, Trailer};
+        let p = Propagator::default();
+        // Trailer at 0.99 m/s, full throttle and some steering: the speed
+        // stops at its bound; the steering moves only a little (it keeps
+        // the heading where the policy's control would have put it).
+        let t = Trailer::default();
+        let x = [0.0, 0.0, 0.3, 0.99, 0.2];
+        let (y, u) = bounded_step(&t, &p, &x, [1.0, 0.15]);
+        assert!(in_bounds(&t, &y) && y[3] > 0.995, "{y:?}");
+        assert!(u[0] < 0.3 && (u[1] - 0.15).abs() < 0.05, "{u:?}");
+        // A step that stays inside is not touched.
+        let (y2, u2) = bounded_step(&t, &p, &x, [-1.0, 0.15]);
+        assert_eq!(u2, [-1.0, 0.15]);
+        assert_eq!(y2, {
+            let mut y = p.propagate(&t, &x, &[-1.0, 0.15], 1);
+            normalize::<Trailer, 5, 2>(&mut y);
+            y
+        });
+        // Quadrotor climbing at 0.99 m/s on full thrust: the climb rate stops
+        // at 1 m/s and, the thrusts being equal, no torque appears.
+        let q = Quadrotor::default();
+        let mut x = [0.0; 12];
+        x[2] = 2.0;
+        x[5] = 0.99;
+        let (y, u) = bounded_step(&q, &p, &x, [10.0; 4]);
+        assert!(in_bounds(&q, &y) && y[5] > 0.99, "{y:?}");
+        assert!(
+            u.iter().all(|&v| (v - u[0]).abs() < 1e-3 && v < 10.0),
+            "{u:?}"
+        );
+        assert!(y[9].abs() < 1e-4 && y[10].abs() < 1e-4 && y[11].abs() < 1e-4);
+        // Three motors already at their minimum (an aggressive turn while
+        // climbing, met in a rollout): only the fourth can give, and does.
+        let x = [
+            1.68, -3.22, 1.45, 2.27, 0.38, 0.9998, 0.015, 0.344, 0.303, -0.157, -1.49, -0.313,
+        ];
+        let lo = q.control_bounds()[0].0;
+        let (y, u) = bounded_step(&q, &p, &x, [lo, lo, lo, 7.04]);
+        assert!(in_bounds(&q, &y), "{y:?}");
+        assert!(u[..3].iter().all(|&v| v == lo) && u[3] < 7.04, "{u:?}");
     }
 
     #[test]

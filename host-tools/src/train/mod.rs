@@ -407,7 +407,7 @@ fn val_rollouts<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: us
             let mut p =
                 MlpPolicy::new(robot, &m, fixed_point).map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(steering::distances(
-                &robot, prop, &mut p, steps, &q.start, &q.goal,
+                &robot, prop, &mut p, true, steps, &q.start, &q.goal,
             ))
         })
         .collect()
@@ -748,6 +748,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
                         alpha,
                         beta,
                         mu,
+                        bounded: true,
                     };
                     let sc = score(&d, &queries, &ds, s.prop.tau, &st);
                     if sc.key() > best_score.key() {
