@@ -39,17 +39,12 @@ pub fn steer<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     model: &'m Model<'static>,
     prop: Propagator,
     fixed_point: bool,
-) -> Result<PolicySteer<D, MlpPolicy<'m, 'static, D>>, BootError> {
+) -> Result<PolicySteer<D, MlpPolicy<'m, 'static, D>, NX, NU>, BootError> {
     if model.header.propagator() != prop {
         return Err(BootError::WrongTau);
     }
     let policy = MlpPolicy::new(robot, model, fixed_point).map_err(BootError::Policy)?;
     let settings = model.header.steer_settings();
     settings.validate().map_err(BootError::Policy)?;
-    Ok(PolicySteer {
-        robot,
-        policy,
-        prop,
-        settings,
-    })
+    Ok(PolicySteer::new(robot, policy, prop, settings))
 }

@@ -71,6 +71,10 @@ pub struct TrainArgs {
     /// Weight of the control term with `--supervise both`.
     #[arg(long)]
     control_weight: Option<f64>,
+    /// Weight of a penalty on one-step predictions past the velocity and
+    /// rate bounds (0: none).
+    #[arg(long)]
+    bound_weight: Option<f64>,
     /// Input encoding: 1 frame-invariant (default), 0 raw.
     #[arg(long)]
     encoding: Option<u8>,
@@ -105,6 +109,7 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
         subgoal,
         state_noise,
         control_weight,
+        bound_weight,
         val_fraction,
         encoding,
         steps
@@ -164,6 +169,8 @@ pub struct EvalArgs {
     /// plain rollout, and this project's before session 5).
     #[arg(long)]
     unbounded: bool,
+    #[command(flatten)]
+    refine: RefineArgs,
 }
 
 /// One NLP reference: pair index, status, optimal time, solve time.
@@ -290,10 +297,11 @@ fn eval_model<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     kind: RobotKind,
     blob: &[u8],
     seed: u64,
-    bounded: bool,
+    opts: host_tools::steering::Options,
     refs: &[&Reference],
 ) -> Result<(Vec<f64>, [Steered; 2])> {
     let m = host_tools::steering::load::<D, NX, NU>(blob)?;
+    let mut work = Box::new(s3f_core::refine::RefineWork::new());
     let mut out = [false, true].map(|_| Steered {
         df: vec![],
         cost: vec![],
@@ -305,7 +313,11 @@ fn eval_model<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     for r in refs {
         let (a, b) = host_tools::pairs::random_pair(kind, seed, r.index);
         for (fixed_point, st) in [false, true].into_iter().zip(out.iter_mut()) {
-            let o = host_tools::steering::steer(robot, &m, fixed_point, bounded, &a, &b)?;
+            let o = host_tools::steering::Options {
+                fixed_point,
+                ..opts
+            };
+            let o = host_tools::steering::steer(robot, &m, &o, &mut work, &a, &b)?;
             if !fixed_point {
                 ds.push(o.ds);
             }
@@ -402,7 +414,11 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             robot,
             &blob,
             a.seed,
-            !a.unbounded,
+            host_tools::steering::Options {
+                fixed_point: false,
+                bounded: !a.unbounded,
+                refine: a.refine.settings()?,
+            },
             &conv
         ))?;
         let stem = model
@@ -591,6 +607,38 @@ pub struct SteerArgs {
     /// plain rollout; see s3f-core's `steer::bounded_step`).
     #[arg(long)]
     unbounded: bool,
+    #[command(flatten)]
+    refine: RefineArgs,
+}
+
+/// Terminal refinement after the rollout (s3f-core's `refine`; off unless
+/// `--refine N`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct RefineArgs {
+    /// Gauss-Newton iterations on the rollout's controls (0: the paper's
+    /// steering function, unrefined).
+    #[arg(long, default_value_t = 0)]
+    refine: u8,
+    /// Refinement stops once the end is within this fraction of d_s.
+    #[arg(long, default_value_t = 0.02)]
+    refine_tolerance: f32,
+    /// End steps refinement may drop while the goal stays within tolerance.
+    #[arg(long, default_value_t = 0)]
+    refine_shorten: u16,
+}
+
+impl RefineArgs {
+    /// The settings, refused with a clear error when unusable.
+    pub(crate) fn settings(&self) -> Result<s3f_core::refine::RefineSettings> {
+        let s = s3f_core::refine::RefineSettings {
+            iterations: self.refine,
+            tolerance: self.refine_tolerance,
+            shorten: self.refine_shorten,
+        };
+        s.validate()
+            .map_err(|e| anyhow::anyhow!("--refine-tolerance must be positive ({e})"))?;
+        Ok(s)
+    }
 }
 
 pub fn cmd_steer(a: SteerArgs) -> Result<()> {
@@ -610,8 +658,11 @@ pub fn cmd_steer(a: SteerArgs) -> Result<()> {
         r,
         &blob,
         &pairs,
-        a.fixed_point,
-        !a.unbounded
+        &host_tools::steering::Options {
+            fixed_point: a.fixed_point,
+            bounded: !a.unbounded,
+            refine: a.refine.settings()?,
+        }
     ))
     .with_context(|| format!("model {}", a.model.display()))?;
     for (i, o) in rows.into_iter().enumerate() {

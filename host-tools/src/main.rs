@@ -197,6 +197,8 @@ struct PlannerOpts {
     /// Most policy steps per s3f-rrt* steer call.
     #[arg(long, default_value_t = RunSettings::default().steer_steps)]
     steer_steps: u16,
+    #[command(flatten)]
+    refine: cmd_learn::RefineArgs,
 }
 
 /// The shipped model of `robot`: `models/ROBOT.s3f` under the current
@@ -244,6 +246,7 @@ impl PlannerOpts {
             s.model = Some(blob.into());
             s.fixed_point = self.fixed_point;
             s.steer_steps = self.steer_steps;
+            s.refine = self.refine.settings()?;
         }
         Ok(s)
     }

@@ -68,6 +68,8 @@ pub struct RunSettings {
     pub model: Option<std::sync::Arc<[u8]>>,
     /// Run S3F's policy in fixed point.
     pub fixed_point: bool,
+    /// Refine S3F's rollouts (s3f-core's `refine`; off by default).
+    pub refine: s3f_core::refine::RefineSettings,
     /// Most policy steps per S3F steer inside the planner (its connections
     /// span the near radius, a few seconds; the model's n covers the whole
     /// state space).
@@ -88,6 +90,7 @@ impl Default for RunSettings {
             collect_edges: false,
             model: None,
             fixed_point: false,
+            refine: s3f_core::refine::RefineSettings::default(),
             steer_steps: 80,
         }
     }
@@ -262,12 +265,8 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 mprop.substeps
             );
             let policy = MlpPolicy::new(robot, &m, s.fixed_point)?;
-            let steer = PolicySteer {
-                robot,
-                policy,
-                prop: s.prop,
-                settings: steer_settings,
-            };
+            let steer =
+                PolicySteer::new(robot, policy, s.prop, steer_settings).with_refine(s.refine);
             let settings = RrtStarSettings {
                 seed: s.seed,
                 goal_bias: s.propagation.goal_bias.max(0.1),
@@ -275,7 +274,7 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             };
             let mut p = Box::new(SteerRrtStar::<
                 D,
-                PolicySteer<D, MlpPolicy<'_, '_, D>>,
+                PolicySteer<D, MlpPolicy<'_, '_, D>, NX, NU>,
                 NX,
                 NU,
                 S3F_CAP,

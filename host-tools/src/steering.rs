@@ -5,6 +5,7 @@ use anyhow::{anyhow, Result};
 use s3f_core::integrate::Propagator;
 use s3f_core::model::Model;
 use s3f_core::policy::{load_model, MlpPolicy};
+use s3f_core::refine::{refine_rollout, RefineSettings, RefineWork};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::{distance, in_bounds, validate_state};
 use s3f_core::steer::{policy_step, rollout, Policy, SteerSettings};
@@ -35,13 +36,23 @@ pub struct Outcome {
     pub secs: f64,
 }
 
-/// Steer from `start` to `goal` with s3f-core's rollout (the onboard code);
-/// `bounded` as [`SteerSettings::bounded`].
+/// How to steer: arithmetic, bounds, refinement.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Options {
+    /// The fixed-point network instead of f32.
+    pub fixed_point: bool,
+    /// Hold the velocity and rate bounds ([`SteerSettings::bounded`]).
+    pub bounded: bool,
+    /// Terminal refinement after the rollout (off by default).
+    pub refine: RefineSettings,
+}
+
+/// Steer from `start` to `goal` with s3f-core's rollout (the onboard code).
 pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     m: &Model<'_>,
-    fixed_point: bool,
-    bounded: bool,
+    o: &Options,
+    work: &mut RefineWork<NX, NU>,
     start: &[f64],
     goal: &[f64],
 ) -> Result<Outcome> {
@@ -52,12 +63,15 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     let (xa, xb) = (to(start)?, to(goal)?);
     let prop = m.header.propagator();
     let st = SteerSettings {
-        bounded,
+        bounded: o.bounded,
         ..m.header.steer_settings()
     };
-    let mut policy = MlpPolicy::new(robot, m, fixed_point).map_err(|e| anyhow!("{e}"))?;
+    let mut policy = MlpPolicy::new(robot, m, o.fixed_point).map_err(|e| anyhow!("{e}"))?;
     let t0 = Instant::now();
-    let r = rollout(&robot, &prop, &mut policy, &st, &xa, &xb);
+    let mut r = rollout(&robot, &prop, &mut policy, &st, &xa, &xb);
+    if let Some(r) = r.as_mut() {
+        refine_rollout(&robot, &prop, &st, &o.refine, &xa, &xb, r, work);
+    }
     let secs = t0.elapsed().as_secs_f64();
     let ds = distance(&robot, &xa, &xb) as f64;
     let (end, duration, admissible) = match &r {
@@ -120,15 +134,15 @@ pub fn steer_pairs<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     blob: &[u8],
     pairs: &[crate::pairs::Pair],
-    fixed_point: bool,
-    bounded: bool,
+    o: &Options,
 ) -> Result<Vec<Outcome>> {
     let m = load::<D, NX, NU>(blob)?;
+    let mut work = Box::new(RefineWork::new());
     pairs
         .iter()
         .enumerate()
         .map(|(i, (s, g))| {
-            steer(robot, &m, fixed_point, bounded, s, g).map_err(|e| anyhow!("pair {}: {e}", i + 1))
+            steer(robot, &m, o, &mut work, s, g).map_err(|e| anyhow!("pair {}: {e}", i + 1))
         })
         .collect()
 }

@@ -162,6 +162,59 @@ fn dataset_train_steer_and_evaluate() {
     assert_eq!(row.len(), 6);
     assert!(row[1] > 0.0 && row[1] <= 120.0 * 0.05 + 1e-6, "{row:?}");
 
+    // With terminal refinement every end is at least as close to its goal
+    // (a toy model misses by a lot; refinement only accepts improvements).
+    let refined = d.join("steer-refined.csv");
+    ok(s3f()
+        .args(["steer", "--robot", "dubins", "--refine", "10", "--model"])
+        .arg(&a)
+        .arg("--pairs")
+        .arg(d.join("pairs.txt"))
+        .arg("--out")
+        .arg(&refined)
+        .output()
+        .unwrap());
+    let goals = [[2.0, 1.0, 0.5, 0.0], [-1.0, -1.0, 0.0, 0.0]];
+    let miss = |path: &Path| -> Vec<f64> {
+        std::fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .skip(1)
+            .zip(goals)
+            .map(|(l, g)| {
+                let v: Vec<f64> = l.split(',').map(|v| v.parse().unwrap()).collect();
+                // Weights 1, 1, 0.5, 0.5 (dubins); headings the short way.
+                let dth = (v[4] - g[2] + std::f64::consts::PI)
+                    .rem_euclid(2.0 * std::f64::consts::PI)
+                    - std::f64::consts::PI;
+                ((v[2] - g[0]).powi(2)
+                    + (v[3] - g[1]).powi(2)
+                    + (0.5 * dth).powi(2)
+                    + (0.5 * (v[5] - g[3])).powi(2))
+                .sqrt()
+            })
+            .collect()
+    };
+    for (p, r) in miss(&res).into_iter().zip(miss(&refined)) {
+        assert!(r <= p + 1e-3, "refined {r} against plain {p}");
+    }
+    let bad = s3f()
+        .args(["steer", "--robot", "dubins", "--refine", "3"])
+        .args(["--refine-tolerance", "0", "--model"])
+        .arg(&a)
+        .arg("--pairs")
+        .arg(d.join("pairs.txt"))
+        .arg("--out")
+        .arg(d.join("never.csv"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("--refine-tolerance"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+
     // eval-steer: per-query CSV, summary, both plots; resumes its NLP cache.
     let ev = d.join("eval");
     let run = || {

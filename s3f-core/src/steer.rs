@@ -11,10 +11,10 @@
 
 use crate::integrate::Propagator;
 use crate::planner::{Controls, Segment, Steer, MAX_EDGE_SEGMENTS};
+use crate::refine::{refine_rollout, RefineSettings, RefineWork};
 use crate::robot::{DimKind, Dynamics};
-use crate::space::{difference, distance, in_bounds, normalize};
+use crate::space::{distance, normalize};
 use crate::{Error, Real};
-use nalgebra::{SMatrix, SVector};
 
 /// A feedback policy `pi(x, x_goal) -> u`, held constant for one `tau`.
 pub trait Policy<const NX: usize, const NU: usize> {
@@ -202,19 +202,21 @@ where
     (y, u)
 }
 
-/// One step from `x` under `u`; when it would leave the state bounds, under
-/// the control nearest `u` (controls scaled by their half-ranges) that puts
-/// the violated dimensions back on their bounds, to first order, within the
-/// control bounds (three Gauss-Newton corrections at most). Returns the new
-/// state (angles wrapped) and the control applied.
+/// One step from `x` under `u`; when a velocity or rate would leave its
+/// bounds, under the control nearest `u` (controls scaled by their
+/// half-ranges) that keeps every velocity and rate within them, to first
+/// order, inside the control bounds: the projection onto a polytope of
+/// linearised constraints (Dykstra's alternating projections), re-linearised
+/// up to three times. The result is never worse than `u` by the largest
+/// violation. Returns the new state (angles wrapped) and the control applied.
 ///
 /// Why: time-optimal connections ride the speed bounds, and a learned policy
-/// overshoots them slightly (measured before this existed: 97 % of trailer
-/// rollouts exceeded 1 m/s, by up to 0.9 %; quadrotor climbs reached 1.28 m/s
-/// against 1 m/s), which makes the trajectory inadmissible and a planner's
-/// bounds check cuts the edge there. Dimensions the controls reach only
-/// through the state (positions, attitude) cannot be held within one step;
-/// their violation is left for the caller's check.
+/// overshoots them (measured before this existed: 97.5 % of trailer
+/// rollouts left the bounds, nearly all by driving over 1 m/s; quadrotor
+/// climbs reached 1.28 m/s against 1 m/s), which makes the trajectory
+/// inadmissible and a planner's bounds check cuts the edge there. Positions
+/// and angles past their bounds cannot be pulled back within a step; they
+/// are left for the caller's check.
 pub fn bounded_step<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
@@ -226,112 +228,104 @@ pub fn bounded_step<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         normalize::<D, NX, NU>(&mut y);
         y
     };
-    let (mut u, mut y) = (u, step(&u));
-    if in_bounds(robot, &y) {
-        return (y, u);
-    }
     let (sb, cb) = (robot.state_bounds(), robot.control_bounds());
-    let half: [Real; NU] = core::array::from_fn(|j| 0.5 * (cb[j].1 - cb[j].0));
-    let w = robot.metric_weights();
-    for _ in 0..3 {
-        // Violated dimensions go back on their bounds; the others stay where
-        // the policy's control sent them, as far as they can (weighted least
-        // squares on the next state's change, in the state metric).
-        let mut gap = SVector::<Real, NX>::zeros();
-        let mut q = SVector::<Real, NX>::zeros();
-        let mut any = false;
-        for i in 0..NX {
+    let held = |i: usize| matches!(D::KINDS[i], DimKind::Velocity | DimKind::Rate);
+    // The largest relative excess over a held bound (0: admissible).
+    let excess = |y: &[Real; NX]| -> Real {
+        (0..NX).filter(|&i| held(i)).fold(0.0, |m, i| {
             let (lo, hi) = sb[i];
-            q[i] = w[i] * w[i];
-            // Only velocities and rates: the controls move them within one
-            // step; a position or angle past its bound cannot be pulled back
-            // in a step (asking would throw the controls around).
-            if !matches!(D::KINDS[i], DimKind::Velocity | DimKind::Rate) || !y[i].is_finite() {
-                continue;
-            }
-            let margin = 1e-4 * (hi - lo);
-            if y[i] > hi {
-                gap[i] = hi - margin - y[i];
-            } else if y[i] < lo {
-                gap[i] = lo + margin - y[i];
+            let e = if y[i].is_nan() {
+                Real::INFINITY
             } else {
-                continue;
-            }
-            q[i] = 1e4;
-            any = true;
-        }
-        if !any {
-            break;
-        }
-        let mut jac = SMatrix::<Real, NX, NU>::zeros();
-        for j in 0..NU {
-            let mut up = u;
-            let h = 1e-3
-                * half[j]
-                * if u[j] + 1e-3 * half[j] > cb[j].1 {
-                    -1.0
-                } else {
-                    1.0
-                };
-            up[j] += h;
-            let yp = step(&up);
-            let d = difference::<D, NX, NU>(&y, &yp);
-            for i in 0..NX {
-                jac[(i, j)] = d[i] / h * half[j];
-            }
-        }
-        // Normal equations in double precision: a climb's collective thrust
-        // dominates them by four orders of magnitude, beyond f32.
-        let jac: SMatrix<f64, NX, NU> = jac.cast();
-        let qj = SMatrix::<f64, NX, NX>::from_diagonal(&q.cast()) * jac;
-        let (normal, rhs) = (jac.transpose() * qj, qj.transpose() * gap.cast::<f64>());
-        let ridge = 1e-9 * normal.trace().max(1e-12);
-        // Controls at a bound that the correction pushes further out stay
-        // there (a small active set: at most NU passes).
-        let mut held = [false; NU];
-        let mut dz = SVector::<f64, NU>::zeros();
-        for _ in 0..NU {
-            let (mut m, mut r) = (normal, rhs);
-            for j in 0..NU {
-                if held[j] {
-                    m.row_mut(j).fill(0.0);
-                    m.column_mut(j).fill(0.0);
-                    m[(j, j)] = 1.0;
-                    r[j] = 0.0;
-                }
-                m[(j, j)] += ridge;
-            }
-            let Some(ch) = m.cholesky() else {
-                break;
+                (y[i] - hi).max(lo - y[i]) / (hi - lo)
             };
-            dz = ch.solve(&r);
-
-            let mut changed = false;
-            for j in 0..NU {
-                let at_lo = u[j] <= cb[j].0 && dz[j] < 0.0;
-                let at_hi = u[j] >= cb[j].1 && dz[j] > 0.0;
-                if !held[j] && (at_lo || at_hi) {
-                    held[j] = true;
-                    changed = true;
+            m.max(e)
+        })
+    };
+    let y0 = step(&u);
+    let e0 = excess(&y0);
+    if e0 <= 0.0 {
+        return (y0, u);
+    }
+    let half: [Real; NU] = core::array::from_fn(|j| 0.5 * (cb[j].1 - cb[j].0));
+    let (mut best, mut cur) = ((y0, u, e0), (y0, u));
+    for _ in 0..3 {
+        let (y, uc) = cur;
+        // Sensitivities of the held dimensions to each scaled control.
+        let mut jac = [[0.0 as Real; NU]; NX];
+        for j in 0..NU {
+            let mut up = uc;
+            let h = if uc[j] + 1e-3 * half[j] > cb[j].1 {
+                -1e-3
+            } else {
+                1e-3
+            };
+            up[j] += h * half[j];
+            let yp = step(&up);
+            for (i, row) in jac.iter_mut().enumerate() {
+                if held(i) {
+                    row[j] = (yp[i] - y[i]) / h;
                 }
             }
-            if !changed {
-                break;
+        }
+        // Project dz = 0 onto {lo + m <= y + J dz <= hi - m} and the control
+        // box, in scaled controls: Dykstra over the half-spaces and the box.
+        let lo_z: [Real; NU] = core::array::from_fn(|j| (cb[j].0 - uc[j]) / half[j]);
+        let hi_z: [Real; NU] = core::array::from_fn(|j| (cb[j].1 - uc[j]) / half[j]);
+        let mut z = [0.0 as Real; NU];
+        // Dykstra's corrections: one per half-space (upper, lower per
+        // dimension) and one for the box.
+        let mut pr = [[[0.0 as Real; NU]; 2]; NX];
+        let mut pb = [0.0 as Real; NU];
+        for _ in 0..60 {
+            for i in (0..NX).filter(|&i| held(i)) {
+                let (lo, hi) = sb[i];
+                let m = 1e-4 * (hi - lo);
+                for (side, p) in pr[i].iter_mut().enumerate() {
+                    // a . v <= b with a = +-J_i.
+                    let (sign, b) = if side == 0 {
+                        (1.0, hi - m - y[i])
+                    } else {
+                        (-1.0, y[i] - (lo + m))
+                    };
+                    let v: [Real; NU] = core::array::from_fn(|j| z[j] + p[j]);
+                    let (mut av, mut aa) = (0.0, 0.0);
+                    for j in 0..NU {
+                        av += sign * jac[i][j] * v[j];
+                        aa += jac[i][j] * jac[i][j];
+                    }
+                    let out: [Real; NU] = if av <= b || aa <= 1e-12 {
+                        v
+                    } else {
+                        core::array::from_fn(|j| v[j] - (av - b) / aa * sign * jac[i][j])
+                    };
+                    *p = core::array::from_fn(|j| v[j] - out[j]);
+                    z = out;
+                }
             }
+            let v: [Real; NU] = core::array::from_fn(|j| z[j] + pb[j]);
+            let out: [Real; NU] = core::array::from_fn(|j| v[j].clamp(lo_z[j], hi_z[j]));
+            pb = core::array::from_fn(|j| v[j] - out[j]);
+            z = out;
         }
-        for j in 0..NU {
-            u[j] = (u[j] + dz[j] as Real * half[j]).clamp(cb[j].0, cb[j].1);
+        let un: [Real; NU] =
+            core::array::from_fn(|j| (uc[j] + z[j] * half[j]).clamp(cb[j].0, cb[j].1));
+        let yn = step(&un);
+        let en = excess(&yn);
+        if en < best.2 {
+            best = (yn, un, en);
         }
-        y = step(&u);
-        if in_bounds(robot, &y) {
+        if en <= 0.0 {
             break;
         }
+        cur = (yn, un);
     }
-    (y, u)
+    (best.0, best.1)
 }
 
-/// A [`Steer`] from a policy: S3F's steering function for the RRT*.
-pub struct PolicySteer<D, P> {
+/// A [`Steer`] from a policy: S3F's steering function for the RRT*, with
+/// optional terminal refinement ([`crate::refine`]).
+pub struct PolicySteer<D, P, const NX: usize, const NU: usize> {
     /// The robot.
     pub robot: D,
     /// The policy.
@@ -340,10 +334,34 @@ pub struct PolicySteer<D, P> {
     pub prop: Propagator,
     /// Rollout settings.
     pub settings: SteerSettings,
+    /// Refinement after each rollout (off by default).
+    pub refine: RefineSettings,
+    /// Refinement's scratch memory.
+    pub work: RefineWork<NX, NU>,
+}
+
+impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
+    /// Steering with `policy` under `settings`, unrefined.
+    pub fn new(robot: D, policy: P, prop: Propagator, settings: SteerSettings) -> Self {
+        Self {
+            robot,
+            policy,
+            prop,
+            settings,
+            refine: RefineSettings::default(),
+            work: RefineWork::new(),
+        }
+    }
+
+    /// The same, refining every rollout under `refine`.
+    pub fn with_refine(mut self, refine: RefineSettings) -> Self {
+        self.refine = refine;
+        self
+    }
 }
 
 impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> Steer<NX, NU>
-    for PolicySteer<D, P>
+    for PolicySteer<D, P, NX, NU>
 {
     fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
         self.steer_valid(from, to, out, &mut |_| true)
@@ -365,7 +383,17 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
             to,
             valid,
         ) {
-            Some(r) if !r.controls.is_empty() => {
+            Some(mut r) if !r.controls.is_empty() => {
+                refine_rollout(
+                    &self.robot,
+                    &self.prop,
+                    &self.settings,
+                    &self.refine,
+                    from,
+                    to,
+                    &mut r,
+                    &mut self.work,
+                );
                 *out = r.controls;
                 true
             }
@@ -378,6 +406,7 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
 mod tests {
     use super::*;
     use crate::robot::Dubins;
+    use crate::space::in_bounds;
 
     /// Along the x axis: full throttle until braking distance, then brake.
     struct BangBang;

@@ -25,12 +25,12 @@ fn solved(pr: &Problem<'_, Dubins, 4, 2>, seed: u64, max_iter: u32, fixed: bool)
         goal_bias: 0.1,
         ..RrtStarSettings::default()
     };
-    let steer = PolicySteer {
-        robot: Dubins::default(),
-        policy: MlpPolicy::new(Dubins::default(), &m, fixed).unwrap(),
+    let steer = PolicySteer::new(
+        Dubins::default(),
+        MlpPolicy::new(Dubins::default(), &m, fixed).unwrap(),
         prop,
-        settings: planner_steer(st, settings.r_error, 80),
-    };
+        planner_steer(st, settings.r_error, 80),
+    );
     let mut p = Box::new(
         SteerRrtStar::<_, _, 4, 2, 4096, { 4096 * 48 }>::new(*pr, steer, settings).unwrap(),
     );

@@ -11,6 +11,11 @@
 //!
 //! Control supervision (the ablation): `L = |(u - u_avg) / half_range|^2`.
 //! `Both` adds the two, the control term scaled by a weight.
+//!
+//! Bound penalty (not in the paper, `--bound-weight`): `wb |W (F - clamp(F))|^2
+//! / tau^2` over the velocities and rates, where `clamp` is onto the state
+//! bounds: a push past a speed bound costs more than missing the target by
+//! as much, since a rollout cannot undo it (the optima ride those bounds).
 
 use num_dual::Dual64;
 use s3f_core::integrate::rk4_step;
@@ -90,11 +95,13 @@ fn angle_diff(d: f64) -> f64 {
 }
 
 /// Loss of one sample and its gradient with respect to the outputs `y`;
-/// `(ws, wc)` weigh the state and the control terms ([`Supervise::weights`]).
+/// `(ws, wc)` weigh the state and the control terms ([`Supervise::weights`]),
+/// `wb` the bound penalty.
 #[allow(clippy::too_many_arguments)]
 pub fn sample_loss<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
     (ws, wc): (f64, f64),
+    wb: f64,
     tau: f64,
     substeps: usize,
     y: &[f32],
@@ -111,19 +118,26 @@ pub fn sample_loss<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     }
     let mut loss = 0.0;
     let mut g = [0.0; NU];
-    if ws != 0.0 {
+    if ws != 0.0 || wb != 0.0 {
         let (f, jac) = propagate_jacobian(robot, x, &u, tau, substeps);
         let w = robot.metric_weights();
+        let sb = robot.state_bounds();
         for i in 0..NX {
+            let wi = w[i] as f64 / tau;
             let mut d = f[i] - target[i];
             if D::KINDS[i] == (DimKind::Angle { wrap: true }) {
                 d = angle_diff(d);
             }
-            let wi = w[i] as f64 / tau;
-            let r = wi * d;
-            loss += ws * r * r;
+            // The excess over the bounds (velocities and rates only).
+            let e = if matches!(D::KINDS[i], DimKind::Velocity | DimKind::Rate) {
+                f[i] - f[i].clamp(sb[i].0 as f64, sb[i].1 as f64)
+            } else {
+                0.0
+            };
+            let (r, rb) = (wi * d, wi * e);
+            loss += ws * r * r + wb * rb * rb;
             for k in 0..NU {
-                g[k] += ws * 2.0 * r * wi * jac[i][k];
+                g[k] += (ws * 2.0 * r + wb * 2.0 * rb) * wi * jac[i][k];
             }
         }
     }
@@ -189,29 +203,44 @@ mod tests {
     #[test]
     fn output_gradients_match_finite_differences() {
         let d = Dubins::default();
-        let x = [0.0, 0.0, 0.3, 1.0];
         let target = [0.06, 0.01, 0.33, 1.02];
         let ua = [0.5, -0.3];
-        for sup in [Supervise::State, Supervise::Control, Supervise::Both] {
-            let sup = sup.weights(0.3);
-            let y = [0.2f32, -0.4];
-            let mut dy = [0.0f32; 2];
-            sample_loss(&d, sup, 0.05, 2, &y, &x, &target, &ua, &mut dy);
-            for k in 0..2 {
-                let eps = 1e-3;
-                let (mut a, mut b) = (y, y);
-                a[k] += eps;
-                b[k] -= eps;
-                let mut s = [0.0f32; 2];
-                let la = sample_loss(&d, sup, 0.05, 2, &a, &x, &target, &ua, &mut s);
-                let lb = sample_loss(&d, sup, 0.05, 2, &b, &x, &target, &ua, &mut s);
-                let fd = (la - lb) / (2.0 * eps as f64);
-                assert!(
-                    (fd - dy[k] as f64).abs() < 1e-3 * (1.0 + fd.abs()),
-                    "{sup:?} {k}: {fd} vs {}",
-                    dy[k]
-                );
+        // The second case starts just under the speed bound (3 m/s) and
+        // accelerates past it, so the bound penalty is active.
+        for (x, y, wb) in [
+            ([0.0, 0.0, 0.3, 1.0], [0.2f32, -0.4], 0.0),
+            ([0.0, 0.0, 0.3, 2.99], [1.0f32, -0.4], 5.0),
+        ] {
+            for sup in [Supervise::State, Supervise::Control, Supervise::Both] {
+                let sup = sup.weights(0.3);
+                let mut dy = [0.0f32; 2];
+                sample_loss(&d, sup, wb, 0.05, 2, &y, &x, &target, &ua, &mut dy);
+                for k in 0..2 {
+                    let eps = 1e-3;
+                    let (mut a, mut b) = (y, y);
+                    a[k] += eps;
+                    b[k] -= eps;
+                    let mut s = [0.0f32; 2];
+                    let la = sample_loss(&d, sup, wb, 0.05, 2, &a, &x, &target, &ua, &mut s);
+                    let lb = sample_loss(&d, sup, wb, 0.05, 2, &b, &x, &target, &ua, &mut s);
+                    let fd = (la - lb) / (2.0 * eps as f64);
+                    assert!(
+                        (fd - dy[k] as f64).abs() < 1e-3 * (1.0 + fd.abs()),
+                        "{sup:?} wb {wb} {k}: {fd} vs {}",
+                        dy[k]
+                    );
+                }
             }
         }
+        // The penalty is zero inside the bounds and positive past them.
+        let mut dy = [0.0f32; 2];
+        let (x, y) = ([0.0, 0.0, 0.3, 2.99], [1.0f32, -0.4]);
+        let with = sample_loss(&d, (1.0, 0.0), 5.0, 0.05, 2, &y, &x, &target, &ua, &mut dy);
+        let without = sample_loss(&d, (1.0, 0.0), 0.0, 0.05, 2, &y, &x, &target, &ua, &mut dy);
+        assert!(with > without);
+        let x = [0.0, 0.0, 0.3, 1.0];
+        let with = sample_loss(&d, (1.0, 0.0), 5.0, 0.05, 2, &y, &x, &target, &ua, &mut dy);
+        let without = sample_loss(&d, (1.0, 0.0), 0.0, 0.05, 2, &y, &x, &target, &ua, &mut dy);
+        assert_eq!(with, without);
     }
 }

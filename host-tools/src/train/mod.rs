@@ -78,6 +78,9 @@ pub struct TrainSettings {
     pub supervise: Supervise,
     /// Weight of the control term under `Supervise::Both`.
     pub control_weight: f64,
+    /// Weight of the penalty on one-step predictions past the velocity and
+    /// rate bounds (see `loss`), 0 for none.
+    pub bound_weight: f64,
     /// Input encoding (see `s3f_core::policy`).
     pub encoding: u8,
     /// Policy step and its RK4 sub-steps.
@@ -116,6 +119,7 @@ impl TrainSettings {
             seed: 0,
             supervise: Supervise::State,
             control_weight: 0.1,
+            bound_weight: 0.0,
             encoding: s3f_core::policy::ENCODING,
             prop: Propagator::default(),
             steps: SteerSettings::default().steps,
@@ -146,7 +150,11 @@ impl TrainSettings {
             self.supervise.name(),
             self.encoding,
             self.prop.tau
-        )
+        ) + &if self.bound_weight != 0.0 {
+            format!("|bw{}", self.bound_weight)
+        } else {
+            String::new()
+        }
     }
 }
 
@@ -495,6 +503,10 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         "the state noise must be finite and non-negative"
     );
     ensure!(
+        s.bound_weight.is_finite() && s.bound_weight >= 0.0,
+        "the bound weight must be finite and non-negative"
+    );
+    ensure!(
         s.near_goal.is_none_or(|d| d.is_finite() && d > 0.0),
         "the near-goal offset must be finite and positive"
     );
@@ -641,6 +653,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     let lf = LossFn {
         robot: &robot,
         weights: s.supervise.weights(s.control_weight),
+        bound_weight: s.bound_weight,
         tau,
         substeps,
         n_in,
@@ -783,6 +796,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
 struct LossFn<'r, D> {
     robot: &'r D,
     weights: (f64, f64),
+    bound_weight: f64,
     tau: f64,
     substeps: usize,
     n_in: usize,
@@ -818,6 +832,7 @@ impl<D> LossFn<'_, D> {
             let l = sample_loss(
                 self.robot,
                 self.weights,
+                self.bound_weight,
                 self.tau,
                 self.substeps,
                 &y[j * NU..(j + 1) * NU],
