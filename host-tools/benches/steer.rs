@@ -1,5 +1,6 @@
 //! criterion benches of S3F onboard inference: one forward pass of the
-//! policy network (f32 and fixed point) per robot, and one full steer call.
+//! policy network (f32 and fixed point) per robot, one full steer call, and
+//! one steer call followed by terminal refinement.
 //!
 //! Uses the shipped `models/ROBOT.s3f` when present; otherwise an untrained
 //! network of the paper's sizes (same cost per forward pass; a steer call
@@ -10,6 +11,7 @@ use host_tools::train::export::{blob, BlobInfo};
 use host_tools::train::net::Net;
 use s3f_core::mlp::{to_q12, MAX_INPUTS};
 use s3f_core::policy::{input_len, load_model, MlpPolicy, ENCODING};
+use s3f_core::refine::{refine_rollout, RefineSettings, RefineWork};
 use s3f_core::robot::{Dubins, Dynamics, Quadrotor, Trailer};
 use s3f_core::steer::{rollout, SteerSettings};
 use s3f_core::Real;
@@ -72,6 +74,22 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             b.iter(|| rollout(&robot, &prop, &mut p, &st, black_box(&xa), black_box(&xb)))
         });
     }
+    // The same steer (f32) followed by terminal refinement, 10 iterations.
+    g.bench_function("steer_f32_refine10", |b| {
+        let mut p = MlpPolicy::new(robot, &m, false).unwrap();
+        let rs = RefineSettings {
+            iterations: 10,
+            ..RefineSettings::default()
+        };
+        let mut work = Box::new(RefineWork::new());
+        b.iter(|| {
+            let mut r = rollout(&robot, &prop, &mut p, &st, black_box(&xa), black_box(&xb));
+            if let Some(r) = r.as_mut() {
+                refine_rollout(&robot, &prop, &st, &rs, &xa, &xb, r, &mut work);
+            }
+            r
+        })
+    });
     g.finish();
 }
 

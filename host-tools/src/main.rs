@@ -199,6 +199,11 @@ struct PlannerOpts {
     steer_steps: u16,
     #[command(flatten)]
     refine: cmd_learn::RefineArgs,
+    /// Roll s3f-rrt*'s policy out without holding the velocity and rate
+    /// bounds (the paper's plain rollout; its edges then mostly fail the
+    /// planner's bounds check).
+    #[arg(long)]
+    unbounded: bool,
 }
 
 /// The shipped model of `robot`: `models/ROBOT.s3f` under the current
@@ -247,6 +252,7 @@ impl PlannerOpts {
             s.fixed_point = self.fixed_point;
             s.steer_steps = self.steer_steps;
             s.refine = self.refine.settings()?;
+            s.unbounded = self.unbounded;
         }
         Ok(s)
     }

@@ -70,6 +70,8 @@ pub struct RunSettings {
     pub fixed_point: bool,
     /// Refine S3F's rollouts (s3f-core's `refine`; off by default).
     pub refine: s3f_core::refine::RefineSettings,
+    /// Roll S3F's policy out without holding the velocity and rate bounds.
+    pub unbounded: bool,
     /// Most policy steps per S3F steer inside the planner (its connections
     /// span the near radius, a few seconds; the model's n covers the whole
     /// state space).
@@ -91,6 +93,7 @@ impl Default for RunSettings {
             model: None,
             fixed_point: false,
             refine: s3f_core::refine::RefineSettings::default(),
+            unbounded: false,
             steer_steps: 80,
         }
     }
@@ -257,7 +260,10 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 .ok_or_else(|| anyhow::anyhow!("s3f-rrt* needs a model (--model)"))?;
             let m = crate::steering::load::<D, NX, NU>(blob)?;
             let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
-            let steer_settings = planner_steer(model_steer, s.rrt_star.r_error, s.steer_steps);
+            let steer_settings = SteerSettings {
+                bounded: !s.unbounded,
+                ..planner_steer(model_steer, s.rrt_star.r_error, s.steer_steps)
+            };
             anyhow::ensure!(
                 mprop == s.prop,
                 "the model steps tau = {} s in {} sub-steps; plan with the same (--tau, --substeps)",

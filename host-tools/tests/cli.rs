@@ -28,6 +28,29 @@ fn plan_with_no_arguments_writes_a_picture() {
 }
 
 #[test]
+fn plan_with_refined_steering_and_a_bad_tolerance() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = s3f()
+        .args(["plan", "--refine", "10", "--refine-shorten", "5"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.contains("solved (verified)"),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bad = s3f()
+        .args(["plan", "--refine", "10", "--refine-tolerance", "0"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--refine-tolerance"));
+}
+
+#[test]
 fn problems_bench_and_solutions_round_trip() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
