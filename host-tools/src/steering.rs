@@ -37,7 +37,7 @@ pub struct Outcome {
 }
 
 /// How to steer: arithmetic, bounds, refinement.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug)]
 pub struct Options {
     /// The fixed-point network instead of f32.
     pub fixed_point: bool,
@@ -45,6 +45,17 @@ pub struct Options {
     pub bounded: bool,
     /// Terminal refinement after the rollout (off by default).
     pub refine: RefineSettings,
+}
+
+impl Default for Options {
+    /// As onboard: f32, bounded, unrefined.
+    fn default() -> Self {
+        Self {
+            fixed_point: false,
+            bounded: SteerSettings::default().bounded,
+            refine: RefineSettings::default(),
+        }
+    }
 }
 
 /// Steer from `start` to `goal` with s3f-core's rollout (the onboard code).
