@@ -18,13 +18,14 @@
 //!
 //! Measured (`s3f eval-steer --refine 10`, 1500 queries of seed 9001, the
 //! shipped models): d_f/d_s <= 0.1 on dubins 96.3 -> 97.4 %, trailer
-//! 83.3 -> 89.8 %, quadrotor 46.7 -> 48.3 %, for 0.2-2 ms more per steer (prototype on 400 queries).
+//! 83.3 -> 89.8 %, quadrotor 46.7 -> 48.3 %, for 0.2-2 ms more per steer
+//! (prototype on 400 queries).
 
 use crate::integrate::Propagator;
-use crate::planner::{Controls, Segment, MAX_EDGE_SEGMENTS};
+use crate::planner::MAX_EDGE_SEGMENTS;
 use crate::robot::Dynamics;
 use crate::space::{difference, distance, in_bounds};
-use crate::steer::{Rollout, SteerSettings};
+use crate::steer::{merge_steps, Rollout, SteerSettings};
 use crate::{Error, Real};
 use nalgebra::{SMatrix, SVector};
 
@@ -170,8 +171,8 @@ where
     let end_of = |us: &[[Real; NU]], xs: &mut _| forward(robot, prop, &x0, us, xs);
     let Some(end) = end_of(&us[start..], &mut work.xs) else {
         // The rollout itself leaves the bounds: nothing admissible to refine.
-        let mut x = *xa;
-        for u in us.iter() {
+        let mut x = x0;
+        for u in &us[start..] {
             x = step(robot, prop, &x, u);
         }
         return distance(robot, &x, xb);
@@ -263,8 +264,8 @@ where
             let _ = work.free.push([true; NU]);
             p *= a;
         }
-        // g and free are in reverse step order: index us.len() - 1 - k.
-        let m = us.len();
+        // The backward pass filled g last step first.
+        work.g.reverse();
         let mut dz_ok = false;
         let mut y = SVector::<Real, NX>::zeros();
         for _pass in 0..4 {
@@ -288,17 +289,16 @@ where
             // Hold at their bound the controls this step would push out.
             let mut changed = false;
             for (k, uk) in us.iter().enumerate() {
-                let r = m - 1 - k;
                 for j in 0..NU {
-                    if !work.free[r][j] {
+                    if !work.free[k][j] {
                         continue;
                     }
-                    let c = SVector::<Real, NX>::from_column_slice(&work.g[r][j]);
+                    let c = SVector::<Real, NX>::from_column_slice(&work.g[k][j]);
                     let dz = -c.dot(&y);
                     let (lo, hi) = bounds[j];
                     let eps = 1e-6 * half[j];
                     if (uk[j] <= lo + eps && dz < 0.0) || (uk[j] >= hi - eps && dz > 0.0) {
-                        work.free[r][j] = false;
+                        work.free[k][j] = false;
                         changed = true;
                     }
                 }
@@ -318,12 +318,11 @@ where
         for _ in 0..5 {
             work.trial.clear();
             for (k, u) in us.iter().enumerate() {
-                let r = m - 1 - k;
                 let t: [Real; NU] = core::array::from_fn(|j| {
-                    if !work.free[r][j] {
+                    if !work.free[k][j] {
                         return u[j];
                     }
-                    let c = SVector::<Real, NX>::from_column_slice(&work.g[r][j]);
+                    let c = SVector::<Real, NX>::from_column_slice(&work.g[k][j]);
                     let dz = -c.dot(&y);
                     (u[j] + alpha * dz * half[j]).clamp(bounds[j].0, bounds[j].1)
                 });
@@ -417,19 +416,15 @@ where
     if us == before {
         return false;
     }
-    let mut controls = Controls::new();
+    // `us` is no longer than the rollout it came from: both fit.
+    let Some(controls) = merge_steps(&us) else {
+        return false;
+    };
     r.states.clear();
     let mut x = *xa;
     for u in &us {
         x = step(robot, prop, &x, u);
-        // Capacity: `us` is no longer than the rollout it came from.
         let _ = r.states.push(x);
-        match controls.last_mut() {
-            Some(s) if s.u == *u && s.steps < u16::MAX => s.steps += 1,
-            _ => {
-                let _ = controls.push(Segment { u: *u, steps: 1 });
-            }
-        }
     }
     r.controls = controls;
     r.duration = us.len() as Real * prop.tau;
@@ -440,8 +435,35 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::planner::{Controls, Segment};
     use crate::robot::Dubins;
     use crate::space::distance;
+
+    /// The rollout of `segments` (control, steps) from `xa`, unrewarded.
+    fn rollout_of(
+        d: &Dubins,
+        p: &Propagator,
+        xa: [Real; 4],
+        segments: &[([Real; 2], u16)],
+    ) -> Rollout<4, 2> {
+        let mut controls = Controls::new();
+        let mut states = heapless::Vec::new();
+        let mut x = xa;
+        for &(u, steps) in segments {
+            controls.push(Segment { u, steps }).unwrap();
+            for _ in 0..steps {
+                x = step(d, p, &x, &u);
+                states.push(x).unwrap();
+            }
+        }
+        let duration = states.len() as Real * p.tau;
+        Rollout {
+            controls,
+            states,
+            duration,
+            reward: 0.0,
+        }
+    }
 
     /// A rollout that misses: constant controls that end 0.3 m short and
     /// to the side of the goal; refinement brings the end within tolerance,
@@ -451,27 +473,11 @@ mod tests {
         let d = Dubins::default();
         let p = Propagator::default();
         let xa = [0.0, 0.0, 0.0, 1.0];
-        let mut controls = Controls::new();
-        controls
-            .push(Segment {
-                u: [0.2, 0.1],
-                steps: 40,
-            })
-            .unwrap();
-        let mut x = xa;
-        let mut states = heapless::Vec::new();
-        for _ in 0..40 {
-            x = step(&d, &p, &x, &[0.2, 0.1]);
-            states.push(x).unwrap();
-        }
+        let mut r = rollout_of(&d, &p, xa, &[([0.2, 0.1], 40)]);
+        let x = *r.states.last().unwrap();
         let xb = [x[0] + 0.3, x[1] - 0.2, x[2] + 0.1, x[3]];
         let ds = distance(&d, &xa, &xb);
-        let mut r = Rollout {
-            controls,
-            states,
-            duration: 2.0,
-            reward: 0.0,
-        };
+        assert_eq!(r.duration, 2.0);
         let st = SteerSettings::default();
         let rs = RefineSettings {
             iterations: 10,
@@ -514,34 +520,9 @@ mod tests {
         let xa = [0.0, 0.0, 0.0, 0.0];
         // 1 s of full throttle then 1 s coasting: the goal is where the
         // throttle alone would get in 1.2 s.
-        let mut controls = Controls::new();
-        controls
-            .push(Segment {
-                u: [1.0, 0.0],
-                steps: 20,
-            })
-            .unwrap();
-        controls
-            .push(Segment {
-                u: [0.0, 0.0],
-                steps: 20,
-            })
-            .unwrap();
+        let mut r = rollout_of(&d, &p, xa, &[([1.0, 0.0], 20), ([0.0, 0.0], 20)]);
         let xb = [0.72, 0.0, 0.0, 1.2];
-        let mut states = heapless::Vec::new();
-        let mut x = xa;
-        for s in &controls {
-            for _ in 0..s.steps {
-                x = step(&d, &p, &x, &s.u);
-                states.push(x).unwrap();
-            }
-        }
-        let mut r = Rollout {
-            controls,
-            states,
-            duration: 2.0,
-            reward: 0.0,
-        };
+        assert_eq!(r.duration, 2.0);
         let rs = RefineSettings {
             iterations: 10,
             tolerance: 0.05,

@@ -159,19 +159,25 @@ where
         }
     }
     states.truncate(best_k);
+    Some(Rollout {
+        controls: merge_steps(&us[..best_k])?,
+        states,
+        duration: best_k as Real * prop.tau,
+        reward: best_r,
+    })
+}
+
+/// Per-step controls as segments, consecutive equal controls merged; `None`
+/// when they need more segments than an edge holds.
+pub(crate) fn merge_steps<const NU: usize>(us: &[[Real; NU]]) -> Option<Controls<NU>> {
     let mut controls = Controls::new();
-    for u in us.iter().take(best_k) {
+    for u in us {
         match controls.last_mut() {
             Some(s) if s.u == *u && s.steps < u16::MAX => s.steps += 1,
             _ => controls.push(Segment { u: *u, steps: 1 }).ok()?,
         }
     }
-    Some(Rollout {
-        controls,
-        states,
-        duration: best_k as Real * prop.tau,
-        reward: best_r,
-    })
+    Some(controls)
 }
 
 /// One policy step from `x` toward `goal`: the policy's control (NaN to the
