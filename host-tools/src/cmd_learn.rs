@@ -165,12 +165,8 @@ pub struct EvalArgs {
     /// Only solve (and cache) the NLP references, e.g. ahead of training.
     #[arg(long)]
     references_only: bool,
-    /// Roll out without holding the velocity and rate bounds (the paper's
-    /// plain rollout, and this project's before session 5).
-    #[arg(long)]
-    unbounded: bool,
     #[command(flatten)]
-    refine: RefineArgs,
+    rollout: RolloutArgs,
 }
 
 /// One NLP reference: pair index, status, optimal time, solve time.
@@ -414,11 +410,7 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             robot,
             &blob,
             a.seed,
-            host_tools::steering::Options {
-                fixed_point: false,
-                bounded: !a.unbounded,
-                refine: a.refine.settings()?,
-            },
+            a.rollout.options(false)?,
             &conv
         ))?;
         let stem = model
@@ -476,24 +468,23 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
         let cost = |s: &Steered| frac(ratio_c(s).into_iter().map(|v| v <= 1.25));
         // Queries meeting both criteria at once (reach and cost can trade
         // against each other through the reward; this cannot).
-        let both = |s: &Steered| {
-            frac(
-                ratio_d(s)
-                    .into_iter()
-                    .zip(ratio_c(s))
-                    .map(|(d, c)| d <= 0.1 && c <= 1.25),
-            )
+        let meets = |s: &Steered| -> Vec<bool> {
+            ratio_d(s)
+                .into_iter()
+                .zip(ratio_c(s))
+                .map(|(d, c)| d <= 0.1 && c <= 1.25)
+                .collect()
         };
+        let both = |s: &Steered| frac(meets(s).into_iter());
         // Trajectories within the state bounds (the paper does not say; the
         // NLP's always are), and queries meeting both criteria admissibly.
         let admissible = |s: &Steered| frac(s.admissible.iter().copied());
         let all = |s: &Steered| {
             frac(
-                ratio_d(s)
+                meets(s)
                     .into_iter()
-                    .zip(ratio_c(s))
                     .zip(&s.admissible)
-                    .map(|((d, c), &ok)| ok && d <= 0.1 && c <= 1.25),
+                    .map(|(m, &ok)| m && ok),
             )
         };
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
@@ -603,18 +594,20 @@ pub struct SteerArgs {
     /// Use the fixed-point network.
     #[arg(long)]
     fixed_point: bool,
-    /// Roll out without holding the velocity and rate bounds (the paper's
-    /// plain rollout; see s3f-core's `steer::bounded_step`).
-    #[arg(long)]
-    unbounded: bool,
     #[command(flatten)]
-    refine: RefineArgs,
+    rollout: RolloutArgs,
 }
 
-/// Terminal refinement after the rollout (s3f-core's `refine`; off unless
-/// `--refine N`).
+/// How S3F's policy is rolled out (`steer`, `eval-steer`, `plan`, `bench`):
+/// bounded or the paper's plain rollout, and terminal refinement (s3f-core's
+/// `refine`; off unless `--refine N`).
 #[derive(clap::Args, Debug, Clone)]
-pub struct RefineArgs {
+pub struct RolloutArgs {
+    /// Roll out without holding the velocity and rate bounds (the paper's
+    /// plain rollout, and this project's before session 5; see s3f-core's
+    /// `steer::bounded_step`).
+    #[arg(long)]
+    unbounded: bool,
     /// Gauss-Newton iterations on the rollout's controls (0: the paper's
     /// steering function, unrefined).
     #[arg(long, default_value_t = 0)]
@@ -627,9 +620,9 @@ pub struct RefineArgs {
     refine_shorten: u16,
 }
 
-impl RefineArgs {
-    /// The settings, refused with a clear error when unusable.
-    pub(crate) fn settings(&self) -> Result<s3f_core::refine::RefineSettings> {
+impl RolloutArgs {
+    /// The refinement settings, refused with a clear error when unusable.
+    fn refine_settings(&self) -> Result<s3f_core::refine::RefineSettings> {
         let s = s3f_core::refine::RefineSettings {
             iterations: self.refine,
             tolerance: self.refine_tolerance,
@@ -638,6 +631,15 @@ impl RefineArgs {
         s.validate()
             .map_err(|e| anyhow::anyhow!("--refine-tolerance must be positive ({e})"))?;
         Ok(s)
+    }
+
+    /// Steering options in the given arithmetic.
+    pub(crate) fn options(&self, fixed_point: bool) -> Result<host_tools::steering::Options> {
+        Ok(host_tools::steering::Options {
+            fixed_point,
+            bounded: !self.unbounded,
+            refine: self.refine_settings()?,
+        })
     }
 }
 
@@ -658,11 +660,7 @@ pub fn cmd_steer(a: SteerArgs) -> Result<()> {
         r,
         &blob,
         &pairs,
-        &host_tools::steering::Options {
-            fixed_point: a.fixed_point,
-            bounded: !a.unbounded,
-            refine: a.refine.settings()?,
-        }
+        &a.rollout.options(a.fixed_point)?
     ))
     .with_context(|| format!("model {}", a.model.display()))?;
     for (i, o) in rows.into_iter().enumerate() {

@@ -198,12 +198,7 @@ struct PlannerOpts {
     #[arg(long, default_value_t = RunSettings::default().steer_steps)]
     steer_steps: u16,
     #[command(flatten)]
-    refine: cmd_learn::RefineArgs,
-    /// Roll s3f-rrt*'s policy out without holding the velocity and rate
-    /// bounds (the paper's plain rollout; its edges then mostly fail the
-    /// planner's bounds check).
-    #[arg(long)]
-    unbounded: bool,
+    rollout: cmd_learn::RolloutArgs,
 }
 
 /// The shipped model of `robot`: `models/ROBOT.s3f` under the current
@@ -249,10 +244,8 @@ impl PlannerOpts {
             let blob = std::fs::read(&path)
                 .with_context(|| format!("cannot read model {}", path.display()))?;
             s.model = Some(blob.into());
-            s.fixed_point = self.fixed_point;
+            s.steering = self.rollout.options(self.fixed_point)?;
             s.steer_steps = self.steer_steps;
-            s.refine = self.refine.settings()?;
-            s.unbounded = self.unbounded;
         }
         Ok(s)
     }

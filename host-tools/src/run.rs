@@ -66,12 +66,9 @@ pub struct RunSettings {
     pub collect_edges: bool,
     /// Model blob for S3F-RRT*.
     pub model: Option<std::sync::Arc<[u8]>>,
-    /// Run S3F's policy in fixed point.
-    pub fixed_point: bool,
-    /// Refine S3F's rollouts (s3f-core's `refine`; off by default).
-    pub refine: s3f_core::refine::RefineSettings,
-    /// Roll S3F's policy out without holding the velocity and rate bounds.
-    pub unbounded: bool,
+    /// How S3F's policy steers: arithmetic, bounds, refinement (the onboard
+    /// default: f32, bounded, unrefined).
+    pub steering: crate::steering::Options,
     /// Most policy steps per S3F steer inside the planner (its connections
     /// span the near radius, a few seconds; the model's n covers the whole
     /// state space).
@@ -91,9 +88,7 @@ impl Default for RunSettings {
             batch: 32,
             collect_edges: false,
             model: None,
-            fixed_point: false,
-            refine: s3f_core::refine::RefineSettings::default(),
-            unbounded: false,
+            steering: crate::steering::Options::default(),
             steer_steps: 80,
         }
     }
@@ -261,7 +256,7 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             let m = crate::steering::load::<D, NX, NU>(blob)?;
             let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
             let steer_settings = SteerSettings {
-                bounded: !s.unbounded,
+                bounded: s.steering.bounded,
                 ..planner_steer(model_steer, s.rrt_star.r_error, s.steer_steps)
             };
             anyhow::ensure!(
@@ -270,9 +265,9 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 mprop.tau,
                 mprop.substeps
             );
-            let policy = MlpPolicy::new(robot, &m, s.fixed_point)?;
-            let steer =
-                PolicySteer::new(robot, policy, s.prop, steer_settings).with_refine(s.refine);
+            let policy = MlpPolicy::new(robot, &m, s.steering.fixed_point)?;
+            let steer = PolicySteer::new(robot, policy, s.prop, steer_settings)
+                .with_refine(s.steering.refine);
             let settings = RrtStarSettings {
                 seed: s.seed,
                 goal_bias: s.propagation.goal_bias.max(0.1),

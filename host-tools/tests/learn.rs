@@ -144,16 +144,21 @@ fn dataset_train_steer_and_evaluate() {
         "0 0 0 0  2 1 0.5 0\n1 1 1 1  -1 -1 0 0\n",
     )
     .unwrap();
+    let steer = |extra: &[&str], out: &Path| {
+        s3f()
+            .args(["steer", "--robot", "dubins"])
+            .args(extra)
+            .arg("--model")
+            .arg(&a)
+            .arg("--pairs")
+            .arg(d.join("pairs.txt"))
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
     let res = d.join("steer.csv");
-    ok(s3f()
-        .args(["steer", "--robot", "dubins", "--model"])
-        .arg(&a)
-        .arg("--pairs")
-        .arg(d.join("pairs.txt"))
-        .arg("--out")
-        .arg(&res)
-        .output()
-        .unwrap());
+    ok(steer(&[], &res));
     let csv = std::fs::read_to_string(&res).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(lines[0], "index,tf,x,y,theta,v");
@@ -165,15 +170,7 @@ fn dataset_train_steer_and_evaluate() {
     // With terminal refinement every end is at least as close to its goal
     // (a toy model misses by a lot; refinement only accepts improvements).
     let refined = d.join("steer-refined.csv");
-    ok(s3f()
-        .args(["steer", "--robot", "dubins", "--refine", "10", "--model"])
-        .arg(&a)
-        .arg("--pairs")
-        .arg(d.join("pairs.txt"))
-        .arg("--out")
-        .arg(&refined)
-        .output()
-        .unwrap());
+    ok(steer(&["--refine", "10"], &refined));
     let goals = [[2.0, 1.0, 0.5, 0.0], [-1.0, -1.0, 0.0, 0.0]];
     let miss = |path: &Path| -> Vec<f64> {
         std::fs::read_to_string(path)
@@ -198,16 +195,10 @@ fn dataset_train_steer_and_evaluate() {
     for (p, r) in miss(&res).into_iter().zip(miss(&refined)) {
         assert!(r <= p + 1e-3, "refined {r} against plain {p}");
     }
-    let bad = s3f()
-        .args(["steer", "--robot", "dubins", "--refine", "3"])
-        .args(["--refine-tolerance", "0", "--model"])
-        .arg(&a)
-        .arg("--pairs")
-        .arg(d.join("pairs.txt"))
-        .arg("--out")
-        .arg(d.join("never.csv"))
-        .output()
-        .unwrap();
+    let bad = steer(
+        &["--refine", "3", "--refine-tolerance", "0"],
+        &d.join("never.csv"),
+    );
     assert!(!bad.status.success());
     assert!(
         String::from_utf8_lossy(&bad.stderr).contains("--refine-tolerance"),
