@@ -415,7 +415,13 @@ fn val_rollouts<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: us
             let mut p =
                 MlpPolicy::new(robot, &m, fixed_point).map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(steering::distances(
-                &robot, prop, &mut p, true, steps, &q.start, &q.goal,
+                &robot,
+                prop,
+                &mut p,
+                SteerSettings::default().bounded,
+                steps,
+                &q.start,
+                &q.goal,
             ))
         })
         .collect()
@@ -757,11 +763,10 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
             for beta in [0.0f32, 2.0, 5.0, 10.0, 20.0] {
                 for mu in [0.05f32, 0.1, 0.2, 0.3, 0.5] {
                     let st = SteerSettings {
-                        steps: s.steps,
                         alpha,
                         beta,
                         mu,
-                        bounded: true,
+                        ..base_steer
                     };
                     let sc = score(&d, &queries, &ds, s.prop.tau, &st);
                     if sc.key() > best_score.key() {
