@@ -608,6 +608,11 @@ pub struct RolloutArgs {
     /// `steer::bounded_step`).
     #[arg(long)]
     unbounded: bool,
+    /// Steps the safety filter looks ahead with the robot's recovery
+    /// controller (s3f-core's `steer::safe_step`; 0: off; only robots with
+    /// a recovery controller, the quadrotor, use it).
+    #[arg(long, default_value_t = s3f_core::steer::SteerSettings::default().lookahead)]
+    lookahead: u16,
     /// Gauss-Newton iterations on the rollout's controls (0: the paper's
     /// steering function, unrefined).
     #[arg(long, default_value_t = 0)]
@@ -638,6 +643,7 @@ impl RolloutArgs {
         Ok(host_tools::steering::Options {
             fixed_point,
             bounded: !self.unbounded,
+            lookahead: self.lookahead,
             refine: self.refine_settings()?,
         })
     }

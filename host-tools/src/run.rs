@@ -257,6 +257,7 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
             let steer_settings = SteerSettings {
                 bounded: s.steering.bounded,
+                lookahead: s.steering.lookahead,
                 ..planner_steer(model_steer, s.rrt_star.r_error, s.steer_steps)
             };
             anyhow::ensure!(

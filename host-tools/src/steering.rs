@@ -43,6 +43,8 @@ pub struct Options {
     pub fixed_point: bool,
     /// Hold the velocity and rate bounds ([`SteerSettings::bounded`]).
     pub bounded: bool,
+    /// The safety filter's look-ahead in steps ([`SteerSettings::lookahead`]).
+    pub lookahead: u16,
     /// Terminal refinement after the rollout (off by default).
     pub refine: RefineSettings,
 }
@@ -53,6 +55,7 @@ impl Default for Options {
         Self {
             fixed_point: false,
             bounded: SteerSettings::default().bounded,
+            lookahead: SteerSettings::default().lookahead,
             refine: RefineSettings::default(),
         }
     }
@@ -75,6 +78,7 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     let prop = m.header.propagator();
     let st = SteerSettings {
         bounded: o.bounded,
+        lookahead: o.lookahead,
         ..m.header.steer_settings()
     };
     let mut policy = MlpPolicy::new(robot, m, o.fixed_point).map_err(|e| anyhow!("{e}"))?;
@@ -109,7 +113,7 @@ pub fn distances<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const 
     robot: &D,
     prop: &Propagator,
     policy: &mut P,
-    bounded: bool,
+    settings: &SteerSettings,
     steps: usize,
     xa: &[f32; NX],
     xb: &[f32; NX],
@@ -117,7 +121,7 @@ pub fn distances<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const 
     let mut x = *xa;
     let mut out = Vec::with_capacity(steps);
     for _ in 0..steps {
-        x = policy_step(robot, prop, policy, bounded, &x, xb).0;
+        x = policy_step(robot, prop, policy, settings, &x, xb).0;
         if x.iter().any(|v| !v.is_finite()) {
             break;
         }
@@ -185,7 +189,7 @@ mod tests {
                 alpha,
                 beta,
                 mu,
-                bounded: true,
+                ..SteerSettings::default()
             };
             let info = BlobInfo {
                 robot: "dubins",
@@ -207,7 +211,7 @@ mod tests {
             ] {
                 let xa = [0.0f32, 0.0, 0.0, 0.5];
                 let mut p = MlpPolicy::new(d, &m, false).unwrap();
-                let full = distances(&d, &prop, &mut p, st.bounded, st.steps as usize, &xa, &g);
+                let full = distances(&d, &prop, &mut p, &st, st.steps as usize, &xa, &g);
                 let k = cut(&full, distance(&d, &xa, &g), prop.tau, &st);
                 let r = rollout(&d, &prop, &mut p, &st, &xa, &g).unwrap();
                 assert_eq!(r.states.len(), k, "{alpha} {beta} {mu} {g:?}");

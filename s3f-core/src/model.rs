@@ -75,7 +75,7 @@ impl ModelHeader<'_> {
             alpha: self.alpha,
             beta: self.beta,
             mu: self.mu,
-            bounded: true,
+            ..Default::default()
         }
     }
 }

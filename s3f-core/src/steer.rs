@@ -40,6 +40,13 @@ pub struct SteerSettings {
     /// Hold the velocity and rate bounds by projecting the policy's control
     /// ([`bounded_step`]); a runtime choice, not stored in a model.
     pub bounded: bool,
+    /// With `bounded`, the safety filter's look-ahead in steps
+    /// ([`safe_step`]; 0: off). Used only by robots with a
+    /// [`Dynamics::recovery`] controller (the quadrotor); a runtime choice,
+    /// not stored in a model. 20 steps (1 s at tau = 0.05 s) measured best
+    /// for the quadrotor: 10 and 15 see too little of the levelling, 30
+    /// makes the steering slow.
+    pub lookahead: u16,
 }
 
 impl Default for SteerSettings {
@@ -50,6 +57,7 @@ impl Default for SteerSettings {
             beta: 5.0,
             mu: 0.2,
             bounded: true,
+            lookahead: 20,
         }
     }
 }
@@ -132,7 +140,7 @@ where
     let (mut best_k, mut best_r) = (0usize, Real::NEG_INFINITY);
     for k in 0..settings.steps as usize {
         let u;
-        (x, u) = policy_step(robot, prop, policy, settings.bounded, &x, xb);
+        (x, u) = policy_step(robot, prop, policy, settings, &x, xb);
         if x.iter().any(|v| !v.is_finite()) {
             return None;
         }
@@ -182,13 +190,14 @@ pub(crate) fn merge_steps<const NU: usize>(us: &[[Real; NU]]) -> Option<Controls
 
 /// One policy step from `x` toward `goal`: the policy's control (NaN to the
 /// lower bound, clamped into the bounds) held for one `tau`, angles wrapped;
-/// with `bounded`, through [`bounded_step`]. Returns the new state and the
-/// control applied.
+/// with `settings.bounded`, through [`safe_step`] (the safety filter when
+/// the robot has a recovery controller and `settings.lookahead > 0`, else
+/// [`bounded_step`]). Returns the new state and the control applied.
 pub fn policy_step<D, P, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
     policy: &mut P,
-    bounded: bool,
+    settings: &SteerSettings,
     x: &[Real; NX],
     goal: &[Real; NX],
 ) -> ([Real; NX], [Real; NU])
@@ -200,12 +209,97 @@ where
     for (ui, (lo, hi)) in u.iter_mut().zip(robot.control_bounds()) {
         *ui = if ui.is_nan() { lo } else { ui.clamp(lo, hi) };
     }
-    if bounded {
-        return bounded_step(robot, prop, x, u);
+    if settings.bounded {
+        return safe_step(robot, prop, x, u, settings.lookahead);
     }
     let mut y = prop.propagate(robot, x, &u, 1);
     normalize::<D, NX, NU>(&mut y);
     (y, u)
+}
+
+/// Whether the dimensions a step can influence (velocities, rates and the
+/// bounded angles) are within their bounds.
+fn held_in_bounds<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    x: &[Real; NX],
+) -> bool {
+    let b = robot.state_bounds();
+    (0..NX).all(|i| {
+        let held = matches!(
+            D::KINDS[i],
+            DimKind::Velocity | DimKind::Rate | DimKind::Angle { wrap: false }
+        );
+        !held || (x[i].is_finite() && (b[i].0..=b[i].1).contains(&x[i]))
+    })
+}
+
+/// A safety filter over [`bounded_step`]: the policy's control `u` is kept
+/// when the robot's recovery controller ([`Dynamics::recovery`]), run for
+/// `lookahead` steps from the state it reaches, keeps the velocities, rates
+/// and bounded angles within their bounds; otherwise the control becomes the
+/// blend `u + l (u_r - u)` toward the recovery control `u_r` with the
+/// smallest `l` (bisected, 4 halvings) that passes the same test. When not
+/// even `u_r` passes, no way back is certified and the policy's step stands.
+/// Every candidate goes through [`bounded_step`]. Without a recovery
+/// controller, with `lookahead` 0, or from a state already past those
+/// bounds, this is [`bounded_step`].
+///
+/// Why: a one-step projection cannot hold bounds that take several steps to
+/// approach safely. The quadrotor reaches its 3 m/s bound tilted, where
+/// even minimum thrust keeps accelerating past it while it levels; the
+/// look-ahead sees that coming while there is still room to level.
+pub fn safe_step<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    x: &[Real; NX],
+    u: [Real; NU],
+    lookahead: u16,
+) -> ([Real; NX], [Real; NU]) {
+    let first = bounded_step(robot, prop, x, u);
+    let ur = match robot.recovery(x) {
+        Some(ur) if lookahead > 0 && held_in_bounds(robot, x) => ur,
+        _ => return first,
+    };
+    let recoverable = |y: &[Real; NX]| -> bool {
+        let mut z = *y;
+        for _ in 0..lookahead {
+            if !held_in_bounds(robot, &z) {
+                return false;
+            }
+            let Some(v) = robot.recovery(&z) else {
+                return true;
+            };
+            z = prop.propagate(robot, &z, &v, 1);
+            normalize::<D, NX, NU>(&mut z);
+        }
+        held_in_bounds(robot, &z)
+    };
+    if recoverable(&first.0) {
+        return first;
+    }
+    let last = bounded_step(robot, prop, x, ur);
+    if !recoverable(&last.0) {
+        // No way back is certified either way: keep the policy's step
+        // rather than hand its progress to the backup (measured: handing it
+        // over halved the queries meeting all three criteria).
+        return first;
+    }
+    let (mut lo, mut hi, mut best) = (0.0 as Real, 1.0 as Real, last);
+    for _ in 0..4 {
+        let mid = 0.5 * (lo + hi);
+        let c = bounded_step(
+            robot,
+            prop,
+            x,
+            core::array::from_fn(|j| u[j] + mid * (ur[j] - u[j])),
+        );
+        if recoverable(&c.0) {
+            (hi, best) = (mid, c);
+        } else {
+            lo = mid;
+        }
+    }
+    best
 }
 
 /// One step from `x` under `u`; when a velocity or rate would leave its
@@ -508,6 +602,72 @@ mod tests {
         let (y, u) = bounded_step(&q, &p, &x, [lo, lo, lo, 7.04]);
         assert!(in_bounds(&q, &y), "{y:?}");
         assert!(u[..3].iter().all(|&v| v == lo) && u[3] < 7.04, "{u:?}");
+    }
+
+    /// Pitch hard and keep climbing: the kind of control that takes a
+    /// quadrotor past its bounds a few steps later, not in the next one.
+    struct Reckless;
+    impl Policy<12, 4> for Reckless {
+        fn control(&mut self, _x: &[Real; 12], _g: &[Real; 12]) -> [Real; 4] {
+            [4.2, 3.3, 2.6, 3.3]
+        }
+    }
+
+    #[test]
+    fn safety_filter_keeps_a_reckless_quadrotor_within_bounds() {
+        use crate::robot::Quadrotor;
+        let (q, p) = (Quadrotor::default(), Propagator::default());
+        let mut hover = [0.0; 12];
+        hover[2] = 2.5;
+        let goal = hover;
+        let held = |x: &[Real; 12]| held_in_bounds(&q, x);
+        // The one-step projection alone lets it leave the bounds ...
+        let mut onestep = SteerSettings {
+            lookahead: 0,
+            ..Default::default()
+        };
+        let mut x = hover;
+        let mut left = false;
+        for _ in 0..100 {
+            x = policy_step(&q, &p, &mut Reckless, &onestep, &x, &goal).0;
+            left |= !held(&x);
+        }
+        assert!(left, "{x:?}");
+        // ... the filter keeps every state of the same 100 steps within
+        // them, and lets the policy act on some steps (it is not the
+        // backup controller throughout).
+        onestep.lookahead = 60;
+        let mut x = hover;
+        let mut untouched = 0;
+        for _ in 0..100 {
+            let (y, u) = policy_step(&q, &p, &mut Reckless, &onestep, &x, &goal);
+            assert!(held(&y), "{y:?}");
+            untouched += (u == Reckless.control(&x, &goal)) as usize;
+            x = y;
+        }
+        assert!(untouched > 5, "{untouched}");
+    }
+
+    #[test]
+    fn safety_filter_is_the_projection_without_a_recovery_or_danger() {
+        use crate::robot::{Quadrotor, Trailer};
+        let p = Propagator::default();
+        // No recovery controller (the trailer): exactly bounded_step.
+        let t = Trailer::default();
+        let x = [0.0, 0.0, 0.3, 0.99, 0.2];
+        assert_eq!(
+            safe_step(&t, &p, &x, [1.0, 0.15], 20),
+            bounded_step(&t, &p, &x, [1.0, 0.15])
+        );
+        // A gentle step from hover: untouched.
+        let q = Quadrotor::default();
+        let mut x = [0.0; 12];
+        x[2] = 2.0;
+        let u = [3.0, 2.95, 2.9, 2.95];
+        assert_eq!(safe_step(&q, &p, &x, u, 20), bounded_step(&q, &p, &x, u));
+        // Look-ahead 0: the projection.
+        let u = [4.2, 3.3, 2.6, 3.3];
+        assert_eq!(safe_step(&q, &p, &x, u, 0), bounded_step(&q, &p, &x, u));
     }
 
     #[test]

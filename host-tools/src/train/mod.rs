@@ -418,7 +418,7 @@ fn val_rollouts<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: us
                 &robot,
                 prop,
                 &mut p,
-                SteerSettings::default().bounded,
+                &SteerSettings::default(),
                 steps,
                 &q.start,
                 &q.goal,

@@ -93,6 +93,16 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
         [0.0; NU]
     }
 
+    /// A backup controller for the steering's safety filter
+    /// ([`crate::steer::safe_step`]): a simple feedback that brings the robot
+    /// toward rest while keeping its velocity and rate bounds, used to check
+    /// that the policy's next step still leaves a way back inside them.
+    /// `None` (the default): no backup known, the filter is off and only the
+    /// one-step projection ([`crate::steer::bounded_step`]) holds the bounds.
+    fn recovery(&self, _x: &[Real; NX]) -> Option<[Real; NU]> {
+        None
+    }
+
     /// A control for random propagation (RRT, SST). Uniform over the bounds
     /// unless a robot knows better.
     fn sample_control(&self, rng: &mut Rng) -> [Real; NU] {

@@ -189,6 +189,68 @@ impl Dynamics<12, 4> for Quadrotor {
         [self.hover_thrust(); 4]
     }
 
+    /// Stop and level: a cascade of a horizontal velocity loop (decelerate
+    /// at up to 3 m/s^2 through roll and pitch set points from the
+    /// small-angle inverse of the translational dynamics, tilt within
+    /// 0.35 rad), a critically damped attitude loop, a climb-rate loop on
+    /// the collective thrust (tilt-compensated), weak yaw-rate damping (yaw
+    /// authority is small: b = 0.0245), and the inverse of the motor mixing,
+    /// clamped to the thrust bounds.
+    ///
+    /// Why this backup: the policy flies time-optimal connections at the
+    /// 3 m/s bound tilted, where even minimum thrust keeps accelerating and
+    /// levelling takes several steps (measured: 402 of 600 rollouts left the
+    /// velocity bounds with the one-step projection alone).
+    fn recovery(&self, x: &[Real; 12]) -> Option<[Real; 4]> {
+        let (w, l, g) = (self.mass, self.arm, self.gravity);
+        let (th, ph, ga) = (x[6], x[7], x[8]);
+        let (thd, phd, gad) = (x[9], x[10], x[11]);
+        // Horizontal deceleration, limited in magnitude.
+        let (mut ax, mut ay) = (-2.0 * x[3], -2.0 * x[4]);
+        let a = libm::sqrtf(ax * ax + ay * ay);
+        if a > 3.0 {
+            ax *= 3.0 / a;
+            ay *= 3.0 / a;
+        }
+        let (sga, cga) = libm::sincosf(ga);
+        let tilt = 0.35;
+        let ph_ref = ((ax * cga + ay * sga) / g).clamp(-tilt, tilt);
+        let th_ref = ((ax * sga - ay * cga) / g).clamp(-tilt, tilt);
+        // Attitude: critically damped, natural frequency 6 rad/s.
+        let (kp, kd) = (36.0, 12.0);
+        let thdd = kp * (th_ref - th) - kd * thd;
+        let phdd = kp * (ph_ref - ph) - kd * phd;
+        let gadd = -2.0 * gad;
+        // Collective thrust: climb rate to zero, tilt-compensated.
+        let tilt_cos = (libm::cosf(th) * libm::cosf(ph)).max(0.5);
+        let zdd = -4.0 * x[5];
+        let (lo, hi) = (1.994, 10.095);
+        let s = (w * (g + zdd) / tilt_cos).clamp(4.0 * lo, 4.0 * hi);
+        // Invert the mixing of `derivative`.
+        let j = 2.0 * w * self.body_radius * self.body_radius / 5.0;
+        let wl2 = w * l * l;
+        let d13 = ((j + 2.0 * wl2) * thdd + 2.0 * wl2 * phd * gad) / l;
+        let d24 = ((j + 2.0 * wl2) * phdd - 2.0 * wl2 * thd * gad) / l;
+        let yaw = ((j + 4.0 * wl2) * gadd / self.yaw_coeff).clamp(-0.2 * s, 0.2 * s);
+        // Pair bases keep the collective; the differentials (torques) are
+        // limited to what the bounds leave around them, rather than
+        // clamping motors one by one, which would change the collective and
+        // with it the climb rate.
+        let (b13, b24) = (0.25 * (s + yaw), 0.25 * (s - yaw));
+        let room = |b: Real| 2.0 * (hi - b).min(b - lo).max(0.0);
+        let (d13, d24) = (
+            d13.clamp(-room(b13), room(b13)),
+            d24.clamp(-room(b24), room(b24)),
+        );
+        let u = [
+            b13 + 0.5 * d13,
+            b24 + 0.5 * d24,
+            b13 - 0.5 * d13,
+            b24 - 0.5 * d24,
+        ];
+        Some(u.map(|v| v.clamp(lo, hi)))
+    }
+
     /// Thrusts around hover: uniform thrusts average 24 N against the 11.8 N
     /// that hovers, so most uniform propagations climb out of the bounds
     /// (FINDINGS.md). Hover plus a shared N(0, 0.6 N) and a per-motor
@@ -201,5 +263,73 @@ impl Dynamics<12, 4> for Quadrotor {
             *ui = (h + shared + 0.15 * rng.normal()).clamp(1.994, 10.095);
         }
         u
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::integrate::Propagator;
+    use crate::space::in_bounds;
+
+    /// Run the recovery controller for `steps` steps of tau; the largest
+    /// |value| seen per dimension and the final state.
+    fn recover(q: &Quadrotor, x0: [Real; 12], steps: usize) -> ([Real; 12], [Real; 12]) {
+        let p = Propagator::default();
+        let (mut x, mut peak) = (x0, [0.0 as Real; 12]);
+        for _ in 0..steps {
+            let u = q.recovery(&x).unwrap();
+            assert!(u.iter().all(|&v| (1.994..=10.095).contains(&v)), "{u:?}");
+            x = p.propagate(q, &x, &u, 1);
+            for (m, v) in peak.iter_mut().zip(&x) {
+                *m = m.max(v.abs());
+            }
+        }
+        (x, peak)
+    }
+
+    #[test]
+    fn recovery_holds_hover_and_stops_within_bounds() {
+        let q = Quadrotor::default();
+        // At hover it hovers: four equal thrusts of w g / 4.
+        let mut hover = [0.0; 12];
+        hover[2] = 2.0;
+        let u = q.recovery(&hover).unwrap();
+        assert!(
+            u.iter().all(|&v| (v - q.hover_thrust()).abs() < 1e-4),
+            "{u:?}"
+        );
+        // Cruising at 2.5 m/s level, yawed, climbing and rolling: it levels,
+        // stops and holds altitude without leaving the velocity, rate or
+        // attitude bounds.
+        let x0 = [
+            0.0, 0.0, 2.0, 1.5, -2.0, 0.6, 0.05, -0.1, 1.0, 0.3, -0.4, 0.2,
+        ];
+        let (x, peak) = recover(&q, x0, 80);
+        assert!(in_bounds(&q, &x), "{x:?}");
+        assert!(
+            peak[3] <= 3.0 && peak[4] <= 3.0 && peak[5] <= 1.0,
+            "{peak:?}"
+        );
+        assert!(peak[6] < 0.5 && peak[7] < 0.5, "{peak:?}");
+        let speed = libm::sqrtf(x[3] * x[3] + x[4] * x[4] + x[5] * x[5]);
+        assert!(
+            speed < 0.05 && x[6].abs() < 0.05 && x[7].abs() < 0.05,
+            "{x:?}"
+        );
+    }
+
+    #[test]
+    fn recovery_keeps_the_collective_when_torque_saturates() {
+        // A large attitude error at hover thrust: the differentials are cut
+        // to what the bounds leave, and the collective (hence the climb
+        // rate) is kept; clamping motors one by one would add thrust.
+        let q = Quadrotor::default();
+        let mut x = [0.0; 12];
+        (x[2], x[7], x[10]) = (2.0, 0.8, 2.0);
+        let u = q.recovery(&x).unwrap();
+        let want = q.mass * q.gravity / (libm::cosf(0.8).max(0.5));
+        assert!((u.iter().sum::<Real>() - want).abs() < 1e-3, "{u:?}");
+        assert!(u.contains(&1.994), "{u:?}");
     }
 }
