@@ -678,3 +678,78 @@ pub fn cmd_steer(a: SteerArgs) -> Result<()> {
     println!("steered {} pairs; wrote {}", pairs.len(), a.out.display());
     Ok(())
 }
+
+#[derive(Args)]
+pub struct DaggerArgs {
+    /// Robot.
+    #[arg(long, value_enum)]
+    robot: RobotKind,
+    /// Model blob whose rollouts visit the states.
+    #[arg(long)]
+    model: PathBuf,
+    /// Random pairs rolled out (the dataset sampler's, for `--seed`).
+    #[arg(long, default_value_t = host_tools::dagger::DaggerSettings::default().count)]
+    count: u64,
+    /// Seed of those pairs (keep it apart from the training and evaluation seeds).
+    #[arg(long, default_value_t = host_tools::dagger::DaggerSettings::default().seed)]
+    seed: u64,
+    /// States drawn per rollout.
+    #[arg(long, default_value_t = host_tools::dagger::DaggerSettings::default().per_rollout)]
+    per_rollout: usize,
+    /// Pairs file to write (for `s3f dataset --pairs`).
+    #[arg(long)]
+    out: PathBuf,
+    /// Use the fixed-point network.
+    #[arg(long)]
+    fixed_point: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[command(flatten)]
+    rollout: RolloutArgs,
+}
+
+/// `s3f dagger`: states the policy's own rollouts visit, paired with their
+/// goals, as a pairs file for the NLP to label.
+pub fn cmd_dagger(a: DaggerArgs) -> Result<()> {
+    let blob = std::fs::read(&a.model)
+        .with_context(|| format!("cannot read model {}", a.model.display()))?;
+    host_tools::steering::check_blob(a.robot, &blob)
+        .with_context(|| format!("model {}", a.model.display()))?;
+    anyhow::ensure!(a.per_rollout > 0, "--per-rollout must be at least 1");
+    let s = host_tools::dagger::DaggerSettings {
+        count: a.count,
+        seed: a.seed,
+        per_rollout: a.per_rollout,
+        ..Default::default()
+    };
+    let o = a.rollout.options(a.fixed_point)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads.unwrap_or(0))
+        .build()?;
+    let kind = a.robot;
+    let pairs = pool.install(|| {
+        with_robot!(kind, |r| host_tools::dagger::visited_pairs(
+            r, kind, &blob, &o, &s
+        ))
+    })?;
+    let text = host_tools::dagger::pairs_text(
+        &pairs,
+        &format!(
+            "{} states visited by {} ({} rollouts of seed {}, {} per rollout, {o:?})",
+            pairs.len(),
+            a.model.display(),
+            a.count,
+            a.seed,
+            a.per_rollout
+        ),
+    );
+    std::fs::write(&a.out, text).with_context(|| format!("cannot write {}", a.out.display()))?;
+    println!(
+        "{} visited states from {} rollouts; wrote {}",
+        pairs.len(),
+        a.count,
+        a.out.display()
+    );
+    Ok(())
+}

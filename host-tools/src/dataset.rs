@@ -507,12 +507,32 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(usize, Header)> {
     Ok((all.len(), h))
 }
 
+/// Where a dataset's pairs come from.
+#[derive(Clone, Copy, Debug)]
+pub enum Source<'a> {
+    /// The random sampler's stream for the header's seed.
+    Random(RobotKind),
+    /// A pairs file's pairs, in order (index = line of pair, from 0).
+    File(&'a [crate::pairs::Pair]),
+}
+
+/// The seed recorded for a dataset drawn from a pairs file: a CRC32 of the
+/// file's text with the top bit set, so a resume against another file is
+/// refused as incompatible and no random seed (all below 2^63 in practice)
+/// is mistaken for it.
+pub fn file_seed(text: &str) -> u64 {
+    (1 << 63) | crc32fast::hash(text.as_bytes()) as u64
+}
+
 /// The pairs a shard still has to solve.
-pub fn todo(robot: RobotKind, h: &Header, done: &[u64]) -> Vec<(u64, crate::pairs::Pair)> {
+pub fn todo(source: Source<'_>, h: &Header, done: &[u64]) -> Vec<(u64, crate::pairs::Pair)> {
     let done: std::collections::HashSet<u64> = done.iter().copied().collect();
     shard_indices(h.count, h.shard, h.shards)
         .filter(|i| !done.contains(i))
-        .map(|i| (i, random_pair(robot, h.seed, i)))
+        .map(|i| match source {
+            Source::Random(robot) => (i, random_pair(robot, h.seed, i)),
+            Source::File(p) => (i, p[i as usize].clone()),
+        })
         .collect()
 }
 
@@ -590,7 +610,7 @@ mod tests {
         let (mut w, done) = Writer::open(&p, header(), true).unwrap();
         assert_eq!(done, vec![0, 2]);
         assert_eq!(
-            todo(RobotKind::Dubins, &header(), &done)
+            todo(Source::Random(RobotKind::Dubins), &header(), &done)
                 .iter()
                 .map(|t| t.0)
                 .collect::<Vec<_>>(),

@@ -5,6 +5,7 @@
 //! The `s3f` binary (`src/main.rs`) is a thin clap front end over this crate.
 
 pub mod collocation;
+pub mod dagger;
 pub mod dataset;
 pub mod io;
 pub mod nlp;

@@ -55,6 +55,9 @@ enum Cmd {
     EvalSteer(cmd_learn::EvalArgs),
     /// Steer with a model between the pairs of a file (CSV of end states).
     Steer(cmd_learn::SteerArgs),
+    /// States a model's rollouts visit, paired with their goals (a pairs
+    /// file for `dataset --pairs`: DAgger-style data aggregation).
+    Dagger(cmd_learn::DaggerArgs),
 }
 
 #[derive(Args)]
@@ -100,6 +103,11 @@ struct DatasetGen {
     /// This job's part of the index space, i/n (a job array's task).
     #[arg(long, default_value = "0/1")]
     shard: String,
+    /// Solve the pairs of this file (the `nlp` pairs format, e.g. from
+    /// `s3f dagger`) instead of random ones; `--count` and `--seed` then
+    /// come from the file (its pair count and a checksum).
+    #[arg(long, conflicts_with_all = ["count", "seed"])]
+    pairs: Option<PathBuf>,
     /// Continue an interrupted run: keep its records, solve the rest.
     #[arg(long)]
     resume: bool,
@@ -793,8 +801,24 @@ fn cmd_dataset(a: DatasetArgs) -> Result<()> {
 
 fn dataset_generate(g: DatasetGen) -> Result<()> {
     let robot = g.robot.context("dataset needs --robot")?;
-    let count = g.count.context("dataset needs --count")?;
     let out = g.out.context("dataset needs --out")?;
+    let file_pairs = match &g.pairs {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read {}", p.display()))?;
+            let pairs = host_tools::pairs::parse_pairs(&text, robot, &p.display().to_string())?;
+            anyhow::ensure!(!pairs.is_empty(), "{}: no pairs", p.display());
+            Some((pairs, dataset::file_seed(&text)))
+        }
+        None => None,
+    };
+    let (count, seed) = match &file_pairs {
+        Some((p, seed)) => (p.len() as u64, *seed),
+        None => (
+            g.count.context("dataset needs --count (or --pairs)")?,
+            g.seed,
+        ),
+    };
     let (shard, shards) = dataset::parse_shard(&g.shard)?;
     let settings = g.nlp.settings();
     let header = dataset::Header {
@@ -802,14 +826,18 @@ fn dataset_generate(g: DatasetGen) -> Result<()> {
         nx: robot.nx() as u32,
         nu: robot.control_names().len() as u32,
         nodes: settings.nodes as u32,
-        seed: g.seed,
+        seed,
         count,
         shard,
         shards,
     };
     let path = dataset::shard_path(&out, shard, shards);
     let (mut writer, done) = dataset::Writer::open(&path, header.clone(), g.resume)?;
-    let todo = dataset::todo(robot, &header, &done);
+    let source = match &file_pairs {
+        Some((p, _)) => dataset::Source::File(p),
+        None => dataset::Source::Random(robot),
+    };
+    let todo = dataset::todo(source, &header, &done);
     if !done.is_empty() {
         println!(
             "resuming {}: {} pairs done, {} to go",
@@ -894,6 +922,7 @@ fn main() {
         Cmd::Train(a) => cmd_learn::cmd_train(a),
         Cmd::EvalSteer(a) => cmd_learn::cmd_eval_steer(a),
         Cmd::Steer(a) => cmd_learn::cmd_steer(a),
+        Cmd::Dagger(a) => cmd_learn::cmd_dagger(a),
     };
     if let Err(e) = r {
         eprintln!("error: {e:#}");

@@ -34,6 +34,8 @@ pub struct Outcome {
     pub admissible: bool,
     /// Wall time of the steer call, seconds.
     pub secs: f64,
+    /// The states after each kept step (the trajectory the policy visits).
+    pub states: Vec<Vec<f64>>,
 }
 
 /// How to steer: arithmetic, bounds, refinement.
@@ -104,6 +106,12 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         df: distance(&robot, &end, &xb) as f64,
         admissible,
         secs,
+        states: r.map_or_else(Vec::new, |r| {
+            r.states
+                .iter()
+                .map(|x| x.iter().map(|&v| v as f64).collect())
+                .collect()
+        }),
     })
 }
 

@@ -121,3 +121,64 @@ fn shards_merge_into_one_dataset() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("30 distinct pairs of 30"), "{text}");
 }
+
+/// `s3f dataset --pairs FILE`: the file's pairs are solved in order and
+/// stored with their own start and goal; a resume finds nothing to do; a
+/// resume against a different file is refused (the file's checksum is the
+/// dataset's seed).
+#[test]
+fn pairs_file_dataset_and_its_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let pairs = dir.path().join("pairs.txt");
+    std::fs::write(
+        &pairs,
+        "# two dubins pairs\n0 0 0 0  2 1 0.5 0\n1 -1 1.0 0.5  -1 2 -2.0 0\n",
+    )
+    .unwrap();
+    let out = dir.path().join("d");
+    let run = |extra: &[&str], file: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_s3f"))
+            .args(["dataset", "--robot", "dubins", "--threads", "2", "--pairs"])
+            .arg(file)
+            .arg("--out")
+            .arg(&out)
+            .args(FAST)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = run(&[], &pairs);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = read_log(&shard_path(&out, 0, 1)).unwrap();
+    assert_eq!(log.header.count, 2);
+    let mut got: Vec<(u64, Vec<f64>)> = log
+        .entries
+        .iter()
+        .filter_map(|e| match e {
+            Entry::Optimum(r) => Some((r.index, r.start.clone())),
+            Entry::Failure { .. } => None,
+        })
+        .collect();
+    got.sort_by_key(|g| g.0);
+    assert!(!got.is_empty(), "neither pair converged");
+    for (i, start) in got {
+        let want = [vec![0.0, 0.0, 0.0, 0.0], vec![1.0, -1.0, 1.0, 0.5]][i as usize].clone();
+        assert_eq!(start, want);
+    }
+    let o = run(&["--resume"], &pairs);
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0 to go"));
+    let other = dir.path().join("other.txt");
+    std::fs::write(&other, "0 0 0 0  3 1 0.5 0\n1 -1 1.0 0.5  -1 2 -2.0 0\n").unwrap();
+    let o = run(&["--resume"], &other);
+    assert!(!o.status.success(), "a resume against another file");
+    // --pairs takes the count from the file.
+    let o = Command::new(env!("CARGO_BIN_EXE_s3f"))
+        .args(["dataset", "--robot", "dubins", "--count", "5", "--pairs"])
+        .arg(&pairs)
+        .arg("--out")
+        .arg(dir.path().join("e"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+}
