@@ -1,7 +1,6 @@
 //! State spaces: validation, angle wrapping, the metric, uniform sampling and
 //! goal regions, all derived from a robot's [`DimKind`]s and bounds.
 
-use crate::rng::Rng;
 use crate::robot::{DimKind, Dynamics};
 use crate::{Error, Real};
 use core::f32::consts::PI;
@@ -114,18 +113,6 @@ pub fn distance_sq<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     let d = difference::<D, NX, NU>(a, b);
     let w = robot.metric_weights();
     (0..NX).map(|i| (w[i] * d[i]) * (w[i] * d[i])).sum()
-}
-
-/// A state drawn uniformly from the bounds (circular angles over the circle).
-pub fn sample_uniform<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
-    robot: &D,
-    rng: &mut Rng,
-) -> [Real; NX] {
-    let mut x = [0.0; NX];
-    for (v, (lo, hi)) in x.iter_mut().zip(robot.state_bounds()) {
-        *v = rng.uniform(lo, hi);
-    }
-    x
 }
 
 /// Goal tolerances; defaults are those of the planning problems.

@@ -20,7 +20,7 @@ use crate::integrate::Propagator;
 use crate::map::MapRef;
 use crate::rng::Rng;
 use crate::robot::Dynamics;
-use crate::space::{distance_sq, sample_uniform};
+use crate::space::distance_sq;
 use crate::space::{validate_state, GoalRegion};
 use crate::tree::{NodeId, Tree};
 use crate::verify::{verify_path, Leg, Path, MAX_LEGS};
@@ -297,7 +297,8 @@ impl Propagation {
         Ok(())
     }
 
-    /// Sample a target: the goal with probability `goal_bias`, else uniform.
+    /// Sample a target: the goal with probability `goal_bias`, else the
+    /// robot's [`Dynamics::sample_state`].
     pub(crate) fn target<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         &self,
         p: &Problem<'_, D, NX, NU>,
@@ -306,7 +307,7 @@ impl Propagation {
         if rng.unit() < self.goal_bias {
             p.goal.state
         } else {
-            sample_uniform(&p.robot, rng)
+            p.robot.sample_state(rng)
         }
     }
 

@@ -15,7 +15,7 @@ use super::{EdgeVisitor, Planner, Problem, Stats, Step};
 use crate::collision::{propagate_checked, state_valid};
 use crate::rng::Rng;
 use crate::robot::Dynamics;
-use crate::space::{distance, distance_sq, sample_uniform};
+use crate::space::{distance, distance_sq};
 use crate::spatial::SpatialIndex;
 use crate::tree::{NodeId, Tree};
 use crate::verify::{Leg, Path, MAX_LEGS};
@@ -466,10 +466,10 @@ where
         let target = if self.rng.unit() < self.settings.goal_bias {
             p.goal.state
         } else {
-            let mut x = sample_uniform(&p.robot, &mut self.rng);
+            let mut x = p.robot.sample_state(&mut self.rng);
             let mut tries = 0;
             while !state_valid(&p.robot, &p.map, &x) && tries < 100 {
-                x = sample_uniform(&p.robot, &mut self.rng);
+                x = p.robot.sample_state(&mut self.rng);
                 tries += 1;
             }
             x

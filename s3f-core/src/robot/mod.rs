@@ -103,6 +103,16 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
         None
     }
 
+    /// A planner's random target state. Uniform over the bounds (circular
+    /// angles over the circle) unless a robot knows better.
+    fn sample_state(&self, rng: &mut Rng) -> [Real; NX] {
+        let mut x = [0.0; NX];
+        for (v, (lo, hi)) in x.iter_mut().zip(self.state_bounds()) {
+            *v = rng.uniform(lo, hi);
+        }
+        x
+    }
+
     /// A control for random propagation (RRT, SST). Uniform over the bounds
     /// unless a robot knows better.
     fn sample_control(&self, rng: &mut Rng) -> [Real; NU] {

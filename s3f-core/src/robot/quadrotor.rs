@@ -251,6 +251,25 @@ impl Dynamics<12, 4> for Quadrotor {
         Some(u.map(|v| v.clamp(lo, hi)))
     }
 
+    /// Targets near hover: position uniform (height within [0.5, 4.5] m),
+    /// horizontal velocity within 0.5 m/s and vertical within 0.3 m/s per
+    /// axis, pitch and roll within 0.2 rad, any yaw, rates within 0.2 rad/s
+    /// (the region of the training pairs, `pairs::random_state`, with yaw
+    /// over the circle: the policy's input is yaw-invariant).
+    ///
+    /// Why: about 98 % of uniform states over the full bounds cannot be
+    /// reached from anywhere within them (FINDINGS.md: pitch or roll near
+    /// pi/2, large rates), so a planner steering toward them grew almost
+    /// nothing (S3F-RRT* and SST failed all 25 benchmark problems).
+    fn sample_state(&self, rng: &mut Rng) -> [Real; 12] {
+        let mut u = |a: Real| rng.uniform(-a, a);
+        let (x, y, z) = (u(5.0), u(5.0), 2.5 + u(2.0));
+        let (xd, yd, zd) = (u(0.5), u(0.5), u(0.3));
+        let (th, ph, ga) = (u(0.2), u(0.2), u(PI));
+        let (thd, phd, gad) = (u(0.2), u(0.2), u(0.2));
+        [x, y, z, xd, yd, zd, th, ph, ga, thd, phd, gad]
+    }
+
     /// Thrusts around hover: uniform thrusts average 24 N against the 11.8 N
     /// that hovers, so most uniform propagations climb out of the bounds
     /// (FINDINGS.md). Hover plus a shared N(0, 0.6 N) and a per-motor
@@ -331,5 +350,23 @@ mod tests {
         let want = q.mass * q.gravity / (libm::cosf(0.8).max(0.5));
         assert!((u.iter().sum::<Real>() - want).abs() < 1e-3, "{u:?}");
         assert!(u.contains(&1.994), "{u:?}");
+    }
+
+    #[test]
+    fn planner_targets_are_near_hover_and_in_bounds() {
+        let q = Quadrotor::default();
+        let mut rng = Rng::new(3);
+        let mut yaw = (0.0 as Real, 0.0 as Real);
+        for _ in 0..2000 {
+            let x = q.sample_state(&mut rng);
+            assert!(in_bounds(&q, &x), "{x:?}");
+            assert!((0.5..=4.5).contains(&x[2]), "{x:?}");
+            assert!(x[3].abs() <= 0.5 && x[4].abs() <= 0.5 && x[5].abs() <= 0.3);
+            assert!(x[6].abs() <= 0.2 && x[7].abs() <= 0.2);
+            assert!(x[9..].iter().all(|r| r.abs() <= 0.2));
+            yaw = (yaw.0.min(x[8]), yaw.1.max(x[8]));
+        }
+        // Any heading.
+        assert!(yaw.0 < -3.0 && yaw.1 > 3.0, "{yaw:?}");
     }
 }
