@@ -99,7 +99,7 @@ pub fn pairs_text(pairs: &[Pair], comment: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::train::export::{blob, BlobInfo};
+    use crate::train::export::dubins_test_blob;
     use crate::train::net::Net;
     use s3f_core::robot::Dubins;
     use s3f_core::steer::SteerSettings;
@@ -107,19 +107,13 @@ mod tests {
     #[test]
     fn visited_states_are_admissible_paired_with_their_goals_and_reproducible() {
         let net = Net::new(&[6, 16, 2], 7);
-        let info = BlobInfo {
-            robot: "dubins",
-            encoding: 1,
-            mean: &[0.0; 6],
-            scale: &[0.3; 6],
-            tau: 0.05,
-            substeps: 2,
-            steer: SteerSettings {
+        let b = dubins_test_blob(
+            &net,
+            SteerSettings {
                 steps: 60,
                 ..Default::default()
             },
-        };
-        let b = blob(&net, &info).unwrap();
+        );
         let s = DaggerSettings {
             count: 20,
             seed: 5,

@@ -181,7 +181,7 @@ pub fn check_blob(robot: crate::robot::RobotKind, blob: &[u8]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::train::export::{blob, BlobInfo};
+    use crate::train::export::dubins_test_blob;
     use crate::train::net::Net;
     use s3f_core::robot::Dubins;
 
@@ -199,16 +199,7 @@ mod tests {
                 mu,
                 ..SteerSettings::default()
             };
-            let info = BlobInfo {
-                robot: "dubins",
-                encoding: 1,
-                mean: &[0.0; 6],
-                scale: &[0.3; 6],
-                tau: 0.05,
-                substeps: 2,
-                steer: st,
-            };
-            let b = blob(&net, &info).unwrap();
+            let b = dubins_test_blob(&net, st);
             let m = load::<Dubins, 4, 2>(&b).unwrap();
             let (prop, st) = (m.header.propagator(), m.header.steer_settings());
             let d = Dubins::default();

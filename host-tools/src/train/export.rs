@@ -102,3 +102,20 @@ pub fn blob(net: &Net, info: &BlobInfo<'_>) -> Result<Vec<u8>> {
     buf.truncate(n);
     Ok(buf)
 }
+
+/// A dubins blob of `net` (6 inputs: encoding 1, unit normalisation scaled
+/// by 0.3; tau 0.05 s in 2 sub-steps) with rollout settings `steer`, for
+/// tests that need a model but not a trained one.
+#[cfg(test)]
+pub(crate) fn dubins_test_blob(net: &Net, steer: s3f_core::steer::SteerSettings) -> Vec<u8> {
+    let info = BlobInfo {
+        robot: "dubins",
+        encoding: 1,
+        mean: &[0.0; 6],
+        scale: &[0.3; 6],
+        tau: 0.05,
+        substeps: 2,
+        steer,
+    };
+    blob(net, &info).expect("a valid test blob")
+}
