@@ -7,9 +7,9 @@
 //! then runs its full n steps, the worst case).
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use host_tools::train::export::{blob, BlobInfo};
+use host_tools::train::export::{blob, requantize, BlobInfo};
 use host_tools::train::net::Net;
-use s3f_core::mlp::{to_q12, MAX_INPUTS};
+use s3f_core::mlp::{to_q12, WeightBits, MAX_INPUTS};
 use s3f_core::policy::{input_len, load_model, MlpPolicy, ENCODING};
 use s3f_core::refine::{refine_rollout, RefineSettings, RefineWork};
 use s3f_core::robot::{Dubins, Dynamics, Quadrotor, Trailer};
@@ -38,6 +38,7 @@ fn model_bytes<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> (Vec<
         tau: 0.05,
         substeps: 2,
         steer: SteerSettings::default(),
+        weight_bits: WeightBits::I8,
     };
     (blob(&net, &info).unwrap(), "untrained")
 }
@@ -61,6 +62,18 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     g.bench_function("forward_fixed_point", |b| {
         let mut out = [0i16; MAX_INPUTS];
         b.iter(|| m.mlp_q.forward(black_box(&xq), &mut out[..NU]).unwrap())
+    });
+    // The same network with the other weight width.
+    let other = if m.header.q_bits == 16 {
+        WeightBits::I8
+    } else {
+        WeightBits::I16
+    };
+    let (wide, _) = requantize(&bytes, other).unwrap();
+    let mw = load_model::<D, NX, NU>(&wide).unwrap();
+    g.bench_function(format!("forward_fixed_point_int{}", other.bits()), |b| {
+        let mut out = [0i16; MAX_INPUTS];
+        b.iter(|| mw.mlp_q.forward(black_box(&xq), &mut out[..NU]).unwrap())
     });
     let (prop, st) = (m.header.propagator(), m.header.steer_settings());
     for fixed in [false, true] {

@@ -81,6 +81,9 @@ pub struct TrainArgs {
     /// Rollout steps n stored with the model.
     #[arg(long)]
     steps: Option<u16>,
+    /// Bits per fixed-point weight: 8 or 16 (default 16).
+    #[arg(long, value_parser = parse_weight_bits)]
+    weight_bits: Option<s3f_core::mlp::WeightBits>,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -112,7 +115,8 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
         bound_weight,
         val_fraction,
         encoding,
-        steps
+        steps,
+        weight_bits
     );
     s.resample |= a.resample;
     s.symmetries |= a.symmetries;
@@ -138,6 +142,52 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
         t.steer.alpha, t.steer.beta, t.steer.mu, t.steer.steps, s.prop.tau, t.train_size.0, t.images, t.train_size.1, t.secs
     );
     println!("wrote {} ({} bytes)", a.out.display(), t.blob.len());
+    Ok(())
+}
+
+fn parse_weight_bits(s: &str) -> Result<s3f_core::mlp::WeightBits, String> {
+    s.parse::<u8>()
+        .ok()
+        .and_then(s3f_core::mlp::WeightBits::from_bits)
+        .ok_or_else(|| format!("{s}: fixed-point weights are 8 or 16 bits"))
+}
+
+#[derive(Args)]
+pub struct RequantizeArgs {
+    /// Model blob to read (this format or the previous one).
+    #[arg(long)]
+    model: PathBuf,
+    /// Bits per fixed-point weight: 8 or 16.
+    #[arg(long, value_parser = parse_weight_bits)]
+    bits: s3f_core::mlp::WeightBits,
+    /// Blob to write (may be the same file).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `s3f requantize`: the same f32 policy with fixed-point weights of
+/// another width, in the current blob format.
+pub fn cmd_requantize(a: RequantizeArgs) -> Result<()> {
+    let blob = std::fs::read(&a.model)
+        .with_context(|| format!("cannot read model {}", a.model.display()))?;
+    let (out, robot) = host_tools::train::export::requantize(&blob, a.bits)
+        .with_context(|| format!("cannot requantize {}", a.model.display()))?;
+    // What is written must load as the robot's model.
+    fn check<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+        _: D,
+        blob: &[u8],
+    ) -> Result<()> {
+        host_tools::steering::load::<D, NX, NU>(blob).map(|_| ())
+    }
+    let robot: RobotKind = robot.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
+    with_robot!(robot, |r| check(r, &out))?;
+    std::fs::write(&a.out, &out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    println!(
+        "wrote {} ({} bytes, {robot}, {}-bit fixed-point weights)",
+        a.out.display(),
+        out.len(),
+        a.bits.bits()
+    );
     Ok(())
 }
 

@@ -53,6 +53,9 @@ enum Cmd {
     Train(cmd_learn::TrainArgs),
     /// Evaluate models against NLP optima on fresh random pairs (CSV, CDF plots).
     EvalSteer(cmd_learn::EvalArgs),
+    /// Rewrite a model blob with fixed-point weights of another width (8 or
+    /// 16 bits), from its f32 weights; also upgrades a format-2 blob.
+    Requantize(cmd_learn::RequantizeArgs),
     /// Steer with a model between the pairs of a file (CSV of end states).
     Steer(cmd_learn::SteerArgs),
     /// States a model's rollouts visit, paired with their goals (a pairs
@@ -921,6 +924,7 @@ fn main() {
         Cmd::Dataset(a) => cmd_dataset(a),
         Cmd::Train(a) => cmd_learn::cmd_train(a),
         Cmd::EvalSteer(a) => cmd_learn::cmd_eval_steer(a),
+        Cmd::Requantize(a) => cmd_learn::cmd_requantize(a),
         Cmd::Steer(a) => cmd_learn::cmd_steer(a),
         Cmd::Dagger(a) => cmd_learn::cmd_dagger(a),
     };

@@ -268,6 +268,7 @@ fn bad_models_are_clear_errors() {
         tau: 0.05,
         substeps: 2,
         steer: s3f_core::steer::SteerSettings::default(),
+        weight_bits: s3f_core::mlp::WeightBits::I8,
     };
     let mut b = host_tools::train::export::blob(&net, &info).unwrap();
     std::fs::write(d.join("good.s3f"), &b).unwrap();

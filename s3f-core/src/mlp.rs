@@ -5,14 +5,17 @@
 //! Layout of every dense layer: weights row-major `[n_out][n_in]`, then
 //! biases `[n_out]`. Hidden layers apply tanh; the last layer is linear.
 //!
-//! Fixed point: int8 weights with one scale per output channel
-//! (`w ~ q * s_o`), activations in Q12 (`i16`, 4096 = 1.0), i32
-//! accumulation. The input layer sees normalised inputs clamped to
-//! [-7.99, 7.99]; hidden activations are tanh outputs, |a| <= 4096. With at
-//! most 64 inputs and 512 hidden units every accumulator stays below 2^28.
-//! Each channel's requantisation multiplies by `m_o = round(s_o * 2^24)`
-//! (i64 product, shift 24) and adds the bias in Q12; tanh is a 257-entry
-//! table over [-4, 4) with linear interpolation (error below 1e-4).
+//! Fixed point: int8 or int16 weights with one scale per output channel
+//! (`w ~ q * s_o`), activations in Q12 (`i16`, 4096 = 1.0). The input layer
+//! sees normalised inputs clamped to [-7.99, 7.99]; hidden activations are
+//! tanh outputs, |a| <= 4096. int8 weights accumulate in i32: with at most
+//! 64 inputs and 512 hidden units every accumulator stays below 2^28. int16
+//! weights (256 times finer, for robots whose closed loop amplifies the
+//! int8 rounding) accumulate in i64, which a Cortex-M4 does in one
+//! instruction per two products (`SMLALD`). Each channel's requantisation
+//! multiplies by `m_o = round(s_o * 2^24)` (i64 product, shift 24) and adds
+//! the bias in Q12; tanh is a 257-entry table over [-4, 4) with linear
+//! interpolation (error below 1e-4).
 
 use crate::Error;
 
@@ -131,12 +134,56 @@ impl<'a> Dense<'a> {
     }
 }
 
-/// One integer dense layer: int8 weights `[n_out][n_in]`, then per channel
-/// an i32 multiplier (`round(s_o * 2^24)`) and an i32 bias in Q12.
+/// Width of a fixed-point layer's weights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum WeightBits {
+    /// int8 weights, i32 accumulation: the smallest blob.
+    I8,
+    /// int16 weights (little-endian), i64 accumulation: 256 times finer.
+    I16,
+}
+
+impl WeightBits {
+    /// From the bit count a model header stores (8 or 16).
+    pub const fn from_bits(bits: u8) -> Option<Self> {
+        match bits {
+            8 => Some(Self::I8),
+            16 => Some(Self::I16),
+            _ => None,
+        }
+    }
+
+    /// The bit count (8 or 16).
+    pub const fn bits(self) -> u8 {
+        match self {
+            Self::I8 => 8,
+            Self::I16 => 16,
+        }
+    }
+
+    /// Bytes per weight.
+    pub const fn bytes(self) -> usize {
+        self.bits() as usize / 8
+    }
+
+    /// The largest quantised magnitude (symmetric range).
+    pub const fn max_level(self) -> i32 {
+        match self {
+            Self::I8 => i8::MAX as i32,
+            Self::I16 => i16::MAX as i32,
+        }
+    }
+}
+
+/// One integer dense layer: weights `[n_out][n_in]` (int8, or int16
+/// little-endian), then per channel an i32 multiplier (`round(s_o * 2^24)`)
+/// and an i32 bias in Q12.
 #[derive(Clone, Copy, Debug)]
 pub struct DenseQ<'a> {
     n_in: usize,
     n_out: usize,
+    bits: WeightBits,
     w: &'a [u8],
     mult: &'a [u8],
     bias: &'a [u8],
@@ -144,17 +191,23 @@ pub struct DenseQ<'a> {
 
 impl<'a> DenseQ<'a> {
     /// A layer over `bytes` laid out as described on [`DenseQ`].
-    pub fn new(n_in: usize, n_out: usize, bytes: &'a [u8]) -> Result<Self, Error> {
+    pub fn new(
+        n_in: usize,
+        n_out: usize,
+        bits: WeightBits,
+        bytes: &'a [u8],
+    ) -> Result<Self, Error> {
         if n_in == 0 || n_out == 0 || n_in > MAX_WIDTH || n_out > MAX_WIDTH {
             return Err(Error::InvalidSetting("layer size"));
         }
-        let nw = n_in * n_out;
-        if bytes.len() != Self::byte_len(n_in, n_out) {
+        let nw = n_in * n_out * bits.bytes();
+        if bytes.len() != Self::byte_len(n_in, n_out, bits) {
             return Err(Error::InvalidSetting("layer bytes"));
         }
         Ok(Self {
             n_in,
             n_out,
+            bits,
             w: &bytes[..nw],
             mult: &bytes[nw..nw + 4 * n_out],
             bias: &bytes[nw + 4 * n_out..],
@@ -162,21 +215,51 @@ impl<'a> DenseQ<'a> {
     }
 
     /// Bytes a layer of this size occupies.
-    pub const fn byte_len(n_in: usize, n_out: usize) -> usize {
-        n_in * n_out + 8 * n_out
+    pub const fn byte_len(n_in: usize, n_out: usize, bits: WeightBits) -> usize {
+        n_in * n_out * bits.bytes() + 8 * n_out
+    }
+
+    /// The weights' width.
+    pub fn bits(&self) -> WeightBits {
+        self.bits
     }
 
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
         let x = &x[..self.n_in.min(x.len())];
-        for (o, (yo, row)) in y.iter_mut().zip(self.w.chunks_exact(self.n_in)).enumerate() {
+        let row_bytes = self.n_in * self.bits.bytes();
+        // Hidden layers see tanh outputs (|x| <= 1 in Q12): eight int16
+        // products then stay below 2^30, so they are summed in i32 (which
+        // vectorises) before joining the i64 total.
+        let small = x.iter().all(|&v| v.unsigned_abs() <= Q12 as u16);
+        for (o, (yo, row)) in y.iter_mut().zip(self.w.chunks_exact(row_bytes)).enumerate() {
             // Integer sums are exact in any order: let the compiler vectorise.
-            let acc: i32 = row
-                .iter()
-                .zip(x)
-                .map(|(&w, &xi)| (w as i8 as i32) * xi as i32)
-                .sum();
-            let z =
-                ((acc as i64 * i32_at(self.mult, o) as i64) >> 24) as i32 + i32_at(self.bias, o);
+            let acc: i64 = match self.bits {
+                WeightBits::I8 => row
+                    .iter()
+                    .zip(x)
+                    .map(|(&w, &xi)| (w as i8 as i32) * xi as i32)
+                    .sum::<i32>() as i64,
+                WeightBits::I16 if small => {
+                    let mut ws = row.chunks_exact(16);
+                    let mut xs = x.chunks_exact(8);
+                    let mut acc = 0i64;
+                    for (wc, xc) in (&mut ws).zip(&mut xs) {
+                        let mut part = 0i32;
+                        for j in 0..8 {
+                            let w = i16::from_le_bytes([wc[2 * j], wc[2 * j + 1]]);
+                            part += w as i32 * xc[j] as i32;
+                        }
+                        acc += part as i64;
+                    }
+                    acc + dot_i16_i64(ws.remainder(), xs.remainder())
+                }
+                WeightBits::I16 => dot_i16_i64(row, x),
+            };
+            // Saturating: the products of a sane blob are far from the i64
+            // range, and a pathological one must not wrap around.
+            let z = (acc.saturating_mul(i32_at(self.mult, o) as i64) >> 24)
+                .clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+            let z = z.saturating_add(i32_at(self.bias, o));
             *yo = if tanh {
                 tanh_q12(z)
             } else {
@@ -184,6 +267,14 @@ impl<'a> DenseQ<'a> {
             };
         }
     }
+}
+
+/// Sum of int16 (little-endian bytes) times Q12 products in i64.
+fn dot_i16_i64(w: &[u8], x: &[i16]) -> i64 {
+    w.chunks_exact(2)
+        .zip(x)
+        .map(|(w, &xi)| i16::from_le_bytes([w[0], w[1]]) as i64 * xi as i64)
+        .sum()
 }
 
 /// A dense layer of some number type: what [`Network`] chains.
@@ -232,7 +323,7 @@ pub struct Network<L> {
 
 /// The f32 network.
 pub type Mlp<'a> = Network<Dense<'a>>;
-/// The integer-only network (Q12 activations, int8 weights).
+/// The integer-only network (Q12 activations, int8 or int16 weights).
 pub type MlpQ<'a> = Network<DenseQ<'a>>;
 
 impl<L: Layer> Network<L> {
@@ -346,7 +437,7 @@ mod tests {
     }
 
     /// Quantise an f32 layer (as the exporter does) for the agreement test.
-    fn quantise(bytes: &[u8], n_in: usize, n_out: usize) -> Vec<u8> {
+    fn quantise(bytes: &[u8], n_in: usize, n_out: usize, bits: WeightBits) -> Vec<u8> {
         let w: Vec<f32> = (0..n_in * n_out).map(|i| f32_at(bytes, i)).collect();
         let b: Vec<f32> = (0..n_out)
             .map(|i| f32_at(bytes, n_in * n_out + i))
@@ -355,9 +446,13 @@ mod tests {
         let mut mults = Vec::new();
         for o in 0..n_out {
             let row = &w[o * n_in..(o + 1) * n_in];
-            let s = row.iter().fold(0.0f32, |m, v| m.max(v.abs())) / 127.0;
+            let s = row.iter().fold(0.0f32, |m, v| m.max(v.abs())) / bits.max_level() as f32;
             for v in row {
-                q.push(libm::roundf(v / s) as i8 as u8);
+                let l = libm::roundf(v / s) as i32;
+                match bits {
+                    WeightBits::I8 => q.push(l as i8 as u8),
+                    WeightBits::I16 => q.extend((l as i16).to_le_bytes()),
+                }
             }
             // acc is in Q12 * q units: z_q12 = acc * s.
             mults.extend(((s as f64 * (1u64 << 24) as f64).round() as i32).to_le_bytes());
@@ -379,8 +474,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn fixed_point_agrees_with_f32() {
+    /// Mean and worst |f32 - fixed| over 200 random inputs, and the f32
+    /// outputs' largest magnitude, for one random network at `bits`.
+    fn agreement(bits: WeightBits) -> (f32, f32, f32) {
         let mut rng = Rng::new(5);
         let sizes = [(8usize, 64usize), (64, 64), (64, 2)];
         let f: Vec<Vec<u8>> = sizes
@@ -390,7 +486,7 @@ mod tests {
         let q: Vec<Vec<u8>> = sizes
             .iter()
             .zip(&f)
-            .map(|(&(i, o), b)| quantise(b, i, o))
+            .map(|(&(i, o), b)| quantise(b, i, o, bits))
             .collect();
         let lf: Vec<Dense> = sizes
             .iter()
@@ -400,7 +496,7 @@ mod tests {
         let lq: Vec<DenseQ> = sizes
             .iter()
             .zip(&q)
-            .map(|(&(i, o), b)| DenseQ::new(i, o, b).unwrap())
+            .map(|(&(i, o), b)| DenseQ::new(i, o, bits, b).unwrap())
             .collect();
         let mf = Mlp::new(&lf).unwrap();
         let mq = MlpQ::new(&lq).unwrap();
@@ -419,13 +515,62 @@ mod tests {
                 scale = scale.max(of[k].abs());
             }
         }
-        let mean = sum / 400.0;
+        (sum / 400.0, worst, scale)
+    }
+
+    #[test]
+    fn fixed_point_agrees_with_f32() {
         // int8 weights: about 1 % of the output range on average, a few %
         // at worst, for random (untrained) weights of this size.
+        let (mean, worst, scale) = agreement(WeightBits::I8);
         assert!(
             mean < 0.01 * scale && worst < 0.05 * scale,
-            "mean {mean}, worst {worst}, range {scale}"
+            "int8: mean {mean}, worst {worst}, range {scale}"
         );
+        // int16 weights: what is left is the Q12 activations' rounding.
+        let (mean16, worst16, scale16) = agreement(WeightBits::I16);
+        assert!(
+            mean16 < 0.002 * scale16 && worst16 < 0.01 * scale16 && mean16 < mean / 4.0,
+            "int16: mean {mean16}, worst {worst16}, range {scale16} (int8 mean {mean})"
+        );
+    }
+
+    #[test]
+    fn int16_sums_agree_whatever_the_input_range() {
+        // 21 inputs: two chunks of eight and a remainder of five.
+        let mut rng = Rng::new(3);
+        let w: Vec<u8> = (0..21)
+            .flat_map(|_| ((rng.normal() * 9000.0) as i16).to_le_bytes())
+            .collect();
+        let mut bytes = w.clone();
+        bytes.extend((1i32 << 24).to_le_bytes());
+        bytes.extend(0i32.to_le_bytes());
+        let l = DenseQ::new(21, 1, WeightBits::I16, &bytes).unwrap();
+        // Within [-1, 1] (the i32-chunked sums), then past it (i64 only).
+        for scale in [0.3f32, 3.0] {
+            let x: Vec<i16> = (0..21)
+                .map(|_| to_q12((rng.normal() * scale).clamp(-1.0, 8.0)))
+                .collect();
+            let want = dot_i16_i64(&w, &x).clamp(i16::MIN as i64, i16::MAX as i64) as i16;
+            let mut y = [0i16; 1];
+            l.apply(&x, &mut y, false);
+            assert_eq!(y[0], want, "input scale {scale}");
+        }
+    }
+
+    #[test]
+    fn saturates_instead_of_wrapping() {
+        // Weights at full scale, a huge multiplier and bias: the output
+        // saturates at the Q12 range's end rather than wrapping negative.
+        let mut bytes = vec![0x7fu8; 4 * 2];
+        bytes.extend(i32::MAX.to_le_bytes());
+        bytes.extend(i32::MAX.to_le_bytes());
+        let l = DenseQ::new(4, 1, WeightBits::I16, &bytes).unwrap();
+        let mut y = [0i16; 1];
+        l.apply(&[i16::MAX; 4], &mut y, false);
+        assert_eq!(y[0], i16::MAX);
+        l.apply(&[i16::MAX; 4], &mut y, true);
+        assert!(y[0] > Q12 as i16 - 8, "tanh of a saturated sum: {}", y[0]);
     }
 
     #[test]
@@ -457,7 +602,8 @@ mod tests {
     #[test]
     fn bad_shapes_are_refused() {
         assert!(Dense::new(3, 2, &[0; 10]).is_err());
-        assert!(DenseQ::new(3, 2, &[0; 10]).is_err());
+        assert!(DenseQ::new(3, 2, WeightBits::I8, &[0; 10]).is_err());
+        assert!(DenseQ::new(3, 2, WeightBits::I16, &[0; 22]).is_err());
         let a = [0u8; Dense::byte_len(3, 4)];
         let b = [0u8; Dense::byte_len(5, 2)];
         let l = [Dense::new(3, 4, &a).unwrap(), Dense::new(5, 2, &b).unwrap()];

@@ -8,16 +8,20 @@
 //! ```
 //! where the body is a `postcard` encoding of [`ModelHeader`]. The f32
 //! weights are [`crate::mlp::Dense`] layers back to back; the fixed-point
-//! weights are [`crate::mlp::DenseQ`] layers back to back.
+//! weights are [`crate::mlp::DenseQ`] layers back to back, their weight
+//! width ([`crate::mlp::WeightBits`]) given by `q_bits`.
+//!
+//! Version 3 added `q_bits` (version 2 blobs were all int8); `s3f
+//! requantize` on the host rewrites an older blob from its f32 weights.
 
-use crate::mlp::{Dense, DenseQ, Mlp, MlpQ, MAX_INPUTS, MAX_LAYERS};
+use crate::mlp::{Dense, DenseQ, Mlp, MlpQ, WeightBits, MAX_INPUTS, MAX_LAYERS};
 use core::fmt;
 use serde::{Deserialize, Serialize};
 
 /// First bytes of every model blob.
 pub const MAGIC: [u8; 4] = *b"S3FM";
 /// The blob format this crate reads and writes.
-pub const FORMAT_VERSION: u16 = 2;
+pub const FORMAT_VERSION: u16 = 3;
 const PREFIX: usize = 4 + 2 + 4 + 4;
 
 /// Everything a trained policy is made of.
@@ -46,6 +50,8 @@ pub struct ModelHeader<'a> {
     pub beta: f32,
     /// Reward bonus radius mu.
     pub mu: f32,
+    /// Bits per fixed-point weight (8 or 16).
+    pub q_bits: u8,
     /// Zero bytes that put the f32 weights at a multiple of 4 from the
     /// blob's start, so a 4-aligned blob is read as `&[f32]` in place.
     /// [`encode`] sets it; whatever is given is ignored.
@@ -102,6 +108,8 @@ pub enum ModelError {
     BufferTooSmall,
     /// An input encoding this build does not know (for this robot).
     UnknownEncoding(u8),
+    /// A fixed-point weight width this build does not know.
+    UnknownQuantisation(u8),
 }
 
 impl fmt::Display for ModelError {
@@ -122,6 +130,12 @@ impl fmt::Display for ModelError {
             ModelError::BufferTooSmall => write!(f, "buffer too small for the model blob"),
             ModelError::UnknownEncoding(e) => {
                 write!(f, "model input encoding {e} is unknown for this robot")
+            }
+            ModelError::UnknownQuantisation(b) => {
+                write!(
+                    f,
+                    "model fixed-point weights of {b} bits are unknown (8 or 16)"
+                )
             }
         }
     }
@@ -211,7 +225,14 @@ pub fn load_with<'a>(
         return Err(ModelError::Malformed);
     }
     let f = layers(w, header.f32_weights, Dense::new, Dense::byte_len)?;
-    let q = layers(w, header.q_weights, DenseQ::new, DenseQ::byte_len)?;
+    let bits = WeightBits::from_bits(header.q_bits)
+        .ok_or(ModelError::UnknownQuantisation(header.q_bits))?;
+    let q = layers(
+        w,
+        header.q_weights,
+        |i, o, b| DenseQ::new(i, o, bits, b),
+        |i, o| DenseQ::byte_len(i, o, bits),
+    )?;
     let mlp = Mlp::new(&f).map_err(|_| ModelError::Malformed)?;
     let mlp_q = MlpQ::new(&q).map_err(|_| ModelError::Malformed)?;
     Ok(Model { header, mlp, mlp_q })
@@ -266,11 +287,17 @@ mod tests {
     use std::vec::Vec;
 
     fn blob() -> Vec<u8> {
+        blob_with(WeightBits::I8, 8)
+    }
+
+    /// A blob whose fixed-point section is laid out for `bits` and whose
+    /// header says `q_bits`.
+    fn blob_with(bits: WeightBits, q_bits: u8) -> Vec<u8> {
         let widths = [3u16, 4, 2];
         let f: Vec<u8> = (0..Dense::byte_len(3, 4) + Dense::byte_len(4, 2))
             .map(|i| (i % 7) as u8)
             .collect();
-        let q = vec![1u8; DenseQ::byte_len(3, 4) + DenseQ::byte_len(4, 2)];
+        let q = vec![1u8; DenseQ::byte_len(3, 4, bits) + DenseQ::byte_len(4, 2, bits)];
         let h = ModelHeader {
             robot: "dubins",
             widths: heapless::Vec::from_slice(&widths).unwrap(),
@@ -283,6 +310,7 @@ mod tests {
             alpha: 10.0,
             beta: 5.0,
             mu: 0.2,
+            q_bits,
             align: &[],
             f32_weights: &f,
             q_weights: &q,
@@ -301,6 +329,10 @@ mod tests {
         assert_eq!(off % 4, 0, "f32 weights at offset {off}");
         assert_eq!(m.header.steps, 128);
         assert_eq!((m.mlp.inputs(), m.mlp.outputs()), (3, 2));
+        assert_eq!((m.mlp_q.inputs(), m.mlp_q.outputs()), (3, 2));
+        let wide = blob_with(WeightBits::I16, 16);
+        let m = load(&wide, "dubins", 3, 2).unwrap();
+        assert_eq!(m.header.q_bits, 16);
         assert_eq!((m.mlp_q.inputs(), m.mlp_q.outputs()), (3, 2));
     }
 
@@ -334,5 +366,19 @@ mod tests {
         );
         assert_eq!(load(&b, "dubins", 5, 2).err(), Some(ModelError::WrongSizes));
         assert_eq!(load(&b, "dubins", 3, 4).err(), Some(ModelError::WrongSizes));
+        assert_eq!(
+            load(&blob_with(WeightBits::I8, 12), "dubins", 3, 2).err(),
+            Some(ModelError::UnknownQuantisation(12))
+        );
+        // A header that claims int16 over an int8 section (or the reverse)
+        // does not add up.
+        assert_eq!(
+            load(&blob_with(WeightBits::I8, 16), "dubins", 3, 2).err(),
+            Some(ModelError::Malformed)
+        );
+        assert_eq!(
+            load(&blob_with(WeightBits::I16, 8), "dubins", 3, 2).err(),
+            Some(ModelError::Malformed)
+        );
     }
 }

@@ -259,7 +259,7 @@ mod tests {
 
     #[test]
     fn mlp_policy_maps_outputs_into_bounds_in_both_arithmetics() {
-        use crate::mlp::{Dense, DenseQ};
+        use crate::mlp::{Dense, DenseQ, WeightBits};
         use crate::model::{encode as encode_blob, load, ModelHeader};
         use std::vec;
         use std::vec::Vec;
@@ -271,8 +271,8 @@ mod tests {
             out[n - 8 + 4 * k..n - 4 + 4 * k].copy_from_slice(&0.5f32.to_le_bytes());
         }
         f.extend(out);
-        let mut q = vec![0u8; DenseQ::byte_len(6, 8)];
-        let mut qo = vec![0u8; DenseQ::byte_len(8, 2)];
+        let mut q = vec![0u8; DenseQ::byte_len(6, 8, WeightBits::I8)];
+        let mut qo = vec![0u8; DenseQ::byte_len(8, 2, WeightBits::I8)];
         let n = qo.len();
         for k in 0..2 {
             qo[n - 8 + 4 * k..n - 4 + 4 * k].copy_from_slice(&2048i32.to_le_bytes());
@@ -290,6 +290,7 @@ mod tests {
             alpha: 10.0,
             beta: 5.0,
             mu: 0.2,
+            q_bits: 8,
             align: &[],
             f32_weights: &f,
             q_weights: &q,

@@ -1,10 +1,13 @@
 //! A trained [`Net`] to a model blob: f32 layers as they are, and their
-//! fixed-point twins (int8 weights with one scale per output channel, the
-//! requantisation multiplier `round(s * 2^24)`, biases in Q12), the
-//! normalisation and the rollout settings, under s3f-core's header.
+//! fixed-point twins (int8 or int16 weights with one scale per output
+//! channel, the requantisation multiplier `round(s * 2^24)`, biases in
+//! Q12), the normalisation and the rollout settings, under s3f-core's
+//! header. [`requantize`] rebuilds a blob's fixed-point twins at another
+//! width from its f32 layers, and reads the previous format (2) too.
 
 use super::net::Net;
 use anyhow::{ensure, Result};
+use s3f_core::mlp::WeightBits;
 use s3f_core::model::{encode, ModelHeader};
 use s3f_core::steer::SteerSettings;
 
@@ -25,6 +28,8 @@ pub struct BlobInfo<'a> {
     pub substeps: u16,
     /// Rollout settings.
     pub steer: SteerSettings,
+    /// Width of the fixed-point weights.
+    pub weight_bits: WeightBits,
 }
 
 /// f32 layer bytes (little-endian weights then biases).
@@ -32,20 +37,24 @@ fn dense_bytes(p: &[f32]) -> Vec<u8> {
     p.iter().flat_map(|v| v.to_le_bytes()).collect()
 }
 
-/// One layer in s3f-core's `DenseQ` layout.
-pub fn quantise(p: &[f32], n_in: usize, n_out: usize) -> Vec<u8> {
+/// One layer in s3f-core's `DenseQ` layout, weights `bits` wide.
+pub fn quantise(p: &[f32], n_in: usize, n_out: usize, bits: WeightBits) -> Vec<u8> {
     let (w, b) = p.split_at(n_in * n_out);
-    let mut q = Vec::with_capacity(n_in * n_out + 8 * n_out);
+    let mut q = Vec::with_capacity(s3f_core::mlp::DenseQ::byte_len(n_in, n_out, bits));
+    let top = bits.max_level() as f32;
     let mut mults = Vec::with_capacity(4 * n_out);
     for o in 0..n_out {
         let row = &w[o * n_in..(o + 1) * n_in];
         // A dead row gets a harmless unit scale (all its weights are 0).
         let max = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        let s = if max > 0.0 { max / 127.0 } else { 1.0 };
-        q.extend(
-            row.iter()
-                .map(|v| (v / s).round().clamp(-127.0, 127.0) as i8 as u8),
-        );
+        let s = if max > 0.0 { max / top } else { 1.0 };
+        for v in row {
+            let l = (v / s).round().clamp(-top, top);
+            match bits {
+                WeightBits::I8 => q.push(l as i8 as u8),
+                WeightBits::I16 => q.extend((l as i16).to_le_bytes()),
+            }
+        }
         // The accumulator is in Q12 times weight units: z = acc * s.
         let m = (s as f64 * (1u64 << 24) as f64)
             .round()
@@ -70,14 +79,21 @@ pub fn blob(net: &Net, info: &BlobInfo<'_>) -> Result<Vec<u8>> {
         info.mean.len(),
         net.widths[0]
     );
-    let mut f = Vec::new();
+    let f: Vec<u8> = net.params.iter().flat_map(|p| dense_bytes(p)).collect();
+    encode_layers(&net.widths, &net.params, &f, info)
+}
+
+fn encode_layers(
+    widths: &[usize],
+    params: &[Vec<f32>],
+    f: &[u8],
+    info: &BlobInfo<'_>,
+) -> Result<Vec<u8>> {
     let mut q = Vec::new();
-    for (l, p) in net.params.iter().enumerate() {
-        let (i, o) = (net.widths[l], net.widths[l + 1]);
-        f.extend(dense_bytes(p));
-        q.extend(quantise(p, i, o));
+    for (l, p) in params.iter().enumerate() {
+        q.extend(quantise(p, widths[l], widths[l + 1], info.weight_bits));
     }
-    let widths: Vec<u16> = net.widths.iter().map(|&w| w as u16).collect();
+    let widths: Vec<u16> = widths.iter().map(|&w| w as u16).collect();
     let header = ModelHeader {
         robot: info.robot,
         widths: heapless::Vec::from_slice(&widths)
@@ -93,14 +109,123 @@ pub fn blob(net: &Net, info: &BlobInfo<'_>) -> Result<Vec<u8>> {
         alpha: info.steer.alpha,
         beta: info.steer.beta,
         mu: info.steer.mu,
+        q_bits: info.weight_bits.bits(),
         align: &[],
-        f32_weights: &f,
+        f32_weights: f,
         q_weights: &q,
     };
     let mut buf = vec![0u8; f.len() + q.len() + 4096];
     let n = encode(&header, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
     buf.truncate(n);
     Ok(buf)
+}
+
+/// Format 2's header: format 3's without `q_bits` (its weights were int8).
+#[derive(serde::Deserialize)]
+#[cfg_attr(test, derive(serde::Serialize))]
+struct HeaderV2<'a> {
+    robot: &'a str,
+    widths: heapless::Vec<u16, 8>,
+    encoding: u8,
+    input_mean: heapless::Vec<f32, { s3f_core::mlp::MAX_INPUTS }>,
+    input_scale: heapless::Vec<f32, { s3f_core::mlp::MAX_INPUTS }>,
+    tau: f32,
+    substeps: u16,
+    steps: u16,
+    alpha: f32,
+    beta: f32,
+    mu: f32,
+    #[allow(dead_code)]
+    align: &'a [u8],
+    f32_weights: &'a [u8],
+    #[allow(dead_code)]
+    q_weights: &'a [u8],
+}
+
+/// `blob` (format 2 or the current one, any robot) with its fixed-point
+/// weights requantised from its f32 weights at `bits`, everything else
+/// kept; and the robot it is for.
+pub fn requantize(blob: &[u8], bits: WeightBits) -> Result<(Vec<u8>, String)> {
+    use s3f_core::model::{ModelHeader, FORMAT_VERSION, MAGIC};
+    ensure!(
+        blob.len() >= 14 && blob[..4] == MAGIC,
+        "not an s3f model blob"
+    );
+    let version = u16::from_le_bytes([blob[4], blob[5]]);
+    let len = u32::from_le_bytes([blob[6], blob[7], blob[8], blob[9]]) as usize;
+    let crc = u32::from_le_bytes([blob[10], blob[11], blob[12], blob[13]]);
+    let body = blob
+        .get(14..14 + len)
+        .ok_or_else(|| anyhow::anyhow!("model blob is truncated"))?;
+    ensure!(
+        crc32fast::hash(body) == crc,
+        "model blob checksum mismatch (corrupted)"
+    );
+    let h: HeaderV2 = match version {
+        2 => postcard::from_bytes(body)?,
+        v if v == FORMAT_VERSION => {
+            let h: ModelHeader = postcard::from_bytes(body)?;
+            HeaderV2 {
+                robot: h.robot,
+                widths: h.widths,
+                encoding: h.encoding,
+                input_mean: h.input_mean,
+                input_scale: h.input_scale,
+                tau: h.tau,
+                substeps: h.substeps,
+                steps: h.steps,
+                alpha: h.alpha,
+                beta: h.beta,
+                mu: h.mu,
+                align: h.align,
+                f32_weights: h.f32_weights,
+                q_weights: h.q_weights,
+            }
+        }
+        v => anyhow::bail!("model format version {v} is not supported (2 or {FORMAT_VERSION})"),
+    };
+    let widths: Vec<usize> = h.widths.iter().map(|&w| w as usize).collect();
+    ensure!(widths.len() >= 2, "model blob has fewer than two widths");
+    let mut params = Vec::new();
+    let mut at = 0;
+    for w in widths.windows(2) {
+        let n = 4 * (w[0] * w[1] + w[1]);
+        let bytes = h
+            .f32_weights
+            .get(at..at + n)
+            .ok_or_else(|| anyhow::anyhow!("model blob's f32 layers are short"))?;
+        params.push(
+            bytes
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect::<Vec<f32>>(),
+        );
+        at += n;
+    }
+    ensure!(
+        at == h.f32_weights.len(),
+        "model blob's f32 layers are long"
+    );
+    let info = BlobInfo {
+        robot: h.robot,
+        encoding: h.encoding,
+        mean: &h.input_mean,
+        scale: &h.input_scale,
+        tau: h.tau,
+        substeps: h.substeps,
+        steer: SteerSettings {
+            steps: h.steps,
+            alpha: h.alpha,
+            beta: h.beta,
+            mu: h.mu,
+            ..SteerSettings::default()
+        },
+        weight_bits: bits,
+    };
+    Ok((
+        encode_layers(&widths, &params, h.f32_weights, &info)?,
+        h.robot.to_string(),
+    ))
 }
 
 /// A dubins blob of `net` (6 inputs: encoding 1, unit normalisation scaled
@@ -116,6 +241,87 @@ pub(crate) fn dubins_test_blob(net: &Net, steer: s3f_core::steer::SteerSettings)
         tau: 0.05,
         substeps: 2,
         steer,
+        weight_bits: WeightBits::I8,
     };
     blob(net, &info).expect("a valid test blob")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s3f_core::model::MAGIC;
+
+    fn dubins(bits: WeightBits) -> Vec<u8> {
+        let net = Net::new(&[6, 8, 2], 4);
+        let st = SteerSettings {
+            alpha: 17.0,
+            ..SteerSettings::default()
+        };
+        let mut b = dubins_test_blob(&net, st);
+        if bits == WeightBits::I16 {
+            b = requantize(&b, bits).unwrap().0;
+        }
+        b
+    }
+
+    #[test]
+    fn requantize_round_trips_and_keeps_the_f32_policy() {
+        let b8 = dubins(WeightBits::I8);
+        let (b16, robot) = requantize(&b8, WeightBits::I16).unwrap();
+        assert_eq!(robot, "dubins");
+        let m16 = s3f_core::model::load(&b16, "dubins", 6, 2).unwrap();
+        let m8 = s3f_core::model::load(&b8, "dubins", 6, 2).unwrap();
+        assert_eq!((m8.header.q_bits, m16.header.q_bits), (8, 16));
+        assert_eq!(m16.header.f32_weights, m8.header.f32_weights);
+        assert_eq!(m16.header.alpha, 17.0);
+        assert!(m16.header.q_weights.len() > m8.header.q_weights.len());
+        // Back to int8: the bytes the exporter wrote in the first place.
+        assert_eq!(requantize(&b16, WeightBits::I8).unwrap().0, b8);
+    }
+
+    #[test]
+    fn requantize_upgrades_format_2_and_refuses_bad_blobs() {
+        let b8 = dubins(WeightBits::I8);
+        let m = s3f_core::model::load(&b8, "dubins", 6, 2).unwrap();
+        let h = &m.header;
+        let v2 = HeaderV2 {
+            robot: h.robot,
+            widths: h.widths.clone(),
+            encoding: h.encoding,
+            input_mean: h.input_mean.clone(),
+            input_scale: h.input_scale.clone(),
+            tau: h.tau,
+            substeps: h.substeps,
+            steps: h.steps,
+            alpha: h.alpha,
+            beta: h.beta,
+            mu: h.mu,
+            align: &[],
+            f32_weights: h.f32_weights,
+            q_weights: h.q_weights,
+        };
+        let body = postcard::to_allocvec(&v2).unwrap();
+        let mut old = MAGIC.to_vec();
+        old.extend(2u16.to_le_bytes());
+        old.extend((body.len() as u32).to_le_bytes());
+        old.extend(crc32fast::hash(&body).to_le_bytes());
+        old.extend(&body);
+        // This build refuses to load it, and requantize brings it over.
+        assert_eq!(
+            s3f_core::model::load(&old, "dubins", 6, 2).err(),
+            Some(s3f_core::model::ModelError::UnsupportedVersion(2))
+        );
+        let (new, _) = requantize(&old, WeightBits::I8).unwrap();
+        assert_eq!(new, b8);
+        let mut bad = b8.clone();
+        let last = bad.len() - 1;
+        bad[last] ^= 1;
+        let e = requantize(&bad, WeightBits::I16).unwrap_err().to_string();
+        assert!(e.contains("corrupted"), "{e}");
+        assert!(requantize(b"S3FM", WeightBits::I16).is_err());
+        let mut v9 = b8.clone();
+        v9[4] = 9;
+        let e = requantize(&v9, WeightBits::I16).unwrap_err().to_string();
+        assert!(e.contains("version 9"), "{e}");
+    }
 }

@@ -87,6 +87,11 @@ pub struct TrainSettings {
     pub prop: Propagator,
     /// Rollout length (alpha, beta, mu are tuned after training).
     pub steps: u16,
+    /// Width of the exported fixed-point weights: int16 by default, which
+    /// on the 1500 evaluation queries changed 2-3 times fewer outcomes
+    /// between f32 and fixed point than int8 (models/README.md), for 20 %
+    /// more blob.
+    pub weight_bits: s3f_core::mlp::WeightBits,
     /// Tune alpha, beta, mu on the validation rollouts.
     pub tune_reward: bool,
     /// Stop (as if killed) after this many epochs of the run, checkpoint
@@ -123,6 +128,7 @@ impl TrainSettings {
             encoding: s3f_core::policy::ENCODING,
             prop: Propagator::default(),
             steps: SteerSettings::default().steps,
+            weight_bits: s3f_core::mlp::WeightBits::I16,
             tune_reward: true,
             stop_after: None,
         }
@@ -632,6 +638,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         tau: s.prop.tau,
         substeps: s.prop.substeps,
         steer: st,
+        weight_bits: s.weight_bits,
     };
     let base_steer = SteerSettings {
         steps: s.steps,
