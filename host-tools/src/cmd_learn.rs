@@ -663,6 +663,10 @@ pub struct RolloutArgs {
     /// a recovery controller, the quadrotor, use it).
     #[arg(long, default_value_t = s3f_core::steer::SteerSettings::default().lookahead)]
     lookahead: u16,
+    /// Aim-point corrections when the rollout misses the goal by more than
+    /// the model's mu (s3f-core's `SteerSettings::retarget`; 0: off).
+    #[arg(long, default_value_t = s3f_core::steer::SteerSettings::default().retarget)]
+    retarget: u8,
     /// Gauss-Newton iterations on the rollout's controls (0: the paper's
     /// steering function, unrefined).
     #[arg(long, default_value_t = 0)]
@@ -694,6 +698,7 @@ impl RolloutArgs {
             fixed_point,
             bounded: !self.unbounded,
             lookahead: self.lookahead,
+            retarget: self.retarget,
             refine: self.refine_settings()?,
         })
     }

@@ -258,6 +258,7 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             let steer_settings = SteerSettings {
                 bounded: s.steering.bounded,
                 lookahead: s.steering.lookahead,
+                retarget: s.steering.retarget,
                 ..planner_steer(model_steer, s.rrt_star.r_error, s.steer_steps)
             };
             anyhow::ensure!(

@@ -47,6 +47,8 @@ pub struct Options {
     pub bounded: bool,
     /// The safety filter's look-ahead in steps ([`SteerSettings::lookahead`]).
     pub lookahead: u16,
+    /// Aim-point corrections ([`SteerSettings::retarget`]).
+    pub retarget: u8,
     /// Terminal refinement after the rollout (off by default).
     pub refine: RefineSettings,
 }
@@ -58,6 +60,7 @@ impl Default for Options {
             fixed_point: false,
             bounded: SteerSettings::default().bounded,
             lookahead: SteerSettings::default().lookahead,
+            retarget: SteerSettings::default().retarget,
             refine: RefineSettings::default(),
         }
     }
@@ -81,6 +84,7 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     let st = SteerSettings {
         bounded: o.bounded,
         lookahead: o.lookahead,
+        retarget: o.retarget,
         ..m.header.steer_settings()
     };
     let mut policy = MlpPolicy::new(robot, m, o.fixed_point).map_err(|e| anyhow!("{e}"))?;

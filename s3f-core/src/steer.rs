@@ -13,7 +13,7 @@ use crate::integrate::Propagator;
 use crate::planner::{Controls, Segment, Steer, MAX_EDGE_SEGMENTS};
 use crate::refine::{refine_rollout, RefineSettings, RefineWork};
 use crate::robot::{DimKind, Dynamics};
-use crate::space::{distance, normalize};
+use crate::space::{difference, distance, normalize};
 use crate::{Error, Real};
 
 /// A feedback policy `pi(x, x_goal) -> u`, held constant for one `tau`.
@@ -47,6 +47,13 @@ pub struct SteerSettings {
     /// for the quadrotor: 10 and 15 see too little of the levelling, 30
     /// makes the steering slow.
     pub lookahead: u16,
+    /// Aim-point corrections after the rollout (0: the paper's single
+    /// rollout). When the chosen end is farther than `mu` from the goal,
+    /// the policy is rolled out again toward an aim point moved by the miss
+    /// (`aim += goal - end`, angles the short way, clamped into the state
+    /// bounds), and the rollout whose end has the best reward toward the
+    /// real goal is kept. A runtime choice, not stored in a model.
+    pub retarget: u8,
 }
 
 impl Default for SteerSettings {
@@ -58,6 +65,7 @@ impl Default for SteerSettings {
             mu: 0.2,
             bounded: true,
             lookahead: 20,
+            retarget: 0,
         }
     }
 }
@@ -116,13 +124,62 @@ where
 
 /// [`rollout`] that stops at the first step whose state `valid` refuses (a
 /// planner's collision check) and cuts among the steps before it, so a
-/// rollout into an obstacle costs only the steps up to it.
+/// rollout into an obstacle costs only the steps up to it. With
+/// `settings.retarget`, the aim-point corrections described there.
 pub fn rollout_valid<D, P, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
     policy: &mut P,
     settings: &SteerSettings,
     xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+) -> Option<Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    let mut best = rollout_aimed(robot, prop, policy, settings, xa, xb, xb, valid)?;
+    let mut aim = *xb;
+    for _ in 0..settings.retarget {
+        let Some(end) = best.states.last() else {
+            break;
+        };
+        if distance(robot, end, xb) <= settings.mu {
+            break;
+        }
+        // Move the aim by the last miss (a fixed-point iteration on the
+        // aim point: the policy's closed loop does the rest).
+        let miss = difference::<D, NX, NU>(end, xb);
+        for ((a, m), (&(lo, hi), kind)) in aim
+            .iter_mut()
+            .zip(miss)
+            .zip(robot.state_bounds().iter().zip(D::KINDS))
+        {
+            *a += m;
+            if kind != (DimKind::Angle { wrap: true }) {
+                *a = a.clamp(lo, hi);
+            }
+        }
+        normalize::<D, NX, NU>(&mut aim);
+        match rollout_aimed(robot, prop, policy, settings, xa, &aim, xb, valid) {
+            Some(r) if r.reward > best.reward => best = r,
+            Some(_) => {}
+            None => break,
+        }
+    }
+    Some(best)
+}
+
+/// One rollout whose policy aims at `aim`, cut by the reward toward `xb`.
+#[allow(clippy::too_many_arguments)]
+fn rollout_aimed<D, P, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    policy: &mut P,
+    settings: &SteerSettings,
+    xa: &[Real; NX],
+    aim: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
 ) -> Option<Rollout<NX, NU>>
@@ -140,7 +197,7 @@ where
     let (mut best_k, mut best_r) = (0usize, Real::NEG_INFINITY);
     for k in 0..settings.steps as usize {
         let u;
-        (x, u) = policy_step(robot, prop, policy, settings, &x, xb);
+        (x, u) = policy_step(robot, prop, policy, settings, &x, aim);
         if x.iter().any(|v| !v.is_finite()) {
             return None;
         }
@@ -528,6 +585,54 @@ mod tests {
                 0.0,
             ]
         }
+    }
+
+    /// [`BangBang`] that stops `short` metres before its goal, counting its
+    /// calls.
+    struct Short {
+        short: Real,
+        calls: usize,
+    }
+    impl Policy<4, 2> for Short {
+        fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+            self.calls += 1;
+            let mut g = *g;
+            g[0] -= self.short;
+            BangBang.control(x, &g)
+        }
+    }
+
+    #[test]
+    fn retargeting_corrects_a_systematic_miss() {
+        let (d, p) = (Dubins::default(), Propagator::default());
+        let goal = [4.0, 0.0, 0.0, 0.0];
+        let run = |short: Real, retarget: u8| {
+            let st = SteerSettings {
+                retarget,
+                ..SteerSettings::default()
+            };
+            let mut pol = Short { short, calls: 0 };
+            let r = rollout(&d, &p, &mut pol, &st, &[0.0; 4], &goal).unwrap();
+            let miss = distance(&d, r.states.last().unwrap(), &goal);
+            (r, miss, pol.calls)
+        };
+        // Stopping 0.8 m short: one rollout misses by about that; moving
+        // the aim by the miss lands within mu, and the reward says so.
+        let (r0, miss0, _) = run(0.8, 0);
+        let (r2, miss2, _) = run(0.8, 2);
+        assert!(miss0 > 0.6, "{miss0}");
+        assert!(miss2 < 0.2, "{miss2}");
+        assert!(r2.reward > r0.reward);
+        // The kept controls replay onto the kept end.
+        let mut x = [0.0; 4];
+        for s in &r2.controls {
+            x = p.propagate(&d, &x, &s.u, s.steps as u32);
+        }
+        assert!(distance(&d, &x, r2.states.last().unwrap()) < 1e-4);
+        // A rollout that arrives (within mu) is not rolled out again.
+        let (a0, _, calls0) = run(0.0, 0);
+        let (a3, _, calls3) = run(0.0, 3);
+        assert_eq!((a0, calls0), (a3, calls3));
     }
 
     #[test]
