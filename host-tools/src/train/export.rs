@@ -142,6 +142,28 @@ struct HeaderV2<'a> {
     q_weights: &'a [u8],
 }
 
+impl<'a> From<ModelHeader<'a>> for HeaderV2<'a> {
+    /// Everything but `q_bits` (what [`requantize`] needs of either format).
+    fn from(h: ModelHeader<'a>) -> Self {
+        Self {
+            robot: h.robot,
+            widths: h.widths,
+            encoding: h.encoding,
+            input_mean: h.input_mean,
+            input_scale: h.input_scale,
+            tau: h.tau,
+            substeps: h.substeps,
+            steps: h.steps,
+            alpha: h.alpha,
+            beta: h.beta,
+            mu: h.mu,
+            align: h.align,
+            f32_weights: h.f32_weights,
+            q_weights: h.q_weights,
+        }
+    }
+}
+
 /// `blob` (format 2 or the current one, any robot) with its fixed-point
 /// weights requantised from its f32 weights at `bits`, everything else
 /// kept; and the robot it is for.
@@ -163,25 +185,7 @@ pub fn requantize(blob: &[u8], bits: WeightBits) -> Result<(Vec<u8>, String)> {
     );
     let h: HeaderV2 = match version {
         2 => postcard::from_bytes(body)?,
-        v if v == FORMAT_VERSION => {
-            let h: ModelHeader = postcard::from_bytes(body)?;
-            HeaderV2 {
-                robot: h.robot,
-                widths: h.widths,
-                encoding: h.encoding,
-                input_mean: h.input_mean,
-                input_scale: h.input_scale,
-                tau: h.tau,
-                substeps: h.substeps,
-                steps: h.steps,
-                alpha: h.alpha,
-                beta: h.beta,
-                mu: h.mu,
-                align: h.align,
-                f32_weights: h.f32_weights,
-                q_weights: h.q_weights,
-            }
-        }
+        v if v == FORMAT_VERSION => postcard::from_bytes::<ModelHeader>(body)?.into(),
         v => anyhow::bail!("model format version {v} is not supported (2 or {FORMAT_VERSION})"),
     };
     let widths: Vec<usize> = h.widths.iter().map(|&w| w as usize).collect();
@@ -283,23 +287,7 @@ mod tests {
     fn requantize_upgrades_format_2_and_refuses_bad_blobs() {
         let b8 = dubins(WeightBits::I8);
         let m = s3f_core::model::load(&b8, "dubins", 6, 2).unwrap();
-        let h = &m.header;
-        let v2 = HeaderV2 {
-            robot: h.robot,
-            widths: h.widths.clone(),
-            encoding: h.encoding,
-            input_mean: h.input_mean.clone(),
-            input_scale: h.input_scale.clone(),
-            tau: h.tau,
-            substeps: h.substeps,
-            steps: h.steps,
-            alpha: h.alpha,
-            beta: h.beta,
-            mu: h.mu,
-            align: &[],
-            f32_weights: h.f32_weights,
-            q_weights: h.q_weights,
-        };
+        let v2: HeaderV2 = m.header.clone().into();
         let body = postcard::to_allocvec(&v2).unwrap();
         let mut old = MAGIC.to_vec();
         old.extend(2u16.to_le_bytes());
