@@ -88,7 +88,7 @@ pub struct TrainSettings {
     /// Rollout length (alpha, beta, mu are tuned after training).
     pub steps: u16,
     /// Width of the exported fixed-point weights: int16 by default, which
-    /// on the 1500 evaluation queries changed 2-3 times fewer outcomes
+    /// on the 1500 evaluation queries changed 2-7 times fewer outcomes
     /// between f32 and fixed point than int8 (models/README.md), for 20 %
     /// more blob.
     pub weight_bits: s3f_core::mlp::WeightBits,
