@@ -48,11 +48,15 @@ pub struct SteerSettings {
     /// makes the steering slow.
     pub lookahead: u16,
     /// Aim-point corrections after the rollout (0: the paper's single
-    /// rollout). When the chosen end is farther than `mu` from the goal,
-    /// the policy is rolled out again toward an aim point moved by the miss
-    /// (`aim += goal - end`, angles the short way, clamped into the state
-    /// bounds), and the rollout whose end has the best reward toward the
-    /// real goal is kept. A runtime choice, not stored in a model.
+    /// rollout). While the best rollout's end is farther than `mu` from the
+    /// goal, the policy is rolled out again toward an aim point moved by the
+    /// last rollout's miss (`aim += goal - end`, angles the short way,
+    /// clamped into the state bounds: a fixed-point iteration on the aim),
+    /// and the rollout whose end has the best reward toward the real goal
+    /// is kept. (Stepping by the best rollout's miss instead, so that a
+    /// rejected correction is followed by a longer step the same way,
+    /// measured worse: trailer all three 65.9 against 66.9 %, quadrotor
+    /// 49.6 against 51.2 %.) A runtime choice, not stored in a model.
     pub retarget: u8,
 }
 
@@ -141,16 +145,17 @@ where
 {
     let mut best = rollout_aimed(robot, prop, policy, settings, xa, xb, xb, valid)?;
     let mut aim = *xb;
+    let mut last_end = best.states.last().copied();
     for _ in 0..settings.retarget {
-        let Some(end) = best.states.last() else {
+        let (Some(end), Some(best_end)) = (last_end, best.states.last()) else {
             break;
         };
-        if distance(robot, end, xb) <= settings.mu {
+        if distance(robot, best_end, xb) <= settings.mu {
             break;
         }
-        // Move the aim by the last miss (a fixed-point iteration on the
-        // aim point: the policy's closed loop does the rest).
-        let miss = difference::<D, NX, NU>(end, xb);
+        // Move the aim by the last rollout's miss (a fixed-point iteration
+        // on the aim point; the policy's closed loop does the rest).
+        let miss = difference::<D, NX, NU>(&end, xb);
         for ((a, m), (&(lo, hi), kind)) in aim
             .iter_mut()
             .zip(miss)
@@ -163,8 +168,12 @@ where
         }
         normalize::<D, NX, NU>(&mut aim);
         match rollout_aimed(robot, prop, policy, settings, xa, &aim, xb, valid) {
-            Some(r) if r.reward > best.reward => best = r,
-            Some(_) => {}
+            Some(r) => {
+                last_end = r.states.last().copied();
+                if r.reward > best.reward {
+                    best = r;
+                }
+            }
             None => break,
         }
     }
