@@ -173,14 +173,8 @@ pub fn cmd_requantize(a: RequantizeArgs) -> Result<()> {
     let (out, robot) = host_tools::train::export::requantize(&blob, a.bits)
         .with_context(|| format!("cannot requantize {}", a.model.display()))?;
     // What is written must load as the robot's model.
-    fn check<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
-        _: D,
-        blob: &[u8],
-    ) -> Result<()> {
-        host_tools::steering::load::<D, NX, NU>(blob).map(|_| ())
-    }
     let robot: RobotKind = robot.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
-    with_robot!(robot, |r| check(r, &out))?;
+    host_tools::steering::check_blob(robot, &out)?;
     std::fs::write(&a.out, &out).with_context(|| format!("cannot write {}", a.out.display()))?;
     println!(
         "wrote {} ({} bytes, {robot}, {}-bit fixed-point weights)",

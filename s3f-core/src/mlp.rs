@@ -219,11 +219,6 @@ impl<'a> DenseQ<'a> {
         n_in * n_out * bits.bytes() + 8 * n_out
     }
 
-    /// The weights' width.
-    pub fn bits(&self) -> WeightBits {
-        self.bits
-    }
-
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
         let x = &x[..self.n_in.min(x.len())];
         let row_bytes = self.n_in * self.bits.bytes();

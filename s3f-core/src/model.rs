@@ -176,6 +176,28 @@ fn layers<'a, L>(
     Ok(out)
 }
 
+/// A blob's format version and its checksummed body, whatever the version
+/// (so a host tool can read an older format): refuses a short blob, a bad
+/// magic, a body shorter than declared and a checksum mismatch.
+pub fn checked_body(blob: &[u8]) -> Result<(u16, &[u8]), ModelError> {
+    if blob.len() < PREFIX {
+        return Err(ModelError::Truncated);
+    }
+    if blob[..4] != MAGIC {
+        return Err(ModelError::BadMagic);
+    }
+    let version = u16::from_le_bytes([blob[4], blob[5]]);
+    let len = u32::from_le_bytes([blob[6], blob[7], blob[8], blob[9]]) as usize;
+    let crc = u32::from_le_bytes([blob[10], blob[11], blob[12], blob[13]]);
+    let body = blob
+        .get(PREFIX..PREFIX + len)
+        .ok_or(ModelError::Truncated)?;
+    if crc32fast::hash(body) != crc {
+        return Err(ModelError::Corrupted);
+    }
+    Ok((version, body))
+}
+
 /// Check and load a blob for `robot` with `inputs` and `outputs`.
 pub fn load<'a>(
     blob: &'a [u8],
@@ -194,23 +216,9 @@ pub fn load_with<'a>(
     outputs: usize,
     inputs_for: impl Fn(u8) -> Option<usize>,
 ) -> Result<Model<'a>, ModelError> {
-    if blob.len() < PREFIX {
-        return Err(ModelError::Truncated);
-    }
-    if blob[..4] != MAGIC {
-        return Err(ModelError::BadMagic);
-    }
-    let version = u16::from_le_bytes([blob[4], blob[5]]);
+    let (version, body) = checked_body(blob)?;
     if version != FORMAT_VERSION {
         return Err(ModelError::UnsupportedVersion(version));
-    }
-    let len = u32::from_le_bytes([blob[6], blob[7], blob[8], blob[9]]) as usize;
-    let crc = u32::from_le_bytes([blob[10], blob[11], blob[12], blob[13]]);
-    let body = blob
-        .get(PREFIX..PREFIX + len)
-        .ok_or(ModelError::Truncated)?;
-    if crc32fast::hash(body) != crc {
-        return Err(ModelError::Corrupted);
     }
     let header: ModelHeader<'a> = postcard::from_bytes(body).map_err(|_| ModelError::Malformed)?;
     if header.robot != robot {

@@ -168,21 +168,8 @@ impl<'a> From<ModelHeader<'a>> for HeaderV2<'a> {
 /// weights requantised from its f32 weights at `bits`, everything else
 /// kept; and the robot it is for.
 pub fn requantize(blob: &[u8], bits: WeightBits) -> Result<(Vec<u8>, String)> {
-    use s3f_core::model::{ModelHeader, FORMAT_VERSION, MAGIC};
-    ensure!(
-        blob.len() >= 14 && blob[..4] == MAGIC,
-        "not an s3f model blob"
-    );
-    let version = u16::from_le_bytes([blob[4], blob[5]]);
-    let len = u32::from_le_bytes([blob[6], blob[7], blob[8], blob[9]]) as usize;
-    let crc = u32::from_le_bytes([blob[10], blob[11], blob[12], blob[13]]);
-    let body = blob
-        .get(14..14 + len)
-        .ok_or_else(|| anyhow::anyhow!("model blob is truncated"))?;
-    ensure!(
-        crc32fast::hash(body) == crc,
-        "model blob checksum mismatch (corrupted)"
-    );
+    use s3f_core::model::{checked_body, ModelHeader, FORMAT_VERSION};
+    let (version, body) = checked_body(blob).map_err(|e| anyhow::anyhow!("{e}"))?;
     let h: HeaderV2 = match version {
         2 => postcard::from_bytes(body)?,
         v if v == FORMAT_VERSION => postcard::from_bytes::<ModelHeader>(body)?.into(),
