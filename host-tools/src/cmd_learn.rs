@@ -661,6 +661,11 @@ pub struct RolloutArgs {
     /// the model's mu (s3f-core's `SteerSettings::retarget`; 0: off).
     #[arg(long, default_value_t = s3f_core::steer::SteerSettings::default().retarget)]
     retarget: u8,
+    /// Also roll out the policy's images under the robot's symmetries (the
+    /// car's and trailer's mirror, the quadrotor's half turn in yaw) and
+    /// keep the best reward (s3f-core's `SteerSettings::symmetric`).
+    #[arg(long)]
+    symmetric: bool,
     /// Gauss-Newton iterations on the rollout's controls (0: the paper's
     /// steering function, unrefined).
     #[arg(long, default_value_t = 0)]
@@ -693,6 +698,7 @@ impl RolloutArgs {
             bounded: !self.unbounded,
             lookahead: self.lookahead,
             retarget: self.retarget,
+            symmetric: self.symmetric,
             refine: self.refine_settings()?,
         })
     }

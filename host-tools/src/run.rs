@@ -259,6 +259,7 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 bounded: s.steering.bounded,
                 lookahead: s.steering.lookahead,
                 retarget: s.steering.retarget,
+                symmetric: s.steering.symmetric,
                 ..planner_steer(model_steer, s.rrt_star.r_error, s.steer_steps)
             };
             anyhow::ensure!(

@@ -49,6 +49,8 @@ pub struct Options {
     pub lookahead: u16,
     /// Aim-point corrections ([`SteerSettings::retarget`]).
     pub retarget: u8,
+    /// Also steer with the policy's symmetric images ([`SteerSettings::symmetric`]).
+    pub symmetric: bool,
     /// Terminal refinement after the rollout (off by default).
     pub refine: RefineSettings,
 }
@@ -61,6 +63,7 @@ impl Default for Options {
             bounded: SteerSettings::default().bounded,
             lookahead: SteerSettings::default().lookahead,
             retarget: SteerSettings::default().retarget,
+            symmetric: SteerSettings::default().symmetric,
             refine: RefineSettings::default(),
         }
     }
@@ -85,6 +88,7 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         bounded: o.bounded,
         lookahead: o.lookahead,
         retarget: o.retarget,
+        symmetric: o.symmetric,
         ..m.header.steer_settings()
     };
     let mut policy = MlpPolicy::new(robot, m, o.fixed_point).map_err(|e| anyhow!("{e}"))?;

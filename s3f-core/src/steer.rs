@@ -12,7 +12,7 @@
 use crate::integrate::Propagator;
 use crate::planner::{Controls, Segment, Steer, MAX_EDGE_SEGMENTS};
 use crate::refine::{refine_rollout, RefineSettings, RefineWork};
-use crate::robot::{DimKind, Dynamics};
+use crate::robot::{DimKind, Dynamics, Symmetry};
 use crate::space::{difference, distance, normalize};
 use crate::{Error, Real};
 
@@ -58,6 +58,16 @@ pub struct SteerSettings {
     /// measured worse: trailer all three 65.9 against 66.9 %, quadrotor
     /// 49.6 against 51.2 %.) A runtime choice, not stored in a model.
     pub retarget: u8,
+    /// Also roll out the policy conjugated by each of the robot's
+    /// time-preserving symmetries ([`Dynamics::SYMMETRIES`]: the car's and
+    /// the trailer's mirror image, the quadrotor's half turn in yaw) and keep
+    /// the rollout with the best reward (not in the paper). Why: a learned
+    /// policy is not exactly equivariant, so its image under a symmetry is a
+    /// second, different steering function of the same robot, and which of
+    /// the two arrives varies from query to query; the reward, known
+    /// onboard, picks. Costs one more rollout per symmetry. A runtime
+    /// choice, not stored in a model.
+    pub symmetric: bool,
 }
 
 impl Default for SteerSettings {
@@ -70,6 +80,7 @@ impl Default for SteerSettings {
             bounded: true,
             lookahead: 20,
             retarget: 0,
+            symmetric: false,
         }
     }
 }
@@ -129,8 +140,70 @@ where
 /// [`rollout`] that stops at the first step whose state `valid` refuses (a
 /// planner's collision check) and cuts among the steps before it, so a
 /// rollout into an obstacle costs only the steps up to it. With
-/// `settings.retarget`, the aim-point corrections described there.
+/// `settings.retarget`, the aim-point corrections described there; with
+/// `settings.symmetric`, the same for the policy's symmetric images, the
+/// best reward kept (ties keep the policy's own rollout).
 pub fn rollout_valid<D, P, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    policy: &mut P,
+    settings: &SteerSettings,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+) -> Option<Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    let mut best = rollout_corrected(robot, prop, policy, settings, xa, xb, valid);
+    if !settings.symmetric {
+        return best;
+    }
+    for sym in D::SYMMETRIES.iter().filter(|s| !s.reverses_time) {
+        let mut image = Conjugate::<D, P, NX, NU> {
+            inner: policy,
+            sym,
+            robot: core::marker::PhantomData,
+        };
+        let Some(r) = rollout_corrected(robot, prop, &mut image, settings, xa, xb, valid) else {
+            continue;
+        };
+        if best.as_ref().is_none_or(|b| r.reward > b.reward) {
+            best = Some(r);
+        }
+    }
+    best
+}
+
+/// A policy seen through a symmetry M of its robot: `M_u^-1 pi(M x, M g)`.
+/// Its rollouts are the images under M^-1 of the policy's rollouts between
+/// the images of the query (the dynamics commute with M), so it steers the
+/// same robot, differently wherever the learned policy is not equivariant.
+pub struct Conjugate<'a, D, P, const NX: usize, const NU: usize> {
+    /// The policy conjugated.
+    pub inner: &'a mut P,
+    /// The symmetry (time-preserving: a time-reversing map swaps start and goal).
+    pub sym: &'a Symmetry<NX, NU>,
+    /// The robot whose angles are wrapped.
+    pub robot: core::marker::PhantomData<D>,
+}
+
+impl<D, P, const NX: usize, const NU: usize> Policy<NX, NU> for Conjugate<'_, D, P, NX, NU>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    fn control(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> [Real; NU] {
+        let (mut mx, mut mg) = (self.sym.state(x), self.sym.state(goal));
+        normalize::<D, NX, NU>(&mut mx);
+        normalize::<D, NX, NU>(&mut mg);
+        self.sym.control_inverse(&self.inner.control(&mx, &mg))
+    }
+}
+
+/// The aim-point corrected rollout of one policy (see [`SteerSettings::retarget`]).
+fn rollout_corrected<D, P, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
     policy: &mut P,
@@ -642,6 +715,60 @@ mod tests {
         let (a0, _, calls0) = run(0.0, 0);
         let (a3, _, calls3) = run(0.0, 3);
         assert_eq!((a0, calls0), (a3, calls3));
+    }
+
+    /// [`BangBang`], but 0.8 m short when its goal lies to its left: not
+    /// mirror-equivariant.
+    struct Lopsided;
+    impl Policy<4, 2> for Lopsided {
+        fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+            let short = if g[1] > x[1] { 0.8 } else { 0.0 };
+            Short { short, calls: 0 }.control(x, g)
+        }
+    }
+
+    #[test]
+    fn symmetric_images_steer_where_the_policy_misses() {
+        let (d, p) = (Dubins::default(), Propagator::default());
+        let run = |pol: &mut dyn Policy<4, 2>, symmetric: bool, goal: &[Real; 4]| {
+            let st = SteerSettings {
+                symmetric,
+                ..SteerSettings::default()
+            };
+            struct Dyn<'a>(&'a mut dyn Policy<4, 2>);
+            impl Policy<4, 2> for Dyn<'_> {
+                fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+                    self.0.control(x, g)
+                }
+            }
+            rollout(&d, &p, &mut Dyn(pol), &st, &[0.0; 4], goal).unwrap()
+        };
+        // The goal a hair to the left: the policy stops short, its mirror
+        // image (which sees the goal to its right) arrives, and is kept.
+        let goal = [4.0, 0.001, 0.0, 0.0];
+        let plain = run(&mut Lopsided, false, &goal);
+        let sym = run(&mut Lopsided, true, &goal);
+        let miss = |r: &Rollout<4, 2>| distance(&d, r.states.last().unwrap(), &goal);
+        assert!(miss(&plain) > 0.6, "{}", miss(&plain));
+        assert!(miss(&sym) < 0.2, "{}", miss(&sym));
+        assert!(sym.reward > plain.reward);
+        // Its controls drive the robot itself (not its image) to the end.
+        let mut x = [0.0; 4];
+        for s in &sym.controls {
+            x = p.propagate(&d, &x, &s.u, s.steps as u32);
+        }
+        assert!(distance(&d, &x, sym.states.last().unwrap()) < 1e-4);
+        // Mirrored, the query is the policy's good side: nothing to gain,
+        // and an equivariant policy's image ties and the rollout stands.
+        let right = [4.0, -0.001, 0.0, 0.0];
+        assert_eq!(
+            run(&mut Lopsided, true, &right),
+            run(&mut Lopsided, false, &right)
+        );
+        assert_eq!(
+            run(&mut BangBang, true, &goal),
+            run(&mut BangBang, false, &goal)
+        );
     }
 
     #[test]

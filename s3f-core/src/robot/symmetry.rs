@@ -80,6 +80,18 @@ impl<const NX: usize, const NU: usize> Symmetry<NX, NU> {
         core::array::from_fn(|j| u[self.control_src[j]] * c::<S>(self.control_sign[j] as f64))
     }
 
+    /// The control whose image is `v` (signs are ±1 and the sources a
+    /// permutation, so `u[src[j]] = sign[j] v[j]`).
+    pub fn control_inverse<S: Scalar>(&self, v: &[S; NU]) -> [S; NU] {
+        let mut u = *v;
+        for (j, &vj) in v.iter().enumerate() {
+            if let Some(uj) = u.get_mut(self.control_src[j]) {
+                *uj = vj * c::<S>(self.control_sign[j] as f64);
+            }
+        }
+        u
+    }
+
     /// Whether the map is a symmetry of `robot` at (x, u): the image
     /// dynamics equal the mapped dynamics, negated if time is reversed,
     /// within `tol` per dimension.
@@ -146,6 +158,9 @@ mod tests {
                 let u: [f64; NU] = core::array::from_fn(|j| rng.uniform(cb[j].0, cb[j].1) as f64);
                 // 1e-5: offsets are f32 (pi to 9e-8, times thrusts of ~30 N / kg).
                 assert!(sym.check(&robot, &x, &u, 1e-5), "{}: {}", D::NAME, sym.name);
+                let u32_: [f32; NU] = core::array::from_fn(|j| u[j] as f32);
+                assert_eq!(sym.control_inverse(&sym.control(&u32_)), u32_);
+                assert_eq!(sym.control(&sym.control_inverse(&u32_)), u32_);
             }
         }
     }
