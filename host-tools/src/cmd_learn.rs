@@ -661,11 +661,12 @@ pub struct RolloutArgs {
     /// the model's mu (s3f-core's `SteerSettings::retarget`; 0: off).
     #[arg(long, default_value_t = s3f_core::steer::SteerSettings::default().retarget)]
     retarget: u8,
-    /// Also roll out the policy's images under the robot's symmetries (the
-    /// car's and trailer's mirror, the quadrotor's half turn in yaw) and
-    /// keep the best reward (s3f-core's `SteerSettings::symmetric`).
+    /// Roll out the policy alone: without its images under the robot's
+    /// symmetries (the car's and trailer's mirror, the quadrotor's half
+    /// turn in yaw), which by default are rolled out too and the best
+    /// reward kept (s3f-core's `SteerSettings::symmetric`).
     #[arg(long)]
-    symmetric: bool,
+    no_symmetric: bool,
     /// Gauss-Newton iterations on the rollout's controls (0: the paper's
     /// steering function, unrefined).
     #[arg(long, default_value_t = 0)]
@@ -698,7 +699,7 @@ impl RolloutArgs {
             bounded: !self.unbounded,
             lookahead: self.lookahead,
             retarget: self.retarget,
-            symmetric: self.symmetric,
+            symmetric: !self.no_symmetric,
             refine: self.refine_settings()?,
         })
     }

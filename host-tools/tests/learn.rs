@@ -195,6 +195,31 @@ fn dataset_train_steer_and_evaluate() {
     for (p, r) in miss(&res).into_iter().zip(miss(&refined)) {
         assert!(r <= p + 1e-3, "refined {r} against plain {p}");
     }
+    // With the policy's mirror image as a second candidate (the default),
+    // every kept rollout's reward R(t) is at least the policy's own one's.
+    let plain = d.join("steer-plain.csv");
+    ok(steer(&["--no-symmetric"], &plain));
+    let st = m.header.steer_settings();
+    let starts = [[0.0f32, 0.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0]];
+    let reward = |path: &Path| -> Vec<f32> {
+        std::fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .skip(1)
+            .zip(starts.iter().zip(goals))
+            .map(|(l, (a, g))| {
+                let v: Vec<f32> = l.split(',').map(|v| v.parse().unwrap()).collect();
+                let g = g.map(|x| x as f32);
+                let robot = s3f_core::robot::Dubins::default();
+                let end = [v[2], v[3], v[4], v[5]];
+                let ds = s3f_core::space::distance(&robot, a, &g);
+                st.reward(ds, s3f_core::space::distance(&robot, &end, &g), v[1])
+            })
+            .collect()
+    };
+    for (s, p) in reward(&res).into_iter().zip(reward(&plain)) {
+        assert!(s >= p - 1e-3, "symmetric {s} against plain {p}");
+    }
     let bad = steer(
         &["--refine", "3", "--refine-tolerance", "0"],
         &d.join("never.csv"),
