@@ -667,6 +667,12 @@ pub struct RolloutArgs {
     /// reward kept (s3f-core's `SteerSettings::symmetric`).
     #[arg(long)]
     no_symmetric: bool,
+    /// Also steer backwards in time through the robot's time-reversing
+    /// symmetries (the path driven backwards): roll the policy out from the
+    /// goal's image toward the start's and replay it in reverse from the
+    /// start (s3f-core's `SteerSettings::reversed`).
+    #[arg(long)]
+    reversed: bool,
     /// Gauss-Newton iterations on the rollout's controls (0: the paper's
     /// steering function, unrefined).
     #[arg(long, default_value_t = 0)]
@@ -700,6 +706,7 @@ impl RolloutArgs {
             lookahead: self.lookahead,
             retarget: self.retarget,
             symmetric: !self.no_symmetric,
+            reversed: self.reversed,
             refine: self.refine_settings()?,
         })
     }

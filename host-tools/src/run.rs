@@ -260,6 +260,7 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 lookahead: s.steering.lookahead,
                 retarget: s.steering.retarget,
                 symmetric: s.steering.symmetric,
+                reversed: s.steering.reversed,
                 ..planner_steer(model_steer, s.rrt_star.r_error, s.steer_steps)
             };
             anyhow::ensure!(

@@ -51,6 +51,8 @@ pub struct Options {
     pub retarget: u8,
     /// Also steer with the policy's symmetric images ([`SteerSettings::symmetric`]).
     pub symmetric: bool,
+    /// Also steer backwards through the time-reversing symmetries ([`SteerSettings::reversed`]).
+    pub reversed: bool,
     /// Terminal refinement after the rollout (off by default).
     pub refine: RefineSettings,
 }
@@ -64,6 +66,7 @@ impl Default for Options {
             lookahead: SteerSettings::default().lookahead,
             retarget: SteerSettings::default().retarget,
             symmetric: SteerSettings::default().symmetric,
+            reversed: SteerSettings::default().reversed,
             refine: RefineSettings::default(),
         }
     }
@@ -89,6 +92,7 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         lookahead: o.lookahead,
         retarget: o.retarget,
         symmetric: o.symmetric,
+        reversed: o.reversed,
         ..m.header.steer_settings()
     };
     let mut policy = MlpPolicy::new(robot, m, o.fixed_point).map_err(|e| anyhow!("{e}"))?;

@@ -13,7 +13,7 @@ use crate::integrate::Propagator;
 use crate::planner::{Controls, Segment, Steer, MAX_EDGE_SEGMENTS};
 use crate::refine::{refine_rollout, RefineSettings, RefineWork};
 use crate::robot::{DimKind, Dynamics, Symmetry};
-use crate::space::{difference, distance, normalize};
+use crate::space::{difference, distance, in_bounds, normalize};
 use crate::{Error, Real};
 
 /// A feedback policy `pi(x, x_goal) -> u`, held constant for one `tau`.
@@ -73,6 +73,16 @@ pub struct SteerSettings {
     /// cost. `false`: the paper's single rollout. A runtime choice, not
     /// stored in a model.
     pub symmetric: bool,
+    /// Also steer backwards in time through each time-reversing symmetry R
+    /// (not in the paper): roll the policy out from `R x_b` toward `R x_a`,
+    /// run the kept controls backwards (mapped by `R_u^-1`) from `x_a`, cut
+    /// at the best reward toward `x_b`, and keep it if it beats the others.
+    /// The image ends near `R x_a`, not on it, so the replay from `x_a`
+    /// starts off that trajectory: its reward, computed on the replay, says
+    /// how much that costs, and the replay ends where it leaves the state
+    /// bounds (no projection holds them open loop). One more rollout per
+    /// symmetry. A runtime choice, not stored in a model.
+    pub reversed: bool,
 }
 
 impl Default for SteerSettings {
@@ -86,6 +96,7 @@ impl Default for SteerSettings {
             lookahead: 20,
             retarget: 0,
             symmetric: true,
+            reversed: false,
         }
     }
 }
@@ -162,6 +173,17 @@ where
     P: Policy<NX, NU>,
 {
     let mut best = rollout_corrected(robot, prop, policy, settings, xa, xb, valid);
+    if settings.reversed {
+        for sym in D::SYMMETRIES.iter().filter(|s| s.reverses_time) {
+            let Some(r) = rollout_reversed(robot, prop, policy, settings, sym, xa, xb, valid)
+            else {
+                continue;
+            };
+            if best.as_ref().is_none_or(|b| r.reward > b.reward) {
+                best = Some(r);
+            }
+        }
+    }
     if !settings.symmetric {
         return best;
     }
@@ -205,6 +227,72 @@ where
         normalize::<D, NX, NU>(&mut mg);
         self.sym.control_inverse(&self.inner.control(&mx, &mg))
     }
+}
+
+/// Steering from `xa` to `xb` backwards in time through the time-reversing
+/// symmetry `sym` (see [`SteerSettings::reversed`]): the policy's rollout
+/// from `R xb` toward `R xa`, its controls mapped and replayed in reverse
+/// order from `xa`, cut at the best reward toward `xb`.
+#[allow(clippy::too_many_arguments)]
+fn rollout_reversed<D, P, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    policy: &mut P,
+    settings: &SteerSettings,
+    sym: &Symmetry<NX, NU>,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+) -> Option<Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    let ds = distance(robot, xa, xb);
+    if !(ds.is_finite() && ds > 0.0) {
+        return None;
+    }
+    let (mut ya, mut yb) = (sym.state(xb), sym.state(xa));
+    normalize::<D, NX, NU>(&mut ya);
+    normalize::<D, NX, NU>(&mut yb);
+    // Obstacles are the original robot's: the replay below is checked.
+    let image = rollout_aimed(robot, prop, policy, settings, &ya, &yb, &yb, &mut |_| true)?;
+    let mut states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS> = heapless::Vec::new();
+    let mut us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS> = heapless::Vec::new();
+    let (mut best_k, mut best_r) = (0usize, Real::NEG_INFINITY);
+    let mut x = *xa;
+    let steps = image
+        .controls
+        .iter()
+        .rev()
+        .flat_map(|s| core::iter::repeat_n(s.u, s.steps as usize));
+    for (k, v) in steps.enumerate() {
+        let u = sym.control_inverse(&v);
+        x = prop.propagate(robot, &x, &u, 1);
+        normalize::<D, NX, NU>(&mut x);
+        // The replay is open loop from off the image's trajectory, so no
+        // step projection holds its bounds: it ends where it leaves them.
+        if !in_bounds(robot, &x) || !valid(&x) {
+            break;
+        }
+        let r = settings.reward(ds, distance(robot, &x, xb), (k + 1) as Real * prop.tau);
+        states.push(x).ok()?;
+        us.push(u).ok()?;
+        if r > best_r {
+            best_r = r;
+            best_k = k + 1;
+        }
+    }
+    if best_k == 0 {
+        return None;
+    }
+    states.truncate(best_k);
+    Some(Rollout {
+        controls: merge_steps(&us[..best_k])?,
+        states,
+        duration: best_k as Real * prop.tau,
+        reward: best_r,
+    })
 }
 
 /// The aim-point corrected rollout of one policy (see [`SteerSettings::retarget`]).
@@ -773,6 +861,60 @@ mod tests {
         assert_eq!(
             run(&mut BangBang, true, &goal),
             run(&mut BangBang, false, &goal)
+        );
+    }
+
+    /// Bang-bang along x both ways, 0.8 m short of goals ahead (+x).
+    struct ShortAhead;
+    impl Policy<4, 2> for ShortAhead {
+        fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+            let d = g[0] - x[0] - if g[0] > x[0] { 0.8 } else { 0.0 };
+            let v = x[3];
+            let a = if d.abs() > v * v / 2.0 + 0.05 * v.abs() {
+                d.signum()
+            } else {
+                -v.signum()
+            };
+            [
+                if d.abs() < 0.02 && v.abs() < 0.05 {
+                    0.0
+                } else {
+                    a
+                },
+                0.0,
+            ]
+        }
+    }
+
+    #[test]
+    fn steering_backwards_in_time_replays_from_the_start() {
+        let (d, p) = (Dubins::default(), Propagator::default());
+        let goal = [4.0, 0.0, 0.0, 0.0];
+        let run = |reversed: bool| {
+            let st = SteerSettings {
+                symmetric: false,
+                reversed,
+                ..SteerSettings::default()
+            };
+            rollout(&d, &p, &mut ShortAhead, &st, &[0.0; 4], &goal).unwrap()
+        };
+        // Forward the policy stops short; the reversed query (from the
+        // goal back to the start, driven in reverse) it drives exactly, and
+        // that rollout run backwards from the start arrives.
+        let (fwd, rev) = (run(false), run(true));
+        let miss = |r: &Rollout<4, 2>| distance(&d, r.states.last().unwrap(), &goal);
+        assert!(miss(&fwd) > 0.6, "{}", miss(&fwd));
+        assert!(miss(&rev) < 0.2, "{}", miss(&rev));
+        assert!(rev.reward > fwd.reward);
+        assert!(rev.states.iter().all(|x| x[3] >= -1e-3), "driven forwards");
+        let mut x = [0.0; 4];
+        for s in &rev.controls {
+            x = p.propagate(&d, &x, &s.u, s.steps as u32);
+        }
+        assert!(distance(&d, &x, rev.states.last().unwrap()) < 1e-4);
+        assert_eq!(
+            rev.controls.iter().map(|s| s.steps as usize).sum::<usize>(),
+            rev.states.len()
         );
     }
 
