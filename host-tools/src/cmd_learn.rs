@@ -90,6 +90,12 @@ pub struct TrainArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Tune the reward on the steering as deployed by default (the policy
+    /// and its symmetric images, best reward kept) instead of the policy's
+    /// single rollout. Acts after the last epoch: `--resume` of a finished
+    /// run with it only retunes.
+    #[arg(long)]
+    tune_symmetric: bool,
     /// Stop after this many epochs, as if killed (tests resumption).
     #[arg(long, hide = true)]
     stop_after: Option<usize>,
@@ -124,6 +130,7 @@ pub fn cmd_train(a: TrainArgs) -> Result<()> {
     s.seed = a.seed;
     s.supervise = a.supervise;
     s.stop_after = a.stop_after;
+    s.tune_symmetric = a.tune_symmetric;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.threads.unwrap_or(0))
         .build()?;

@@ -94,6 +94,12 @@ pub struct TrainSettings {
     pub weight_bits: s3f_core::mlp::WeightBits,
     /// Tune alpha, beta, mu on the validation rollouts.
     pub tune_reward: bool,
+    /// Tune them on the steering as deployed by default: the policy and its
+    /// symmetric images, the best reward kept (s3f-core's
+    /// `SteerSettings::symmetric`), instead of the policy's single rollout
+    /// (how the shipped models were tuned). Not in the fingerprint: it acts
+    /// after the last epoch, so a finished run resumed with it only retunes.
+    pub tune_symmetric: bool,
     /// Stop (as if killed) after this many epochs of the run, checkpoint
     /// written; for testing resumption.
     pub stop_after: Option<usize>,
@@ -130,6 +136,7 @@ impl TrainSettings {
             steps: SteerSettings::default().steps,
             weight_bits: s3f_core::mlp::WeightBits::I16,
             tune_reward: true,
+            tune_symmetric: false,
             stop_after: None,
         }
     }
@@ -431,6 +438,77 @@ fn val_rollouts<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: us
             ))
         })
         .collect()
+}
+
+/// Full rollouts of the validation queries by the policy and, with
+/// `symmetric`, by its images under the robot's time-preserving symmetries
+/// (s3f-core's `steer::Conjugate`): per query, one distance sequence per
+/// candidate, the policy's first.
+fn val_candidates<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize>(
+    robot: D,
+    blob: &[u8],
+    queries: &[ValQuery<NX>],
+    prop: &Propagator,
+    steps: usize,
+    symmetric: bool,
+) -> Result<Vec<Vec<Vec<f32>>>> {
+    let m = steering::load::<D, NX, NU>(blob)?;
+    queries
+        .par_iter()
+        .map(|q| {
+            let mut p = MlpPolicy::new(robot, &m, false).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let st = SteerSettings::default();
+            let mut out = vec![steering::distances(
+                &robot, prop, &mut p, &st, steps, &q.start, &q.goal,
+            )];
+            let images = D::SYMMETRIES
+                .iter()
+                .filter(|m| symmetric && !m.reverses_time);
+            for sym in images {
+                let mut c = s3f_core::steer::Conjugate::<D, _, NX, NU> {
+                    inner: &mut p,
+                    sym,
+                    robot: core::marker::PhantomData,
+                };
+                out.push(steering::distances(
+                    &robot, prop, &mut c, &st, steps, &q.start, &q.goal,
+                ));
+            }
+            Ok(out)
+        })
+        .collect()
+}
+
+/// Score candidate rollouts under reward settings `s`: per query the
+/// candidate whose cut has the best reward (the first on ties), as the
+/// onboard steering keeps it.
+fn score_candidates<const NX: usize>(
+    c: &[Vec<Vec<f32>>],
+    queries: &[ValQuery<NX>],
+    ds: &[f32],
+    tau: f32,
+    s: &SteerSettings,
+) -> SteerScore {
+    let kept: Vec<Vec<f32>> = c
+        .iter()
+        .zip(ds)
+        .map(|(cands, &dsq)| {
+            let mut best: Option<(f32, &Vec<f32>)> = None;
+            for d in cands {
+                let k = steering::cut(d, dsq, tau, s);
+                let r = if k == 0 {
+                    f32::NEG_INFINITY
+                } else {
+                    s.reward(dsq, d[k - 1], k as f32 * tau)
+                };
+                if best.is_none_or(|(b, _)| r > b) {
+                    best = Some((r, d));
+                }
+            }
+            best.map(|(_, d)| d.clone()).unwrap_or_default()
+        })
+        .collect();
+    score(&kept, queries, ds, tau, s)
 }
 
 /// Score rollouts under reward settings `s`.
@@ -762,9 +840,16 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     let (best_epoch, _, best) = ck.best.clone().context("no epoch was trained")?;
     // Reward settings: a grid over alpha, beta, mu on the validation rollouts.
     let b = export::blob(&best, &info(base_steer))?;
-    let d = val_rollouts::<D, NX, NU>(robot, &b, &queries, &s.prop, s.steps as usize, false)?;
+    let d = val_candidates::<D, NX, NU>(
+        robot,
+        &b,
+        &queries,
+        &s.prop,
+        s.steps as usize,
+        s.tune_symmetric,
+    )?;
     let mut steer = base_steer;
-    let mut best_score = score(&d, &queries, &ds, s.prop.tau, &steer);
+    let mut best_score = score_candidates(&d, &queries, &ds, s.prop.tau, &steer);
     if s.tune_reward {
         for alpha in [2.0f32, 5.0, 10.0, 20.0, 40.0, 80.0] {
             for beta in [0.0f32, 2.0, 5.0, 10.0, 20.0] {
@@ -775,7 +860,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
                         mu,
                         ..base_steer
                     };
-                    let sc = score(&d, &queries, &ds, s.prop.tau, &st);
+                    let sc = score_candidates(&d, &queries, &ds, s.prop.tau, &st);
                     if sc.key() > best_score.key() {
                         best_score = sc;
                         steer = st;
@@ -881,5 +966,36 @@ impl<D> LossFn<'_, D> {
     {
         let (loss, act, dy) = self.forward::<NX, NU>(net, data, rows);
         (loss, net.backward(&act, &dy))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The candidate kept is the one whose cut has the best reward, as
+    /// onboard; with one candidate the score is the single rollout's.
+    #[test]
+    fn candidates_are_scored_by_their_best_reward() {
+        let q = [ValQuery::<4> {
+            start: [0.0; 4],
+            goal: [1.0, 0.0, 0.0, 0.0],
+            tf: 1.0,
+        }];
+        let (ds, tau) = ([1.0f32], 0.1f32);
+        let st = SteerSettings {
+            alpha: 10.0,
+            beta: 5.0,
+            mu: 0.05,
+            ..SteerSettings::default()
+        };
+        // A slow near miss and a fast arrival.
+        let miss: Vec<f32> = (1..=30).map(|k| 1.0 - 0.02 * k as f32).collect();
+        let hit: Vec<f32> = (1..=10).map(|k| 1.0 - 0.1 * k as f32).collect();
+        let alone = score_candidates(&[vec![miss.clone()]], &q, &ds, tau, &st);
+        assert_eq!(alone, score(&[miss.clone()], &q, &ds, tau, &st));
+        assert_eq!((alone.reach, alone.cost), (0.0, 0.0));
+        let both = score_candidates(&[vec![miss, hit]], &q, &ds, tau, &st);
+        assert_eq!((both.reach, both.cost), (1.0, 1.0));
     }
 }
