@@ -993,7 +993,7 @@ mod tests {
         let miss: Vec<f32> = (1..=30).map(|k| 1.0 - 0.02 * k as f32).collect();
         let hit: Vec<f32> = (1..=10).map(|k| 1.0 - 0.1 * k as f32).collect();
         let alone = score_candidates(&[vec![miss.clone()]], &q, &ds, tau, &st);
-        assert_eq!(alone, score(&[miss.clone()], &q, &ds, tau, &st));
+        assert_eq!(alone, score(std::slice::from_ref(&miss), &q, &ds, tau, &st));
         assert_eq!((alone.reach, alone.cost), (0.0, 0.0));
         let both = score_candidates(&[vec![miss, hit]], &q, &ds, tau, &st);
         assert_eq!((both.reach, both.cost), (1.0, 1.0));
