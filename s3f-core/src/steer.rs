@@ -257,9 +257,7 @@ where
     normalize::<D, NX, NU>(&mut yb);
     // Obstacles are the original robot's: the replay below is checked.
     let image = rollout_aimed(robot, prop, policy, settings, &ya, &yb, &yb, &mut |_| true)?;
-    let mut states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS> = heapless::Vec::new();
-    let mut us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS> = heapless::Vec::new();
-    let (mut best_k, mut best_r) = (0usize, Real::NEG_INFINITY);
+    let mut cut = Cut::new();
     let mut x = *xa;
     let steps = image
         .controls
@@ -276,23 +274,12 @@ where
             break;
         }
         let r = settings.reward(ds, distance(robot, &x, xb), (k + 1) as Real * prop.tau);
-        states.push(x).ok()?;
-        us.push(u).ok()?;
-        if r > best_r {
-            best_r = r;
-            best_k = k + 1;
-        }
+        cut.push(x, u, r)?;
     }
-    if best_k == 0 {
+    if cut.best_k == 0 {
         return None;
     }
-    states.truncate(best_k);
-    Some(Rollout {
-        controls: merge_steps(&us[..best_k])?,
-        states,
-        duration: best_k as Real * prop.tau,
-        reward: best_r,
-    })
+    cut.finish(prop.tau)
 }
 
 /// The aim-point corrected rollout of one policy (see [`SteerSettings::retarget`]).
@@ -366,10 +353,8 @@ where
     if !(ds.is_finite() && ds > 0.0) {
         return None;
     }
-    let mut states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS> = heapless::Vec::new();
-    let mut us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS> = heapless::Vec::new();
+    let mut cut = Cut::new();
     let mut x = *xa;
-    let (mut best_k, mut best_r) = (0usize, Real::NEG_INFINITY);
     for k in 0..settings.steps as usize {
         let u;
         (x, u) = policy_step(robot, prop, policy, settings, &x, aim);
@@ -384,27 +369,58 @@ where
         }
         let d = distance(robot, &x, xb);
         let t = (k + 1) as Real * prop.tau;
-        let r = settings.reward(ds, d, t);
-        states.push(x).ok()?;
-        us.push(u).ok()?;
-        if r > best_r {
-            best_r = r;
-            best_k = k + 1;
-        }
+        cut.push(x, u, settings.reward(ds, d, t))?;
         // No later step can beat the best: its reward is at most
         // alpha + beta - t' with t' > t. Stopping here changes nothing but
         // the work done (short edges end soon after they arrive).
-        if settings.alpha + settings.beta - (t + prop.tau) <= best_r {
+        if settings.alpha + settings.beta - (t + prop.tau) <= cut.best_r {
             break;
         }
     }
-    states.truncate(best_k);
-    Some(Rollout {
-        controls: merge_steps(&us[..best_k])?,
-        states,
-        duration: best_k as Real * prop.tau,
-        reward: best_r,
-    })
+    cut.finish(prop.tau)
+}
+
+/// A rollout's steps as they come, and the reward cut among them.
+struct Cut<const NX: usize, const NU: usize> {
+    states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS>,
+    us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS>,
+    /// Steps up to the best reward so far (0: none yet).
+    best_k: usize,
+    best_r: Real,
+}
+
+impl<const NX: usize, const NU: usize> Cut<NX, NU> {
+    fn new() -> Self {
+        Self {
+            states: heapless::Vec::new(),
+            us: heapless::Vec::new(),
+            best_k: 0,
+            best_r: Real::NEG_INFINITY,
+        }
+    }
+
+    /// Record a step to `x` under `u` whose end has reward `r`; `None` when
+    /// an edge cannot hold another step.
+    fn push(&mut self, x: [Real; NX], u: [Real; NU], r: Real) -> Option<()> {
+        self.states.push(x).ok()?;
+        self.us.push(u).ok()?;
+        if r > self.best_r {
+            self.best_r = r;
+            self.best_k = self.states.len();
+        }
+        Some(())
+    }
+
+    /// The rollout cut at the best step.
+    fn finish(mut self, tau: Real) -> Option<Rollout<NX, NU>> {
+        self.states.truncate(self.best_k);
+        Some(Rollout {
+            controls: merge_steps(&self.us[..self.best_k])?,
+            states: self.states,
+            duration: self.best_k as Real * tau,
+            reward: self.best_r,
+        })
+    }
 }
 
 /// Per-step controls as segments, consecutive equal controls merged; `None`
