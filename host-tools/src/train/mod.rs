@@ -412,34 +412,6 @@ struct ValQuery<const NX: usize> {
     tf: f64,
 }
 
-/// Roll the blob out on every query (f32): the distances after each step.
-fn val_rollouts<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize>(
-    robot: D,
-    blob: &[u8],
-    queries: &[ValQuery<NX>],
-    prop: &Propagator,
-    steps: usize,
-    fixed_point: bool,
-) -> Result<Vec<Vec<f32>>> {
-    let m = steering::load::<D, NX, NU>(blob)?;
-    queries
-        .par_iter()
-        .map(|q| {
-            let mut p =
-                MlpPolicy::new(robot, &m, fixed_point).map_err(|e| anyhow::anyhow!("{e}"))?;
-            Ok(steering::distances(
-                &robot,
-                prop,
-                &mut p,
-                &SteerSettings::default(),
-                steps,
-                &q.start,
-                &q.goal,
-            ))
-        })
-        .collect()
-}
-
 /// Full rollouts of the validation queries by the policy and, with
 /// `symmetric`, by its images under the robot's time-preserving symmetries
 /// (s3f-core's `steer::Conjugate`): per query, one distance sequence per
@@ -814,7 +786,11 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
             .sum::<f64>()
             / val.n.max(1) as f64;
         let b = export::blob(&ck.net, &info(base_steer))?;
-        let d = val_rollouts::<D, NX, NU>(robot, &b, &queries, &s.prop, s.steps as usize, false)?;
+        let d: Vec<Vec<f32>> =
+            val_candidates::<D, NX, NU>(robot, &b, &queries, &s.prop, s.steps as usize, false)?
+                .into_iter()
+                .map(|mut c| c.swap_remove(0))
+                .collect();
         let sc = score(&d, &queries, &ds, s.prop.tau, &base_steer);
         ck.epoch += 1;
         if ck.best.as_ref().is_none_or(|(_, k, _)| sc.key() > *k) {
