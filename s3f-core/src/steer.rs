@@ -173,30 +173,22 @@ where
     P: Policy<NX, NU>,
 {
     let mut best = rollout_corrected(robot, prop, policy, settings, xa, xb, valid);
-    if settings.reversed {
-        for sym in D::SYMMETRIES.iter().filter(|s| s.reverses_time) {
-            let Some(r) = rollout_reversed(robot, prop, policy, settings, sym, xa, xb, valid)
-            else {
-                continue;
-            };
-            if best.as_ref().is_none_or(|b| r.reward > b.reward) {
-                best = Some(r);
-            }
-        }
-    }
-    if !settings.symmetric {
-        return best;
-    }
-    for sym in D::SYMMETRIES.iter().filter(|s| !s.reverses_time) {
-        let mut image = Conjugate::<D, P, NX, NU> {
-            inner: policy,
-            sym,
-            robot: core::marker::PhantomData,
-        };
-        let Some(r) = rollout_corrected(robot, prop, &mut image, settings, xa, xb, valid) else {
+    // Backwards-in-time candidates first, then the images.
+    let (back, images) = (D::SYMMETRIES.iter(), D::SYMMETRIES.iter());
+    let order = back
+        .filter(|s| s.reverses_time)
+        .chain(images.filter(|s| !s.reverses_time));
+    for sym in order {
+        let r = if sym.reverses_time && settings.reversed {
+            rollout_reversed(robot, prop, policy, settings, sym, xa, xb, valid)
+        } else if !sym.reverses_time && settings.symmetric {
+            let mut image = Conjugate::<D, P, NX, NU>::new(policy, sym);
+            rollout_corrected(robot, prop, &mut image, settings, xa, xb, valid)
+        } else {
             continue;
         };
-        if best.as_ref().is_none_or(|b| r.reward > b.reward) {
+        // Ties keep the earlier candidate (the policy's own first).
+        if let Some(r) = r.filter(|r| best.as_ref().is_none_or(|b| r.reward > b.reward)) {
             best = Some(r);
         }
     }
@@ -214,6 +206,17 @@ pub struct Conjugate<'a, D, P, const NX: usize, const NU: usize> {
     pub sym: &'a Symmetry<NX, NU>,
     /// The robot whose angles are wrapped.
     pub robot: core::marker::PhantomData<D>,
+}
+
+impl<'a, D, P, const NX: usize, const NU: usize> Conjugate<'a, D, P, NX, NU> {
+    /// `policy` seen through `sym`.
+    pub fn new(policy: &'a mut P, sym: &'a Symmetry<NX, NU>) -> Self {
+        Self {
+            inner: policy,
+            sym,
+            robot: core::marker::PhantomData,
+        }
+    }
 }
 
 impl<D, P, const NX: usize, const NU: usize> Policy<NX, NU> for Conjugate<'_, D, P, NX, NU>

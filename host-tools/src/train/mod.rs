@@ -437,11 +437,7 @@ fn val_candidates<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: 
                 .iter()
                 .filter(|m| symmetric && !m.reverses_time);
             for sym in images {
-                let mut c = s3f_core::steer::Conjugate::<D, _, NX, NU> {
-                    inner: &mut p,
-                    sym,
-                    robot: core::marker::PhantomData,
-                };
+                let mut c = s3f_core::steer::Conjugate::<D, _, NX, NU>::new(&mut p, sym);
                 out.push(steering::distances(
                     &robot, prop, &mut c, &st, steps, &q.start, &q.goal,
                 ));
