@@ -255,14 +255,11 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 .ok_or_else(|| anyhow::anyhow!("s3f-rrt* needs a model (--model)"))?;
             let m = crate::steering::load::<D, NX, NU>(blob)?;
             let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
-            let steer_settings = SteerSettings {
-                bounded: s.steering.bounded,
-                lookahead: s.steering.lookahead,
-                retarget: s.steering.retarget,
-                symmetric: s.steering.symmetric,
-                reversed: s.steering.reversed,
-                ..planner_steer(model_steer, s.rrt_star.r_error, s.steer_steps)
-            };
+            let steer_settings = s.steering.apply(planner_steer(
+                model_steer,
+                s.rrt_star.r_error,
+                s.steer_steps,
+            ));
             anyhow::ensure!(
                 mprop == s.prop,
                 "the model steps tau = {} s in {} sub-steps; plan with the same (--tau, --substeps)",

@@ -72,6 +72,21 @@ impl Default for Options {
     }
 }
 
+impl Options {
+    /// `model`'s rollout settings with these runtime choices (bounds,
+    /// look-ahead, corrections, candidates) in place of its defaults.
+    pub fn apply(&self, model: SteerSettings) -> SteerSettings {
+        SteerSettings {
+            bounded: self.bounded,
+            lookahead: self.lookahead,
+            retarget: self.retarget,
+            symmetric: self.symmetric,
+            reversed: self.reversed,
+            ..model
+        }
+    }
+}
+
 /// Steer from `start` to `goal` with s3f-core's rollout (the onboard code).
 pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
@@ -87,14 +102,7 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     };
     let (xa, xb) = (to(start)?, to(goal)?);
     let prop = m.header.propagator();
-    let st = SteerSettings {
-        bounded: o.bounded,
-        lookahead: o.lookahead,
-        retarget: o.retarget,
-        symmetric: o.symmetric,
-        reversed: o.reversed,
-        ..m.header.steer_settings()
-    };
+    let st = o.apply(m.header.steer_settings());
     let mut policy = MlpPolicy::new(robot, m, o.fixed_point).map_err(|e| anyhow!("{e}"))?;
     let t0 = Instant::now();
     let mut r = rollout(&robot, &prop, &mut policy, &st, &xa, &xb);
