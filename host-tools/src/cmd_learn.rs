@@ -193,6 +193,78 @@ pub fn cmd_requantize(a: RequantizeArgs) -> Result<()> {
 }
 
 #[derive(Args)]
+pub struct RetuneArgs {
+    /// Robot.
+    #[arg(long, value_enum)]
+    robot: RobotKind,
+    /// Model blob to retune.
+    #[arg(long)]
+    model: PathBuf,
+    /// Dataset folder of trajectories the model was not trained on (e.g. a
+    /// fresh `s3f dataset` seed): its queries and optimal times.
+    #[arg(long)]
+    data: PathBuf,
+    /// Blob to write (may be the same file).
+    #[arg(long)]
+    out: PathBuf,
+    /// Queries to score, at most.
+    #[arg(long, default_value_t = 2000)]
+    queries: usize,
+    /// Tune on the policy's rollout alone (the paper's steering) instead of
+    /// the policy and its symmetric images (the default steering).
+    #[arg(long)]
+    no_symmetric: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// `s3f retune`: a model's reward settings (alpha, beta, mu) chosen anew on
+/// fresh trajectories under the deployed steering, network untouched.
+pub fn cmd_retune(a: RetuneArgs) -> Result<()> {
+    let blob = std::fs::read(&a.model)
+        .with_context(|| format!("cannot read model {}", a.model.display()))?;
+    anyhow::ensure!(a.queries > 0, "--queries must be positive");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads.unwrap_or(0))
+        .build()?;
+    let t = pool.install(|| {
+        with_robot!(a.robot, |r| host_tools::train::retune(
+            r,
+            &blob,
+            &a.data,
+            a.queries,
+            !a.no_symmetric
+        ))
+    })?;
+    host_tools::steering::check_blob(a.robot, &t.blob)?;
+    std::fs::write(&a.out, &t.blob).with_context(|| format!("cannot write {}", a.out.display()))?;
+    println!(
+        "{}: {} queries of {}, {} steering (f32): before (alpha {}, beta {}, mu {}) d_f/d_s <= 0.1 on {:.1}%, cost <= 1.25 x NLP on {:.1}%",
+        a.robot,
+        t.queries,
+        a.data.display(),
+        if a.no_symmetric { "single-rollout" } else { "symmetric" },
+        t.base.alpha,
+        t.base.beta,
+        t.base.mu,
+        100.0 * t.before.reach,
+        100.0 * t.before.cost
+    );
+    println!(
+        "after (alpha {}, beta {}, mu {}): {:.1}%, {:.1}%; wrote {} ({} bytes)",
+        t.steer.alpha,
+        t.steer.beta,
+        t.steer.mu,
+        100.0 * t.after.reach,
+        100.0 * t.after.cost,
+        a.out.display(),
+        t.blob.len()
+    );
+    Ok(())
+}
+
+#[derive(Args)]
 pub struct EvalArgs {
     /// Robot of each model (repeat with --model; the same robot may repeat).
     #[arg(long, value_enum, required = true)]
@@ -348,7 +420,7 @@ fn eval_model<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     refs: &[&Reference],
 ) -> Result<(Vec<f64>, [Steered; 2])> {
     let m = host_tools::steering::load::<D, NX, NU>(blob)?;
-    let mut work = Box::new(s3f_core::refine::RefineWork::new());
+    let mut work = host_tools::steering::Work::boxed();
     let mut out = [false, true].map(|_| Steered {
         df: vec![],
         cost: vec![],

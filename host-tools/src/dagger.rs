@@ -13,7 +13,6 @@ use crate::robot::RobotKind;
 use crate::steering::{load, steer, Options};
 use anyhow::Result;
 use rayon::prelude::*;
-use s3f_core::refine::RefineWork;
 use s3f_core::rng::Rng;
 use s3f_core::robot::Dynamics;
 use s3f_core::space::{distance, validate_state};
@@ -57,7 +56,7 @@ pub fn visited_pairs<D: Dynamics<NX, NU> + Sync, const NX: usize, const NU: usiz
     let per: Vec<Vec<Pair>> = (0..s.count)
         .into_par_iter()
         .map_init(
-            || Box::new(RefineWork::<NX, NU>::new()),
+            crate::steering::Work::<NX, NU>::boxed,
             |work, i| -> Result<Vec<Pair>> {
                 let (a, b) = random_pair(kind, s.seed, i);
                 let out = steer(robot, &m, o, work, &a, &b)?;

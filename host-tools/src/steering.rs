@@ -8,7 +8,7 @@ use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::refine::{refine_rollout, RefineSettings, RefineWork};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::{distance, in_bounds, validate_state};
-use s3f_core::steer::{policy_step, rollout, Policy, SteerSettings};
+use s3f_core::steer::{policy_step, rollout_in, Policy, SteerSettings, SteerWork};
 use std::time::Instant;
 
 /// Load `blob` for robot `D` (encoding, sizes and checksum checked).
@@ -87,12 +87,31 @@ impl Options {
     }
 }
 
+/// The onboard steering's scratch memory (rollouts and refinement), boxed:
+/// one per thread, reused across queries.
+pub struct Work<const NX: usize, const NU: usize> {
+    /// The rollouts'.
+    pub steer: SteerWork<NX, NU>,
+    /// The refinement's.
+    pub refine: RefineWork<NX, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Work<NX, NU> {
+    /// Fresh scratch memory on the heap.
+    pub fn boxed() -> Box<Self> {
+        Box::new(Self {
+            steer: SteerWork::new(),
+            refine: RefineWork::new(),
+        })
+    }
+}
+
 /// Steer from `start` to `goal` with s3f-core's rollout (the onboard code).
 pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     m: &Model<'_>,
     o: &Options,
-    work: &mut RefineWork<NX, NU>,
+    work: &mut Work<NX, NU>,
     start: &[f64],
     goal: &[f64],
 ) -> Result<Outcome> {
@@ -105,9 +124,19 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     let st = o.apply(m.header.steer_settings());
     let mut policy = MlpPolicy::new(robot, m, o.fixed_point).map_err(|e| anyhow!("{e}"))?;
     let t0 = Instant::now();
-    let mut r = rollout(&robot, &prop, &mut policy, &st, &xa, &xb);
-    if let Some(r) = r.as_mut() {
-        refine_rollout(&robot, &prop, &st, &o.refine, &xa, &xb, r, work);
+    let Work { steer, refine } = work;
+    let mut r = rollout_in(
+        &robot,
+        &prop,
+        &mut policy,
+        &st,
+        &xa,
+        &xb,
+        &mut |_| true,
+        steer,
+    );
+    if let Some(r) = r.as_deref_mut() {
+        refine_rollout(&robot, &prop, &st, &o.refine, &xa, &xb, r, refine);
     }
     let secs = t0.elapsed().as_secs_f64();
     let ds = distance(&robot, &xa, &xb) as f64;
@@ -180,7 +209,7 @@ pub fn steer_pairs<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     o: &Options,
 ) -> Result<Vec<Outcome>> {
     let m = load::<D, NX, NU>(blob)?;
-    let mut work = Box::new(RefineWork::new());
+    let mut work = Work::boxed();
     pairs
         .iter()
         .enumerate()
@@ -232,7 +261,7 @@ mod tests {
                 let mut p = MlpPolicy::new(d, &m, false).unwrap();
                 let full = distances(&d, &prop, &mut p, &st, st.steps as usize, &xa, &g);
                 let k = cut(&full, distance(&d, &xa, &g), prop.tau, &st);
-                let r = rollout(&d, &prop, &mut p, &st, &xa, &g).unwrap();
+                let r = s3f_core::steer::rollout(&d, &prop, &mut p, &st, &xa, &g).unwrap();
                 assert_eq!(r.states.len(), k, "{alpha} {beta} {mu} {g:?}");
             }
         }

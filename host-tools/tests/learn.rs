@@ -138,6 +138,44 @@ fn dataset_train_steer_and_evaluate() {
     assert_eq!(m.header.steps, 120);
     assert_eq!(m.mlp.inputs(), 6);
 
+    // retune: the reward chosen anew on trajectories, the network kept, the
+    // score no lower than the model's own settings'; a robot mismatch is
+    // refused.
+    let r = d.join("r.s3f");
+    let retune = |robot: &str| {
+        s3f()
+            .args(["retune", "--robot", robot, "--model"])
+            .arg(&a)
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(&r)
+            .output()
+            .unwrap()
+    };
+    let said = ok(retune("dubins"));
+    let pct: Vec<f64> = said
+        .split('%')
+        .filter_map(|p| p.rsplit(' ').next()?.parse().ok())
+        .collect();
+    assert_eq!(pct.len(), 4, "{said}");
+    let key = |r: f64, c: f64| r.min(c) + 1e-3 * (r + c);
+    assert!(key(pct[2], pct[3]) >= key(pct[0], pct[1]) - 1e-9, "{said}");
+    let rm =
+        s3f_core::policy::load_model::<s3f_core::robot::Dubins, 4, 2>(&std::fs::read(&r).unwrap())
+            .unwrap()
+            .header
+            .f32_weights
+            .to_vec();
+    assert_eq!(rm, m.header.f32_weights, "retune changed the network");
+    let out = retune("trailer");
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("robot"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
     // steer: columns exactly index,tf, then the end state.
     std::fs::write(
         d.join("pairs.txt"),

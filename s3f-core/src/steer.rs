@@ -15,6 +15,7 @@ use crate::refine::{refine_rollout, RefineSettings, RefineWork};
 use crate::robot::{DimKind, Dynamics, Symmetry};
 use crate::space::{difference, distance, in_bounds, normalize};
 use crate::{Error, Real};
+use core::cmp::Ordering;
 
 /// A feedback policy `pi(x, x_goal) -> u`, held constant for one `tau`.
 pub trait Policy<const NX: usize, const NU: usize> {
@@ -135,9 +136,123 @@ pub struct Rollout<const NX: usize, const NU: usize> {
     pub reward: Real,
 }
 
+impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
+    /// An empty rollout (no step, reward minus infinity).
+    pub const fn new() -> Self {
+        Self {
+            controls: heapless::Vec::new(),
+            states: heapless::Vec::new(),
+            duration: 0.0,
+            reward: Real::NEG_INFINITY,
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> Default for Rollout<NX, NU> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The steering's scratch memory: the best rollout so far and the one
+/// being rolled out (its states and per-step controls): 67.6 KB for the
+/// quadrotor, 30.8 KB for the trailer, 26.7 KB for the car. Why a
+/// caller-owned value: with the images, the corrections and the backwards
+/// candidates, returning each candidate's result by value held up to four
+/// rollouts (34.8 KB each for the quadrotor) and a step buffer on the stack
+/// at once; now a steering call needs this one value whatever it rolls out
+/// (each rollout is offered to the best as it ends), and a firmware can
+/// place it statically.
+pub struct SteerWork<const NX: usize, const NU: usize> {
+    /// The best rollout so far (the result).
+    best: Rollout<NX, NU>,
+    /// Whether `best` holds a candidate of this call.
+    has_best: bool,
+    /// The current rollout's states, one per step.
+    states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS>,
+    /// The current rollout's controls, one per step.
+    us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS>,
+    /// Steps of the current rollout up to its best reward (0: none yet).
+    best_k: usize,
+    /// That reward.
+    best_r: Real,
+}
+
+impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
+    /// Empty scratch memory.
+    pub const fn new() -> Self {
+        Self {
+            best: Rollout::new(),
+            has_best: false,
+            states: heapless::Vec::new(),
+            us: heapless::Vec::new(),
+            best_k: 0,
+            best_r: Real::NEG_INFINITY,
+        }
+    }
+
+    /// Start a rollout.
+    fn start(&mut self) {
+        self.states.clear();
+        self.us.clear();
+        self.best_k = 0;
+        self.best_r = Real::NEG_INFINITY;
+    }
+
+    /// Record a step to `x` under `u` whose end has reward `r`; `None` when
+    /// an edge cannot hold another step.
+    fn push(&mut self, x: [Real; NX], u: [Real; NU], r: Real) -> Option<()> {
+        self.us.push(u).ok()?;
+        self.push_state(x, r)
+    }
+
+    /// Record the state and reward of a step whose control is already in
+    /// `us` (the backwards replay).
+    fn push_state(&mut self, x: [Real; NX], r: Real) -> Option<()> {
+        self.states.push(x).ok()?;
+        if r > self.best_r {
+            self.best_r = r;
+            self.best_k = self.states.len();
+        }
+        Some(())
+    }
+
+    /// Where the current rollout's cut ends, if it has a step.
+    fn cut_end(&self) -> Option<[Real; NX]> {
+        self.best_k.checked_sub(1).map(|k| self.states[k])
+    }
+
+    /// Offer the current rollout, cut at its best reward, as the result:
+    /// kept if it is the call's first or beats the best reward so far (ties
+    /// keep the earlier). `None` when its controls do not fit an edge.
+    fn offer(&mut self, tau: Real) -> Option<()> {
+        let better = self.best_r.partial_cmp(&self.best.reward) == Some(Ordering::Greater);
+        if self.has_best && !better {
+            return Some(());
+        }
+        let k = self.best_k;
+        self.best.controls = merge_steps(&self.us[..k])?;
+        self.best.states.clear();
+        // Cannot fail: both hold MAX_EDGE_SEGMENTS.
+        self.best.states.extend_from_slice(&self.states[..k]).ok()?;
+        self.best.duration = k as Real * tau;
+        self.best.reward = self.best_r;
+        self.has_best = true;
+        Some(())
+    }
+}
+
+impl<const NX: usize, const NU: usize> Default for SteerWork<NX, NU> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 /// Roll `policy` out from `xa` toward `xb` and cut at the best reward.
 /// Returns `None` when `xa` already equals `xb` (nothing to steer) or the
-/// rollout leaves the finite numbers.
+/// rollout leaves the finite numbers. Holds a [`SteerWork`] on the stack
+/// and returns a copy of its result: a convenience for the host; onboard,
+/// call [`rollout_in`] with a `SteerWork` of your own.
 pub fn rollout<D, P, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
@@ -150,7 +265,18 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
-    rollout_valid(robot, prop, policy, settings, xa, xb, &mut |_| true)
+    let mut work = SteerWork::new();
+    rollout_in(
+        robot,
+        prop,
+        policy,
+        settings,
+        xa,
+        xb,
+        &mut |_| true,
+        &mut work,
+    )
+    .cloned()
 }
 
 /// [`rollout`] that stops at the first step whose state `valid` refuses (a
@@ -158,8 +284,11 @@ where
 /// rollout into an obstacle costs only the steps up to it. With
 /// `settings.retarget`, the aim-point corrections described there; with
 /// `settings.symmetric`, the same for the policy's symmetric images, the
-/// best reward kept (ties keep the policy's own rollout).
-pub fn rollout_valid<D, P, const NX: usize, const NU: usize>(
+/// best reward kept (ties keep the policy's own rollout); with
+/// `settings.reversed`, the backwards candidates too. All in `work`, whose
+/// best rollout is returned.
+#[allow(clippy::too_many_arguments)]
+pub fn rollout_in<'w, D, P, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
     policy: &mut P,
@@ -167,32 +296,32 @@ pub fn rollout_valid<D, P, const NX: usize, const NU: usize>(
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-) -> Option<Rollout<NX, NU>>
+    work: &'w mut SteerWork<NX, NU>,
+) -> Option<&'w mut Rollout<NX, NU>>
 where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
-    let mut best = rollout_corrected(robot, prop, policy, settings, xa, xb, valid);
+    work.has_best = false;
+    rollout_corrected(robot, prop, policy, settings, xa, xb, valid, work);
     // Backwards-in-time candidates first, then the images.
     let (back, images) = (D::SYMMETRIES.iter(), D::SYMMETRIES.iter());
     let order = back
         .filter(|s| s.reverses_time)
         .chain(images.filter(|s| !s.reverses_time));
     for sym in order {
-        let r = if sym.reverses_time && settings.reversed {
-            rollout_reversed(robot, prop, policy, settings, sym, xa, xb, valid)
+        if sym.reverses_time && settings.reversed {
+            rollout_reversed(robot, prop, policy, settings, sym, xa, xb, valid, work);
         } else if !sym.reverses_time && settings.symmetric {
             let mut image = Conjugate::<D, P, NX, NU>::new(policy, sym);
-            rollout_corrected(robot, prop, &mut image, settings, xa, xb, valid)
-        } else {
-            continue;
-        };
-        // Ties keep the earlier candidate (the policy's own first).
-        if let Some(r) = r.filter(|r| best.as_ref().is_none_or(|b| r.reward > b.reward)) {
-            best = Some(r);
+            rollout_corrected(robot, prop, &mut image, settings, xa, xb, valid, work);
         }
     }
-    best
+    if work.has_best {
+        Some(&mut work.best)
+    } else {
+        None
+    }
 }
 
 /// A policy seen through a symmetry M of its robot: `M_u^-1 pi(M x, M g)`.
@@ -235,7 +364,7 @@ where
 /// Steering from `xa` to `xb` backwards in time through the time-reversing
 /// symmetry `sym` (see [`SteerSettings::reversed`]): the policy's rollout
 /// from `R xb` toward `R xa`, its controls mapped and replayed in reverse
-/// order from `xa`, cut at the best reward toward `xb`.
+/// order from `xa`, cut at the best reward toward `xb`, offered to `work`.
 #[allow(clippy::too_many_arguments)]
 fn rollout_reversed<D, P, const NX: usize, const NU: usize>(
     robot: &D,
@@ -246,7 +375,8 @@ fn rollout_reversed<D, P, const NX: usize, const NU: usize>(
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-) -> Option<Rollout<NX, NU>>
+    work: &mut SteerWork<NX, NU>,
+) -> Option<()>
 where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
@@ -259,33 +389,49 @@ where
     normalize::<D, NX, NU>(&mut ya);
     normalize::<D, NX, NU>(&mut yb);
     // Obstacles are the original robot's: the replay below is checked.
-    let image = rollout_aimed(robot, prop, policy, settings, &ya, &yb, &yb, &mut |_| true)?;
-    let mut cut = Cut::new();
+    rollout_aimed(
+        robot,
+        prop,
+        policy,
+        settings,
+        &ya,
+        &yb,
+        &yb,
+        &mut |_| true,
+        work,
+    )?;
+    // The image's kept controls, mapped and in reverse order, in place:
+    // the replay's controls.
+    let k = work.best_k;
+    work.us.truncate(k);
+    work.us.reverse();
+    for u in work.us.iter_mut() {
+        *u = sym.control_inverse(u);
+    }
+    work.states.clear();
+    work.best_k = 0;
+    work.best_r = Real::NEG_INFINITY;
     let mut x = *xa;
-    let steps = image
-        .controls
-        .iter()
-        .rev()
-        .flat_map(|s| core::iter::repeat_n(s.u, s.steps as usize));
-    for (k, v) in steps.enumerate() {
-        let u = sym.control_inverse(&v);
-        x = prop.propagate(robot, &x, &u, 1);
+    for j in 0..k {
+        x = prop.propagate(robot, &x, &work.us[j], 1);
         normalize::<D, NX, NU>(&mut x);
         // The replay is open loop from off the image's trajectory, so no
         // step projection holds its bounds: it ends where it leaves them.
         if !in_bounds(robot, &x) || !valid(&x) {
             break;
         }
-        let r = settings.reward(ds, distance(robot, &x, xb), (k + 1) as Real * prop.tau);
-        cut.push(x, u, r)?;
+        let r = settings.reward(ds, distance(robot, &x, xb), (j + 1) as Real * prop.tau);
+        work.push_state(x, r)?;
     }
-    if cut.best_k == 0 {
+    if work.best_k == 0 {
         return None;
     }
-    cut.finish(prop.tau)
+    work.offer(prop.tau)
 }
 
-/// The aim-point corrected rollout of one policy (see [`SteerSettings::retarget`]).
+/// The aim-point corrected rollouts of one policy (see
+/// [`SteerSettings::retarget`]), each offered to `work`.
+#[allow(clippy::too_many_arguments)]
 fn rollout_corrected<D, P, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
@@ -294,19 +440,23 @@ fn rollout_corrected<D, P, const NX: usize, const NU: usize>(
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-) -> Option<Rollout<NX, NU>>
+    work: &mut SteerWork<NX, NU>,
+) -> Option<()>
 where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
-    let mut best = rollout_aimed(robot, prop, policy, settings, xa, xb, xb, valid)?;
+    rollout_aimed(robot, prop, policy, settings, xa, xb, xb, valid, work)?;
+    work.offer(prop.tau)?;
+    // This policy's best so far: its reward and where its cut ends.
+    let (mut best_r, mut best_end) = (work.best_r, work.cut_end());
+    let mut last_end = best_end;
     let mut aim = *xb;
-    let mut last_end = best.states.last().copied();
     for _ in 0..settings.retarget {
-        let (Some(end), Some(best_end)) = (last_end, best.states.last()) else {
+        let (Some(end), Some(kept)) = (last_end, best_end) else {
             break;
         };
-        if distance(robot, best_end, xb) <= settings.mu {
+        if distance(robot, &kept, xb) <= settings.mu {
             break;
         }
         // Move the aim by the last rollout's miss (a fixed-point iteration
@@ -323,20 +473,21 @@ where
             }
         }
         normalize::<D, NX, NU>(&mut aim);
-        match rollout_aimed(robot, prop, policy, settings, xa, &aim, xb, valid) {
-            Some(r) => {
-                last_end = r.states.last().copied();
-                if r.reward > best.reward {
-                    best = r;
-                }
-            }
-            None => break,
+        if rollout_aimed(robot, prop, policy, settings, xa, &aim, xb, valid, work).is_none() {
+            break;
+        }
+        work.offer(prop.tau)?;
+        last_end = work.cut_end();
+        if work.best_r > best_r {
+            (best_r, best_end) = (work.best_r, last_end);
         }
     }
-    Some(best)
+    Some(())
 }
 
-/// One rollout whose policy aims at `aim`, cut by the reward toward `xb`.
+/// One rollout whose policy aims at `aim`, cut by the reward toward `xb`,
+/// into `work`'s current rollout; `None` when there is nothing to steer,
+/// the states leave the finite numbers or an edge cannot hold the steps.
 #[allow(clippy::too_many_arguments)]
 fn rollout_aimed<D, P, const NX: usize, const NU: usize>(
     robot: &D,
@@ -347,7 +498,8 @@ fn rollout_aimed<D, P, const NX: usize, const NU: usize>(
     aim: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-) -> Option<Rollout<NX, NU>>
+    work: &mut SteerWork<NX, NU>,
+) -> Option<()>
 where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
@@ -356,7 +508,7 @@ where
     if !(ds.is_finite() && ds > 0.0) {
         return None;
     }
-    let mut cut = Cut::new();
+    work.start();
     let mut x = *xa;
     for k in 0..settings.steps as usize {
         let u;
@@ -372,58 +524,15 @@ where
         }
         let d = distance(robot, &x, xb);
         let t = (k + 1) as Real * prop.tau;
-        cut.push(x, u, settings.reward(ds, d, t))?;
+        work.push(x, u, settings.reward(ds, d, t))?;
         // No later step can beat the best: its reward is at most
         // alpha + beta - t' with t' > t. Stopping here changes nothing but
         // the work done (short edges end soon after they arrive).
-        if settings.alpha + settings.beta - (t + prop.tau) <= cut.best_r {
+        if settings.alpha + settings.beta - (t + prop.tau) <= work.best_r {
             break;
         }
     }
-    cut.finish(prop.tau)
-}
-
-/// A rollout's steps as they come, and the reward cut among them.
-struct Cut<const NX: usize, const NU: usize> {
-    states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS>,
-    us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS>,
-    /// Steps up to the best reward so far (0: none yet).
-    best_k: usize,
-    best_r: Real,
-}
-
-impl<const NX: usize, const NU: usize> Cut<NX, NU> {
-    fn new() -> Self {
-        Self {
-            states: heapless::Vec::new(),
-            us: heapless::Vec::new(),
-            best_k: 0,
-            best_r: Real::NEG_INFINITY,
-        }
-    }
-
-    /// Record a step to `x` under `u` whose end has reward `r`; `None` when
-    /// an edge cannot hold another step.
-    fn push(&mut self, x: [Real; NX], u: [Real; NU], r: Real) -> Option<()> {
-        self.states.push(x).ok()?;
-        self.us.push(u).ok()?;
-        if r > self.best_r {
-            self.best_r = r;
-            self.best_k = self.states.len();
-        }
-        Some(())
-    }
-
-    /// The rollout cut at the best step.
-    fn finish(mut self, tau: Real) -> Option<Rollout<NX, NU>> {
-        self.states.truncate(self.best_k);
-        Some(Rollout {
-            controls: merge_steps(&self.us[..self.best_k])?,
-            states: self.states,
-            duration: self.best_k as Real * tau,
-            reward: self.best_r,
-        })
-    }
+    Some(())
 }
 
 /// Per-step controls as segments, consecutive equal controls merged; `None`
@@ -689,6 +798,8 @@ pub struct PolicySteer<D, P, const NX: usize, const NU: usize> {
     pub refine: RefineSettings,
     /// Refinement's scratch memory.
     pub work: RefineWork<NX, NU>,
+    /// The rollouts' scratch memory.
+    pub steer_work: SteerWork<NX, NU>,
 }
 
 impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
@@ -701,6 +812,7 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
             settings,
             refine: RefineSettings::default(),
             work: RefineWork::new(),
+            steer_work: SteerWork::new(),
         }
     }
 
@@ -725,7 +837,7 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
         out: &mut Controls<NU>,
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
     ) -> bool {
-        match rollout_valid(
+        match rollout_in(
             &self.robot,
             &self.prop,
             &mut self.policy,
@@ -733,8 +845,9 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
             from,
             to,
             valid,
+            &mut self.steer_work,
         ) {
-            Some(mut r) if !r.controls.is_empty() => {
+            Some(r) if !r.controls.is_empty() => {
                 refine_rollout(
                     &self.robot,
                     &self.prop,
@@ -742,10 +855,10 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
                     &self.refine,
                     from,
                     to,
-                    &mut r,
+                    r,
                     &mut self.work,
                 );
-                *out = r.controls;
+                out.clone_from(&r.controls);
                 true
             }
             _ => false,
@@ -881,6 +994,50 @@ mod tests {
             run(&mut BangBang, true, &goal),
             run(&mut BangBang, false, &goal)
         );
+    }
+
+    /// One `SteerWork` reused across queries (corrections, images and the
+    /// backwards candidates all on) gives each query's fresh result, and a
+    /// query with nothing to steer returns `None`, not the last result.
+    #[test]
+    fn steer_work_is_reused_without_leftovers() {
+        let (d, p) = (Dubins::default(), Propagator::default());
+        let st = SteerSettings {
+            retarget: 2,
+            reversed: true,
+            ..SteerSettings::default()
+        };
+        let goals = [
+            [4.0, 0.001, 0.0, 0.0],
+            [-3.0, 0.5, 0.0, 0.0],
+            [1.0, -0.2, 0.3, 0.5],
+        ];
+        let mut work = SteerWork::<4, 2>::new();
+        for g in &goals {
+            let fresh = rollout(&d, &p, &mut Lopsided, &st, &[0.0; 4], g).unwrap();
+            let reused = rollout_in(
+                &d,
+                &p,
+                &mut Lopsided,
+                &st,
+                &[0.0; 4],
+                g,
+                &mut |_| true,
+                &mut work,
+            );
+            assert_eq!(reused.map(|r| r.clone()), Some(fresh));
+        }
+        let none = rollout_in(
+            &d,
+            &p,
+            &mut Lopsided,
+            &st,
+            &[0.0; 4],
+            &[0.0; 4],
+            &mut |_| true,
+            &mut work,
+        );
+        assert!(none.is_none());
     }
 
     /// Bang-bang along x both ways, 0.8 m short of goals ahead (+x).

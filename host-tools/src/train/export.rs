@@ -120,6 +120,28 @@ fn encode_layers(
     Ok(buf)
 }
 
+/// `blob` (the current format) with the reward settings alpha, beta and mu
+/// of `steer`; every other byte of the body as it was.
+pub fn with_reward(blob: &[u8], steer: &SteerSettings) -> Result<Vec<u8>> {
+    use s3f_core::model::{checked_body, FORMAT_VERSION};
+    let (version, body) = checked_body(blob).map_err(|e| anyhow::anyhow!("{e}"))?;
+    ensure!(
+        version == FORMAT_VERSION,
+        "model format version {version} is not this build's ({FORMAT_VERSION}): run s3f requantize first"
+    );
+    let h: ModelHeader = postcard::from_bytes(body)?;
+    let header = ModelHeader {
+        alpha: steer.alpha,
+        beta: steer.beta,
+        mu: steer.mu,
+        ..h
+    };
+    let mut buf = vec![0u8; blob.len() + 64];
+    let n = encode(&header, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
+    buf.truncate(n);
+    Ok(buf)
+}
+
 /// Format 2's header: format 3's without `q_bits` (its weights were int8).
 #[derive(serde::Deserialize)]
 #[cfg_attr(test, derive(serde::Serialize))]
@@ -268,6 +290,38 @@ mod tests {
         assert!(m16.header.q_weights.len() > m8.header.q_weights.len());
         // Back to int8: the bytes the exporter wrote in the first place.
         assert_eq!(requantize(&b16, WeightBits::I8).unwrap().0, b8);
+    }
+
+    /// Only the reward changes: weights, normalisation and rollout length
+    /// read back the same; writing the model's own reward back gives its
+    /// bytes; a corrupted blob is refused.
+    #[test]
+    fn with_reward_rewrites_the_reward_alone() {
+        let b = dubins(WeightBits::I16);
+        let st = SteerSettings {
+            alpha: 40.0,
+            beta: 2.0,
+            mu: 0.3,
+            ..SteerSettings::default()
+        };
+        let r = with_reward(&b, &st).unwrap();
+        let (m, n) = (
+            s3f_core::model::load(&b, "dubins", 6, 2).unwrap(),
+            s3f_core::model::load(&r, "dubins", 6, 2).unwrap(),
+        );
+        assert_eq!(
+            (n.header.alpha, n.header.beta, n.header.mu),
+            (40.0, 2.0, 0.3)
+        );
+        assert_eq!(n.header.f32_weights, m.header.f32_weights);
+        assert_eq!(n.header.q_weights, m.header.q_weights);
+        assert_eq!(n.header.input_scale, m.header.input_scale);
+        assert_eq!(n.header.steps, m.header.steps);
+        assert_eq!(with_reward(&r, &m.header.steer_settings()).unwrap(), b);
+        let mut bad = b.clone();
+        let k = bad.len() - 1;
+        bad[k] ^= 1;
+        assert!(with_reward(&bad, &st).is_err());
     }
 
     #[test]

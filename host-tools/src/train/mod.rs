@@ -479,6 +479,126 @@ fn score_candidates<const NX: usize>(
     score(&kept, queries, ds, tau, s)
 }
 
+/// The validation queries of `records` (at most `max`; states outside the
+/// robot's bounds dropped) in the onboard number type, and their start-goal
+/// distances.
+fn val_queries<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    records: &[&crate::dataset::Record],
+    max: usize,
+) -> (Vec<ValQuery<NX>>, Vec<f32>) {
+    let queries: Vec<ValQuery<NX>> = samples::queries::<NX>(records)
+        .into_iter()
+        .filter_map(|q| {
+            let a: [f32; NX] = core::array::from_fn(|i| q.start[i] as f32);
+            let b: [f32; NX] = core::array::from_fn(|i| q.goal[i] as f32);
+            Some(ValQuery {
+                start: validate_state(robot, &a).ok()?,
+                goal: validate_state(robot, &b).ok()?,
+                tf: q.tf,
+            })
+        })
+        .take(max)
+        .collect();
+    let ds = queries
+        .iter()
+        .map(|q| distance(robot, &q.start, &q.goal))
+        .collect();
+    (queries, ds)
+}
+
+/// The reward settings (alpha, beta, mu over a fixed grid, the rest from
+/// `base`) under which the candidates `c` score best, and that score;
+/// `base` itself wins ties, so a model already at its best is left as it is.
+fn tune_grid<const NX: usize>(
+    c: &[Vec<Vec<f32>>],
+    queries: &[ValQuery<NX>],
+    ds: &[f32],
+    tau: f32,
+    base: SteerSettings,
+) -> (SteerSettings, SteerScore) {
+    let mut steer = base;
+    let mut best = score_candidates(c, queries, ds, tau, &base);
+    for alpha in [2.0f32, 5.0, 10.0, 20.0, 40.0, 80.0] {
+        for beta in [0.0f32, 2.0, 5.0, 10.0, 20.0] {
+            for mu in [0.05f32, 0.1, 0.2, 0.3, 0.5] {
+                let st = SteerSettings {
+                    alpha,
+                    beta,
+                    mu,
+                    ..base
+                };
+                let sc = score_candidates(c, queries, ds, tau, &st);
+                if sc.key() > best.key() {
+                    best = sc;
+                    steer = st;
+                }
+            }
+        }
+    }
+    (steer, best)
+}
+
+/// What [`retune`] returns.
+#[derive(Clone, Debug)]
+pub struct Retuned {
+    /// The blob with the new reward settings (weights byte for byte kept).
+    pub blob: Vec<u8>,
+    /// The model's own reward settings.
+    pub base: SteerSettings,
+    /// Their score on the queries.
+    pub before: SteerScore,
+    /// Score of the chosen settings.
+    pub after: SteerScore,
+    /// The chosen settings.
+    pub steer: SteerSettings,
+    /// Queries scored.
+    pub queries: usize,
+}
+
+/// Choose a trained model's reward settings (alpha, beta, mu) anew on the
+/// trajectories in `data`, which should be ones the model was not trained
+/// on, steering as deployed (`symmetric`: the policy and its images, the
+/// best reward kept). For a model whose checkpoint is gone, or whose
+/// reward was tuned on another steering; the network is untouched.
+pub fn retune<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize>(
+    robot: D,
+    blob: &[u8],
+    data: &Path,
+    max_queries: usize,
+    symmetric: bool,
+) -> Result<Retuned> {
+    let m = steering::load::<D, NX, NU>(blob)?;
+    let (prop, base) = (m.header.propagator(), m.header.steer_settings());
+    let entries = read_dataset(data, D::NAME)?;
+    let records: Vec<&crate::dataset::Record> = entries
+        .iter()
+        .filter_map(|e| match e {
+            Entry::Optimum(r) => Some(r),
+            _ => None,
+        })
+        .collect();
+    let (queries, ds) = val_queries(&robot, &records, max_queries);
+    ensure!(
+        !queries.is_empty(),
+        "{} holds no converged {} trajectory within the state bounds",
+        data.display(),
+        D::NAME
+    );
+    let c =
+        val_candidates::<D, NX, NU>(robot, blob, &queries, &prop, base.steps as usize, symmetric)?;
+    let before = score_candidates(&c, &queries, &ds, prop.tau, &base);
+    let (steer, after) = tune_grid(&c, &queries, &ds, prop.tau, base);
+    Ok(Retuned {
+        blob: export::with_reward(blob, &steer)?,
+        base,
+        before,
+        after,
+        steer,
+        queries: queries.len(),
+    })
+}
+
 /// Score rollouts under reward settings `s`.
 fn score<const NX: usize>(
     d: &[Vec<f32>],
@@ -629,23 +749,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     let w0 = weigh(&train_s);
     let mut train = Data::new(train_s, tr_in, w0, NX);
     let val = Data::new(val_s, va_in, Vec::new(), NX);
-    let queries: Vec<ValQuery<NX>> = samples::queries::<NX>(&va)
-        .into_iter()
-        .filter_map(|q| {
-            let a: [f32; NX] = core::array::from_fn(|i| q.start[i] as f32);
-            let b: [f32; NX] = core::array::from_fn(|i| q.goal[i] as f32);
-            Some(ValQuery {
-                start: validate_state(&robot, &a).ok()?,
-                goal: validate_state(&robot, &b).ok()?,
-                tf: q.tf,
-            })
-        })
-        .take(s.val_queries)
-        .collect();
-    let ds: Vec<f32> = queries
-        .iter()
-        .map(|q| distance(&robot, &q.start, &q.goal))
-        .collect();
+    let (queries, ds) = val_queries(&robot, &va, s.val_queries);
 
     let mut widths = vec![n_in];
     widths.extend(&s.hidden);
@@ -820,27 +924,12 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         s.steps as usize,
         s.tune_symmetric,
     )?;
-    let mut steer = base_steer;
-    let mut best_score = score_candidates(&d, &queries, &ds, s.prop.tau, &steer);
-    if s.tune_reward {
-        for alpha in [2.0f32, 5.0, 10.0, 20.0, 40.0, 80.0] {
-            for beta in [0.0f32, 2.0, 5.0, 10.0, 20.0] {
-                for mu in [0.05f32, 0.1, 0.2, 0.3, 0.5] {
-                    let st = SteerSettings {
-                        alpha,
-                        beta,
-                        mu,
-                        ..base_steer
-                    };
-                    let sc = score_candidates(&d, &queries, &ds, s.prop.tau, &st);
-                    if sc.key() > best_score.key() {
-                        best_score = sc;
-                        steer = st;
-                    }
-                }
-            }
-        }
-    }
+    let (steer, best_score) = if s.tune_reward {
+        tune_grid(&d, &queries, &ds, s.prop.tau, base_steer)
+    } else {
+        let sc = score_candidates(&d, &queries, &ds, s.prop.tau, &base_steer);
+        (base_steer, sc)
+    };
     let blob = export::blob(&best, &info(steer))?;
     if let Some(dir) = out.parent() {
         if !dir.as_os_str().is_empty() {
