@@ -214,6 +214,10 @@ pub struct RetuneArgs {
     /// the policy and its symmetric images (the default steering).
     #[arg(long)]
     no_symmetric: bool,
+    /// Tune for steering with these models too (an ensemble: see
+    /// `--ensemble` of `eval-steer`); the reward is written to --out alone.
+    #[arg(long)]
+    ensemble: Vec<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -225,6 +229,11 @@ pub fn cmd_retune(a: RetuneArgs) -> Result<()> {
     let blob = std::fs::read(&a.model)
         .with_context(|| format!("cannot read model {}", a.model.display()))?;
     anyhow::ensure!(a.queries > 0, "--queries must be positive");
+    let ensemble = a
+        .ensemble
+        .iter()
+        .map(|p| std::fs::read(p).with_context(|| format!("cannot read model {}", p.display())))
+        .collect::<Result<Vec<_>>>()?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.threads.unwrap_or(0))
         .build()?;
@@ -232,6 +241,7 @@ pub fn cmd_retune(a: RetuneArgs) -> Result<()> {
         with_robot!(a.robot, |r| host_tools::train::retune(
             r,
             &blob,
+            &ensemble,
             &a.data,
             a.queries,
             !a.no_symmetric
@@ -411,15 +421,17 @@ struct Steered {
 
 /// Steer every reference query in f32 and in fixed point (model loaded
 /// once); returns the start distances and both arithmetics' figures.
+#[allow(clippy::too_many_arguments)]
 fn eval_model<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     kind: RobotKind,
     blob: &[u8],
+    ensemble: &[Vec<u8>],
     seed: u64,
     opts: host_tools::steering::Options,
     refs: &[&Reference],
 ) -> Result<(Vec<f64>, [Steered; 2])> {
-    let m = host_tools::steering::load::<D, NX, NU>(blob)?;
+    let m = host_tools::steering::load_models::<D, NX, NU>(blob, ensemble)?;
     let mut work = host_tools::steering::Work::boxed();
     let mut out = [false, true].map(|_| Steered {
         df: vec![],
@@ -528,10 +540,12 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             .iter()
             .take_while(|r| conv.last().is_none_or(|l| r.index <= l.index))
             .count();
+        let ensemble = a.rollout.ensemble_for(robot, &a.robot)?;
         let (ds, [f, q]) = with_robot!(robot, |r| eval_model(
             r,
             robot,
             &blob,
+            &ensemble,
             a.seed,
             a.rollout.options(false)?,
             &conv
@@ -762,6 +776,12 @@ pub struct RolloutArgs {
     /// End steps refinement may drop while the goal stays within tolerance.
     #[arg(long, default_value_t = 0)]
     refine_shorten: u16,
+    /// Another model blob steered beside the main one, an ensemble
+    /// (repeatable, at most 3; each applies to the robot it is for): every
+    /// model's candidates are cut and compared by the main model's reward
+    /// and the best kept (s3f-core's `rollout_ensemble_in`).
+    #[arg(long)]
+    ensemble: Vec<PathBuf>,
 }
 
 impl RolloutArgs {
@@ -775,6 +795,31 @@ impl RolloutArgs {
         s.validate()
             .map_err(|e| anyhow::anyhow!("--refine-tolerance must be positive ({e})"))?;
         Ok(s)
+    }
+
+    /// The `--ensemble` blobs for `robot`, read; refuses a blob that is for
+    /// none of `robots` (the robots the command steers).
+    pub(crate) fn ensemble_for(
+        &self,
+        robot: RobotKind,
+        robots: &[RobotKind],
+    ) -> Result<Vec<Vec<u8>>> {
+        let mut out = Vec::new();
+        for p in &self.ensemble {
+            let blob =
+                std::fs::read(p).with_context(|| format!("cannot read model {}", p.display()))?;
+            let of = host_tools::steering::blob_robot(&blob)
+                .with_context(|| format!("ensemble model {}", p.display()))?;
+            anyhow::ensure!(
+                robots.iter().any(|r| r.to_string() == of),
+                "ensemble model {} is for {of}, which this command does not steer",
+                p.display()
+            );
+            if of == robot.to_string() {
+                out.push(blob);
+            }
+        }
+        Ok(out)
     }
 
     /// Steering options in the given arithmetic.
@@ -804,9 +849,11 @@ pub fn cmd_steer(a: SteerArgs) -> Result<()> {
     let mut header = vec!["index".to_string(), "tf".to_string()];
     header.extend(a.robot.state_names().iter().map(|s| s.to_string()));
     w.write_record(&header)?;
+    let ensemble = a.rollout.ensemble_for(a.robot, &[a.robot])?;
     let rows = with_robot!(a.robot, |r| host_tools::steering::steer_pairs(
         r,
         &blob,
+        &ensemble,
         &pairs,
         &a.rollout.options(a.fixed_point)?
     ))
@@ -866,13 +913,14 @@ pub fn cmd_dagger(a: DaggerArgs) -> Result<()> {
         ..Default::default()
     };
     let o = a.rollout.options(a.fixed_point)?;
+    let ensemble = a.rollout.ensemble_for(a.robot, &[a.robot])?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.threads.unwrap_or(0))
         .build()?;
     let kind = a.robot;
     let pairs = pool.install(|| {
         with_robot!(kind, |r| host_tools::dagger::visited_pairs(
-            r, kind, &blob, &o, &s
+            r, kind, &blob, &ensemble, &o, &s
         ))
     })?;
     let text = host_tools::dagger::pairs_text(

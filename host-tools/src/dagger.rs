@@ -10,7 +10,7 @@
 
 use crate::pairs::{random_pair, Pair};
 use crate::robot::RobotKind;
-use crate::steering::{load, steer, Options};
+use crate::steering::{steer, Options};
 use anyhow::Result;
 use rayon::prelude::*;
 use s3f_core::rng::Rng;
@@ -49,10 +49,11 @@ pub fn visited_pairs<D: Dynamics<NX, NU> + Sync, const NX: usize, const NU: usiz
     robot: D,
     kind: RobotKind,
     blob: &[u8],
+    ensemble: &[Vec<u8>],
     o: &Options,
     s: &DaggerSettings,
 ) -> Result<Vec<Pair>> {
-    let m = load::<D, NX, NU>(blob)?;
+    let m = crate::steering::load_models::<D, NX, NU>(blob, ensemble)?;
     let per: Vec<Vec<Pair>> = (0..s.count)
         .into_par_iter()
         .map_init(
@@ -121,7 +122,7 @@ mod tests {
         };
         let d = Dubins::default();
         let o = Options::default();
-        let p = visited_pairs(d, RobotKind::Dubins, &b, &o, &s).unwrap();
+        let p = visited_pairs(d, RobotKind::Dubins, &b, &[], &o, &s).unwrap();
         assert!(!p.is_empty() && p.len() <= 40, "{}", p.len());
         let goals: Vec<Vec<f64>> = (0..20)
             .map(|i| random_pair(RobotKind::Dubins, 5, i).1)
@@ -131,7 +132,10 @@ mod tests {
             assert!(validate_state(&d, &xs).is_ok(), "{x:?}");
             assert!(goals.contains(g));
         }
-        assert_eq!(p, visited_pairs(d, RobotKind::Dubins, &b, &o, &s).unwrap());
+        assert_eq!(
+            p,
+            visited_pairs(d, RobotKind::Dubins, &b, &[], &o, &s).unwrap()
+        );
         // The pairs file parses back to the same pairs (to 1e-6).
         let back =
             crate::pairs::parse_pairs(&pairs_text(&p, "test"), RobotKind::Dubins, "t").unwrap();

@@ -259,6 +259,7 @@ impl PlannerOpts {
                 .with_context(|| format!("cannot read model {}", path.display()))?;
             s.model = Some(blob.into());
             s.steering = self.rollout.options(self.fixed_point)?;
+            s.ensemble = self.rollout.ensemble_for(robot, &[robot])?;
             s.steer_steps = self.steer_steps;
         }
         Ok(s)

@@ -66,6 +66,8 @@ pub struct RunSettings {
     pub collect_edges: bool,
     /// Model blob for S3F-RRT*.
     pub model: Option<std::sync::Arc<[u8]>>,
+    /// Ensemble members steered beside it (see `steering::load_models`).
+    pub ensemble: Vec<Vec<u8>>,
     /// How S3F's policy steers: arithmetic, bounds, refinement (the onboard
     /// default: f32, bounded, unrefined).
     pub steering: crate::steering::Options,
@@ -88,6 +90,7 @@ impl Default for RunSettings {
             batch: 32,
             collect_edges: false,
             model: None,
+            ensemble: Vec::new(),
             steering: crate::steering::Options::default(),
             steer_steps: 80,
         }
@@ -253,7 +256,8 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 .model
                 .as_deref()
                 .ok_or_else(|| anyhow::anyhow!("s3f-rrt* needs a model (--model)"))?;
-            let m = crate::steering::load::<D, NX, NU>(blob)?;
+            let ms = crate::steering::load_models::<D, NX, NU>(blob, &s.ensemble)?;
+            let m = &ms.main;
             let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
             let steer_settings = s.steering.apply(planner_steer(
                 model_steer,
@@ -266,8 +270,14 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 mprop.tau,
                 mprop.substeps
             );
-            let policy = MlpPolicy::new(robot, &m, s.steering.fixed_point)?;
+            let policy = MlpPolicy::new(robot, m, s.steering.fixed_point)?;
+            let others = ms
+                .others
+                .iter()
+                .map(|o| MlpPolicy::new(robot, o, s.steering.fixed_point))
+                .collect::<Result<Vec<_>, _>>()?;
             let steer = PolicySteer::new(robot, policy, s.prop, steer_settings)
+                .with_others(others)?
                 .with_refine(s.steering.refine);
             let settings = RrtStarSettings {
                 seed: s.seed,

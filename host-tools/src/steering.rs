@@ -8,7 +8,7 @@ use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::refine::{refine_rollout, RefineSettings, RefineWork};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::{distance, in_bounds, validate_state};
-use s3f_core::steer::{policy_step, rollout_in, Policy, SteerSettings, SteerWork};
+use s3f_core::steer::{policy_step, rollout_ensemble_in, Policy, SteerSettings, SteerWork};
 use std::time::Instant;
 
 /// Load `blob` for robot `D` (encoding, sizes and checksum checked).
@@ -16,6 +16,56 @@ pub fn load<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     blob: &[u8],
 ) -> Result<Model<'_>> {
     load_model::<D, NX, NU>(blob).map_err(|e| anyhow!("{e}"))
+}
+
+/// A model and the ensemble members steered beside it (s3f-core's
+/// `rollout_ensemble_in`): one robot, one integration step.
+pub struct Models<'a> {
+    /// The model whose reward settings cut and compare every candidate.
+    pub main: Model<'a>,
+    /// The others.
+    pub others: Vec<Model<'a>>,
+}
+
+/// Load `blob` and the ensemble members `others` for robot `D`; refuses a
+/// member for another robot or with another integration step.
+pub fn load_models<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    blob: &'a [u8],
+    others: &'a [Vec<u8>],
+) -> Result<Models<'a>> {
+    let main = load::<D, NX, NU>(blob)?;
+    let others = others
+        .iter()
+        .enumerate()
+        .map(|(i, b)| {
+            let m = load::<D, NX, NU>(b).map_err(|e| anyhow!("ensemble model {}: {e}", i + 1))?;
+            let (p, q) = (m.header.propagator(), main.header.propagator());
+            anyhow::ensure!(
+                p == q,
+                "ensemble model {} steps tau = {} s in {} sub-steps, the main model {} s in {}",
+                i + 1,
+                p.tau,
+                p.substeps,
+                q.tau,
+                q.substeps
+            );
+            Ok(m)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    anyhow::ensure!(
+        others.len() < s3f_core::steer::MAX_ENSEMBLE,
+        "at most {} models steer together",
+        s3f_core::steer::MAX_ENSEMBLE
+    );
+    Ok(Models { main, others })
+}
+
+/// The robot a model blob is for (its header's name), checksum checked.
+pub fn blob_robot(blob: &[u8]) -> Result<String> {
+    let (_, body) = s3f_core::model::checked_body(blob).map_err(|e| anyhow!("{e}"))?;
+    let h: s3f_core::model::ModelHeader =
+        postcard::from_bytes(body).map_err(|_| anyhow!("model blob is malformed"))?;
+    Ok(h.robot.to_string())
 }
 
 /// One steering query's outcome.
@@ -109,7 +159,7 @@ impl<const NX: usize, const NU: usize> Work<NX, NU> {
 /// Steer from `start` to `goal` with s3f-core's rollout (the onboard code).
 pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
-    m: &Model<'_>,
+    ms: &Models<'_>,
     o: &Options,
     work: &mut Work<NX, NU>,
     start: &[f64],
@@ -120,15 +170,19 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         validate_state(&robot, &a).map_err(|e| anyhow!("{e}"))
     };
     let (xa, xb) = (to(start)?, to(goal)?);
-    let prop = m.header.propagator();
-    let st = o.apply(m.header.steer_settings());
-    let mut policy = MlpPolicy::new(robot, m, o.fixed_point).map_err(|e| anyhow!("{e}"))?;
+    let prop = ms.main.header.propagator();
+    let st = o.apply(ms.main.header.steer_settings());
+    let mut policies = core::iter::once(&ms.main)
+        .chain(&ms.others)
+        .map(|m| MlpPolicy::new(robot, m, o.fixed_point))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| anyhow!("{e}"))?;
     let t0 = Instant::now();
     let Work { steer, refine } = work;
-    let mut r = rollout_in(
+    let mut r = rollout_ensemble_in(
         &robot,
         &prop,
-        &mut policy,
+        &mut policies,
         &st,
         &xa,
         &xb,
@@ -201,14 +255,15 @@ pub fn cut(d: &[f32], ds: f32, tau: f32, s: &SteerSettings) -> usize {
     best_k
 }
 
-/// Steer every pair with `blob` (loaded once).
+/// Steer every pair with `blob` and its `ensemble` (loaded once).
 pub fn steer_pairs<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     blob: &[u8],
+    ensemble: &[Vec<u8>],
     pairs: &[crate::pairs::Pair],
     o: &Options,
 ) -> Result<Vec<Outcome>> {
-    let m = load::<D, NX, NU>(blob)?;
+    let m = load_models::<D, NX, NU>(blob, ensemble)?;
     let mut work = Work::boxed();
     pairs
         .iter()

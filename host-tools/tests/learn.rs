@@ -258,6 +258,37 @@ fn dataset_train_steer_and_evaluate() {
     for (s, p) in reward(&res).into_iter().zip(reward(&plain)) {
         assert!(s >= p - 1e-3, "symmetric {s} against plain {p}");
     }
+    // With a second model as an ensemble member, the same: every kept
+    // reward (the main model's R(t)) is at least the main model's alone; a
+    // member for another robot, or a corrupted one, is refused.
+    let ens = d.join("steer-ensemble.csv");
+    let e_arg = e.to_str().unwrap();
+    ok(steer(&["--ensemble", e_arg], &ens));
+    for (s, p) in reward(&ens).into_iter().zip(reward(&res)) {
+        assert!(s >= p - 1e-3, "ensemble {s} against one model {p}");
+    }
+    let trailer = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/trailer.s3f");
+    let bad = steer(&["--ensemble", trailer], &d.join("never.csv"));
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("is for trailer"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+    let mut corrupt = std::fs::read(&e).unwrap();
+    let k = corrupt.len() / 2;
+    corrupt[k] ^= 0x55;
+    std::fs::write(d.join("corrupt.s3f"), corrupt).unwrap();
+    let bad = steer(
+        &["--ensemble", d.join("corrupt.s3f").to_str().unwrap()],
+        &d.join("never.csv"),
+    );
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("corrupt"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
     let bad = steer(
         &["--refine", "3", "--refine-tolerance", "0"],
         &d.join("never.csv"),

@@ -217,6 +217,15 @@ impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
         Some(())
     }
 
+    /// The call's best rollout, if any candidate was kept.
+    fn result(&mut self) -> Option<&mut Rollout<NX, NU>> {
+        if self.has_best {
+            Some(&mut self.best)
+        } else {
+            None
+        }
+    }
+
     /// Where the current rollout's cut ends, if it has a step.
     fn cut_end(&self) -> Option<[Real; NX]> {
         self.best_k.checked_sub(1).map(|k| self.states[k])
@@ -303,6 +312,58 @@ where
     P: Policy<NX, NU>,
 {
     work.has_best = false;
+    candidates(robot, prop, policy, settings, xa, xb, valid, work);
+    work.result()
+}
+
+/// Most policies an ensemble ([`rollout_ensemble_in`], [`PolicySteer`])
+/// compares.
+pub const MAX_ENSEMBLE: usize = 4;
+
+/// [`rollout_in`] over several policies, an ensemble of models (not in the
+/// paper): each policy's candidates in turn (its rollout, corrections,
+/// images, backwards candidates), all cut and compared by `settings`'
+/// reward, the best kept (ties keep the earlier policy's). Why: like a
+/// policy's symmetric images, a second network trained for the same robot
+/// misses on other queries, and the reward, known onboard, picks. The
+/// policies must share `prop` (one model's integration step).
+#[allow(clippy::too_many_arguments)]
+pub fn rollout_ensemble_in<'w, D, P, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    policies: &mut [P],
+    settings: &SteerSettings,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    work: &'w mut SteerWork<NX, NU>,
+) -> Option<&'w mut Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    work.has_best = false;
+    for policy in policies.iter_mut() {
+        candidates(robot, prop, policy, settings, xa, xb, valid, work);
+    }
+    work.result()
+}
+
+/// Every candidate of one policy, offered to `work` in order.
+#[allow(clippy::too_many_arguments)]
+fn candidates<D, P, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    policy: &mut P,
+    settings: &SteerSettings,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    work: &mut SteerWork<NX, NU>,
+) where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
     rollout_corrected(robot, prop, policy, settings, xa, xb, valid, work);
     // Backwards-in-time candidates first, then the images.
     let (back, images) = (D::SYMMETRIES.iter(), D::SYMMETRIES.iter());
@@ -316,11 +377,6 @@ where
             let mut image = Conjugate::<D, P, NX, NU>::new(policy, sym);
             rollout_corrected(robot, prop, &mut image, settings, xa, xb, valid, work);
         }
-    }
-    if work.has_best {
-        Some(&mut work.best)
-    } else {
-        None
     }
 }
 
@@ -790,6 +846,9 @@ pub struct PolicySteer<D, P, const NX: usize, const NU: usize> {
     pub robot: D,
     /// The policy.
     pub policy: P,
+    /// More policies whose candidates are compared with the policy's (an
+    /// ensemble of models, see [`rollout_ensemble_in`]; empty by default).
+    pub others: heapless::Vec<P, { MAX_ENSEMBLE - 1 }>,
     /// Integration (must be the planner's).
     pub prop: Propagator,
     /// Rollout settings.
@@ -808,12 +867,24 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
         Self {
             robot,
             policy,
+            others: heapless::Vec::new(),
             prop,
             settings,
             refine: RefineSettings::default(),
             work: RefineWork::new(),
             steer_work: SteerWork::new(),
         }
+    }
+
+    /// The same, with `others` compared too (an ensemble of models sharing
+    /// `prop`); refuses more than `MAX_ENSEMBLE` policies in all.
+    pub fn with_others(mut self, others: impl IntoIterator<Item = P>) -> Result<Self, Error> {
+        for p in others {
+            self.others
+                .push(p)
+                .map_err(|_| Error::InvalidSetting("ensemble"))?;
+        }
+        Ok(self)
     }
 
     /// The same, refining every rollout under `refine`.
@@ -837,16 +908,21 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
         out: &mut Controls<NU>,
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
     ) -> bool {
-        match rollout_in(
-            &self.robot,
-            &self.prop,
-            &mut self.policy,
-            &self.settings,
-            from,
-            to,
-            valid,
-            &mut self.steer_work,
-        ) {
+        let work = &mut self.steer_work;
+        work.has_best = false;
+        for policy in core::iter::once(&mut self.policy).chain(self.others.iter_mut()) {
+            candidates(
+                &self.robot,
+                &self.prop,
+                policy,
+                &self.settings,
+                from,
+                to,
+                valid,
+                work,
+            );
+        }
+        match work.result() {
             Some(r) if !r.controls.is_empty() => {
                 refine_rollout(
                     &self.robot,
@@ -1038,6 +1114,103 @@ mod tests {
             &mut work,
         );
         assert!(none.is_none());
+    }
+
+    /// An ensemble keeps the best reward over its members' candidates (the
+    /// earlier member on ties); a one-member ensemble is the policy alone;
+    /// `PolicySteer` refuses more than `MAX_ENSEMBLE` members.
+    #[test]
+    fn an_ensemble_keeps_its_best_members_rollout() {
+        let (d, p) = (Dubins::default(), Propagator::default());
+        let st = SteerSettings {
+            symmetric: false,
+            ..SteerSettings::default()
+        };
+        // Two policies as one type: each stops `short` before the goal.
+        let goal = [4.0, 0.0, 0.0, 0.0];
+        let mut work = SteerWork::<4, 2>::new();
+        let mut run = |members: &mut [Short]| {
+            rollout_ensemble_in(
+                &d,
+                &p,
+                members,
+                &st,
+                &[0.0; 4],
+                &goal,
+                &mut |_| true,
+                &mut work,
+            )
+            .map(|r| r.clone())
+            .unwrap()
+        };
+        let alone = |short: Real| {
+            rollout(
+                &d,
+                &p,
+                &mut Short { short, calls: 0 },
+                &st,
+                &[0.0; 4],
+                &goal,
+            )
+            .unwrap()
+        };
+        let (far, near) = (alone(0.8), alone(0.0));
+        assert!(near.reward > far.reward);
+        assert_eq!(
+            run(&mut [Short {
+                short: 0.8,
+                calls: 0
+            }]),
+            far
+        );
+        // The better member wins in either order; a tie keeps the first.
+        let both = [
+            Short {
+                short: 0.8,
+                calls: 0,
+            },
+            Short {
+                short: 0.0,
+                calls: 0,
+            },
+        ];
+        let mut ab = both.map(|s| Short { calls: 0, ..s });
+        assert_eq!(run(&mut ab), near);
+        assert!(ab.iter().all(|s| s.calls > 0), "every member rolled out");
+        ab.reverse();
+        assert_eq!(run(&mut ab), near);
+        let steer = PolicySteer::<_, _, 4, 2>::new(
+            d,
+            Short {
+                short: 0.8,
+                calls: 0,
+            },
+            p,
+            st,
+        );
+        let many = (0..MAX_ENSEMBLE).map(|_| Short {
+            short: 0.0,
+            calls: 0,
+        });
+        assert!(steer.with_others(many).is_err());
+        let steer = PolicySteer::<_, _, 4, 2>::new(
+            d,
+            Short {
+                short: 0.8,
+                calls: 0,
+            },
+            p,
+            st,
+        );
+        let mut steer = steer
+            .with_others([Short {
+                short: 0.0,
+                calls: 0,
+            }])
+            .unwrap();
+        let mut out = Controls::new();
+        assert!(steer.steer(&[0.0; 4], &goal, &mut out));
+        assert_eq!(out, near.controls);
     }
 
     /// Bang-bang along x both ways, 0.8 m short of goals ahead (+x).

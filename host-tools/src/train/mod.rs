@@ -559,11 +559,13 @@ pub struct Retuned {
 /// Choose a trained model's reward settings (alpha, beta, mu) anew on the
 /// trajectories in `data`, which should be ones the model was not trained
 /// on, steering as deployed (`symmetric`: the policy and its images, the
-/// best reward kept). For a model whose checkpoint is gone, or whose
-/// reward was tuned on another steering; the network is untouched.
+/// best reward kept; with `ensemble`, those models' candidates after its
+/// own, all cut by its reward). For a model whose checkpoint is gone, or
+/// whose reward was tuned on another steering; the network is untouched.
 pub fn retune<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize>(
     robot: D,
     blob: &[u8],
+    ensemble: &[Vec<u8>],
     data: &Path,
     max_queries: usize,
     symmetric: bool,
@@ -585,8 +587,16 @@ pub fn retune<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usiz
         data.display(),
         D::NAME
     );
-    let c =
-        val_candidates::<D, NX, NU>(robot, blob, &queries, &prop, base.steps as usize, symmetric)?;
+    let steps = base.steps as usize;
+    let mut c = val_candidates::<D, NX, NU>(robot, blob, &queries, &prop, steps, symmetric)?;
+    // An ensemble's members after the main model's candidates, as onboard.
+    steering::load_models::<D, NX, NU>(blob, ensemble)?;
+    for other in ensemble {
+        let more = val_candidates::<D, NX, NU>(robot, other, &queries, &prop, steps, symmetric)?;
+        for (q, m) in c.iter_mut().zip(more) {
+            q.extend(m);
+        }
+    }
     let before = score_candidates(&c, &queries, &ds, prop.tau, &base);
     let (steer, after) = tune_grid(&c, &queries, &ds, prop.tau, base);
     Ok(Retuned {
