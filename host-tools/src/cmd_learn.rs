@@ -298,6 +298,12 @@ pub struct EvalArgs {
     /// Only solve (and cache) the NLP references, e.g. ahead of training.
     #[arg(long)]
     references_only: bool,
+    /// Folder of the NLP reference cache, ROBOT-nlp-seedS.csv (default:
+    /// --out): e.g. models/eval/references, the shipped cache of seed 9001,
+    /// which spares hours of NLP solves; missing references are solved and
+    /// appended.
+    #[arg(long)]
+    references: Option<PathBuf>,
     #[command(flatten)]
     rollout: RolloutArgs,
 }
@@ -486,9 +492,11 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
     let queries = |k: usize| a.queries[k.min(a.queries.len() - 1)];
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let cache = a.references.as_ref().unwrap_or(&a.out);
+    std::fs::create_dir_all(cache).with_context(|| format!("cannot create {}", cache.display()))?;
     if a.references_only {
         for (k, &robot) in a.robot.iter().enumerate() {
-            let path = a.out.join(format!("{robot}-nlp-seed{}.csv", a.seed));
+            let path = cache.join(format!("{robot}-nlp-seed{}.csv", a.seed));
             let refs = references(robot, a.seed, queries(k), &path, a.threads)?;
             let n = refs.iter().filter(|r| r.status == "converged").count();
             println!(
@@ -527,7 +535,7 @@ pub fn cmd_eval_steer(a: EvalArgs) -> Result<()> {
             robot,
             a.seed,
             queries(k),
-            &a.out.join(format!("{robot}-nlp-seed{}.csv", a.seed)),
+            &cache.join(format!("{robot}-nlp-seed{}.csv", a.seed)),
             a.threads,
         )?;
         let conv: Vec<&Reference> = refs

@@ -329,6 +329,23 @@ fn dataset_train_steer_and_evaluate() {
         std::fs::read_to_string(ev.join("dubins-nlp-seed77.csv")).unwrap(),
         "the second run must reuse the references"
     );
+    // --references: another folder's cache, reused as it is.
+    let ev2 = d.join("eval2");
+    ok(s3f()
+        .args(["eval-steer", "--robot", "dubins", "--model"])
+        .arg(&a)
+        .args(["--queries", "3", "--seed", "77", "--out"])
+        .arg(&ev2)
+        .arg("--references")
+        .arg(&ev)
+        .output()
+        .unwrap());
+    assert!(ev2.join("summary.csv").exists());
+    assert!(!ev2.join("dubins-nlp-seed77.csv").exists());
+    assert_eq!(
+        cache,
+        std::fs::read_to_string(ev.join("dubins-nlp-seed77.csv")).unwrap()
+    );
 }
 
 #[test]
