@@ -311,9 +311,8 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
-    work.has_best = false;
-    candidates(robot, prop, policy, settings, xa, xb, valid, work);
-    work.result()
+    let one = core::slice::from_mut(policy);
+    rollout_ensemble_in(robot, prop, one, settings, xa, xb, valid, work)
 }
 
 /// Most policies an ensemble ([`rollout_ensemble_in`], [`PolicySteer`])
