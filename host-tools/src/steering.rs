@@ -62,7 +62,11 @@ pub fn load_models<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 
 /// The robot a model blob is for (its header's name), checksum checked.
 pub fn blob_robot(blob: &[u8]) -> Result<String> {
-    let (_, body) = s3f_core::model::checked_body(blob).map_err(|e| anyhow!("{e}"))?;
+    let (version, body) = s3f_core::model::checked_body(blob).map_err(|e| anyhow!("{e}"))?;
+    if version != s3f_core::model::FORMAT_VERSION {
+        let e = s3f_core::model::ModelError::UnsupportedVersion(version);
+        return Err(anyhow!("{e} (s3f requantize upgrades it)"));
+    }
     let h: s3f_core::model::ModelHeader =
         postcard::from_bytes(body).map_err(|_| anyhow!("model blob is malformed"))?;
     Ok(h.robot.to_string())
