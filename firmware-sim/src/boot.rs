@@ -48,3 +48,27 @@ pub fn steer<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     settings.validate().map_err(BootError::Policy)?;
     Ok(PolicySteer::new(robot, policy, prop, settings))
 }
+
+/// [`steer`] with more flashed models compared beside the main one (an
+/// ensemble, s3f-core's `PolicySteer::with_others`): each must be for the
+/// same robot and control period; at most `MAX_ENSEMBLE` models in all.
+pub fn steer_ensemble<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    model: &'m Model<'static>,
+    others: &'m [Model<'static>],
+    prop: Propagator,
+    fixed_point: bool,
+) -> Result<PolicySteer<D, MlpPolicy<'m, 'static, D>, NX, NU>, BootError> {
+    let main = steer(robot, model, prop, fixed_point)?;
+    for m in others {
+        if m.header.propagator() != prop {
+            return Err(BootError::WrongTau);
+        }
+        MlpPolicy::new(robot, m, fixed_point).map_err(BootError::Policy)?;
+    }
+    // Every member builds (checked above).
+    let members = others
+        .iter()
+        .filter_map(|m| MlpPolicy::new(robot, m, fixed_point).ok());
+    main.with_others(members).map_err(BootError::Policy)
+}

@@ -15,6 +15,56 @@ use s3f_core::space::GoalRegion;
 #[repr(C, align(4))]
 struct Flash<T: ?Sized>(T);
 static DUBINS: &Flash<[u8]> = &Flash(*include_bytes!("../../models/dubins.s3f"));
+static TRAILER: &Flash<[u8]> = &Flash(*include_bytes!("../../models/trailer.s3f"));
+static TRAILER_2: &Flash<[u8]> = &Flash(*include_bytes!("../../models/ensemble/trailer-2.s3f"));
+static TRAILER_3: &Flash<[u8]> = &Flash(*include_bytes!("../../models/ensemble/trailer-3.s3f"));
+
+/// The shipped trailer model boots with its two ensemble members, in fixed
+/// point: on every query the kept reward R(t) is at least the model's
+/// alone; a member of another control period is a boot fault (another
+/// robot's blob already fails `boot::load`).
+#[test]
+fn boots_an_ensemble_and_steers_no_worse_than_its_model() {
+    use s3f_core::planner::Steer;
+    use s3f_core::space::distance;
+    let t = Trailer::default();
+    let model = boot::load::<Trailer, 5, 2>(&TRAILER.0).unwrap();
+    let others = [
+        boot::load::<Trailer, 5, 2>(&TRAILER_2.0).unwrap(),
+        boot::load::<Trailer, 5, 2>(&TRAILER_3.0).unwrap(),
+    ];
+    let prop = Propagator::default();
+    let mut one = Box::new(boot::steer(t, &model, prop, true).unwrap());
+    let mut all = Box::new(boot::steer_ensemble(t, &model, &others, prop, true).unwrap());
+    let st = model.header.steer_settings();
+    let reward = |xa: &[f32; 5], xb: &[f32; 5], c: &s3f_core::planner::Controls<2>| {
+        let (mut x, mut steps) = (*xa, 0u32);
+        for s in c {
+            x = prop.propagate(&t, &x, &s.u, s.steps as u32);
+            steps += s.steps as u32;
+        }
+        let ds = distance(&t, xa, xb);
+        st.reward(ds, distance(&t, &x, xb), steps as f32 * prop.tau)
+    };
+    let queries = [
+        ([0.0f32, 0.0, 0.0, 0.0, 0.0], [3.0f32, 1.0, 0.5, 0.0, 0.4]),
+        ([1.0, -2.0, 1.5, 0.5, 1.5], [-2.0, 1.0, -1.0, 0.0, -1.0]),
+        ([0.0, 0.0, 3.0, 0.0, 3.0], [0.5, 4.0, 0.0, 0.0, 0.0]),
+    ];
+    for (xa, xb) in &queries {
+        let (mut c1, mut c3) = (Default::default(), Default::default());
+        assert!(one.steer(xa, xb, &mut c1) && all.steer(xa, xb, &mut c3));
+        assert!(reward(xa, xb, &c3) >= reward(xa, xb, &c1) - 1e-3);
+    }
+    let other = Propagator {
+        tau: 0.1,
+        substeps: 2,
+    };
+    assert_eq!(
+        boot::steer_ensemble(t, &model, &others, other, true).err(),
+        Some(BootError::WrongTau)
+    );
+}
 
 #[test]
 fn boots_the_shipped_model_and_drives_to_the_goal() {
