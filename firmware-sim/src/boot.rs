@@ -59,16 +59,13 @@ pub fn steer_ensemble<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>
     prop: Propagator,
     fixed_point: bool,
 ) -> Result<PolicySteer<D, MlpPolicy<'m, 'static, D>, NX, NU>, BootError> {
-    let main = steer(robot, model, prop, fixed_point)?;
+    let mut steer = steer(robot, model, prop, fixed_point)?;
     for m in others {
         if m.header.propagator() != prop {
             return Err(BootError::WrongTau);
         }
-        MlpPolicy::new(robot, m, fixed_point).map_err(BootError::Policy)?;
+        let p = MlpPolicy::new(robot, m, fixed_point).map_err(BootError::Policy)?;
+        steer.add_other(p).map_err(BootError::Policy)?;
     }
-    // Every member builds (checked above).
-    let members = others
-        .iter()
-        .filter_map(|m| MlpPolicy::new(robot, m, fixed_point).ok());
-    main.with_others(members).map_err(BootError::Policy)
+    Ok(steer)
 }

@@ -193,8 +193,14 @@ impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
 
     /// Start a rollout.
     fn start(&mut self) {
-        self.states.clear();
         self.us.clear();
+        self.restart_cut();
+    }
+
+    /// Forget the current rollout's states and cut, keeping its controls
+    /// (the backwards replay reuses them).
+    fn restart_cut(&mut self) {
+        self.states.clear();
         self.best_k = 0;
         self.best_r = Real::NEG_INFINITY;
     }
@@ -341,8 +347,37 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
+    each_policy(
+        robot,
+        prop,
+        policies.iter_mut(),
+        settings,
+        xa,
+        xb,
+        valid,
+        work,
+    )
+}
+
+/// The candidates of every policy of `policies`, in order, into `work`;
+/// its best rollout.
+#[allow(clippy::too_many_arguments)]
+fn each_policy<'w, 'p, D, P, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    policies: impl Iterator<Item = &'p mut P>,
+    settings: &SteerSettings,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    work: &'w mut SteerWork<NX, NU>,
+) -> Option<&'w mut Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU> + 'p,
+{
     work.has_best = false;
-    for policy in policies.iter_mut() {
+    for policy in policies {
         candidates(robot, prop, policy, settings, xa, xb, valid, work);
     }
     work.result()
@@ -463,9 +498,7 @@ where
     for u in work.us.iter_mut() {
         *u = sym.control_inverse(u);
     }
-    work.states.clear();
-    work.best_k = 0;
-    work.best_r = Real::NEG_INFINITY;
+    work.restart_cut();
     let mut x = *xa;
     for j in 0..k {
         x = prop.propagate(robot, &x, &work.us[j], 1);
@@ -879,11 +912,16 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
     /// `prop`); refuses more than `MAX_ENSEMBLE` policies in all.
     pub fn with_others(mut self, others: impl IntoIterator<Item = P>) -> Result<Self, Error> {
         for p in others {
-            self.others
-                .push(p)
-                .map_err(|_| Error::InvalidSetting("ensemble"))?;
+            self.add_other(p)?;
         }
         Ok(self)
+    }
+
+    /// Compare `policy` too; refuses more than `MAX_ENSEMBLE` policies in all.
+    pub fn add_other(&mut self, policy: P) -> Result<(), Error> {
+        self.others
+            .push(policy)
+            .map_err(|_| Error::InvalidSetting("ensemble"))
     }
 
     /// The same, refining every rollout under `refine`.
@@ -907,21 +945,18 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
         out: &mut Controls<NU>,
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
     ) -> bool {
-        let work = &mut self.steer_work;
-        work.has_best = false;
-        for policy in core::iter::once(&mut self.policy).chain(self.others.iter_mut()) {
-            candidates(
-                &self.robot,
-                &self.prop,
-                policy,
-                &self.settings,
-                from,
-                to,
-                valid,
-                work,
-            );
-        }
-        match work.result() {
+        let policies = core::iter::once(&mut self.policy).chain(self.others.iter_mut());
+        let best = each_policy(
+            &self.robot,
+            &self.prop,
+            policies,
+            &self.settings,
+            from,
+            to,
+            valid,
+            &mut self.steer_work,
+        );
+        match best {
             Some(r) if !r.controls.is_empty() => {
                 refine_rollout(
                     &self.robot,
@@ -1115,8 +1150,8 @@ mod tests {
         assert!(none.is_none());
     }
 
-    /// An ensemble keeps the best reward over its members' candidates (the
-    /// earlier member on ties); a one-member ensemble is the policy alone;
+    /// An ensemble keeps the best reward over its members' candidates; a
+    /// one-member ensemble is the policy alone;
     /// `PolicySteer` refuses more than `MAX_ENSEMBLE` members.
     #[test]
     fn an_ensemble_keeps_its_best_members_rollout() {
@@ -1162,7 +1197,7 @@ mod tests {
             }]),
             far
         );
-        // The better member wins in either order; a tie keeps the first.
+        // The better member wins in either order.
         let both = [
             Short {
                 short: 0.8,

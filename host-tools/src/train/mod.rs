@@ -570,8 +570,9 @@ pub fn retune<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usiz
     max_queries: usize,
     symmetric: bool,
 ) -> Result<Retuned> {
-    let m = steering::load::<D, NX, NU>(blob)?;
-    let (prop, base) = (m.header.propagator(), m.header.steer_settings());
+    // The members are checked against the model (robot, integration step).
+    let ms = steering::load_models::<D, NX, NU>(blob, ensemble)?;
+    let (prop, base) = (ms.main.header.propagator(), ms.main.header.steer_settings());
     let entries = read_dataset(data, D::NAME)?;
     let records: Vec<&crate::dataset::Record> = entries
         .iter()
@@ -590,7 +591,6 @@ pub fn retune<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usiz
     let steps = base.steps as usize;
     let mut c = val_candidates::<D, NX, NU>(robot, blob, &queries, &prop, steps, symmetric)?;
     // An ensemble's members after the main model's candidates, as onboard.
-    steering::load_models::<D, NX, NU>(blob, ensemble)?;
     for other in ensemble {
         let more = val_candidates::<D, NX, NU>(robot, other, &queries, &prop, steps, symmetric)?;
         for (q, m) in c.iter_mut().zip(more) {
