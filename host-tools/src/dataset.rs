@@ -7,7 +7,8 @@
 //! magic    8 bytes  "S3FDATA1"
 //! length   u32      bytes of the header body that follows
 //! body     robot name (u8 length + UTF-8), nx u32, nu u32, nodes u32,
-//!          seed u64, count u64, shard u32, shards u32
+//!          seed u64, count u64, shard u32, shards u32, then optionally
+//!          velocity margin f64 (absent: 0, the files written before it)
 //! crc      u32      CRC32 of the body
 //! ```
 //! then records, each `length u32 | payload | crc32(payload) u32`, where the
@@ -34,7 +35,7 @@ use std::path::{Path, PathBuf};
 const MAGIC: &[u8; 8] = b"S3FDATA1";
 
 /// What a dataset file holds.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Header {
     /// Robot name.
     pub robot: String,
@@ -52,6 +53,9 @@ pub struct Header {
     pub shard: u32,
     /// Number of shards.
     pub shards: u32,
+    /// The NLP's `velocity_margin` (0: the robot's own bounds). Written only
+    /// when non-zero, so files without it keep their bytes.
+    pub velocity_margin: f64,
 }
 
 /// One optimal trajectory.
@@ -156,6 +160,9 @@ impl Header {
         put_u64(&mut body, self.count);
         put_u32(&mut body, self.shard);
         put_u32(&mut body, self.shards);
+        if self.velocity_margin != 0.0 {
+            put_f64(&mut body, self.velocity_margin);
+        }
         let mut out = MAGIC.to_vec();
         put_u32(&mut out, body.len() as u32);
         let crc = crc32fast::hash(&body);
@@ -187,7 +194,12 @@ impl Header {
             count: b.u64()?,
             shard: b.u32()?,
             shards: b.u32()?,
+            velocity_margin: if b.0.is_empty() { 0.0 } else { b.f64()? },
         };
+        ensure!(
+            b.0.is_empty() && (0.0..0.5).contains(&h.velocity_margin),
+            "corrupt header body"
+        );
         Ok((h, 8 + 4 + len + 4))
     }
 
@@ -200,7 +212,16 @@ impl Header {
             self.nodes,
             self.seed,
             self.count,
-        ) == (&o.robot, o.nx, o.nu, o.nodes, o.seed, o.count)
+            self.velocity_margin,
+        ) == (
+            &o.robot,
+            o.nx,
+            o.nu,
+            o.nodes,
+            o.seed,
+            o.count,
+            o.velocity_margin,
+        )
     }
 }
 
@@ -550,6 +571,7 @@ mod tests {
             count: 10,
             shard: 0,
             shards: 2,
+            velocity_margin: 0.0,
         }
     }
 
@@ -607,6 +629,15 @@ mod tests {
             ..header()
         };
         assert!(Writer::open(&p, other, true).is_err(), "no mixing settings");
+        let margin = Header {
+            velocity_margin: 0.1,
+            ..header()
+        };
+        assert!(
+            Writer::open(&p, margin.clone(), true).is_err(),
+            "no mixing velocity margins"
+        );
+        assert!(!header().compatible(&margin));
         let (mut w, done) = Writer::open(&p, header(), true).unwrap();
         assert_eq!(done, vec![0, 2]);
         assert_eq!(
@@ -621,6 +652,28 @@ mod tests {
         let log = read_log(&p).unwrap();
         assert_eq!(log.entries.len(), 3);
         assert_eq!(log.tail_bytes, 0);
+    }
+
+    #[test]
+    fn velocity_margin_is_an_optional_trailing_field() {
+        let plain = header().encode();
+        let (h, n) = Header::decode(&plain).unwrap();
+        assert_eq!((h, n), (header(), plain.len()));
+        let m = Header {
+            velocity_margin: 0.1,
+            ..header()
+        };
+        let bytes = m.encode();
+        assert_eq!(bytes.len(), plain.len() + 8, "written only when non-zero");
+        assert_eq!(Header::decode(&bytes).unwrap().0, m);
+        let bad = Header {
+            velocity_margin: 0.7,
+            ..header()
+        };
+        assert!(
+            Header::decode(&bad.encode()).is_err(),
+            "margin out of range"
+        );
     }
 
     #[test]

@@ -138,6 +138,11 @@ struct NlpOpts {
     /// Skip the re-solve at twice the nodes.
     #[arg(long)]
     no_refine_check: bool,
+    /// Pull every velocity bound in by this fraction of its half range at
+    /// the interior nodes, so optima leave a tracking policy room (0: the
+    /// robot's bounds; the dataset header records it).
+    #[arg(long, default_value_t = 0.0)]
+    velocity_margin: f64,
 }
 
 impl NlpOpts {
@@ -147,6 +152,7 @@ impl NlpOpts {
             coarse_nodes: self.coarse_nodes,
             noisy_guesses: self.noisy_guesses,
             refine_check: !self.no_refine_check,
+            velocity_margin: self.velocity_margin,
             ..Settings::default()
         }
     }
@@ -837,6 +843,7 @@ fn dataset_generate(g: DatasetGen) -> Result<()> {
         count,
         shard,
         shards,
+        velocity_margin: settings.velocity_margin,
     };
     let path = dataset::shard_path(&out, shard, shards);
     let (mut writer, done) = dataset::Writer::open(&path, header.clone(), g.resume)?;

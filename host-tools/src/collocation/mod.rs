@@ -84,6 +84,13 @@ pub struct Settings {
     pub seed: u64,
     /// Interior-point iterations clarabel may spend on one subproblem.
     pub qp_max_iter: u32,
+    /// Fraction by which every velocity bound is pulled in toward the
+    /// middle of its range at the interior nodes (0 = the robot's bounds).
+    /// Optima then leave room for a tracking policy's error instead of
+    /// riding the bound (constraint tightening, as in robust MPC). The
+    /// boundary states keep the full bounds, and the interior ones are never
+    /// held tighter than the boundary states, so every query stays posable.
+    pub velocity_margin: f64,
 }
 
 impl Default for Settings {
@@ -107,6 +114,7 @@ impl Default for Settings {
             refine_check: true,
             seed: 0,
             qp_max_iter: 100,
+            velocity_margin: 0.0,
         }
     }
 }
@@ -215,8 +223,15 @@ fn scvx<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 lo[j] = f64::NEG_INFINITY;
                 hi[j] = f64::INFINITY;
             } else {
-                lo[j] = sb[i].0 as f64;
-                hi[j] = sb[i].1 as f64;
+                let (l, h) = (sb[i].0 as f64, sb[i].1 as f64);
+                (lo[j], hi[j]) = if D::KINDS[i] == DimKind::Velocity && k > 0 && k + 1 < n {
+                    // Never tighter than the boundary states themselves, so
+                    // a query posable without the margin stays posable.
+                    let m = s.velocity_margin * 0.5 * (h - l);
+                    ((l + m).min(xa[i]).min(xb[i]), (h - m).max(xa[i]).max(xb[i]))
+                } else {
+                    (l, h)
+                };
             }
             sc[j] = sx[i];
         }
@@ -600,6 +615,12 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         return Err(SolveError::InvalidInput(
             "nodes and coarse_nodes must be at least 3".into(),
         ));
+    }
+    if !(0.0..0.5).contains(&s.velocity_margin) {
+        return Err(SolveError::InvalidInput(format!(
+            "velocity_margin must be in [0, 0.5), got {}",
+            s.velocity_margin
+        )));
     }
     if let Some(why) = guess::not_viable(robot, xa, xb) {
         return Err(SolveError::Infeasible(why));

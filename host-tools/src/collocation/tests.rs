@@ -46,6 +46,49 @@ fn dubins_long_straight_saturates_speed() {
 }
 
 #[test]
+fn velocity_margin_tightens_the_speed_limit_inside() {
+    // The same straight with the speed bound pulled in by 10 % of its half
+    // range (3 -> 2.7 m/s): d / v + v at v = 2.7, every interior node at or
+    // under 2.7 m/s; the boundary states keep the robot's bounds.
+    let s = Settings {
+        velocity_margin: 0.1,
+        ..Settings::default()
+    };
+    let o = solve(
+        &Dubins::default(),
+        &[-4.9, 0.0, 0.0, 0.0],
+        &[4.9, 0.0, 0.0, 0.0],
+        &s,
+    )
+    .unwrap();
+    close(o.traj.tf, 9.8 / 2.7 + 2.7, 0.01);
+    assert!(o.traj.x.iter().all(|x| x[3].abs() <= 2.7 + 1e-6));
+    let o = solve(
+        &Dubins::default(),
+        &[-4.9, 0.0, 0.0, 2.9],
+        &[4.9, 0.0, 0.0, 0.0],
+        &s,
+    );
+    assert!(
+        o.is_ok(),
+        "a start above the tightened bound stays posable: {o:?}"
+    );
+    for bad in [-0.1, 0.5, f64::NAN] {
+        let e = solve(
+            &Dubins::default(),
+            &[0.0; 4],
+            &[4.0, 0.0, 0.0, 0.0],
+            &Settings {
+                velocity_margin: bad,
+                ..Settings::default()
+            },
+        )
+        .unwrap_err();
+        assert_eq!(e.status(), "invalid_input", "{e}");
+    }
+}
+
+#[test]
 fn dubins_quarter_turn_at_speed() {
     // From (0,0) heading 0 at 1 m/s to (1,1) heading pi/2 at 1 m/s: the
     // shortest curvature-bounded path is the unit-circle arc of length pi/2
