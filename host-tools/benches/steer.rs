@@ -51,14 +51,16 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 ) {
     let (bytes, kind) = model_bytes::<D, NX, NU>();
     let m = load_model::<D, NX, NU>(&bytes).unwrap();
-    let n = m.mlp.inputs();
+    let n = m.mlp_q.inputs();
     let x: Vec<f32> = (0..n).map(|i| ((i as f32) * 0.37).sin()).collect();
     let xq: Vec<i16> = x.iter().map(|&v| to_q12(v)).collect();
     let mut g = c.benchmark_group(format!("s3f_{}_{kind}", D::NAME));
-    g.bench_function("forward_f32", |b| {
-        let mut out = [0.0f32; MAX_INPUTS];
-        b.iter(|| m.mlp.forward(black_box(&x), &mut out[..NU]).unwrap())
-    });
+    if let Some(mlp) = &m.mlp {
+        g.bench_function("forward_f32", |b| {
+            let mut out = [0.0f32; MAX_INPUTS];
+            b.iter(|| mlp.forward(black_box(&x), &mut out[..NU]).unwrap())
+        });
+    }
     g.bench_function("forward_fixed_point", |b| {
         let mut out = [0i16; MAX_INPUTS];
         b.iter(|| m.mlp_q.forward(black_box(&xq), &mut out[..NU]).unwrap())

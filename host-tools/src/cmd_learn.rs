@@ -193,6 +193,35 @@ pub fn cmd_requantize(a: RequantizeArgs) -> Result<()> {
 }
 
 #[derive(Args)]
+pub struct StripArgs {
+    /// Model blob to read (this format).
+    #[arg(long)]
+    model: PathBuf,
+    /// Blob to write (may be the same file).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `s3f strip`: the blob without its f32 network, for an MCU that runs the
+/// fixed-point policy only.
+pub fn cmd_strip(a: StripArgs) -> Result<()> {
+    let blob = std::fs::read(&a.model)
+        .with_context(|| format!("cannot read model {}", a.model.display()))?;
+    let (out, robot) = host_tools::train::export::fixed_only(&blob)
+        .with_context(|| format!("cannot strip {}", a.model.display()))?;
+    let robot: RobotKind = robot.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
+    host_tools::steering::check_blob(robot, &out)?;
+    std::fs::write(&a.out, &out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    println!(
+        "wrote {} ({} bytes of {}, {robot}, fixed point only)",
+        a.out.display(),
+        out.len(),
+        blob.len()
+    );
+    Ok(())
+}
+
+#[derive(Args)]
 pub struct RetuneArgs {
     /// Robot.
     #[arg(long, value_enum)]

@@ -56,6 +56,9 @@ enum Cmd {
     /// Rewrite a model blob with fixed-point weights of another width (8 or
     /// 16 bits), from its f32 weights; also upgrades a format-2 blob.
     Requantize(cmd_learn::RequantizeArgs),
+    /// Drop a model blob's f32 network: a fixed-point-only blob (about a
+    /// third of the bytes at int16) for an MCU without an FPU.
+    Strip(cmd_learn::StripArgs),
     /// Choose a model's reward settings (alpha, beta, mu) anew on fresh
     /// trajectories under the deployed steering; the network is untouched.
     Retune(cmd_learn::RetuneArgs),
@@ -936,6 +939,7 @@ fn main() {
         Cmd::Train(a) => cmd_learn::cmd_train(a),
         Cmd::EvalSteer(a) => cmd_learn::cmd_eval_steer(a),
         Cmd::Requantize(a) => cmd_learn::cmd_requantize(a),
+        Cmd::Strip(a) => cmd_learn::cmd_strip(a),
         Cmd::Retune(a) => cmd_learn::cmd_retune(a),
         Cmd::Steer(a) => cmd_learn::cmd_steer(a),
         Cmd::Dagger(a) => cmd_learn::cmd_dagger(a),

@@ -136,7 +136,7 @@ fn dataset_train_steer_and_evaluate() {
     // s3f-core loads it, in both arithmetics.
     let m = s3f_core::policy::load_model::<s3f_core::robot::Dubins, 4, 2>(&blob).unwrap();
     assert_eq!(m.header.steps, 120);
-    assert_eq!(m.mlp.inputs(), 6);
+    assert_eq!(m.mlp.as_ref().unwrap().inputs(), 6);
 
     // retune: the reward chosen anew on trajectories, the network kept, the
     // score no lower than the model's own settings'; a robot mismatch is

@@ -33,6 +33,8 @@ pub enum Error {
     NoConnectedMap,
     /// A path failed verification: see [`crate::verify::VerifyError`].
     Verify(crate::verify::VerifyError),
+    /// f32 inference asked of a fixed-point-only model blob.
+    NoF32Network,
 }
 
 impl fmt::Display for Error {
@@ -55,6 +57,10 @@ impl fmt::Display for Error {
             Error::CapacityExceeded(what) => write!(f, "{what} is full"),
             Error::NoConnectedMap => write!(f, "no connected map found within the attempts"),
             Error::Verify(e) => write!(f, "verification failed: {e}"),
+            Error::NoF32Network => write!(
+                f,
+                "the model is fixed-point only (no f32 network): run it in fixed point"
+            ),
         }
     }
 }

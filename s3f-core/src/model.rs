@@ -13,6 +13,9 @@
 //!
 //! Version 3 added `q_bits` (version 2 blobs were all int8); `s3f
 //! requantize` on the host rewrites an older blob from its f32 weights.
+//! An empty f32 section is a fixed-point-only blob (`s3f strip`): for an MCU
+//! without an FPU it carries only what that MCU runs, about a third of the
+//! bytes at int16.
 
 use crate::mlp::{Dense, DenseQ, Mlp, MlpQ, WeightBits, MAX_INPUTS, MAX_LAYERS};
 use core::fmt;
@@ -148,8 +151,8 @@ impl core::error::Error for ModelError {}
 pub struct Model<'a> {
     /// The header (rollout settings, normalisation).
     pub header: ModelHeader<'a>,
-    /// The f32 network.
-    pub mlp: Mlp<'a>,
+    /// The f32 network; `None` for a fixed-point-only blob.
+    pub mlp: Option<Mlp<'a>>,
     /// The fixed-point network.
     pub mlp_q: MlpQ<'a>,
 }
@@ -232,7 +235,12 @@ pub fn load_with<'a>(
     if header.input_mean.len() != inputs || header.input_scale.len() != inputs {
         return Err(ModelError::Malformed);
     }
-    let f = layers(w, header.f32_weights, Dense::new, Dense::byte_len)?;
+    let mlp = if header.f32_weights.is_empty() {
+        None
+    } else {
+        let f = layers(w, header.f32_weights, Dense::new, Dense::byte_len)?;
+        Some(Mlp::new(&f).map_err(|_| ModelError::Malformed)?)
+    };
     let bits = WeightBits::from_bits(header.q_bits)
         .ok_or(ModelError::UnknownQuantisation(header.q_bits))?;
     let q = layers(
@@ -241,7 +249,6 @@ pub fn load_with<'a>(
         |i, o, b| DenseQ::new(i, o, bits, b),
         |i, o| DenseQ::byte_len(i, o, bits),
     )?;
-    let mlp = Mlp::new(&f).map_err(|_| ModelError::Malformed)?;
     let mlp_q = MlpQ::new(&q).map_err(|_| ModelError::Malformed)?;
     Ok(Model { header, mlp, mlp_q })
 }
@@ -336,12 +343,31 @@ mod tests {
         let off = m.header.f32_weights.as_ptr() as usize - b.as_ptr() as usize;
         assert_eq!(off % 4, 0, "f32 weights at offset {off}");
         assert_eq!(m.header.steps, 128);
-        assert_eq!((m.mlp.inputs(), m.mlp.outputs()), (3, 2));
+        let f = m.mlp.as_ref().unwrap();
+        assert_eq!((f.inputs(), f.outputs()), (3, 2));
         assert_eq!((m.mlp_q.inputs(), m.mlp_q.outputs()), (3, 2));
         let wide = blob_with(WeightBits::I16, 16);
         let m = load(&wide, "dubins", 3, 2).unwrap();
         assert_eq!(m.header.q_bits, 16);
         assert_eq!((m.mlp_q.inputs(), m.mlp_q.outputs()), (3, 2));
+    }
+
+    #[test]
+    fn an_empty_f32_section_is_a_fixed_point_only_model() {
+        let b = blob();
+        let m = load(&b, "dubins", 3, 2).unwrap();
+        let h = ModelHeader {
+            f32_weights: &[],
+            ..m.header.clone()
+        };
+        let mut buf = vec![0u8; 4096];
+        let n = encode(&h, &mut buf).unwrap();
+        let q = load(&buf[..n], "dubins", 3, 2).unwrap();
+        assert!(q.mlp.is_none());
+        assert_eq!(q.header.q_weights, m.header.q_weights);
+        assert_eq!((q.mlp_q.inputs(), q.mlp_q.outputs()), (3, 2));
+        // The f32 bytes are gone (the alignment padding may move by up to 3).
+        assert!(n + m.header.f32_weights.len() <= b.len() + 3);
     }
 
     #[test]

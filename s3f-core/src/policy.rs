@@ -193,8 +193,9 @@ pub struct MlpPolicy<'m, 'a, D> {
 }
 
 impl<'m, 'a, D> MlpPolicy<'m, 'a, D> {
-    /// A policy over `model` for `robot`: refuses an unknown input encoding
-    /// or network sizes that do not fit the robot.
+    /// A policy over `model` for `robot`: refuses an unknown input encoding,
+    /// network sizes that do not fit the robot, and f32 inference of a
+    /// fixed-point-only model ([`Error::NoF32Network`]).
     pub fn new<const NX: usize, const NU: usize>(
         robot: D,
         model: &'m Model<'a>,
@@ -205,8 +206,11 @@ impl<'m, 'a, D> MlpPolicy<'m, 'a, D> {
     {
         let n = input_len::<D, NX, NU>(model.header.encoding)
             .ok_or(Error::InvalidSetting("model input encoding"))?;
-        if model.mlp.inputs() != n || model.mlp.outputs() != NU {
+        if model.mlp_q.inputs() != n || model.mlp_q.outputs() != NU {
             return Err(Error::InvalidSetting("model sizes"));
+        }
+        if !fixed_point && model.mlp.is_none() {
+            return Err(Error::NoF32Network);
         }
         Ok(Self {
             robot,
@@ -240,7 +244,11 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
             }
             r.is_ok()
         } else {
-            self.model.mlp.forward(&inp[..n], &mut y).is_ok()
+            // `new` refused f32 inference without an f32 network.
+            self.model
+                .mlp
+                .as_ref()
+                .is_some_and(|m| m.forward(&inp[..n], &mut y).is_ok())
         };
         let b = self.robot.control_bounds();
         // A model that does not fit the robot holds the middle of the

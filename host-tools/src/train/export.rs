@@ -123,19 +123,41 @@ fn encode_layers(
 /// `blob` (the current format) with the reward settings alpha, beta and mu
 /// of `steer`; every other byte of the body as it was.
 pub fn with_reward(blob: &[u8], steer: &SteerSettings) -> Result<Vec<u8>> {
+    rewrite(blob, |h| ModelHeader {
+        alpha: steer.alpha,
+        beta: steer.beta,
+        mu: steer.mu,
+        ..h
+    })
+}
+
+/// `blob` (the current format) without its f32 network: what an MCU without
+/// an FPU runs, bit for bit the same fixed-point policy; and the robot it
+/// is for. Refuses a blob that is fixed-point only already.
+pub fn fixed_only(blob: &[u8]) -> Result<(Vec<u8>, String)> {
+    let mut robot = String::new();
+    let mut had_f32 = false;
+    let out = rewrite(blob, |h| {
+        robot = h.robot.to_string();
+        had_f32 = !h.f32_weights.is_empty();
+        ModelHeader {
+            f32_weights: &[],
+            ..h
+        }
+    })?;
+    ensure!(had_f32, "the model is fixed-point only already");
+    Ok((out, robot))
+}
+
+/// Re-encode a current-format blob with its header changed by `f`.
+fn rewrite(blob: &[u8], f: impl FnOnce(ModelHeader) -> ModelHeader) -> Result<Vec<u8>> {
     use s3f_core::model::{checked_body, FORMAT_VERSION};
     let (version, body) = checked_body(blob).map_err(|e| anyhow::anyhow!("{e}"))?;
     ensure!(
         version == FORMAT_VERSION,
         "model format version {version} is not this build's ({FORMAT_VERSION}): run s3f requantize first"
     );
-    let h: ModelHeader = postcard::from_bytes(body)?;
-    let header = ModelHeader {
-        alpha: steer.alpha,
-        beta: steer.beta,
-        mu: steer.mu,
-        ..h
-    };
+    let header = f(postcard::from_bytes(body)?);
     let mut buf = vec![0u8; blob.len() + 64];
     let n = encode(&header, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
     buf.truncate(n);
@@ -199,6 +221,10 @@ pub fn requantize(blob: &[u8], bits: WeightBits) -> Result<(Vec<u8>, String)> {
     };
     let widths: Vec<usize> = h.widths.iter().map(|&w| w as usize).collect();
     ensure!(widths.len() >= 2, "model blob has fewer than two widths");
+    ensure!(
+        !h.f32_weights.is_empty(),
+        "the model is fixed-point only (no f32 weights to requantize from): requantize the full blob"
+    );
     let mut params = Vec::new();
     let mut at = 0;
     for w in widths.windows(2) {
@@ -322,6 +348,41 @@ mod tests {
         let k = bad.len() - 1;
         bad[k] ^= 1;
         assert!(with_reward(&bad, &st).is_err());
+    }
+
+    /// The fixed-point-only blob is the same fixed-point policy (the same
+    /// controls, bit for bit), refuses f32 inference with its own error,
+    /// cannot be stripped twice nor requantised.
+    #[test]
+    fn fixed_only_keeps_the_fixed_point_policy() {
+        use s3f_core::policy::MlpPolicy;
+        use s3f_core::steer::Policy;
+        let b = dubins(WeightBits::I16);
+        let (q, robot) = fixed_only(&b).unwrap();
+        assert_eq!(robot, "dubins");
+        let (m, n) = (
+            s3f_core::model::load(&b, "dubins", 6, 2).unwrap(),
+            s3f_core::model::load(&q, "dubins", 6, 2).unwrap(),
+        );
+        assert!(n.mlp.is_none() && n.header.f32_weights.is_empty());
+        assert!(q.len() + m.header.f32_weights.len() <= b.len() + 3);
+        let d = s3f_core::robot::Dubins::default();
+        let mut full = MlpPolicy::new(d, &m, true).unwrap();
+        let mut only = MlpPolicy::new(d, &n, true).unwrap();
+        for k in 0..20 {
+            let x = [k as f32 * 0.3 - 3.0, 1.0, 0.2 * k as f32 - 2.0, 1.5];
+            let g = [2.0, -1.0, 0.5, 0.0];
+            assert_eq!(full.control(&x, &g), only.control(&x, &g));
+        }
+        assert_eq!(
+            MlpPolicy::new(d, &n, false).err(),
+            Some(s3f_core::Error::NoF32Network)
+        );
+        assert!(fixed_only(&q).is_err(), "fixed-point only already");
+        assert!(requantize(&q, WeightBits::I8).is_err(), "no f32 weights");
+        let mut bad = b.clone();
+        bad[20] ^= 1;
+        assert!(fixed_only(&bad).is_err(), "corrupted");
     }
 
     #[test]
