@@ -322,8 +322,10 @@ where
 }
 
 /// Most policies an ensemble ([`rollout_ensemble_in`], [`PolicySteer`])
-/// compares.
-pub const MAX_ENSEMBLE: usize = 4;
+/// compares: six, the quadrotor's best measured ensemble (each member costs
+/// its rollouts' time and its blob's flash, not RAM: candidates share one
+/// [`SteerWork`]).
+pub const MAX_ENSEMBLE: usize = 6;
 
 /// [`rollout_in`] over several policies, an ensemble of models (not in the
 /// paper): each policy's candidates in turn (its rollout, corrections,
