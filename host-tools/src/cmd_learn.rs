@@ -7,7 +7,7 @@ use host_tools::train::loss::Supervise;
 use host_tools::train::{train, TrainSettings};
 use host_tools::with_robot;
 use s3f_core::robot::Dynamics;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -175,14 +175,9 @@ pub struct RequantizeArgs {
 /// `s3f requantize`: the same f32 policy with fixed-point weights of
 /// another width, in the current blob format.
 pub fn cmd_requantize(a: RequantizeArgs) -> Result<()> {
-    let blob = std::fs::read(&a.model)
-        .with_context(|| format!("cannot read model {}", a.model.display()))?;
-    let (out, robot) = host_tools::train::export::requantize(&blob, a.bits)
-        .with_context(|| format!("cannot requantize {}", a.model.display()))?;
-    // What is written must load as the robot's model.
-    let robot: RobotKind = robot.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
-    host_tools::steering::check_blob(robot, &out)?;
-    std::fs::write(&a.out, &out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    let (_, out, robot) = rewrite_blob(&a.model, &a.out, "requantize", |b| {
+        host_tools::train::export::requantize(b, a.bits)
+    })?;
     println!(
         "wrote {} ({} bytes, {robot}, {}-bit fixed-point weights)",
         a.out.display(),
@@ -190,6 +185,24 @@ pub fn cmd_requantize(a: RequantizeArgs) -> Result<()> {
         a.bits.bits()
     );
     Ok(())
+}
+
+/// Read the blob `model`, rewrite it with `f` (which also names its robot),
+/// check that the result loads as that robot's model, write it to `out`;
+/// returns both blobs and the robot.
+fn rewrite_blob(
+    model: &Path,
+    out: &Path,
+    what: &str,
+    f: impl FnOnce(&[u8]) -> Result<(Vec<u8>, String)>,
+) -> Result<(Vec<u8>, Vec<u8>, RobotKind)> {
+    let blob =
+        std::fs::read(model).with_context(|| format!("cannot read model {}", model.display()))?;
+    let (new, robot) = f(&blob).with_context(|| format!("cannot {what} {}", model.display()))?;
+    let robot: RobotKind = robot.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
+    host_tools::steering::check_blob(robot, &new)?;
+    std::fs::write(out, &new).with_context(|| format!("cannot write {}", out.display()))?;
+    Ok((blob, new, robot))
 }
 
 #[derive(Args)]
@@ -205,13 +218,12 @@ pub struct StripArgs {
 /// `s3f strip`: the blob without its f32 network, for an MCU that runs the
 /// fixed-point policy only.
 pub fn cmd_strip(a: StripArgs) -> Result<()> {
-    let blob = std::fs::read(&a.model)
-        .with_context(|| format!("cannot read model {}", a.model.display()))?;
-    let (out, robot) = host_tools::train::export::fixed_only(&blob)
-        .with_context(|| format!("cannot strip {}", a.model.display()))?;
-    let robot: RobotKind = robot.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
-    host_tools::steering::check_blob(robot, &out)?;
-    std::fs::write(&a.out, &out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    let (blob, out, robot) = rewrite_blob(
+        &a.model,
+        &a.out,
+        "strip",
+        host_tools::train::export::fixed_only,
+    )?;
     println!(
         "wrote {} ({} bytes of {}, {robot}, fixed point only)",
         a.out.display(),
