@@ -815,7 +815,7 @@ pub struct RolloutArgs {
     /// start (s3f-core's `SteerSettings::reversed`).
     #[arg(long)]
     reversed: bool,
-    /// Gauss-Newton iterations on the rollout's controls (0: the paper's
+    /// Iterative-LQR iterations on the rollout's controls (0: the paper's
     /// steering function, unrefined).
     #[arg(long, default_value_t = 0)]
     refine: u8,
@@ -826,7 +826,7 @@ pub struct RolloutArgs {
     #[arg(long, default_value_t = 0)]
     refine_shorten: u16,
     /// Another model blob steered beside the main one, an ensemble
-    /// (repeatable, at most 3; each applies to the robot it is for): every
+    /// (repeatable, at most 5; each applies to the robot it is for): every
     /// model's candidates are cut and compared by the main model's reward
     /// and the best kept (s3f-core's `rollout_ensemble_in`).
     #[arg(long)]

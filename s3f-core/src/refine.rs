@@ -1,25 +1,30 @@
 //! Terminal refinement of a rollout (an addition to the paper): a few
-//! damped Gauss-Newton steps on the kept controls so that the end lands on
-//! the goal, then dropping end steps while it still does.
+//! iterative-LQR steps on the kept controls so that the end lands on the
+//! goal, then dropping end steps while it still does.
 //!
 //! Why: the learned policy's end error is about constant in absolute terms
 //! (measured on the quadrotor: median 0.23 in the state metric at any
 //! distance), so short queries miss by a large fraction of `d_s`, and a
 //! policy that loiters before the reward's cut costs time. Its rollout is a
 //! good warm start: a local correction of a near miss needs no NLP, only the
-//! sensitivities of the end state to each control, which finite differences
-//! of the same RK4 step give (`NX + NU` step pairs per control step).
+//! sensitivities of each step to its state and control, which finite
+//! differences of the same RK4 step give (`NX + NU` step pairs per step).
 //!
-//! The correction is the minimum-norm one in controls scaled by their
-//! half-ranges, `dz = -G^T (G G^T + lambda I)^-1 e` over the controls not held
-//! at a bound, with a backtracking line search; a trial whose states leave
-//! the state bounds is refused, so a refined trajectory is as admissible as
-//! the rollout it came from. Only the last [`REFINE_CAP`] steps move.
+//! Each iteration solves the linearised problem "end residual plus a
+//! penalty on the control change" by a Riccati pass and rolls the change out
+//! with its feedback gains (iLQR, with controls held at a bound dropping out
+//! of the step as in box-DDP), with a line search and a Levenberg-Marquardt
+//! style penalty; a trial whose states leave the state bounds is refused, so
+//! a refined trajectory is as admissible as the rollout it came from. Only
+//! the last [`REFINE_CAP`] steps move.
 //!
-//! Measured (`s3f eval-steer --refine 10`, 1500 queries of seed 9001, the
-//! shipped models): d_f/d_s <= 0.1 on dubins 96.3 -> 97.4 %, trailer
-//! 83.3 -> 89.8 %, quadrotor 46.7 -> 48.3 %, for 0.2-2 ms more per steer
-//! (prototype on 400 queries).
+//! Measured (`s3f eval-steer --refine 10`, 1500 queries of seed 9001): the
+//! open-loop Gauss-Newton step this replaces (sessions 5-10) took the car
+//! from 96.3 to 97.4 % and the trailer from 83.3 to 89.8 % but moved none of
+//! the quadrotor's in-bounds misses (its dynamics are open-loop unstable, so
+//! an open-loop change of the controls is linear only for tiny steps); the
+//! feedback form lands 57 of the 79 misses of its six-model ensemble (the
+//! other 19 leave the state bounds before refinement starts).
 
 use crate::integrate::Propagator;
 use crate::planner::MAX_EDGE_SEGMENTS;
@@ -36,7 +41,8 @@ pub const REFINE_CAP: usize = 256;
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct RefineSettings {
-    /// Gauss-Newton iterations per duration tried; 0 turns refinement off.
+    /// iLQR iterations (backward passes, refused ones included) per
+    /// duration tried; 0 turns refinement off.
     pub iterations: u8,
     /// Stop once the end is within this fraction of the start-goal distance.
     pub tolerance: Real,
@@ -65,15 +71,17 @@ impl RefineSettings {
     }
 }
 
-/// Scratch memory for [`refine`] (about 70 KB for the quadrotor): kept by
+/// Scratch memory for [`refine`] (about 86 KB for the quadrotor): kept by
 /// the caller so nothing large lives on the stack of a steering call.
 pub struct RefineWork<const NX: usize, const NU: usize> {
     /// States at the start of each refined step, then the end.
     xs: heapless::Vec<[Real; NX], { REFINE_CAP + 1 }>,
-    /// Sensitivity of the weighted end residual to each scaled control.
-    g: heapless::Vec<[[Real; NX]; NU], REFINE_CAP>,
-    /// Which controls are free (not held at a bound by the last step).
-    free: heapless::Vec<[bool; NU], REFINE_CAP>,
+    /// A line-search trial's states.
+    xt: heapless::Vec<[Real; NX], { REFINE_CAP + 1 }>,
+    /// Feedback gain of each step (scaled controls per state).
+    kfb: heapless::Vec<[[Real; NX]; NU], REFINE_CAP>,
+    /// Feed-forward change of each step (scaled controls).
+    kff: heapless::Vec<[Real; NU], REFINE_CAP>,
     /// A line-search trial of the controls.
     trial: heapless::Vec<[Real; NU], REFINE_CAP>,
     /// The controls before a shortening attempt, restored if it fails.
@@ -91,8 +99,9 @@ impl<const NX: usize, const NU: usize> RefineWork<NX, NU> {
     pub const fn new() -> Self {
         Self {
             xs: heapless::Vec::new(),
-            g: heapless::Vec::new(),
-            free: heapless::Vec::new(),
+            xt: heapless::Vec::new(),
+            kfb: heapless::Vec::new(),
+            kff: heapless::Vec::new(),
             trial: heapless::Vec::new(),
             saved: heapless::Vec::new(),
         }
@@ -182,7 +191,7 @@ where
         return d;
     }
     let tol = settings.tolerance * ds;
-    d = gauss_newton(robot, prop, settings, &x0, xb, tol, &mut us[start..], work);
+    d = ilqr(robot, prop, settings, &x0, xb, tol, &mut us[start..], work);
     // Shorter durations, while the end still gets within the tolerance.
     let mut dropped = 0;
     while d <= tol && dropped < settings.shorten && us.len() > start + 1 {
@@ -195,7 +204,7 @@ where
             restore(us, start, work);
             break;
         }
-        let d2 = gauss_newton(robot, prop, settings, &x0, xb, tol, &mut us[start..], work);
+        let d2 = ilqr(robot, prop, settings, &x0, xb, tol, &mut us[start..], work);
         if d2 <= tol {
             d = d2;
             dropped += 1;
@@ -224,10 +233,23 @@ fn restore<const NX: usize, const NU: usize, const CAP: usize>(
     }
 }
 
-/// Gauss-Newton on `us` from `x0` (whose states `work.xs` holds); returns the
-/// end distance of the controls left in `us`.
+/// Iterative LQR on `us` from `x0` (whose states `work.xs` holds): each
+/// iteration linearises every step about the current trajectory, solves the
+/// LQR problem "end residual plus `rho` times the control change" backwards
+/// (controls held at a bound they would be pushed past drop out, as in
+/// box-DDP), and rolls the correction out *with its feedback gains*, so the
+/// new trajectory tracks the old one where the linearisation holds. Returns
+/// the end distance of the controls left in `us`.
+///
+/// Why feedback: the quadrotor is open-loop unstable, so an open-loop
+/// change of its controls (the minimum-norm Gauss-Newton step of session 5)
+/// is linear only for tiny steps: on the six-model ensemble's 60 in-bounds
+/// misses, that step raised the end error at every step length down to a
+/// sixteenth, and refinement moved none of them. `rho` adapts as in
+/// Levenberg-Marquardt: halved after an accepted step, ten times after a
+/// refused one.
 #[allow(clippy::too_many_arguments)]
-fn gauss_newton<D, const NX: usize, const NU: usize>(
+fn ilqr<D, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
     settings: &RefineSettings,
@@ -246,92 +268,24 @@ where
     let Some(&end) = work.xs.last() else {
         return Real::INFINITY;
     };
+    let n = us.len();
     let mut e = residual(robot, &end, xb);
+    let mut rho: Real = RHO_START;
     for _ in 0..settings.iterations {
-        if e.norm() <= tol {
+        if e.norm() <= tol || n == 0 {
             break;
         }
-        // Backward pass: P = W dx_N/dx_k, G_k = P dx_{k+1}/du_k scaled.
-        work.g.clear();
-        work.free.clear();
-        let mut p = SMatrix::<Real, NX, NX>::from_fn(|i, j| if i == j { w[i] } else { 0.0 });
-        for k in (0..us.len()).rev() {
-            let (a, b) = jacobians(robot, prop, &work.xs[k], &us[k], &half);
-            let gk = p * b;
-            let _ = work.g.push(core::array::from_fn(|j| {
-                core::array::from_fn(|i| gk[(i, j)])
-            }));
-            let _ = work.free.push([true; NU]);
-            p *= a;
-        }
-        // The backward pass filled g last step first.
-        work.g.reverse();
-        let mut dz_ok = false;
-        let mut y = SVector::<Real, NX>::zeros();
-        for _pass in 0..4 {
-            let mut mat = SMatrix::<Real, NX, NX>::zeros();
-            for (gk, fk) in work.g.iter().zip(work.free.iter()) {
-                for j in 0..NU {
-                    if fk[j] {
-                        let c = SVector::<Real, NX>::from_column_slice(&gk[j]);
-                        mat += c * c.transpose();
-                    }
-                }
-            }
-            let lambda = 1e-6 * (mat.trace() / NX as Real).max(1e-12);
-            for i in 0..NX {
-                mat[(i, i)] += lambda;
-            }
-            let Some(ch) = mat.cholesky() else {
-                break;
-            };
-            y = ch.solve(&e);
-            // Hold at their bound the controls this step would push out.
-            let mut changed = false;
-            for (k, uk) in us.iter().enumerate() {
-                for j in 0..NU {
-                    if !work.free[k][j] {
-                        continue;
-                    }
-                    let c = SVector::<Real, NX>::from_column_slice(&work.g[k][j]);
-                    let dz = -c.dot(&y);
-                    let (lo, hi) = bounds[j];
-                    let eps = 1e-6 * half[j];
-                    if (uk[j] <= lo + eps && dz < 0.0) || (uk[j] >= hi - eps && dz > 0.0) {
-                        work.free[k][j] = false;
-                        changed = true;
-                    }
-                }
-            }
-            dz_ok = true;
-            if !changed {
-                break;
-            }
-        }
-        if !dz_ok {
-            break;
-        }
-        // Backtracking line search on the end residual.
+        backward(robot, prop, &half, &w, &e, rho, us, work);
+        // Line search on the feed-forward part, the feedback kept whole.
         let e0 = e.norm();
         let mut accepted = false;
-        let mut alpha = 1.0;
-        for _ in 0..5 {
-            work.trial.clear();
-            for (k, u) in us.iter().enumerate() {
-                let t: [Real; NU] = core::array::from_fn(|j| {
-                    if !work.free[k][j] {
-                        return u[j];
-                    }
-                    let c = SVector::<Real, NX>::from_column_slice(&work.g[k][j]);
-                    let dz = -c.dot(&y);
-                    (u[j] + alpha * dz * half[j]).clamp(bounds[j].0, bounds[j].1)
-                });
-                let _ = work.trial.push(t);
-            }
-            if let Some(end) = forward(robot, prop, x0, &work.trial, &mut work.xs) {
+        let mut alpha: Real = 1.0;
+        for _ in 0..4 {
+            if let Some(end) = forward_lqr(robot, prop, &half, x0, alpha, us, work) {
                 let e1 = residual(robot, &end, xb);
                 if e1.norm() < e0 {
                     us.copy_from_slice(&work.trial);
+                    core::mem::swap(&mut work.xs, &mut work.xt);
                     e = e1;
                     accepted = true;
                     break;
@@ -339,14 +293,142 @@ where
             }
             alpha *= 0.5;
         }
-        if !accepted {
-            // Leave work.xs describing `us` again.
-            let _ = forward(robot, prop, x0, us, &mut work.xs);
-            break;
+        if accepted {
+            rho = (rho * 0.5).max(RHO_MIN);
+        } else {
+            rho *= 10.0;
+            if rho > RHO_MAX {
+                break;
+            }
         }
     }
     // The distance of the state metric is the norm of the weighted residual.
     e.norm()
+}
+
+/// Control-change weight of the first iteration, in scaled controls against
+/// the weighted end residual; its floor and the ceiling where a refinement
+/// gives up.
+const RHO_START: Real = 1e-2;
+const RHO_MIN: Real = 1e-6;
+const RHO_MAX: Real = 1e3;
+
+/// The LQR backward pass about `work.xs` / `us`: fills the feed-forward
+/// steps `work.kff` and feedback gains `work.kfb` (scaled controls) that
+/// minimise `|W dx_N + e|^2 + rho |dz|^2` to first order.
+#[allow(clippy::too_many_arguments)]
+fn backward<D, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    half: &[Real; NU],
+    w: &[Real; NX],
+    e: &SVector<Real, NX>,
+    rho: Real,
+    us: &[[Real; NU]],
+    work: &mut RefineWork<NX, NU>,
+) where
+    D: Dynamics<NX, NU>,
+{
+    let bounds = robot.control_bounds();
+    let n = us.len();
+    work.kff.clear();
+    work.kfb.clear();
+    for _ in 0..n {
+        let _ = work.kff.push([0.0; NU]);
+        let _ = work.kfb.push([[0.0; NX]; NU]);
+    }
+    // Value function of the deviation: V(dx) = dx^T P dx / 2 + v^T dx.
+    let mut p = SMatrix::<Real, NX, NX>::from_fn(|i, j| if i == j { w[i] * w[i] } else { 0.0 });
+    let mut v = SVector::<Real, NX>::from_fn(|i, _| w[i] * e[i]);
+    for k in (0..n).rev() {
+        let (a, b) = jacobians(robot, prop, &work.xs[k], &us[k], half);
+        let pb = p * b;
+        let quu0 = b.transpose() * pb + SMatrix::<Real, NU, NU>::identity() * rho;
+        let qux0 = pb.transpose() * a;
+        let qu0 = b.transpose() * v;
+        // Controls at a bound that the step would push past are held.
+        let mut held = [false; NU];
+        let mut kk = SVector::<Real, NU>::zeros();
+        let mut kf = SMatrix::<Real, NU, NX>::zeros();
+        for _pass in 0..2 {
+            let (mut quu, mut qux, mut qu) = (quu0, qux0, qu0);
+            for (j, &h) in held.iter().enumerate() {
+                if h {
+                    for c in 0..NU {
+                        quu[(j, c)] = 0.0;
+                        quu[(c, j)] = 0.0;
+                    }
+                    quu[(j, j)] = 1.0;
+                    qu[j] = 0.0;
+                    for c in 0..NX {
+                        qux[(j, c)] = 0.0;
+                    }
+                }
+            }
+            let Some(ch) = quu.cholesky() else {
+                break;
+            };
+            kk = -ch.solve(&qu);
+            kf = -ch.solve(&qux);
+            let mut changed = false;
+            for j in 0..NU {
+                let (lo, hi) = bounds[j];
+                let eps = 1e-6 * half[j];
+                let u = us[k][j];
+                if !held[j] && ((u <= lo + eps && kk[j] < 0.0) || (u >= hi - eps && kk[j] > 0.0)) {
+                    held[j] = true;
+                    changed = true;
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+        work.kff[k] = core::array::from_fn(|j| kk[j]);
+        work.kfb[k] = core::array::from_fn(|j| core::array::from_fn(|c| kf[(j, c)]));
+        // Q_ux^T K = -K^T Q_uu K on the free controls (zero rows elsewhere).
+        p = a.transpose() * p * a + qux0.transpose() * kf;
+        p = (p + p.transpose()) * 0.5;
+        v = a.transpose() * v + qux0.transpose() * kk;
+    }
+}
+
+/// Roll out the LQR correction with step `alpha` from `x0`: controls into
+/// `work.trial`, states into `work.xt`; the end, or `None` when a state is
+/// not finite or leaves the bounds.
+fn forward_lqr<D, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    half: &[Real; NU],
+    x0: &[Real; NX],
+    alpha: Real,
+    us: &[[Real; NU]],
+    work: &mut RefineWork<NX, NU>,
+) -> Option<[Real; NX]>
+where
+    D: Dynamics<NX, NU>,
+{
+    let bounds = robot.control_bounds();
+    work.trial.clear();
+    work.xt.clear();
+    let mut x = *x0;
+    work.xt.push(x).ok()?;
+    for (k, u) in us.iter().enumerate() {
+        let dx = difference::<D, NX, NU>(&work.xs[k], &x);
+        let (kk, kf) = (&work.kff[k], &work.kfb[k]);
+        let t: [Real; NU] = core::array::from_fn(|j| {
+            let dz = alpha * kk[j] + kf[j].iter().zip(&dx).map(|(g, d)| g * d).sum::<Real>();
+            (u[j] + dz * half[j]).clamp(bounds[j].0, bounds[j].1)
+        });
+        let (y, applied) = crate::steer::bounded_step(robot, prop, &x, t);
+        x = y;
+        if x.iter().any(|v| !v.is_finite()) || !in_bounds(robot, &x) {
+            return None;
+        }
+        work.trial.push(applied).ok()?;
+        work.xt.push(x).ok()?;
+    }
+    Some(x)
 }
 
 /// Central-difference Jacobians of one step with respect to the state and
@@ -542,5 +624,68 @@ mod tests {
         let end = *r.states.last().unwrap();
         assert!(distance(&d, &end, &xb) <= 0.05 * distance(&d, &xa, &xb) * 1.01);
         assert!(r.duration < 1.6, "{}", r.duration);
+    }
+
+    /// The quadrotor, open-loop unstable about its trajectories: 2 s of
+    /// hover thrust from hover, and a goal 0.4 m aside, 0.3 m up and moving
+    /// at 0.2 m/s. An open-loop change of the controls is linear only for
+    /// tiny steps here; the feedback form lands it within tolerance, in
+    /// bounds and inside the thrust limits.
+    #[test]
+    fn refinement_lands_the_quadrotor() {
+        use crate::robot::Quadrotor;
+        let q = Quadrotor::default();
+        let p = Propagator::default();
+        let h = q.hover_thrust();
+        let mut xa = [0.0; 12];
+        xa[2] = 2.0;
+        let mut states = heapless::Vec::new();
+        let mut controls = Controls::new();
+        controls
+            .push(Segment {
+                u: [h; 4],
+                steps: 40,
+            })
+            .unwrap();
+        let mut x = xa;
+        for _ in 0..40 {
+            x = step(&q, &p, &x, &[h; 4]);
+            states.push(x).unwrap();
+        }
+        let mut r = Rollout {
+            controls,
+            states,
+            duration: 2.0,
+            reward: 0.0,
+        };
+        let mut xb = xa;
+        xb[0] = 0.4;
+        xb[2] = 2.3;
+        xb[3] = 0.2;
+        let ds = distance(&q, &xa, &xb);
+        let rs = RefineSettings {
+            iterations: 20,
+            tolerance: 0.02,
+            shorten: 0,
+        };
+        let mut work = RefineWork::new();
+        assert!(refine_rollout(
+            &q,
+            &p,
+            &SteerSettings::default(),
+            &rs,
+            &xa,
+            &xb,
+            &mut r,
+            &mut work
+        ));
+        let end = *r.states.last().unwrap();
+        assert!(distance(&q, &end, &xb) <= 0.02 * ds * 1.01, "{end:?}");
+        assert!(r.states.iter().all(|x| in_bounds(&q, x)));
+        for s in &r.controls {
+            for (v, (lo, hi)) in s.u.iter().zip(q.control_bounds()) {
+                assert!((lo..=hi).contains(v));
+            }
+        }
     }
 }
