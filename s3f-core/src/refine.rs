@@ -15,8 +15,12 @@
 //! with its feedback gains (iLQR, with controls held at a bound dropping out
 //! of the step as in box-DDP), with a line search and a Levenberg-Marquardt
 //! style penalty; a trial whose states leave the state bounds is refused, so
-//! a refined trajectory is as admissible as the rollout it came from. Only
-//! the last [`REFINE_CAP`] steps move.
+//! a refined trajectory is as admissible as the rollout it came from. A
+//! rollout that leaves them is first brought back inside by the same
+//! iteration on the end residual plus a penalty on the bound excess (its
+//! trials may leave the bounds), then refined as usual, and kept only if it
+//! ends no farther from the goal than it did. Only the last [`REFINE_CAP`]
+//! steps move.
 //!
 //! Measured (`s3f eval-steer --refine 10`, 1500 queries of seed 9001): the
 //! open-loop Gauss-Newton step this replaces (sessions 5-10) took the car
@@ -28,7 +32,7 @@
 
 use crate::integrate::Propagator;
 use crate::planner::MAX_EDGE_SEGMENTS;
-use crate::robot::Dynamics;
+use crate::robot::{DimKind, Dynamics};
 use crate::space::{difference, distance, in_bounds};
 use crate::steer::{merge_steps, Rollout, SteerSettings};
 use crate::{Error, Real};
@@ -120,25 +124,62 @@ fn step<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 }
 
 /// Roll `us` out from `x0`, recording the states in `xs`; `None` when a state
-/// is not finite or leaves the bounds.
+/// is not finite or (with `check`) leaves the bounds.
 fn forward<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
     x0: &[Real; NX],
     us: &[[Real; NU]],
     xs: &mut heapless::Vec<[Real; NX], { REFINE_CAP + 1 }>,
+    check: bool,
 ) -> Option<[Real; NX]> {
     xs.clear();
     let mut x = *x0;
     xs.push(x).ok()?;
     for u in us {
         x = step(robot, prop, &x, u);
-        if x.iter().any(|v| !v.is_finite()) || !in_bounds(robot, &x) {
+        if x.iter().any(|v| !v.is_finite()) || (check && !in_bounds(robot, &x)) {
             return None;
         }
         xs.push(x).ok()?;
     }
     Some(x)
+}
+
+/// How far `x` is outside the state bounds, per dimension, in the metric's
+/// weights (zero inside; circular angles have no bounds).
+fn excess<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    x: &[Real; NX],
+) -> SVector<Real, NX> {
+    let (sb, w) = (robot.state_bounds(), robot.metric_weights());
+    SVector::from_fn(|i, _| {
+        let (lo, hi) = sb[i];
+        if D::KINDS[i] == (DimKind::Angle { wrap: true }) {
+            0.0
+        } else {
+            w[i] * ((x[i] - hi).max(0.0) + (x[i] - lo).min(0.0))
+        }
+    })
+}
+
+/// Weight of the squared bound excess against the squared end residual
+/// while a rollout that left the bounds is brought back inside.
+const PENALTY: Real = 10.0;
+
+/// The merit a recovering iteration decreases: the squared end residual
+/// plus the weighted squared bound excess of every state after the first.
+fn merit<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    e: &SVector<Real, NX>,
+    xs: &[[Real; NX]],
+) -> Real {
+    let over: Real = xs
+        .iter()
+        .skip(1)
+        .map(|x| excess(robot, x).norm_squared())
+        .sum();
+    e.norm_squared() + PENALTY * over
 }
 
 /// The weighted end residual `W (x - goal)`, angles the short way.
@@ -177,34 +218,95 @@ where
     for u in &us[..start] {
         x0 = step(robot, prop, &x0, u);
     }
-    let end_of = |us: &[[Real; NU]], xs: &mut _| forward(robot, prop, &x0, us, xs);
-    let Some(end) = end_of(&us[start..], &mut work.xs) else {
-        // The rollout itself leaves the bounds: nothing admissible to refine.
-        let mut x = x0;
-        for u in &us[start..] {
-            x = step(robot, prop, &x, u);
+    let end_of = |us: &[[Real; NU]], xs: &mut _| forward(robot, prop, &x0, us, xs, true);
+    let inside = end_of(&us[start..], &mut work.xs);
+    let go = settings.iterations > 0 && ds.is_finite() && ds > 0.0 && n > start;
+    let tol = settings.tolerance * ds;
+    let end = match inside {
+        Some(end) => end,
+        None => {
+            // The rollout leaves the bounds: bring it back inside first
+            // (then refine as usual), or leave it as it is.
+            let end = forward(robot, prop, &x0, &us[start..], &mut work.xs, false);
+            let Some(end) = end else {
+                return Real::INFINITY;
+            };
+            let d0 = distance(robot, &end, xb);
+            if !go || start > 0 && !prefix_inside(robot, prop, xa, &us[..start]) {
+                return d0;
+            }
+            save(us, start, work);
+            let d = ilqr(
+                robot,
+                prop,
+                settings,
+                &x0,
+                xb,
+                tol,
+                &mut us[start..],
+                work,
+                true,
+            );
+            if !d.is_finite() {
+                restore(us, start, work);
+                return d0;
+            }
+            let d = ilqr(
+                robot,
+                prop,
+                settings,
+                &x0,
+                xb,
+                tol,
+                &mut us[start..],
+                work,
+                false,
+            );
+            if d > d0.max(tol) {
+                // Inside, but farther than the rollout ended: not better.
+                restore(us, start, work);
+                return d0;
+            }
+            *work.xs.last().unwrap_or(&end)
         }
-        return distance(robot, &x, xb);
     };
     let mut d = distance(robot, &end, xb);
-    if settings.iterations == 0 || ds.is_nan() || ds <= 0.0 || n == 0 {
+    if !go {
         return d;
     }
-    let tol = settings.tolerance * ds;
-    d = ilqr(robot, prop, settings, &x0, xb, tol, &mut us[start..], work);
+    if inside.is_some() {
+        d = ilqr(
+            robot,
+            prop,
+            settings,
+            &x0,
+            xb,
+            tol,
+            &mut us[start..],
+            work,
+            false,
+        );
+    }
     // Shorter durations, while the end still gets within the tolerance.
     let mut dropped = 0;
     while d <= tol && dropped < settings.shorten && us.len() > start + 1 {
-        work.saved.clear();
-        for u in &us[start..] {
-            let _ = work.saved.push(*u);
-        }
+        save(us, start, work);
         us.pop();
         if end_of(&us[start..], &mut work.xs).is_none() {
             restore(us, start, work);
             break;
         }
-        let d2 = ilqr(robot, prop, settings, &x0, xb, tol, &mut us[start..], work);
+        let d2 = ilqr(
+            robot,
+            prop,
+            settings,
+            &x0,
+            xb,
+            tol,
+            &mut us[start..],
+            work,
+            false,
+        );
         if d2 <= tol {
             d = d2;
             dropped += 1;
@@ -220,6 +322,31 @@ where
         (x, *u) = crate::steer::bounded_step(robot, prop, &x, *u);
     }
     d
+}
+
+fn save<const NX: usize, const NU: usize, const CAP: usize>(
+    us: &heapless::Vec<[Real; NU], CAP>,
+    start: usize,
+    work: &mut RefineWork<NX, NU>,
+) {
+    work.saved.clear();
+    for u in &us[start..] {
+        let _ = work.saved.push(*u);
+    }
+}
+
+/// Whether the steps before the refined ones stay inside the bounds.
+fn prefix_inside<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    xa: &[Real; NX],
+    us: &[[Real; NU]],
+) -> bool {
+    let mut x = *xa;
+    us.iter().all(|u| {
+        x = step(robot, prop, &x, u);
+        in_bounds(robot, &x)
+    })
 }
 
 fn restore<const NX: usize, const NU: usize, const CAP: usize>(
@@ -248,6 +375,11 @@ fn restore<const NX: usize, const NU: usize, const CAP: usize>(
 /// sixteenth, and refinement moved none of them. `rho` adapts as in
 /// Levenberg-Marquardt: halved after an accepted step, ten times after a
 /// refused one.
+///
+/// With `recover`, `work.xs` may leave the state bounds: trials may too, the
+/// merit adds [`PENALTY`] times the squared bound excess of every state, and
+/// the iteration returns as soon as a trajectory is inside (`INFINITY` if
+/// none is within three times the iterations).
 #[allow(clippy::too_many_arguments)]
 fn ilqr<D, const NX: usize, const NU: usize>(
     robot: &D,
@@ -258,6 +390,7 @@ fn ilqr<D, const NX: usize, const NU: usize>(
     tol: Real,
     us: &mut [[Real; NU]],
     work: &mut RefineWork<NX, NU>,
+    recover: bool,
 ) -> Real
 where
     D: Dynamics<NX, NU>,
@@ -270,23 +403,30 @@ where
     };
     let n = us.len();
     let mut e = residual(robot, &end, xb);
-    let mut rho: Real = RHO_START;
-    for _ in 0..settings.iterations {
-        if e.norm() <= tol || n == 0 {
+    let mut m = merit(robot, &e, &work.xs);
+    // Bringing a rollout inside takes larger changes than landing it: a
+    // larger first penalty on the change, more iterations, a longer search.
+    let (mut rho, iterations, halvings) = if recover {
+        (RHO_RECOVER, 3 * settings.iterations as usize, 6)
+    } else {
+        (RHO_START, settings.iterations as usize, 4)
+    };
+    for _ in 0..iterations {
+        if !recover && e.norm() <= tol || n == 0 {
             break;
         }
-        backward(robot, prop, &half, &w, &e, rho, us, work);
+        backward(robot, prop, &half, &w, &e, rho, us, work, recover);
         // Line search on the feed-forward part, the feedback kept whole.
-        let e0 = e.norm();
         let mut accepted = false;
         let mut alpha: Real = 1.0;
-        for _ in 0..4 {
-            if let Some(end) = forward_lqr(robot, prop, &half, x0, alpha, us, work) {
+        for _ in 0..halvings {
+            if let Some(end) = forward_lqr(robot, prop, x0, alpha, us, work, !recover) {
                 let e1 = residual(robot, &end, xb);
-                if e1.norm() < e0 {
+                let m1 = merit(robot, &e1, &work.xt);
+                if m1 < m {
                     us.copy_from_slice(&work.trial);
                     core::mem::swap(&mut work.xs, &mut work.xt);
-                    e = e1;
+                    (e, m) = (e1, m1);
                     accepted = true;
                     break;
                 }
@@ -294,6 +434,9 @@ where
             alpha *= 0.5;
         }
         if accepted {
+            if recover && work.xs.iter().all(|x| in_bounds(robot, x)) {
+                return e.norm();
+            }
             rho = (rho * 0.5).max(RHO_MIN);
         } else {
             rho *= 10.0;
@@ -302,14 +445,22 @@ where
             }
         }
     }
+    if recover {
+        // Still outside the bounds.
+        return Real::INFINITY;
+    }
     // The distance of the state metric is the norm of the weighted residual.
     e.norm()
 }
 
 /// Control-change weight of the first iteration, in scaled controls against
-/// the weighted end residual; its floor and the ceiling where a refinement
-/// gives up.
+/// the weighted end residual (landing, and bringing a rollout back inside);
+/// its floor and the ceiling where a refinement gives up. Chosen on the
+/// quadrotor (session 11): with the recovery's 1, penalty 10, three times
+/// the iterations and six halvings it brought 45 of 62 out-of-bounds
+/// rollouts inside, against 9 with the landing's settings.
 const RHO_START: Real = 1e-2;
+const RHO_RECOVER: Real = 1.0;
 const RHO_MIN: Real = 1e-6;
 const RHO_MAX: Real = 1e3;
 
@@ -326,6 +477,7 @@ fn backward<D, const NX: usize, const NU: usize>(
     rho: Real,
     us: &[[Real; NU]],
     work: &mut RefineWork<NX, NU>,
+    recover: bool,
 ) where
     D: Dynamics<NX, NU>,
 {
@@ -341,6 +493,17 @@ fn backward<D, const NX: usize, const NU: usize>(
     let mut p = SMatrix::<Real, NX, NX>::from_fn(|i, j| if i == j { w[i] * w[i] } else { 0.0 });
     let mut v = SVector::<Real, NX>::from_fn(|i, _| w[i] * e[i]);
     for k in (0..n).rev() {
+        if recover {
+            // The bound excess of the state this step reaches (its gradient
+            // and Gauss-Newton Hessian, on the dimensions outside).
+            let over = excess(robot, &work.xs[k + 1]);
+            for i in 0..NX {
+                if over[i] != 0.0 {
+                    p[(i, i)] += PENALTY * w[i] * w[i];
+                    v[i] += PENALTY * w[i] * over[i];
+                }
+            }
+        }
         let (a, b) = jacobians(robot, prop, &work.xs[k], &us[k], half);
         let pb = p * b;
         let quu0 = b.transpose() * pb + SMatrix::<Real, NU, NU>::identity() * rho;
@@ -395,20 +558,21 @@ fn backward<D, const NX: usize, const NU: usize>(
 
 /// Roll out the LQR correction with step `alpha` from `x0`: controls into
 /// `work.trial`, states into `work.xt`; the end, or `None` when a state is
-/// not finite or leaves the bounds.
+/// not finite or (with `check`) leaves the bounds.
 fn forward_lqr<D, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
-    half: &[Real; NU],
     x0: &[Real; NX],
     alpha: Real,
     us: &[[Real; NU]],
     work: &mut RefineWork<NX, NU>,
+    check: bool,
 ) -> Option<[Real; NX]>
 where
     D: Dynamics<NX, NU>,
 {
     let bounds = robot.control_bounds();
+    let half: [Real; NU] = core::array::from_fn(|j| 0.5 * (bounds[j].1 - bounds[j].0));
     work.trial.clear();
     work.xt.clear();
     let mut x = *x0;
@@ -422,7 +586,7 @@ where
         });
         let (y, applied) = crate::steer::bounded_step(robot, prop, &x, t);
         x = y;
-        if x.iter().any(|v| !v.is_finite()) || !in_bounds(robot, &x) {
+        if x.iter().any(|v| !v.is_finite()) || (check && !in_bounds(robot, &x)) {
             return None;
         }
         work.trial.push(applied).ok()?;
@@ -687,5 +851,58 @@ mod tests {
                 assert!((lo..=hi).contains(v));
             }
         }
+    }
+
+    /// A rollout through the ceiling (hover thrust plus 10 % from 0.3 m
+    /// under it) toward a hover goal under the ceiling: refinement brings it
+    /// back inside the bounds and then lands it.
+    #[test]
+    fn refinement_brings_a_rollout_back_inside() {
+        use crate::robot::Quadrotor;
+        let q = Quadrotor::default();
+        let p = Propagator::default();
+        let u = [q.hover_thrust() * 1.1; 4];
+        let mut xa = [0.0; 12];
+        xa[2] = 4.7;
+        let mut states = heapless::Vec::new();
+        let mut controls = Controls::new();
+        controls.push(Segment { u, steps: 40 }).unwrap();
+        let mut x = xa;
+        for _ in 0..40 {
+            x = step(&q, &p, &x, &u);
+            states.push(x).unwrap();
+        }
+        assert!(!states.iter().all(|x| in_bounds(&q, x)));
+        let mut r = Rollout {
+            controls,
+            states,
+            duration: 2.0,
+            reward: 0.0,
+        };
+        let mut xb = xa;
+        xb[0] = 1.0;
+        xb[2] = 4.5;
+        let d0 = distance(&q, r.states.last().unwrap(), &xb);
+        let ds = distance(&q, &xa, &xb);
+        let rs = RefineSettings {
+            iterations: 10,
+            tolerance: 0.05,
+            shorten: 0,
+        };
+        let mut work = RefineWork::new();
+        assert!(refine_rollout(
+            &q,
+            &p,
+            &SteerSettings::default(),
+            &rs,
+            &xa,
+            &xb,
+            &mut r,
+            &mut work
+        ));
+        assert!(r.states.iter().all(|x| in_bounds(&q, x)));
+        let end = *r.states.last().unwrap();
+        assert!(distance(&q, &end, &xb) <= d0);
+        assert!(distance(&q, &end, &xb) <= 0.05 * ds * 1.01, "{end:?}");
     }
 }

@@ -1,6 +1,7 @@
-//! Terminal refinement lands the shipped quadrotor policy's near misses:
-//! the queries its default steering ends in bounds but more than 0.1 d_s
-//! from the goal. (The open-loop Gauss-Newton step refinement used before
+//! Terminal refinement lands the shipped quadrotor policy's near misses
+//! (the queries its default steering ends in bounds but more than 0.1 d_s
+//! from the goal) and brings most of its rollouts that leave the state
+//! bounds back inside. (The open-loop Gauss-Newton step refinement used before
 //! session 11 moved almost none of them: the quadrotor is open-loop
 //! unstable about its trajectories.)
 
@@ -11,7 +12,7 @@ use s3f_core::refine::RefineSettings;
 use s3f_core::robot::Quadrotor;
 
 #[test]
-fn refinement_lands_the_quadrotor_policys_near_misses() {
+fn refinement_lands_the_quadrotor_policys_misses_and_brings_it_inside() {
     let blob: &[u8] = include_bytes!("../../models/quadrotor.s3f");
     let ms = load_models::<Quadrotor, 12, 4>(blob, &[]).unwrap();
     let q = Quadrotor::default();
@@ -26,11 +27,25 @@ fn refinement_lands_the_quadrotor_policys_near_misses() {
         ..plain
     };
     let (mut misses, mut landed) = (0, 0);
+    let (mut outside, mut inside) = (0, 0);
     for i in 0..150 {
         let (a, b) = random_pair(RobotKind::Quadrotor, 9001, i);
         let o = steer(q, &ms, &plain, &mut work, &a, &b).unwrap();
         let ratio = o.df / o.ds;
-        if !(o.admissible && ratio > 0.1 && ratio <= 0.3) {
+        if !o.admissible {
+            outside += 1;
+            let r = steer(q, &ms, &refined, &mut work, &a, &b).unwrap();
+            if r.admissible {
+                // Brought inside: and no farther from the goal than the
+                // tolerance or the rollout's end.
+                assert!(r.df <= o.df.max(0.05 * o.ds) * 1.001, "pair {i}");
+                inside += 1;
+            } else {
+                assert_eq!(r.df, o.df, "pair {i}: changed but still outside");
+            }
+            continue;
+        }
+        if !(ratio > 0.1 && ratio <= 0.3) {
             continue;
         }
         misses += 1;
@@ -43,7 +58,12 @@ fn refinement_lands_the_quadrotor_policys_near_misses() {
             landed += 1;
         }
     }
-    eprintln!("landed {landed} of {misses}");
+    eprintln!("landed {landed} of {misses}; brought {inside} of {outside} inside");
+    assert!(outside >= 8, "only {outside} rollouts outside the bounds");
+    assert!(
+        inside * 2 >= outside,
+        "refinement brought {inside} of {outside} rollouts inside"
+    );
     assert!(misses >= 8, "only {misses} near misses in 150 pairs");
     assert!(
         landed * 10 >= misses * 8,
