@@ -222,6 +222,9 @@ where
     let inside = end_of(&us[start..], &mut work.xs);
     let go = settings.iterations > 0 && ds.is_finite() && ds > 0.0 && n > start;
     let tol = settings.tolerance * ds;
+    let solve = |us: &mut [[Real; NU]], work: &mut RefineWork<NX, NU>, recover: bool| {
+        ilqr(robot, prop, settings, &x0, xb, tol, us, work, recover)
+    };
     let end = match inside {
         Some(end) => end,
         None => {
@@ -236,32 +239,12 @@ where
                 return d0;
             }
             save(us, start, work);
-            let d = ilqr(
-                robot,
-                prop,
-                settings,
-                &x0,
-                xb,
-                tol,
-                &mut us[start..],
-                work,
-                true,
-            );
+            let d = solve(&mut us[start..], work, true);
             if !d.is_finite() {
                 restore(us, start, work);
                 return d0;
             }
-            let d = ilqr(
-                robot,
-                prop,
-                settings,
-                &x0,
-                xb,
-                tol,
-                &mut us[start..],
-                work,
-                false,
-            );
+            let d = solve(&mut us[start..], work, false);
             if d > d0.max(tol) {
                 // Inside, but farther than the rollout ended: not better.
                 restore(us, start, work);
@@ -275,17 +258,7 @@ where
         return d;
     }
     if inside.is_some() {
-        d = ilqr(
-            robot,
-            prop,
-            settings,
-            &x0,
-            xb,
-            tol,
-            &mut us[start..],
-            work,
-            false,
-        );
+        d = solve(&mut us[start..], work, false);
     }
     // Shorter durations, while the end still gets within the tolerance.
     let mut dropped = 0;
@@ -296,17 +269,7 @@ where
             restore(us, start, work);
             break;
         }
-        let d2 = ilqr(
-            robot,
-            prop,
-            settings,
-            &x0,
-            xb,
-            tol,
-            &mut us[start..],
-            work,
-            false,
-        );
+        let d2 = solve(&mut us[start..], work, false);
         if d2 <= tol {
             d = d2;
             dropped += 1;
@@ -686,12 +649,12 @@ mod tests {
     use crate::space::distance;
 
     /// The rollout of `segments` (control, steps) from `xa`, unrewarded.
-    fn rollout_of(
-        d: &Dubins,
+    fn rollout_of<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+        d: &D,
         p: &Propagator,
-        xa: [Real; 4],
-        segments: &[([Real; 2], u16)],
-    ) -> Rollout<4, 2> {
+        xa: [Real; NX],
+        segments: &[([Real; NU], u16)],
+    ) -> Rollout<NX, NU> {
         let mut controls = Controls::new();
         let mut states = heapless::Vec::new();
         let mut x = xa;
@@ -709,6 +672,20 @@ mod tests {
             duration,
             reward: 0.0,
         }
+    }
+
+    /// Refine `r` from `xa` toward `xb` under `rs` with fresh scratch memory
+    /// and the default steering settings; whether it changed.
+    fn refined<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+        d: &D,
+        rs: &RefineSettings,
+        xa: &[Real; NX],
+        xb: &[Real; NX],
+        r: &mut Rollout<NX, NU>,
+    ) -> bool {
+        let mut work = RefineWork::new();
+        let (p, st) = (Propagator::default(), SteerSettings::default());
+        refine_rollout(d, &p, &st, rs, xa, xb, r, &mut work)
     }
 
     /// A rollout that misses: constant controls that end 0.3 m short and
@@ -803,25 +780,7 @@ mod tests {
         let h = q.hover_thrust();
         let mut xa = [0.0; 12];
         xa[2] = 2.0;
-        let mut states = heapless::Vec::new();
-        let mut controls = Controls::new();
-        controls
-            .push(Segment {
-                u: [h; 4],
-                steps: 40,
-            })
-            .unwrap();
-        let mut x = xa;
-        for _ in 0..40 {
-            x = step(&q, &p, &x, &[h; 4]);
-            states.push(x).unwrap();
-        }
-        let mut r = Rollout {
-            controls,
-            states,
-            duration: 2.0,
-            reward: 0.0,
-        };
+        let mut r = rollout_of(&q, &p, xa, &[([h; 4], 40)]);
         let mut xb = xa;
         xb[0] = 0.4;
         xb[2] = 2.3;
@@ -832,17 +791,7 @@ mod tests {
             tolerance: 0.02,
             shorten: 0,
         };
-        let mut work = RefineWork::new();
-        assert!(refine_rollout(
-            &q,
-            &p,
-            &SteerSettings::default(),
-            &rs,
-            &xa,
-            &xb,
-            &mut r,
-            &mut work
-        ));
+        assert!(refined(&q, &rs, &xa, &xb, &mut r));
         let end = *r.states.last().unwrap();
         assert!(distance(&q, &end, &xb) <= 0.02 * ds * 1.01, "{end:?}");
         assert!(r.states.iter().all(|x| in_bounds(&q, x)));
@@ -864,21 +813,8 @@ mod tests {
         let u = [q.hover_thrust() * 1.1; 4];
         let mut xa = [0.0; 12];
         xa[2] = 4.7;
-        let mut states = heapless::Vec::new();
-        let mut controls = Controls::new();
-        controls.push(Segment { u, steps: 40 }).unwrap();
-        let mut x = xa;
-        for _ in 0..40 {
-            x = step(&q, &p, &x, &u);
-            states.push(x).unwrap();
-        }
-        assert!(!states.iter().all(|x| in_bounds(&q, x)));
-        let mut r = Rollout {
-            controls,
-            states,
-            duration: 2.0,
-            reward: 0.0,
-        };
+        let mut r = rollout_of(&q, &p, xa, &[(u, 40)]);
+        assert!(!r.states.iter().all(|x| in_bounds(&q, x)));
         let mut xb = xa;
         xb[0] = 1.0;
         xb[2] = 4.5;
@@ -889,17 +825,7 @@ mod tests {
             tolerance: 0.05,
             shorten: 0,
         };
-        let mut work = RefineWork::new();
-        assert!(refine_rollout(
-            &q,
-            &p,
-            &SteerSettings::default(),
-            &rs,
-            &xa,
-            &xb,
-            &mut r,
-            &mut work
-        ));
+        assert!(refined(&q, &rs, &xa, &xb, &mut r));
         assert!(r.states.iter().all(|x| in_bounds(&q, x)));
         let end = *r.states.last().unwrap();
         assert!(distance(&q, &end, &xb) <= d0);
