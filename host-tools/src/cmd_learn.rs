@@ -825,6 +825,10 @@ pub struct RolloutArgs {
     /// End steps refinement may drop while the goal stays within tolerance.
     #[arg(long, default_value_t = 0)]
     refine_shorten: u16,
+    /// Planners only: refine only the steer calls toward the goal (s3f-core's
+    /// `PolicySteer::refine_only_toward`), not those toward random samples.
+    #[arg(long)]
+    refine_goal_only: bool,
     /// Another model blob steered beside the main one, an ensemble
     /// (repeatable, at most 5; each applies to the robot it is for): every
     /// model's candidates are cut and compared by the main model's reward
@@ -881,6 +885,7 @@ impl RolloutArgs {
             symmetric: !self.no_symmetric,
             reversed: self.reversed,
             refine: self.refine_settings()?,
+            refine_goal_only: self.refine_goal_only,
         })
     }
 }

@@ -276,9 +276,12 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 .iter()
                 .map(|o| MlpPolicy::new(robot, o, s.steering.fixed_point))
                 .collect::<Result<Vec<_>, _>>()?;
-            let steer = PolicySteer::new(robot, policy, s.prop, steer_settings)
+            let mut steer = PolicySteer::new(robot, policy, s.prop, steer_settings)
                 .with_others(others)?
                 .with_refine(s.steering.refine);
+            if s.steering.refine_goal_only {
+                steer = steer.refining_only_toward(problem.goal.state);
+            }
             let settings = RrtStarSettings {
                 seed: s.seed,
                 goal_bias: s.propagation.goal_bias.max(0.1),

@@ -109,6 +109,8 @@ pub struct Options {
     pub reversed: bool,
     /// Terminal refinement after the rollout (off by default).
     pub refine: RefineSettings,
+    /// In a planner, refine only the steer calls toward the goal.
+    pub refine_goal_only: bool,
 }
 
 impl Default for Options {
@@ -122,6 +124,7 @@ impl Default for Options {
             symmetric: SteerSettings::default().symmetric,
             reversed: SteerSettings::default().reversed,
             refine: RefineSettings::default(),
+            refine_goal_only: false,
         }
     }
 }

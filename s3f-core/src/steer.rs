@@ -889,6 +889,11 @@ pub struct PolicySteer<D, P, const NX: usize, const NU: usize> {
     pub settings: SteerSettings,
     /// Refinement after each rollout (off by default).
     pub refine: RefineSettings,
+    /// Refine only the rollouts toward this state (the planner's goal;
+    /// `None`: every rollout). Arriving exactly matters most at the goal,
+    /// while most of a planner's steer calls aim at random samples, where
+    /// refinement's time costs iterations.
+    pub refine_only_toward: Option<[Real; NX]>,
     /// Refinement's scratch memory.
     pub work: RefineWork<NX, NU>,
     /// The rollouts' scratch memory.
@@ -905,6 +910,7 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
             prop,
             settings,
             refine: RefineSettings::default(),
+            refine_only_toward: None,
             work: RefineWork::new(),
             steer_work: SteerWork::new(),
         }
@@ -929,6 +935,12 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
     /// The same, refining every rollout under `refine`.
     pub fn with_refine(mut self, refine: RefineSettings) -> Self {
         self.refine = refine;
+        self
+    }
+
+    /// The same, refining only the rollouts toward `goal`.
+    pub fn refining_only_toward(mut self, goal: [Real; NX]) -> Self {
+        self.refine_only_toward = Some(goal);
         self
     }
 }
@@ -960,16 +972,18 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
         );
         match best {
             Some(r) if !r.controls.is_empty() => {
-                refine_rollout(
-                    &self.robot,
-                    &self.prop,
-                    &self.settings,
-                    &self.refine,
-                    from,
-                    to,
-                    r,
-                    &mut self.work,
-                );
+                if self.refine_only_toward.is_none_or(|g| g == *to) {
+                    refine_rollout(
+                        &self.robot,
+                        &self.prop,
+                        &self.settings,
+                        &self.refine,
+                        from,
+                        to,
+                        r,
+                        &mut self.work,
+                    );
+                }
                 out.clone_from(&r.controls);
                 true
             }
@@ -1466,5 +1480,45 @@ mod tests {
             ..SteerSettings::default()
         };
         assert!(bad.validate().is_err());
+    }
+
+    /// `refining_only_toward` refines the steer calls toward its state (the
+    /// planner's goal) and leaves the others as the rollout made them.
+    #[test]
+    fn refinement_only_toward_the_goal() {
+        use crate::planner::{Controls, Steer};
+        let (d, p) = (Dubins::default(), Propagator::default());
+        let (goal, other) = ([4.0, 0.0, 0.0, 0.0], [3.0, 0.0, 0.0, 0.0]);
+        let refine = RefineSettings {
+            iterations: 10,
+            tolerance: 0.01,
+            shorten: 0,
+        };
+        // 0: unrefined, 1: every call refined, 2: only toward the goal.
+        let miss = |to: &[Real; 4], mode: u8| {
+            let pol = Short {
+                short: 0.5,
+                calls: 0,
+            };
+            let mut s = PolicySteer::new(d, pol, p, SteerSettings::default());
+            if mode > 0 {
+                s = s.with_refine(refine);
+            }
+            if mode == 2 {
+                s = s.refining_only_toward(goal);
+            }
+            let mut out = Controls::new();
+            assert!(s.steer(&[0.0; 4], to, &mut out));
+            let mut x = [0.0; 4];
+            for seg in &out {
+                x = p.propagate(&d, &x, &seg.u, seg.steps as u32);
+            }
+            distance(&d, &x, to)
+        };
+        for to in [goal, other] {
+            assert!(miss(&to, 1) < 0.8 * miss(&to, 0), "{to:?}");
+        }
+        assert_eq!(miss(&goal, 2), miss(&goal, 1));
+        assert_eq!(miss(&other, 2), miss(&other, 0));
     }
 }
