@@ -825,8 +825,10 @@ pub struct RolloutArgs {
     /// End steps refinement may drop while the goal stays within tolerance.
     #[arg(long, default_value_t = 0)]
     refine_shorten: u16,
-    /// Planners only: refine only the steer calls toward the goal (s3f-core's
-    /// `PolicySteer::refine_only_toward`), not those toward random samples.
+    /// Planners only (`plan`, `bench`; the other commands steer toward their
+    /// own goals): refine only the steer calls toward the planner's goal
+    /// (s3f-core's `PolicySteer::refine_only_toward`), not those toward
+    /// random samples.
     #[arg(long)]
     refine_goal_only: bool,
     /// Another model blob steered beside the main one, an ensemble
@@ -877,6 +879,10 @@ impl RolloutArgs {
 
     /// Steering options in the given arithmetic.
     pub(crate) fn options(&self, fixed_point: bool) -> Result<host_tools::steering::Options> {
+        anyhow::ensure!(
+            !self.refine_goal_only || self.refine > 0,
+            "--refine-goal-only needs refinement (--refine N)"
+        );
         Ok(host_tools::steering::Options {
             fixed_point,
             bounded: !self.unbounded,

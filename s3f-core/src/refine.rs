@@ -19,8 +19,8 @@
 //! rollout that leaves them is first brought back inside by the same
 //! iteration on the end residual plus a penalty on the bound excess (its
 //! trials may leave the bounds), then refined as usual, and kept only if it
-//! ends no farther from the goal than it did. Only the last [`REFINE_CAP`]
-//! steps move.
+//! ends within the tolerance or no farther from the goal than it did. Only
+//! the last [`REFINE_CAP`] steps move.
 //!
 //! Measured (`s3f eval-steer --refine 10`, 1500 queries of seed 9001): the
 //! open-loop Gauss-Newton step this replaces (sessions 5-10) took the car
@@ -197,7 +197,9 @@ fn residual<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 /// their end approaches `xb`; returns the end distance of the controls left
 /// in `us`. `us` only changes to controls that end closer to `xb` (and, when
 /// shortening, within the tolerance), inside the control bounds, with every
-/// state inside the state bounds.
+/// state inside the state bounds; when the rollout leaves the state bounds,
+/// to controls whose states are all inside and whose end is within the
+/// tolerance or no farther than the rollout's.
 #[allow(clippy::too_many_arguments)]
 pub fn refine<D, const NX: usize, const NU: usize, const CAP: usize>(
     robot: &D,
@@ -375,7 +377,7 @@ where
         (RHO_START, settings.iterations as usize, 4)
     };
     for _ in 0..iterations {
-        if !recover && e.norm() <= tol || n == 0 {
+        if (!recover && e.norm() <= tol) || n == 0 {
             break;
         }
         backward(robot, prop, &half, &w, &e, rho, us, work, recover);
