@@ -216,50 +216,50 @@ where
     let ds = distance(robot, xa, xb);
     let n = us.len();
     let start = n.saturating_sub(REFINE_CAP);
-    let mut x0 = *xa;
+    // The steps before the refined ones, and whether they stay inside.
+    let (mut x0, mut prefix_inside) = (*xa, true);
     for u in &us[..start] {
         x0 = step(robot, prop, &x0, u);
+        prefix_inside &= in_bounds(robot, &x0);
     }
     let end_of = |us: &[[Real; NU]], xs: &mut _| forward(robot, prop, &x0, us, xs, true);
-    let inside = end_of(&us[start..], &mut work.xs);
+    let Some(end) = forward(robot, prop, &x0, &us[start..], &mut work.xs, false) else {
+        return Real::INFINITY;
+    };
+    let inside = work.xs.iter().skip(1).all(|x| in_bounds(robot, x));
     let go = settings.iterations > 0 && ds.is_finite() && ds > 0.0 && n > start;
     let tol = settings.tolerance * ds;
     let solve = |us: &mut [[Real; NU]], work: &mut RefineWork<NX, NU>, recover: bool| {
         ilqr(robot, prop, settings, &x0, xb, tol, us, work, recover)
     };
-    let end = match inside {
-        Some(end) => end,
-        None => {
-            // The rollout leaves the bounds: bring it back inside first
-            // (then refine as usual), or leave it as it is.
-            let end = forward(robot, prop, &x0, &us[start..], &mut work.xs, false);
-            let Some(end) = end else {
-                return Real::INFINITY;
-            };
-            let d0 = distance(robot, &end, xb);
-            if !go || start > 0 && !prefix_inside(robot, prop, xa, &us[..start]) {
-                return d0;
-            }
-            save(us, start, work);
-            let d = solve(&mut us[start..], work, true);
-            if !d.is_finite() {
-                restore(us, start, work);
-                return d0;
-            }
-            let d = solve(&mut us[start..], work, false);
-            if d > d0.max(tol) {
-                // Inside, but farther than the rollout ended: not better.
-                restore(us, start, work);
-                return d0;
-            }
-            *work.xs.last().unwrap_or(&end)
+    let end = if inside {
+        end
+    } else {
+        // The rollout leaves the bounds: bring it back inside first
+        // (then refine as usual), or leave it as it is.
+        let d0 = distance(robot, &end, xb);
+        if !go || !prefix_inside {
+            return d0;
         }
+        save(us, start, work);
+        let d = solve(&mut us[start..], work, true);
+        if !d.is_finite() {
+            restore(us, start, work);
+            return d0;
+        }
+        let d = solve(&mut us[start..], work, false);
+        if d > d0.max(tol) {
+            // Inside, but farther than the rollout ended: not better.
+            restore(us, start, work);
+            return d0;
+        }
+        *work.xs.last().unwrap_or(&end)
     };
     let mut d = distance(robot, &end, xb);
     if !go {
         return d;
     }
-    if inside.is_some() {
+    if inside {
         d = solve(&mut us[start..], work, false);
     }
     // Shorter durations, while the end still gets within the tolerance.
@@ -289,6 +289,7 @@ where
     d
 }
 
+/// Keep the refined controls in `work.saved`, for [`restore`].
 fn save<const NX: usize, const NU: usize, const CAP: usize>(
     us: &heapless::Vec<[Real; NU], CAP>,
     start: usize,
@@ -300,20 +301,7 @@ fn save<const NX: usize, const NU: usize, const CAP: usize>(
     }
 }
 
-/// Whether the steps before the refined ones stay inside the bounds.
-fn prefix_inside<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
-    xa: &[Real; NX],
-    us: &[[Real; NU]],
-) -> bool {
-    let mut x = *xa;
-    us.iter().all(|u| {
-        x = step(robot, prop, &x, u);
-        in_bounds(robot, &x)
-    })
-}
-
+/// Put the controls [`save`] kept back in place.
 fn restore<const NX: usize, const NU: usize, const CAP: usize>(
     us: &mut heapless::Vec<[Real; NU], CAP>,
     start: usize,
