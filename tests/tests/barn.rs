@@ -1,6 +1,7 @@
-//! Real BARN grids (Perille et al. 2020), when `../shared/barn/` is present:
-//! both of its formats load to the same map, and the planners cross it from
-//! the start to the end of BARN's own reference path.
+//! The real BARN grids shipped in `maps/barn/` (Perille et al., SSRR 2020;
+//! provenance and licence beside them): both formats load to the same map,
+//! and the planners cross it from the start to the end of BARN's own
+//! reference path. A missing folder fails the tests: they never skip.
 
 use host_tools::io::map::load_map;
 use s3f_core::integrate::Propagator;
@@ -9,9 +10,15 @@ use s3f_core::robot::Dubins;
 use s3f_core::space::GoalRegion;
 use std::path::PathBuf;
 
-fn barn_dir() -> Option<PathBuf> {
-    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/barn");
-    d.join("grid_0.txt").exists().then_some(d)
+/// `maps/barn` at the repository root (this crate sits one level below it).
+fn barn_dir() -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../maps/barn");
+    assert!(
+        d.join("grid_0.txt").is_file(),
+        "{} holds no BARN grids (grid_0.txt missing)",
+        d.display()
+    );
+    d
 }
 
 /// (row, col) cells of BARN's reference path `path_<i>.npy` (int64, n x 2).
@@ -26,11 +33,8 @@ fn reference_path(dir: &std::path::Path, i: usize) -> Vec<(usize, usize)> {
 
 #[test]
 fn barn_formats_agree_and_look_like_barn() {
-    let Some(dir) = barn_dir() else {
-        eprintln!("../shared/barn not present: skipped");
-        return;
-    };
-    for i in [0, 1, 57, 299] {
+    let dir = barn_dir();
+    for i in 0..300 {
         let t = load_map(&dir.join(format!("grid_{i}.txt"))).unwrap();
         let n = load_map(&dir.join(format!("grid_{i}.npy"))).unwrap();
         assert_eq!(t.width(), 30);
@@ -50,10 +54,7 @@ fn barn_formats_agree_and_look_like_barn() {
 
 #[test]
 fn rrt_and_sst_cross_barn_maps() {
-    let Some(dir) = barn_dir() else {
-        eprintln!("../shared/barn not present: skipped");
-        return;
-    };
+    let dir = barn_dir();
     let mut solved = 0;
     for i in [0, 1, 2] {
         let m = load_map(&dir.join(format!("grid_{i}.txt"))).unwrap();
