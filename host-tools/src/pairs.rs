@@ -49,12 +49,13 @@ pub fn parse_pairs(text: &str, robot: RobotKind, file: &str) -> anyhow::Result<V
 ///
 /// dubins and trailer: uniform over the full state space, as the paper
 /// samples its dataset. quadrotor: with gravity about 98 % of uniform pairs
-/// over the paper's bounds are infeasible (FINDINGS.md: roll or pitch near
-/// pi/2, large rates, |zd| <= 1), so states are drawn near hover: x, y
-/// uniform in [-5, 5], z in [0.5, 4.5] m, horizontal velocity within
-/// 0.5 m/s and vertical within 0.3 m/s per axis, pitch and roll within
-/// 0.2 rad, yaw within pi/4, every rate within 0.2 rad/s. A physically
-/// sensible region for a quadrotor that plans between waypoints.
+/// over the paper's bounds are infeasible (counted with an independent IPOPT
+/// collocation: roll or pitch near pi/2, large rates, |zd| <= 1), so states
+/// are drawn near hover: x, y uniform in [-5, 5], z in [0.5, 4.5] m,
+/// horizontal velocity within 0.5 m/s and vertical within 0.3 m/s per axis,
+/// pitch and roll within 0.2 rad, yaw within pi/4, every rate within
+/// 0.2 rad/s. A physically sensible region for a quadrotor that plans
+/// between waypoints.
 pub fn random_state(robot: RobotKind, rng: &mut Rng) -> Vec<f64> {
     let mut u = |lo: f64, hi: f64| rng.uniform(lo as f32, hi as f32) as f64;
     match robot {

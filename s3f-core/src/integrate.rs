@@ -50,7 +50,7 @@ pub struct Propagator {
 }
 
 impl Default for Propagator {
-    /// 0.05 s steps (as the OMPL baselines in FINDINGS.md use) in two RK4
+    /// 0.05 s steps (the step of the OMPL 1.5.2 SST/RRT reference runs) in two RK4
     /// sub-steps: checks every 0.025 s, i.e. every 7.5 cm at 3 m/s.
     fn default() -> Self {
         Self {

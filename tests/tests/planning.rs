@@ -116,7 +116,8 @@ fn hover(x: Real, y: Real, z: Real) -> [Real; 12] {
 
 #[test]
 fn empty_map_quadrotor_climb() {
-    // Random propagation rarely reaches a 12-D goal region (FINDINGS.md):
+    // Random propagation rarely reaches a 12-D goal region (OMPL 1.5.2's
+    // SST solved 2 of 25 BARN-style quadrotor problems in 30 s):
     // a 1 m climb from hover to hover is what the baselines can do.
     let g = empty();
     let pr = Problem::new(
@@ -164,7 +165,7 @@ fn generated_map_dubins() {
 #[test]
 fn generated_map_trailer() {
     // Turning a trailer around at 1 m/s with a 1 m turning radius is beyond
-    // random propagation at this budget (FINDINGS.md: OMPL fails 68-84 % in
+    // random propagation at this budget (OMPL 1.5.2's RRT and SST fail 68-84 % in
     // 10 s), so the fixture is a 2.5 m drive along the start heading
     // on a generated map: the first generated start with 2.5 m of free,
     // straight road ahead.

@@ -190,7 +190,8 @@ pub fn guesses<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 /// in time from the start, backward from the goal) with full deceleration
 /// and the steering hard left, straight or hard right? If none of the three
 /// stays inside, the pair is reported infeasible. A necessary-condition
-/// heuristic (FINDINGS.md: about 12 % of random dubins pairs fail it); other
+/// heuristic (an independent IPOPT collocation finds about 12 % of uniform
+/// random dubins pairs infeasible; this check flags 6 % of 200); other
 /// robots are not pre-checked.
 pub fn not_viable<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,

@@ -20,7 +20,9 @@
 //! nonconvex Hessian treatment (or BFGS) and an infeasibility-handling
 //! phase; SCvx gets both from the virtual controls.
 //!
-//! **Local minima** (FINDINGS.md: angle windings, forward vs reverse,
+//! **Local minima** (an independent IPOPT collocation from one straight-line
+//! guess missed the best known time by over 1 % on 17 of 44 dubins pairs,
+//! from thirty guesses on 1; they come from angle windings, forward vs reverse,
 //! routes): several guesses are solved on a coarse grid, the best few are
 //! refined at full resolution, and the winner is re-solved at twice the
 //! nodes and kept only if its time moves by at most 1 % (which catches the

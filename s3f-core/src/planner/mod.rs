@@ -268,7 +268,7 @@ pub struct Propagation {
 }
 
 impl Default for Propagation {
-    /// 1 to 10 steps of `tau` (OMPL's defaults, as in FINDINGS.md), a 5 % goal
+    /// 1 to 10 steps of `tau` (OMPL 1.5.2's defaults, see docs/experiments.md), a 5 % goal
     /// bias, and the best of 4 random controls (on 12 BARN-style dubins
     /// problems, 3 s each: RRT fails 25 % with 4 against 33 % with 1, SST
     /// 33 % against 67 %).
