@@ -841,8 +841,8 @@ pub struct RolloutArgs {
 
 impl RolloutArgs {
     /// The refinement settings, refused with a clear error when unusable.
-    fn refine_settings(&self) -> Result<s3f_core::refine::RefineSettings> {
-        let s = s3f_core::refine::RefineSettings {
+    fn refine_settings(&self) -> Result<s3f_core::steer::refine::RefineSettings> {
+        let s = s3f_core::steer::refine::RefineSettings {
             iterations: self.refine,
             tolerance: self.refine_tolerance,
             shorten: self.refine_shorten,

@@ -5,9 +5,9 @@ use anyhow::{anyhow, Result};
 use s3f_core::integrate::Propagator;
 use s3f_core::model::Model;
 use s3f_core::policy::{load_model, MlpPolicy};
-use s3f_core::refine::{refine_rollout, RefineSettings, RefineWork};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::{distance, in_bounds, validate_state};
+use s3f_core::steer::refine::{refine_rollout, RefineSettings, RefineWork};
 use s3f_core::steer::{policy_step, rollout_ensemble_in, Policy, SteerSettings, SteerWork};
 use std::time::Instant;
 

@@ -20,7 +20,6 @@ pub mod mlp;
 pub mod model;
 pub mod planner;
 pub mod policy;
-pub mod refine;
 pub mod rng;
 pub mod robot;
 pub mod space;

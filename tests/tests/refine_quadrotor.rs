@@ -1,15 +1,15 @@
 //! Terminal refinement lands the shipped quadrotor policy's near misses
 //! (the queries its default steering ends in bounds but more than 0.1 d_s
 //! from the goal) and brings most of its rollouts that leave the state
-//! bounds back inside. (The open-loop Gauss-Newton step refinement used before
-//! session 11 moved almost none of them: the quadrotor is open-loop
-//! unstable about its trajectories.)
+//! bounds back inside. (The open-loop Gauss-Newton step that earlier
+//! versions of refinement took moved almost none of them: the quadrotor is
+//! open-loop unstable about its trajectories.)
 
 use host_tools::pairs::random_pair;
 use host_tools::robot::RobotKind;
 use host_tools::steering::{load_models, steer, Options, Work};
-use s3f_core::refine::RefineSettings;
 use s3f_core::robot::Quadrotor;
+use s3f_core::steer::refine::RefineSettings;
 
 #[test]
 fn refinement_lands_the_quadrotor_policys_misses_and_brings_it_inside() {

@@ -23,18 +23,20 @@
 //! the last [`REFINE_CAP`] steps move.
 //!
 //! Measured (`s3f eval-steer --refine 10`, 1500 queries of seed 9001): the
-//! open-loop Gauss-Newton step this replaces (sessions 5-10) took the car
+//! open-loop Gauss-Newton step of earlier versions took the car
 //! from 96.3 to 97.4 % and the trailer from 83.3 to 89.8 % but moved none of
 //! the quadrotor's in-bounds misses (its dynamics are open-loop unstable, so
 //! an open-loop change of the controls is linear only for tiny steps); the
 //! feedback form lands 57 of the 79 misses of its six-model ensemble (the
 //! other 19 leave the state bounds before refinement starts).
 
+use super::rollout::merge_steps;
+use super::step::bounded_step;
+use super::{Rollout, SteerSettings};
 use crate::integrate::Propagator;
 use crate::planner::MAX_EDGE_SEGMENTS;
 use crate::robot::{DimKind, Dynamics};
 use crate::space::{difference, distance, in_bounds};
-use crate::steer::{merge_steps, Rollout, SteerSettings};
 use crate::{Error, Real};
 use nalgebra::{SMatrix, SVector};
 
@@ -112,7 +114,7 @@ impl<const NX: usize, const NU: usize> RefineWork<NX, NU> {
     }
 }
 
-/// One control step as the rollout takes it: bounded ([`crate::steer::bounded_step`]),
+/// One control step as the rollout takes it: bounded ([`bounded_step`]),
 /// angles wrapped. Refinement differentiates this same map.
 fn step<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
@@ -120,7 +122,7 @@ fn step<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     x: &[Real; NX],
     u: &[Real; NU],
 ) -> [Real; NX] {
-    crate::steer::bounded_step(robot, prop, x, *u).0
+    bounded_step(robot, prop, x, *u).0
 }
 
 /// Roll `us` out from `x0`, recording the states in `xs`; `None` when a state
@@ -284,7 +286,7 @@ where
     // so a plain replay lands where the refinement did.
     let mut x = x0;
     for u in us[start..].iter_mut() {
-        (x, *u) = crate::steer::bounded_step(robot, prop, &x, *u);
+        (x, *u) = bounded_step(robot, prop, &x, *u);
     }
     d
 }
@@ -322,7 +324,7 @@ fn restore<const NX: usize, const NU: usize, const CAP: usize>(
 /// the end distance of the controls left in `us`.
 ///
 /// Why feedback: the quadrotor is open-loop unstable, so an open-loop
-/// change of its controls (the minimum-norm Gauss-Newton step of session 5)
+/// change of its controls (the minimum-norm Gauss-Newton step of earlier versions)
 /// is linear only for tiny steps: on the six-model ensemble's 60 in-bounds
 /// misses, that step raised the end error at every step length down to a
 /// sixteenth, and refinement moved none of them. `rho` adapts as in
@@ -409,7 +411,7 @@ where
 /// Control-change weight of the first iteration, in scaled controls against
 /// the weighted end residual (landing, and bringing a rollout back inside);
 /// its floor and the ceiling where a refinement gives up. Chosen on the
-/// quadrotor (session 11): with the recovery's 1, penalty 10, three times
+/// quadrotor: with the recovery's 1, penalty 10, three times
 /// the iterations and six halvings it brought 45 of 62 out-of-bounds
 /// rollouts inside, against 9 with the landing's settings.
 const RHO_START: Real = 1e-2;
@@ -537,7 +539,7 @@ where
             let dz = alpha * kk[j] + kf[j].iter().zip(&dx).map(|(g, d)| g * d).sum::<Real>();
             (u[j] + dz * half[j]).clamp(bounds[j].0, bounds[j].1)
         });
-        let (y, applied) = crate::steer::bounded_step(robot, prop, &x, t);
+        let (y, applied) = bounded_step(robot, prop, &x, t);
         x = y;
         if x.iter().any(|v| !v.is_finite()) || (check && !in_bounds(robot, &x)) {
             return None;

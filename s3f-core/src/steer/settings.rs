@@ -1,0 +1,106 @@
+//! The steering's settings: the paper's rollout length and reward R(t),
+//! and the runtime choices of the additions (bounded steps, safety filter,
+//! aim-point corrections, symmetric images, backwards candidates).
+
+use crate::planner::MAX_EDGE_SEGMENTS;
+use crate::{Error, Real};
+
+/// Rollout settings (stored with a trained model).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct SteerSettings {
+    /// Steps rolled out (`n tau` must exceed the longest optimal connection:
+    /// 200 steps of 0.05 s are 10 s, beyond the longest dubins optimum over
+    /// the full state space, 9.2 s in a 2500-pair dataset; the trailer, at
+    /// most 1 m/s, needs about 22 s, so its model stores n = 480).
+    pub steps: u16,
+    /// Weight of the normalised progress term.
+    pub alpha: Real,
+    /// Bonus for ending within `mu` of the goal.
+    pub beta: Real,
+    /// Radius of the bonus, in the state metric.
+    pub mu: Real,
+    /// Hold the velocity and rate bounds by projecting the policy's control
+    /// ([`bounded_step`](super::bounded_step)); a runtime choice, not stored in a model.
+    pub bounded: bool,
+    /// With `bounded`, the safety filter's look-ahead in steps
+    /// ([`safe_step`](super::safe_step); 0: off). Used only by robots with a
+    /// [`Dynamics::recovery`](crate::robot::Dynamics::recovery) controller (the quadrotor); a runtime choice,
+    /// not stored in a model. 20 steps (1 s at tau = 0.05 s) measured best
+    /// for the quadrotor: 10 and 15 see too little of the levelling, 30
+    /// makes the steering slow.
+    pub lookahead: u16,
+    /// Aim-point corrections after the rollout (0: the paper's single
+    /// rollout). While the best rollout's end is farther than `mu` from the
+    /// goal, the policy is rolled out again toward an aim point moved by the
+    /// last rollout's miss (`aim += goal - end`, angles the short way,
+    /// clamped into the state bounds: a fixed-point iteration on the aim),
+    /// and the rollout whose end has the best reward toward the real goal
+    /// is kept. (Stepping by the best rollout's miss instead, so that a
+    /// rejected correction is followed by a longer step the same way,
+    /// measured worse: trailer all three 65.9 against 66.9 %, quadrotor
+    /// 49.6 against 51.2 %.) A runtime choice, not stored in a model.
+    pub retarget: u8,
+    /// Also roll out the policy conjugated by each of the robot's
+    /// time-preserving symmetries ([`Dynamics::SYMMETRIES`](crate::robot::Dynamics::SYMMETRIES): the car's and
+    /// the trailer's mirror image, the quadrotor's half turn in yaw) and keep
+    /// the rollout with the best reward (not in the paper). Why: a learned
+    /// policy is not exactly equivariant, so its image under a symmetry is a
+    /// second, different steering function of the same robot, and which of
+    /// the two arrives varies from query to query; the reward, known
+    /// onboard, picks. Costs one more rollout per symmetry, and pays for
+    /// it (on by default): on 1500 queries trailer reach /
+    /// cost 83.3 / 83.0 → 89.9 / 88.7 %, quadrotor 70.3 / 73.4 → 81.1 /
+    /// 76.5 %, dubins 96.3 / 96.0 → 96.7 / 97.4 %; S3F-RRT* solved one more
+    /// of 25 problems for each of the trailer and the quadrotor, at lower
+    /// cost. `false`: the paper's single rollout. A runtime choice, not
+    /// stored in a model.
+    pub symmetric: bool,
+    /// Also steer backwards in time through each time-reversing symmetry R
+    /// (not in the paper): roll the policy out from `R x_b` toward `R x_a`,
+    /// run the kept controls backwards (mapped by `R_u^-1`) from `x_a`, cut
+    /// at the best reward toward `x_b`, and keep it if it beats the others.
+    /// The image ends near `R x_a`, not on it, so the replay from `x_a`
+    /// starts off that trajectory: its reward, computed on the replay, says
+    /// how much that costs, and the replay ends where it leaves the state
+    /// bounds (no projection holds them open loop). One more rollout per
+    /// symmetry. A runtime choice, not stored in a model.
+    pub reversed: bool,
+}
+
+impl Default for SteerSettings {
+    fn default() -> Self {
+        Self {
+            steps: 200,
+            alpha: 10.0,
+            beta: 5.0,
+            mu: 0.2,
+            bounded: true,
+            lookahead: 20,
+            retarget: 0,
+            symmetric: true,
+            reversed: false,
+        }
+    }
+}
+
+impl SteerSettings {
+    /// The reward R(t) of ending at distance `d` from the goal after `t`
+    /// seconds, for a start at distance `ds`.
+    pub fn reward(&self, ds: Real, d: Real, t: Real) -> Real {
+        self.alpha * (ds - d) / ds - t + if d <= self.mu { self.beta } else { 0.0 }
+    }
+
+    /// Refuse settings the rollout cannot honour.
+    pub fn validate(&self) -> Result<(), Error> {
+        if self.steps == 0 || self.steps as usize > MAX_EDGE_SEGMENTS {
+            return Err(Error::InvalidSetting("steps"));
+        }
+        for (v, name) in [(self.alpha, "alpha"), (self.beta, "beta"), (self.mu, "mu")] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::InvalidSetting(name));
+            }
+        }
+        Ok(())
+    }
+}

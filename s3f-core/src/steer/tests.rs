@@ -1,0 +1,534 @@
+use super::refine::RefineSettings;
+use super::step::held_in_bounds;
+use super::*;
+use crate::integrate::Propagator;
+use crate::planner::{Controls, Steer};
+use crate::robot::Dubins;
+use crate::robot::Dynamics;
+use crate::space::in_bounds;
+use crate::space::{distance, normalize};
+use crate::Real;
+
+/// Along the x axis: full throttle until braking distance, then brake.
+struct BangBang;
+impl Policy<4, 2> for BangBang {
+    fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+        let d = g[0] - x[0];
+        let v = x[3];
+        let a = if d > v * v / 2.0 + 0.05 * v.abs() {
+            1.0
+        } else {
+            -1.0
+        };
+        [
+            if d.abs() < 0.02 && v.abs() < 0.05 {
+                0.0
+            } else {
+                a
+            },
+            0.0,
+        ]
+    }
+}
+
+/// [`BangBang`] that stops `short` metres before its goal, counting its
+/// calls.
+struct Short {
+    short: Real,
+    calls: usize,
+}
+impl Policy<4, 2> for Short {
+    fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+        self.calls += 1;
+        let mut g = *g;
+        g[0] -= self.short;
+        BangBang.control(x, &g)
+    }
+}
+
+#[test]
+fn retargeting_corrects_a_systematic_miss() {
+    let (d, p) = (Dubins::default(), Propagator::default());
+    let goal = [4.0, 0.0, 0.0, 0.0];
+    let run = |short: Real, retarget: u8| {
+        let st = SteerSettings {
+            retarget,
+            ..SteerSettings::default()
+        };
+        let mut pol = Short { short, calls: 0 };
+        let r = rollout(&d, &p, &mut pol, &st, &[0.0; 4], &goal).unwrap();
+        let miss = distance(&d, r.states.last().unwrap(), &goal);
+        (r, miss, pol.calls)
+    };
+    // Stopping 0.8 m short: one rollout misses by about that; moving
+    // the aim by the miss lands within mu, and the reward says so.
+    let (r0, miss0, _) = run(0.8, 0);
+    let (r2, miss2, _) = run(0.8, 2);
+    assert!(miss0 > 0.6, "{miss0}");
+    assert!(miss2 < 0.2, "{miss2}");
+    assert!(r2.reward > r0.reward);
+    // The kept controls replay onto the kept end.
+    let mut x = [0.0; 4];
+    for s in &r2.controls {
+        x = p.propagate(&d, &x, &s.u, s.steps as u32);
+    }
+    assert!(distance(&d, &x, r2.states.last().unwrap()) < 1e-4);
+    // A rollout that arrives (within mu) is not rolled out again.
+    let (a0, _, calls0) = run(0.0, 0);
+    let (a3, _, calls3) = run(0.0, 3);
+    assert_eq!((a0, calls0), (a3, calls3));
+}
+
+/// [`BangBang`], but 0.8 m short when its goal lies to its left: not
+/// mirror-equivariant.
+struct Lopsided;
+impl Policy<4, 2> for Lopsided {
+    fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+        let short = if g[1] > x[1] { 0.8 } else { 0.0 };
+        Short { short, calls: 0 }.control(x, g)
+    }
+}
+
+#[test]
+fn symmetric_images_steer_where_the_policy_misses() {
+    let (d, p) = (Dubins::default(), Propagator::default());
+    let run = |pol: &mut dyn Policy<4, 2>, symmetric: bool, goal: &[Real; 4]| {
+        let st = SteerSettings {
+            symmetric,
+            ..SteerSettings::default()
+        };
+        struct Dyn<'a>(&'a mut dyn Policy<4, 2>);
+        impl Policy<4, 2> for Dyn<'_> {
+            fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+                self.0.control(x, g)
+            }
+        }
+        rollout(&d, &p, &mut Dyn(pol), &st, &[0.0; 4], goal).unwrap()
+    };
+    // The goal a hair to the left: the policy stops short, its mirror
+    // image (which sees the goal to its right) arrives, and is kept.
+    let goal = [4.0, 0.001, 0.0, 0.0];
+    let plain = run(&mut Lopsided, false, &goal);
+    let sym = run(&mut Lopsided, true, &goal);
+    let miss = |r: &Rollout<4, 2>| distance(&d, r.states.last().unwrap(), &goal);
+    assert!(miss(&plain) > 0.6, "{}", miss(&plain));
+    assert!(miss(&sym) < 0.2, "{}", miss(&sym));
+    assert!(sym.reward > plain.reward);
+    // Its controls drive the robot itself (not its image) to the end.
+    let mut x = [0.0; 4];
+    for s in &sym.controls {
+        x = p.propagate(&d, &x, &s.u, s.steps as u32);
+    }
+    assert!(distance(&d, &x, sym.states.last().unwrap()) < 1e-4);
+    // Mirrored, the query is the policy's good side: nothing to gain,
+    // and an equivariant policy's image ties and the rollout stands.
+    let right = [4.0, -0.001, 0.0, 0.0];
+    assert_eq!(
+        run(&mut Lopsided, true, &right),
+        run(&mut Lopsided, false, &right)
+    );
+    assert_eq!(
+        run(&mut BangBang, true, &goal),
+        run(&mut BangBang, false, &goal)
+    );
+}
+
+/// One `SteerWork` reused across queries (corrections, images and the
+/// backwards candidates all on) gives each query's fresh result, and a
+/// query with nothing to steer returns `None`, not the last result.
+#[test]
+fn steer_work_is_reused_without_leftovers() {
+    let (d, p) = (Dubins::default(), Propagator::default());
+    let st = SteerSettings {
+        retarget: 2,
+        reversed: true,
+        ..SteerSettings::default()
+    };
+    let goals = [
+        [4.0, 0.001, 0.0, 0.0],
+        [-3.0, 0.5, 0.0, 0.0],
+        [1.0, -0.2, 0.3, 0.5],
+    ];
+    let mut work = SteerWork::<4, 2>::new();
+    for g in &goals {
+        let fresh = rollout(&d, &p, &mut Lopsided, &st, &[0.0; 4], g).unwrap();
+        let reused = rollout_in(
+            &d,
+            &p,
+            &mut Lopsided,
+            &st,
+            &[0.0; 4],
+            g,
+            &mut |_| true,
+            &mut work,
+        );
+        assert_eq!(reused.map(|r| r.clone()), Some(fresh));
+    }
+    let none = rollout_in(
+        &d,
+        &p,
+        &mut Lopsided,
+        &st,
+        &[0.0; 4],
+        &[0.0; 4],
+        &mut |_| true,
+        &mut work,
+    );
+    assert!(none.is_none());
+}
+
+/// An ensemble keeps the best reward over its members' candidates; a
+/// one-member ensemble is the policy alone;
+/// `PolicySteer` refuses more than `MAX_ENSEMBLE` members.
+#[test]
+fn an_ensemble_keeps_its_best_members_rollout() {
+    let (d, p) = (Dubins::default(), Propagator::default());
+    let st = SteerSettings {
+        symmetric: false,
+        ..SteerSettings::default()
+    };
+    // Two policies as one type: each stops `short` before the goal.
+    let goal = [4.0, 0.0, 0.0, 0.0];
+    let mut work = SteerWork::<4, 2>::new();
+    let mut run = |members: &mut [Short]| {
+        rollout_ensemble_in(
+            &d,
+            &p,
+            members,
+            &st,
+            &[0.0; 4],
+            &goal,
+            &mut |_| true,
+            &mut work,
+        )
+        .map(|r| r.clone())
+        .unwrap()
+    };
+    let alone = |short: Real| {
+        rollout(
+            &d,
+            &p,
+            &mut Short { short, calls: 0 },
+            &st,
+            &[0.0; 4],
+            &goal,
+        )
+        .unwrap()
+    };
+    let (far, near) = (alone(0.8), alone(0.0));
+    assert!(near.reward > far.reward);
+    assert_eq!(
+        run(&mut [Short {
+            short: 0.8,
+            calls: 0
+        }]),
+        far
+    );
+    // The better member wins in either order.
+    let both = [
+        Short {
+            short: 0.8,
+            calls: 0,
+        },
+        Short {
+            short: 0.0,
+            calls: 0,
+        },
+    ];
+    let mut ab = both.map(|s| Short { calls: 0, ..s });
+    assert_eq!(run(&mut ab), near);
+    assert!(ab.iter().all(|s| s.calls > 0), "every member rolled out");
+    ab.reverse();
+    assert_eq!(run(&mut ab), near);
+    let steer = PolicySteer::<_, _, 4, 2>::new(
+        d,
+        Short {
+            short: 0.8,
+            calls: 0,
+        },
+        p,
+        st,
+    );
+    let many = (0..MAX_ENSEMBLE).map(|_| Short {
+        short: 0.0,
+        calls: 0,
+    });
+    assert!(steer.with_others(many).is_err());
+    let steer = PolicySteer::<_, _, 4, 2>::new(
+        d,
+        Short {
+            short: 0.8,
+            calls: 0,
+        },
+        p,
+        st,
+    );
+    let mut steer = steer
+        .with_others([Short {
+            short: 0.0,
+            calls: 0,
+        }])
+        .unwrap();
+    let mut out = Controls::new();
+    assert!(steer.steer(&[0.0; 4], &goal, &mut out));
+    assert_eq!(out, near.controls);
+}
+
+/// Bang-bang along x both ways, 0.8 m short of goals ahead (+x).
+struct ShortAhead;
+impl Policy<4, 2> for ShortAhead {
+    fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+        let d = g[0] - x[0] - if g[0] > x[0] { 0.8 } else { 0.0 };
+        let v = x[3];
+        let a = if d.abs() > v * v / 2.0 + 0.05 * v.abs() {
+            d.signum()
+        } else {
+            -v.signum()
+        };
+        [
+            if d.abs() < 0.02 && v.abs() < 0.05 {
+                0.0
+            } else {
+                a
+            },
+            0.0,
+        ]
+    }
+}
+
+#[test]
+fn steering_backwards_in_time_replays_from_the_start() {
+    let (d, p) = (Dubins::default(), Propagator::default());
+    let goal = [4.0, 0.0, 0.0, 0.0];
+    let run = |reversed: bool| {
+        let st = SteerSettings {
+            symmetric: false,
+            reversed,
+            ..SteerSettings::default()
+        };
+        rollout(&d, &p, &mut ShortAhead, &st, &[0.0; 4], &goal).unwrap()
+    };
+    // Forward the policy stops short; the reversed query (from the
+    // goal back to the start, driven in reverse) it drives exactly, and
+    // that rollout run backwards from the start arrives.
+    let (fwd, rev) = (run(false), run(true));
+    let miss = |r: &Rollout<4, 2>| distance(&d, r.states.last().unwrap(), &goal);
+    assert!(miss(&fwd) > 0.6, "{}", miss(&fwd));
+    assert!(miss(&rev) < 0.2, "{}", miss(&rev));
+    assert!(rev.reward > fwd.reward);
+    assert!(rev.states.iter().all(|x| x[3] >= -1e-3), "driven forwards");
+    let mut x = [0.0; 4];
+    for s in &rev.controls {
+        x = p.propagate(&d, &x, &s.u, s.steps as u32);
+    }
+    assert!(distance(&d, &x, rev.states.last().unwrap()) < 1e-4);
+    assert_eq!(
+        rev.controls.iter().map(|s| s.steps as usize).sum::<usize>(),
+        rev.states.len()
+    );
+}
+
+#[test]
+fn rollout_stops_at_the_goal() {
+    let d = Dubins::default();
+    let p = Propagator::default();
+    let r = rollout(
+        &d,
+        &p,
+        &mut BangBang,
+        &SteerSettings::default(),
+        &[0.0; 4],
+        &[4.0, 0.0, 0.0, 0.0],
+    )
+    .unwrap();
+    // Bang-bang rest to rest over 4 m takes 4 s; the reward cuts the
+    // rollout (10 s long) near there instead of running on.
+    assert!((r.duration - 4.0).abs() < 0.3, "{}", r.duration);
+    let end = r.states.last().unwrap();
+    assert!(distance(&d, end, &[4.0, 0.0, 0.0, 0.0]) < 0.2, "{end:?}");
+    assert_eq!(
+        r.controls.iter().map(|s| s.steps as usize).sum::<usize>(),
+        r.states.len()
+    );
+    // Replaying the controls lands on the recorded end state.
+    let mut x = [0.0; 4];
+    for s in &r.controls {
+        x = p.propagate(&d, &x, &s.u, s.steps as u32);
+    }
+    assert!(distance(&d, &x, end) < 1e-4);
+}
+
+#[test]
+fn bounded_step_holds_speed_bounds() {
+    use crate::robot::{Quadrotor, Trailer};
+    let p = Propagator::default();
+    // Trailer at 0.99 m/s, full throttle and some steering: the speed
+    // stops at its bound; the steering moves only a little (it keeps
+    // the heading where the policy's control would have put it).
+    let t = Trailer::default();
+    let x = [0.0, 0.0, 0.3, 0.99, 0.2];
+    let (y, u) = bounded_step(&t, &p, &x, [1.0, 0.15]);
+    assert!(in_bounds(&t, &y) && y[3] > 0.995, "{y:?}");
+    assert!(u[0] < 0.3 && (u[1] - 0.15).abs() < 0.05, "{u:?}");
+    // A step that stays inside is not touched.
+    let (y2, u2) = bounded_step(&t, &p, &x, [-1.0, 0.15]);
+    assert_eq!(u2, [-1.0, 0.15]);
+    assert_eq!(y2, {
+        let mut y = p.propagate(&t, &x, &[-1.0, 0.15], 1);
+        normalize::<Trailer, 5, 2>(&mut y);
+        y
+    });
+    // Quadrotor climbing at 0.99 m/s on full thrust: the climb rate stops
+    // at 1 m/s and, the thrusts being equal, no torque appears.
+    let q = Quadrotor::default();
+    let mut x = [0.0; 12];
+    x[2] = 2.0;
+    x[5] = 0.99;
+    let (y, u) = bounded_step(&q, &p, &x, [10.0; 4]);
+    assert!(in_bounds(&q, &y) && y[5] > 0.99, "{y:?}");
+    assert!(
+        u.iter().all(|&v| (v - u[0]).abs() < 1e-3 && v < 10.0),
+        "{u:?}"
+    );
+    assert!(y[9].abs() < 1e-4 && y[10].abs() < 1e-4 && y[11].abs() < 1e-4);
+    // Three motors already at their minimum (an aggressive turn while
+    // climbing, met in a rollout): only the fourth can give, and does.
+    let x = [
+        1.68, -3.22, 1.45, 2.27, 0.38, 0.9998, 0.015, 0.344, 0.303, -0.157, -1.49, -0.313,
+    ];
+    let lo = q.control_bounds()[0].0;
+    let (y, u) = bounded_step(&q, &p, &x, [lo, lo, lo, 7.04]);
+    assert!(in_bounds(&q, &y), "{y:?}");
+    assert!(u[..3].iter().all(|&v| v == lo) && u[3] < 7.04, "{u:?}");
+}
+
+/// Pitch hard and keep climbing: the kind of control that takes a
+/// quadrotor past its bounds a few steps later, not in the next one.
+struct Reckless;
+impl Policy<12, 4> for Reckless {
+    fn control(&mut self, _x: &[Real; 12], _g: &[Real; 12]) -> [Real; 4] {
+        [4.2, 3.3, 2.6, 3.3]
+    }
+}
+
+#[test]
+fn safety_filter_keeps_a_reckless_quadrotor_within_bounds() {
+    use crate::robot::Quadrotor;
+    let (q, p) = (Quadrotor::default(), Propagator::default());
+    let mut hover = [0.0; 12];
+    hover[2] = 2.5;
+    let goal = hover;
+    let held = |x: &[Real; 12]| held_in_bounds(&q, x);
+    // The one-step projection alone lets it leave the bounds ...
+    let mut onestep = SteerSettings {
+        lookahead: 0,
+        ..Default::default()
+    };
+    let mut x = hover;
+    let mut left = false;
+    for _ in 0..100 {
+        x = policy_step(&q, &p, &mut Reckless, &onestep, &x, &goal).0;
+        left |= !held(&x);
+    }
+    assert!(left, "{x:?}");
+    // ... the filter keeps every state of the same 100 steps within
+    // them, and lets the policy act on some steps (it is not the
+    // backup controller throughout).
+    onestep.lookahead = 60;
+    let mut x = hover;
+    let mut untouched = 0;
+    for _ in 0..100 {
+        let (y, u) = policy_step(&q, &p, &mut Reckless, &onestep, &x, &goal);
+        assert!(held(&y), "{y:?}");
+        untouched += (u == Reckless.control(&x, &goal)) as usize;
+        x = y;
+    }
+    assert!(untouched > 5, "{untouched}");
+}
+
+#[test]
+fn safety_filter_is_the_projection_without_a_recovery_or_danger() {
+    use crate::robot::{Quadrotor, Trailer};
+    let p = Propagator::default();
+    // No recovery controller (the trailer): exactly bounded_step.
+    let t = Trailer::default();
+    let x = [0.0, 0.0, 0.3, 0.99, 0.2];
+    assert_eq!(
+        safe_step(&t, &p, &x, [1.0, 0.15], 20),
+        bounded_step(&t, &p, &x, [1.0, 0.15])
+    );
+    // A gentle step from hover: untouched.
+    let q = Quadrotor::default();
+    let mut x = [0.0; 12];
+    x[2] = 2.0;
+    let u = [3.0, 2.95, 2.9, 2.95];
+    assert_eq!(safe_step(&q, &p, &x, u, 20), bounded_step(&q, &p, &x, u));
+    // Look-ahead 0: the projection.
+    let u = [4.2, 3.3, 2.6, 3.3];
+    assert_eq!(safe_step(&q, &p, &x, u, 0), bounded_step(&q, &p, &x, u));
+}
+
+#[test]
+fn degenerate_queries_and_settings() {
+    let d = Dubins::default();
+    let p = Propagator::default();
+    assert!(rollout(
+        &d,
+        &p,
+        &mut BangBang,
+        &SteerSettings::default(),
+        &[1.0; 4],
+        &[1.0; 4]
+    )
+    .is_none());
+    let bad = SteerSettings {
+        steps: 0,
+        ..SteerSettings::default()
+    };
+    assert!(bad.validate().is_err());
+    let bad = SteerSettings {
+        mu: f32::NAN,
+        ..SteerSettings::default()
+    };
+    assert!(bad.validate().is_err());
+}
+
+/// `refining_only_toward` refines the steer calls toward its state (the
+/// planner's goal) and leaves the others as the rollout made them.
+#[test]
+fn refinement_only_toward_the_goal() {
+    use crate::planner::{Controls, Steer};
+    let (d, p) = (Dubins::default(), Propagator::default());
+    let (goal, other) = ([4.0, 0.0, 0.0, 0.0], [3.0, 0.0, 0.0, 0.0]);
+    let refine = RefineSettings {
+        iterations: 10,
+        tolerance: 0.01,
+        shorten: 0,
+    };
+    // 0: unrefined, 1: every call refined, 2: only toward the goal.
+    let miss = |to: &[Real; 4], mode: u8| {
+        let pol = Short {
+            short: 0.5,
+            calls: 0,
+        };
+        let mut s = PolicySteer::new(d, pol, p, SteerSettings::default());
+        if mode > 0 {
+            s = s.with_refine(refine);
+        }
+        if mode == 2 {
+            s = s.refining_only_toward(goal);
+        }
+        let mut out = Controls::new();
+        assert!(s.steer(&[0.0; 4], to, &mut out));
+        let mut x = [0.0; 4];
+        for seg in &out {
+            x = p.propagate(&d, &x, &seg.u, seg.steps as u32);
+        }
+        distance(&d, &x, to)
+    };
+    for to in [goal, other] {
+        assert!(miss(&to, 1) < 0.8 * miss(&to, 0), "{to:?}");
+    }
+    assert_eq!(miss(&goal, 2), miss(&goal, 1));
+    assert_eq!(miss(&other, 2), miss(&other, 0));
+}
