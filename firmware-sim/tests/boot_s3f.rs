@@ -25,7 +25,7 @@ static TRAILER_3: &Flash<[u8]> = &Flash(*include_bytes!("../../models/ensemble/t
 /// robot's blob already fails `boot::load`).
 #[test]
 fn boots_an_ensemble_and_steers_no_worse_than_its_model() {
-    use s3f_core::planner::Steer;
+    use s3f_core::edge::Steer;
     use s3f_core::space::distance;
     let t = Trailer::default();
     let model = boot::load::<Trailer, 5, 2>(&TRAILER.0).unwrap();
@@ -37,7 +37,7 @@ fn boots_an_ensemble_and_steers_no_worse_than_its_model() {
     let mut one = Box::new(boot::steer(t, &model, prop, true).unwrap());
     let mut all = Box::new(boot::steer_ensemble(t, &model, &others, prop, true).unwrap());
     let st = model.header.steer_settings();
-    let reward = |xa: &[f32; 5], xb: &[f32; 5], c: &s3f_core::planner::Controls<2>| {
+    let reward = |xa: &[f32; 5], xb: &[f32; 5], c: &s3f_core::edge::Controls<2>| {
         let (mut x, mut steps) = (*xa, 0u32);
         for s in c {
             x = prop.propagate(&t, &x, &s.u, s.steps as u32);

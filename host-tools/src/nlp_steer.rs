@@ -2,7 +2,7 @@
 //! turned into the planner's piecewise-constant controls.
 
 use crate::collocation::{solve, Settings};
-use s3f_core::planner::{Controls, Segment, Steer, MAX_EDGE_SEGMENTS};
+use s3f_core::edge::{Controls, Segment, Steer, MAX_EDGE_SEGMENTS};
 use s3f_core::robot::Dynamics;
 use s3f_core::Real;
 

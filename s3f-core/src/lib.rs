@@ -13,6 +13,7 @@
 #![deny(missing_docs)]
 
 pub mod collision;
+pub mod edge;
 pub mod error;
 pub mod integrate;
 pub mod map;

@@ -2,8 +2,8 @@
 //! the same fixed-point steering as the full blob, and refuses f32.
 
 use firmware_sim::boot::{self, BootError};
+use s3f_core::edge::{Controls, Steer};
 use s3f_core::integrate::Propagator;
-use s3f_core::planner::{Controls, Steer};
 use s3f_core::robot::Quadrotor;
 
 #[test]

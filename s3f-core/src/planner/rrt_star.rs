@@ -13,6 +13,7 @@
 
 use super::{EdgeVisitor, Planner, Problem, Stats, Step};
 use crate::collision::{propagate_checked, state_valid};
+use crate::edge::{Controls, Segment, Steer};
 use crate::rng::Rng;
 use crate::robot::Dynamics;
 use crate::space::{distance, distance_sq};
@@ -20,43 +21,6 @@ use crate::spatial::SpatialIndex;
 use crate::tree::{NodeId, Tree};
 use crate::verify::{Leg, Path, MAX_LEGS};
 use crate::{Error, Real};
-
-/// Most control segments one steered edge may have.
-pub const MAX_EDGE_SEGMENTS: usize = 512;
-
-/// A constant control held for a number of propagator steps.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Segment<const NU: usize> {
-    /// The control.
-    pub u: [Real; NU],
-    /// Steps of the propagator's `tau`.
-    pub steps: u16,
-}
-
-/// Controls of one steered edge.
-pub type Controls<const NU: usize> = heapless::Vec<Segment<NU>, MAX_EDGE_SEGMENTS>;
-
-/// A steering function: controls that drive `from` toward `to`.
-pub trait Steer<const NX: usize, const NU: usize> {
-    /// Fill `out` with controls from `from` toward `to` (in steps of the
-    /// problem's `tau`); `false` if no connection was found.
-    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool;
-
-    /// Like [`Steer::steer`], but a steering function that produces its
-    /// trajectory step by step may give up as soon as `valid` refuses a
-    /// state on it (the planner would reject the edge anyway). The planner
-    /// still checks every edge at sub-step resolution.
-    fn steer_valid(
-        &mut self,
-        from: &[Real; NX],
-        to: &[Real; NX],
-        out: &mut Controls<NU>,
-        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    ) -> bool {
-        let _ = valid;
-        self.steer(from, to, out)
-    }
-}
 
 /// Iterations without a new node before [`RrtStarSettings::extend_partial`]
 /// accepts a miss.

@@ -23,7 +23,7 @@
 //!   ([`Conjugate`]), backwards-in-time candidates, ensembles of models
 //!   ([`rollout`], [`rollout_in`], [`rollout_ensemble_in`]);
 //! - `policy_steer`: [`PolicySteer`], all of it behind the planners'
-//!   [`crate::planner::Steer`] trait.
+//!   [`crate::edge::Steer`] trait.
 
 mod candidates;
 mod policy_steer;

@@ -4,8 +4,8 @@
 use super::candidates::each_policy;
 use super::refine::{refine_rollout, RefineSettings, RefineWork};
 use super::{Policy, SteerSettings, SteerWork, MAX_ENSEMBLE};
+use crate::edge::{Controls, Steer};
 use crate::integrate::Propagator;
-use crate::planner::{Controls, Steer};
 use crate::robot::Dynamics;
 use crate::{Error, Real};
 

@@ -33,8 +33,8 @@
 use super::rollout::merge_steps;
 use super::step::bounded_step;
 use super::{Rollout, SteerSettings};
+use crate::edge::MAX_EDGE_SEGMENTS;
 use crate::integrate::Propagator;
-use crate::planner::MAX_EDGE_SEGMENTS;
 use crate::robot::{DimKind, Dynamics};
 use crate::space::{difference, distance, in_bounds};
 use crate::{Error, Real};
@@ -636,7 +636,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::{Controls, Segment};
+    use crate::edge::{Controls, Segment};
     use crate::robot::Dubins;
     use crate::space::distance;
 

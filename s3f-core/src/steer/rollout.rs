@@ -3,8 +3,8 @@
 //! caller-owned scratch memory ([`SteerWork`]).
 
 use super::{policy_step, Policy, SteerSettings};
+use crate::edge::{Controls, Segment, MAX_EDGE_SEGMENTS};
 use crate::integrate::Propagator;
-use crate::planner::{Controls, Segment, MAX_EDGE_SEGMENTS};
 use crate::robot::Dynamics;
 use crate::space::distance;
 use crate::Real;

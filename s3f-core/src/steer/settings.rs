@@ -2,7 +2,7 @@
 //! and the runtime choices of the additions (bounded steps, safety filter,
 //! aim-point corrections, symmetric images, backwards candidates).
 
-use crate::planner::MAX_EDGE_SEGMENTS;
+use crate::edge::MAX_EDGE_SEGMENTS;
 use crate::{Error, Real};
 
 /// Rollout settings (stored with a trained model).

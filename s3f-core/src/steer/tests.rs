@@ -1,8 +1,8 @@
 use super::refine::RefineSettings;
 use super::step::held_in_bounds;
 use super::*;
+use crate::edge::{Controls, Steer};
 use crate::integrate::Propagator;
-use crate::planner::{Controls, Steer};
 use crate::robot::Dubins;
 use crate::robot::Dynamics;
 use crate::space::in_bounds;
@@ -497,7 +497,6 @@ fn degenerate_queries_and_settings() {
 /// planner's goal) and leaves the others as the rollout made them.
 #[test]
 fn refinement_only_toward_the_goal() {
-    use crate::planner::{Controls, Steer};
     let (d, p) = (Dubins::default(), Propagator::default());
     let (goal, other) = ([4.0, 0.0, 0.0, 0.0], [3.0, 0.0, 0.0, 0.0]);
     let refine = RefineSettings {
