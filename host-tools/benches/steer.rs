@@ -11,7 +11,7 @@ use host_tools::train::export::{blob, requantize, BlobInfo};
 use host_tools::train::net::Net;
 use s3f_core::mlp::{to_q12, WeightBits, MAX_INPUTS};
 use s3f_core::policy::{input_len, load_model, MlpPolicy, ENCODING};
-use s3f_core::robot::{Dubins, Dynamics, Quadrotor, Trailer};
+use s3f_core::robot::{Dubins, Dynamics, Frame, Quadrotor, Trailer};
 use s3f_core::steer::refine::{refine_rollout, RefineSettings, RefineWork};
 use s3f_core::steer::{rollout, SteerSettings};
 use s3f_core::Real;
@@ -25,7 +25,12 @@ fn model_bytes<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> (Vec<
         }
     }
     let n_in = input_len::<D, NX, NU>(ENCODING).unwrap();
-    let hidden = if NX >= 12 { 3 } else { 2 };
+    // The paper's sizes: three hidden layers in space, two in the plane.
+    let hidden = if matches!(D::FRAME, Some(Frame::Spatial { .. })) {
+        3
+    } else {
+        2
+    };
     let mut widths = vec![n_in];
     widths.extend(std::iter::repeat_n(256, hidden));
     widths.push(NU);

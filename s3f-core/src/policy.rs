@@ -2,7 +2,8 @@
 //! (f32 or fixed point) and the squashing of outputs into control bounds.
 //!
 //! Encoding 1 (invariant to where the robot is and which way it faces, so
-//! the network need not learn the symmetry from data):
+//! the network need not learn the symmetry from data), read through the
+//! robot's [`Frame`]:
 //! - car-like robots: the goal's position in the robot's frame, sin and
 //!   cos of the heading error, the current and goal speeds; the trailer adds
 //!   sin and cos of the hitch angle (theta - alpha) now and at the goal;
@@ -18,7 +19,7 @@
 
 use crate::mlp::{from_q12, to_q12, MAX_INPUTS};
 use crate::model::{Model, ModelError};
-use crate::robot::{DimKind, Dynamics};
+use crate::robot::{DimKind, Dynamics, Frame};
 use crate::space::wrap_angle;
 use crate::steer::Policy;
 use crate::{Error, Real};
@@ -29,13 +30,12 @@ pub const ENCODING: u8 = 1;
 /// The identifier of [`encode_raw`].
 pub const ENCODING_RAW: u8 = 0;
 
-/// Inputs of [`encode`] for a robot of `nx` states (`None`: unsupported).
-pub const fn encoded_len(nx: usize) -> Option<usize> {
-    match nx {
-        4 => Some(6),
-        5 => Some(10),
-        12 => Some(18),
-        _ => None,
+/// Inputs of [`encode`] for a robot in `frame`.
+pub const fn encoded_len(frame: &Frame) -> usize {
+    match frame {
+        Frame::Planar { trailer: None, .. } => 6,
+        Frame::Planar { .. } => 10,
+        Frame::Spatial { .. } => 18,
     }
 }
 
@@ -53,7 +53,7 @@ pub fn input_len<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             let n = 2 * (NX + wrapped);
             (n <= MAX_INPUTS).then_some(n)
         }
-        ENCODING => encoded_len(NX),
+        ENCODING => D::FRAME.filter(|f| f.fits(NX)).map(|f| encoded_len(&f)),
         _ => None,
     }
 }
@@ -99,78 +99,89 @@ pub fn encode_raw<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     n
 }
 
-/// Encode (state, goal) into `out`; returns the number of inputs written
-/// (0 for a robot without an encoding).
+/// Encode (state, goal) into `out` in the robot's frame ([`Dynamics::FRAME`]);
+/// returns the number of inputs written (0 for a robot without a frame).
 pub fn encode<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     x: &[Real; NX],
     g: &[Real; NX],
     out: &mut [Real; MAX_INPUTS],
 ) -> usize {
-    let (dx, dy) = (g[0] - x[0], g[1] - x[1]);
-    if NX == 4 || NX == 5 {
-        let (s, c) = libm::sincosf(x[2]);
-        let e = wrap_angle(g[2] - x[2]);
-        let mut v = [
-            c * dx + s * dy,
-            -s * dx + c * dy,
-            libm::sinf(e),
-            libm::cosf(e),
-            x[3],
-            g[3],
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-        ];
-        let n = if NX == 5 {
-            let (h, hg) = (x[2] - x[4], g[2] - g[4]);
-            v[6] = libm::sinf(h);
-            v[7] = libm::cosf(h);
-            v[8] = libm::sinf(hg);
-            v[9] = libm::cosf(hg);
-            10
-        } else {
-            6
-        };
-        out[..n].copy_from_slice(&v[..n]);
-        return n;
-    }
-    if NX != 12 {
-        // No encoding for this robot (see `encoded_len`).
+    let Some(frame) = D::FRAME.filter(|f| f.fits(NX)) else {
         return 0;
+    };
+    match frame {
+        Frame::Planar {
+            position: [ix, iy],
+            heading,
+            speed,
+            trailer,
+        } => {
+            let (dx, dy) = (g[ix] - x[ix], g[iy] - x[iy]);
+            let (s, c) = libm::sincosf(x[heading]);
+            let e = wrap_angle(g[heading] - x[heading]);
+            let mut v = [
+                c * dx + s * dy,
+                -s * dx + c * dy,
+                libm::sinf(e),
+                libm::cosf(e),
+                x[speed],
+                g[speed],
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ];
+            let n = if let Some(t) = trailer {
+                let (h, hg) = (x[heading] - x[t], g[heading] - g[t]);
+                v[6] = libm::sinf(h);
+                v[7] = libm::cosf(h);
+                v[8] = libm::sinf(hg);
+                v[9] = libm::cosf(hg);
+                10
+            } else {
+                6
+            };
+            out[..n].copy_from_slice(&v[..n]);
+            n
+        }
+        Frame::Spatial {
+            position: [ix, iy, iz],
+            velocity: [jx, jy, jz],
+            yaw,
+            tilt: [pitch, roll],
+            rates: [rp, rr, ry],
+        } => {
+            let (dx, dy) = (g[ix] - x[ix], g[iy] - x[iy]);
+            let (s, c) = libm::sincosf(x[yaw]);
+            let rot = |a: Real, b: Real| (c * a + s * b, -s * a + c * b);
+            let (px, py) = rot(dx, dy);
+            let (vx, vy) = rot(x[jx], x[jy]);
+            let (gx, gy) = rot(g[jx], g[jy]);
+            let e = wrap_angle(g[yaw] - x[yaw]);
+            let v = [
+                px,
+                py,
+                g[iz] - x[iz],
+                vx,
+                vy,
+                x[jz],
+                gx,
+                gy,
+                g[jz],
+                libm::sinf(e),
+                libm::cosf(e),
+                x[pitch],
+                x[roll],
+                x[rp],
+                x[rr],
+                x[ry],
+                g[pitch],
+                g[roll],
+            ];
+            out[..18].copy_from_slice(&v);
+            18
+        }
     }
-    // Quadrotor: the yaw is state 8 (the only circular angle).
-    let yaw = (0..NX)
-        .find(|&i| D::KINDS[i] == (DimKind::Angle { wrap: true }))
-        .map_or(0.0, |i| x[i]);
-    let (s, c) = libm::sincosf(yaw);
-    let rot = |a: Real, b: Real| (c * a + s * b, -s * a + c * b);
-    let (px, py) = rot(dx, dy);
-    let (vx, vy) = rot(x[3], x[4]);
-    let (gx, gy) = rot(g[3], g[4]);
-    let e = wrap_angle(g[8] - x[8]);
-    let v = [
-        px,
-        py,
-        g[2] - x[2],
-        vx,
-        vy,
-        x[5],
-        gx,
-        gy,
-        g[5],
-        libm::sinf(e),
-        libm::cosf(e),
-        x[6],
-        x[7],
-        x[9],
-        x[10],
-        x[11],
-        g[6],
-        g[7],
-    ];
-    out[..18].copy_from_slice(&v);
-    18
 }
 
 /// Load a model blob for robot `D`: the input count follows from the blob's
@@ -327,7 +338,8 @@ mod tests {
         let n = encode::<Dubins, 4, 2>(&[0.0, 0.0, 0.0, 1.0], &[1.0, 0.0, 0.5, 0.0], &mut a);
         let q = core::f32::consts::FRAC_PI_2;
         encode::<Dubins, 4, 2>(&[2.0, 3.0, q, 1.0], &[2.0, 4.0, q + 0.5, 0.0], &mut b);
-        assert_eq!(Some(n), encoded_len(4));
+        assert_eq!(input_len::<Dubins, 4, 2>(ENCODING), Some(n));
+        assert_eq!(n, 6);
         for i in 0..n {
             assert!((a[i] - b[i]).abs() < 1e-5, "{i}: {} vs {}", a[i], b[i]);
         }
@@ -335,7 +347,7 @@ mod tests {
         let mut x = [0.0; 12];
         x[8] = 1.0;
         assert_eq!(encode::<Quadrotor, 12, 4>(&x, &[0.5; 12], &mut a), 18);
-        assert_eq!(encoded_len(12), Some(18));
+        assert_eq!(input_len::<Quadrotor, 12, 4>(ENCODING), Some(18));
         assert_eq!(input_len::<Quadrotor, 12, 4>(ENCODING_RAW), Some(26));
         assert_eq!(input_len::<Trailer, 5, 2>(ENCODING_RAW), Some(14));
         assert_eq!(encode_raw::<Dubins, 4, 2>(&[0.0; 4], &[1.0; 4], &mut a), 10);

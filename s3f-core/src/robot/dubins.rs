@@ -1,4 +1,4 @@
-use super::{DimKind, Dynamics, Footprint, Scalar, Symmetry};
+use super::{DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::Real;
 use core::f32::consts::PI;
 
@@ -31,6 +31,12 @@ impl Dynamics<4, 2> for Dubins {
         DimKind::Angle { wrap: true },
         DimKind::Velocity,
     ];
+    const FRAME: Option<Frame> = Some(Frame::Planar {
+        position: [0, 1],
+        heading: 2,
+        speed: 3,
+        trailer: None,
+    });
     const SYMMETRIES: &'static [Symmetry<4, 2>] = &[
         Symmetry::signs("mirror", [1.0, -1.0, -1.0, 1.0], [1.0, -1.0], false),
         Symmetry::signs("reverse", [1.0, 1.0, 1.0, -1.0], [1.0, 1.0], true),

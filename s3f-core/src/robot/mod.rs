@@ -34,6 +34,101 @@ pub enum DimKind {
     Rate,
 }
 
+/// Where a robot's pose and motion lie in its state vector. Code that works
+/// in the robot's own frame (the frame-invariant policy encoding, a start
+/// placed on a map, plots) reads the indices here instead of guessing the
+/// robot from the size of its state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Frame {
+    /// A ground vehicle in the plane (the car, the tractor trailer).
+    Planar {
+        /// The position in the plane, x then y.
+        position: [usize; 2],
+        /// The heading (a circular angle).
+        heading: usize,
+        /// The signed speed along the heading.
+        speed: usize,
+        /// The heading of a towed trailer (the hitch angle is the heading
+        /// minus it); `None` without one.
+        trailer: Option<usize>,
+    },
+    /// A vehicle in space (the quadrotor).
+    Spatial {
+        /// The position, x, y and z (up).
+        position: [usize; 3],
+        /// The velocity in the world frame, in the same order.
+        velocity: [usize; 3],
+        /// The yaw (a circular angle).
+        yaw: usize,
+        /// Pitch and roll (bounded angles).
+        tilt: [usize; 2],
+        /// The rates of pitch, roll and yaw.
+        rates: [usize; 3],
+    },
+}
+
+impl Frame {
+    /// The indices of the position in the plane (x, y).
+    pub const fn ground_position(&self) -> [usize; 2] {
+        match self {
+            Frame::Planar { position, .. } => *position,
+            Frame::Spatial { position, .. } => [position[0], position[1]],
+        }
+    }
+
+    /// The index of the height (`None` in the plane).
+    pub const fn height(&self) -> Option<usize> {
+        match self {
+            Frame::Planar { .. } => None,
+            Frame::Spatial { position, .. } => Some(position[2]),
+        }
+    }
+
+    /// The index of the direction the robot faces in the plane (the heading,
+    /// or the yaw).
+    pub const fn heading(&self) -> usize {
+        match self {
+            Frame::Planar { heading, .. } => *heading,
+            Frame::Spatial { yaw, .. } => *yaw,
+        }
+    }
+
+    /// Whether every index is below `nx` (a frame that fits a state of `nx`
+    /// dimensions).
+    pub fn fits(&self, nx: usize) -> bool {
+        let below = |i: &usize| *i < nx;
+        match self {
+            Frame::Planar {
+                position,
+                heading,
+                speed,
+                trailer,
+            } => {
+                position.iter().all(below)
+                    && below(heading)
+                    && below(speed)
+                    && trailer.as_ref().is_none_or(below)
+            }
+            Frame::Spatial {
+                position,
+                velocity,
+                yaw,
+                tilt,
+                rates,
+            } => {
+                position
+                    .iter()
+                    .chain(velocity)
+                    .chain(tilt)
+                    .chain(rates)
+                    .all(below)
+                    && below(yaw)
+            }
+        }
+    }
+}
+
 /// The shape a state occupies, for collision checking.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Footprint {
@@ -71,6 +166,10 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
     /// Symmetries of the dynamics other than the identity, translations and
     /// yaw rotations (see [`Symmetry`]); training multiplies its data by them.
     const SYMMETRIES: &'static [Symmetry<NX, NU>] = &[];
+    /// Where the pose and motion lie in the state; `None` (the default): not
+    /// known, so only encodings that need no frame apply (see
+    /// [`crate::policy`]).
+    const FRAME: Option<Frame> = None;
 
     /// The state derivative under a control held constant.
     fn derivative<S: Scalar>(&self, x: &[S; NX], u: &[S; NU]) -> [S; NX];
@@ -135,4 +234,47 @@ impl<T: nalgebra::RealField + Copy> Scalar for T {}
 #[inline]
 pub fn c<S: Scalar>(v: f64) -> S {
     nalgebra::convert(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each robot's frame fits its state and names dimensions of the kind
+    /// it says: positions, circular headings, speeds and rates.
+    fn frame_agrees<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() {
+        let f = D::FRAME.expect("every shipped robot has a frame");
+        assert!(f.fits(NX) && !f.fits(NX - 1), "{}", D::NAME);
+        let is = |i: usize, k: DimKind| assert_eq!(D::KINDS[i], k, "{} state {i}", D::NAME);
+        let circle = DimKind::Angle { wrap: true };
+        f.ground_position()
+            .iter()
+            .chain(f.height().as_slice())
+            .for_each(|&i| is(i, DimKind::Position));
+        is(f.heading(), circle);
+        match f {
+            Frame::Planar { speed, trailer, .. } => {
+                is(speed, DimKind::Velocity);
+                trailer.into_iter().for_each(|t| is(t, circle));
+            }
+            Frame::Spatial {
+                velocity,
+                tilt,
+                rates,
+                ..
+            } => {
+                velocity.iter().for_each(|&i| is(i, DimKind::Velocity));
+                tilt.iter()
+                    .for_each(|&i| is(i, DimKind::Angle { wrap: false }));
+                rates.iter().for_each(|&i| is(i, DimKind::Rate));
+            }
+        }
+    }
+
+    #[test]
+    fn frames_name_the_right_dimensions() {
+        frame_agrees::<Dubins, 4, 2>();
+        frame_agrees::<Trailer, 5, 2>();
+        frame_agrees::<Quadrotor, 12, 4>();
+    }
 }

@@ -1,5 +1,5 @@
 use super::symmetry::identity;
-use super::{c, DimKind, Dynamics, Footprint, Scalar, Symmetry};
+use super::{c, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::rng::Rng;
 use crate::Real;
 use core::f32::consts::{FRAC_PI_2, PI};
@@ -85,6 +85,13 @@ impl Dynamics<12, 4> for Quadrotor {
         DimKind::Rate,
         DimKind::Rate,
     ];
+    const FRAME: Option<Frame> = Some(Frame::Spatial {
+        position: [0, 1, 2],
+        velocity: [3, 4, 5],
+        yaw: 8,
+        tilt: [6, 7],
+        rates: [9, 10, 11],
+    });
     const SYMMETRIES: &'static [Symmetry<12, 4>] = &[
         Symmetry {
             name: "half-turn",

@@ -1,4 +1,4 @@
-use super::{c, DimKind, Dynamics, Footprint, Scalar, Symmetry};
+use super::{c, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::rng::Rng;
 use crate::Real;
 use core::f32::consts::PI;
@@ -42,6 +42,12 @@ impl Dynamics<5, 2> for Trailer {
         DimKind::Velocity,
         DimKind::Angle { wrap: true },
     ];
+    const FRAME: Option<Frame> = Some(Frame::Planar {
+        position: [0, 1],
+        heading: 2,
+        speed: 3,
+        trailer: Some(4),
+    });
     const SYMMETRIES: &'static [Symmetry<5, 2>] = &[
         Symmetry::signs("mirror", [1.0, -1.0, -1.0, 1.0, -1.0], [1.0, -1.0], false),
         Symmetry::signs("reverse", [1.0, 1.0, 1.0, -1.0, 1.0], [1.0, 1.0], true),
