@@ -13,7 +13,7 @@ use s3f_core::mlp::{to_q12, WeightBits, MAX_INPUTS};
 use s3f_core::policy::{input_len, load_model, MlpPolicy, ENCODING};
 use s3f_core::robot::{Dubins, Dynamics, Frame, Quadrotor, Trailer};
 use s3f_core::steer::refine::{refine_rollout, RefineSettings, RefineWork};
-use s3f_core::steer::{rollout, SteerSettings};
+use s3f_core::steer::{rollout, SteerSettings, Steering};
 use s3f_core::Real;
 use std::hint::black_box;
 
@@ -82,7 +82,11 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         let mut out = [0i16; MAX_INPUTS];
         b.iter(|| mw.mlp_q.forward(black_box(&xq), &mut out[..NU]).unwrap())
     });
-    let (prop, st) = (m.header.propagator(), m.header.steer_settings());
+    let steering = Steering {
+        robot,
+        prop: m.header.propagator(),
+        settings: m.header.steer_settings(),
+    };
     for fixed in [false, true] {
         let name = if fixed {
             "steer_fixed_point"
@@ -91,7 +95,7 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         };
         g.bench_function(name, |b| {
             let mut p = MlpPolicy::new(robot, &m, fixed).unwrap();
-            b.iter(|| rollout(&robot, &prop, &mut p, &st, black_box(&xa), black_box(&xb)))
+            b.iter(|| rollout(&steering, &mut p, black_box(&xa), black_box(&xb)))
         });
     }
     // The same steer (f32) followed by terminal refinement, 10 iterations.
@@ -103,9 +107,9 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         };
         let mut work = Box::new(RefineWork::new());
         b.iter(|| {
-            let mut r = rollout(&robot, &prop, &mut p, &st, black_box(&xa), black_box(&xb));
+            let mut r = rollout(&steering, &mut p, black_box(&xa), black_box(&xb));
             if let Some(r) = r.as_mut() {
-                refine_rollout(&robot, &prop, &st, &rs, &xa, &xb, r, &mut work);
+                refine_rollout(&steering, &rs, &xa, &xb, r, &mut work);
             }
             r
         })

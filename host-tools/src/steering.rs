@@ -2,13 +2,14 @@
 //! wrap it as a policy (f32 or fixed point) and roll it out.
 
 use anyhow::{anyhow, Result};
-use s3f_core::integrate::Propagator;
 use s3f_core::model::Model;
 use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::{distance, in_bounds, validate_state};
 use s3f_core::steer::refine::{refine_rollout, RefineSettings, RefineWork};
-use s3f_core::steer::{policy_step, rollout_ensemble_in, Policy, SteerSettings, SteerWork};
+use s3f_core::steer::{
+    policy_step, rollout_ensemble_in, Policy, SteerSettings, SteerWork, Steering,
+};
 use std::time::Instant;
 
 /// Load `blob` for robot `D` (encoding, sizes and checksum checked).
@@ -186,18 +187,14 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         .map_err(|e| anyhow!("{e}"))?;
     let t0 = Instant::now();
     let Work { steer, refine } = work;
-    let mut r = rollout_ensemble_in(
-        &robot,
-        &prop,
-        &mut policies,
-        &st,
-        &xa,
-        &xb,
-        &mut |_| true,
-        steer,
-    );
+    let steering = Steering {
+        robot,
+        prop,
+        settings: st,
+    };
+    let mut r = rollout_ensemble_in(&steering, &mut policies, &xa, &xb, &mut |_| true, steer);
     if let Some(r) = r.as_deref_mut() {
-        refine_rollout(&robot, &prop, &st, &o.refine, &xa, &xb, r, refine);
+        refine_rollout(&steering, &o.refine, &xa, &xb, r, refine);
     }
     let secs = t0.elapsed().as_secs_f64();
     let ds = distance(&robot, &xa, &xb) as f64;
@@ -228,10 +225,8 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 /// Distances to the goal after every step of a full rollout (no cut), for
 /// choosing alpha, beta and mu after training.
 pub fn distances<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
+    steering: &Steering<D>,
     policy: &mut P,
-    settings: &SteerSettings,
     steps: usize,
     xa: &[f32; NX],
     xb: &[f32; NX],
@@ -239,27 +234,13 @@ pub fn distances<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const 
     let mut x = *xa;
     let mut out = Vec::with_capacity(steps);
     for _ in 0..steps {
-        x = policy_step(robot, prop, policy, settings, &x, xb).0;
+        x = policy_step(steering, policy, &x, xb).0;
         if x.iter().any(|v| !v.is_finite()) {
             break;
         }
-        out.push(distance(robot, &x, xb));
+        out.push(distance(&steering.robot, &x, xb));
     }
     out
-}
-
-/// The step count the reward R(t) picks from a rollout's distances (the
-/// same rule as s3f-core's `rollout`; 0: stay).
-pub fn cut(d: &[f32], ds: f32, tau: f32, s: &SteerSettings) -> usize {
-    let (mut best_k, mut best_r) = (0usize, f32::NEG_INFINITY);
-    for (k, &dk) in d.iter().enumerate() {
-        let r = s.reward(ds, dk, (k + 1) as f32 * tau);
-        if r > best_r {
-            best_r = r;
-            best_k = k + 1;
-        }
-    }
-    best_k
 }
 
 /// Steer every pair with `blob` and its `ensemble` (loaded once).
@@ -295,10 +276,11 @@ mod tests {
     use crate::train::export::dubins_test_blob;
     use crate::train::net::Net;
     use s3f_core::robot::Dubins;
+    use s3f_core::steer::cut;
 
-    /// The host-side reward cut over full rollouts (used to tune alpha,
-    /// beta, mu) picks the same end as s3f-core's rollout, early exit and
-    /// all, for several reward settings.
+    /// The reward cut over full rollouts (used to tune alpha, beta, mu)
+    /// picks the same end as the rollout, early exit and all, for several
+    /// reward settings.
     #[test]
     fn cut_agrees_with_the_onboard_rollout() {
         let net = Net::new(&[6, 16, 2], 2);
@@ -321,9 +303,14 @@ mod tests {
             ] {
                 let xa = [0.0f32, 0.0, 0.0, 0.5];
                 let mut p = MlpPolicy::new(d, &m, false).unwrap();
-                let full = distances(&d, &prop, &mut p, &st, st.steps as usize, &xa, &g);
-                let k = cut(&full, distance(&d, &xa, &g), prop.tau, &st);
-                let r = s3f_core::steer::rollout(&d, &prop, &mut p, &st, &xa, &g).unwrap();
+                let steering = Steering {
+                    robot: d,
+                    prop,
+                    settings: st,
+                };
+                let full = distances(&steering, &mut p, st.steps as usize, &xa, &g);
+                let k = cut(&st, distance(&d, &xa, &g), prop.tau, full).steps;
+                let r = s3f_core::steer::rollout(&steering, &mut p, &xa, &g).unwrap();
                 assert_eq!(r.states.len(), k, "{alpha} {beta} {mu} {g:?}");
             }
         }

@@ -94,65 +94,88 @@ fn angle_diff(d: f64) -> f64 {
     (d + PI).rem_euclid(2.0 * PI) - PI
 }
 
-/// Loss of one sample and its gradient with respect to the outputs `y`;
-/// `(ws, wc)` weigh the state and the control terms ([`Supervise::weights`]),
-/// `wb` the bound penalty.
-#[allow(clippy::too_many_arguments)]
-pub fn sample_loss<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
-    robot: &D,
-    (ws, wc): (f64, f64),
-    wb: f64,
-    tau: f64,
-    substeps: usize,
-    y: &[f32],
-    x: &[f64; NX],
-    target: &[f64; NX],
-    u_avg: &[f64; NU],
-    dy: &mut [f32],
-) -> f64 {
-    let b = robot.control_bounds();
-    let mut u = [0.0; NU];
-    let mut du = [0.0; NU];
-    for k in 0..NU {
-        (u[k], du[k]) = squash(y[k] as f64, b[k]);
-    }
-    let mut loss = 0.0;
-    let mut g = [0.0; NU];
-    if ws != 0.0 || wb != 0.0 {
-        let (f, jac) = propagate_jacobian(robot, x, &u, tau, substeps);
-        let w = robot.metric_weights();
-        let sb = robot.state_bounds();
-        for i in 0..NX {
-            let wi = w[i] as f64 / tau;
-            let mut d = f[i] - target[i];
-            if D::KINDS[i] == (DimKind::Angle { wrap: true }) {
-                d = angle_diff(d);
-            }
-            // The excess over the bounds (velocities and rates only).
-            let e = if matches!(D::KINDS[i], DimKind::Velocity | DimKind::Rate) {
-                f[i] - f[i].clamp(sb[i].0 as f64, sb[i].1 as f64)
-            } else {
-                0.0
-            };
-            let (r, rb) = (wi * d, wi * e);
-            loss += ws * r * r + wb * rb * rb;
-            for k in 0..NU {
-                g[k] += (ws * 2.0 * r + wb * 2.0 * rb) * wi * jac[i][k];
-            }
-        }
-    }
-    if wc != 0.0 {
+/// What the loss of every sample shares: the robot, the weights of the state
+/// and control terms ([`Supervise::weights`]) and of the bound penalty, and
+/// the integration (`tau` in `substeps` RK4 steps).
+pub struct Loss<'r, D> {
+    /// The robot.
+    pub robot: &'r D,
+    /// Weights of the state and the control terms.
+    pub weights: (f64, f64),
+    /// Weight of the bound penalty (0: none).
+    pub bound_weight: f64,
+    /// The policy step, seconds.
+    pub tau: f64,
+    /// RK4 steps per policy step.
+    pub substeps: usize,
+}
+
+impl<D> Loss<'_, D> {
+    /// Loss of the sample (`x`, its `target` one step later, the average
+    /// optimal control `u_avg`) at outputs `y`; its gradient with respect to
+    /// `y` into `dy`.
+    pub fn sample<const NX: usize, const NU: usize>(
+        &self,
+        y: &[f32],
+        x: &[f64; NX],
+        target: &[f64; NX],
+        u_avg: &[f64; NU],
+        dy: &mut [f32],
+    ) -> f64
+    where
+        D: Dynamics<NX, NU>,
+    {
+        let Loss {
+            robot,
+            weights: (ws, wc),
+            bound_weight: wb,
+            tau,
+            substeps,
+        } = *self;
+        let b = robot.control_bounds();
+        let mut u = [0.0; NU];
+        let mut du = [0.0; NU];
         for k in 0..NU {
-            let half = (b[k].1 - b[k].0) as f64 / 2.0;
-            let r = (u[k] - u_avg[k]) / half;
-            loss += wc * r * r;
-            g[k] += wc * 2.0 * r / half;
+            (u[k], du[k]) = squash(y[k] as f64, b[k]);
         }
+        let mut loss = 0.0;
+        let mut g = [0.0; NU];
+        if ws != 0.0 || wb != 0.0 {
+            let (f, jac) = propagate_jacobian(robot, x, &u, tau, substeps);
+            let w = robot.metric_weights();
+            let sb = robot.state_bounds();
+            for i in 0..NX {
+                let wi = w[i] as f64 / tau;
+                let mut d = f[i] - target[i];
+                if D::KINDS[i] == (DimKind::Angle { wrap: true }) {
+                    d = angle_diff(d);
+                }
+                // The excess over the bounds (velocities and rates only).
+                let e = if matches!(D::KINDS[i], DimKind::Velocity | DimKind::Rate) {
+                    f[i] - f[i].clamp(sb[i].0 as f64, sb[i].1 as f64)
+                } else {
+                    0.0
+                };
+                let (r, rb) = (wi * d, wi * e);
+                loss += ws * r * r + wb * rb * rb;
+                for k in 0..NU {
+                    g[k] += (ws * 2.0 * r + wb * 2.0 * rb) * wi * jac[i][k];
+                }
+            }
+        }
+        if wc != 0.0 {
+            for k in 0..NU {
+                let half = (b[k].1 - b[k].0) as f64 / 2.0;
+                let r = (u[k] - u_avg[k]) / half;
+                loss += wc * r * r;
+                g[k] += wc * 2.0 * r / half;
+            }
+        }
+        for k in 0..NU {
+            dy[k] = (g[k] * du[k]) as f32;
+        }
+        loss
     }
-    for k in 0..NU {
-        dy[k] = (g[k] * du[k]) as f32;
-    }
-    loss
 }
 
 #[cfg(test)]
@@ -200,6 +223,18 @@ mod tests {
         check(q, x, [3.0, 3.5, 2.5, 3.2]);
     }
 
+    /// The loss of `robot` with term weights `weights` and bound weight
+    /// `wb`, for steps of 0.05 s in two RK4 steps.
+    fn loss(robot: &Dubins, weights: (f64, f64), wb: f64) -> Loss<'_, Dubins> {
+        Loss {
+            robot,
+            weights,
+            bound_weight: wb,
+            tau: 0.05,
+            substeps: 2,
+        }
+    }
+
     #[test]
     fn output_gradients_match_finite_differences() {
         let d = Dubins::default();
@@ -213,16 +248,17 @@ mod tests {
         ] {
             for sup in [Supervise::State, Supervise::Control, Supervise::Both] {
                 let sup = sup.weights(0.3);
+                let l = loss(&d, sup, wb);
                 let mut dy = [0.0f32; 2];
-                sample_loss(&d, sup, wb, 0.05, 2, &y, &x, &target, &ua, &mut dy);
+                l.sample(&y, &x, &target, &ua, &mut dy);
                 for k in 0..2 {
                     let eps = 1e-3;
                     let (mut a, mut b) = (y, y);
                     a[k] += eps;
                     b[k] -= eps;
                     let mut s = [0.0f32; 2];
-                    let la = sample_loss(&d, sup, wb, 0.05, 2, &a, &x, &target, &ua, &mut s);
-                    let lb = sample_loss(&d, sup, wb, 0.05, 2, &b, &x, &target, &ua, &mut s);
+                    let la = l.sample(&a, &x, &target, &ua, &mut s);
+                    let lb = l.sample(&b, &x, &target, &ua, &mut s);
                     let fd = (la - lb) / (2.0 * eps as f64);
                     assert!(
                         (fd - dy[k] as f64).abs() < 1e-3 * (1.0 + fd.abs()),
@@ -235,12 +271,12 @@ mod tests {
         // The penalty is zero inside the bounds and positive past them.
         let mut dy = [0.0f32; 2];
         let (x, y) = ([0.0, 0.0, 0.3, 2.99], [1.0f32, -0.4]);
-        let with = sample_loss(&d, (1.0, 0.0), 5.0, 0.05, 2, &y, &x, &target, &ua, &mut dy);
-        let without = sample_loss(&d, (1.0, 0.0), 0.0, 0.05, 2, &y, &x, &target, &ua, &mut dy);
+        let with = loss(&d, (1.0, 0.0), 5.0).sample(&y, &x, &target, &ua, &mut dy);
+        let without = loss(&d, (1.0, 0.0), 0.0).sample(&y, &x, &target, &ua, &mut dy);
         assert!(with > without);
         let x = [0.0, 0.0, 0.3, 1.0];
-        let with = sample_loss(&d, (1.0, 0.0), 5.0, 0.05, 2, &y, &x, &target, &ua, &mut dy);
-        let without = sample_loss(&d, (1.0, 0.0), 0.0, 0.05, 2, &y, &x, &target, &ua, &mut dy);
+        let with = loss(&d, (1.0, 0.0), 5.0).sample(&y, &x, &target, &ua, &mut dy);
+        let without = loss(&d, (1.0, 0.0), 0.0).sample(&y, &x, &target, &ua, &mut dy);
         assert_eq!(with, without);
     }
 }

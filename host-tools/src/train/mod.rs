@@ -23,7 +23,7 @@ use crate::dataset::{files_in, read_log, Entry};
 use crate::steering;
 use anyhow::{bail, ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use loss::{sample_loss, Supervise};
+use loss::{Loss, Supervise};
 use net::{Adam, Net};
 use rayon::prelude::*;
 use s3f_core::integrate::Propagator;
@@ -32,7 +32,7 @@ use s3f_core::policy::{encode_as, input_len, MlpPolicy};
 use s3f_core::rng::Rng;
 use s3f_core::robot::Dynamics;
 use s3f_core::space::{distance, validate_state};
-use s3f_core::steer::SteerSettings;
+use s3f_core::steer::{cut, SteerSettings, Steering};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -429,18 +429,18 @@ fn val_candidates<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: 
         .par_iter()
         .map(|q| {
             let mut p = MlpPolicy::new(robot, &m, false).map_err(|e| anyhow::anyhow!("{e}"))?;
-            let st = SteerSettings::default();
-            let mut out = vec![steering::distances(
-                &robot, prop, &mut p, &st, steps, &q.start, &q.goal,
-            )];
+            let st = Steering {
+                robot,
+                prop: *prop,
+                settings: SteerSettings::default(),
+            };
+            let mut out = vec![steering::distances(&st, &mut p, steps, &q.start, &q.goal)];
             let images = D::SYMMETRIES
                 .iter()
                 .filter(|m| symmetric && !m.reverses_time);
             for sym in images {
                 let mut c = s3f_core::steer::Conjugate::<D, _, NX, NU>::new(&mut p, sym);
-                out.push(steering::distances(
-                    &robot, prop, &mut c, &st, steps, &q.start, &q.goal,
-                ));
+                out.push(steering::distances(&st, &mut c, steps, &q.start, &q.goal));
             }
             Ok(out)
         })
@@ -463,12 +463,7 @@ fn score_candidates<const NX: usize>(
         .map(|(cands, &dsq)| {
             let mut best: Option<(f32, &Vec<f32>)> = None;
             for d in cands {
-                let k = steering::cut(d, dsq, tau, s);
-                let r = if k == 0 {
-                    f32::NEG_INFINITY
-                } else {
-                    s.reward(dsq, d[k - 1], k as f32 * tau)
-                };
+                let r = cut(s, dsq, tau, d.iter().copied()).reward;
                 if best.is_none_or(|(b, _)| r > b) {
                     best = Some((r, d));
                 }
@@ -619,7 +614,7 @@ fn score<const NX: usize>(
 ) -> SteerScore {
     let (mut reach, mut cost) = (0usize, 0usize);
     for ((dq, q), &dsq) in d.iter().zip(queries).zip(ds) {
-        let k = steering::cut(dq, dsq, tau, s);
+        let k = cut(s, dsq, tau, dq.iter().copied()).steps;
         let df = if k == 0 { dsq } else { dq[k - 1] };
         if df <= 0.1 * dsq {
             reach += 1;
@@ -682,14 +677,14 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     tr.extend(images.iter());
     let tau = s.prop.tau as f64;
     let substeps = s.prop.substeps as usize;
-    ensure!(
-        (0.0..=1.0).contains(&s.subgoal),
-        "the sub-goal fraction must be in [0, 1]"
-    );
-    ensure!(
-        s.state_noise.is_finite() && s.state_noise >= 0.0,
-        "the state noise must be finite and non-negative"
-    );
+    let sampling = samples::Sampling {
+        tau,
+        per_traj: s.samples_per_traj,
+        subgoal: s.subgoal,
+        noise: s.state_noise,
+        seed: s.seed,
+    };
+    sampling.validate()?;
     ensure!(
         s.bound_weight.is_finite() && s.bound_weight >= 0.0,
         "the bound weight must be finite and non-negative"
@@ -703,19 +698,17 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         "the control weight must be finite and non-negative"
     );
     let draw = |seed: u64| {
-        samples::build::<D, NX, NU>(
-            robot,
-            &tr,
-            tau,
-            s.samples_per_traj,
-            s.subgoal,
-            s.state_noise,
-            seed,
-        )
+        samples::build::<D, NX, NU>(robot, &tr, &samples::Sampling { seed, ..sampling })
     };
     let train_s = draw(s.seed);
     // Validation keeps the real task: the trajectory's own goal.
-    let val_s = samples::build::<D, NX, NU>(robot, &va, tau, 16, 0.0, 0.0, s.seed ^ 1);
+    let val_sampling = samples::Sampling {
+        tau,
+        per_traj: 16,
+        seed: s.seed ^ 1,
+        ..samples::Sampling::default()
+    };
+    let val_s = samples::build::<D, NX, NU>(robot, &va, &val_sampling);
     let mut tr_in = encode_all::<D, NX, NU>(&train_s, s.encoding, n_in);
     let mut va_in = encode_all::<D, NX, NU>(&val_s, s.encoding, n_in);
     let n = train_s.len(NX);
@@ -824,11 +817,13 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     bar.set_position((ck.epoch * batches) as u64);
     const CHUNK: usize = 64;
     let lf = LossFn {
-        robot: &robot,
-        weights: s.supervise.weights(s.control_weight),
-        bound_weight: s.bound_weight,
-        tau,
-        substeps,
+        loss: Loss {
+            robot: &robot,
+            weights: s.supervise.weights(s.control_weight),
+            bound_weight: s.bound_weight,
+            tau,
+            substeps,
+        },
         n_in,
     };
     let first_epoch = ck.epoch;
@@ -959,14 +954,10 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     })
 }
 
-/// What every loss evaluation shares: the robot, the supervision, the
-/// integration and the input width.
+/// The loss of every sample (s3f's [`Loss`]) over encoded batches of
+/// `n_in` inputs.
 struct LossFn<'r, D> {
-    robot: &'r D,
-    weights: (f64, f64),
-    bound_weight: f64,
-    tau: f64,
-    substeps: usize,
+    loss: Loss<'r, D>,
     n_in: usize,
 }
 
@@ -997,18 +988,9 @@ impl<D> LossFn<'_, D> {
             let ua: [f64; NU] = core::array::from_fn(|i| data.u_avg[r * NU + i]);
             let w = data.weight.get(r).copied().unwrap_or(1.0);
             let dyj = &mut dy[j * NU..(j + 1) * NU];
-            let l = sample_loss(
-                self.robot,
-                self.weights,
-                self.bound_weight,
-                self.tau,
-                self.substeps,
-                &y[j * NU..(j + 1) * NU],
-                &xs,
-                &tg,
-                &ua,
-                dyj,
-            );
+            let l = self
+                .loss
+                .sample(&y[j * NU..(j + 1) * NU], &xs, &tg, &ua, dyj);
             if w != 1.0 {
                 dyj.iter_mut().for_each(|d| *d *= w as f32);
             }

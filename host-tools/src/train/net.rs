@@ -21,19 +21,24 @@ pub struct Activations {
     pub a: Vec<Vec<f32>>,
 }
 
-/// `C (m x n) = A (m x k) B (k x n) + beta C`, strides given as (row, column).
-#[allow(clippy::too_many_arguments)]
-fn gemm(
-    m: usize,
-    k: usize,
-    n: usize,
-    a: &[f32],
-    (rsa, csa): (isize, isize),
-    b: &[f32],
-    (rsb, csb): (isize, isize),
-    beta: f32,
-    c: &mut [f32],
-) {
+/// A matrix read in place: element (r, c) of its `rows x cols` is
+/// `data[r * strides.0 + c * strides.1]`, so a transpose is a swap of the
+/// strides.
+#[derive(Clone, Copy)]
+struct View<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    /// Row and column strides.
+    strides: (isize, isize),
+}
+
+/// `C (m x n) = A (m x k) B (k x n) + beta C`, C row-major.
+fn gemm(a: View<'_>, b: View<'_>, beta: f32, c: &mut [f32]) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(b.rows, k, "inner dimensions differ");
+    let ((rsa, csa), (rsb, csb)) = (a.strides, b.strides);
+    let (a, b) = (a.data, b.data);
     // Bounds: every index the kernel touches lies inside the slices, which
     // the asserts establish for the strides this module uses.
     let last = |r: isize, cs: isize, rows: usize, cols: usize| {
@@ -107,17 +112,19 @@ impl Net {
                 z.extend_from_slice(b);
             }
             // Z (rows x o) = A (rows x i) W^T (i x o) + Z(bias).
-            gemm(
+            let x = View {
+                data: &a[l],
                 rows,
-                i,
-                o,
-                &a[l],
-                (i as isize, 1),
-                w,
-                (1, i as isize),
-                1.0,
-                &mut z,
-            );
+                cols: i,
+                strides: (i as isize, 1),
+            };
+            let wt = View {
+                data: w,
+                rows: i,
+                cols: o,
+                strides: (1, i as isize),
+            };
+            gemm(x, wt, 1.0, &mut z);
             if l != last {
                 z.iter_mut().for_each(|v| *v = v.tanh());
             }
@@ -142,17 +149,19 @@ impl Net {
             }
             let (gw, gb) = grads[l].split_at_mut(i * o);
             // dW (o x i) = dZ^T (o x rows) A_prev (rows x i).
-            gemm(
-                o,
+            let dzt = View {
+                data: &dz,
+                rows: o,
+                cols: rows,
+                strides: (1, o as isize),
+            };
+            let prev = View {
+                data: &act.a[l],
                 rows,
-                i,
-                &dz,
-                (1, o as isize),
-                &act.a[l],
-                (i as isize, 1),
-                0.0,
-                gw,
-            );
+                cols: i,
+                strides: (i as isize, 1),
+            };
+            gemm(dzt, prev, 0.0, gw);
             for r in 0..rows {
                 for (g, d) in gb.iter_mut().zip(&dz[r * o..(r + 1) * o]) {
                     *g += d;
@@ -161,17 +170,19 @@ impl Net {
             if l > 0 {
                 // dA_prev (rows x i) = dZ (rows x o) W (o x i).
                 let mut da = vec![0.0; rows * i];
-                gemm(
+                let dzv = View {
+                    data: &dz,
                     rows,
-                    o,
-                    i,
-                    &dz,
-                    (o as isize, 1),
-                    &self.params[l][..i * o],
-                    (i as isize, 1),
-                    0.0,
-                    &mut da,
-                );
+                    cols: o,
+                    strides: (o as isize, 1),
+                };
+                let w = View {
+                    data: &self.params[l][..i * o],
+                    rows: o,
+                    cols: i,
+                    strides: (i as isize, 1),
+                };
+                gemm(dzv, w, 0.0, &mut da);
                 dz = da;
             }
         }

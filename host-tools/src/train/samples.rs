@@ -219,20 +219,73 @@ pub fn is_validation(index: u64, fraction: f64) -> bool {
     (h as f64 / (1u64 << 53) as f64) < fraction
 }
 
+/// How [`build`] draws samples from the trajectories.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sampling {
+    /// The policy step, seconds: a sample's target lies one step after it.
+    pub tau: f64,
+    /// Sample times drawn per trajectory.
+    pub per_traj: usize,
+    /// Fraction of the samples that aim at a later state of their own
+    /// trajectory instead of its end.
+    pub subgoal: f64,
+    /// Standard deviation of the perturbation of the sampled states, in the
+    /// state metric's units (0: none).
+    pub noise: f64,
+    /// Seed of the sample times, sub-goals and perturbations.
+    pub seed: u64,
+}
+
+impl Default for Sampling {
+    /// The paper's sampling at the default policy step: 64 samples per
+    /// trajectory aiming at its end, unperturbed.
+    fn default() -> Self {
+        Self {
+            tau: 0.05,
+            per_traj: 64,
+            subgoal: 0.0,
+            noise: 0.0,
+            seed: 0,
+        }
+    }
+}
+
+impl Sampling {
+    /// Refuse a step that is not positive, a sub-goal fraction outside
+    /// [0, 1] and a negative or non-finite noise.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.tau.is_finite() && self.tau > 0.0,
+            "the policy step must be finite and positive"
+        );
+        anyhow::ensure!(
+            (0.0..=1.0).contains(&self.subgoal),
+            "the sub-goal fraction must be in [0, 1]"
+        );
+        anyhow::ensure!(
+            self.noise.is_finite() && self.noise >= 0.0,
+            "the state noise must be finite and non-negative"
+        );
+        Ok(())
+    }
+}
+
 /// Draw `per_traj` sample times on every converged record (uniform on
 /// [0, tf - tau], a fresh generator per record so the set is reproducible);
 /// a `subgoal` fraction of them aim at a later state of the same trajectory,
 /// and the start is perturbed by `noise` (metric units, standard deviation).
-#[allow(clippy::too_many_arguments)]
 pub fn build<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     records: &[&Record],
-    tau: f64,
-    per_traj: usize,
-    subgoal: f64,
-    noise: f64,
-    seed: u64,
+    sampling: &Sampling,
 ) -> Samples {
+    let Sampling {
+        tau,
+        per_traj,
+        subgoal,
+        noise,
+        seed,
+    } = *sampling;
     let mut out = Samples::default();
     let w = robot.metric_weights();
     for r in records {
@@ -348,7 +401,12 @@ mod tests {
             x: x.iter().map(|v| v.to_vec()).collect(),
             u: u.iter().map(|v| v.to_vec()).collect(),
         };
-        let s = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 0.0, 0.0, 1);
+        let ten = Sampling {
+            per_traj: 10,
+            seed: 1,
+            ..Sampling::default()
+        };
+        let s = build::<Dubins, 4, 2>(d, &[&r], &ten);
         assert_eq!(s.len(4), 10);
         for k in 0..10 {
             let (a, b) = (s.x[4 * k + 3], s.target[4 * k + 3]);
@@ -356,11 +414,15 @@ mod tests {
             assert!((s.u_avg[2 * k] - 1.0).abs() < 1e-12);
         }
         // Same seed, same samples.
-        let again = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 0.0, 0.0, 1);
+        let again = build::<Dubins, 4, 2>(d, &[&r], &ten);
         assert_eq!(s.x, again.x);
         assert!(s.goal.chunks(4).all(|g| g == r.goal.as_slice()));
         // Sub-goals: same sample times, goals on the trajectory after t + tau.
-        let sub = build::<Dubins, 4, 2>(d, &[&r], 0.05, 10, 1.0, 0.0, 1);
+        let all_sub = Sampling {
+            subgoal: 1.0,
+            ..ten
+        };
+        let sub = build::<Dubins, 4, 2>(d, &[&r], &all_sub);
         assert_eq!(s.x, sub.x);
         for k in 0..10 {
             let (v0, vg) = (sub.x[4 * k + 3], sub.goal[4 * k + 3]);
@@ -440,7 +502,13 @@ mod tests {
             // Samples drawn on the images: one tau of RK4 under the averaged
             // control lands on the target (the controls vary slowly here).
             let refs: Vec<&Record> = imgs.iter().collect();
-            let s = build::<D, NX, NU>(robot, &refs, 0.05, 8, 0.5, 0.0, 3);
+            let sampling = Sampling {
+                per_traj: 8,
+                subgoal: 0.5,
+                seed: 3,
+                ..Sampling::default()
+            };
+            let s = build::<D, NX, NU>(robot, &refs, &sampling);
             for i in 0..s.len(NX) {
                 let a: [f64; NX] = s.x[NX * i..NX * (i + 1)].try_into().unwrap();
                 let u: [f64; NU] = s.u_avg[NU * i..NU * (i + 1)].try_into().unwrap();

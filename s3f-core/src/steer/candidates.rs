@@ -4,8 +4,7 @@
 //! candidates, and the same for each member of an ensemble of models.
 
 use super::rollout::rollout_aimed;
-use super::{Policy, Rollout, SteerSettings, SteerWork};
-use crate::integrate::Propagator;
+use super::{Policy, Rollout, SteerWork, Steering};
 use crate::robot::{DimKind, Dynamics, Symmetry};
 use crate::space::{difference, distance, in_bounds, normalize};
 use crate::Real;
@@ -16,10 +15,8 @@ use crate::Real;
 /// and returns a copy of its result: a convenience for the host; onboard,
 /// call [`rollout_in`] with a `SteerWork` of your own.
 pub fn rollout<D, P, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
+    steering: &Steering<D>,
     policy: &mut P,
-    settings: &SteerSettings,
     xa: &[Real; NX],
     xb: &[Real; NX],
 ) -> Option<Rollout<NX, NU>>
@@ -28,17 +25,7 @@ where
     P: Policy<NX, NU>,
 {
     let mut work = SteerWork::new();
-    rollout_in(
-        robot,
-        prop,
-        policy,
-        settings,
-        xa,
-        xb,
-        &mut |_| true,
-        &mut work,
-    )
-    .cloned()
+    rollout_in(steering, policy, xa, xb, &mut |_| true, &mut work).cloned()
 }
 
 /// [`rollout`] that stops at the first step whose state `valid` refuses (a
@@ -49,12 +36,9 @@ where
 /// best reward kept (ties keep the policy's own rollout); with
 /// `settings.reversed`, the backwards candidates too. All in `work`, whose
 /// best rollout is returned.
-#[allow(clippy::too_many_arguments)]
 pub fn rollout_in<'w, D, P, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
+    steering: &Steering<D>,
     policy: &mut P,
-    settings: &SteerSettings,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
@@ -64,8 +48,7 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
-    let one = core::slice::from_mut(policy);
-    rollout_ensemble_in(robot, prop, one, settings, xa, xb, valid, work)
+    rollout_ensemble_in(steering, core::iter::once(policy), xa, xb, valid, work)
 }
 
 /// Most policies an ensemble ([`rollout_ensemble_in`], [`PolicySteer`](super::PolicySteer))
@@ -76,46 +59,14 @@ pub const MAX_ENSEMBLE: usize = 6;
 
 /// [`rollout_in`] over several policies, an ensemble of models (not in the
 /// paper): each policy's candidates in turn (its rollout, corrections,
-/// images, backwards candidates), all cut and compared by `settings`'
+/// images, backwards candidates), all cut and compared by the settings'
 /// reward, the best kept (ties keep the earlier policy's). Why: like a
 /// policy's symmetric images, a second network trained for the same robot
 /// misses on other queries, and the reward, known onboard, picks. The
-/// policies must share `prop` (one model's integration step).
-#[allow(clippy::too_many_arguments)]
-pub fn rollout_ensemble_in<'w, D, P, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
-    policies: &mut [P],
-    settings: &SteerSettings,
-    xa: &[Real; NX],
-    xb: &[Real; NX],
-    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    work: &'w mut SteerWork<NX, NU>,
-) -> Option<&'w mut Rollout<NX, NU>>
-where
-    D: Dynamics<NX, NU>,
-    P: Policy<NX, NU>,
-{
-    each_policy(
-        robot,
-        prop,
-        policies.iter_mut(),
-        settings,
-        xa,
-        xb,
-        valid,
-        work,
-    )
-}
-
-/// The candidates of every policy of `policies`, in order, into `work`;
-/// its best rollout.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn each_policy<'w, 'p, D, P, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
-    policies: impl Iterator<Item = &'p mut P>,
-    settings: &SteerSettings,
+/// policies must share `steering.prop` (one model's integration step).
+pub fn rollout_ensemble_in<'w, 'p, D, P, const NX: usize, const NU: usize>(
+    steering: &Steering<D>,
+    policies: impl IntoIterator<Item = &'p mut P>,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
@@ -127,18 +78,15 @@ where
 {
     work.has_best = false;
     for policy in policies {
-        candidates(robot, prop, policy, settings, xa, xb, valid, work);
+        candidates(steering, policy, xa, xb, valid, work);
     }
     work.result()
 }
 
 /// Every candidate of one policy, offered to `work` in order.
-#[allow(clippy::too_many_arguments)]
 fn candidates<D, P, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
+    steering: &Steering<D>,
     policy: &mut P,
-    settings: &SteerSettings,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
@@ -147,7 +95,8 @@ fn candidates<D, P, const NX: usize, const NU: usize>(
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
-    rollout_corrected(robot, prop, policy, settings, xa, xb, valid, work);
+    let settings = &steering.settings;
+    rollout_corrected(steering, policy, xa, xb, valid, work);
     // Backwards-in-time candidates first, then the images.
     let (back, images) = (D::SYMMETRIES.iter(), D::SYMMETRIES.iter());
     let order = back
@@ -155,10 +104,10 @@ fn candidates<D, P, const NX: usize, const NU: usize>(
         .chain(images.filter(|s| !s.reverses_time));
     for sym in order {
         if sym.reverses_time && settings.reversed {
-            rollout_reversed(robot, prop, policy, settings, sym, xa, xb, valid, work);
+            rollout_reversed(steering, policy, sym, xa, xb, valid, work);
         } else if !sym.reverses_time && settings.symmetric {
             let mut image = Conjugate::<D, P, NX, NU>::new(policy, sym);
-            rollout_corrected(robot, prop, &mut image, settings, xa, xb, valid, work);
+            rollout_corrected(steering, &mut image, xa, xb, valid, work);
         }
     }
 }
@@ -201,15 +150,12 @@ where
 }
 
 /// Steering from `xa` to `xb` backwards in time through the time-reversing
-/// symmetry `sym` (see [`SteerSettings::reversed`]): the policy's rollout
+/// symmetry `sym` (see [`SteerSettings::reversed`](super::SteerSettings::reversed)): the policy's rollout
 /// from `R xb` toward `R xa`, its controls mapped and replayed in reverse
 /// order from `xa`, cut at the best reward toward `xb`, offered to `work`.
-#[allow(clippy::too_many_arguments)]
 fn rollout_reversed<D, P, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
+    steering: &Steering<D>,
     policy: &mut P,
-    settings: &SteerSettings,
     sym: &Symmetry<NX, NU>,
     xa: &[Real; NX],
     xb: &[Real; NX],
@@ -220,6 +166,11 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
+    let Steering {
+        robot,
+        prop,
+        settings,
+    } = steering;
     let ds = distance(robot, xa, xb);
     if !(ds.is_finite() && ds > 0.0) {
         return None;
@@ -228,20 +179,10 @@ where
     normalize::<D, NX, NU>(&mut ya);
     normalize::<D, NX, NU>(&mut yb);
     // Obstacles are the original robot's: the replay below is checked.
-    rollout_aimed(
-        robot,
-        prop,
-        policy,
-        settings,
-        &ya,
-        &yb,
-        &yb,
-        &mut |_| true,
-        work,
-    )?;
+    rollout_aimed(steering, policy, &ya, &yb, &yb, &mut |_| true, work)?;
     // The image's kept controls, mapped and in reverse order, in place:
     // the replay's controls.
-    let k = work.best_k;
+    let k = work.cut.steps;
     work.us.truncate(k);
     work.us.reverse();
     for u in work.us.iter_mut() {
@@ -260,20 +201,17 @@ where
         let r = settings.reward(ds, distance(robot, &x, xb), (j + 1) as Real * prop.tau);
         work.push_state(x, r)?;
     }
-    if work.best_k == 0 {
+    if work.cut.steps == 0 {
         return None;
     }
     work.offer(prop.tau)
 }
 
 /// The aim-point corrected rollouts of one policy (see
-/// [`SteerSettings::retarget`]), each offered to `work`.
-#[allow(clippy::too_many_arguments)]
+/// [`SteerSettings::retarget`](super::SteerSettings::retarget)), each offered to `work`.
 fn rollout_corrected<D, P, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
+    steering: &Steering<D>,
     policy: &mut P,
-    settings: &SteerSettings,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
@@ -283,10 +221,15 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
-    rollout_aimed(robot, prop, policy, settings, xa, xb, xb, valid, work)?;
+    let Steering {
+        robot,
+        prop,
+        settings,
+    } = steering;
+    rollout_aimed(steering, policy, xa, xb, xb, valid, work)?;
     work.offer(prop.tau)?;
     // This policy's best so far: its reward and where its cut ends.
-    let (mut best_r, mut best_end) = (work.best_r, work.cut_end());
+    let (mut best_r, mut best_end) = (work.cut.reward, work.cut_end());
     let mut last_end = best_end;
     let mut aim = *xb;
     for _ in 0..settings.retarget {
@@ -310,13 +253,13 @@ where
             }
         }
         normalize::<D, NX, NU>(&mut aim);
-        if rollout_aimed(robot, prop, policy, settings, xa, &aim, xb, valid, work).is_none() {
+        if rollout_aimed(steering, policy, xa, &aim, xb, valid, work).is_none() {
             break;
         }
         work.offer(prop.tau)?;
         last_end = work.cut_end();
-        if work.best_r > best_r {
-            (best_r, best_end) = (work.best_r, last_end);
+        if work.cut.reward > best_r {
+            (best_r, best_end) = (work.cut.reward, last_end);
         }
     }
     Some(())

@@ -10,12 +10,13 @@
 //! only; the policy is a trait (the learned MLP, or anything else).
 //!
 //! The parts, each depending only on those listed before it:
-//! - `settings`: [`SteerSettings`], the paper's rollout length and reward
-//!   and the runtime switches of every addition;
+//! - `settings`: what a steering call is given: [`Steering`] (the robot,
+//!   its integration step, the settings) and [`SteerSettings`], the paper's
+//!   rollout length and reward and the runtime switches of every addition;
 //! - `step`: one policy step ([`policy_step`]) and the step filters that
 //!   hold the velocity and rate bounds ([`bounded_step`], [`safe_step`]);
-//! - `rollout`: the paper's rollout and its reward cut, into caller-owned
-//!   scratch memory ([`Rollout`], [`SteerWork`]);
+//! - `rollout`: the paper's rollout and its reward cut ([`RewardCut`],
+//!   [`cut`]), into caller-owned scratch memory ([`Rollout`], [`SteerWork`]);
 //! - [`refine`]: terminal refinement of a rollout by iterative LQR (not in
 //!   the paper, off by default);
 //! - `candidates`: the steering call's candidates compared by the reward
@@ -34,8 +35,8 @@ mod step;
 
 pub use candidates::{rollout, rollout_ensemble_in, rollout_in, Conjugate, MAX_ENSEMBLE};
 pub use policy_steer::PolicySteer;
-pub use rollout::{Rollout, SteerWork};
-pub use settings::SteerSettings;
+pub use rollout::{cut, RewardCut, Rollout, SteerWork};
+pub use settings::{SteerSettings, Steering};
 pub use step::{bounded_step, policy_step, safe_step, Policy};
 
 #[cfg(test)]

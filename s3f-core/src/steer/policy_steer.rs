@@ -1,9 +1,8 @@
 //! S3F's steering function for the planners: a policy (or an ensemble)
 //! behind the planner's [`Steer`] trait, with optional refinement.
 
-use super::candidates::each_policy;
 use super::refine::{refine_rollout, RefineSettings, RefineWork};
-use super::{Policy, SteerSettings, SteerWork, MAX_ENSEMBLE};
+use super::{rollout_ensemble_in, Policy, SteerSettings, SteerWork, Steering, MAX_ENSEMBLE};
 use crate::edge::{Controls, Steer};
 use crate::integrate::Propagator;
 use crate::robot::Dynamics;
@@ -12,17 +11,14 @@ use crate::{Error, Real};
 /// A [`Steer`] from a policy: S3F's steering function for the RRT*, with
 /// optional terminal refinement ([`super::refine`]).
 pub struct PolicySteer<D, P, const NX: usize, const NU: usize> {
-    /// The robot.
-    pub robot: D,
+    /// The robot, its integration (must be the planner's) and the rollout
+    /// settings.
+    pub steering: Steering<D>,
     /// The policy.
     pub policy: P,
     /// More policies whose candidates are compared with the policy's (an
-    /// ensemble of models, see [`rollout_ensemble_in`](super::rollout_ensemble_in); empty by default).
+    /// ensemble of models, see [`rollout_ensemble_in`]; empty by default).
     pub others: heapless::Vec<P, { MAX_ENSEMBLE - 1 }>,
-    /// Integration (must be the planner's).
-    pub prop: Propagator,
-    /// Rollout settings.
-    pub settings: SteerSettings,
     /// Refinement after each rollout (off by default).
     pub refine: RefineSettings,
     /// Refine only the rollouts toward this state (the planner's goal;
@@ -40,11 +36,13 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
     /// Steering with `policy` under `settings`, unrefined.
     pub fn new(robot: D, policy: P, prop: Propagator, settings: SteerSettings) -> Self {
         Self {
-            robot,
+            steering: Steering {
+                robot,
+                prop,
+                settings,
+            },
             policy,
             others: heapless::Vec::new(),
-            prop,
-            settings,
             refine: RefineSettings::default(),
             refine_only_toward: None,
             work: RefineWork::new(),
@@ -96,11 +94,9 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
     ) -> bool {
         let policies = core::iter::once(&mut self.policy).chain(self.others.iter_mut());
-        let best = each_policy(
-            &self.robot,
-            &self.prop,
+        let best = rollout_ensemble_in(
+            &self.steering,
             policies,
-            &self.settings,
             from,
             to,
             valid,
@@ -109,16 +105,7 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
         match best {
             Some(r) if !r.controls.is_empty() => {
                 if self.refine_only_toward.is_none_or(|g| g == *to) {
-                    refine_rollout(
-                        &self.robot,
-                        &self.prop,
-                        &self.settings,
-                        &self.refine,
-                        from,
-                        to,
-                        r,
-                        &mut self.work,
-                    );
+                    refine_rollout(&self.steering, &self.refine, from, to, r, &mut self.work);
                 }
                 out.clone_from(&r.controls);
                 true

@@ -32,7 +32,7 @@
 
 use super::rollout::merge_steps;
 use super::step::bounded_step;
-use super::{Rollout, SteerSettings};
+use super::{Rollout, Steering};
 use crate::edge::MAX_EDGE_SEGMENTS;
 use crate::integrate::Propagator;
 use crate::robot::{DimKind, Dynamics};
@@ -201,11 +201,11 @@ fn residual<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 /// shortening, within the tolerance), inside the control bounds, with every
 /// state inside the state bounds; when the rollout leaves the state bounds,
 /// to controls whose states are all inside and whose end is within the
-/// tolerance or no farther than the rollout's.
-#[allow(clippy::too_many_arguments)]
+/// tolerance or no farther than the rollout's. Steps as the rollout did,
+/// with the robot and integration of `steering` (its settings are the
+/// rollout's and not read here).
 pub fn refine<D, const NX: usize, const NU: usize, const CAP: usize>(
-    robot: &D,
-    prop: &Propagator,
+    steering: &Steering<D>,
     settings: &RefineSettings,
     xa: &[Real; NX],
     xb: &[Real; NX],
@@ -215,6 +215,7 @@ pub fn refine<D, const NX: usize, const NU: usize, const CAP: usize>(
 where
     D: Dynamics<NX, NU>,
 {
+    let (robot, prop) = (&steering.robot, &steering.prop);
     let ds = distance(robot, xa, xb);
     let n = us.len();
     let start = n.saturating_sub(REFINE_CAP);
@@ -231,8 +232,9 @@ where
     let inside = work.xs.iter().skip(1).all(|x| in_bounds(robot, x));
     let go = settings.iterations > 0 && ds.is_finite() && ds > 0.0 && n > start;
     let tol = settings.tolerance * ds;
+    let lqr = Lqr::new(robot, prop, settings, x0, xb, tol);
     let solve = |us: &mut [[Real; NU]], work: &mut RefineWork<NX, NU>, recover: bool| {
-        ilqr(robot, prop, settings, &x0, xb, tol, us, work, recover)
+        lqr.ilqr(us, work, recover)
     };
     let end = if inside {
         end
@@ -315,99 +317,6 @@ fn restore<const NX: usize, const NU: usize, const CAP: usize>(
     }
 }
 
-/// Iterative LQR on `us` from `x0` (whose states `work.xs` holds): each
-/// iteration linearises every step about the current trajectory, solves the
-/// LQR problem "end residual plus `rho` times the control change" backwards
-/// (controls held at a bound they would be pushed past drop out, as in
-/// box-DDP), and rolls the correction out *with its feedback gains*, so the
-/// new trajectory tracks the old one where the linearisation holds. Returns
-/// the end distance of the controls left in `us`.
-///
-/// Why feedback: the quadrotor is open-loop unstable, so an open-loop
-/// change of its controls (the minimum-norm Gauss-Newton step of earlier versions)
-/// is linear only for tiny steps: on the six-model ensemble's 60 in-bounds
-/// misses, that step raised the end error at every step length down to a
-/// sixteenth, and refinement moved none of them. `rho` adapts as in
-/// Levenberg-Marquardt: halved after an accepted step, ten times after a
-/// refused one.
-///
-/// With `recover`, `work.xs` may leave the state bounds: trials may too, the
-/// merit adds [`PENALTY`] times the squared bound excess of every state, and
-/// the iteration returns as soon as a trajectory is inside (`INFINITY` if
-/// none is within three times the iterations).
-#[allow(clippy::too_many_arguments)]
-fn ilqr<D, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
-    settings: &RefineSettings,
-    x0: &[Real; NX],
-    xb: &[Real; NX],
-    tol: Real,
-    us: &mut [[Real; NU]],
-    work: &mut RefineWork<NX, NU>,
-    recover: bool,
-) -> Real
-where
-    D: Dynamics<NX, NU>,
-{
-    let bounds = robot.control_bounds();
-    let half: [Real; NU] = core::array::from_fn(|j| 0.5 * (bounds[j].1 - bounds[j].0));
-    let w = robot.metric_weights();
-    let Some(&end) = work.xs.last() else {
-        return Real::INFINITY;
-    };
-    let n = us.len();
-    let mut e = residual(robot, &end, xb);
-    let mut m = merit(robot, &e, &work.xs);
-    // Bringing a rollout inside takes larger changes than landing it: a
-    // larger first penalty on the change, more iterations, a longer search.
-    let (mut rho, iterations, halvings) = if recover {
-        (RHO_RECOVER, 3 * settings.iterations as usize, 6)
-    } else {
-        (RHO_START, settings.iterations as usize, 4)
-    };
-    for _ in 0..iterations {
-        if (!recover && e.norm() <= tol) || n == 0 {
-            break;
-        }
-        backward(robot, prop, &half, &w, &e, rho, us, work, recover);
-        // Line search on the feed-forward part, the feedback kept whole.
-        let mut accepted = false;
-        let mut alpha: Real = 1.0;
-        for _ in 0..halvings {
-            if let Some(end) = forward_lqr(robot, prop, x0, alpha, us, work, !recover) {
-                let e1 = residual(robot, &end, xb);
-                let m1 = merit(robot, &e1, &work.xt);
-                if m1 < m {
-                    us.copy_from_slice(&work.trial);
-                    core::mem::swap(&mut work.xs, &mut work.xt);
-                    (e, m) = (e1, m1);
-                    accepted = true;
-                    break;
-                }
-            }
-            alpha *= 0.5;
-        }
-        if accepted {
-            if recover && work.xs.iter().all(|x| in_bounds(robot, x)) {
-                return e.norm();
-            }
-            rho = (rho * 0.5).max(RHO_MIN);
-        } else {
-            rho *= 10.0;
-            if rho > RHO_MAX {
-                break;
-            }
-        }
-    }
-    if recover {
-        // Still outside the bounds.
-        return Real::INFINITY;
-    }
-    // The distance of the state metric is the norm of the weighted residual.
-    e.norm()
-}
-
 /// Control-change weight of the first iteration, in scaled controls against
 /// the weighted end residual (landing, and bringing a rollout back inside);
 /// its floor and the ceiling where a refinement gives up. Chosen on the
@@ -419,135 +328,246 @@ const RHO_RECOVER: Real = 1.0;
 const RHO_MIN: Real = 1e-6;
 const RHO_MAX: Real = 1e3;
 
-/// The LQR backward pass about `work.xs` / `us`: fills the feed-forward
-/// steps `work.kff` and feedback gains `work.kfb` (scaled controls) that
-/// minimise `|W dx_N + e|^2 + rho |dz|^2` to first order.
-#[allow(clippy::too_many_arguments)]
-fn backward<D, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
-    half: &[Real; NU],
-    w: &[Real; NX],
-    e: &SVector<Real, NX>,
-    rho: Real,
-    us: &[[Real; NU]],
-    work: &mut RefineWork<NX, NU>,
-    recover: bool,
-) where
-    D: Dynamics<NX, NU>,
-{
-    let bounds = robot.control_bounds();
-    let n = us.len();
-    work.kff.clear();
-    work.kfb.clear();
-    for _ in 0..n {
-        let _ = work.kff.push([0.0; NU]);
-        let _ = work.kfb.push([[0.0; NX]; NU]);
-    }
-    // Value function of the deviation: V(dx) = dx^T P dx / 2 + v^T dx.
-    let mut p = SMatrix::<Real, NX, NX>::from_fn(|i, j| if i == j { w[i] * w[i] } else { 0.0 });
-    let mut v = SVector::<Real, NX>::from_fn(|i, _| w[i] * e[i]);
-    for k in (0..n).rev() {
-        if recover {
-            // The bound excess of the state this step reaches (its gradient
-            // and Gauss-Newton Hessian, on the dimensions outside).
-            let over = excess(robot, &work.xs[k + 1]);
-            for i in 0..NX {
-                if over[i] != 0.0 {
-                    p[(i, i)] += PENALTY * w[i] * w[i];
-                    v[i] += PENALTY * w[i] * over[i];
-                }
-            }
-        }
-        let (a, b) = jacobians(robot, prop, &work.xs[k], &us[k], half);
-        let pb = p * b;
-        let quu0 = b.transpose() * pb + SMatrix::<Real, NU, NU>::identity() * rho;
-        let qux0 = pb.transpose() * a;
-        let qu0 = b.transpose() * v;
-        // Controls at a bound that the step would push past are held.
-        let mut held = [false; NU];
-        let mut kk = SVector::<Real, NU>::zeros();
-        let mut kf = SMatrix::<Real, NU, NX>::zeros();
-        for _pass in 0..2 {
-            let (mut quu, mut qux, mut qu) = (quu0, qux0, qu0);
-            for (j, &h) in held.iter().enumerate() {
-                if h {
-                    for c in 0..NU {
-                        quu[(j, c)] = 0.0;
-                        quu[(c, j)] = 0.0;
-                    }
-                    quu[(j, j)] = 1.0;
-                    qu[j] = 0.0;
-                    for c in 0..NX {
-                        qux[(j, c)] = 0.0;
-                    }
-                }
-            }
-            let Some(ch) = quu.cholesky() else {
-                break;
-            };
-            kk = -ch.solve(&qu);
-            kf = -ch.solve(&qux);
-            let mut changed = false;
-            for j in 0..NU {
-                let (lo, hi) = bounds[j];
-                let eps = 1e-6 * half[j];
-                let u = us[k][j];
-                if !held[j] && ((u <= lo + eps && kk[j] < 0.0) || (u >= hi - eps && kk[j] > 0.0)) {
-                    held[j] = true;
-                    changed = true;
-                }
-            }
-            if !changed {
-                break;
-            }
-        }
-        work.kff[k] = core::array::from_fn(|j| kk[j]);
-        work.kfb[k] = core::array::from_fn(|j| core::array::from_fn(|c| kf[(j, c)]));
-        // Q_ux^T K = -K^T Q_uu K on the free controls (zero rows elsewhere).
-        p = a.transpose() * p * a + qux0.transpose() * kf;
-        p = (p + p.transpose()) * 0.5;
-        v = a.transpose() * v + qux0.transpose() * kk;
-    }
+/// What every iteration of one refinement shares: the robot and its step,
+/// the settings, where the refined steps start and where they should end,
+/// the tolerance, and the scales of the controls and of the state.
+struct Lqr<'a, D, const NX: usize, const NU: usize> {
+    robot: &'a D,
+    prop: &'a Propagator,
+    settings: &'a RefineSettings,
+    /// The state the refined steps start from.
+    x0: [Real; NX],
+    /// The goal.
+    xb: &'a [Real; NX],
+    /// The end distance that is close enough.
+    tol: Real,
+    /// The controls' half-ranges: the scale of the scaled controls.
+    half: [Real; NU],
+    /// The state metric's weights.
+    w: [Real; NX],
 }
 
-/// Roll out the LQR correction with step `alpha` from `x0`: controls into
-/// `work.trial`, states into `work.xt`; the end, or `None` when a state is
-/// not finite or (with `check`) leaves the bounds.
-fn forward_lqr<D, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
-    x0: &[Real; NX],
-    alpha: Real,
-    us: &[[Real; NU]],
-    work: &mut RefineWork<NX, NU>,
-    check: bool,
-) -> Option<[Real; NX]>
-where
-    D: Dynamics<NX, NU>,
-{
-    let bounds = robot.control_bounds();
-    let half: [Real; NU] = core::array::from_fn(|j| 0.5 * (bounds[j].1 - bounds[j].0));
-    work.trial.clear();
-    work.xt.clear();
-    let mut x = *x0;
-    work.xt.push(x).ok()?;
-    for (k, u) in us.iter().enumerate() {
-        let dx = difference::<D, NX, NU>(&work.xs[k], &x);
-        let (kk, kf) = (&work.kff[k], &work.kfb[k]);
-        let t: [Real; NU] = core::array::from_fn(|j| {
-            let dz = alpha * kk[j] + kf[j].iter().zip(&dx).map(|(g, d)| g * d).sum::<Real>();
-            (u[j] + dz * half[j]).clamp(bounds[j].0, bounds[j].1)
-        });
-        let (y, applied) = bounded_step(robot, prop, &x, t);
-        x = y;
-        if x.iter().any(|v| !v.is_finite()) || (check && !in_bounds(robot, &x)) {
-            return None;
+impl<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Lqr<'a, D, NX, NU> {
+    fn new(
+        robot: &'a D,
+        prop: &'a Propagator,
+        settings: &'a RefineSettings,
+        x0: [Real; NX],
+        xb: &'a [Real; NX],
+        tol: Real,
+    ) -> Self {
+        let bounds = robot.control_bounds();
+        Self {
+            robot,
+            prop,
+            settings,
+            x0,
+            xb,
+            tol,
+            half: core::array::from_fn(|j| 0.5 * (bounds[j].1 - bounds[j].0)),
+            w: robot.metric_weights(),
         }
-        work.trial.push(applied).ok()?;
-        work.xt.push(x).ok()?;
     }
-    Some(x)
+
+    /// Iterative LQR on `us` from `x0` (whose states `work.xs` holds): each
+    /// iteration linearises every step about the current trajectory, solves the
+    /// LQR problem "end residual plus `rho` times the control change" backwards
+    /// (controls held at a bound they would be pushed past drop out, as in
+    /// box-DDP), and rolls the correction out *with its feedback gains*, so the
+    /// new trajectory tracks the old one where the linearisation holds. Returns
+    /// the end distance of the controls left in `us`.
+    ///
+    /// Why feedback: the quadrotor is open-loop unstable, so an open-loop
+    /// change of its controls (the minimum-norm Gauss-Newton step of earlier versions)
+    /// is linear only for tiny steps: on the six-model ensemble's 60 in-bounds
+    /// misses, that step raised the end error at every step length down to a
+    /// sixteenth, and refinement moved none of them. `rho` adapts as in
+    /// Levenberg-Marquardt: halved after an accepted step, ten times after a
+    /// refused one.
+    ///
+    /// With `recover`, `work.xs` may leave the state bounds: trials may too, the
+    /// merit adds [`PENALTY`] times the squared bound excess of every state, and
+    /// the iteration returns as soon as a trajectory is inside (`INFINITY` if
+    /// none is within three times the iterations).
+    fn ilqr(&self, us: &mut [[Real; NU]], work: &mut RefineWork<NX, NU>, recover: bool) -> Real {
+        let (robot, settings, xb, tol) = (self.robot, self.settings, self.xb, self.tol);
+        let Some(&end) = work.xs.last() else {
+            return Real::INFINITY;
+        };
+        let n = us.len();
+        let mut e = residual(robot, &end, xb);
+        let mut m = merit(robot, &e, &work.xs);
+        // Bringing a rollout inside takes larger changes than landing it: a
+        // larger first penalty on the change, more iterations, a longer search.
+        let (mut rho, iterations, halvings) = if recover {
+            (RHO_RECOVER, 3 * settings.iterations as usize, 6)
+        } else {
+            (RHO_START, settings.iterations as usize, 4)
+        };
+        for _ in 0..iterations {
+            if (!recover && e.norm() <= tol) || n == 0 {
+                break;
+            }
+            self.backward(&e, rho, us, work, recover);
+            // Line search on the feed-forward part, the feedback kept whole.
+            let mut accepted = false;
+            let mut alpha: Real = 1.0;
+            for _ in 0..halvings {
+                if let Some(end) = self.forward_lqr(alpha, us, work, !recover) {
+                    let e1 = residual(robot, &end, xb);
+                    let m1 = merit(robot, &e1, &work.xt);
+                    if m1 < m {
+                        us.copy_from_slice(&work.trial);
+                        core::mem::swap(&mut work.xs, &mut work.xt);
+                        (e, m) = (e1, m1);
+                        accepted = true;
+                        break;
+                    }
+                }
+                alpha *= 0.5;
+            }
+            if accepted {
+                if recover && work.xs.iter().all(|x| in_bounds(robot, x)) {
+                    return e.norm();
+                }
+                rho = (rho * 0.5).max(RHO_MIN);
+            } else {
+                rho *= 10.0;
+                if rho > RHO_MAX {
+                    break;
+                }
+            }
+        }
+        if recover {
+            // Still outside the bounds.
+            return Real::INFINITY;
+        }
+        // The distance of the state metric is the norm of the weighted residual.
+        e.norm()
+    }
+
+    /// The LQR backward pass about `work.xs` / `us`: fills the feed-forward
+    /// steps `work.kff` and feedback gains `work.kfb` (scaled controls) that
+    /// minimise `|W dx_N + e|^2 + rho |dz|^2` to first order.
+    fn backward(
+        &self,
+        e: &SVector<Real, NX>,
+        rho: Real,
+        us: &[[Real; NU]],
+        work: &mut RefineWork<NX, NU>,
+        recover: bool,
+    ) {
+        let (robot, prop, half, w) = (self.robot, self.prop, &self.half, &self.w);
+        let bounds = robot.control_bounds();
+        let n = us.len();
+        work.kff.clear();
+        work.kfb.clear();
+        for _ in 0..n {
+            let _ = work.kff.push([0.0; NU]);
+            let _ = work.kfb.push([[0.0; NX]; NU]);
+        }
+        // Value function of the deviation: V(dx) = dx^T P dx / 2 + v^T dx.
+        let mut p = SMatrix::<Real, NX, NX>::from_fn(|i, j| if i == j { w[i] * w[i] } else { 0.0 });
+        let mut v = SVector::<Real, NX>::from_fn(|i, _| w[i] * e[i]);
+        for k in (0..n).rev() {
+            if recover {
+                // The bound excess of the state this step reaches (its gradient
+                // and Gauss-Newton Hessian, on the dimensions outside).
+                let over = excess(robot, &work.xs[k + 1]);
+                for i in 0..NX {
+                    if over[i] != 0.0 {
+                        p[(i, i)] += PENALTY * w[i] * w[i];
+                        v[i] += PENALTY * w[i] * over[i];
+                    }
+                }
+            }
+            let (a, b) = jacobians(robot, prop, &work.xs[k], &us[k], half);
+            let pb = p * b;
+            let quu0 = b.transpose() * pb + SMatrix::<Real, NU, NU>::identity() * rho;
+            let qux0 = pb.transpose() * a;
+            let qu0 = b.transpose() * v;
+            // Controls at a bound that the step would push past are held.
+            let mut held = [false; NU];
+            let mut kk = SVector::<Real, NU>::zeros();
+            let mut kf = SMatrix::<Real, NU, NX>::zeros();
+            for _pass in 0..2 {
+                let (mut quu, mut qux, mut qu) = (quu0, qux0, qu0);
+                for (j, &h) in held.iter().enumerate() {
+                    if h {
+                        for c in 0..NU {
+                            quu[(j, c)] = 0.0;
+                            quu[(c, j)] = 0.0;
+                        }
+                        quu[(j, j)] = 1.0;
+                        qu[j] = 0.0;
+                        for c in 0..NX {
+                            qux[(j, c)] = 0.0;
+                        }
+                    }
+                }
+                let Some(ch) = quu.cholesky() else {
+                    break;
+                };
+                kk = -ch.solve(&qu);
+                kf = -ch.solve(&qux);
+                let mut changed = false;
+                for j in 0..NU {
+                    let (lo, hi) = bounds[j];
+                    let eps = 1e-6 * half[j];
+                    let u = us[k][j];
+                    if !held[j]
+                        && ((u <= lo + eps && kk[j] < 0.0) || (u >= hi - eps && kk[j] > 0.0))
+                    {
+                        held[j] = true;
+                        changed = true;
+                    }
+                }
+                if !changed {
+                    break;
+                }
+            }
+            work.kff[k] = core::array::from_fn(|j| kk[j]);
+            work.kfb[k] = core::array::from_fn(|j| core::array::from_fn(|c| kf[(j, c)]));
+            // Q_ux^T K = -K^T Q_uu K on the free controls (zero rows elsewhere).
+            p = a.transpose() * p * a + qux0.transpose() * kf;
+            p = (p + p.transpose()) * 0.5;
+            v = a.transpose() * v + qux0.transpose() * kk;
+        }
+    }
+
+    /// Roll out the LQR correction with step `alpha` from `x0`: controls into
+    /// `work.trial`, states into `work.xt`; the end, or `None` when a state is
+    /// not finite or (with `check`) leaves the bounds.
+    fn forward_lqr(
+        &self,
+        alpha: Real,
+        us: &[[Real; NU]],
+        work: &mut RefineWork<NX, NU>,
+        check: bool,
+    ) -> Option<[Real; NX]> {
+        let (robot, prop, half) = (self.robot, self.prop, &self.half);
+        let bounds = robot.control_bounds();
+        work.trial.clear();
+        work.xt.clear();
+        let mut x = self.x0;
+        work.xt.push(x).ok()?;
+        for (k, u) in us.iter().enumerate() {
+            let dx = difference::<D, NX, NU>(&work.xs[k], &x);
+            let (kk, kf) = (&work.kff[k], &work.kfb[k]);
+            let t: [Real; NU] = core::array::from_fn(|j| {
+                let dz = alpha * kk[j] + kf[j].iter().zip(&dx).map(|(g, d)| g * d).sum::<Real>();
+                (u[j] + dz * half[j]).clamp(bounds[j].0, bounds[j].1)
+            });
+            let (y, applied) = bounded_step(robot, prop, &x, t);
+            x = y;
+            if x.iter().any(|v| !v.is_finite()) || (check && !in_bounds(robot, &x)) {
+                return None;
+            }
+            work.trial.push(applied).ok()?;
+            work.xt.push(x).ok()?;
+        }
+        Some(x)
+    }
 }
 
 /// Central-difference Jacobians of one step with respect to the state and
@@ -585,13 +605,10 @@ fn jacobians<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 }
 
 /// Refine a rollout from `xa` toward `xb` in place: afterwards its controls,
-/// states, duration and reward (under `steer`) describe the refined
+/// states, duration and reward (under `steering`'s settings) describe the refined
 /// trajectory. Returns whether it changed.
-#[allow(clippy::too_many_arguments)]
 pub fn refine_rollout<D, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
-    steer: &SteerSettings,
+    steering: &Steering<D>,
     settings: &RefineSettings,
     xa: &[Real; NX],
     xb: &[Real; NX],
@@ -604,6 +621,7 @@ where
     if settings.iterations == 0 || settings.validate().is_err() {
         return false;
     }
+    let (robot, prop) = (&steering.robot, &steering.prop);
     let mut us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS> = heapless::Vec::new();
     for s in &r.controls {
         for _ in 0..s.steps {
@@ -613,7 +631,7 @@ where
         }
     }
     let before = us.clone();
-    let d = refine(robot, prop, settings, xa, xb, &mut us, work);
+    let d = refine(steering, settings, xa, xb, &mut us, work);
     if us == before {
         return false;
     }
@@ -629,7 +647,9 @@ where
     }
     r.controls = controls;
     r.duration = us.len() as Real * prop.tau;
-    r.reward = steer.reward(distance(robot, xa, xb), d, r.duration);
+    r.reward = steering
+        .settings
+        .reward(distance(robot, xa, xb), d, r.duration);
     true
 }
 
@@ -639,6 +659,16 @@ mod tests {
     use crate::edge::{Controls, Segment};
     use crate::robot::Dubins;
     use crate::space::distance;
+    use crate::steer::SteerSettings;
+
+    /// Steering of `robot` with the default integration and settings.
+    fn steering<D>(robot: D) -> Steering<D> {
+        Steering {
+            robot,
+            prop: Propagator::default(),
+            settings: SteerSettings::default(),
+        }
+    }
 
     /// The rollout of `segments` (control, steps) from `xa`, unrewarded.
     fn rollout_of<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
@@ -676,8 +706,7 @@ mod tests {
         r: &mut Rollout<NX, NU>,
     ) -> bool {
         let mut work = RefineWork::new();
-        let (p, st) = (Propagator::default(), SteerSettings::default());
-        refine_rollout(d, &p, &st, rs, xa, xb, r, &mut work)
+        refine_rollout(&steering(*d), rs, xa, xb, r, &mut work)
     }
 
     /// A rollout that misses: constant controls that end 0.3 m short and
@@ -693,15 +722,13 @@ mod tests {
         let xb = [x[0] + 0.3, x[1] - 0.2, x[2] + 0.1, x[3]];
         let ds = distance(&d, &xa, &xb);
         assert_eq!(r.duration, 2.0);
-        let st = SteerSettings::default();
+        let st = steering(d);
         let rs = RefineSettings {
             iterations: 10,
             ..RefineSettings::default()
         };
         let mut work = RefineWork::new();
-        assert!(refine_rollout(
-            &d, &p, &st, &rs, &xa, &xb, &mut r, &mut work
-        ));
+        assert!(refine_rollout(&st, &rs, &xa, &xb, &mut r, &mut work));
         let end = *r.states.last().unwrap();
         assert!(
             distance(&d, &end, &xb) <= rs.tolerance * ds * 1.01,
@@ -720,9 +747,7 @@ mod tests {
         // Off: nothing changes.
         let before = r.clone();
         let off = RefineSettings::default();
-        assert!(!refine_rollout(
-            &d, &p, &st, &off, &xa, &xb, &mut r, &mut work
-        ));
+        assert!(!refine_rollout(&st, &off, &xa, &xb, &mut r, &mut work));
         assert_eq!(r, before);
     }
 
@@ -744,16 +769,7 @@ mod tests {
             shorten: 30,
         };
         let mut work = RefineWork::new();
-        refine_rollout(
-            &d,
-            &p,
-            &SteerSettings::default(),
-            &rs,
-            &xa,
-            &xb,
-            &mut r,
-            &mut work,
-        );
+        refine_rollout(&steering(d), &rs, &xa, &xb, &mut r, &mut work);
         let end = *r.states.last().unwrap();
         assert!(distance(&d, &end, &xb) <= 0.05 * distance(&d, &xa, &xb) * 1.01);
         assert!(r.duration < 1.6, "{}", r.duration);

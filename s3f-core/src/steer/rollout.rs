@@ -2,9 +2,8 @@
 //! cut at the step of best reward R(t) ([`SteerSettings::reward`]), into
 //! caller-owned scratch memory ([`SteerWork`]).
 
-use super::{policy_step, Policy, SteerSettings};
+use super::{policy_step, Policy, SteerSettings, Steering};
 use crate::edge::{Controls, Segment, MAX_EDGE_SEGMENTS};
-use crate::integrate::Propagator;
 use crate::robot::Dynamics;
 use crate::space::distance;
 use crate::Real;
@@ -41,6 +40,57 @@ impl<const NX: usize, const NU: usize> Default for Rollout<NX, NU> {
     }
 }
 
+/// The paper's cut: the step count whose end has the best reward R(t) among
+/// those offered so far (ties keep the earlier). The rollout keeps one as it
+/// steps; [`cut`] applies it to distances recorded beforehand.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RewardCut {
+    /// Steps up to the best end (0: none offered yet).
+    pub steps: usize,
+    /// That end's reward.
+    pub reward: Real,
+}
+
+impl RewardCut {
+    /// No step offered yet.
+    pub const fn new() -> Self {
+        Self {
+            steps: 0,
+            reward: Real::NEG_INFINITY,
+        }
+    }
+
+    /// Offer the end after `steps` steps, whose reward is `reward`.
+    pub fn offer(&mut self, steps: usize, reward: Real) {
+        if reward > self.reward {
+            (self.steps, self.reward) = (steps, reward);
+        }
+    }
+}
+
+impl Default for RewardCut {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The cut of a rollout that ends at distances `d` from its goal after one,
+/// two, ... steps of `tau` seconds, for a start at distance `ds`: the same
+/// rule as the rollout's (R(t) under `settings`, ties keep the earlier).
+/// For choosing alpha, beta and mu over rollouts recorded in full.
+pub fn cut(
+    settings: &SteerSettings,
+    ds: Real,
+    tau: Real,
+    d: impl IntoIterator<Item = Real>,
+) -> RewardCut {
+    let mut c = RewardCut::new();
+    for (k, dk) in d.into_iter().enumerate() {
+        c.offer(k + 1, settings.reward(ds, dk, (k + 1) as Real * tau));
+    }
+    c
+}
+
 /// The steering's scratch memory: the best rollout so far and the one
 /// being rolled out (its states and per-step controls): 67.6 KB for the
 /// quadrotor, 30.8 KB for the trailer, 26.7 KB for the car. Why a
@@ -59,10 +109,8 @@ pub struct SteerWork<const NX: usize, const NU: usize> {
     pub(super) states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS>,
     /// The current rollout's controls, one per step.
     pub(super) us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS>,
-    /// Steps of the current rollout up to its best reward (0: none yet).
-    pub(super) best_k: usize,
-    /// That reward.
-    pub(super) best_r: Real,
+    /// The current rollout's cut.
+    pub(super) cut: RewardCut,
 }
 
 impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
@@ -73,8 +121,7 @@ impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
             has_best: false,
             states: heapless::Vec::new(),
             us: heapless::Vec::new(),
-            best_k: 0,
-            best_r: Real::NEG_INFINITY,
+            cut: RewardCut::new(),
         }
     }
 
@@ -88,8 +135,7 @@ impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
     /// (the backwards replay reuses them).
     pub(super) fn restart_cut(&mut self) {
         self.states.clear();
-        self.best_k = 0;
-        self.best_r = Real::NEG_INFINITY;
+        self.cut = RewardCut::new();
     }
 
     /// Record a step to `x` under `u` whose end has reward `r`; `None` when
@@ -103,10 +149,7 @@ impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
     /// `us` (the backwards replay).
     pub(super) fn push_state(&mut self, x: [Real; NX], r: Real) -> Option<()> {
         self.states.push(x).ok()?;
-        if r > self.best_r {
-            self.best_r = r;
-            self.best_k = self.states.len();
-        }
+        self.cut.offer(self.states.len(), r);
         Some(())
     }
 
@@ -121,24 +164,25 @@ impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
 
     /// Where the current rollout's cut ends, if it has a step.
     pub(super) fn cut_end(&self) -> Option<[Real; NX]> {
-        self.best_k.checked_sub(1).map(|k| self.states[k])
+        let k = self.cut.steps.checked_sub(1)?;
+        self.states.get(k).copied()
     }
 
     /// Offer the current rollout, cut at its best reward, as the result:
     /// kept if it is the call's first or beats the best reward so far (ties
     /// keep the earlier). `None` when its controls do not fit an edge.
     pub(super) fn offer(&mut self, tau: Real) -> Option<()> {
-        let better = self.best_r.partial_cmp(&self.best.reward) == Some(Ordering::Greater);
+        let better = self.cut.reward.partial_cmp(&self.best.reward) == Some(Ordering::Greater);
         if self.has_best && !better {
             return Some(());
         }
-        let k = self.best_k;
+        let k = self.cut.steps;
         self.best.controls = merge_steps(&self.us[..k])?;
         self.best.states.clear();
         // Cannot fail: both hold MAX_EDGE_SEGMENTS.
         self.best.states.extend_from_slice(&self.states[..k]).ok()?;
         self.best.duration = k as Real * tau;
-        self.best.reward = self.best_r;
+        self.best.reward = self.cut.reward;
         self.has_best = true;
         Some(())
     }
@@ -153,12 +197,9 @@ impl<const NX: usize, const NU: usize> Default for SteerWork<NX, NU> {
 /// One rollout whose policy aims at `aim`, cut by the reward toward `xb`,
 /// into `work`'s current rollout; `None` when there is nothing to steer,
 /// the states leave the finite numbers or an edge cannot hold the steps.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn rollout_aimed<D, P, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
+    steering: &Steering<D>,
     policy: &mut P,
-    settings: &SteerSettings,
     xa: &[Real; NX],
     aim: &[Real; NX],
     xb: &[Real; NX],
@@ -169,6 +210,11 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
+    let Steering {
+        robot,
+        prop,
+        settings,
+    } = steering;
     let ds = distance(robot, xa, xb);
     if !(ds.is_finite() && ds > 0.0) {
         return None;
@@ -177,7 +223,7 @@ where
     let mut x = *xa;
     for k in 0..settings.steps as usize {
         let u;
-        (x, u) = policy_step(robot, prop, policy, settings, &x, aim);
+        (x, u) = policy_step(steering, policy, &x, aim);
         if x.iter().any(|v| !v.is_finite()) {
             return None;
         }
@@ -193,7 +239,7 @@ where
         // No later step can beat the best: its reward is at most
         // alpha + beta - t' with t' > t. Stopping here changes nothing but
         // the work done (short edges end soon after they arrive).
-        if settings.alpha + settings.beta - (t + prop.tau) <= work.best_r {
+        if settings.alpha + settings.beta - (t + prop.tau) <= work.cut.reward {
             break;
         }
     }

@@ -1,9 +1,25 @@
-//! The steering's settings: the paper's rollout length and reward R(t),
-//! and the runtime choices of the additions (bounded steps, safety filter,
-//! aim-point corrections, symmetric images, backwards candidates).
+//! What a steering call is given: the robot and its integration step
+//! ([`Steering`]), and the settings ([`SteerSettings`]): the paper's rollout
+//! length and reward R(t), and the runtime choices of the additions (bounded
+//! steps, safety filter, aim-point corrections, symmetric images, backwards
+//! candidates).
 
 use crate::edge::MAX_EDGE_SEGMENTS;
+use crate::integrate::Propagator;
 use crate::{Error, Real};
+
+/// What every rollout of a steering call shares: the robot, its integration
+/// step (the planner's) and the rollout settings. One value instead of three
+/// parameters to every function of the steering.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Steering<D> {
+    /// The robot.
+    pub robot: D,
+    /// Integration of one control step.
+    pub prop: Propagator,
+    /// Rollout length, reward and the runtime choices.
+    pub settings: SteerSettings,
+}
 
 /// Rollout settings (stored with a trained model).
 #[derive(Clone, Copy, Debug, PartialEq)]

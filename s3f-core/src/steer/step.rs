@@ -2,7 +2,7 @@
 //! the step filters that hold the velocity and rate bounds (the one-step
 //! projection [`bounded_step`], the look-ahead safety filter [`safe_step`]).
 
-use super::SteerSettings;
+use super::Steering;
 use crate::integrate::Propagator;
 use crate::robot::{DimKind, Dynamics};
 use crate::space::normalize;
@@ -16,14 +16,12 @@ pub trait Policy<const NX: usize, const NU: usize> {
 
 /// One policy step from `x` toward `goal`: the policy's control (NaN to the
 /// lower bound, clamped into the bounds) held for one `tau`, angles wrapped;
-/// with `settings.bounded`, through [`safe_step`] (the safety filter when
-/// the robot has a recovery controller and `settings.lookahead > 0`, else
-/// [`bounded_step`]). Returns the new state and the control applied.
+/// with `settings.bounded` of `steering`, through [`safe_step`] (the safety
+/// filter when the robot has a recovery controller and `settings.lookahead >
+/// 0`, else [`bounded_step`]). Returns the new state and the control applied.
 pub fn policy_step<D, P, const NX: usize, const NU: usize>(
-    robot: &D,
-    prop: &Propagator,
+    steering: &Steering<D>,
     policy: &mut P,
-    settings: &SteerSettings,
     x: &[Real; NX],
     goal: &[Real; NX],
 ) -> ([Real; NX], [Real; NU])
@@ -31,6 +29,11 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
+    let Steering {
+        robot,
+        prop,
+        settings,
+    } = steering;
     let mut u = policy.control(x, goal);
     for (ui, (lo, hi)) in u.iter_mut().zip(robot.control_bounds()) {
         *ui = if ui.is_nan() { lo } else { ui.clamp(lo, hi) };

@@ -56,7 +56,17 @@ fn retargeting_corrects_a_systematic_miss() {
             ..SteerSettings::default()
         };
         let mut pol = Short { short, calls: 0 };
-        let r = rollout(&d, &p, &mut pol, &st, &[0.0; 4], &goal).unwrap();
+        let r = rollout(
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
+            &mut pol,
+            &[0.0; 4],
+            &goal,
+        )
+        .unwrap();
         let miss = distance(&d, r.states.last().unwrap(), &goal);
         (r, miss, pol.calls)
     };
@@ -103,7 +113,17 @@ fn symmetric_images_steer_where_the_policy_misses() {
                 self.0.control(x, g)
             }
         }
-        rollout(&d, &p, &mut Dyn(pol), &st, &[0.0; 4], goal).unwrap()
+        rollout(
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
+            &mut Dyn(pol),
+            &[0.0; 4],
+            goal,
+        )
+        .unwrap()
     };
     // The goal a hair to the left: the policy stops short, its mirror
     // image (which sees the goal to its right) arrives, and is kept.
@@ -151,12 +171,24 @@ fn steer_work_is_reused_without_leftovers() {
     ];
     let mut work = SteerWork::<4, 2>::new();
     for g in &goals {
-        let fresh = rollout(&d, &p, &mut Lopsided, &st, &[0.0; 4], g).unwrap();
-        let reused = rollout_in(
-            &d,
-            &p,
+        let fresh = rollout(
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
             &mut Lopsided,
-            &st,
+            &[0.0; 4],
+            g,
+        )
+        .unwrap();
+        let reused = rollout_in(
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
+            &mut Lopsided,
             &[0.0; 4],
             g,
             &mut |_| true,
@@ -165,10 +197,12 @@ fn steer_work_is_reused_without_leftovers() {
         assert_eq!(reused.map(|r| r.clone()), Some(fresh));
     }
     let none = rollout_in(
-        &d,
-        &p,
+        &Steering {
+            robot: d,
+            prop: p,
+            settings: st,
+        },
         &mut Lopsided,
-        &st,
         &[0.0; 4],
         &[0.0; 4],
         &mut |_| true,
@@ -192,10 +226,12 @@ fn an_ensemble_keeps_its_best_members_rollout() {
     let mut work = SteerWork::<4, 2>::new();
     let mut run = |members: &mut [Short]| {
         rollout_ensemble_in(
-            &d,
-            &p,
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
             members,
-            &st,
             &[0.0; 4],
             &goal,
             &mut |_| true,
@@ -206,10 +242,12 @@ fn an_ensemble_keeps_its_best_members_rollout() {
     };
     let alone = |short: Real| {
         rollout(
-            &d,
-            &p,
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
             &mut Short { short, calls: 0 },
-            &st,
             &[0.0; 4],
             &goal,
         )
@@ -306,7 +344,17 @@ fn steering_backwards_in_time_replays_from_the_start() {
             reversed,
             ..SteerSettings::default()
         };
-        rollout(&d, &p, &mut ShortAhead, &st, &[0.0; 4], &goal).unwrap()
+        rollout(
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
+            &mut ShortAhead,
+            &[0.0; 4],
+            &goal,
+        )
+        .unwrap()
     };
     // Forward the policy stops short; the reversed query (from the
     // goal back to the start, driven in reverse) it drives exactly, and
@@ -333,10 +381,12 @@ fn rollout_stops_at_the_goal() {
     let d = Dubins::default();
     let p = Propagator::default();
     let r = rollout(
-        &d,
-        &p,
+        &Steering {
+            robot: d,
+            prop: p,
+            settings: SteerSettings::default(),
+        },
         &mut BangBang,
-        &SteerSettings::default(),
         &[0.0; 4],
         &[4.0, 0.0, 0.0, 0.0],
     )
@@ -427,7 +477,17 @@ fn safety_filter_keeps_a_reckless_quadrotor_within_bounds() {
     let mut x = hover;
     let mut left = false;
     for _ in 0..100 {
-        x = policy_step(&q, &p, &mut Reckless, &onestep, &x, &goal).0;
+        x = policy_step(
+            &Steering {
+                robot: q,
+                prop: p,
+                settings: onestep,
+            },
+            &mut Reckless,
+            &x,
+            &goal,
+        )
+        .0;
         left |= !held(&x);
     }
     assert!(left, "{x:?}");
@@ -438,7 +498,16 @@ fn safety_filter_keeps_a_reckless_quadrotor_within_bounds() {
     let mut x = hover;
     let mut untouched = 0;
     for _ in 0..100 {
-        let (y, u) = policy_step(&q, &p, &mut Reckless, &onestep, &x, &goal);
+        let (y, u) = policy_step(
+            &Steering {
+                robot: q,
+                prop: p,
+                settings: onestep,
+            },
+            &mut Reckless,
+            &x,
+            &goal,
+        );
         assert!(held(&y), "{y:?}");
         untouched += (u == Reckless.control(&x, &goal)) as usize;
         x = y;
@@ -473,10 +542,12 @@ fn degenerate_queries_and_settings() {
     let d = Dubins::default();
     let p = Propagator::default();
     assert!(rollout(
-        &d,
-        &p,
+        &Steering {
+            robot: d,
+            prop: p,
+            settings: SteerSettings::default()
+        },
         &mut BangBang,
-        &SteerSettings::default(),
         &[1.0; 4],
         &[1.0; 4]
     )
