@@ -6,10 +6,8 @@ use s3f_core::model::Model;
 use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::{distance, in_bounds, validate_state};
-use s3f_core::steer::refine::{refine_rollout, RefineSettings, RefineWork};
-use s3f_core::steer::{
-    policy_step, rollout_ensemble_in, Policy, SteerSettings, SteerWork, Steering,
-};
+use s3f_core::steer::refine::RefineSettings;
+use s3f_core::steer::{policy_step, steer_policies, Policy, SteerScratch, SteerSettings, Steering};
 use std::time::Instant;
 
 /// Load `blob` for robot `D` (encoding, sizes and checksum checked).
@@ -148,23 +146,22 @@ impl Options {
 /// The onboard steering's scratch memory (rollouts and refinement), boxed:
 /// one per thread, reused across queries.
 pub struct Work<const NX: usize, const NU: usize> {
-    /// The rollouts'.
-    pub steer: SteerWork<NX, NU>,
-    /// The refinement's.
-    pub refine: RefineWork<NX, NU>,
+    /// s3f-core's.
+    pub scratch: SteerScratch<NX, NU>,
 }
 
 impl<const NX: usize, const NU: usize> Work<NX, NU> {
     /// Fresh scratch memory on the heap.
     pub fn boxed() -> Box<Self> {
         Box::new(Self {
-            steer: SteerWork::new(),
-            refine: RefineWork::new(),
+            scratch: SteerScratch::new(),
         })
     }
 }
 
-/// Steer from `start` to `goal` with s3f-core's rollout (the onboard code).
+/// Steer from `start` to `goal` with s3f-core's steering call
+/// (`steer_policies`, the onboard code `PolicySteer` runs), always refined
+/// under `o.refine` (off by default).
 pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     ms: &Models<'_>,
@@ -186,16 +183,20 @@ pub fn steer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| anyhow!("{e}"))?;
     let t0 = Instant::now();
-    let Work { steer, refine } = work;
     let steering = Steering {
         robot,
         prop,
         settings: st,
     };
-    let mut r = rollout_ensemble_in(&steering, &mut policies, &xa, &xb, &mut |_| true, steer);
-    if let Some(r) = r.as_deref_mut() {
-        refine_rollout(&steering, &o.refine, &xa, &xb, r, refine);
-    }
+    let r = steer_policies(
+        &steering,
+        Some(&o.refine),
+        &mut policies,
+        &xa,
+        &xb,
+        &mut |_| true,
+        &mut work.scratch,
+    );
     let secs = t0.elapsed().as_secs_f64();
     let ds = distance(&robot, &xa, &xb) as f64;
     let (end, duration, admissible) = match &r {

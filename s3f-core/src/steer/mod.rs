@@ -23,7 +23,8 @@
 //!   (not in the paper): aim-point corrections, symmetric images
 //!   ([`Conjugate`]), backwards-in-time candidates, ensembles of models
 //!   ([`rollout`], [`rollout_in`], [`rollout_ensemble_in`]);
-//! - `policy_steer`: [`PolicySteer`], all of it behind the planners'
+//! - `policy_steer`: one steering call ([`steer_policies`], into a
+//!   [`SteerScratch`]), and [`PolicySteer`], all of it behind the planners'
 //!   [`crate::edge::Steer`] trait.
 
 mod candidates;
@@ -34,7 +35,7 @@ mod settings;
 mod step;
 
 pub use candidates::{rollout, rollout_ensemble_in, rollout_in, Conjugate, MAX_ENSEMBLE};
-pub use policy_steer::PolicySteer;
+pub use policy_steer::{steer_policies, PolicySteer, SteerScratch};
 pub use rollout::{cut, RewardCut, Rollout, SteerWork};
 pub use settings::{SteerSettings, Steering};
 pub use step::{bounded_step, policy_step, safe_step, Policy};
