@@ -13,6 +13,7 @@
 #![deny(missing_docs)]
 
 pub mod collision;
+pub mod edge;
 pub mod error;
 pub mod integrate;
 pub mod map;
@@ -20,7 +21,6 @@ pub mod mlp;
 pub mod model;
 pub mod planner;
 pub mod policy;
-pub mod refine;
 pub mod rng;
 pub mod robot;
 pub mod space;

@@ -19,11 +19,14 @@ pub mod loss;
 pub mod net;
 pub mod samples;
 
+mod checkpoint;
+
 use crate::dataset::{files_in, read_log, Entry};
 use crate::steering;
 use anyhow::{bail, ensure, Context, Result};
+use checkpoint::{load_checkpoint, save_checkpoint, Checkpoint};
 use indicatif::{ProgressBar, ProgressStyle};
-use loss::{sample_loss, Supervise};
+use loss::{Loss, Supervise};
 use net::{Adam, Net};
 use rayon::prelude::*;
 use s3f_core::integrate::Propagator;
@@ -32,7 +35,7 @@ use s3f_core::policy::{encode_as, input_len, MlpPolicy};
 use s3f_core::rng::Rng;
 use s3f_core::robot::Dynamics;
 use s3f_core::space::{distance, validate_state};
-use s3f_core::steer::SteerSettings;
+use s3f_core::steer::{cut, SteerSettings, Steering};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -274,137 +277,6 @@ pub fn read_dataset(dir: &Path, robot: &str) -> Result<Vec<Entry>> {
     Ok(all)
 }
 
-const CKPT_MAGIC: &[u8; 8] = b"S3FCKPT1";
-
-struct Checkpoint {
-    epoch: usize,
-    net: Net,
-    adam: Adam,
-    best: Option<(usize, f64, Net)>,
-}
-
-fn put_vecs(b: &mut Vec<u8>, v: &[Vec<f32>]) {
-    b.extend((v.len() as u64).to_le_bytes());
-    for x in v {
-        b.extend((x.len() as u64).to_le_bytes());
-        for f in x {
-            b.extend(f.to_le_bytes());
-        }
-    }
-}
-
-struct Cur<'a>(&'a [u8], usize);
-impl Cur<'_> {
-    fn take(&mut self, n: usize) -> Result<&[u8]> {
-        let s = self
-            .0
-            .get(self.1..self.1 + n)
-            .context("checkpoint is truncated")?;
-        self.1 += n;
-        Ok(s)
-    }
-    fn u64(&mut self) -> Result<u64> {
-        Ok(u64::from_le_bytes(self.take(8)?.try_into()?))
-    }
-    fn vecs(&mut self) -> Result<Vec<Vec<f32>>> {
-        let n = self.u64()? as usize;
-        ensure!(n < 64, "checkpoint is malformed");
-        (0..n)
-            .map(|_| {
-                let m = self.u64()? as usize;
-                let b = self.take(4 * m)?;
-                Ok(b.chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect())
-            })
-            .collect()
-    }
-}
-
-fn save_checkpoint(path: &Path, fp: &str, c: &Checkpoint) -> Result<()> {
-    let mut b = CKPT_MAGIC.to_vec();
-    b.extend((fp.len() as u64).to_le_bytes());
-    b.extend(fp.as_bytes());
-    b.extend((c.epoch as u64).to_le_bytes());
-    put_vecs(&mut b, &c.net.params);
-    put_vecs(&mut b, &c.adam.m);
-    put_vecs(&mut b, &c.adam.v);
-    b.extend(c.adam.t.to_le_bytes());
-    match &c.best {
-        Some((e, k, n)) => {
-            b.push(1);
-            b.extend((*e as u64).to_le_bytes());
-            b.extend(k.to_le_bytes());
-            put_vecs(&mut b, &n.params);
-        }
-        None => b.push(0),
-    }
-    b.extend(crc32fast::hash(&b).to_le_bytes());
-    // Write then rename: a kill mid-write leaves the previous checkpoint.
-    let tmp = path.with_extension("ckpt.tmp");
-    std::fs::write(&tmp, &b)?;
-    std::fs::rename(&tmp, path)?;
-    Ok(())
-}
-
-fn load_checkpoint(path: &Path, fp: &str, widths: &[usize]) -> Result<Checkpoint> {
-    let b = std::fs::read(path)?;
-    ensure!(
-        b.len() > 12 && &b[..8] == CKPT_MAGIC,
-        "{} is not a checkpoint",
-        path.display()
-    );
-    let (body, crc) = b.split_at(b.len() - 4);
-    ensure!(
-        crc32fast::hash(body).to_le_bytes() == crc,
-        "{} is corrupted (checksum)",
-        path.display()
-    );
-    let mut c = Cur(body, 8);
-    let n = c.u64()? as usize;
-    let got = std::str::from_utf8(c.take(n)?)?.to_string();
-    ensure!(
-        got == fp,
-        "{} was written with other settings or data ({got}); remove it or match them",
-        path.display()
-    );
-    let epoch = c.u64()? as usize;
-    let mk = |p: Vec<Vec<f32>>| Net {
-        widths: widths.to_vec(),
-        params: p,
-    };
-    let net = mk(c.vecs()?);
-    let adam = Adam {
-        m: c.vecs()?,
-        v: c.vecs()?,
-        t: c.u64()?,
-    };
-    let best = match c.take(1)?[0] {
-        1 => {
-            let e = c.u64()? as usize;
-            let k = f64::from_le_bytes(c.take(8)?.try_into()?);
-            Some((e, k, mk(c.vecs()?)))
-        }
-        _ => None,
-    };
-    let ok = |p: &[Vec<f32>]| {
-        p.len() + 1 == widths.len()
-            && p.iter()
-                .zip(widths.windows(2))
-                .all(|(l, w)| l.len() == w[0] * w[1] + w[1])
-    };
-    ensure!(
-        ok(&net.params) && ok(&adam.m) && ok(&adam.v),
-        "checkpoint sizes do not match the network"
-    );
-    Ok(Checkpoint {
-        epoch,
-        net,
-        adam,
-        best,
-    })
-}
-
 /// A validation query in the onboard number type.
 struct ValQuery<const NX: usize> {
     start: [f32; NX],
@@ -429,18 +301,18 @@ fn val_candidates<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: 
         .par_iter()
         .map(|q| {
             let mut p = MlpPolicy::new(robot, &m, false).map_err(|e| anyhow::anyhow!("{e}"))?;
-            let st = SteerSettings::default();
-            let mut out = vec![steering::distances(
-                &robot, prop, &mut p, &st, steps, &q.start, &q.goal,
-            )];
+            let st = Steering {
+                robot,
+                prop: *prop,
+                settings: SteerSettings::default(),
+            };
+            let mut out = vec![steering::distances(&st, &mut p, steps, &q.start, &q.goal)];
             let images = D::SYMMETRIES
                 .iter()
                 .filter(|m| symmetric && !m.reverses_time);
             for sym in images {
                 let mut c = s3f_core::steer::Conjugate::<D, _, NX, NU>::new(&mut p, sym);
-                out.push(steering::distances(
-                    &robot, prop, &mut c, &st, steps, &q.start, &q.goal,
-                ));
+                out.push(steering::distances(&st, &mut c, steps, &q.start, &q.goal));
             }
             Ok(out)
         })
@@ -463,12 +335,7 @@ fn score_candidates<const NX: usize>(
         .map(|(cands, &dsq)| {
             let mut best: Option<(f32, &Vec<f32>)> = None;
             for d in cands {
-                let k = steering::cut(d, dsq, tau, s);
-                let r = if k == 0 {
-                    f32::NEG_INFINITY
-                } else {
-                    s.reward(dsq, d[k - 1], k as f32 * tau)
-                };
+                let r = cut(s, dsq, tau, d.iter().copied()).reward;
                 if best.is_none_or(|(b, _)| r > b) {
                     best = Some((r, d));
                 }
@@ -619,7 +486,7 @@ fn score<const NX: usize>(
 ) -> SteerScore {
     let (mut reach, mut cost) = (0usize, 0usize);
     for ((dq, q), &dsq) in d.iter().zip(queries).zip(ds) {
-        let k = steering::cut(dq, dsq, tau, s);
+        let k = cut(s, dsq, tau, dq.iter().copied()).steps;
         let df = if k == 0 { dsq } else { dq[k - 1] };
         if df <= 0.1 * dsq {
             reach += 1;
@@ -682,14 +549,14 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     tr.extend(images.iter());
     let tau = s.prop.tau as f64;
     let substeps = s.prop.substeps as usize;
-    ensure!(
-        (0.0..=1.0).contains(&s.subgoal),
-        "the sub-goal fraction must be in [0, 1]"
-    );
-    ensure!(
-        s.state_noise.is_finite() && s.state_noise >= 0.0,
-        "the state noise must be finite and non-negative"
-    );
+    let sampling = samples::Sampling {
+        tau,
+        per_traj: s.samples_per_traj,
+        subgoal: s.subgoal,
+        noise: s.state_noise,
+        seed: s.seed,
+    };
+    sampling.validate()?;
     ensure!(
         s.bound_weight.is_finite() && s.bound_weight >= 0.0,
         "the bound weight must be finite and non-negative"
@@ -703,19 +570,17 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         "the control weight must be finite and non-negative"
     );
     let draw = |seed: u64| {
-        samples::build::<D, NX, NU>(
-            robot,
-            &tr,
-            tau,
-            s.samples_per_traj,
-            s.subgoal,
-            s.state_noise,
-            seed,
-        )
+        samples::build::<D, NX, NU>(robot, &tr, &samples::Sampling { seed, ..sampling })
     };
     let train_s = draw(s.seed);
     // Validation keeps the real task: the trajectory's own goal.
-    let val_s = samples::build::<D, NX, NU>(robot, &va, tau, 16, 0.0, 0.0, s.seed ^ 1);
+    let val_sampling = samples::Sampling {
+        tau,
+        per_traj: 16,
+        seed: s.seed ^ 1,
+        ..samples::Sampling::default()
+    };
+    let val_s = samples::build::<D, NX, NU>(robot, &va, &val_sampling);
     let mut tr_in = encode_all::<D, NX, NU>(&train_s, s.encoding, n_in);
     let mut va_in = encode_all::<D, NX, NU>(&val_s, s.encoding, n_in);
     let n = train_s.len(NX);
@@ -824,11 +689,13 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     bar.set_position((ck.epoch * batches) as u64);
     const CHUNK: usize = 64;
     let lf = LossFn {
-        robot: &robot,
-        weights: s.supervise.weights(s.control_weight),
-        bound_weight: s.bound_weight,
-        tau,
-        substeps,
+        loss: Loss {
+            robot: &robot,
+            weights: s.supervise.weights(s.control_weight),
+            bound_weight: s.bound_weight,
+            tau,
+            substeps,
+        },
         n_in,
     };
     let first_epoch = ck.epoch;
@@ -959,14 +826,10 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     })
 }
 
-/// What every loss evaluation shares: the robot, the supervision, the
-/// integration and the input width.
+/// The loss of every sample (s3f's [`Loss`]) over encoded batches of
+/// `n_in` inputs.
 struct LossFn<'r, D> {
-    robot: &'r D,
-    weights: (f64, f64),
-    bound_weight: f64,
-    tau: f64,
-    substeps: usize,
+    loss: Loss<'r, D>,
     n_in: usize,
 }
 
@@ -997,18 +860,9 @@ impl<D> LossFn<'_, D> {
             let ua: [f64; NU] = core::array::from_fn(|i| data.u_avg[r * NU + i]);
             let w = data.weight.get(r).copied().unwrap_or(1.0);
             let dyj = &mut dy[j * NU..(j + 1) * NU];
-            let l = sample_loss(
-                self.robot,
-                self.weights,
-                self.bound_weight,
-                self.tau,
-                self.substeps,
-                &y[j * NU..(j + 1) * NU],
-                &xs,
-                &tg,
-                &ua,
-                dyj,
-            );
+            let l = self
+                .loss
+                .sample(&y[j * NU..(j + 1) * NU], &xs, &tg, &ua, dyj);
             if w != 1.0 {
                 dyj.iter_mut().for_each(|d| *d *= w as f32);
             }
