@@ -7,7 +7,9 @@ use clap::{Args, Parser, Subcommand};
 use host_tools::collocation::Settings;
 use host_tools::dataset;
 use host_tools::io::map::load_map;
-use host_tools::io::problems::{generate, read_problems, write_problem_set, GenSettings};
+use host_tools::io::problems::{
+    free_rest_state, generate, read_problems, write_problem_set, GenSettings,
+};
 use host_tools::nlp::{median_p95, solve_pair};
 use host_tools::pairs::{parse_pairs, random_pair};
 use host_tools::plot::{plan_svg, PlanPicture};
@@ -16,10 +18,8 @@ use host_tools::run::{run, with_big_stack, PlannerKind, Report, RunSettings};
 use host_tools::{with_robot, HostMap};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
-use s3f_core::collision::state_valid;
 use s3f_core::map::{cells_connected, CaSettings};
 use s3f_core::planner::Propagation;
-use s3f_core::robot::Dynamics;
 use s3f_core::Real;
 use std::io::Write;
 use std::path::PathBuf;
@@ -395,36 +395,6 @@ fn parse_state(s: &str, robot: RobotKind, what: &str) -> Result<Vec<Real>> {
     Ok(vals)
 }
 
-/// A free state at rest near (x, 0), searching outward in y, for the defaults.
-fn default_state<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
-    robot: D,
-    map: &HostMap,
-    x: Real,
-    heading: Real,
-) -> Option<Vec<Real>> {
-    for k in 0..100 {
-        let dy = (k as Real) * 0.1;
-        for y in [dy, -dy] {
-            let mut s = [0.0; NX];
-            s[0] = x;
-            s[1] = y;
-            if NX == 12 {
-                s[2] = 1.5;
-                s[8] = heading;
-            } else {
-                s[2] = heading;
-                if NX == 5 {
-                    s[4] = heading;
-                }
-            }
-            if state_valid(&robot, &map.view(), &s) {
-                return Some(s.to_vec());
-            }
-        }
-    }
-    None
-}
-
 fn cmd_plan(a: PlanArgs) -> Result<()> {
     let map = match &a.map {
         Some(p) => load_map(p).with_context(|| format!("cannot load map {}", p.display()))?,
@@ -433,13 +403,13 @@ fn cmd_plan(a: PlanArgs) -> Result<()> {
     let robot = a.robot;
     let start = match &a.start {
         Some(s) => parse_state(s, robot, "--start")?,
-        None => with_robot!(robot, |r| default_state(r, &map, -4.3, 0.0))
+        None => with_robot!(robot, |r| free_rest_state(r, &map, -4.3, 0.0))
             .context("no free default start on this map; pass --start")?,
     };
     let goal = match &a.goal {
         Some(s) => parse_state(s, robot, "--goal")?,
         None => {
-            let g = with_robot!(robot, |r| default_state(r, &map, 4.3, 0.0))
+            let g = with_robot!(robot, |r| free_rest_state(r, &map, 4.3, 0.0))
                 .context("no free default goal on this map; pass --goal")?;
             let v = map.view();
             let (ca, ra) = v.cell_of(start[0], start[1]);

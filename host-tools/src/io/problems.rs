@@ -167,6 +167,27 @@ pub fn rest_state(robot: RobotKind, rng: &mut Rng) -> Vec<Real> {
     }
 }
 
+/// A collision-free state at rest with `heading` near (x, 0), searching
+/// outward in y in steps of 0.1 m (the default start and goal of `s3f
+/// plan`); `None` if the whole line x = const is blocked.
+pub fn free_rest_state<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    map: &HostMap,
+    x: Real,
+    heading: Real,
+) -> Option<Vec<Real>> {
+    for k in 0..100 {
+        let dy = (k as Real) * 0.1;
+        for y in [dy, -dy] {
+            let s = robot.rest_state(x, y, heading);
+            if state_valid(&robot, &map.view(), &s) {
+                return Some(s.to_vec());
+            }
+        }
+    }
+    None
+}
+
 fn valid_on<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     map: &HostMap,
@@ -301,6 +322,33 @@ mod tests {
         assert!(e.msg.contains("value 6"));
         let e = parse_problems("m.txt dubins 1 2 0 0 3 NaN 0 0\n", base, "p.txt").unwrap_err();
         assert!(e.msg.contains("not finite"));
+    }
+
+    #[test]
+    fn default_states_rest_where_asked() {
+        use s3f_core::robot::{DimKind, Dubins, Quadrotor, Trailer};
+        fn check<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(r: D) -> Vec<Real> {
+            let mut map = HostMap::new(30).unwrap();
+            // Block (-4.3, 0): the state found is the nearest free one up or down.
+            let v = map.view();
+            let (c, row) = v.cell_of(-4.3, 0.0);
+            map.set(c as usize, row as usize, s3f_core::map::FULL)
+                .unwrap();
+            let s = free_rest_state(r, &map, -4.3, 0.5).unwrap();
+            assert_eq!(s[0], -4.3);
+            assert!(s[1].abs() > 0.1 && s[1].abs() < 1.0, "{s:?}");
+            for (v, k) in s.iter().zip(D::KINDS) {
+                if matches!(k, DimKind::Velocity | DimKind::Rate) {
+                    assert_eq!(*v, 0.0);
+                }
+            }
+            s
+        }
+        assert_eq!(check(Dubins::default())[2], 0.5);
+        let t = check(Trailer::default());
+        assert_eq!((t[2], t[4]), (0.5, 0.5));
+        let q = check(Quadrotor::default());
+        assert_eq!((q[2], q[6], q[7], q[8]), (1.5, 0.0, 0.0, 0.5));
     }
 
     #[test]

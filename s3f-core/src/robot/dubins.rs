@@ -50,6 +50,10 @@ impl Dynamics<4, 2> for Dubins {
         [(-1.0, 1.0), (-1.0, 1.0)]
     }
 
+    fn rest_state(&self, x: Real, y: Real, heading: Real) -> [Real; 4] {
+        [x, y, heading, 0.0]
+    }
+
     fn footprint(&self, x: &[Real; 4]) -> Footprint {
         Footprint::Discs {
             centers: [[x[0], x[1]], [0.0, 0.0]],

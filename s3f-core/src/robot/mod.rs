@@ -93,6 +93,11 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
         [0.0; NU]
     }
 
+    /// A state at rest at (x, y) facing `heading` (yaw), as a problem's
+    /// start or goal: every velocity and rate zero, a trailer aligned with
+    /// its tractor, a quadrotor level at 1.5 m.
+    fn rest_state(&self, x: Real, y: Real, heading: Real) -> [Real; NX];
+
     /// A backup controller for the steering's safety filter
     /// ([`crate::steer::safe_step`]): a simple feedback that brings the robot
     /// toward rest while keeping its velocity and rate bounds, used to check

@@ -172,6 +172,12 @@ impl Dynamics<12, 4> for Quadrotor {
         [(1.994, 10.095); 4]
     }
 
+    fn rest_state(&self, x: Real, y: Real, heading: Real) -> [Real; 12] {
+        let mut s = [0.0; 12];
+        (s[0], s[1], s[2], s[8]) = (x, y, 1.5, heading);
+        s
+    }
+
     fn footprint(&self, x: &[Real; 12]) -> Footprint {
         Footprint::Sphere {
             center: [x[0], x[1], x[2]],

@@ -75,6 +75,10 @@ impl Dynamics<5, 2> for Trailer {
         [(-1.0, 1.0), (-p, p)]
     }
 
+    fn rest_state(&self, x: Real, y: Real, heading: Real) -> [Real; 5] {
+        [x, y, heading, 0.0, heading]
+    }
+
     fn footprint(&self, x: &[Real; 5]) -> Footprint {
         let (s, co) = libm::sincosf(x[4]);
         Footprint::Discs {
