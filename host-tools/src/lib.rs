@@ -1,17 +1,24 @@
 //! # host-tools
 //!
 //! The host (std) side of s3f: text and BARN map files, problem files,
-//! planner runs with wall-clock limits, benchmarks writing CSV, and plots.
-//! The `s3f` binary (`src/main.rs`) is a thin clap front end over this crate.
+//! planner runs with wall-clock or iteration budgets, the benchmark
+//! harness, NLP solves and datasets, training and evaluation of S3F models,
+//! and plots. The `s3f` binary (`src/cli/`) is a thin clap front end over
+//! this crate: each command parses its arguments and calls in here.
 
+pub mod bench;
 pub mod collocation;
 pub mod dagger;
 pub mod dataset;
+pub mod dataset_gen;
+pub mod eval;
 pub mod io;
 pub mod nlp;
 pub mod nlp_steer;
 pub mod pairs;
+pub mod par;
 pub mod plot;
+pub mod references;
 pub mod robot;
 pub mod run;
 pub mod steering;

@@ -1,10 +1,13 @@
 //! One boundary-value solve per pair, reported in plain vectors for the CLI
-//! and the dataset writer.
+//! and the dataset writer; many of them in parallel, as `s3f nlp` writes
+//! and summarises them.
 
 use crate::collocation::{solve, timed, Settings};
 use crate::pairs::Pair;
 use crate::robot::RobotKind;
+use anyhow::{Context, Result};
 use s3f_core::robot::Dynamics;
+use std::path::Path;
 
 /// What one solve produced.
 #[derive(Clone, Debug, PartialEq)]
@@ -86,4 +89,87 @@ pub fn median_p95(v: &[f64]) -> Option<(f64, f64)> {
     s.sort_by(|a, b| a.total_cmp(b));
     let q = |p: f64| s[((p * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1];
     Some((q(0.5), q(0.95)))
+}
+
+/// Solve every pair on `threads` workers (`None`: all cores) behind a
+/// progress bar; results in the pairs' order.
+pub fn solve_pairs(
+    robot: RobotKind,
+    pairs: &[Pair],
+    s: &Settings,
+    threads: Option<usize>,
+) -> Result<Vec<NlpResult>> {
+    let mut out = vec![None; pairs.len()];
+    crate::par::solve_all(
+        pairs,
+        threads,
+        &format!("nlp {robot}"),
+        |p| solve_pair(robot, p, s),
+        |i, _, r| {
+            let ok = r.status == "converged";
+            out[i] = Some(r);
+            Ok(ok)
+        },
+    )?;
+    Ok(out.into_iter().flatten().collect())
+}
+
+/// Write results as `s3f nlp`'s CSV: `index,status,tf,solve_s,iterations`,
+/// then the reached state (empty unless converged).
+pub fn write_csv(path: &Path, robot: RobotKind, results: &[NlpResult]) -> Result<()> {
+    let mut w =
+        csv::Writer::from_path(path).with_context(|| format!("cannot write {}", path.display()))?;
+    let mut header: Vec<String> = ["index", "status", "tf", "solve_s", "iterations"]
+        .map(String::from)
+        .to_vec();
+    header.extend(robot.state_names().iter().map(|n| n.to_string()));
+    w.write_record(&header)?;
+    for (i, r) in results.iter().enumerate() {
+        let mut row = vec![
+            i.to_string(),
+            r.status.to_string(),
+            r.tf.map_or(String::new(), |t| format!("{t:.6}")),
+            format!("{:.6}", r.solve_s),
+            r.iterations.to_string(),
+        ];
+        match &r.reached {
+            Some(x) => row.extend(x.iter().map(|v| format!("{v:.6}"))),
+            None => row.extend(std::iter::repeat_n(String::new(), robot.nx())),
+        }
+        w.write_record(&row)?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// The results in words: how many converged, by status, and solve times.
+pub fn describe(robot: RobotKind, results: &[NlpResult]) -> String {
+    let n = results.len();
+    let conv: Vec<f64> = results
+        .iter()
+        .filter(|r| r.status == "converged")
+        .map(|r| r.solve_s)
+        .collect();
+    let all: Vec<f64> = results.iter().map(|r| r.solve_s).collect();
+    let mut by_status: std::collections::BTreeMap<&str, usize> = Default::default();
+    for r in results {
+        *by_status.entry(r.status).or_default() += 1;
+    }
+    let mut text = format!(
+        "{robot}: {} of {n} converged ({:.1}%); {}",
+        conv.len(),
+        100.0 * conv.len() as f64 / n.max(1) as f64,
+        by_status
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    if let Some((m, p)) = median_p95(&all) {
+        text += &format!("\nsolve time over all pairs: median {m:.3} s, p95 {p:.3} s");
+    }
+    if let Some((m, p)) = median_p95(&conv) {
+        text += &format!("\nsolve time of converged pairs: median {m:.3} s, p95 {p:.3} s");
+    }
+    text
 }

@@ -1,0 +1,63 @@
+//! `s3f bench`: a planner on every problem of a file (`host_tools::bench`).
+
+use crate::opts::PlannerOpts;
+use anyhow::Result;
+use clap::Args;
+use host_tools::bench::{bench, check_problems, Outputs};
+use host_tools::io::problems::read_problems;
+use host_tools::run::PlannerKind;
+use std::io::Write;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// Planner.
+    #[arg(long, value_enum)]
+    planner: PlannerKind,
+    /// Problems file.
+    #[arg(long)]
+    problems: PathBuf,
+    /// Wall-clock seconds per problem.
+    #[arg(long, default_value_t = 10.0)]
+    time: f64,
+    /// Results CSV.
+    #[arg(long, default_value = "results.csv")]
+    out: PathBuf,
+    /// Best-cost trace CSV (a row per improvement).
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    /// Best solutions CSV (piecewise-constant controls).
+    #[arg(long)]
+    solutions: Option<PathBuf>,
+    #[command(flatten)]
+    opts: PlannerOpts,
+}
+
+pub fn run(a: BenchArgs) -> Result<()> {
+    let problems = read_problems(&a.problems)?;
+    check_problems(&problems, a.planner, &a.problems)?;
+    let settings = a.opts.settings_for(problems[0].robot, a.planner, a.time)?;
+    let out = Outputs {
+        results: a.out.clone(),
+        trace: a.trace.clone(),
+        solutions: a.solutions.clone(),
+    };
+    let n = problems.len();
+    let summary = bench(&problems, &a.problems, &settings, &out, |i, _, solved| {
+        print!("\r[{}/{}] {} solved so far", i + 1, n, solved);
+        std::io::stdout().flush()?;
+        Ok(())
+    })?;
+    println!();
+    println!(
+        "{}: failure rate {:.1}% ({} of {n} unsolved), median time to first solution {}",
+        a.planner.name(),
+        summary.failure_rate(),
+        n - summary.solved,
+        summary
+            .median_first()
+            .map_or("n/a".to_string(), |m| format!("{m:.3} s"))
+    );
+    println!("wrote {}", a.out.display());
+    Ok(())
+}

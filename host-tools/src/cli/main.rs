@@ -1,0 +1,89 @@
+//! `s3f`: plan, generate problems, benchmark planners, make datasets, train
+//! and evaluate S3F models. Each command's module parses its arguments and
+//! calls the `host_tools` library, which does the work.
+
+mod bench;
+mod blob;
+mod dataset;
+mod eval_steer;
+mod nlp;
+mod opts;
+mod plan;
+mod problems;
+mod steer;
+mod train;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "s3f",
+    version,
+    about = "Kinodynamic planning with learned steering functions (S3F)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Plan once and draw the tree and path (defaults: dubins, generated map).
+    Plan(plan::PlanArgs),
+    /// Generate BARN-style maps and a problems file.
+    Problems(problems::ProblemsArgs),
+    /// Run a planner on every problem of a file and write CSV results.
+    Bench(bench::BenchArgs),
+    /// Solve minimum-time boundary value problems by collocation.
+    Nlp(nlp::NlpArgs),
+    /// Generate a dataset of optimal trajectories (or `merge`, `stats`).
+    Dataset(dataset::DatasetArgs),
+    /// Train an S3F policy on a dataset and write a model blob.
+    Train(train::TrainArgs),
+    /// Evaluate models against NLP optima on fresh random pairs (CSV, CDF plots).
+    EvalSteer(eval_steer::EvalArgs),
+    /// Rewrite a model blob with fixed-point weights of another width (8 or
+    /// 16 bits), from its f32 weights; also upgrades a format-2 blob.
+    Requantize(blob::RequantizeArgs),
+    /// Drop a model blob's f32 network: a fixed-point-only blob (about a
+    /// third of the bytes at int16) for an MCU without an FPU.
+    Strip(blob::StripArgs),
+    /// Choose a model's reward settings (alpha, beta, mu) anew on fresh
+    /// trajectories under the deployed steering; the network is untouched.
+    Retune(train::RetuneArgs),
+    /// Steer with a model between the pairs of a file (CSV of end states).
+    Steer(steer::SteerArgs),
+    /// States a model's rollouts visit, paired with their goals (a pairs
+    /// file for `dataset --pairs`: DAgger-style data aggregation).
+    Dagger(steer::DaggerArgs),
+}
+
+fn main() {
+    // A closed pipe (`s3f dataset stats | head`) ends the process quietly, as
+    // for any Unix filter, instead of println! panicking on EPIPE.
+    #[cfg(unix)]
+    // SAFETY: called first thing, before any thread exists; SIG_DFL is a
+    // valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+    let cli = Cli::parse();
+    let r = match cli.cmd {
+        Cmd::Plan(a) => plan::run(a),
+        Cmd::Problems(a) => problems::run(a),
+        Cmd::Bench(a) => bench::run(a),
+        Cmd::Nlp(a) => nlp::run(a),
+        Cmd::Dataset(a) => dataset::run(a),
+        Cmd::Train(a) => train::run(a),
+        Cmd::EvalSteer(a) => eval_steer::run(a),
+        Cmd::Requantize(a) => blob::requantize(a),
+        Cmd::Strip(a) => blob::strip(a),
+        Cmd::Retune(a) => train::retune(a),
+        Cmd::Steer(a) => steer::steer(a),
+        Cmd::Dagger(a) => steer::dagger(a),
+    };
+    if let Err(e) = r {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,302 @@
+//! Options several commands share: NLP solver settings, planner settings
+//! and budgets, how S3F's policy is rolled out, and state values.
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use host_tools::collocation::Settings;
+use host_tools::robot::RobotKind;
+use host_tools::run::{PlannerKind, RunSettings};
+use s3f_core::planner::Propagation;
+use s3f_core::Real;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+#[derive(Args, Clone)]
+pub struct NlpOpts {
+    /// Collocation nodes.
+    #[arg(long, default_value_t = Settings::default().nodes)]
+    nodes: usize,
+    /// Nodes of the multi-start solves.
+    #[arg(long, default_value_t = Settings::default().coarse_nodes)]
+    coarse_nodes: usize,
+    /// Noisy guesses beyond the structured ones.
+    #[arg(long, default_value_t = Settings::default().noisy_guesses)]
+    noisy_guesses: usize,
+    /// Skip the re-solve at twice the nodes.
+    #[arg(long)]
+    no_refine_check: bool,
+    /// Pull every velocity bound in by this fraction of its half range at
+    /// the interior nodes, so optima leave a tracking policy room (0: the
+    /// robot's bounds; the dataset header records it).
+    #[arg(long, default_value_t = 0.0)]
+    velocity_margin: f64,
+}
+
+impl NlpOpts {
+    pub fn settings(&self) -> Settings {
+        Settings {
+            nodes: self.nodes,
+            coarse_nodes: self.coarse_nodes,
+            noisy_guesses: self.noisy_guesses,
+            refine_check: !self.no_refine_check,
+            velocity_margin: self.velocity_margin,
+            ..Settings::default()
+        }
+    }
+}
+
+#[derive(Args, Clone)]
+pub struct PlannerOpts {
+    /// Planner seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Seconds per control step (tau).
+    #[arg(long, default_value_t = 0.05)]
+    tau: Real,
+    /// RK4 sub-steps per control step (also the collision-check resolution).
+    #[arg(long, default_value_t = 2)]
+    substeps: u16,
+    /// Most control steps per random propagation.
+    #[arg(long, default_value_t = 10)]
+    max_steps: u16,
+    /// Random controls tried per extension (best toward the sample is kept).
+    #[arg(long, default_value_t = Propagation::default().control_samples)]
+    control_samples: u16,
+    /// Probability of sampling the goal.
+    #[arg(long, default_value_t = 0.05)]
+    goal_bias: Real,
+    /// SST best-near selection radius (state metric).
+    #[arg(long, default_value_t = s3f_core::planner::SstSettings::default().selection_radius)]
+    selection_radius: Real,
+    /// SST witness pruning radius (state metric).
+    #[arg(long, default_value_t = s3f_core::planner::SstSettings::default().pruning_radius)]
+    pruning_radius: Real,
+    /// Model blob for s3f-rrt* (default: the shipped models/ROBOT.s3f).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Run s3f-rrt*'s policy in fixed point.
+    #[arg(long)]
+    fixed_point: bool,
+    /// Most policy steps per s3f-rrt* steer call.
+    #[arg(long, default_value_t = RunSettings::default().steer_steps)]
+    steer_steps: u16,
+    #[command(flatten)]
+    rollout: RolloutArgs,
+}
+
+/// A file shipped in the repository, `rel` (e.g. `models/dubins.s3f`):
+/// under the current folder, else under the workspace this binary was
+/// built from.
+pub fn shipped(rel: &Path) -> Option<PathBuf> {
+    [
+        rel.to_path_buf(),
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join(rel),
+    ]
+    .into_iter()
+    .find(|p| p.exists())
+}
+
+/// The shipped model of `robot`: `models/ROBOT.s3f` (see [`shipped`]).
+fn shipped_model(robot: RobotKind) -> Option<PathBuf> {
+    shipped(&Path::new("models").join(format!("{robot}.s3f"))).filter(|p| p.is_file())
+}
+
+impl PlannerOpts {
+    /// The planner to use when none is named: S3F-RRT* when a model exists.
+    pub fn default_planner(&self, robot: RobotKind) -> PlannerKind {
+        if self.model.is_some() || shipped_model(robot).is_some() {
+            PlannerKind::S3fRrtStar
+        } else {
+            eprintln!("note: no model for {robot} (models/{robot}.s3f); planning with SST");
+            PlannerKind::Sst
+        }
+    }
+
+    pub fn settings_for(
+        &self,
+        robot: RobotKind,
+        planner: PlannerKind,
+        time: f64,
+    ) -> Result<RunSettings> {
+        let mut s = self.settings(planner, time)?;
+        if planner == PlannerKind::S3fRrtStar {
+            let path = self
+                .model
+                .clone()
+                .or_else(|| shipped_model(robot))
+                .with_context(|| {
+                    format!("s3f-rrt* needs a model: no models/{robot}.s3f, pass --model")
+                })?;
+            let blob = std::fs::read(&path)
+                .with_context(|| format!("cannot read model {}", path.display()))?;
+            s.model = Some(blob.into());
+            s.steering = self.rollout.options(self.fixed_point)?;
+            s.ensemble = self.rollout.ensemble_for(robot, &[robot])?;
+            s.steer_steps = self.steer_steps;
+        }
+        Ok(s)
+    }
+
+    fn settings(&self, planner: PlannerKind, time: f64) -> Result<RunSettings> {
+        if !(time.is_finite() && time > 0.0) {
+            bail!("--time must be a positive number of seconds");
+        }
+        let mut s = RunSettings {
+            planner,
+            time_limit: Duration::from_secs_f64(time),
+            seed: self.seed,
+            ..RunSettings::default()
+        };
+        s.prop.tau = self.tau;
+        s.prop.substeps = self.substeps;
+        s.propagation.max_steps = self.max_steps;
+        s.propagation.control_samples = self.control_samples;
+        s.propagation.goal_bias = self.goal_bias;
+        s.sst.selection_radius = self.selection_radius;
+        s.sst.pruning_radius = self.pruning_radius;
+        Ok(s)
+    }
+}
+
+pub fn parse_state(s: &str, robot: RobotKind, what: &str) -> Result<Vec<Real>> {
+    let vals: Vec<Real> = s
+        .split(|c: char| c == ',' || c.is_whitespace())
+        .filter(|t| !t.is_empty())
+        .map(|t| {
+            t.parse::<Real>()
+                .with_context(|| format!("{what}: `{t}` is not a number"))
+        })
+        .collect::<Result<_>>()?;
+    if vals.len() != robot.nx() {
+        bail!(
+            "{what}: {robot} needs {} values ({}), got {}",
+            robot.nx(),
+            robot.state_names().join(" "),
+            vals.len()
+        );
+    }
+    Ok(vals)
+}
+
+pub fn parse_weight_bits(s: &str) -> Result<s3f_core::mlp::WeightBits, String> {
+    s.parse::<u8>()
+        .ok()
+        .and_then(s3f_core::mlp::WeightBits::from_bits)
+        .ok_or_else(|| format!("{s}: fixed-point weights are 8 or 16 bits"))
+}
+
+/// How S3F's policy is rolled out (`steer`, `eval-steer`, `plan`, `bench`):
+/// bounded or the paper's plain rollout, and terminal refinement (s3f-core's
+/// `refine`; off unless `--refine N`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct RolloutArgs {
+    /// Roll out without holding the velocity and rate bounds (the paper's
+    /// plain rollout; see s3f-core's `steer::bounded_step`).
+    #[arg(long)]
+    unbounded: bool,
+    /// Steps the safety filter looks ahead with the robot's recovery
+    /// controller (s3f-core's `steer::safe_step`; 0: off; only robots with
+    /// a recovery controller, the quadrotor, use it).
+    #[arg(long, default_value_t = s3f_core::steer::SteerSettings::default().lookahead)]
+    lookahead: u16,
+    /// Aim-point corrections when the rollout misses the goal by more than
+    /// the model's mu (s3f-core's `SteerSettings::retarget`; 0: off).
+    #[arg(long, default_value_t = s3f_core::steer::SteerSettings::default().retarget)]
+    retarget: u8,
+    /// Roll out the policy alone: without its images under the robot's
+    /// symmetries (the car's and trailer's mirror, the quadrotor's half
+    /// turn in yaw), which by default are rolled out too and the best
+    /// reward kept (s3f-core's `SteerSettings::symmetric`).
+    #[arg(long)]
+    no_symmetric: bool,
+    /// Also steer backwards in time through the robot's time-reversing
+    /// symmetries (the path driven backwards): roll the policy out from the
+    /// goal's image toward the start's and replay it in reverse from the
+    /// start (s3f-core's `SteerSettings::reversed`).
+    #[arg(long)]
+    reversed: bool,
+    /// Iterative-LQR iterations on the rollout's controls (0: the paper's
+    /// steering function, unrefined).
+    #[arg(long, default_value_t = 0)]
+    refine: u8,
+    /// Refinement stops once the end is within this fraction of d_s.
+    #[arg(long, default_value_t = 0.02)]
+    refine_tolerance: f32,
+    /// End steps refinement may drop while the goal stays within tolerance.
+    #[arg(long, default_value_t = 0)]
+    refine_shorten: u16,
+    /// Planners only (`plan`, `bench`; the other commands steer toward their
+    /// own goals): refine only the steer calls toward the planner's goal
+    /// (s3f-core's `PolicySteer::refine_only_toward`), not those toward
+    /// random samples.
+    #[arg(long)]
+    refine_goal_only: bool,
+    /// Another model blob steered beside the main one, an ensemble
+    /// (repeatable, at most 5; each applies to the robot it is for): every
+    /// model's candidates are cut and compared by the main model's reward
+    /// and the best kept (s3f-core's `rollout_ensemble_in`).
+    #[arg(long)]
+    ensemble: Vec<PathBuf>,
+}
+
+impl RolloutArgs {
+    /// The refinement settings, refused with a clear error when unusable.
+    fn refine_settings(&self) -> Result<s3f_core::refine::RefineSettings> {
+        let s = s3f_core::refine::RefineSettings {
+            iterations: self.refine,
+            tolerance: self.refine_tolerance,
+            shorten: self.refine_shorten,
+        };
+        s.validate()
+            .map_err(|e| anyhow::anyhow!("--refine-tolerance must be positive ({e})"))?;
+        Ok(s)
+    }
+
+    /// The `--ensemble` blobs for `robot`, read; refuses a blob that is for
+    /// none of `robots` (the robots the command steers).
+    pub fn ensemble_for(&self, robot: RobotKind, robots: &[RobotKind]) -> Result<Vec<Vec<u8>>> {
+        let mut out = Vec::new();
+        for p in &self.ensemble {
+            let blob =
+                std::fs::read(p).with_context(|| format!("cannot read model {}", p.display()))?;
+            let of = host_tools::steering::blob_robot(&blob)
+                .with_context(|| format!("ensemble model {}", p.display()))?;
+            anyhow::ensure!(
+                robots.iter().any(|r| r.to_string() == of),
+                "ensemble model {} is for {of}, which this command does not steer",
+                p.display()
+            );
+            if of == robot.to_string() {
+                out.push(blob);
+            }
+        }
+        Ok(out)
+    }
+
+    /// Steering options in the given arithmetic.
+    pub fn options(&self, fixed_point: bool) -> Result<host_tools::steering::Options> {
+        anyhow::ensure!(
+            !self.refine_goal_only || self.refine > 0,
+            "--refine-goal-only needs refinement (--refine N)"
+        );
+        Ok(host_tools::steering::Options {
+            fixed_point,
+            bounded: !self.unbounded,
+            lookahead: self.lookahead,
+            retarget: self.retarget,
+            symmetric: !self.no_symmetric,
+            reversed: self.reversed,
+            refine: self.refine_settings()?,
+            refine_goal_only: self.refine_goal_only,
+        })
+    }
+}
+
+/// The pairs of the pairs file `path` (start values then goal values per line).
+pub fn read_pairs(path: &Path, robot: RobotKind) -> Result<Vec<host_tools::pairs::Pair>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    host_tools::pairs::parse_pairs(&text, robot, &path.display().to_string())
+}

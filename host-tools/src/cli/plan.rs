@@ -1,0 +1,136 @@
+//! `s3f plan`: one planner run, drawn.
+
+use crate::opts::{parse_state, PlannerOpts};
+use anyhow::{Context, Result};
+use clap::Args;
+use host_tools::io::map::load_map;
+use host_tools::io::problems::free_rest_state;
+use host_tools::plot::{plan_svg, PlanPicture};
+use host_tools::robot::RobotKind;
+use host_tools::run::{run as run_planner, with_big_stack, PlannerKind, Report};
+use host_tools::{with_robot, HostMap};
+use s3f_core::map::{cells_connected, CaSettings};
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct PlanArgs {
+    /// Robot.
+    #[arg(long, value_enum, default_value_t = RobotKind::Dubins)]
+    robot: RobotKind,
+    /// Planner (default: s3f-rrt* with the shipped model, else sst).
+    #[arg(long, value_enum)]
+    planner: Option<PlannerKind>,
+    /// Map file (text map or BARN grid); default: a generated BARN-style map.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Seed of the generated map (6: a default where both baselines find a
+    /// path within a few seconds).
+    #[arg(long, default_value_t = 6)]
+    map_seed: u64,
+    /// Start state, values separated by spaces or commas (default: left side, at rest).
+    #[arg(long, allow_hyphen_values = true)]
+    start: Option<String>,
+    /// Goal state (default: right side, at rest).
+    #[arg(long, allow_hyphen_values = true)]
+    goal: Option<String>,
+    /// Wall-clock budget in seconds.
+    #[arg(long, default_value_t = 5.0)]
+    time: f64,
+    /// Output picture.
+    #[arg(long, default_value = "plan.svg")]
+    out: PathBuf,
+    #[command(flatten)]
+    opts: PlannerOpts,
+}
+
+pub fn run(a: PlanArgs) -> Result<()> {
+    let map = match &a.map {
+        Some(p) => load_map(p).with_context(|| format!("cannot load map {}", p.display()))?,
+        None => HostMap::generate(&CaSettings::default(), a.map_seed)?,
+    };
+    let robot = a.robot;
+    let start = match &a.start {
+        Some(s) => parse_state(s, robot, "--start")?,
+        None => with_robot!(robot, |r| free_rest_state(r, &map, -4.3, 0.0))
+            .context("no free default start on this map; pass --start")?,
+    };
+    let goal = match &a.goal {
+        Some(s) => parse_state(s, robot, "--goal")?,
+        None => {
+            let g = with_robot!(robot, |r| free_rest_state(r, &map, 4.3, 0.0))
+                .context("no free default goal on this map; pass --goal")?;
+            let v = map.view();
+            let (ca, ra) = v.cell_of(start[0], start[1]);
+            let (cb, rb) = v.cell_of(g[0], g[1]);
+            if !cells_connected::<{ host_tools::MAX_CELLS }>(
+                &v,
+                (ca as usize, ra as usize),
+                (cb as usize, rb as usize),
+                0,
+            )? {
+                eprintln!("warning: the default start and goal are not connected on this map");
+            }
+            g
+        }
+    };
+    let planner = a.planner.unwrap_or_else(|| a.opts.default_planner(robot));
+    let mut settings = a.opts.settings_for(robot, planner, a.time)?;
+    settings.collect_edges = true;
+    println!(
+        "planning: {robot} with {} on {} ({}x{}), {:.1} s budget",
+        planner.name(),
+        a.map.as_ref().map_or_else(
+            || format!("generated map (seed {})", a.map_seed),
+            |p| p.display().to_string()
+        ),
+        map.width(),
+        map.width(),
+        a.time
+    );
+    println!("  start {:?}\n  goal  {:?}", start, goal);
+    let report =
+        with_big_stack(|| with_robot!(robot, |r| run_planner(r, &map, &start, &goal, &settings)))?;
+    print_report(&report);
+    let title = match report.best_cost {
+        Some(c) => format!(
+            "{} / {}: best {c:.2} s, {} nodes, {} iterations",
+            robot,
+            planner.name(),
+            report.nodes,
+            report.iterations
+        ),
+        None => format!(
+            "{} / {}: no solution in {:.1} s, {} nodes",
+            robot,
+            planner.name(),
+            a.time,
+            report.nodes
+        ),
+    };
+    plan_svg(
+        &PlanPicture {
+            map: &map,
+            edges: &report.edges,
+            nodes: &report.nodes_xyz,
+            path: &report.path_states,
+            start: &start,
+            goal: &goal,
+            title,
+        },
+        &a.out,
+    )?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+fn print_report(r: &Report) {
+    match (r.time_to_first, r.first_cost, r.best_cost) {
+        (Some(t), Some(f), Some(b)) => println!(
+            "solved (verified): first solution after {t:.3} s with cost {f:.2} s; best cost {b:.2} s ({} legs); {} iterations, {} nodes",
+            r.legs.len(),
+            r.iterations,
+            r.nodes
+        ),
+        _ => println!("no solution: {} iterations, {} nodes", r.iterations, r.nodes),
+    }
+}
