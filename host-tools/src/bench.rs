@@ -23,8 +23,8 @@ pub const RESULTS_HEADER: [&str; 8] = [
 ];
 
 /// Columns of the trace CSV, a row per improvement of a problem's best
-/// cost (`t_s`: seconds since the run's start).
-pub const TRACE_HEADER: [&str; 4] = ["problem", "planner", "t_s", "best_cost_s"];
+/// cost: `t_s` is wall clock, `iteration` the planner iterations by then.
+pub const TRACE_HEADER: [&str; 5] = ["problem", "planner", "t_s", "best_cost_s", "iteration"];
 
 /// Where a benchmark writes.
 #[derive(Clone, Debug)]
@@ -153,12 +153,13 @@ pub fn bench(
         ])?;
         results.flush()?;
         if let Some(t) = trace.as_mut() {
-            for (ts, c) in &r.trace {
+            for im in &r.trace {
                 t.write_record([
                     i.to_string(),
                     name.to_string(),
-                    format!("{ts:.6}"),
-                    format!("{c:.6}"),
+                    format!("{:.6}", im.t_s),
+                    format!("{:.6}", im.cost),
+                    im.iteration.to_string(),
                 ])?;
             }
             t.flush()?;

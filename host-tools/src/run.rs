@@ -1,6 +1,7 @@
 //! Planner runs on the host: build a problem from file values, drive a
-//! planner against the wall clock, and report what happened in plain
-//! vectors (so the CLI, benches and plots need no const generics).
+//! planner against the wall clock or an iteration budget, and report what
+//! happened in plain vectors (so the CLI, benches and plots need no const
+//! generics).
 
 use crate::nlp_steer::NlpSteer;
 use crate::{HostMap, HOST_CAP};
@@ -48,8 +49,12 @@ impl PlannerKind {
 pub struct RunSettings {
     /// Which planner.
     pub planner: PlannerKind,
-    /// Wall-clock budget.
+    /// Wall-clock budget (`Duration::MAX`: none).
     pub time_limit: Duration,
+    /// Iteration budget (`None`: none). The run ends at whichever budget
+    /// runs out first; with this one alone, what the run does is
+    /// independent of the machine's speed.
+    pub iterations: Option<u64>,
     /// Planner seed.
     pub seed: u64,
     /// Integration and collision-check resolution.
@@ -82,6 +87,7 @@ impl Default for RunSettings {
         Self {
             planner: PlannerKind::Sst,
             time_limit: Duration::from_secs(5),
+            iterations: None,
             seed: 0,
             prop: Propagator::default(),
             propagation: Propagation::default(),
@@ -94,6 +100,33 @@ impl Default for RunSettings {
             steering: crate::steering::Options::default(),
             steer_steps: 80,
         }
+    }
+}
+
+/// A [`RunSettings`] a run cannot honour.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SettingsError {
+    /// Neither budget would end the run, or one is empty.
+    #[error("a run needs a positive wall-clock budget or iteration budget")]
+    Budget,
+    /// Zero iterations per `step()` call.
+    #[error("a run needs at least one iteration per batch")]
+    Batch,
+}
+
+impl RunSettings {
+    /// Refuse budgets that end a run at once or never.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        if self.time_limit.is_zero()
+            || self.iterations == Some(0)
+            || (self.time_limit == Duration::MAX && self.iterations.is_none())
+        {
+            return Err(SettingsError::Budget);
+        }
+        if self.batch == 0 {
+            return Err(SettingsError::Batch);
+        }
+        Ok(())
     }
 }
 
@@ -112,8 +145,8 @@ pub struct Report {
     pub iterations: u64,
     /// Live tree nodes at the end.
     pub nodes: usize,
-    /// (seconds since start, best cost) at every improvement.
-    pub trace: Vec<(f64, f64)>,
+    /// The best cost at every improvement.
+    pub trace: Vec<Improvement>,
     /// Best solution: (duration in s, control) per leg.
     pub legs: Vec<(f64, Vec<Real>)>,
     /// Best solution re-integrated at sub-step resolution.
@@ -124,12 +157,23 @@ pub struct Report {
     pub nodes_xyz: Vec<[Real; 3]>,
 }
 
+/// One improvement of the best cost during a run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Improvement {
+    /// Seconds since the start of the run (wall clock).
+    pub t_s: f64,
+    /// Planner iterations run by then (reproducible, unlike `t_s`).
+    pub iteration: u64,
+    /// The new best cost, seconds.
+    pub cost: f64,
+}
+
 fn to_array<const N: usize>(v: &[Real], what: &str) -> anyhow::Result<[Real; N]> {
     <[Real; N]>::try_from(v)
         .map_err(|_| anyhow::anyhow!("{what} has {} values, expected {N}", v.len()))
 }
 
-/// Drive `planner` until the time limit; fill the report.
+/// Drive `planner` until a budget runs out; fill the report.
 fn drive<P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     planner: &mut P,
     problem: &Problem<'_, D, NX, NU>,
@@ -137,18 +181,30 @@ fn drive<P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usi
 ) -> anyhow::Result<Report> {
     let mut r = Report::default();
     let t0 = Instant::now();
+    // Iterations asked of the planner so far: a full tree stops counting
+    // its own, and the budget must still run out.
+    let mut asked = 0u64;
     loop {
-        let elapsed = t0.elapsed();
-        if elapsed >= s.time_limit {
+        if t0.elapsed() >= s.time_limit {
             break;
         }
-        if let Step::Improved { cost } = planner.step(s.batch) {
+        let batch = match s.iterations {
+            Some(n) if asked >= n => break,
+            Some(n) => (n - asked).min(s.batch as u64) as u32,
+            None => s.batch,
+        };
+        asked += batch as u64;
+        if let Step::Improved { cost } = planner.step(batch) {
             let t = t0.elapsed().as_secs_f64();
             if r.time_to_first.is_none() {
                 r.time_to_first = Some(t);
                 r.first_cost = Some(cost as f64);
             }
-            r.trace.push((t, cost as f64));
+            r.trace.push(Improvement {
+                t_s: t,
+                iteration: planner.stats().iterations,
+                cost: cost as f64,
+            });
         }
     }
     let stats = planner.stats();
@@ -209,6 +265,7 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     goal: &[Real],
     s: &RunSettings,
 ) -> anyhow::Result<Report> {
+    s.validate()?;
     let start = to_array::<NX>(start, "start")?;
     let goal = to_array::<NX>(goal, "goal")?;
     let problem = Problem::new(robot, map.view(), start, GoalRegion::new(goal), s.prop)?;

@@ -95,7 +95,7 @@ fn problems_bench_and_solutions_round_trip() {
     let trace = std::fs::read_to_string(d.join("t.csv")).unwrap();
     assert_eq!(
         trace.lines().next(),
-        Some("problem,planner,t_s,best_cost_s")
+        Some("problem,planner,t_s,best_cost_s,iteration")
     );
     // Re-integrate every solution from the CSV alone and check it, as an
     // outside tool would; then tamper with one and see it rejected.
@@ -153,6 +153,107 @@ fn problems_bench_and_solutions_round_trip() {
         checked += 1;
     }
     eprintln!("re-integrated {checked} solutions");
+}
+
+/// `csv` without the columns named in `drop` (the wall-clock ones).
+fn without(csv: &str, drop: &[&str]) -> String {
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| !drop.contains(&header[i]))
+        .collect();
+    assert_eq!(keep.len() + drop.len(), header.len(), "{header:?}");
+    std::iter::once(header.join(","))
+        .chain(lines.map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| v[i]).collect::<Vec<_>>().join(",")
+        }))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn an_iteration_budget_reproduces_files_and_pictures() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let st = s3f()
+        .args([
+            "problems", "--robot", "dubins", "--count", "2", "--maps", "1", "--seed", "4", "--out",
+        ])
+        .arg(d.join("set"))
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let bench = |k: usize| {
+        let out = s3f()
+            .args([
+                "bench",
+                "--planner",
+                "sst",
+                "--iterations",
+                "4000",
+                "--seed",
+                "3",
+                "--problems",
+            ])
+            .arg(d.join("set/problems.txt"))
+            .arg("--out")
+            .arg(d.join(format!("r{k}.csv")))
+            .arg("--trace")
+            .arg(d.join(format!("t{k}.csv")))
+            .arg("--solutions")
+            .arg(d.join(format!("s{k}.csv")))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let read = |f: &str| std::fs::read_to_string(d.join(format!("{f}{k}.csv"))).unwrap();
+        (
+            without(&read("r"), &["time_to_first_s"]),
+            without(&read("t"), &["t_s"]),
+            read("s"),
+        )
+    };
+    let (r0, t0, s0) = bench(0);
+    let (r1, t1, s1) = bench(1);
+    assert_eq!(r0, r1);
+    assert_eq!(t0, t1);
+    assert_eq!(s0, s1);
+    // Every run used the whole budget, and the trace says when it improved.
+    for row in r0.lines().skip(1) {
+        assert_eq!(row.split(',').nth(5), Some("4000"), "{r0}");
+    }
+    assert!(t0.lines().skip(1).all(|l| {
+        let it: u64 = l.rsplit(',').next().unwrap().parse().unwrap();
+        (1..=4000).contains(&it)
+    }));
+    for planner in ["rrt", "s3f-rrt*"] {
+        let plan = |k: usize| {
+            let svg = d.join(format!("plan{k}.svg"));
+            let out = s3f()
+                .args(["plan", "--planner", planner, "--iterations", "120", "--out"])
+                .arg(&svg)
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            std::fs::read(svg).unwrap()
+        };
+        assert!(plan(0) == plan(1), "{planner}: the pictures differ");
+    }
+    let out = s3f()
+        .args(["plan", "--iterations", "0"])
+        .current_dir(d)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--iterations must be at least 1"));
 }
 
 #[test]

@@ -1,6 +1,6 @@
 //! `s3f bench`: a planner on every problem of a file (`host_tools::bench`).
 
-use crate::opts::PlannerOpts;
+use crate::opts::{Budget, PlannerOpts};
 use anyhow::Result;
 use clap::Args;
 use host_tools::bench::{bench, check_problems, Outputs};
@@ -17,9 +17,15 @@ pub struct BenchArgs {
     /// Problems file.
     #[arg(long)]
     problems: PathBuf,
-    /// Wall-clock seconds per problem.
-    #[arg(long, default_value_t = 10.0)]
-    time: f64,
+    /// Wall-clock seconds per problem [default: 10, none with --iterations alone].
+    #[arg(long)]
+    time: Option<f64>,
+    /// Iteration budget per problem: stop after N planner iterations. Alone,
+    /// it makes the benchmark independent of the machine (the same seed and
+    /// N write the same files but for their wall-clock columns); with
+    /// --time, each run ends at whichever budget runs out first.
+    #[arg(long, value_name = "N")]
+    iterations: Option<u64>,
     /// Results CSV.
     #[arg(long, default_value = "results.csv")]
     out: PathBuf,
@@ -36,7 +42,8 @@ pub struct BenchArgs {
 pub fn run(a: BenchArgs) -> Result<()> {
     let problems = read_problems(&a.problems)?;
     check_problems(&problems, a.planner, &a.problems)?;
-    let settings = a.opts.settings_for(problems[0].robot, a.planner, a.time)?;
+    let budget = Budget::new(a.time, 10.0, a.iterations)?;
+    let settings = a.opts.settings_for(problems[0].robot, a.planner, &budget)?;
     let out = Outputs {
         results: a.out.clone(),
         trace: a.trace.clone(),

@@ -118,9 +118,9 @@ impl PlannerOpts {
         &self,
         robot: RobotKind,
         planner: PlannerKind,
-        time: f64,
+        budget: &Budget,
     ) -> Result<RunSettings> {
-        let mut s = self.settings(planner, time)?;
+        let mut s = self.settings(planner, budget)?;
         if planner == PlannerKind::S3fRrtStar {
             let path = self
                 .model
@@ -139,13 +139,11 @@ impl PlannerOpts {
         Ok(s)
     }
 
-    fn settings(&self, planner: PlannerKind, time: f64) -> Result<RunSettings> {
-        if !(time.is_finite() && time > 0.0) {
-            bail!("--time must be a positive number of seconds");
-        }
+    fn settings(&self, planner: PlannerKind, budget: &Budget) -> Result<RunSettings> {
         let mut s = RunSettings {
             planner,
-            time_limit: Duration::from_secs_f64(time),
+            time_limit: budget.time_limit()?,
+            iterations: budget.iterations,
             seed: self.seed,
             ..RunSettings::default()
         };
@@ -157,6 +155,57 @@ impl PlannerOpts {
         s.sst.selection_radius = self.selection_radius;
         s.sst.pruning_radius = self.pruning_radius;
         Ok(s)
+    }
+}
+
+/// A planner run's budget, from `--time` and `--iterations`: the wall
+/// clock unless `--iterations` alone is given, then the iterations only (a
+/// run independent of the machine); with both, whichever ends first.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Budget {
+    /// Wall-clock seconds, if any.
+    pub time: Option<f64>,
+    /// Planner iterations, if any.
+    pub iterations: Option<u64>,
+}
+
+impl Budget {
+    /// The budget of `--time` (`default_time` when neither flag is given)
+    /// and `--iterations`.
+    pub fn new(time: Option<f64>, default_time: f64, iterations: Option<u64>) -> Result<Self> {
+        let time = match (time, iterations) {
+            (None, None) => Some(default_time),
+            (t, _) => t,
+        };
+        if let Some(t) = time {
+            if !(t.is_finite() && t > 0.0) {
+                bail!("--time must be a positive number of seconds");
+            }
+        }
+        if iterations == Some(0) {
+            bail!("--iterations must be at least 1");
+        }
+        Ok(Self { time, iterations })
+    }
+
+    /// The wall-clock limit (`Duration::MAX` for none).
+    pub fn time_limit(&self) -> Result<Duration> {
+        match self.time {
+            None => Ok(Duration::MAX),
+            Some(t) => Duration::try_from_secs_f64(t)
+                .map_err(|_| anyhow::anyhow!("--time {t}: too long a budget")),
+        }
+    }
+}
+
+impl std::fmt::Display for Budget {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match (self.time, self.iterations) {
+            (Some(t), None) => write!(f, "{t:.1} s budget"),
+            (None, Some(n)) => write!(f, "{n}-iteration budget"),
+            (Some(t), Some(n)) => write!(f, "{n}-iteration or {t:.1} s budget"),
+            (None, None) => write!(f, "no budget"),
+        }
     }
 }
 

@@ -1,6 +1,6 @@
 //! `s3f plan`: one planner run, drawn.
 
-use crate::opts::{parse_state, PlannerOpts};
+use crate::opts::{parse_state, Budget, PlannerOpts};
 use anyhow::{Context, Result};
 use clap::Args;
 use host_tools::io::map::load_map;
@@ -33,9 +33,14 @@ pub struct PlanArgs {
     /// Goal state (default: right side, at rest).
     #[arg(long, allow_hyphen_values = true)]
     goal: Option<String>,
-    /// Wall-clock budget in seconds.
-    #[arg(long, default_value_t = 5.0)]
-    time: f64,
+    /// Wall-clock budget in seconds [default: 5, none with --iterations alone].
+    #[arg(long)]
+    time: Option<f64>,
+    /// Iteration budget: stop after N planner iterations. Alone, it makes
+    /// the run independent of the machine (the same seed and N draw the same
+    /// picture); with --time, the run ends at whichever budget runs out first.
+    #[arg(long, value_name = "N")]
+    iterations: Option<u64>,
     /// Output picture.
     #[arg(long, default_value = "plan.svg")]
     out: PathBuf,
@@ -74,10 +79,11 @@ pub fn run(a: PlanArgs) -> Result<()> {
         }
     };
     let planner = a.planner.unwrap_or_else(|| a.opts.default_planner(robot));
-    let mut settings = a.opts.settings_for(robot, planner, a.time)?;
+    let budget = Budget::new(a.time, 5.0, a.iterations)?;
+    let mut settings = a.opts.settings_for(robot, planner, &budget)?;
     settings.collect_edges = true;
     println!(
-        "planning: {robot} with {} on {} ({}x{}), {:.1} s budget",
+        "planning: {robot} with {} on {} ({}x{}), {budget}",
         planner.name(),
         a.map.as_ref().map_or_else(
             || format!("generated map (seed {})", a.map_seed),
@@ -85,7 +91,6 @@ pub fn run(a: PlanArgs) -> Result<()> {
         ),
         map.width(),
         map.width(),
-        a.time
     );
     println!("  start {:?}\n  goal  {:?}", start, goal);
     let report =
@@ -100,10 +105,9 @@ pub fn run(a: PlanArgs) -> Result<()> {
             report.iterations
         ),
         None => format!(
-            "{} / {}: no solution in {:.1} s, {} nodes",
+            "{} / {}: no solution within the {budget}, {} nodes",
             robot,
             planner.name(),
-            a.time,
             report.nodes
         ),
     };
