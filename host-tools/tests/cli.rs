@@ -25,6 +25,23 @@ fn plan_with_no_arguments_writes_a_picture() {
     assert!(stdout.contains("solved (verified)"), "{stdout}");
     let svg = std::fs::read_to_string(dir.path().join("plan.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("<circle") && svg.contains("<polyline"));
+    // A picture that reads without the source: axes in metres, a legend,
+    // the problem and the result in the title.
+    for text in [
+        "x [m]",
+        "y [m]",
+        "-5.0",
+        "5.0",
+        "tree edge",
+        "best path",
+        "start",
+        "goal region",
+        "obstacle, full height",
+        "dubins with s3f-rrt*, generated map (seed 6)",
+        "start (-4.30, 0.00) \u{2192} goal (4.30, 0.00): best cost",
+    ] {
+        assert!(svg.contains(text), "no `{text}` in the picture");
+    }
 }
 
 #[test]

@@ -10,6 +10,7 @@ use host_tools::robot::RobotKind;
 use host_tools::run::{run as run_planner, with_big_stack, PlannerKind, Report};
 use host_tools::{with_robot, HostMap};
 use s3f_core::map::{cells_connected, CaSettings};
+use s3f_core::Real;
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -48,6 +49,15 @@ pub struct PlanArgs {
     opts: PlannerOpts,
 }
 
+/// Where a state is, "(x, y)" (and z for the quadrotor), for the title.
+fn place(robot: RobotKind, s: &[Real]) -> String {
+    if robot == RobotKind::Quadrotor {
+        format!("({:.2}, {:.2}, {:.2})", s[0], s[1], s[2])
+    } else {
+        format!("({:.2}, {:.2})", s[0], s[1])
+    }
+}
+
 pub fn run(a: PlanArgs) -> Result<()> {
     let map = match &a.map {
         Some(p) => load_map(p).with_context(|| format!("cannot load map {}", p.display()))?,
@@ -82,13 +92,13 @@ pub fn run(a: PlanArgs) -> Result<()> {
     let budget = Budget::new(a.time, 5.0, a.iterations)?;
     let mut settings = a.opts.settings_for(robot, planner, &budget)?;
     settings.collect_edges = true;
+    let map_name = a.map.as_ref().map_or_else(
+        || format!("generated map (seed {})", a.map_seed),
+        |p| p.display().to_string(),
+    );
     println!(
-        "planning: {robot} with {} on {} ({}x{}), {budget}",
+        "planning: {robot} with {} on {map_name} ({}x{}), {budget}",
         planner.name(),
-        a.map.as_ref().map_or_else(
-            || format!("generated map (seed {})", a.map_seed),
-            |p| p.display().to_string()
-        ),
         map.width(),
         map.width(),
     );
@@ -96,19 +106,21 @@ pub fn run(a: PlanArgs) -> Result<()> {
     let report =
         with_big_stack(|| with_robot!(robot, |r| run_planner(r, &map, &start, &goal, &settings)))?;
     print_report(&report);
-    let title = match report.best_cost {
+    let shown_map = a
+        .map
+        .as_ref()
+        .and_then(|p| p.file_name())
+        .map_or(map_name.clone(), |n| n.to_string_lossy().to_string());
+    let result = match report.best_cost {
         Some(c) => format!(
-            "{} / {}: best {c:.2} s, {} nodes, {} iterations",
-            robot,
-            planner.name(),
+            "best cost {c:.2} s ({} legs); {} nodes, {} iterations ({budget})",
+            report.legs.len(),
             report.nodes,
             report.iterations
         ),
         None => format!(
-            "{} / {}: no solution within the {budget}, {} nodes",
-            robot,
-            planner.name(),
-            report.nodes
+            "no solution; {} nodes, {} iterations ({budget})",
+            report.nodes, report.iterations
         ),
     };
     plan_svg(
@@ -117,9 +129,23 @@ pub fn run(a: PlanArgs) -> Result<()> {
             edges: &report.edges,
             nodes: &report.nodes_xyz,
             path: &report.path_states,
+            path_step: settings.prop.h(),
             start: &start,
             goal: &goal,
-            title,
+            goal_radius: s3f_core::space::Tolerances::default().position,
+            title: vec![
+                format!(
+                    "{robot} with {}, {shown_map} ({w}x{w} cells of {:.2} m)",
+                    planner.name(),
+                    10.0 / map.width() as f64,
+                    w = map.width()
+                ),
+                format!(
+                    "start {} \u{2192} goal {}: {result}",
+                    place(robot, &start),
+                    place(robot, &goal)
+                ),
+            ],
         },
         &a.out,
     )?;
