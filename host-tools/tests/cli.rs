@@ -273,6 +273,129 @@ fn an_iteration_budget_reproduces_files_and_pictures() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--iterations must be at least 1"));
 }
 
+/// A grid in BARN's text format: walls on the top and bottom rows and a
+/// few obstacles in between.
+fn barn_grid(k: usize) -> String {
+    (0..30)
+        .map(|r| {
+            (0..30)
+                .map(|c| {
+                    let wall = r == 0 || r == 29 || (c == 10 + k && (5..12).contains(&r));
+                    if wall {
+                        "1"
+                    } else {
+                        "0"
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join(" ")
+                + "\n"
+        })
+        .collect()
+}
+
+#[test]
+fn problems_on_real_barn_grids() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let barn = d.join("barn");
+    std::fs::create_dir(&barn).unwrap();
+    for k in [4, 9, 20] {
+        std::fs::write(barn.join(format!("grid_{k}.txt")), barn_grid(k)).unwrap();
+    }
+    let problems = |out: &str, pick: &[&str]| {
+        let o = s3f()
+            .args([
+                "problems", "--robot", "dubins", "--count", "4", "--seed", "2",
+            ])
+            .args(pick)
+            .arg("--barn-dir")
+            .arg(&barn)
+            .arg("--out")
+            .arg(d.join(out))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read_to_string(d.join(out).join("problems.txt")).unwrap()
+    };
+    problems("set", &["--barn", "9,4"]);
+    let set = read_problems(&d.join("set/problems.txt")).unwrap();
+    let names: Vec<&str> = set.iter().map(|p| p.map.as_str()).collect();
+    assert_eq!(
+        names,
+        ["grid_9.txt", "grid_4.txt", "grid_9.txt", "grid_4.txt"]
+    );
+    for p in &set {
+        // The grids travel with the problems, unchanged.
+        let k: usize = p.map[5..p.map.len() - 4].parse().unwrap();
+        assert_eq!(std::fs::read_to_string(&p.map_path).unwrap(), barn_grid(k));
+        assert!(p.start[0] < -4.0 && p.goal[0] > 4.0, "{p:?}");
+    }
+    let out = s3f()
+        .args([
+            "bench",
+            "--planner",
+            "rrt",
+            "--iterations",
+            "200",
+            "--problems",
+        ])
+        .arg(d.join("set/problems.txt"))
+        .arg("--out")
+        .arg(d.join("r.csv"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // --barn-maps picks with the seed.
+    let a = problems("a", &["--barn-maps", "2"]);
+    assert_eq!(a, problems("b", &["--barn-maps", "2"]));
+    assert!(a.contains("--barn-maps 2"), "{a}");
+    let o = s3f()
+        .args(["problems", "--robot", "dubins", "--barn", "5", "--barn-dir"])
+        .arg(&barn)
+        .arg("--out")
+        .arg(d.join("c"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no BARN grid 5"));
+    // Out of the box, with the grids the repository ships.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    if !root.join("maps/barn/grid_12.txt").exists() {
+        eprintln!("maps/barn not in this checkout: the shipped grids are not tried");
+        return;
+    }
+    let o = s3f()
+        .args([
+            "problems", "--robot", "dubins", "--barn", "0,12,57", "--count", "6", "--out",
+        ])
+        .arg(d.join("shipped"))
+        .current_dir(&root)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = s3f()
+        .args([
+            "plan",
+            "--planner",
+            "rrt",
+            "--iterations",
+            "500",
+            "--map",
+            "maps/barn/grid_12.txt",
+            "--out",
+        ])
+        .arg(d.join("barn.svg"))
+        .current_dir(&root)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 #[test]
 fn bad_input_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();

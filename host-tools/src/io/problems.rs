@@ -274,20 +274,34 @@ pub fn write_problem_set(
     header: &str,
 ) -> anyhow::Result<PathBuf> {
     std::fs::create_dir_all(dir)?;
+    let mut names = Vec::with_capacity(maps.len());
     for (k, m) in maps.iter().enumerate() {
-        std::fs::write(dir.join(format!("map_{k}.txt")), TextMap(m).to_string())?;
+        let name = format!("map_{k}.txt");
+        std::fs::write(dir.join(&name), TextMap(m).to_string())?;
+        names.push(name);
     }
+    write_problems_file(dir, robot, &names, problems, header)
+}
+
+/// Write `dir/problems.txt`: a comment line `header`, a comment naming the
+/// columns, then a line per problem, its map named by `map_names[map]`
+/// (relative to `dir`); returns the file's path.
+pub fn write_problems_file(
+    dir: &Path,
+    robot: RobotKind,
+    map_names: &[String],
+    problems: &[Generated],
+    header: &str,
+) -> anyhow::Result<PathBuf> {
     let mut text = format!(
         "# {header}\n# map_path robot {} | goal\n",
         robot.state_names().join(" ")
     );
     for g in problems {
-        text.push_str(&problem_line(
-            &format!("map_{}.txt", g.map),
-            robot,
-            &g.start,
-            &g.goal,
-        ));
+        let map = map_names
+            .get(g.map)
+            .ok_or_else(|| anyhow::anyhow!("problem on map {}: no such map", g.map))?;
+        text.push_str(&problem_line(map, robot, &g.start, &g.goal));
         text.push('\n');
     }
     let path = dir.join("problems.txt");
