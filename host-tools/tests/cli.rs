@@ -25,6 +25,23 @@ fn plan_with_no_arguments_writes_a_picture() {
     assert!(stdout.contains("solved (verified)"), "{stdout}");
     let svg = std::fs::read_to_string(dir.path().join("plan.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("<circle") && svg.contains("<polyline"));
+    // A picture that reads without the source: axes in metres, a legend,
+    // the problem and the result in the title.
+    for text in [
+        "x [m]",
+        "y [m]",
+        "-5.0",
+        "5.0",
+        "tree edge",
+        "best path",
+        "start",
+        "goal region",
+        "obstacle, full height",
+        "dubins with s3f-rrt*, generated map (seed 6)",
+        "start (-4.30, 0.00) \u{2192} goal (4.30, 0.00): best cost",
+    ] {
+        assert!(svg.contains(text), "no `{text}` in the picture");
+    }
 }
 
 #[test]
@@ -95,7 +112,7 @@ fn problems_bench_and_solutions_round_trip() {
     let trace = std::fs::read_to_string(d.join("t.csv")).unwrap();
     assert_eq!(
         trace.lines().next(),
-        Some("problem,planner,t_s,best_cost_s")
+        Some("problem,planner,t_s,best_cost_s,iteration")
     );
     // Re-integrate every solution from the CSV alone and check it, as an
     // outside tool would; then tamper with one and see it rejected.
@@ -153,6 +170,230 @@ fn problems_bench_and_solutions_round_trip() {
         checked += 1;
     }
     eprintln!("re-integrated {checked} solutions");
+}
+
+/// `csv` without the columns named in `drop` (the wall-clock ones).
+fn without(csv: &str, drop: &[&str]) -> String {
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| !drop.contains(&header[i]))
+        .collect();
+    assert_eq!(keep.len() + drop.len(), header.len(), "{header:?}");
+    std::iter::once(header.join(","))
+        .chain(lines.map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| v[i]).collect::<Vec<_>>().join(",")
+        }))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn an_iteration_budget_reproduces_files_and_pictures() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let st = s3f()
+        .args([
+            "problems", "--robot", "dubins", "--count", "2", "--maps", "1", "--seed", "4", "--out",
+        ])
+        .arg(d.join("set"))
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let bench = |k: usize| {
+        let out = s3f()
+            .args([
+                "bench",
+                "--planner",
+                "sst",
+                "--iterations",
+                "4000",
+                "--seed",
+                "3",
+                "--problems",
+            ])
+            .arg(d.join("set/problems.txt"))
+            .arg("--out")
+            .arg(d.join(format!("r{k}.csv")))
+            .arg("--trace")
+            .arg(d.join(format!("t{k}.csv")))
+            .arg("--solutions")
+            .arg(d.join(format!("s{k}.csv")))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let read = |f: &str| std::fs::read_to_string(d.join(format!("{f}{k}.csv"))).unwrap();
+        (
+            without(&read("r"), &["time_to_first_s"]),
+            without(&read("t"), &["t_s"]),
+            read("s"),
+        )
+    };
+    let (r0, t0, s0) = bench(0);
+    let (r1, t1, s1) = bench(1);
+    assert_eq!(r0, r1);
+    assert_eq!(t0, t1);
+    assert_eq!(s0, s1);
+    // Every run used the whole budget, and the trace says when it improved.
+    for row in r0.lines().skip(1) {
+        assert_eq!(row.split(',').nth(5), Some("4000"), "{r0}");
+    }
+    assert!(t0.lines().skip(1).all(|l| {
+        let it: u64 = l.rsplit(',').next().unwrap().parse().unwrap();
+        (1..=4000).contains(&it)
+    }));
+    for planner in ["rrt", "s3f-rrt*"] {
+        let plan = |k: usize| {
+            let svg = d.join(format!("plan{k}.svg"));
+            let out = s3f()
+                .args(["plan", "--planner", planner, "--iterations", "120", "--out"])
+                .arg(&svg)
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            std::fs::read(svg).unwrap()
+        };
+        assert!(plan(0) == plan(1), "{planner}: the pictures differ");
+    }
+    let out = s3f()
+        .args(["plan", "--iterations", "0"])
+        .current_dir(d)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--iterations must be at least 1"));
+}
+
+/// A grid in BARN's text format: walls on the top and bottom rows and a
+/// few obstacles in between.
+fn barn_grid(k: usize) -> String {
+    (0..30)
+        .map(|r| {
+            (0..30)
+                .map(|c| {
+                    let wall = r == 0 || r == 29 || (c == 10 + k && (5..12).contains(&r));
+                    if wall {
+                        "1"
+                    } else {
+                        "0"
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join(" ")
+                + "\n"
+        })
+        .collect()
+}
+
+#[test]
+fn problems_on_real_barn_grids() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let barn = d.join("barn");
+    std::fs::create_dir(&barn).unwrap();
+    for k in [4, 9, 20] {
+        std::fs::write(barn.join(format!("grid_{k}.txt")), barn_grid(k)).unwrap();
+    }
+    let problems = |out: &str, pick: &[&str]| {
+        let o = s3f()
+            .args([
+                "problems", "--robot", "dubins", "--count", "4", "--seed", "2",
+            ])
+            .args(pick)
+            .arg("--barn-dir")
+            .arg(&barn)
+            .arg("--out")
+            .arg(d.join(out))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read_to_string(d.join(out).join("problems.txt")).unwrap()
+    };
+    problems("set", &["--barn", "9,4"]);
+    let set = read_problems(&d.join("set/problems.txt")).unwrap();
+    let names: Vec<&str> = set.iter().map(|p| p.map.as_str()).collect();
+    assert_eq!(
+        names,
+        ["grid_9.txt", "grid_4.txt", "grid_9.txt", "grid_4.txt"]
+    );
+    for p in &set {
+        // The grids travel with the problems, unchanged.
+        let k: usize = p.map[5..p.map.len() - 4].parse().unwrap();
+        assert_eq!(std::fs::read_to_string(&p.map_path).unwrap(), barn_grid(k));
+        assert!(p.start[0] < -4.0 && p.goal[0] > 4.0, "{p:?}");
+    }
+    let out = s3f()
+        .args([
+            "bench",
+            "--planner",
+            "rrt",
+            "--iterations",
+            "200",
+            "--problems",
+        ])
+        .arg(d.join("set/problems.txt"))
+        .arg("--out")
+        .arg(d.join("r.csv"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // --barn-maps picks with the seed.
+    let a = problems("a", &["--barn-maps", "2"]);
+    assert_eq!(a, problems("b", &["--barn-maps", "2"]));
+    assert!(a.contains("--barn-maps 2"), "{a}");
+    let o = s3f()
+        .args(["problems", "--robot", "dubins", "--barn", "5", "--barn-dir"])
+        .arg(&barn)
+        .arg("--out")
+        .arg(d.join("c"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no BARN grid 5"));
+    // Out of the box, with the grids the repository ships.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    if !root.join("maps/barn/grid_12.txt").exists() {
+        eprintln!("maps/barn not in this checkout: the shipped grids are not tried");
+        return;
+    }
+    let o = s3f()
+        .args([
+            "problems", "--robot", "dubins", "--barn", "0,12,57", "--count", "6", "--out",
+        ])
+        .arg(d.join("shipped"))
+        .current_dir(&root)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = s3f()
+        .args([
+            "plan",
+            "--planner",
+            "rrt",
+            "--iterations",
+            "500",
+            "--map",
+            "maps/barn/grid_12.txt",
+            "--out",
+        ])
+        .arg(d.join("barn.svg"))
+        .current_dir(&root)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 #[test]
