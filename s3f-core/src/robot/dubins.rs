@@ -58,6 +58,15 @@ impl Dynamics<4, 2> for Dubins {
         }
     }
 
+    /// The centre moves at `v` along the heading and turns at `v k`, so its
+    /// acceleration is `a` along the heading and `v^2 k` across it (exactly
+    /// `sqrt(a^2 + v^4 k^2)`); `v` is linear in time under constant `a`, so
+    /// its largest magnitude over the sub-step is at one of the ends.
+    fn footprint_accel_bound(&self, x0: &[Real; 4], x1: &[Real; 4], u: &[Real; 2]) -> Real {
+        let v = x0[3].abs().max(x1[3].abs());
+        libm::hypotf(u[0], v * v * u[1])
+    }
+
     fn metric_weights(&self) -> [Real; 4] {
         [1.0, 1.0, 0.5, 0.5]
     }

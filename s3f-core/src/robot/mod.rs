@@ -84,6 +84,13 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
     /// The shape occupied at state `x`.
     fn footprint(&self, x: &[Real; NX]) -> Footprint;
 
+    /// An upper bound, in m/s^2, on the acceleration of every footprint
+    /// centre while `u` is held from `x0` to `x1` (the two ends of one RK4
+    /// sub-step): it bounds how far the motion strays from the straight
+    /// line between the checked states ([`crate::collision`]). It must hold
+    /// for the whole sub-step, not only at its ends.
+    fn footprint_accel_bound(&self, x0: &[Real; NX], x1: &[Real; NX], u: &[Real; NU]) -> Real;
+
     /// Per-dimension weights of the state metric (see [`crate::space::distance`]).
     fn metric_weights(&self) -> [Real; NX];
 

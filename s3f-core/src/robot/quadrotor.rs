@@ -179,6 +179,13 @@ impl Dynamics<12, 4> for Quadrotor {
         }
     }
 
+    /// The centre's acceleration is the thrust `S / w` along the body axis
+    /// minus gravity, whatever the attitude: at most `|S| / w + g`, with the
+    /// collective `S` fixed by the held control.
+    fn footprint_accel_bound(&self, _x0: &[Real; 12], _x1: &[Real; 12], u: &[Real; 4]) -> Real {
+        (u[0] + u[1] + u[2] + u[3]).abs() / self.mass + self.gravity.abs()
+    }
+
     fn metric_weights(&self) -> [Real; 12] {
         [
             1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.25, 0.25, 0.25,

@@ -87,6 +87,24 @@ impl Dynamics<5, 2> for Trailer {
         }
     }
 
+    /// With `b = theta - alpha`, the tractor's centre accelerates by `a` along
+    /// its heading and `v^2 tan(phi) / L` across it. The trailer's centre
+    /// moves at `v cos b` along `alpha` (the hitch term cancels the sideways
+    /// part), so its acceleration is `a cos b - v sin b * db/dt` along `alpha`,
+    /// with `db/dt = v tan(phi) / L - v sin(b) / D`, and `v^2 cos b sin b / D`
+    /// across it: at most `|a| + v^2 (|tan phi| / L + 1 / D)` and `v^2 / (2 D)`.
+    /// `v` is linear in time, so its largest magnitude is at an end.
+    fn footprint_accel_bound(&self, x0: &[Real; 5], x1: &[Real; 5], u: &[Real; 2]) -> Real {
+        let v = x0[3].abs().max(x1[3].abs());
+        let turn = libm::tanf(u[1]).abs() / self.wheelbase;
+        let tractor = libm::hypotf(u[0], v * v * turn);
+        let trailer = libm::hypotf(
+            u[0].abs() + v * v * (turn + 1.0 / self.hitch),
+            v * v / (2.0 * self.hitch),
+        );
+        tractor.max(trailer)
+    }
+
     fn metric_weights(&self) -> [Real; 5] {
         [1.0, 1.0, 0.5, 0.5, 0.5]
     }
