@@ -38,14 +38,15 @@ fn axpy<S: Scalar, const N: usize>(x: &[S; N], a: S, d: &[S; N]) -> [S; N] {
 }
 
 /// How the planners integrate: one control step lasts `tau` seconds and is
-/// split into `substeps` RK4 steps. Trajectories are collision- and
-/// bounds-checked at the end of every RK4 sub-step (see [`crate::collision`]).
+/// split into `substeps` RK4 steps. Trajectories are bounds-checked at the
+/// end of every RK4 sub-step and collision-checked through it, continuously
+/// (see [`crate::collision`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Propagator {
     /// Duration of one control step in seconds.
     pub tau: Real,
-    /// RK4 sub-steps per control step (also the collision-check resolution).
+    /// RK4 sub-steps per control step (the collision check sweeps each one).
     pub substeps: u16,
 }
 

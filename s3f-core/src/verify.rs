@@ -1,6 +1,8 @@
 //! Solutions and their verifier. Every solution that leaves a planner or a
-//! command is re-integrated from the start with the same propagator:
-//! within bounds, collision-free at every sub-step, ending in the goal region.
+//! command is re-integrated from the start with the same propagator and the
+//! planners' own check: within bounds at every sub-step, collision-free
+//! through every sub-step (continuously, see [`crate::collision`]), ending
+//! in the goal region.
 
 use crate::collision::{propagate_checked, state_valid, Blocked};
 use crate::integrate::Propagator;
