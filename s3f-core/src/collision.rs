@@ -201,6 +201,43 @@ pub fn segment_box_dist_sq<const N: usize>(
     best
 }
 
+/// Whether the capsule of radius `r` around `a b` overlaps the box
+/// `[lo, hi]`, with two cheap exact tests before the full distance: an end
+/// within `r` overlaps; a box at least `r` plus half the length from the
+/// midpoint cannot (every point of the segment is within half its length
+/// of the midpoint).
+fn capsule_hits_box<const N: usize>(
+    a: [Real; N],
+    b: [Real; N],
+    lo: [Real; N],
+    hi: [Real; N],
+    r: Real,
+) -> bool {
+    let point = |p: [Real; N]| {
+        let mut s = 0.0;
+        for i in 0..N {
+            let e = (lo[i] - p[i]).max(p[i] - hi[i]).max(0.0);
+            s += e * e;
+        }
+        s
+    };
+    let r2 = r * r;
+    if point(a) < r2 || point(b) < r2 {
+        return true;
+    }
+    let mut mid = a;
+    let mut len2 = 0.0;
+    for i in 0..N {
+        mid[i] = 0.5 * (a[i] + b[i]);
+        len2 += (b[i] - a[i]) * (b[i] - a[i]);
+    }
+    let reach = r + 0.5 * libm::sqrtf(len2);
+    if point(mid) >= reach * reach {
+        return false;
+    }
+    segment_box_dist_sq(a, b, lo, hi) < r2
+}
+
 /// Whether the capsule of radius `r` around the segment `a b` overlaps any
 /// obstacle cell (or leaves the map). Touching is free, as for discs.
 pub fn capsule_collides(map: &MapRef<'_>, a: [Real; 2], b: [Real; 2], r: Real) -> bool {
@@ -211,7 +248,7 @@ pub fn capsule_collides(map: &MapRef<'_>, a: [Real; 2], b: [Real; 2], r: Real) -
         for col in c0..=c1 {
             if map.occupied(col, row) {
                 let (lo, hi) = cell_box(map, col, row);
-                if segment_box_dist_sq(a, b, lo, hi) < r * r {
+                if capsule_hits_box(a, b, lo, hi, r) {
                     return true;
                 }
             }
@@ -231,7 +268,7 @@ pub fn swept_sphere_collides(map: &MapRef<'_>, a: [Real; 3], b: [Real; 3], r: Re
             if let Some(h) = map.height(col, row) {
                 let (lo, hi) = cell_box(map, col, row);
                 let (lo, hi) = ([lo[0], lo[1], Real::NEG_INFINITY], [hi[0], hi[1], h]);
-                if segment_box_dist_sq(a, b, lo, hi) < r * r {
+                if capsule_hits_box(a, b, lo, hi, r) {
                     return true;
                 }
             }

@@ -64,7 +64,8 @@ impl Dynamics<4, 2> for Dubins {
     /// its largest magnitude over the sub-step is at one of the ends.
     fn footprint_accel_bound(&self, x0: &[Real; 4], x1: &[Real; 4], u: &[Real; 2]) -> Real {
         let v = x0[3].abs().max(x1[3].abs());
-        libm::hypotf(u[0], v * v * u[1])
+        let turn = v * v * u[1];
+        libm::sqrtf(u[0] * u[0] + turn * turn)
     }
 
     fn metric_weights(&self) -> [Real; 4] {

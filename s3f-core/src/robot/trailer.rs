@@ -97,8 +97,9 @@ impl Dynamics<5, 2> for Trailer {
     fn footprint_accel_bound(&self, x0: &[Real; 5], x1: &[Real; 5], u: &[Real; 2]) -> Real {
         let v = x0[3].abs().max(x1[3].abs());
         let turn = libm::tanf(u[1]).abs() / self.wheelbase;
-        let tractor = libm::hypotf(u[0], v * v * turn);
-        let trailer = libm::hypotf(
+        let hypot = |a: Real, b: Real| libm::sqrtf(a * a + b * b);
+        let tractor = hypot(u[0], v * v * turn);
+        let trailer = hypot(
             u[0].abs() + v * v * (turn + 1.0 / self.hitch),
             v * v / (2.0 * self.hitch),
         );
