@@ -244,8 +244,8 @@ pub fn capsule_collides(map: &MapRef<'_>, a: [Real; 2], b: [Real; 2], r: Real) -
     let Some((c0, c1, r0, r1)) = reach(map, a, b, r) else {
         return true;
     };
-    for row in r0..=r1 {
-        for col in c0..=c1 {
+    for row in r0..r1 {
+        for col in c0..c1 {
             if map.occupied(col, row) {
                 let (lo, hi) = cell_box(map, col, row);
                 if capsule_hits_box(a, b, lo, hi, r) {
@@ -263,8 +263,8 @@ pub fn swept_sphere_collides(map: &MapRef<'_>, a: [Real; 3], b: [Real; 3], r: Re
     let Some((c0, c1, r0, r1)) = reach(map, [a[0], a[1]], [b[0], b[1]], r) else {
         return true;
     };
-    for row in r0..=r1 {
-        for col in c0..=c1 {
+    for row in r0..r1 {
+        for col in c0..c1 {
             if let Some(h) = map.height(col, row) {
                 let (lo, hi) = cell_box(map, col, row);
                 let (lo, hi) = ([lo[0], lo[1], Real::NEG_INFINITY], [hi[0], hi[1], h]);
@@ -313,9 +313,9 @@ pub fn sweep_collides(map: &MapRef<'_>, a: &Footprint, b: &Footprint, inflation:
     }
 }
 
-/// The cells (col0, col1, row0, row1) that the capsule around `a b` of
-/// radius `r` can reach, all inside the grid; `None` when it reaches past
-/// the grid's edge (an obstacle) or a coordinate is not finite.
+/// The cells (`col0..col1`, `row0..row1`, half-open) that the capsule around
+/// `a b` of radius `r` can reach, all inside the grid; `None` when it
+/// reaches past the grid's edge (an obstacle) or a coordinate is not finite.
 fn reach(
     map: &MapRef<'_>,
     a: [Real; 2],
@@ -335,7 +335,7 @@ fn reach(
     let last = map.width() as isize - 1;
     let (c0, r1) = map.cell_of(x0, y0);
     let (c1, r0) = map.cell_of(x1, y1);
-    Some((c0.max(0), c1.min(last), r0.max(0), r1.min(last)))
+    Some((c0.max(0), c1.min(last) + 1, r0.max(0), r1.min(last) + 1))
 }
 
 /// A cell's rectangle as box bounds `([x0, y0], [x1, y1])` (cells outside
