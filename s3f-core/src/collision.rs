@@ -332,10 +332,17 @@ fn reach(
     if !(x0 >= lo && y0 >= lo && x1 <= hi && y1 <= hi) {
         return None;
     }
-    let last = map.width() as isize - 1;
-    let (c0, r1) = map.cell_of(x0, y0);
-    let (c1, r0) = map.cell_of(x1, y1);
-    Some((c0.max(0), c1.min(last) + 1, r0.max(0), r1.min(last) + 1))
+    // `MapRef::cell_of`'s arithmetic; the offsets are non-negative here, so
+    // truncation is its floor (libm's `floorf` is software, and this runs
+    // for every sub-step).
+    let (s, last) = (map.cell_size(), map.width() as isize - 1);
+    let cell = |offset: Real| ((offset / s) as isize).min(last);
+    Some((
+        cell(x0 - lo),
+        cell(x1 - lo) + 1,
+        cell(hi - y1),
+        cell(hi - y0) + 1,
+    ))
 }
 
 /// A cell's rectangle as box bounds `([x0, y0], [x1, y1])` (cells outside
