@@ -14,6 +14,8 @@
 
 pub mod collision;
 pub mod error;
+#[cfg(test)]
+mod fuzz;
 pub mod integrate;
 pub mod map;
 pub mod mlp;

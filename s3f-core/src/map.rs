@@ -29,7 +29,9 @@ pub struct MapRef<'a> {
 impl<'a> MapRef<'a> {
     /// View `cells` (row-major, `width * width` of them) as a map.
     pub fn new(width: usize, cells: &'a [u8]) -> Result<Self, Error> {
-        if width == 0 || cells.len() != width * width {
+        // Checked: a width from input must not overflow (or, without
+        // overflow checks, wrap into a small product that matches).
+        if width == 0 || width.checked_mul(width) != Some(cells.len()) {
             return Err(Error::MapSize {
                 width,
                 height: cells.len().checked_div(width).unwrap_or(0),
@@ -103,6 +105,10 @@ impl<'a> MapRef<'a> {
     /// count here, so the left and right edges stay open, as in BARN's test.
     pub fn free_inflated(&self, col: isize, row: isize, inflate: isize) -> bool {
         let w = self.width as isize;
+        // Beyond the width every in-grid cell is in range already, and a
+        // negative margin checks nothing: clamping keeps the answer and
+        // bounds the work (and `-inflate` cannot overflow).
+        let inflate = inflate.clamp(-1, w);
         let inside = |c: isize, r: isize| (0..w).contains(&c) && (0..w).contains(&r);
         inside(col, row)
             && (-inflate..=inflate).all(|dr| {
@@ -169,8 +175,8 @@ impl<const CELLS: usize> Grid<CELLS> {
     pub fn set(&mut self, col: usize, row: usize, value: u8) -> Result<(), Error> {
         if col >= self.width || row >= self.width {
             return Err(Error::MapSize {
-                width: col + 1,
-                height: row + 1,
+                width: col.saturating_add(1),
+                height: row.saturating_add(1),
             });
         }
         self.cells[row * self.width + col] = value;

@@ -79,6 +79,22 @@ impl<'a> Dense<'a> {
         4 * (n_in * n_out + n_out)
     }
 
+    /// [`Dense::byte_len`] for sizes read from untrusted bytes: `None` when
+    /// a size is out of range or the length does not fit a `usize` (on a
+    /// 32-bit target two u16 widths already overflow it).
+    pub const fn checked_byte_len(n_in: usize, n_out: usize) -> Option<usize> {
+        if n_in == 0 || n_out == 0 || n_in > MAX_WIDTH || n_out > MAX_WIDTH {
+            return None;
+        }
+        match n_in.checked_mul(n_out) {
+            Some(w) => match w.checked_add(n_out) {
+                Some(n) => n.checked_mul(4),
+                None => None,
+            },
+            None => None,
+        }
+    }
+
     fn apply(&self, x: &[f32], y: &mut [f32], tanh: bool) {
         let x = &x[..self.n_in.min(x.len())];
         if let Some(w) = self.aligned {
@@ -217,6 +233,22 @@ impl<'a> DenseQ<'a> {
     /// Bytes a layer of this size occupies.
     pub const fn byte_len(n_in: usize, n_out: usize, bits: WeightBits) -> usize {
         n_in * n_out * bits.bytes() + 8 * n_out
+    }
+
+    /// [`DenseQ::byte_len`] for sizes read from untrusted bytes (see
+    /// [`Dense::checked_byte_len`]).
+    pub const fn checked_byte_len(n_in: usize, n_out: usize, bits: WeightBits) -> Option<usize> {
+        if n_in == 0 || n_out == 0 || n_in > MAX_WIDTH || n_out > MAX_WIDTH {
+            return None;
+        }
+        let w = match n_in.checked_mul(n_out) {
+            Some(w) => w.checked_mul(bits.bytes()),
+            None => None,
+        };
+        match (w, n_out.checked_mul(8)) {
+            (Some(w), Some(c)) => w.checked_add(c),
+            _ => None,
+        }
     }
 
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {

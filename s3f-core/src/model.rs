@@ -113,6 +113,16 @@ pub enum ModelError {
     UnknownEncoding(u8),
     /// A fixed-point weight width this build does not know.
     UnknownQuantisation(u8),
+    /// The step tau is not finite and positive, or the horizon `steps x
+    /// tau` overflows f32.
+    InvalidTau,
+    /// Zero RK4 sub-steps per policy step.
+    InvalidSubsteps,
+    /// A stored steering setting is out of range (the setting's name).
+    InvalidSteering(&'static str),
+    /// An input's normalisation offset is not finite, or its scale is not
+    /// finite and positive (the input's index).
+    InvalidNormalisation(u8),
 }
 
 impl fmt::Display for ModelError {
@@ -140,6 +150,18 @@ impl fmt::Display for ModelError {
                     "model fixed-point weights of {b} bits are unknown (8 or 16)"
                 )
             }
+            ModelError::InvalidTau => write!(
+                f,
+                "model step tau is not a positive finite number of seconds (or its horizon overflows)"
+            ),
+            ModelError::InvalidSubsteps => write!(f, "model has zero RK4 sub-steps per step"),
+            ModelError::InvalidSteering(name) => {
+                write!(f, "model steering setting `{name}` is out of range")
+            }
+            ModelError::InvalidNormalisation(i) => write!(
+                f,
+                "model normalisation of input {i} is not finite (or its scale is not positive)"
+            ),
         }
     }
 }
@@ -161,22 +183,55 @@ fn layers<'a, L>(
     widths: &[u16],
     bytes: &'a [u8],
     make: impl Fn(usize, usize, &'a [u8]) -> Result<L, crate::Error>,
-    len: impl Fn(usize, usize) -> usize,
+    len: impl Fn(usize, usize) -> Option<usize>,
 ) -> Result<heapless::Vec<L, MAX_LAYERS>, ModelError> {
     let mut out = heapless::Vec::new();
-    let mut at = 0;
+    let mut at: usize = 0;
     for w in widths.windows(2) {
         let (i, o) = (w[0] as usize, w[1] as usize);
-        let n = len(i, o);
-        let slice = bytes.get(at..at + n).ok_or(ModelError::Malformed)?;
+        // The widths come from the blob: every length is checked, so a
+        // 32-bit target neither overflows nor wraps.
+        let n = len(i, o).ok_or(ModelError::Malformed)?;
+        let end = at.checked_add(n).ok_or(ModelError::Malformed)?;
+        let slice = bytes.get(at..end).ok_or(ModelError::Malformed)?;
         out.push(make(i, o, slice).map_err(|_| ModelError::Malformed)?)
             .map_err(|_| ModelError::Malformed)?;
-        at += n;
+        at = end;
     }
     if at != bytes.len() {
         return Err(ModelError::Malformed);
     }
     Ok(out)
+}
+
+/// Refuse a header whose numbers no rollout can use: a step that is not
+/// finite and positive, zero sub-steps, a horizon `steps x tau` beyond
+/// f32, steering settings out of range, a normalisation that is not finite
+/// (or a scale that is not positive). The checksum only proves the bytes
+/// are the ones written, not that the writer was sane.
+fn validate_header(h: &ModelHeader<'_>) -> Result<(), ModelError> {
+    if !(h.tau.is_finite() && h.tau > 0.0) {
+        return Err(ModelError::InvalidTau);
+    }
+    if h.substeps == 0 {
+        return Err(ModelError::InvalidSubsteps);
+    }
+    if !(h.tau * h.steps as f32).is_finite() {
+        return Err(ModelError::InvalidTau);
+    }
+    h.steer_settings().validate().map_err(|e| match e {
+        crate::Error::InvalidSetting(name) => ModelError::InvalidSteering(name),
+        _ => ModelError::InvalidSteering("steering"),
+    })?;
+    for (i, (m, s)) in h.input_mean.iter().zip(&h.input_scale).enumerate() {
+        if !m.is_finite() {
+            return Err(ModelError::InvalidNormalisation(i as u8));
+        }
+        if !(s.is_finite() && *s > 0.0) {
+            return Err(ModelError::InvalidNormalisation(i as u8));
+        }
+    }
+    Ok(())
 }
 
 /// A blob's format version and its checksummed body, whatever the version
@@ -192,9 +247,8 @@ pub fn checked_body(blob: &[u8]) -> Result<(u16, &[u8]), ModelError> {
     let version = u16::from_le_bytes([blob[4], blob[5]]);
     let len = u32::from_le_bytes([blob[6], blob[7], blob[8], blob[9]]) as usize;
     let crc = u32::from_le_bytes([blob[10], blob[11], blob[12], blob[13]]);
-    let body = blob
-        .get(PREFIX..PREFIX + len)
-        .ok_or(ModelError::Truncated)?;
+    let end = PREFIX.checked_add(len).ok_or(ModelError::Truncated)?;
+    let body = blob.get(PREFIX..end).ok_or(ModelError::Truncated)?;
     if crc32fast::hash(body) != crc {
         return Err(ModelError::Corrupted);
     }
@@ -235,10 +289,11 @@ pub fn load_with<'a>(
     if header.input_mean.len() != inputs || header.input_scale.len() != inputs {
         return Err(ModelError::Malformed);
     }
+    validate_header(&header)?;
     let mlp = if header.f32_weights.is_empty() {
         None
     } else {
-        let f = layers(w, header.f32_weights, Dense::new, Dense::byte_len)?;
+        let f = layers(w, header.f32_weights, Dense::new, Dense::checked_byte_len)?;
         Some(Mlp::new(&f).map_err(|_| ModelError::Malformed)?)
     };
     let bits = WeightBits::from_bits(header.q_bits)
@@ -247,7 +302,7 @@ pub fn load_with<'a>(
         w,
         header.q_weights,
         |i, o, b| DenseQ::new(i, o, bits, b),
-        |i, o| DenseQ::byte_len(i, o, bits),
+        |i, o| DenseQ::checked_byte_len(i, o, bits),
     )?;
     let mlp_q = MlpQ::new(&q).map_err(|_| ModelError::Malformed)?;
     Ok(Model { header, mlp, mlp_q })
@@ -414,5 +469,274 @@ mod tests {
             load(&blob_with(WeightBits::I16, 8), "dubins", 3, 2).err(),
             Some(ModelError::Malformed)
         );
+    }
+}
+
+/// Hostile blobs: arbitrary bytes, arbitrary bodies under a valid prefix,
+/// and mutations of the shipped models (bytes, and header fields re-encoded)
+/// with the checksum recomputed so that they reach the decoder. Property: a
+/// typed error, or a model whose header is sane and whose networks run.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// The shipped blobs (robot name, bytes).
+    fn shipped() -> Vec<(std::string::String, Vec<u8>)> {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+        ["dubins", "trailer", "quadrotor"]
+            .iter()
+            .map(|r| {
+                let p = dir.join(std::format!("{r}.s3f"));
+                let b = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                (r.to_string(), b)
+            })
+            .collect()
+    }
+
+    /// The blob with its length and checksum made to match its body.
+    fn reseal(mut blob: Vec<u8>) -> Vec<u8> {
+        if blob.len() < PREFIX {
+            return blob;
+        }
+        let len = (blob.len() - PREFIX) as u32;
+        let crc = crc32fast::hash(&blob[PREFIX..]);
+        blob[6..10].copy_from_slice(&len.to_le_bytes());
+        blob[10..14].copy_from_slice(&crc.to_le_bytes());
+        blob
+    }
+
+    /// Load as `robot` with the sizes of the unmutated blob `orig`, and check
+    /// the property on success.
+    fn check(blob: &[u8], robot: &str, orig: &[u8]) -> Result<(), ModelError> {
+        let (_, body) = checked_body(orig).unwrap();
+        let h: ModelHeader = postcard::from_bytes(body).unwrap();
+        let (enc, n_in) = (h.encoding, h.widths[0] as usize);
+        let n_out = h.widths[h.widths.len() - 1] as usize;
+        let m = load_with(blob, robot, n_out, |e| (e == enc).then_some(n_in))?;
+        let h = &m.header;
+        assert!(h.tau.is_finite() && h.tau > 0.0 && h.substeps > 0);
+        assert!(h.steer_settings().validate().is_ok());
+        assert!(h.input_scale.iter().all(|s| s.is_finite() && *s > 0.0));
+        assert!(h.input_mean.iter().all(|v| v.is_finite()));
+        let mut out = [0.0f32; 16];
+        if let Some(f) = &m.mlp {
+            f.forward(&vec![0.5; n_in], &mut out).unwrap();
+        }
+        let mut q = [0i16; 16];
+        m.mlp_q.forward(&vec![2000; n_in], &mut q).unwrap();
+        Ok(())
+    }
+
+    #[derive(Clone, Debug)]
+    enum Mutation {
+        Flip(usize, u8),
+        Set(usize, u8),
+        Insert(usize, Vec<u8>),
+        Delete(usize, usize),
+        Truncate(usize),
+    }
+
+    fn mutation() -> impl Strategy<Value = Mutation> {
+        // Positions are taken modulo the body's length, weighted toward the
+        // header fields at its start (robot, widths, normalisation, tau...).
+        let pos = prop_oneof![3 => 0usize..400, 1 => any::<usize>()];
+        prop_oneof![
+            (pos.clone(), 0u8..8).prop_map(|(p, b)| Mutation::Flip(p, b)),
+            (pos.clone(), any::<u8>()).prop_map(|(p, v)| Mutation::Set(p, v)),
+            (pos.clone(), prop::collection::vec(any::<u8>(), 1..9))
+                .prop_map(|(p, v)| Mutation::Insert(p, v)),
+            (pos.clone(), 1usize..64).prop_map(|(p, n)| Mutation::Delete(p, n)),
+            pos.prop_map(Mutation::Truncate),
+        ]
+    }
+
+    fn mutate(blob: &[u8], ms: &[Mutation]) -> Vec<u8> {
+        let mut body = blob[PREFIX..].to_vec();
+        for m in ms {
+            let n = body.len().max(1);
+            match m {
+                Mutation::Flip(p, b) => {
+                    if let Some(v) = body.get_mut(p % n) {
+                        *v ^= 1 << b;
+                    }
+                }
+                Mutation::Set(p, x) => {
+                    if let Some(v) = body.get_mut(p % n) {
+                        *v = *x;
+                    }
+                }
+                Mutation::Insert(p, v) => {
+                    let at = p % (body.len() + 1);
+                    body.splice(at..at, v.iter().copied());
+                }
+                Mutation::Delete(p, k) => {
+                    let at = p % n;
+                    let end = (at + k).min(body.len());
+                    body.drain(at.min(end)..end);
+                }
+                Mutation::Truncate(p) => body.truncate(p % n),
+            }
+        }
+        let mut out = blob[..PREFIX].to_vec();
+        out.extend(body);
+        reseal(out)
+    }
+
+    fn f32_any() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            Just(f32::NAN),
+            Just(f32::INFINITY),
+            Just(f32::NEG_INFINITY),
+            Just(0.0),
+            Just(-0.0),
+            Just(f32::MAX),
+            Just(f32::MIN_POSITIVE),
+            -10.0f32..10.0,
+            any::<f32>(),
+        ]
+    }
+
+    /// Header fields a writer could get wrong.
+    #[derive(Clone, Debug)]
+    struct Fields {
+        tau: f32,
+        substeps: u16,
+        steps: u16,
+        alpha: f32,
+        beta: f32,
+        mu: f32,
+        mean: (usize, f32),
+        scale: (usize, f32),
+        width: (usize, u16),
+        q_bits: u8,
+        which: u16,
+    }
+
+    fn fields() -> impl Strategy<Value = Fields> {
+        (
+            (f32_any(), any::<u16>(), any::<u16>(), f32_any(), f32_any()),
+            (
+                f32_any(),
+                (0usize..64, f32_any()),
+                (0usize..64, f32_any()),
+                (0usize..8, any::<u16>()),
+                prop_oneof![Just(8u8), Just(16), any::<u8>()],
+                any::<u16>(),
+            ),
+        )
+            .prop_map(
+                |((tau, substeps, steps, alpha, beta), (mu, mean, scale, width, q_bits, which))| {
+                    Fields {
+                        tau,
+                        substeps,
+                        steps,
+                        alpha,
+                        beta,
+                        mu,
+                        mean,
+                        scale,
+                        width,
+                        q_bits,
+                        which,
+                    }
+                },
+            )
+    }
+
+    proptest! {
+        #![proptest_config(crate::fuzz::config(256))]
+
+        #[test]
+        fn arbitrary_bytes(bytes in prop::collection::vec(any::<u8>(), 0..512)) {
+            let _ = load(&bytes, "dubins", 6, 2);
+            let _ = checked_body(&bytes);
+        }
+
+        #[test]
+        fn arbitrary_bodies_under_a_valid_prefix(
+            body in prop::collection::vec(any::<u8>(), 0..1024),
+            k in 0usize..3,
+        ) {
+            let (robot, orig) = &shipped()[k];
+            let mut blob = orig[..PREFIX].to_vec();
+            blob.extend(body);
+            let _ = check(&reseal(blob), robot, orig);
+        }
+
+        #[test]
+        fn mutated_shipped_blobs(
+            k in 0usize..3,
+            ms in prop::collection::vec(mutation(), 1..4),
+        ) {
+            let (robot, orig) = &shipped()[k];
+            let blob = mutate(orig, &ms);
+            let _ = check(&blob, robot, orig);
+        }
+
+        #[test]
+        fn shipped_blobs_with_wrong_header_fields(k in 0usize..3, f in fields()) {
+            let (robot, orig) = &shipped()[k];
+            let (_, body) = checked_body(orig).unwrap();
+            let h: ModelHeader = postcard::from_bytes(body).unwrap();
+            let mut mean = h.input_mean.clone();
+            let mut scale = h.input_scale.clone();
+            let mut widths = h.widths.clone();
+            let w = f.which;
+            // Each bit of `which` decides whether one field is replaced.
+            let pick = |b: u16| w & (1 << b) != 0;
+            if pick(0) { let i = f.mean.0 % mean.len(); mean[i] = f.mean.1; }
+            if pick(1) { let i = f.scale.0 % scale.len(); scale[i] = f.scale.1; }
+            if pick(2) { let i = f.width.0 % widths.len(); widths[i] = f.width.1; }
+            let g = ModelHeader {
+                tau: if pick(3) { f.tau } else { h.tau },
+                substeps: if pick(4) { f.substeps } else { h.substeps },
+                steps: if pick(5) { f.steps } else { h.steps },
+                alpha: if pick(6) { f.alpha } else { h.alpha },
+                beta: if pick(7) { f.beta } else { h.beta },
+                mu: if pick(8) { f.mu } else { h.mu },
+                q_bits: if pick(9) { f.q_bits } else { h.q_bits },
+                input_mean: mean,
+                input_scale: scale,
+                widths,
+                ..h.clone()
+            };
+            let mut buf = vec![0u8; orig.len() + 64];
+            let n = encode(&g, &mut buf).unwrap();
+            let r = check(&buf[..n], robot, orig);
+            // An untouched header still loads; a bad step is refused by name.
+            if w & 0x3ff == 0 {
+                prop_assert!(r.is_ok(), "{:?}", r);
+            }
+            if pick(3) && !(f.tau.is_finite() && f.tau > 0.0) && !pick(2) {
+                prop_assert_eq!(r.err(), Some(ModelError::InvalidTau));
+            }
+        }
+
+        /// Lengths from u16 widths are checked, whatever the word size: the
+        /// checked lengths agree with the plain ones in range and refuse the
+        /// rest instead of wrapping.
+        #[test]
+        fn layer_lengths_are_checked(i in any::<u16>(), o in any::<u16>()) {
+            let (i, o) = (i as usize, o as usize);
+            let in_range = (1..=crate::mlp::MAX_WIDTH).contains(&i)
+                && (1..=crate::mlp::MAX_WIDTH).contains(&o);
+            for bits in [WeightBits::I8, WeightBits::I16] {
+                let q = DenseQ::checked_byte_len(i, o, bits);
+                prop_assert_eq!(q, in_range.then(|| DenseQ::byte_len(i, o, bits)));
+                prop_assert!(q.is_none_or(|n| n <= u32::MAX as usize));
+            }
+            let f = Dense::checked_byte_len(i, o);
+            prop_assert_eq!(f, in_range.then(|| Dense::byte_len(i, o)));
+        }
+    }
+
+    #[test]
+    fn the_shipped_blobs_load() {
+        for (robot, b) in shipped() {
+            check(&b, &robot, &b).unwrap_or_else(|e| panic!("{robot}: {e}"));
+        }
     }
 }
