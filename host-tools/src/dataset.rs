@@ -20,9 +20,17 @@
 //!   as these markers, so a resumed run knows the pair was tried; they are
 //!   counted, never read as data.
 //!
-//! A record is written with one `write_all` and flushed; a crash can only
-//! leave a partial last record, which the reader detects (short length or
-//! checksum) and `--resume` truncates before continuing.
+//! A record is written with one `write_all`, and the file is flushed to disk
+//! (`fsync`) at most a second after a record (see [`Writer::append`]); a
+//! crash can only leave a partial last record, which the reader detects
+//! (short length or checksum) and `--resume` truncates before continuing.
+//! A record damaged anywhere else (a flipped bit on the disk) is skipped:
+//! the reader resynchronises on the next position where a length of this
+//! header's records and its checksum check out, keeps every good record
+//! after it and reports the bytes it skipped ([`Log::skipped`]); `--resume`
+//! leaves them in place and appends after the last good record, and
+//! `dataset merge` writes the good records alone. The header is written
+//! whole or not at all (a temporary file renamed into place).
 
 use crate::pairs::random_pair;
 use crate::robot::RobotKind;
@@ -31,8 +39,13 @@ use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 const MAGIC: &[u8; 8] = b"S3FDATA1";
+/// Largest state or control dimension a header may declare.
+const MAX_DIM: u32 = 64;
+/// Payload bytes of a failure record: kind, index, status.
+const FAILURE_LEN: usize = 1 + 8 + 1;
 
 /// What a dataset file holds.
 #[derive(Clone, Debug, PartialEq)]
@@ -200,7 +213,33 @@ impl Header {
             b.0.is_empty() && (0.0..0.5).contains(&h.velocity_margin),
             "corrupt header body"
         );
+        // Sizes a record's decoding loops over: with nx >= 1 every node costs
+        // payload bytes, so a hostile header cannot make the reader spin.
+        ensure!(
+            !h.robot.is_empty()
+                && (1..=MAX_DIM).contains(&h.nx)
+                && (1..=MAX_DIM).contains(&h.nu)
+                && h.nodes >= 1
+                && h.shards >= 1
+                && h.shard < h.shards,
+            "corrupt header: robot {:?}, nx {}, nu {}, nodes {}, shard {} of {}",
+            h.robot,
+            h.nx,
+            h.nu,
+            h.nodes,
+            h.shard,
+            h.shards
+        );
         Ok((h, 8 + 4 + len + 4))
+    }
+
+    /// Payload bytes of an optimum record under this header (`None` if it
+    /// does not fit a `usize`).
+    fn optimum_len(&self) -> Option<usize> {
+        let (nx, nu, n) = (self.nx as usize, self.nu as usize, self.nodes as usize);
+        let per_node = nx.checked_add(nu)?;
+        let values = n.checked_mul(per_node)?.checked_add(2 * nx)?;
+        values.checked_mul(8)?.checked_add(1 + 8 + 8)
     }
 
     /// Whether two shards belong to one dataset.
@@ -292,51 +331,127 @@ fn decode_entry(h: &Header, p: &[u8]) -> Result<Entry> {
     }
 }
 
-/// A dataset file read back: header, good entries, and where the good
-/// part ends (a crash leaves a torn tail after it).
+/// A stretch of a dataset file between good records that holds no valid
+/// record (damaged bytes): skipped by the reader.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Skipped {
+    /// Byte offset of the stretch in the file.
+    pub offset: u64,
+    /// Its length in bytes.
+    pub bytes: u64,
+}
+
+/// A dataset file read back: header, good entries, what was skipped, and
+/// where the good part ends (a crash leaves a torn tail after it).
+#[derive(Clone, Debug)]
 pub struct Log {
     /// The header.
     pub header: Header,
     /// Valid entries in file order.
     pub entries: Vec<Entry>,
-    /// Byte length of the valid prefix.
+    /// Byte offset just past the last valid record: where appends go.
     pub valid_len: u64,
-    /// Bytes after the valid prefix (a torn or corrupt tail).
+    /// Bytes after the last valid record (a torn tail: an interrupted
+    /// write, or a damaged last record).
     pub tail_bytes: u64,
+    /// Damaged stretches between valid records, in file order.
+    pub skipped: Vec<Skipped>,
 }
 
-/// Read a dataset file, stopping at the first torn or corrupt record.
+impl Log {
+    /// Bytes of all skipped stretches.
+    pub fn skipped_bytes(&self) -> u64 {
+        self.skipped.iter().map(|s| s.bytes).sum()
+    }
+
+    /// Records the skipped stretches held, estimated from their lengths
+    /// (one at least per stretch: a damaged record is one stretch).
+    pub fn skipped_records(&self) -> u64 {
+        let full = self.header.optimum_len().map_or(u64::MAX, |n| n as u64 + 8);
+        self.skipped
+            .iter()
+            .map(|s| s.bytes.div_ceil(full).max(1))
+            .sum()
+    }
+
+    /// What to tell the user about skipped damage in `path`, if any.
+    pub fn warning(&self, path: &Path) -> Option<String> {
+        (!self.skipped.is_empty()).then(|| {
+            format!(
+                "{}: skipped {} damaged byte(s) in {} stretch(es) (about {} record(s), first at byte {}); the {} good records around them are kept (`s3f dataset merge` writes them alone)",
+                path.display(),
+                self.skipped_bytes(),
+                self.skipped.len(),
+                self.skipped_records(),
+                self.skipped[0].offset,
+                self.entries.len()
+            )
+        })
+    }
+}
+
+/// The record starting at `pos`, if its length is one this header's
+/// records have, its checksum matches and it decodes; and where it ends.
+fn record_at(h: &Header, bytes: &[u8], pos: usize) -> Option<(Entry, usize)> {
+    let body = pos.checked_add(4)?;
+    let len = u32::from_le_bytes(bytes.get(pos..body)?.try_into().ok()?) as usize;
+    if len != FAILURE_LEN && Some(len) != h.optimum_len() {
+        return None;
+    }
+    let crc_at = body.checked_add(len)?;
+    let end = crc_at.checked_add(4)?;
+    let p = bytes.get(body..crc_at)?;
+    let crc = u32::from_le_bytes(bytes.get(crc_at..end)?.try_into().ok()?);
+    if crc32fast::hash(p) != crc {
+        return None;
+    }
+    Some((decode_entry(h, p).ok()?, end))
+}
+
+/// Read a dataset file's bytes: the header (an error if it is damaged),
+/// then every valid record, skipping damaged stretches between them.
+pub fn parse_log(bytes: &[u8]) -> Result<Log> {
+    let (header, start) = Header::decode(bytes)?;
+    let mut entries = Vec::new();
+    let mut skipped = Vec::new();
+    let (mut pos, mut good_end) = (start, start);
+    while pos < bytes.len() {
+        if let Some((e, end)) = record_at(&header, bytes, pos) {
+            entries.push(e);
+            pos = end;
+            good_end = end;
+            continue;
+        }
+        // Resynchronise: the next position where a record checks out. Only
+        // the two record lengths of this header are candidates, so damaged
+        // bytes cost a comparison each, a checksum only where a length fits.
+        let next =
+            (pos + 1..bytes.len()).find_map(|q| record_at(&header, bytes, q).map(|r| (q, r)));
+        let Some((q, (e, end))) = next else { break };
+        skipped.push(Skipped {
+            offset: pos as u64,
+            bytes: (q - pos) as u64,
+        });
+        entries.push(e);
+        pos = end;
+        good_end = end;
+    }
+    Ok(Log {
+        header,
+        entries,
+        valid_len: good_end as u64,
+        tail_bytes: (bytes.len() - good_end) as u64,
+        skipped,
+    })
+}
+
+/// Read a dataset file: see [`parse_log`].
 pub fn read_log(path: &Path) -> Result<Log> {
     let mut bytes = Vec::new();
     File::open(path)
         .with_context(|| format!("cannot open {}", path.display()))?
         .read_to_end(&mut bytes)?;
-    let (header, mut pos) =
-        Header::decode(&bytes).with_context(|| format!("{}", path.display()))?;
-    let mut entries = Vec::new();
-    while pos + 4 <= bytes.len() {
-        let len = u32::from_le_bytes(bytes[pos..pos + 4].try_into()?) as usize;
-        let end = pos + 4 + len + 4;
-        if end > bytes.len() {
-            break;
-        }
-        let p = &bytes[pos + 4..pos + 4 + len];
-        let crc = u32::from_le_bytes(bytes[pos + 4 + len..end].try_into()?);
-        if crc32fast::hash(p) != crc {
-            break;
-        }
-        match decode_entry(&header, p) {
-            Ok(e) => entries.push(e),
-            Err(_) => break,
-        }
-        pos = end;
-    }
-    Ok(Log {
-        header,
-        entries,
-        valid_len: pos as u64,
-        tail_bytes: (bytes.len() - pos) as u64,
-    })
+    parse_log(&bytes).with_context(|| format!("{}", path.display()))
 }
 
 /// The file of shard `i` of `n` in `dir`.
@@ -348,12 +463,32 @@ pub fn shard_path(dir: &Path, i: u32, n: u32) -> PathBuf {
 pub struct Writer {
     file: File,
     header: Header,
+    /// What the resumed file held that was not kept or not read.
+    resumed: Option<Resumed>,
+    /// Longest time an appended record waits for `fsync`.
+    sync_every: Option<Duration>,
+    last_sync: Instant,
 }
 
+/// What `--resume` found in the file it continues.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Resumed {
+    /// Torn tail bytes cut off (an interrupted write).
+    pub cut_bytes: u64,
+    /// Damaged stretches between good records, left in place and skipped.
+    pub skipped: Vec<Skipped>,
+    /// The reader's warning about them, if any.
+    pub warning: Option<String>,
+}
+
+/// How often appended records are forced to disk by default.
+pub const SYNC_EVERY: Duration = Duration::from_secs(1);
+
 impl Writer {
-    /// Create a new shard file (refusing to overwrite), or with `resume`
-    /// reopen an existing one: its torn tail is cut off and the indices it
-    /// already holds are returned so they are not solved again.
+    /// Create a new shard file (refusing to overwrite; its header is written
+    /// whole or not at all), or with `resume` reopen an existing one: its
+    /// torn tail (and only that: never a good record) is cut off and the
+    /// indices it already holds are returned so they are not solved again.
     pub fn open(path: &Path, header: Header, resume: bool) -> Result<(Writer, Vec<u64>)> {
         if path.exists() {
             ensure!(
@@ -369,41 +504,85 @@ impl Writer {
                 log.header
             );
             let file = OpenOptions::new().write(true).open(path)?;
-            file.set_len(log.valid_len)?;
-            let mut w = Writer { file, header };
+            if log.tail_bytes > 0 {
+                file.set_len(log.valid_len)?;
+                file.sync_all()?;
+            }
+            let resumed = Resumed {
+                cut_bytes: log.tail_bytes,
+                skipped: log.skipped.clone(),
+                warning: log.warning(path),
+            };
+            let mut w = Writer::over(file, header, Some(resumed));
             w.file.seek(SeekFrom::End(0))?;
             let done = log.entries.iter().map(Entry::index).collect();
             return Ok((w, done));
         }
         if let Some(d) = path.parent() {
-            std::fs::create_dir_all(d)?;
+            if !d.as_os_str().is_empty() {
+                std::fs::create_dir_all(d)?;
+            }
         }
-        let mut file = OpenOptions::new().write(true).create_new(true).open(path)?;
-        file.write_all(&header.encode())?;
-        file.sync_all()?;
-        Ok((Writer { file, header }, Vec::new()))
+        crate::io::atomic_write_new(path, &header.encode())
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        let mut file = OpenOptions::new().append(true).open(path)?;
+        file.seek(SeekFrom::End(0))?;
+        Ok((Writer::over(file, header, None), Vec::new()))
     }
 
-    /// Append one entry (one write, then flushed to the OS).
+    fn over(file: File, header: Header, resumed: Option<Resumed>) -> Writer {
+        Writer {
+            file,
+            header,
+            resumed,
+            sync_every: Some(SYNC_EVERY),
+            last_sync: Instant::now(),
+        }
+    }
+
+    /// With a resumed file: what was cut or skipped in it.
+    pub fn resumed(&self) -> Option<&Resumed> {
+        self.resumed.as_ref()
+    }
+
+    /// Force records to disk at most `every` after they are appended
+    /// (`None`: only at [`Writer::sync`]; zero: after every record).
+    pub fn sync_every(&mut self, every: Option<Duration>) {
+        self.sync_every = every;
+    }
+
+    /// Append one entry: one write, handed to the OS at once (it survives a
+    /// kill of the process), and forced to disk (it survives a power loss)
+    /// when the last `fsync` is older than the sync interval (one second by
+    /// default, see [`Writer::sync_every`]).
     pub fn append(&mut self, e: &Entry) -> Result<()> {
         if let Entry::Optimum(r) = e {
             ensure!(
                 r.start.len() == self.header.nx as usize
+                    && r.goal.len() == self.header.nx as usize
                     && r.x.len() == self.header.nodes as usize
-                    && r.u
-                        .first()
-                        .is_none_or(|u| u.len() == self.header.nu as usize),
+                    && r.u.len() == self.header.nodes as usize
+                    && r.x.iter().all(|x| x.len() == self.header.nx as usize)
+                    && r.u.iter().all(|u| u.len() == self.header.nu as usize),
                 "record shape does not match the header"
             );
         }
         self.file.write_all(&encode_entry(e))?;
         self.file.flush()?;
+        if self
+            .sync_every
+            .is_some_and(|every| self.last_sync.elapsed() >= every)
+        {
+            self.sync()?;
+        }
         Ok(())
     }
 
     /// Force the data to disk.
     pub fn sync(&mut self) -> Result<()> {
-        Ok(self.file.sync_data()?)
+        self.file.sync_data()?;
+        self.last_sync = Instant::now();
+        Ok(())
     }
 }
 
@@ -431,6 +610,10 @@ pub struct Stats {
     pub files: usize,
     /// Bytes of torn tails seen.
     pub tail_bytes: u64,
+    /// Damaged bytes skipped between good records.
+    pub skipped_bytes: u64,
+    /// The reader's warnings about them, one per damaged file.
+    pub warnings: Vec<String>,
     /// Pairs the headers promise, summed over the seeds present.
     pub count: u64,
     /// Distinct (seed, index) pairs present.
@@ -461,6 +644,8 @@ pub fn stats(dir: &Path) -> Result<Stats> {
         let log = read_log(&f)?;
         s.files += 1;
         s.tail_bytes += log.tail_bytes;
+        s.skipped_bytes += log.skipped_bytes();
+        s.warnings.extend(log.warning(&f));
         promised.insert(log.header.seed, log.header.count);
         for e in &log.entries {
             seen.insert((log.header.seed, e.index()));
@@ -479,10 +664,30 @@ pub fn stats(dir: &Path) -> Result<Stats> {
     Ok(s)
 }
 
+/// A merge's result.
+#[derive(Clone, Debug)]
+pub struct Merged {
+    /// Entries written.
+    pub entries: usize,
+    /// The merged file's header.
+    pub header: Header,
+    /// The reader's warnings about damaged inputs (their damaged stretches
+    /// are left out of the output).
+    pub warnings: Vec<String>,
+}
+
 /// Join shard files into `out/shard-0-of-1.s3fd`: headers must agree, every
 /// index may appear once (a duplicate with different content is an error),
-/// entries are written in index order.
+/// entries are written in index order. Returns the entry count and header;
+/// [`merge_all`] also returns the warnings about damaged inputs.
 pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(usize, Header)> {
+    merge_all(inputs, out).map(|m| (m.entries, m.header))
+}
+
+/// [`merge`], with the warnings. The output is written whole or not at all
+/// (a temporary file, synced, renamed into place): a crash leaves no partial
+/// file to refuse on the next run.
+pub fn merge_all(inputs: &[PathBuf], out: &Path) -> Result<Merged> {
     let mut files = Vec::new();
     for p in inputs {
         if p.is_dir() {
@@ -494,8 +699,10 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(usize, Header)> {
     ensure!(!files.is_empty(), "no dataset files to merge");
     let mut header: Option<Header> = None;
     let mut all: BTreeMap<u64, Entry> = BTreeMap::new();
+    let mut warnings = Vec::new();
     for f in &files {
         let log = read_log(f)?;
+        warnings.extend(log.warning(f));
         match &header {
             None => header = Some(log.header.clone()),
             Some(h) => ensure!(
@@ -520,12 +727,18 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(usize, Header)> {
     h.shards = 1;
     let path = shard_path(out, 0, 1);
     ensure!(!path.exists(), "{} exists", path.display());
-    let (mut w, _) = Writer::open(&path, h.clone(), false)?;
+    let mut bytes = h.encode();
     for e in all.values() {
-        w.append(e)?;
+        bytes.extend(encode_entry(e));
     }
-    w.sync()?;
-    Ok((all.len(), h))
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    crate::io::atomic_write_new(&path, &bytes)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(Merged {
+        entries: all.len(),
+        header: h,
+        warnings,
+    })
 }
 
 /// Where a dataset's pairs come from.
@@ -694,6 +907,180 @@ mod tests {
         assert!(read_log(&p).is_err(), "bad magic");
     }
 
+    /// `n` entries, optima and failures mixed, written by a `Writer`; the
+    /// file's bytes and each record's byte range.
+    fn written(dir: &Path, n: u64) -> (PathBuf, Vec<u8>, Vec<std::ops::Range<usize>>) {
+        let p = shard_path(dir, 0, 2);
+        let (mut w, _) = Writer::open(&p, header(), false).unwrap();
+        for i in 0..n {
+            w.append(&entry(i)).unwrap();
+        }
+        drop(w);
+        let b = std::fs::read(&p).unwrap();
+        let mut at = header().encode().len();
+        let ranges = (0..n)
+            .map(|i| {
+                let len = encode_entry(&entry(i)).len();
+                at += len;
+                at - len..at
+            })
+            .collect();
+        (p, b, ranges)
+    }
+
+    fn entry(i: u64) -> Entry {
+        if i % 3 == 2 {
+            Entry::Failure {
+                index: i,
+                status: "infeasible",
+            }
+        } else {
+            rec(i)
+        }
+    }
+
+    #[test]
+    fn a_flipped_bit_mid_file_loses_one_record_and_resume_keeps_the_rest() {
+        let dir = tempfile::tempdir().unwrap();
+        let (p, clean, ranges) = written(dir.path(), 7);
+        // A bit in the payload, in the length field, in the checksum: each
+        // time the other six records are read, and the damage is reported.
+        for (k, at) in [
+            (3, ranges[3].start + 30),
+            (1, ranges[1].start),
+            (2, ranges[2].end - 1),
+        ] {
+            let mut b = clean.clone();
+            b[at] ^= 0x10;
+            std::fs::write(&p, &b).unwrap();
+            let log = read_log(&p).unwrap();
+            let want: Vec<Entry> = (0..7).filter(|&i| i != k).map(entry).collect();
+            assert_eq!(log.entries, want, "flip in record {k}");
+            assert_eq!(
+                log.skipped,
+                vec![Skipped {
+                    offset: ranges[k as usize].start as u64,
+                    bytes: ranges[k as usize].len() as u64,
+                }]
+            );
+            assert_eq!((log.tail_bytes, log.skipped_records()), (0, 1));
+            let warn = log.warning(&p).unwrap();
+            assert!(
+                warn.contains("skipped") && warn.contains("6 good records"),
+                "{warn}"
+            );
+            // --resume keeps every good record, and says what it skipped.
+            let (mut w, done) = Writer::open(&p, header(), true).unwrap();
+            assert_eq!(done, (0..7).filter(|&i| i != k).collect::<Vec<_>>());
+            assert!(w.resumed().unwrap().warning.is_some());
+            assert_eq!(w.resumed().unwrap().cut_bytes, 0);
+            w.append(&entry(k)).unwrap();
+            drop(w);
+            let log = read_log(&p).unwrap();
+            let mut got: Vec<u64> = log.entries.iter().map(Entry::index).collect();
+            got.sort();
+            assert_eq!(got, (0..7).collect::<Vec<_>>());
+            assert_eq!(
+                std::fs::metadata(&p).unwrap().len() as usize,
+                clean.len() + ranges[k as usize].len()
+            );
+        }
+    }
+
+    #[test]
+    fn a_torn_tail_is_cut_and_resumed() {
+        let dir = tempfile::tempdir().unwrap();
+        let (p, clean, ranges) = written(dir.path(), 4);
+        // A record cut short, as a kill mid-write leaves it.
+        let cut = ranges[3].start + 7;
+        std::fs::write(&p, &clean[..cut]).unwrap();
+        let log = read_log(&p).unwrap();
+        assert_eq!(log.entries.len(), 3);
+        assert!(log.skipped.is_empty() && log.warning(&p).is_none());
+        assert_eq!((log.valid_len, log.tail_bytes), (ranges[3].start as u64, 7));
+        let (mut w, done) = Writer::open(&p, header(), true).unwrap();
+        assert_eq!(done, vec![0, 1, 2]);
+        assert_eq!(w.resumed().unwrap().cut_bytes, 7);
+        w.append(&entry(3)).unwrap();
+        drop(w);
+        assert_eq!(
+            std::fs::read(&p).unwrap(),
+            clean,
+            "the same bytes as an uninterrupted run"
+        );
+    }
+
+    #[test]
+    fn merge_leaves_damage_out_and_reports_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let (p, mut b, ranges) = written(&dir.path().join("a"), 5);
+        b[ranges[2].start + 12] ^= 1;
+        std::fs::write(&p, &b).unwrap();
+        let m = merge_all(&[dir.path().join("a")], &dir.path().join("m")).unwrap();
+        assert_eq!(m.entries, 4);
+        assert_eq!(m.warnings.len(), 1);
+        let log = read_log(&shard_path(&dir.path().join("m"), 0, 1)).unwrap();
+        assert!(log.skipped.is_empty() && log.tail_bytes == 0);
+        assert_eq!(
+            log.entries.iter().map(Entry::index).collect::<Vec<_>>(),
+            vec![0, 1, 3, 4]
+        );
+        // A second merge into the same place is refused, the first intact.
+        assert!(merge_all(&[dir.path().join("a")], &dir.path().join("m")).is_err());
+        assert_eq!(
+            read_log(&shard_path(&dir.path().join("m"), 0, 1))
+                .unwrap()
+                .entries
+                .len(),
+            4
+        );
+        let s = stats(&dir.path().join("a")).unwrap();
+        assert_eq!(
+            (s.skipped_bytes, s.warnings.len()),
+            (ranges[2].len() as u64, 1)
+        );
+    }
+
+    #[test]
+    fn records_are_synced_at_the_interval() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = shard_path(dir.path(), 0, 2);
+        let (mut w, _) = Writer::open(&p, header(), false).unwrap();
+        w.sync_every(Some(Duration::ZERO));
+        let before = w.last_sync;
+        w.append(&rec(0)).unwrap();
+        assert!(w.last_sync > before, "synced after the record");
+        w.sync_every(None);
+        let at = w.last_sync;
+        w.append(&rec(2)).unwrap();
+        assert_eq!(w.last_sync, at, "no sync without an interval");
+    }
+
+    #[test]
+    fn a_header_with_impossible_sizes_is_refused() {
+        for bad in [
+            Header { nx: 0, ..header() },
+            Header { nu: 0, ..header() },
+            Header {
+                nodes: 0,
+                ..header()
+            },
+            Header {
+                shards: 0,
+                shard: 0,
+                ..header()
+            },
+            Header {
+                shard: 2,
+                ..header()
+            },
+            Header { nx: 65, ..header() },
+        ] {
+            let e = Header::decode(&bad.encode()).unwrap_err().to_string();
+            assert!(e.contains("corrupt header"), "{e}");
+        }
+    }
+
     #[test]
     fn stats_keys_pairs_by_seed_and_index() {
         // Two runs side by side (seeds 1 and 2, same indices) and the second
@@ -764,5 +1151,168 @@ mod tests {
         c.append(&bad).unwrap();
         drop(c);
         assert!(merge(&[d.join("a"), d.join("c")], &d.join("m2")).is_err());
+    }
+}
+
+/// Hostile dataset files: arbitrary bytes, arbitrary records under a valid
+/// header, headers with arbitrary fields (checksum recomputed), and
+/// mutations of valid logs. Property: a typed error, or entries that are
+/// records the file was written with, in order; one damaged record costs
+/// that record alone.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn header() -> Header {
+        Header {
+            robot: "dubins".into(),
+            nx: 4,
+            nu: 2,
+            nodes: 3,
+            seed: 1,
+            count: 50,
+            shard: 0,
+            shards: 1,
+            velocity_margin: 0.0,
+        }
+    }
+
+    fn entry(i: u64, v: f64) -> Entry {
+        if i % 4 == 3 {
+            Entry::Failure {
+                index: i,
+                status: STATUSES[1 + (i as usize / 4) % 4],
+            }
+        } else {
+            Entry::Optimum(Record {
+                index: i,
+                tf: v,
+                start: vec![v; 4],
+                goal: vec![-v; 4],
+                x: vec![vec![v * 0.5; 4]; 3],
+                u: vec![vec![v * 0.25; 2]; 3],
+            })
+        }
+    }
+
+    /// A log of `n` entries, and each record's byte range.
+    fn log_bytes(n: u64, v: f64) -> (Vec<u8>, Vec<std::ops::Range<usize>>) {
+        let mut b = header().encode();
+        let mut ranges = Vec::new();
+        for i in 0..n {
+            let r = encode_entry(&entry(i, v));
+            ranges.push(b.len()..b.len() + r.len());
+            b.extend(r);
+        }
+        (b, ranges)
+    }
+
+    /// Whether `got` is a subsequence of `all`.
+    fn subsequence(got: &[Entry], all: &[Entry]) -> bool {
+        let mut it = all.iter();
+        got.iter().all(|g| it.any(|a| a == g))
+    }
+
+    proptest! {
+        #![proptest_config(crate::fuzz::config(512))]
+
+        #[test]
+        fn arbitrary_bytes(b in prop::collection::vec(any::<u8>(), 0..600)) {
+            let mut with_magic = MAGIC.to_vec();
+            with_magic.extend(&b);
+            for bytes in [b, with_magic] {
+                let _ = parse_log(&bytes);
+            }
+        }
+
+        #[test]
+        fn arbitrary_records_under_a_valid_header(
+            recs in prop::collection::vec(
+                (prop_oneof![Just(FAILURE_LEN as u32), Just(header().optimum_len().unwrap() as u32), any::<u32>()],
+                 prop::collection::vec(any::<u8>(), 0..260),
+                 any::<bool>()),
+                0..6),
+        ) {
+            let mut b = header().encode();
+            for (len, payload, good_crc) in recs {
+                b.extend(len.to_le_bytes());
+                let crc = if good_crc { crc32fast::hash(&payload) } else { 0 };
+                b.extend(&payload);
+                b.extend(crc.to_le_bytes());
+            }
+            if let Ok(log) = parse_log(&b) {
+                prop_assert!(log.valid_len as usize <= b.len());
+                prop_assert_eq!(log.valid_len + log.tail_bytes, b.len() as u64);
+            }
+        }
+
+        #[test]
+        fn headers_with_arbitrary_fields(
+            robot in "[a-z]{0,12}",
+            (nx, nu, nodes) in (any::<u32>(), any::<u32>(), any::<u32>()),
+            (shard, shards) in (any::<u32>(), any::<u32>()),
+            margin in any::<f64>(),
+            small in any::<bool>(),
+            tail in prop::collection::vec(any::<u8>(), 0..300),
+        ) {
+            // Small sizes half of the time, so that records get decoded.
+            let (nx, nu, nodes) = if small { (nx % 6, nu % 4, nodes % 5) } else { (nx, nu, nodes) };
+            let h = Header { robot, nx, nu, nodes, seed: 0, count: 9, shard, shards, velocity_margin: margin };
+            let mut b = h.encode();
+            b.extend(encode_entry(&Entry::Failure { index: 0, status: "infeasible" }));
+            b.extend(tail);
+            if let Ok(log) = parse_log(&b) {
+                prop_assert!(log.header.nx >= 1 && log.header.shard < log.header.shards);
+                prop_assert!(!log.entries.is_empty());
+            }
+        }
+
+        #[test]
+        fn mutated_logs(
+            n in 1u64..12,
+            v in -100.0f64..100.0,
+            edits in prop::collection::vec((any::<usize>(), any::<u8>(), 0u8..3), 1..5),
+        ) {
+            let (clean, _) = log_bytes(n, v);
+            let all: Vec<Entry> = (0..n).map(|i| entry(i, v)).collect();
+            let mut b = clean.clone();
+            for &(p, x, op) in &edits {
+                let i = p % b.len();
+                match op {
+                    0 => b[i] ^= x | 1,
+                    1 => { b.insert(i, x); }
+                    _ => { b.remove(i); }
+                }
+            }
+            if let Ok(log) = parse_log(&b) {
+                prop_assert!(subsequence(&log.entries, &all), "entries that were never written");
+            }
+        }
+
+        #[test]
+        fn one_damaged_record_costs_that_record_alone(
+            n in 2u64..12,
+            v in -100.0f64..100.0,
+            k in any::<usize>(),
+            at in any::<usize>(),
+            bit in 0u8..8,
+        ) {
+            let (mut b, ranges) = log_bytes(n, v);
+            let k = k % n as usize;
+            let r = &ranges[k];
+            b[r.start + at % r.len()] ^= 1 << bit;
+            let log = parse_log(&b).unwrap();
+            let want: Vec<Entry> = (0..n).filter(|&i| i != k as u64).map(|i| entry(i, v)).collect();
+            prop_assert_eq!(&log.entries, &want);
+            if k + 1 < n as usize {
+                prop_assert_eq!(log.skipped.clone(), vec![Skipped { offset: r.start as u64, bytes: r.len() as u64 }]);
+                prop_assert_eq!(log.valid_len as usize, b.len());
+            } else {
+                // The last record damaged is a tail: --resume cuts it alone.
+                prop_assert!(log.skipped.is_empty());
+                prop_assert_eq!(log.valid_len as usize, r.start);
+            }
+        }
     }
 }

@@ -7,6 +7,8 @@
 pub mod collocation;
 pub mod dagger;
 pub mod dataset;
+#[cfg(test)]
+mod fuzz;
 pub mod io;
 pub mod nlp;
 pub mod nlp_steer;

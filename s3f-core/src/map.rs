@@ -411,6 +411,14 @@ mod tests {
         assert!(Grid::<100>::new(11).is_err());
         assert!(Grid::<100>::new(0).is_err());
         assert!(Grid::<100>::from_cells(10, &[0; 99]).is_err());
+        // Sizes from input: a product that overflows, an index at the end
+        // of the integers (both panicked before they were checked).
+        assert!(MapRef::new(usize::MAX, &[0; 1]).is_err());
+        assert!(MapRef::new(1 << (usize::BITS / 2), &[]).is_err());
+        let mut g = Grid::<100>::new(10).unwrap();
+        assert!(g.set(usize::MAX, usize::MAX, 1).is_err());
+        assert!(!g.view().free_inflated(3, 3, isize::MIN) || g.view().free_inflated(3, 3, 0));
+        assert!(g.view().free_inflated(3, 3, isize::MAX));
     }
 
     #[test]
@@ -455,5 +463,78 @@ mod tests {
         g.set(5, 4, 0).unwrap();
         assert!(cells_connected::<100>(&g.view(), (1, 1), (8, 8), 0).unwrap());
         assert!(!cells_connected::<100>(&g.view(), (1, 1), (8, 8), 1).unwrap());
+    }
+}
+
+/// Hostile sizes and indices: widths up to `usize::MAX` (a product that
+/// overflows), cell buffers of any length, queries anywhere. Property: a
+/// typed error, or a map whose every query answers.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn width() -> impl Strategy<Value = usize> {
+        prop_oneof![
+            0usize..40,
+            Just(usize::MAX),
+            Just(1usize << (usize::BITS / 2)),
+            any::<usize>()
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(crate::fuzz::config(512))]
+
+        #[test]
+        fn views_of_any_size(w in width(), cells in prop::collection::vec(any::<u8>(), 0..1600)) {
+            match MapRef::new(w, &cells) {
+                Ok(m) => prop_assert_eq!(m.width() * m.width(), cells.len()),
+                Err(e) => prop_assert!(matches!(e, Error::MapSize { .. }), "{:?}", e),
+            }
+            let _ = Grid::<900>::from_cells(w, &cells);
+            let _ = Grid::<900>::new(w);
+        }
+
+        #[test]
+        fn queries_anywhere(
+            w in 1usize..31,
+            seed in prop::collection::vec(prop_oneof![Just(0u8), Just(FULL), 1u8..10], 900),
+            (c, r, inflate) in (any::<isize>(), any::<isize>(), prop_oneof![-3isize..5, any::<isize>()]),
+            (x, y) in (any::<f32>(), any::<f32>()),
+            (a, b) in ((any::<usize>(), any::<usize>()), (0usize..31, 0usize..31)),
+            (sc, sr, v) in (any::<usize>(), any::<usize>(), any::<u8>()),
+        ) {
+            let mut g = Grid::<900>::from_cells(w, &seed[..w * w]).unwrap();
+            let m = g.view();
+            let _ = (m.get(c, r), m.occupied(c, r), m.height(c, r));
+            let _ = m.free_inflated(c, r, inflate);
+            let _ = m.cell_of(x, y);
+            let _ = connects_left_right::<900>(&m, inflate);
+            let _ = cells_connected::<900>(&m, a, b, inflate);
+            prop_assert_eq!(cells_connected::<100>(&m, a, b, 0).is_ok(), w * w <= 100);
+            let set = g.set(sc, sr, v);
+            prop_assert_eq!(set.is_ok(), sc < w && sr < w);
+        }
+
+        /// Clamping the margin keeps the answer of the plain definition.
+        #[test]
+        fn inflation_margin_is_clamped_without_changing_the_answer(
+            w in 1usize..8,
+            seed in prop::collection::vec(prop_oneof![Just(0u8), Just(FULL)], 64),
+            (c, r) in (-2isize..10, -2isize..10),
+            inflate in -3isize..12,
+        ) {
+            let g = Grid::<64>::from_cells(w, &seed[..w * w]).unwrap();
+            let m = g.view();
+            let wi = w as isize;
+            let inside = |c: isize, r: isize| (0..wi).contains(&c) && (0..wi).contains(&r);
+            let plain = inside(c, r)
+                && (-inflate..=inflate).all(|dr| {
+                    (-inflate..=inflate)
+                        .all(|dc| !inside(c + dc, r + dr) || !m.occupied(c + dc, r + dr))
+                });
+            prop_assert_eq!(m.free_inflated(c, r, inflate), plain);
+        }
     }
 }

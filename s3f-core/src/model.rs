@@ -425,6 +425,52 @@ mod tests {
         assert!(n + m.header.f32_weights.len() <= b.len() + 3);
     }
 
+    /// A blob whose header is `f` of the test header's, sealed with a
+    /// valid checksum.
+    fn blob_where(f: impl FnOnce(&mut ModelHeader<'_>)) -> Vec<u8> {
+        let b = blob();
+        let mut h = load(&b, "dubins", 3, 2).unwrap().header;
+        f(&mut h);
+        let mut buf = vec![0u8; 4096];
+        let n = encode(&h, &mut buf).unwrap();
+        buf.truncate(n);
+        buf
+    }
+
+    #[test]
+    fn a_sealed_blob_with_a_bad_header_is_refused_by_name() {
+        use ModelError::*;
+        let cases: [(fn(&mut ModelHeader<'_>), ModelError); 12] = [
+            (|h| h.tau = f32::NAN, InvalidTau),
+            (|h| h.tau = 0.0, InvalidTau),
+            (|h| h.tau = -0.05, InvalidTau),
+            (|h| h.tau = f32::INFINITY, InvalidTau),
+            (|h| h.tau = f32::MAX, InvalidTau),
+            (|h| h.substeps = 0, InvalidSubsteps),
+            (|h| h.steps = 0, InvalidSteering("steps")),
+            (|h| h.mu = f32::NAN, InvalidSteering("mu")),
+            (|h| h.alpha = -1.0, InvalidSteering("alpha")),
+            (|h| h.beta = f32::INFINITY, InvalidSteering("beta")),
+            (|h| h.input_mean[1] = f32::NAN, InvalidNormalisation(1)),
+            (|h| h.input_scale[2] = 0.0, InvalidNormalisation(2)),
+        ];
+        for (f, want) in cases {
+            let b = blob_where(f);
+            let got = load(&b, "dubins", 3, 2).err();
+            assert_eq!(got, Some(want));
+            let text = want.to_string();
+            assert!(text.starts_with("model "), "{text}");
+        }
+        assert!(load(&blob_where(|_| ()), "dubins", 3, 2).is_ok());
+    }
+
+    #[test]
+    fn a_length_near_u32_max_is_truncated_not_an_overflow() {
+        let mut b = blob();
+        b[6..10].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert_eq!(load(&b, "dubins", 3, 2).err(), Some(ModelError::Truncated));
+    }
+
     #[test]
     fn each_failure_has_its_own_error() {
         let b = blob();
@@ -712,6 +758,22 @@ mod fuzz {
             }
             if pick(3) && !(f.tau.is_finite() && f.tau > 0.0) && !pick(2) {
                 prop_assert_eq!(r.err(), Some(ModelError::InvalidTau));
+            }
+        }
+
+        /// The declared body length, up to u32::MAX: `PREFIX + len` once
+        /// overflowed on a 32-bit target (a panic with overflow checks).
+        #[test]
+        fn declared_lengths(
+            len in prop_oneof![any::<u32>(), (u32::MAX - 64)..=u32::MAX],
+            k in 0usize..3,
+        ) {
+            let (robot, orig) = &shipped()[k];
+            let mut b = orig.clone();
+            b[6..10].copy_from_slice(&len.to_le_bytes());
+            let r = check(&b, robot, orig);
+            if len as usize != orig.len() - PREFIX {
+                prop_assert!(r.is_err());
             }
         }
 

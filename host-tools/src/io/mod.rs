@@ -1,4 +1,9 @@
-//! File formats: text maps (and BARN grids), problem files, CSV output.
+//! File formats: text maps (and BARN grids), problem files, CSV output, and
+//! the crash-safe whole-file write every model, checkpoint and merged
+//! dataset goes through.
 
+pub mod atomic;
 pub mod map;
 pub mod problems;
+
+pub use atomic::{atomic_write, atomic_write_new};

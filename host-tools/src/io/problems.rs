@@ -333,3 +333,64 @@ mod tests {
         }
     }
 }
+
+/// Hostile problem files: arbitrary text, and lines built from the format's
+/// own tokens. Property: a typed error naming a line of the file, or
+/// problems with finite values of the robot's state size.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn check(text: &str) {
+        match parse_problems(text, Path::new("/base"), "p.txt") {
+            Ok(ps) => {
+                for p in ps {
+                    assert!(p.line >= 1 && p.line <= text.lines().count());
+                    assert_eq!(p.start.len(), p.robot.nx());
+                    assert_eq!(p.goal.len(), p.robot.nx());
+                    assert!(p.start.iter().chain(&p.goal).all(|v| v.is_finite()));
+                }
+            }
+            Err(e) => {
+                assert!(e.line >= 1 && e.line <= text.lines().count().max(1));
+                assert!(e.to_string().starts_with("p.txt:"));
+            }
+        }
+    }
+
+    fn token() -> impl Strategy<Value = String> {
+        prop_oneof![
+            Just("dubins".to_string()),
+            Just("trailer".to_string()),
+            Just("quadrotor".to_string()),
+            Just("m.txt".to_string()),
+            Just("#".to_string()),
+            Just("NaN".to_string()),
+            Just("inf".to_string()),
+            Just("-1e39".to_string()),
+            Just("1e-50".to_string()),
+            any::<f32>().prop_map(|v| v.to_string()),
+            "[ -~]{0,6}",
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(crate::fuzz::config(512))]
+
+        #[test]
+        fn arbitrary_text(s in any::<String>()) {
+            check(&s);
+        }
+
+        #[test]
+        fn lines_of_tokens(
+            lines in prop::collection::vec(prop::collection::vec(token(), 0..30), 0..6),
+            crlf in any::<bool>(),
+        ) {
+            let end = if crlf { "\r\n" } else { "\n" };
+            let text: String = lines.iter().map(|l| l.join(" ") + end).collect();
+            check(&text);
+        }
+    }
+}
