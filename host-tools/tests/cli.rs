@@ -78,8 +78,6 @@ fn problems_bench_and_solutions_round_trip() {
         .arg(d.join("r.csv"))
         .arg("--trace")
         .arg(d.join("t.csv"))
-        .arg("--solutions")
-        .arg(d.join("s.csv"))
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -98,10 +96,49 @@ fn problems_bench_and_solutions_round_trip() {
         Some("problem,planner,t_s,best_cost_s")
     );
     // Re-integrate every solution from the CSV alone and check it, as an
-    // outside tool would; then tamper with one and see it rejected.
+    // outside tool would; then tamper with one and see it rejected. The
+    // generated problems above take RRT longer than a second (often all
+    // three fail), so these are short drives on a free map: RRT solves each
+    // in well under a millisecond, and all three must be checked.
+    std::fs::write(
+        d.join("free.txt"),
+        format!("{}\n", ".".repeat(30)).repeat(30),
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("easy.txt"),
+        "free.txt dubins -2 0 0 0  -1.5 0 0 0\n\
+         free.txt dubins 1 1 1.5707964 0  1 1.5 1.5707964 0\n\
+         free.txt dubins 0 -2 3.1415925 0  -0.5 -2 3.1415925 0\n",
+    )
+    .unwrap();
+    let out = s3f()
+        .args([
+            "bench",
+            "--planner",
+            "rrt",
+            "--time",
+            "1",
+            "--seed",
+            "3",
+            "--problems",
+        ])
+        .arg(d.join("easy.txt"))
+        .arg("--out")
+        .arg(d.join("r2.csv"))
+        .arg("--solutions")
+        .arg(d.join("s.csv"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let results = std::fs::read_to_string(d.join("r2.csv")).unwrap();
     let sol = std::fs::read_to_string(d.join("s.csv")).unwrap();
     assert_eq!(sol.lines().next(), Some("problem,segment,duration_s,u1,u2"));
-    let problems = read_problems(&d.join("set/problems.txt")).unwrap();
+    let problems = read_problems(&d.join("easy.txt")).unwrap();
     let prop = Propagator::default();
     let mut checked = 0;
     for (i, p) in problems.iter().enumerate() {
@@ -115,9 +152,7 @@ fn problems_bench_and_solutions_round_trip() {
             })
             .filter(|r| r[0] as usize == i)
             .collect();
-        if rows.is_empty() {
-            continue;
-        }
+        assert!(!rows.is_empty(), "problem {i} unsolved: {results}");
         let map = load_map(&p.map_path).unwrap();
         let robot = Dubins::default();
         let mut path: Path<4, 2> = Path::new(p.start.clone().try_into().unwrap(), prop.tau);
@@ -152,7 +187,7 @@ fn problems_bench_and_solutions_round_trip() {
         ));
         checked += 1;
     }
-    eprintln!("re-integrated {checked} solutions");
+    assert_eq!(checked, 3, "re-integrated {checked} solutions of 3");
 }
 
 #[test]

@@ -417,8 +417,11 @@ mod tests {
         assert!(MapRef::new(1 << (usize::BITS / 2), &[]).is_err());
         let mut g = Grid::<100>::new(10).unwrap();
         assert!(g.set(usize::MAX, usize::MAX, 1).is_err());
-        assert!(!g.view().free_inflated(3, 3, isize::MIN) || g.view().free_inflated(3, 3, 0));
-        assert!(g.view().free_inflated(3, 3, isize::MAX));
+        // Margins at the ends of the integers: none checks nothing, the
+        // widest sees the obstacle next door.
+        g.set(4, 3, FULL).unwrap();
+        assert!(g.view().free_inflated(3, 3, isize::MIN));
+        assert!(!g.view().free_inflated(3, 3, isize::MAX));
     }
 
     #[test]

@@ -1,6 +1,9 @@
 //! Seeded planning fixtures: every planner on an empty map and on a
-//! generated BARN-style map, for each robot, with success-rate bounds
-//! (iteration budgets, not wall time, so results are deterministic).
+//! generated BARN-style map, for each robot, with exact success counts:
+//! the budgets are iterations (`step(500)` until a solution or the budget),
+//! not wall time, and s3f-core reads no clock, so every run gives the same
+//! counts (checked across runs and thread counts). A count that moves is a
+//! change of behaviour to look at, not noise.
 
 use host_tools::io::problems::{generate, GenSettings};
 use host_tools::robot::RobotKind;
@@ -88,7 +91,7 @@ fn empty_map_dubins() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
-    assert!(rrt >= 2 && sst >= 3, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (4, 4), "solved of 5: (rrt, sst)");
 }
 
 #[test]
@@ -103,7 +106,7 @@ fn empty_map_trailer() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
-    assert!(rrt >= 4 && sst >= 4, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (5, 5), "solved of 5: (rrt, sst)");
 }
 
 fn hover(x: Real, y: Real, z: Real) -> [Real; 12] {
@@ -116,8 +119,8 @@ fn hover(x: Real, y: Real, z: Real) -> [Real; 12] {
 
 #[test]
 fn empty_map_quadrotor_climb() {
-    // Random propagation rarely reaches a 12-D goal region (FINDINGS.md):
-    // a 1 m climb from hover to hover is what the baselines can do.
+    // Random propagation rarely reaches a 12-D goal region: a 1 m climb
+    // from hover to hover is what the baselines can do.
     let g = empty();
     let pr = Problem::new(
         Quadrotor::default(),
@@ -128,7 +131,7 @@ fn empty_map_quadrotor_climb() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
-    assert!(rrt + sst >= 2, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (1, 3), "solved of 5: (rrt, sst)");
 }
 
 /// The first generated problem of a robot (start and goal at least
@@ -158,14 +161,14 @@ fn generated_map_dubins() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 60_000);
-    assert!(rrt + sst >= 3, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (5, 2), "solved of 5: (rrt, sst)");
 }
 
 #[test]
 fn generated_map_trailer() {
     // Turning a trailer around at 1 m/s with a 1 m turning radius is beyond
-    // random propagation at this budget (FINDINGS.md: OMPL fails 68-84 % in
-    // 10 s), so the fixture is a 2.5 m drive along the start heading
+    // random propagation at this budget (OMPL's control planners, run as
+    // baselines, fail 68-84 % of such problems in 10 s), so the fixture is a 2.5 m drive along the start heading
     // on a generated map: the first generated start with 2.5 m of free,
     // straight road ahead.
     let gs = GenSettings {
@@ -202,7 +205,7 @@ fn generated_map_trailer() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 60_000);
-    assert!(rrt + sst >= 2, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (5, 4), "solved of 5: (rrt, sst)");
 }
 
 #[test]
@@ -219,5 +222,5 @@ fn generated_map_quadrotor_climb() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
-    assert!(rrt + sst >= 2, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (0, 2), "solved of 5: (rrt, sst)");
 }

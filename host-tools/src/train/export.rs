@@ -415,3 +415,60 @@ mod tests {
         assert!(e.contains("version 9"), "{e}");
     }
 }
+
+/// The host-side rewriters (`requantize`, `strip`, reward changes) read
+/// blobs too, in both formats: hostile ones must give an error, and what
+/// they write must be a blob that s3f-core reads back.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+    use s3f_core::model::checked_body;
+
+    fn shipped(k: usize) -> Vec<u8> {
+        let r = ["dubins", "trailer", "quadrotor"][k];
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../models/{r}.s3f"));
+        std::fs::read(p).unwrap()
+    }
+
+    fn reseal(mut b: Vec<u8>, version: u16) -> Vec<u8> {
+        if b.len() >= 14 {
+            let len = (b.len() - 14) as u32;
+            let crc = crc32fast::hash(&b[14..]);
+            b[4..6].copy_from_slice(&version.to_le_bytes());
+            b[6..10].copy_from_slice(&len.to_le_bytes());
+            b[10..14].copy_from_slice(&crc.to_le_bytes());
+        }
+        b
+    }
+
+    proptest! {
+        #![proptest_config(crate::fuzz::config(128))]
+
+        #[test]
+        fn mutated_blobs(
+            k in 0usize..3,
+            version in prop_oneof![Just(2u16), Just(3u16)],
+            edits in prop::collection::vec((prop_oneof![14usize..300, any::<usize>()], any::<u8>(), 0u8..3), 1..4),
+        ) {
+            let mut b = shipped(k);
+            for &(p, x, op) in &edits {
+                let i = p % b.len();
+                match op {
+                    0 => b[i] ^= x | 1,
+                    1 => { b.insert(i, x); }
+                    _ => { b.remove(i); }
+                }
+            }
+            let b = reseal(b, version);
+            let outs = [
+                requantize(&b, WeightBits::I16).map(|r| r.0),
+                fixed_only(&b).map(|r| r.0),
+                with_reward(&b, &SteerSettings::default()),
+            ];
+            for out in outs.into_iter().flatten() {
+                prop_assert!(checked_body(&out).is_ok());
+            }
+        }
+    }
+}

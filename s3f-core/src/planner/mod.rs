@@ -403,7 +403,8 @@ mod tests {
                 .unwrap(),
             )
         });
-        assert!(rrt >= 2, "RRT solved {rrt} of 5");
+        // Iteration budgets and no clock: the count is exact, run to run.
+        assert_eq!(rrt, 4, "RRT solved {rrt} of 5");
         let sst = successes(&pr, 30_000, |seed| {
             Box::new(
                 Sst::<_, 4, 2, 20000, 20000>::new(
@@ -416,7 +417,7 @@ mod tests {
                 .unwrap(),
             )
         });
-        assert!(sst >= 3, "SST solved {sst} of 5");
+        assert_eq!(sst, 4, "SST solved {sst} of 5");
     }
 
     fn inserted<
@@ -478,13 +479,23 @@ mod tests {
         )
         .unwrap();
         let mut rrt = Rrt::<_, 4, 2, 64>::new(pr, RrtSettings::default()).unwrap();
-        let mut saw_full = false;
+        let (mut full_calls, mut found) = (0, None);
         for _ in 0..100 {
-            if rrt.step(50) == Step::TreeFull {
-                saw_full = true;
+            match rrt.step(50) {
+                Step::TreeFull => full_calls += 1,
+                Step::Improved { cost } => found = Some(cost),
+                Step::Searching => {}
             }
         }
-        assert!(saw_full && rrt.stats().nodes == 64);
+        // The goal is 0.5 m away: found before the 64 nodes ran out, and
+        // kept (same cost, still verified) through every later call that
+        // could not grow the tree.
+        let cost = found.expect("no solution before the tree filled");
+        assert!(full_calls >= 90, "{full_calls} calls reported a full tree");
+        assert_eq!(rrt.stats().nodes, 64);
+        assert_eq!(rrt.best_cost(), Some(cost));
+        let kept = rrt.best().expect("the solution was dropped");
+        assert_eq!(pr.verify(kept).unwrap(), cost);
     }
 
     #[test]
