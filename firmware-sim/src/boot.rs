@@ -1,6 +1,10 @@
 //! Boot: take the model blob from "flash" (a `&'static [u8]`), check it and
 //! build S3F's steering function from it, without allocating. A bad blob is
-//! a boot fault with the loader's reason, never a panic.
+//! a boot fault with the loader's reason, never a panic: the loader checks
+//! the checksum, every length (with checked arithmetic), and the header's
+//! numbers (tau and sub-steps finite and positive, steering settings in
+//! range, a finite normalisation); boot adds the one check only the loop
+//! can make, that the model's control period is the loop's.
 
 use s3f_core::integrate::Propagator;
 use s3f_core::model::{Model, ModelError};
@@ -15,7 +19,8 @@ pub enum BootError {
     Model(ModelError),
     /// The blob loads but its policy does not fit the robot.
     Policy(s3f_core::Error),
-    /// The model was trained with another control period than the loop's.
+    /// The model was trained with another control period (tau or RK4
+    /// sub-steps) than the loop's.
     WrongTau,
 }
 
@@ -30,6 +35,19 @@ pub fn load<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     flash: &'static [u8],
 ) -> Result<Model<'static>, BootError> {
     Ok(load_model::<D, NX, NU>(flash)?)
+}
+
+/// [`load`] for a loop ticking at `prop`: a model of another control
+/// period is refused here, before anything is built from it.
+pub fn load_for<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    flash: &'static [u8],
+    prop: Propagator,
+) -> Result<Model<'static>, BootError> {
+    let model = load::<D, NX, NU>(flash)?;
+    if model.header.propagator() != prop {
+        return Err(BootError::WrongTau);
+    }
+    Ok(model)
 }
 
 /// S3F's steering function over a loaded model, for a loop ticking at
