@@ -4,6 +4,7 @@
 //! planner runs with wall-clock limits, benchmarks writing CSV, and plots.
 //! The `s3f` binary (`src/main.rs`) is a thin clap front end over this crate.
 
+pub mod args;
 pub mod collocation;
 pub mod dagger;
 pub mod dataset;
