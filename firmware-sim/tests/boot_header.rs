@@ -7,6 +7,9 @@ use s3f_core::integrate::Propagator;
 use s3f_core::model::{encode, ModelError, ModelHeader};
 use s3f_core::robot::Dubins;
 
+/// A change to a header.
+type Edit = fn(&mut ModelHeader<'_>);
+
 static DUBINS: &[u8] = include_bytes!("../../models/dubins.s3f");
 
 /// The shipped dubins blob with its header changed by `f`, resealed (a
@@ -24,7 +27,7 @@ fn flashed(f: impl FnOnce(&mut ModelHeader<'_>)) -> &'static [u8] {
 #[test]
 fn a_sealed_blob_with_a_bad_header_does_not_boot() {
     use ModelError::*;
-    let cases: [(fn(&mut ModelHeader<'_>), ModelError); 8] = [
+    let cases: [(Edit, ModelError); 8] = [
         (|h| h.tau = f32::NAN, InvalidTau),
         (|h| h.tau = -0.05, InvalidTau),
         (|h| h.substeps = 0, InvalidSubsteps),

@@ -425,6 +425,9 @@ mod tests {
         assert!(n + m.header.f32_weights.len() <= b.len() + 3);
     }
 
+    /// A change to a header.
+    type Edit = fn(&mut ModelHeader<'_>);
+
     /// A blob whose header is `f` of the test header's, sealed with a
     /// valid checksum.
     fn blob_where(f: impl FnOnce(&mut ModelHeader<'_>)) -> Vec<u8> {
@@ -440,7 +443,7 @@ mod tests {
     #[test]
     fn a_sealed_blob_with_a_bad_header_is_refused_by_name() {
         use ModelError::*;
-        let cases: [(fn(&mut ModelHeader<'_>), ModelError); 12] = [
+        let cases: [(Edit, ModelError); 12] = [
             (|h| h.tau = f32::NAN, InvalidTau),
             (|h| h.tau = 0.0, InvalidTau),
             (|h| h.tau = -0.05, InvalidTau),

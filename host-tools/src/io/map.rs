@@ -602,15 +602,15 @@ mod fuzz {
 
         #[test]
         fn arbitrary_text(s in any::<String>()) {
-            for r in [parse_text_map(&s), parse_barn_text(&s)] {
-                if let Ok(m) = r { sane(&m) }
+            for m in [parse_text_map(&s), parse_barn_text(&s)].into_iter().flatten() {
+                sane(&m)
             }
         }
 
         #[test]
         fn text_over_the_alphabet(s in "[.#0-9 \r\nx]{0,300}") {
-            for r in [parse_text_map(&s), parse_barn_text(&s)] {
-                if let Ok(m) = r { sane(&m) }
+            for m in [parse_text_map(&s), parse_barn_text(&s)].into_iter().flatten() {
+                sane(&m)
             }
         }
 
