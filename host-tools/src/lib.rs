@@ -6,12 +6,15 @@
 //! and plots. The `s3f` binary (`src/cli/`) is a thin clap front end over
 //! this crate: each command parses its arguments and calls in here.
 
+pub mod args;
 pub mod bench;
 pub mod collocation;
 pub mod dagger;
 pub mod dataset;
 pub mod dataset_gen;
 pub mod eval;
+#[cfg(test)]
+mod fuzz;
 pub mod io;
 pub mod nlp;
 pub mod nlp_steer;

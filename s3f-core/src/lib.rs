@@ -15,6 +15,8 @@
 pub mod collision;
 pub mod edge;
 pub mod error;
+#[cfg(test)]
+mod fuzz;
 pub mod integrate;
 pub mod map;
 pub mod mlp;

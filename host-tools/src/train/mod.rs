@@ -254,11 +254,21 @@ fn encode_all<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     out
 }
 
+/// Every entry of a dataset folder, and the reader's warnings about
+/// damaged records it skipped.
+pub struct Dataset {
+    /// Entries, one per (seed, index) pair, in file order.
+    pub entries: Vec<Entry>,
+    /// One warning per file with damaged stretches.
+    pub warnings: Vec<String>,
+}
+
 /// Read every shard of `dir` for `robot`.
-pub fn read_dataset(dir: &Path, robot: &str) -> Result<Vec<Entry>> {
+pub fn read_dataset(dir: &Path, robot: &str) -> Result<Dataset> {
     let files = files_in(dir)?;
     ensure!(!files.is_empty(), "no dataset files in {}", dir.display());
     let mut all = Vec::new();
+    let mut warnings = Vec::new();
     let mut seen = std::collections::HashSet::new();
     for f in files {
         let log = read_log(&f)?;
@@ -268,13 +278,26 @@ pub fn read_dataset(dir: &Path, robot: &str) -> Result<Vec<Entry>> {
             f.display(),
             log.header.robot
         );
+        warnings.extend(log.warning(&f));
         for e in log.entries {
             if seen.insert((log.header.seed, e.index())) {
                 all.push(e);
             }
         }
     }
-    Ok(all)
+    Ok(Dataset {
+        entries: all,
+        warnings,
+    })
+}
+
+/// [`read_dataset`]'s entries, its warnings printed to stderr.
+fn read_dataset_warning(dir: &Path, robot: &str) -> Result<Vec<Entry>> {
+    let d = read_dataset(dir, robot)?;
+    for w in &d.warnings {
+        eprintln!("warning: {w}");
+    }
+    Ok(d.entries)
 }
 
 /// A validation query in the onboard number type.
@@ -440,7 +463,7 @@ pub fn retune<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usiz
     // The members are checked against the model (robot, integration step).
     let ms = steering::load_models::<D, NX, NU>(blob, ensemble)?;
     let (prop, base) = (ms.main.header.propagator(), ms.main.header.steer_settings());
-    let entries = read_dataset(data, D::NAME)?;
+    let entries = read_dataset_warning(data, D::NAME)?;
     let records: Vec<&crate::dataset::Record> = entries
         .iter()
         .filter_map(|e| match e {
@@ -528,7 +551,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
         s3f_core::mlp::MAX_WIDTH,
         s3f_core::mlp::MAX_LAYERS - 1
     );
-    let entries = read_dataset(data, D::NAME)?;
+    let entries = read_dataset_warning(data, D::NAME)?;
     let (mut tr, va) = samples::split(&entries, s.val_fraction);
     let images = if s.symmetries {
         samples::images::<D, NX, NU>(&tr)
@@ -632,7 +655,7 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
     let fp = s.fingerprint(D::NAME, &format!("{}:{}", data.display(), entries.len()));
     let ckpt_path = PathBuf::from(format!("{}.ckpt", out.display()));
     let mut ck = if resume && ckpt_path.exists() {
-        let c = load_checkpoint(&ckpt_path, &fp, &widths)?;
+        let c = load_checkpoint(&ckpt_path, &fp, &widths, s.epochs)?;
         eprintln!(
             "resuming from {} after epoch {}",
             ckpt_path.display(),
@@ -813,7 +836,8 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
             std::fs::create_dir_all(dir)?;
         }
     }
-    std::fs::write(out, &blob).with_context(|| format!("cannot write {}", out.display()))?;
+    crate::io::atomic_write(out, &blob)
+        .with_context(|| format!("cannot write {}", out.display()))?;
     Ok(Trained {
         blob,
         score: best_score,
