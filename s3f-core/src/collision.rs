@@ -27,11 +27,14 @@
 //! quadrotor near hover and 3.4 mm at full thrust, against footprints of
 //! 0.15 m: a little free space is given up, and a graze is never missed.
 //!
-//! Why a bound and not a time-of-impact query: a TOI or swept-shape query
-//! (as in `parry`) moves a shape along a straight line or a constant-velocity
-//! rigid motion, which is not the robot's motion either; only a bound from
-//! the dynamics covers the curve itself, and with it the test is a plain
-//! capsule–box distance, exact in closed form for axis-aligned cells.
+//! Why not parry's queries (`parry2d`/`parry3d`, no_std without alloc):
+//! its time-of-impact and swept-shape queries move a shape along a straight
+//! line or a constant-velocity rigid motion, which is not the robot's
+//! motion either, so the bound above is needed whichever primitive tests the
+//! capsule. For that primitive, parry's segment–cuboid distance is
+//! iterative (GJK): measured 2 to 4 times slower than the closed form here,
+//! and at footprint scale up to 2 mm above the true distance in 3D (0.06 mm
+//! in 2D), which would call a graze free (`tests/against_parry.rs`).
 
 use crate::integrate::{rk4_step, Propagator};
 use crate::map::MapRef;
