@@ -248,8 +248,10 @@ fn drive<P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usi
         for (i, (a, b)) in segs.iter().enumerate() {
             r.edges.push(([a[0], a[1]], [b[0], b[1]]));
             if segs.get(i + 1).is_none_or(|(next, _)| next != b) {
-                r.nodes_xyz
-                    .push([b[0], b[1], if NX == 12 { b[2] } else { 0.0 }]);
+                // The height, for robots that fly (the robot's frame says
+                // which dimension it is).
+                let z = D::FRAME.and_then(|f| f.height()).map_or(0.0, |iz| b[iz]);
+                r.nodes_xyz.push([b[0], b[1], z]);
             }
         }
     }

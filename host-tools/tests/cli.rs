@@ -14,6 +14,10 @@ fn s3f() -> Command {
 
 #[test]
 fn plan_with_no_arguments_writes_a_picture() {
+    // The README's main command: its 5 s wall-clock budget solves on an idle
+    // machine, not always on a loaded one, so this checks the run and the
+    // picture; the same default problem under an iteration budget must be
+    // solved (below), which does not depend on the machine.
     let dir = tempfile::tempdir().unwrap();
     let out = s3f().arg("plan").current_dir(dir.path()).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -22,7 +26,18 @@ fn plan_with_no_arguments_writes_a_picture() {
         "{stdout}{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(stdout.contains("solved (verified)"), "{stdout}");
+    assert!(stdout.contains("wrote plan.svg"), "{stdout}");
+    let out = s3f()
+        .args(["plan", "--iterations", "300"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.contains("solved (verified)"),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let svg = std::fs::read_to_string(dir.path().join("plan.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("<circle") && svg.contains("<polyline"));
     // A picture that reads without the source: axes in metres, a legend,
@@ -48,7 +63,15 @@ fn plan_with_no_arguments_writes_a_picture() {
 fn plan_with_refined_steering_and_a_bad_tolerance() {
     let dir = tempfile::tempdir().unwrap();
     let out = s3f()
-        .args(["plan", "--refine", "10", "--refine-shorten", "5"])
+        .args([
+            "plan",
+            "--refine",
+            "10",
+            "--refine-shorten",
+            "5",
+            "--iterations",
+            "300",
+        ])
         .current_dir(dir.path())
         .output()
         .unwrap();

@@ -3,17 +3,34 @@
 use super::{is_wrapped, Trajectory};
 use s3f_core::integrate::rk4_step;
 use s3f_core::rng::Rng;
-use s3f_core::robot::{DimKind, Dynamics};
+use s3f_core::robot::{DimKind, Dynamics, Frame};
 use std::f64::consts::PI;
 
 fn wrap(a: f64) -> f64 {
     a - 2.0 * PI * ((a + PI) / (2.0 * PI)).floor()
 }
 
-/// Car-like robots (dubins, trailer): heading at 2, speed at 3, controls
-/// (acceleration, steering).
+/// Car-like robots (dubins, trailer): a planar frame with the heading at 2
+/// and the speed at 3, controls (acceleration, steering).
 fn car_like<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> bool {
-    NX <= 5 && NU == 2 && is_wrapped(D::KINDS[2]) && D::KINDS[3] == DimKind::Velocity
+    matches!(
+        D::FRAME,
+        Some(Frame::Planar {
+            heading: 2,
+            speed: 3,
+            ..
+        })
+    ) && NU == 2
+        && is_wrapped(D::KINDS[2])
+        && D::KINDS[3] == DimKind::Velocity
+}
+
+/// The index of a towed trailer's heading, if the robot tows one.
+fn trailer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> Option<usize> {
+    match D::FRAME {
+        Some(Frame::Planar { trailer, .. }) => trailer,
+        _ => None,
+    }
 }
 
 /// The goal with circular angles moved next to the start's, plus `winding` turns.
@@ -114,8 +131,8 @@ fn drive<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         let a = k as f64 / (n - 1) as f64;
         t.x[k][2] = heading(a);
         t.x[k][3] = vpk * (PI * a).sin();
-        if NX == 5 {
-            t.x[k][4] = t.x[k][2] - xa[2] + xa[4];
+        if let Some(ti) = trailer::<D, NX, NU>() {
+            t.x[k][ti] = t.x[k][2] - xa[2] + xa[ti];
         }
     }
     let h = tf / (n - 1) as f64;
@@ -128,7 +145,7 @@ fn drive<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         let v = t.x[k][3];
         let steer = if v.abs() > 0.1 { rate / v } else { 0.0 };
         // The trailer steers through tan(phi) L; a small-angle guess is enough.
-        let steer = if NX == 5 {
+        let steer = if trailer::<D, NX, NU>().is_some() {
             (steer * 0.25).atan()
         } else {
             steer
