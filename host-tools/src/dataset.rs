@@ -1075,6 +1075,14 @@ mod tests {
                 ..header()
             },
             Header { nx: 65, ..header() },
+            // No values per node and four billion nodes: a 17-byte record
+            // decoded into that many empty vectors before this was refused.
+            Header {
+                nx: 0,
+                nu: 0,
+                nodes: u32::MAX,
+                ..header()
+            },
         ] {
             let e = Header::decode(&bad.encode()).unwrap_err().to_string();
             assert!(e.contains("corrupt header"), "{e}");
@@ -1253,14 +1261,31 @@ mod fuzz {
             (nx, nu, nodes) in (any::<u32>(), any::<u32>(), any::<u32>()),
             (shard, shards) in (any::<u32>(), any::<u32>()),
             margin in any::<f64>(),
-            small in any::<bool>(),
+            sizes in 0u8..3,
             tail in prop::collection::vec(any::<u8>(), 0..300),
         ) {
-            // Small sizes half of the time, so that records get decoded.
-            let (nx, nu, nodes) = if small { (nx % 6, nu % 4, nodes % 5) } else { (nx, nu, nodes) };
+            // Small sizes, so that records get decoded; degenerate ones (no
+            // state or control values, any node count: a record of a few
+            // bytes that once decoded into billions of empty vectors); any.
+            let (nx, nu, nodes) = match sizes {
+                0 => (nx % 6, nu % 4, nodes % 5),
+                1 => (nx % 2, nu % 2, nodes),
+                _ => (nx, nu, nodes),
+            };
             let h = Header { robot, nx, nu, nodes, seed: 0, count: 9, shard, shards, velocity_margin: margin };
             let mut b = h.encode();
             b.extend(encode_entry(&Entry::Failure { index: 0, status: "infeasible" }));
+            // An optimum record of the length these sizes give, if short.
+            let values = (nodes as u64)
+                .saturating_mul(nx as u64 + nu as u64)
+                .saturating_add(2 * nx as u64);
+            if values <= 512 {
+                let mut p = vec![0u8; 17 + 8 * values as usize];
+                p[9..17].copy_from_slice(&1.5f64.to_le_bytes());
+                b.extend((p.len() as u32).to_le_bytes());
+                b.extend(&p);
+                b.extend(crc32fast::hash(&p).to_le_bytes());
+            }
             b.extend(tail);
             if let Ok(log) = parse_log(&b) {
                 prop_assert!(log.header.nx >= 1 && log.header.shard < log.header.shards);

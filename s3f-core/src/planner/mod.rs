@@ -449,7 +449,8 @@ mod tests {
         sst.step(20000);
         assert!(sst.pruned() > 0, "SST never pruned");
         // Dominated nodes are retired: no inactive node is left as a leaf
-        // (OMPL's control SST keeps them all, see CRATES.md).
+        // (OMPL's control SST, 1.5.2 and later, keeps them all: its line that
+        // marks a node inactive runs only for nodes inactive already).
         let t = sst.tree();
         for (id, n) in t.iter() {
             assert!(n.active || !t.is_leaf(id), "inactive leaf {id:?} kept");
