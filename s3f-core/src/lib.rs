@@ -13,6 +13,7 @@
 #![deny(missing_docs)]
 
 pub mod collision;
+pub mod edge;
 pub mod error;
 #[cfg(test)]
 mod fuzz;
@@ -22,7 +23,6 @@ pub mod mlp;
 pub mod model;
 pub mod planner;
 pub mod policy;
-pub mod refine;
 pub mod rng;
 pub mod robot;
 pub mod space;

@@ -1,8 +1,9 @@
-//! File formats: text maps (and BARN grids), problem files, CSV output, and
-//! the crash-safe whole-file write every model, checkpoint and merged
-//! dataset goes through.
+//! File formats: text maps (and BARN grids), problem files (generated or
+//! on the real BARN grids), CSV output, and the crash-safe whole-file write
+//! every model, checkpoint and merged dataset goes through.
 
 pub mod atomic;
+pub mod barn;
 pub mod map;
 pub mod problems;
 

@@ -167,6 +167,27 @@ pub fn rest_state(robot: RobotKind, rng: &mut Rng) -> Vec<Real> {
     }
 }
 
+/// A collision-free state at rest with `heading` near (x, 0), searching
+/// outward in y in steps of 0.1 m (the default start and goal of `s3f
+/// plan`); `None` if the whole line x = const is blocked.
+pub fn free_rest_state<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    map: &HostMap,
+    x: Real,
+    heading: Real,
+) -> Option<Vec<Real>> {
+    for k in 0..100 {
+        let dy = (k as Real) * 0.1;
+        for y in [dy, -dy] {
+            let s = robot.rest_state(x, y, heading);
+            if state_valid(&robot, &map.view(), &s) {
+                return Some(s.to_vec());
+            }
+        }
+    }
+    None
+}
+
 fn valid_on<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: D,
     map: &HostMap,
@@ -253,20 +274,34 @@ pub fn write_problem_set(
     header: &str,
 ) -> anyhow::Result<PathBuf> {
     std::fs::create_dir_all(dir)?;
+    let mut names = Vec::with_capacity(maps.len());
     for (k, m) in maps.iter().enumerate() {
-        std::fs::write(dir.join(format!("map_{k}.txt")), TextMap(m).to_string())?;
+        let name = format!("map_{k}.txt");
+        std::fs::write(dir.join(&name), TextMap(m).to_string())?;
+        names.push(name);
     }
+    write_problems_file(dir, robot, &names, problems, header)
+}
+
+/// Write `dir/problems.txt`: a comment line `header`, a comment naming the
+/// columns, then a line per problem, its map named by `map_names[map]`
+/// (relative to `dir`); returns the file's path.
+pub fn write_problems_file(
+    dir: &Path,
+    robot: RobotKind,
+    map_names: &[String],
+    problems: &[Generated],
+    header: &str,
+) -> anyhow::Result<PathBuf> {
     let mut text = format!(
         "# {header}\n# map_path robot {} | goal\n",
         robot.state_names().join(" ")
     );
     for g in problems {
-        text.push_str(&problem_line(
-            &format!("map_{}.txt", g.map),
-            robot,
-            &g.start,
-            &g.goal,
-        ));
+        let map = map_names
+            .get(g.map)
+            .ok_or_else(|| anyhow::anyhow!("problem on map {}: no such map", g.map))?;
+        text.push_str(&problem_line(map, robot, &g.start, &g.goal));
         text.push('\n');
     }
     let path = dir.join("problems.txt");
@@ -301,6 +336,33 @@ mod tests {
         assert!(e.msg.contains("value 6"));
         let e = parse_problems("m.txt dubins 1 2 0 0 3 NaN 0 0\n", base, "p.txt").unwrap_err();
         assert!(e.msg.contains("not finite"));
+    }
+
+    #[test]
+    fn default_states_rest_where_asked() {
+        use s3f_core::robot::{DimKind, Dubins, Quadrotor, Trailer};
+        fn check<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(r: D) -> Vec<Real> {
+            let mut map = HostMap::new(30).unwrap();
+            // Block (-4.3, 0): the state found is the nearest free one up or down.
+            let v = map.view();
+            let (c, row) = v.cell_of(-4.3, 0.0);
+            map.set(c as usize, row as usize, s3f_core::map::FULL)
+                .unwrap();
+            let s = free_rest_state(r, &map, -4.3, 0.5).unwrap();
+            assert_eq!(s[0], -4.3);
+            assert!(s[1].abs() > 0.1 && s[1].abs() < 1.0, "{s:?}");
+            for (v, k) in s.iter().zip(D::KINDS) {
+                if matches!(k, DimKind::Velocity | DimKind::Rate) {
+                    assert_eq!(*v, 0.0);
+                }
+            }
+            s
+        }
+        assert_eq!(check(Dubins::default())[2], 0.5);
+        let t = check(Trailer::default());
+        assert_eq!((t[2], t[4]), (0.5, 0.5));
+        let q = check(Quadrotor::default());
+        assert_eq!((q[2], q[6], q[7], q[8]), (1.5, 0.0, 0.0, 0.5));
     }
 
     #[test]

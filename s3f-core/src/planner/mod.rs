@@ -10,9 +10,7 @@ mod rrt_star;
 mod sst;
 
 pub use rrt::{Rrt, RrtSettings};
-pub use rrt_star::{
-    Controls, RrtStarSettings, Segment, StarNode, Steer, SteerRrtStar, MAX_EDGE_SEGMENTS,
-};
+pub use rrt_star::{RrtStarSettings, StarNode, SteerRrtStar};
 pub use sst::{Sst, SstSettings};
 
 use crate::collision::{propagate_checked, state_valid};
@@ -268,7 +266,7 @@ pub struct Propagation {
 }
 
 impl Default for Propagation {
-    /// 1 to 10 steps of `tau` (OMPL's defaults, as in FINDINGS.md), a 5 % goal
+    /// 1 to 10 steps of `tau` (OMPL 1.5.2's defaults, see docs/experiments.md), a 5 % goal
     /// bias, and the best of 4 random controls (on 12 BARN-style dubins
     /// problems, 3 s each: RRT fails 25 % with 4 against 33 % with 1, SST
     /// 33 % against 67 %).

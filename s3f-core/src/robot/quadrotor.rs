@@ -1,5 +1,5 @@
 use super::symmetry::identity;
-use super::{c, DimKind, Dynamics, Footprint, Scalar, Symmetry};
+use super::{c, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::rng::Rng;
 use crate::Real;
 use core::f32::consts::{FRAC_PI_2, PI};
@@ -85,6 +85,13 @@ impl Dynamics<12, 4> for Quadrotor {
         DimKind::Rate,
         DimKind::Rate,
     ];
+    const FRAME: Option<Frame> = Some(Frame::Spatial {
+        position: [0, 1, 2],
+        velocity: [3, 4, 5],
+        yaw: 8,
+        tilt: [6, 7],
+        rates: [9, 10, 11],
+    });
     const SYMMETRIES: &'static [Symmetry<12, 4>] = &[
         Symmetry {
             name: "half-turn",
@@ -172,11 +179,24 @@ impl Dynamics<12, 4> for Quadrotor {
         [(1.994, 10.095); 4]
     }
 
+    fn rest_state(&self, x: Real, y: Real, heading: Real) -> [Real; 12] {
+        let mut s = [0.0; 12];
+        (s[0], s[1], s[2], s[8]) = (x, y, 1.5, heading);
+        s
+    }
+
     fn footprint(&self, x: &[Real; 12]) -> Footprint {
         Footprint::Sphere {
             center: [x[0], x[1], x[2]],
             radius: self.radius,
         }
+    }
+
+    /// The centre's acceleration is the thrust `S / w` along the body axis
+    /// minus gravity, whatever the attitude: at most `|S| / w + g`, with the
+    /// collective `S` fixed by the held control.
+    fn footprint_accel_bound(&self, _x0: &[Real; 12], _x1: &[Real; 12], u: &[Real; 4]) -> Real {
+        (u[0] + u[1] + u[2] + u[3]).abs() / self.mass + self.gravity.abs()
     }
 
     fn metric_weights(&self) -> [Real; 12] {
@@ -258,7 +278,7 @@ impl Dynamics<12, 4> for Quadrotor {
     /// over the circle: the policy's input is yaw-invariant).
     ///
     /// Why: about 98 % of uniform states over the full bounds cannot be
-    /// reached from anywhere within them (FINDINGS.md: pitch or roll near
+    /// reached from anywhere within them (counted with an IPOPT collocation: pitch or roll near
     /// pi/2, large rates), so a planner steering toward them grew almost
     /// nothing (S3F-RRT* and SST failed all 25 benchmark problems).
     fn sample_state(&self, rng: &mut Rng) -> [Real; 12] {
@@ -272,7 +292,8 @@ impl Dynamics<12, 4> for Quadrotor {
 
     /// Thrusts around hover: uniform thrusts average 24 N against the 11.8 N
     /// that hovers, so most uniform propagations climb out of the bounds
-    /// (FINDINGS.md). Hover plus a shared N(0, 0.6 N) and a per-motor
+    /// (81 % of them from hover, measured with OMPL 1.5.2's propagation).
+    /// Hover plus a shared N(0, 0.6 N) and a per-motor
     /// N(0, 0.15 N) term, clamped to the bounds.
     fn sample_control(&self, rng: &mut Rng) -> [Real; 4] {
         let h = self.hover_thrust();
