@@ -59,6 +59,20 @@ pub fn in_range<T: Number>(
     }
 }
 
+/// A parser of values in `[lo, hi)` (e.g. a margin that must leave room).
+pub fn in_half_open<T: Number>(
+    lo: T,
+    hi: T,
+) -> impl Fn(&str) -> Result<T, String> + Clone + Send + Sync + 'static {
+    move |s| {
+        let v = parse::<T>(s)?;
+        if v < lo || v >= hi {
+            return Err(format!("{v} is outside [{lo}, {hi})"));
+        }
+        Ok(v)
+    }
+}
+
 /// A parser of values of at least `lo` (and at most the type's largest).
 pub fn at_least<T: Number>(
     lo: T,
@@ -175,6 +189,9 @@ mod tests {
         assert_eq!(p("1"), Ok(1.0));
         assert!(p("1.5").unwrap_err().contains("outside [0, 1]"));
         assert!(p("NaN").is_err() && p("-0.1").is_err());
+        let h = in_half_open(0.0f64, 0.5);
+        assert_eq!(h("0.495"), Ok(0.495));
+        assert!(h("0.5").unwrap_err().contains("outside [0, 0.5)"));
         assert_eq!(count("3"), Ok(3));
         assert!(count("0").unwrap_err().contains("below 1"));
         assert!(count("-2").unwrap_err().contains("not a number"));

@@ -109,6 +109,12 @@ pub fn open(
 }
 
 impl Shard {
+    /// With a resumed file: what its reader cut or skipped (the warning to
+    /// print about damaged records).
+    pub fn resumed(&self) -> Option<&dataset::Resumed> {
+        self.writer.resumed()
+    }
+
     /// Solve the pairs to do on `threads` workers (`None`: all cores),
     /// appending each entry as it comes; `label` names the progress bar.
     pub fn solve(mut self, threads: Option<usize>, label: &str) -> Result<ShardReport> {

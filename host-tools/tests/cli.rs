@@ -523,3 +523,191 @@ fn nlp_writes_the_documented_columns() {
     assert!((x - 4.0).abs() < 0.01);
     assert!(lines[2].starts_with("1,infeasible,,"), "{}", lines[2]);
 }
+
+/// Every command refuses hostile input before doing work: a missing file,
+/// NaN, absurd or out-of-range numbers, an unknown robot; each exits
+/// non-zero with a message naming the option or the file, never a panic.
+/// The commands are cut short by a bad file after their defaults are
+/// parsed, so each default passes its option's checked parser too.
+#[test]
+fn hostile_arguments_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let missing = d.join("missing");
+    let m = missing.to_str().unwrap();
+    let out = d.join("out");
+    let o = out.to_str().unwrap();
+    let cases: &[(&[&str], &[&str])] = &[
+        (
+            &["plan", "--time", "0.1", "--map", m],
+            &["cannot load map", m],
+        ),
+        (&["bench", "--planner", "sst", "--problems", m], &[m]),
+        (
+            &[
+                "plan",
+                "--planner",
+                "s3f-rrt*",
+                "--time",
+                "0.1",
+                "--model",
+                m,
+            ],
+            &["cannot read model", m],
+        ),
+        (
+            &["steer", "--robot", "dubins", "--model", m, "--pairs", m],
+            &["cannot read model", m],
+        ),
+        (
+            &["dagger", "--robot", "dubins", "--model", m, "--out", o],
+            &["cannot read model", m],
+        ),
+        (
+            &[
+                "retune", "--robot", "dubins", "--model", m, "--data", m, "--out", o,
+            ],
+            &["cannot read model", m],
+        ),
+        (
+            &["requantize", "--model", m, "--bits", "8", "--out", o],
+            &["cannot read model", m],
+        ),
+        (
+            &["strip", "--model", m, "--out", o],
+            &["cannot read model", m],
+        ),
+        (
+            &["dataset", "--robot", "dubins", "--pairs", m, "--out", o],
+            &[m],
+        ),
+        (
+            &["train", "--robot", "dubins", "--data", m, "--out", o],
+            &[m],
+        ),
+        (
+            &[
+                "eval-steer",
+                "--robot",
+                "dubins",
+                "--robot",
+                "trailer",
+                "--model",
+                m,
+                "--out",
+                o,
+            ],
+            &["one --model per --robot"],
+        ),
+        (
+            &["plan", "--start", "0 NaN 0 0"],
+            &["--start", "value 2 (y)", "finite"],
+        ),
+        (&["plan", "--goal", "1 2 3"], &["--goal", "needs 4 values"]),
+        (&["plan", "--time", "1e20"], &["--time", "longest budget"]),
+        (&["plan", "--time", "-1"], &["--time", "must be above 0"]),
+        (
+            &["plan", "--time", "NaN"],
+            &["--time", "not a finite number"],
+        ),
+        (
+            &[
+                "bench",
+                "--planner",
+                "sst",
+                "--problems",
+                m,
+                "--time",
+                "1e20",
+            ],
+            &["--time"],
+        ),
+        (&["plan", "--iterations", "0"], &["--iterations", "below 1"]),
+        (&["plan", "--tau", "0"], &["--tau"]),
+        (&["plan", "--substeps", "0"], &["--substeps"]),
+        (
+            &["plan", "--goal-bias", "1.5"],
+            &["--goal-bias", "outside [0, 1]"],
+        ),
+        (&["plan", "--pruning-radius", "-0.1"], &["--pruning-radius"]),
+        (
+            &["plan", "--refine-tolerance", "inf"],
+            &["--refine-tolerance"],
+        ),
+        (
+            &["problems", "--robot", "dubins", "--count", "0", "--out", o],
+            &["--count", "below 1"],
+        ),
+        (
+            &["problems", "--robot", "dubins", "--fill", "2", "--out", o],
+            &["--fill"],
+        ),
+        (
+            &["dataset", "--robot", "dubins", "--count", "0", "--out", o],
+            &["--count", "below 1"],
+        ),
+        (
+            &[
+                "dataset",
+                "--robot",
+                "dubins",
+                "--count",
+                "1",
+                "--velocity-margin",
+                "0.5",
+                "--out",
+                o,
+            ],
+            &["--velocity-margin"],
+        ),
+        (
+            &["nlp", "--robot", "dubins", "--random", "2", "--nodes", "1"],
+            &["--nodes", "below 2"],
+        ),
+        (
+            &[
+                "nlp",
+                "--robot",
+                "dubins",
+                "--random",
+                "2",
+                "--threads",
+                "100000",
+            ],
+            &["--threads"],
+        ),
+        (
+            &[
+                "train", "--robot", "dubins", "--data", m, "--out", o, "--epochs", "0",
+            ],
+            &["--epochs"],
+        ),
+        (
+            &[
+                "train", "--robot", "dubins", "--data", m, "--out", o, "--steps", "100000",
+            ],
+            &["--steps"],
+        ),
+        (
+            &[
+                "train", "--robot", "dubins", "--data", m, "--out", o, "--lr", "NaN",
+            ],
+            &["--lr"],
+        ),
+        (&["plan", "--robot", "unicycle"], &["--robot", "unicycle"]),
+        (
+            &["problems", "--robot", "car", "--out", o],
+            &["--robot", "car"],
+        ),
+    ];
+    for (args, wanted) in cases {
+        let r = s3f().args(*args).current_dir(d).output().unwrap();
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success(), "{args:?} succeeded");
+        assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+        for w in *wanted {
+            assert!(err.contains(w), "{args:?}: no `{w}` in: {err}");
+        }
+    }
+    assert!(!out.exists(), "a refused command wrote {o}");
+}

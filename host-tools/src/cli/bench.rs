@@ -3,6 +3,7 @@
 use crate::opts::{Budget, PlannerOpts};
 use anyhow::Result;
 use clap::Args;
+use host_tools::args::{count_u64, positive_secs};
 use host_tools::bench::{bench, check_problems, Outputs};
 use host_tools::io::problems::read_problems;
 use host_tools::run::PlannerKind;
@@ -18,13 +19,13 @@ pub struct BenchArgs {
     #[arg(long)]
     problems: PathBuf,
     /// Wall-clock seconds per problem [default: 10, none with --iterations alone].
-    #[arg(long)]
+    #[arg(long, value_parser = positive_secs)]
     time: Option<f64>,
     /// Iteration budget per problem: stop after N planner iterations. Alone,
     /// it makes the benchmark independent of the machine (the same seed and
     /// N write the same files but for their wall-clock columns); with
     /// --time, each run ends at whichever budget runs out first.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = count_u64)]
     iterations: Option<u64>,
     /// Results CSV.
     #[arg(long, default_value = "results.csv")]

@@ -36,7 +36,8 @@ pub fn requantize(a: RequantizeArgs) -> Result<()> {
 }
 
 /// Read the blob `model`, rewrite it with `f` (which also names its robot),
-/// check that the result loads as that robot's model, write it to `out`;
+/// check that the result loads as that robot's model, write it to `out`
+/// atomically (the old file or the new one, never a partial one);
 /// returns both blobs and the robot.
 fn rewrite_blob(
     model: &Path,
@@ -49,7 +50,8 @@ fn rewrite_blob(
     let (new, robot) = f(&blob).with_context(|| format!("cannot {what} {}", model.display()))?;
     let robot: RobotKind = robot.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
     host_tools::steering::check_blob(robot, &new)?;
-    std::fs::write(out, &new).with_context(|| format!("cannot write {}", out.display()))?;
+    host_tools::io::atomic_write(out, &new)
+        .with_context(|| format!("cannot write {}", out.display()))?;
     Ok((blob, new, robot))
 }
 

@@ -42,7 +42,7 @@ struct DatasetGen {
     #[arg(long, value_enum)]
     robot: Option<RobotKind>,
     /// Pairs in the whole dataset (all shards).
-    #[arg(long)]
+    #[arg(long, value_parser = host_tools::args::count_u64)]
     count: Option<u64>,
     /// Seed of the random pairs.
     #[arg(long, default_value_t = 0)]
@@ -62,7 +62,7 @@ struct DatasetGen {
     #[arg(long)]
     resume: bool,
     /// Worker threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = host_tools::args::threads)]
     threads: Option<usize>,
     #[command(flatten)]
     nlp: NlpOpts,
@@ -71,16 +71,23 @@ struct DatasetGen {
 pub fn run(a: DatasetArgs) -> Result<()> {
     match a.action {
         Some(DatasetAction::Merge { out, inputs }) => {
-            let (n, h) = dataset::merge(&inputs, &out)?;
+            let m = dataset::merge_all(&inputs, &out)?;
+            for w in &m.warnings {
+                eprintln!("warning: {w}");
+            }
             println!(
-                "merged {n} entries of a {} dataset into {}",
-                h.robot,
+                "merged {} entries of a {} dataset into {}",
+                m.entries,
+                m.header.robot,
                 dataset::shard_path(&out, 0, 1).display()
             );
             Ok(())
         }
         Some(DatasetAction::Stats { dir }) => {
             let s = dataset::stats(&dir)?;
+            for w in &s.warnings {
+                eprintln!("warning: {w}");
+            }
             let total: usize = s.by_status.values().sum();
             println!(
                 "{} file(s), {} entries ({} distinct pairs of {} promised, {} seed(s))",
@@ -129,6 +136,9 @@ fn generate(g: DatasetGen) -> Result<()> {
         g.resume,
     )?;
     let path = job.path.clone();
+    if let Some(w) = job.resumed().and_then(|r| r.warning.as_ref()) {
+        eprintln!("warning: {w}");
+    }
     if job.done > 0 {
         println!(
             "resuming {}: {} pairs done, {} to go",

@@ -19,7 +19,8 @@ pub struct EvalArgs {
     model: Vec<PathBuf>,
     /// Queries per robot (converged NLP references); one value for all, or
     /// one per --robot, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "1500")]
+    #[arg(long, value_delimiter = ',', default_value = "1500",
+          value_parser = host_tools::args::count)]
     queries: Vec<usize>,
     /// Seed of the random pairs (use one the training data did not).
     #[arg(long, default_value_t = 9001)]
@@ -28,7 +29,7 @@ pub struct EvalArgs {
     #[arg(long)]
     out: PathBuf,
     /// Worker threads for the NLP references (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = host_tools::args::threads)]
     threads: Option<usize>,
     /// Only solve (and cache) the NLP references, e.g. ahead of training.
     #[arg(long)]

@@ -26,35 +26,49 @@ struct Cli {
     cmd: Cmd,
 }
 
+/// Every command takes negative numbers as option values (`--time -1`),
+/// so that its checked parser refuses them by the option's name.
 #[derive(Subcommand)]
 enum Cmd {
     /// Plan once and draw the tree and path (defaults: dubins, generated map).
+    #[command(allow_negative_numbers = true)]
     Plan(plan::PlanArgs),
     /// Generate BARN-style maps and a problems file.
+    #[command(allow_negative_numbers = true)]
     Problems(problems::ProblemsArgs),
     /// Run a planner on every problem of a file and write CSV results.
+    #[command(allow_negative_numbers = true)]
     Bench(bench::BenchArgs),
     /// Solve minimum-time boundary value problems by collocation.
+    #[command(allow_negative_numbers = true)]
     Nlp(nlp::NlpArgs),
     /// Generate a dataset of optimal trajectories (or `merge`, `stats`).
+    #[command(allow_negative_numbers = true)]
     Dataset(dataset::DatasetArgs),
     /// Train an S3F policy on a dataset and write a model blob.
+    #[command(allow_negative_numbers = true)]
     Train(train::TrainArgs),
     /// Evaluate models against NLP optima on fresh random pairs (CSV, CDF plots).
+    #[command(allow_negative_numbers = true)]
     EvalSteer(eval_steer::EvalArgs),
     /// Rewrite a model blob with fixed-point weights of another width (8 or
     /// 16 bits), from its f32 weights; also upgrades a format-2 blob.
+    #[command(allow_negative_numbers = true)]
     Requantize(blob::RequantizeArgs),
     /// Drop a model blob's f32 network: a fixed-point-only blob (about a
     /// third of the bytes at int16) for an MCU without an FPU.
+    #[command(allow_negative_numbers = true)]
     Strip(blob::StripArgs),
     /// Choose a model's reward settings (alpha, beta, mu) anew on fresh
     /// trajectories under the deployed steering; the network is untouched.
+    #[command(allow_negative_numbers = true)]
     Retune(train::RetuneArgs),
     /// Steer with a model between the pairs of a file (CSV of end states).
+    #[command(allow_negative_numbers = true)]
     Steer(steer::SteerArgs),
     /// States a model's rollouts visit, paired with their goals (a pairs
     /// file for `dataset --pairs`: DAgger-style data aggregation).
+    #[command(allow_negative_numbers = true)]
     Dagger(steer::DaggerArgs),
 }
 

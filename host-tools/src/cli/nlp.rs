@@ -17,7 +17,7 @@ pub struct NlpArgs {
     #[arg(long, conflicts_with = "random")]
     pairs: Option<PathBuf>,
     /// Solve this many random pairs instead (see `pairs::random_state`).
-    #[arg(long)]
+    #[arg(long, value_parser = host_tools::args::count)]
     random: Option<usize>,
     /// Seed of the random pairs.
     #[arg(long, default_value_t = 0)]
@@ -26,7 +26,7 @@ pub struct NlpArgs {
     #[arg(long, default_value = "nlp.csv")]
     out: PathBuf,
     /// Worker threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = host_tools::args::threads)]
     threads: Option<usize>,
     #[command(flatten)]
     nlp: NlpOpts,

@@ -3,6 +3,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use host_tools::args::{above, at_least, in_half_open, in_range};
 use host_tools::collocation::Settings;
 use host_tools::robot::RobotKind;
 use host_tools::run::{PlannerKind, RunSettings};
@@ -14,13 +15,13 @@ use std::time::Duration;
 #[derive(Args, Clone)]
 pub struct NlpOpts {
     /// Collocation nodes.
-    #[arg(long, default_value_t = Settings::default().nodes)]
+    #[arg(long, default_value_t = Settings::default().nodes, value_parser = at_least(2usize))]
     nodes: usize,
     /// Nodes of the multi-start solves.
-    #[arg(long, default_value_t = Settings::default().coarse_nodes)]
+    #[arg(long, default_value_t = Settings::default().coarse_nodes, value_parser = at_least(2usize))]
     coarse_nodes: usize,
     /// Noisy guesses beyond the structured ones.
-    #[arg(long, default_value_t = Settings::default().noisy_guesses)]
+    #[arg(long, default_value_t = Settings::default().noisy_guesses, value_parser = in_range(0usize, 1000))]
     noisy_guesses: usize,
     /// Skip the re-solve at twice the nodes.
     #[arg(long)]
@@ -28,7 +29,7 @@ pub struct NlpOpts {
     /// Pull every velocity bound in by this fraction of its half range at
     /// the interior nodes, so optima leave a tracking policy room (0: the
     /// robot's bounds; the dataset header records it).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = in_half_open(0.0f64, 0.5))]
     velocity_margin: f64,
 }
 
@@ -51,25 +52,28 @@ pub struct PlannerOpts {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Seconds per control step (tau).
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, value_parser = above(0.0f32))]
     tau: Real,
     /// RK4 sub-steps per control step (also the collision-check resolution).
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = at_least(1u16))]
     substeps: u16,
     /// Most control steps per random propagation.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = at_least(1u16))]
     max_steps: u16,
     /// Random controls tried per extension (best toward the sample is kept).
-    #[arg(long, default_value_t = Propagation::default().control_samples)]
+    #[arg(long, default_value_t = Propagation::default().control_samples,
+          value_parser = at_least(1u16))]
     control_samples: u16,
     /// Probability of sampling the goal.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, value_parser = in_range(0.0f32, 1.0))]
     goal_bias: Real,
     /// SST best-near selection radius (state metric).
-    #[arg(long, default_value_t = s3f_core::planner::SstSettings::default().selection_radius)]
+    #[arg(long, default_value_t = s3f_core::planner::SstSettings::default().selection_radius,
+          value_parser = above(0.0f32))]
     selection_radius: Real,
     /// SST witness pruning radius (state metric).
-    #[arg(long, default_value_t = s3f_core::planner::SstSettings::default().pruning_radius)]
+    #[arg(long, default_value_t = s3f_core::planner::SstSettings::default().pruning_radius,
+          value_parser = above(0.0f32))]
     pruning_radius: Real,
     /// Model blob for s3f-rrt* (default: the shipped models/ROBOT.s3f).
     #[arg(long)]
@@ -78,7 +82,7 @@ pub struct PlannerOpts {
     #[arg(long)]
     fixed_point: bool,
     /// Most policy steps per s3f-rrt* steer call.
-    #[arg(long, default_value_t = RunSettings::default().steer_steps)]
+    #[arg(long, default_value_t = RunSettings::default().steer_steps, value_parser = at_least(1u16))]
     steer_steps: u16,
     #[command(flatten)]
     rollout: RolloutArgs,
@@ -209,26 +213,6 @@ impl std::fmt::Display for Budget {
     }
 }
 
-pub fn parse_state(s: &str, robot: RobotKind, what: &str) -> Result<Vec<Real>> {
-    let vals: Vec<Real> = s
-        .split(|c: char| c == ',' || c.is_whitespace())
-        .filter(|t| !t.is_empty())
-        .map(|t| {
-            t.parse::<Real>()
-                .with_context(|| format!("{what}: `{t}` is not a number"))
-        })
-        .collect::<Result<_>>()?;
-    if vals.len() != robot.nx() {
-        bail!(
-            "{what}: {robot} needs {} values ({}), got {}",
-            robot.nx(),
-            robot.state_names().join(" "),
-            vals.len()
-        );
-    }
-    Ok(vals)
-}
-
 pub fn parse_weight_bits(s: &str) -> Result<s3f_core::mlp::WeightBits, String> {
     s.parse::<u8>()
         .ok()
@@ -271,7 +255,7 @@ pub struct RolloutArgs {
     #[arg(long, default_value_t = 0)]
     refine: u8,
     /// Refinement stops once the end is within this fraction of d_s.
-    #[arg(long, default_value_t = 0.02)]
+    #[arg(long, default_value_t = 0.02, value_parser = above(0.0f32))]
     refine_tolerance: f32,
     /// End steps refinement may drop while the goal stays within tolerance.
     #[arg(long, default_value_t = 0)]

@@ -1,8 +1,9 @@
 //! `s3f plan`: one planner run, drawn.
 
-use crate::opts::{parse_state, Budget, PlannerOpts};
+use crate::opts::{Budget, PlannerOpts};
 use anyhow::{Context, Result};
 use clap::Args;
+use host_tools::args::{count_u64, parse_state_for, positive_secs};
 use host_tools::io::map::load_map;
 use host_tools::io::problems::free_rest_state;
 use host_tools::plot::{plan_svg, PlanPicture};
@@ -35,12 +36,12 @@ pub struct PlanArgs {
     #[arg(long, allow_hyphen_values = true)]
     goal: Option<String>,
     /// Wall-clock budget in seconds [default: 5, none with --iterations alone].
-    #[arg(long)]
+    #[arg(long, value_parser = positive_secs)]
     time: Option<f64>,
     /// Iteration budget: stop after N planner iterations. Alone, it makes
     /// the run independent of the machine (the same seed and N draw the same
     /// picture); with --time, the run ends at whichever budget runs out first.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = count_u64)]
     iterations: Option<u64>,
     /// Output picture.
     #[arg(long, default_value = "plan.svg")]
@@ -65,12 +66,12 @@ pub fn run(a: PlanArgs) -> Result<()> {
     };
     let robot = a.robot;
     let start = match &a.start {
-        Some(s) => parse_state(s, robot, "--start")?,
+        Some(s) => parse_state_for(robot, "--start", s).map_err(anyhow::Error::msg)?,
         None => with_robot!(robot, |r| free_rest_state(r, &map, -4.3, 0.0))
             .context("no free default start on this map; pass --start")?,
     };
     let goal = match &a.goal {
-        Some(s) => parse_state(s, robot, "--goal")?,
+        Some(s) => parse_state_for(robot, "--goal", s).map_err(anyhow::Error::msg)?,
         None => {
             let g = with_robot!(robot, |r| free_rest_state(r, &map, 4.3, 0.0))
                 .context("no free default goal on this map; pass --goal")?;

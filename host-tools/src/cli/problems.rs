@@ -4,6 +4,7 @@
 use crate::opts::shipped;
 use anyhow::{Context, Result};
 use clap::Args;
+use host_tools::args::{count, in_range};
 use host_tools::io::barn::{self, BarnSettings};
 use host_tools::io::problems::{generate, write_problem_set, GenSettings};
 use host_tools::robot::RobotKind;
@@ -17,19 +18,19 @@ pub struct ProblemsArgs {
     #[arg(long, value_enum)]
     robot: RobotKind,
     /// Number of problems.
-    #[arg(long, default_value_t = 25)]
+    #[arg(long, default_value_t = 25, value_parser = count)]
     count: usize,
     /// Number of maps they are spread over.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = count)]
     maps: usize,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Initial fill probability of the map generator.
-    #[arg(long, default_value_t = CaSettings::default().fill)]
+    #[arg(long, default_value_t = CaSettings::default().fill, value_parser = in_range(0.0f32, 1.0))]
     fill: Real,
     /// Smoothing passes of the map generator.
-    #[arg(long, default_value_t = CaSettings::default().smoothing)]
+    #[arg(long, default_value_t = CaSettings::default().smoothing, value_parser = in_range(0u32, 64))]
     smoothing: u32,
     /// Put the problems on these real BARN grids instead of generated maps
     /// (indices 0..299, comma-separated; problem i on the (i mod K)-th):

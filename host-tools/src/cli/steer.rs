@@ -69,13 +69,15 @@ pub struct DaggerArgs {
     #[arg(long)]
     model: PathBuf,
     /// Random pairs rolled out (the dataset sampler's, for `--seed`).
-    #[arg(long, default_value_t = host_tools::dagger::DaggerSettings::default().count)]
+    #[arg(long, default_value_t = host_tools::dagger::DaggerSettings::default().count,
+          value_parser = host_tools::args::count_u64)]
     count: u64,
     /// Seed of those pairs (keep it apart from the training and evaluation seeds).
     #[arg(long, default_value_t = host_tools::dagger::DaggerSettings::default().seed)]
     seed: u64,
     /// States drawn per rollout.
-    #[arg(long, default_value_t = host_tools::dagger::DaggerSettings::default().per_rollout)]
+    #[arg(long, default_value_t = host_tools::dagger::DaggerSettings::default().per_rollout,
+          value_parser = host_tools::args::count)]
     per_rollout: usize,
     /// Pairs file to write (for `s3f dataset --pairs`).
     #[arg(long)]
@@ -84,7 +86,7 @@ pub struct DaggerArgs {
     #[arg(long)]
     fixed_point: bool,
     /// Worker threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = host_tools::args::threads)]
     threads: Option<usize>,
     #[command(flatten)]
     rollout: RolloutArgs,

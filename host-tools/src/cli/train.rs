@@ -4,10 +4,12 @@
 use crate::opts::parse_weight_bits;
 use anyhow::{Context, Result};
 use clap::Args;
+use host_tools::args::{above, at_least, count, fraction, in_range};
 use host_tools::robot::RobotKind;
 use host_tools::train::loss::Supervise;
 use host_tools::train::{train, TrainSettings};
 use host_tools::with_robot;
+use s3f_core::edge::MAX_EDGE_SEGMENTS;
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -28,30 +30,30 @@ pub struct TrainArgs {
     #[arg(long, value_delimiter = ',')]
     hidden: Option<Vec<usize>>,
     /// Epochs.
-    #[arg(long)]
+    #[arg(long, value_parser = count)]
     epochs: Option<usize>,
     /// Mini-batch size.
-    #[arg(long)]
+    #[arg(long, value_parser = count)]
     batch: Option<usize>,
     /// Initial learning rate (cosine decay).
-    #[arg(long)]
+    #[arg(long, value_parser = above(0.0f32))]
     lr: Option<f32>,
     /// Sample times per trajectory.
-    #[arg(long)]
+    #[arg(long, value_parser = count)]
     samples_per_traj: Option<usize>,
     /// Decoupled weight decay (AdamW).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least(0.0f32))]
     weight_decay: Option<f32>,
     /// Fraction of samples aimed at a later state of their own optimal
     /// trajectory instead of its goal (principle of optimality), 0..1.
-    #[arg(long)]
+    #[arg(long, value_parser = fraction)]
     subgoal: Option<f64>,
     /// Draw fresh sample times every epoch.
     #[arg(long)]
     resample: bool,
     /// Perturb the sampled states by this much (state-metric units, standard
     /// deviation); the targets stay on the optimum.
-    #[arg(long)]
+    #[arg(long, value_parser = at_least(0.0f64))]
     state_noise: Option<f64>,
     /// Also train on every trajectory's images under the robot's
     /// symmetries (mirror, time reversal, ...: `Dynamics::SYMMETRIES`), each
@@ -61,26 +63,26 @@ pub struct TrainArgs {
     symmetries: bool,
     /// Weigh each training sample by 1 / (d + D0), d its metric distance to
     /// its goal (mean weight 1): precision where it reaches the end state.
-    #[arg(long, value_name = "D0")]
+    #[arg(long, value_name = "D0", value_parser = above(0.0f64))]
     near_goal: Option<f64>,
     /// Fraction of trajectories held out for validation.
-    #[arg(long)]
+    #[arg(long, value_parser = fraction)]
     val_fraction: Option<f64>,
     /// What supervises the policy.
     #[arg(long, value_enum, default_value = "state")]
     supervise: Supervise,
     /// Weight of the control term with `--supervise both`.
-    #[arg(long)]
+    #[arg(long, value_parser = at_least(0.0f64))]
     control_weight: Option<f64>,
     /// Weight of a penalty on one-step predictions past the velocity and
     /// rate bounds (0: none).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least(0.0f64))]
     bound_weight: Option<f64>,
     /// Input encoding: 1 frame-invariant (default), 0 raw.
-    #[arg(long)]
+    #[arg(long, value_parser = in_range(0u8, 1))]
     encoding: Option<u8>,
     /// Rollout steps n stored with the model.
-    #[arg(long)]
+    #[arg(long, value_parser = in_range(1u16, MAX_EDGE_SEGMENTS as u16))]
     steps: Option<u16>,
     /// Bits per fixed-point weight: 8 or 16 (default 16).
     #[arg(long, value_parser = parse_weight_bits)]
@@ -89,7 +91,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Worker threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = host_tools::args::threads)]
     threads: Option<usize>,
     /// Tune the reward on the steering as deployed by default (the policy
     /// and its symmetric images, best reward kept) instead of the policy's
@@ -169,7 +171,7 @@ pub struct RetuneArgs {
     #[arg(long)]
     out: PathBuf,
     /// Queries to score, at most.
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 2000, value_parser = count)]
     queries: usize,
     /// Tune on the policy's rollout alone (the paper's steering) instead of
     /// the policy and its symmetric images (the default steering).
@@ -180,7 +182,7 @@ pub struct RetuneArgs {
     #[arg(long)]
     ensemble: Vec<PathBuf>,
     /// Worker threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = host_tools::args::threads)]
     threads: Option<usize>,
 }
 
@@ -209,7 +211,8 @@ pub fn retune(a: RetuneArgs) -> Result<()> {
         ))
     })?;
     host_tools::steering::check_blob(a.robot, &t.blob)?;
-    std::fs::write(&a.out, &t.blob).with_context(|| format!("cannot write {}", a.out.display()))?;
+    host_tools::io::atomic_write(&a.out, &t.blob)
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
     println!(
         "{}: {} queries of {}, {} steering (f32): before (alpha {}, beta {}, mu {}) d_f/d_s <= 0.1 on {:.1}%, cost <= 1.25 x NLP on {:.1}%",
         a.robot,
