@@ -304,8 +304,12 @@ fn an_iteration_budget_reproduces_files_and_pictures() {
         .current_dir(d)
         .output()
         .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--iterations must be at least 1"));
+    assert!(
+        err.contains("'--iterations <N>'") && err.contains("0 is below 1"),
+        "{err}"
+    );
 }
 
 /// A grid in BARN's text format: walls on the top and bottom rows and a
@@ -710,4 +714,98 @@ fn hostile_arguments_are_refused_by_name() {
         }
     }
     assert!(!out.exists(), "a refused command wrote {o}");
+}
+
+/// A damaged record in the middle of a shard: `dataset stats`, `dataset
+/// merge` and `dataset --resume` each warn about it on stderr, keep the
+/// good records around it, and succeed.
+#[test]
+fn damaged_dataset_records_are_reported() {
+    use host_tools::dataset::{read_log, shard_path, Entry, Header, Writer};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let p = shard_path(&data, 0, 1);
+    let header = Header {
+        robot: "dubins".into(),
+        nx: 4,
+        nu: 2,
+        nodes: 10,
+        seed: 0,
+        count: 5,
+        shard: 0,
+        shards: 1,
+        velocity_margin: 0.0,
+    };
+    let (mut w, _) = Writer::open(&p, header, false).unwrap();
+    let mut ends = Vec::new();
+    for index in 0..5 {
+        w.append(&Entry::Failure {
+            index,
+            status: "infeasible",
+        })
+        .unwrap();
+        w.sync().unwrap();
+        ends.push(std::fs::metadata(&p).unwrap().len() as usize);
+    }
+    drop(w);
+    let mut b = std::fs::read(&p).unwrap();
+    b[(ends[1] + ends[2]) / 2] ^= 0x10; // inside record 2
+    std::fs::write(&p, &b).unwrap();
+    let warned = |args: &[&str]| {
+        let r = s3f().args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            r.status.success(),
+            "{args:?}: {err}{}",
+            String::from_utf8_lossy(&r.stdout)
+        );
+        assert!(
+            err.contains("warning:") && err.contains("skipped") && err.contains("4 good records"),
+            "{args:?}: {err}"
+        );
+        String::from_utf8_lossy(&r.stdout).to_string()
+    };
+    let d = data.to_str().unwrap();
+    let stats = warned(&["dataset", "stats", d]);
+    assert!(stats.contains("4 entries"), "{stats}");
+    let merged = dir.path().join("merged");
+    let m = merged.to_str().unwrap();
+    let out = warned(&["dataset", "merge", "--out", m, d]);
+    assert!(out.contains("merged 4 entries"), "{out}");
+    let kept: Vec<u64> = read_log(&shard_path(&merged, 0, 1))
+        .unwrap()
+        .entries
+        .iter()
+        .map(Entry::index)
+        .collect();
+    assert_eq!(kept, [0, 1, 3, 4]);
+    // Resume solves the damaged pair again (small solves) and keeps the rest.
+    let out = warned(&[
+        "dataset",
+        "--robot",
+        "dubins",
+        "--count",
+        "5",
+        "--out",
+        d,
+        "--resume",
+        "--nodes",
+        "10",
+        "--coarse-nodes",
+        "5",
+        "--noisy-guesses",
+        "0",
+        "--no-refine-check",
+        "--threads",
+        "1",
+    ]);
+    assert!(out.contains("4 pairs done, 1 to go"), "{out}");
+    let mut all: Vec<u64> = read_log(&p)
+        .unwrap()
+        .entries
+        .iter()
+        .map(Entry::index)
+        .collect();
+    all.sort();
+    assert_eq!(all, [0, 1, 2, 3, 4]);
 }

@@ -99,7 +99,6 @@ pub fn dagger(a: DaggerArgs) -> Result<()> {
         .with_context(|| format!("cannot read model {}", a.model.display()))?;
     host_tools::steering::check_blob(a.robot, &blob)
         .with_context(|| format!("model {}", a.model.display()))?;
-    anyhow::ensure!(a.per_rollout > 0, "--per-rollout must be at least 1");
     let s = host_tools::dagger::DaggerSettings {
         count: a.count,
         seed: a.seed,

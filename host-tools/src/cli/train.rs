@@ -191,7 +191,6 @@ pub struct RetuneArgs {
 pub fn retune(a: RetuneArgs) -> Result<()> {
     let blob = std::fs::read(&a.model)
         .with_context(|| format!("cannot read model {}", a.model.display()))?;
-    anyhow::ensure!(a.queries > 0, "--queries must be positive");
     let ensemble = a
         .ensemble
         .iter()
