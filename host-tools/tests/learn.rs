@@ -129,9 +129,17 @@ fn dataset_train_steer_and_evaluate() {
     ok(train(&data, &f, &resume));
     assert_eq!(sub_blob, std::fs::read(&f).unwrap(), "resampled resume");
     let out = train(&data, &d.join("g.s3f"), &["--subgoal", "1.5"]);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("sub-goal fraction"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--subgoal") && err.contains("outside [0, 1]"),
+        "{err}"
+    );
     let out = train(&data, &d.join("g.s3f"), &["--near-goal", "0"]);
-    assert!(String::from_utf8_lossy(&out.stderr).contains("near-goal offset"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--near-goal") && err.contains("must be above 0"),
+        "{err}"
+    );
 
     // s3f-core loads it, in both arithmetics.
     let m = s3f_core::policy::load_model::<s3f_core::robot::Dubins, 4, 2>(&blob).unwrap();
