@@ -223,5 +223,7 @@ fn generated_map_quadrotor_climb() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
-    assert_eq!((rrt, sst), (0, 2), "solved of 5: (rrt, sst)");
+    // Exact for these seeds and budgets (no clock in the planners); a change
+    // of the planners' checks (the continuous collision check) moves them.
+    assert_eq!((rrt, sst), (1, 2), "solved of 5: (rrt, sst)");
 }
