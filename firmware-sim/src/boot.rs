@@ -63,8 +63,7 @@ pub fn steer<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     }
     let policy = MlpPolicy::new(robot, model, fixed_point).map_err(BootError::Policy)?;
     let settings = model.header.steer_settings();
-    settings.validate().map_err(BootError::Policy)?;
-    Ok(PolicySteer::new(robot, policy, prop, settings))
+    PolicySteer::new(robot, policy, prop, settings).map_err(BootError::Policy)
 }
 
 /// [`steer`] with more flashed models compared beside the main one (an

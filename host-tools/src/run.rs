@@ -335,7 +335,7 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 .iter()
                 .map(|o| MlpPolicy::new(robot, o, s.steering.fixed_point))
                 .collect::<Result<Vec<_>, _>>()?;
-            let mut steer = PolicySteer::new(robot, policy, s.prop, steer_settings)
+            let mut steer = PolicySteer::new(robot, policy, s.prop, steer_settings)?
                 .with_others(others)?
                 .with_refine(s.steering.refine);
             if s.steering.refine_goal_only {

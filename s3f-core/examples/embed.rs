@@ -35,9 +35,8 @@ fn main() -> Result<(), Fault> {
     let robot = Dubins::default();
     let model = load_model::<Dubins, 4, 2>(&MODEL.0).map_err(Fault::Model)?;
     let (prop, settings) = (model.header.propagator(), model.header.steer_settings());
-    settings.validate().map_err(Fault::Core)?;
     let policy = MlpPolicy::new(robot, &model, true).map_err(Fault::Core)?;
-    let mut steer = PolicySteer::new(robot, policy, prop, settings);
+    let mut steer = PolicySteer::new(robot, policy, prop, settings).map_err(Fault::Core)?;
 
     // One steer call: controls from the start toward the goal, replayed.
     let (start, goal) = ([-3.0, -2.0, 0.0, 0.0], [2.5, 2.0, 0.5, 0.0]);

@@ -30,7 +30,8 @@ fn solved(pr: &Problem<'_, Dubins, 4, 2>, seed: u64, max_iter: u32, fixed: bool)
         MlpPolicy::new(Dubins::default(), &m, fixed).unwrap(),
         prop,
         planner_steer(st, settings.r_error, 80),
-    );
+    )
+    .unwrap();
     let mut p = Box::new(
         SteerRrtStar::<_, _, 4, 2, 4096, { 4096 * 48 }>::new(*pr, steer, settings).unwrap(),
     );

@@ -90,9 +90,17 @@ pub struct PolicySteer<D, P, const NX: usize, const NU: usize> {
 }
 
 impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
-    /// Steering with `policy` under `settings`, unrefined.
-    pub fn new(robot: D, policy: P, prop: Propagator, settings: SteerSettings) -> Self {
-        Self {
+    /// Steering with `policy` under `settings`, unrefined; settings that
+    /// cannot steer ([`SteerSettings::validate`]) are refused here, so a
+    /// steering function that exists has usable ones.
+    pub fn new(
+        robot: D,
+        policy: P,
+        prop: Propagator,
+        settings: SteerSettings,
+    ) -> Result<Self, Error> {
+        settings.validate()?;
+        Ok(Self {
             steering: Steering {
                 robot,
                 prop,
@@ -103,7 +111,7 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
             refine: RefineSettings::default(),
             refine_only_toward: None,
             scratch: SteerScratch::new(),
-        }
+        })
     }
 
     /// The same, with `others` compared too (an ensemble of models sharing

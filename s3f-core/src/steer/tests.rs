@@ -286,7 +286,8 @@ fn an_ensemble_keeps_its_best_members_rollout() {
         },
         p,
         st,
-    );
+    )
+    .unwrap();
     let many = (0..MAX_ENSEMBLE).map(|_| Short {
         short: 0.0,
         calls: 0,
@@ -300,7 +301,8 @@ fn an_ensemble_keeps_its_best_members_rollout() {
         },
         p,
         st,
-    );
+    )
+    .unwrap();
     let mut steer = steer
         .with_others([Short {
             short: 0.0,
@@ -581,7 +583,7 @@ fn refinement_only_toward_the_goal() {
             short: 0.5,
             calls: 0,
         };
-        let mut s = PolicySteer::new(d, pol, p, SteerSettings::default());
+        let mut s = PolicySteer::new(d, pol, p, SteerSettings::default()).unwrap();
         if mode > 0 {
             s = s.with_refine(refine);
         }
@@ -601,4 +603,23 @@ fn refinement_only_toward_the_goal() {
     }
     assert_eq!(miss(&goal, 2), miss(&goal, 1));
     assert_eq!(miss(&other, 2), miss(&other, 0));
+}
+
+#[test]
+fn policy_steer_refuses_settings_that_cannot_steer() {
+    let bad = SteerSettings {
+        mu: Real::NAN,
+        ..SteerSettings::default()
+    };
+    assert!(bad.validate().is_err());
+    let s = PolicySteer::<_, _, 4, 2>::new(
+        Dubins::default(),
+        Short {
+            short: 0.8,
+            calls: 0,
+        },
+        Propagator::default(),
+        bad,
+    );
+    assert!(s.is_err());
 }
