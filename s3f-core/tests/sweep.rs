@@ -119,8 +119,10 @@ fn fine_clearance_to_origin(x: &[Real; 4], u: &[Real; 2], duration: f64) -> f64 
     best
 }
 
-/// A start `sub` sub-steps (of `ds` metres) plus a half before the point
-/// nearest the corner, so that the corner sits between two checked states.
+/// Two motions of the car past a block's corner, each starting 4.5
+/// sub-steps before its nearest approach, so that the corner sits midway
+/// between two checked states: the sub-step states clear it, the 1 ms
+/// motion grazes it, and the check (and `verify_path`) refuses it.
 #[test]
 fn a_corner_grazed_between_substeps_is_refused() {
     let (g, d, p) = (one_block(), Dubins::default(), Propagator::default());
