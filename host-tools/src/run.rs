@@ -57,7 +57,8 @@ pub struct RunSettings {
     pub iterations: Option<u64>,
     /// Planner seed.
     pub seed: u64,
-    /// Integration and collision-check resolution.
+    /// Integration (collision is checked continuously through every
+    /// sub-step).
     pub prop: Propagator,
     /// Random propagation settings (RRT, SST).
     pub propagation: Propagation,

@@ -34,7 +34,7 @@ pub trait Steer<const NX: usize, const NU: usize> {
     /// Like [`Steer::steer`], but a steering function that produces its
     /// trajectory step by step may give up as soon as `valid` refuses a
     /// state on it (the planner would reject the edge anyway). The planner
-    /// still checks every edge at sub-step resolution.
+    /// still checks every edge, continuously through every sub-step.
     fn steer_valid(
         &mut self,
         from: &[Real; NX],

@@ -54,7 +54,8 @@ pub struct PlannerOpts {
     /// Seconds per control step (tau).
     #[arg(long, default_value_t = 0.05, value_parser = above(0.0f32))]
     tau: Real,
-    /// RK4 sub-steps per control step (also the collision-check resolution).
+    /// RK4 sub-steps per control step (collision is checked continuously
+    /// through each).
     #[arg(long, default_value_t = 2, value_parser = at_least(1u16))]
     substeps: u16,
     /// Most control steps per random propagation.
