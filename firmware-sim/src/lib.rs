@@ -12,6 +12,7 @@
 //! sim checks bounds and collisions at every tick, as a safety monitor would.
 
 pub mod boot;
+pub mod memory;
 
 use s3f_core::collision::state_valid;
 use s3f_core::planner::{Planner, Problem, Step};

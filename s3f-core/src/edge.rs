@@ -1,6 +1,8 @@
 //! Steered edges, the vocabulary shared by the planners and the steering
-//! functions: the controls of one edge ([`Segment`], [`Controls`]) and the
-//! [`Steer`] trait that proposes them.
+//! functions: the controls of one edge ([`Segment`], [`Controls`]), the
+//! [`Steer`] trait that proposes them, and the stores a planner keeps its
+//! edges in ([`EdgeStore`]: the controls themselves, [`SegmentPool`], or
+//! what regenerates them, [`RegenPool`]).
 //!
 //! Why a module of its own: the S3F-RRT* consumes steered edges and the
 //! steering functions produce them (S3F's policy in [`crate::steer`], the
@@ -44,5 +46,373 @@ pub trait Steer<const NX: usize, const NU: usize> {
     ) -> bool {
         let _ = valid;
         self.steer(from, to, out)
+    }
+}
+
+/// A steering function borrowed mutably is a steering function: a planner
+/// can steer with one that lives in a `static` (firmware) instead of owning it.
+impl<S: Steer<NX, NU> + ?Sized, const NX: usize, const NU: usize> Steer<NX, NU> for &mut S {
+    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
+        (**self).steer(from, to, out)
+    }
+
+    fn steer_valid(
+        &mut self,
+        from: &[Real; NX],
+        to: &[Real; NX],
+        out: &mut Controls<NU>,
+        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    ) -> bool {
+        (**self).steer_valid(from, to, out, valid)
+    }
+}
+
+/// Handle of a stored edge (`NO_EDGE`: none, the root's).
+pub type EdgeHandle = u32;
+/// The handle of no edge.
+pub const NO_EDGE: EdgeHandle = u32::MAX;
+
+/// Where a planner keeps the controls of its tree's edges.
+///
+/// Why a trait: 16-byte segments are what the host can afford for every
+/// edge (a car edge is about 40 one-step segments, so 1024 nodes take
+/// about 650 KB), while a chip of 256 KiB stores what regenerates an edge
+/// instead (its endpoints, 36 bytes for the car) and steers again when it
+/// needs the controls; a planner works the same over either.
+pub trait EdgeStore<const NX: usize, const NU: usize> {
+    /// Whether [`EdgeStore::controls`] steers again (so it needs the
+    /// steering function, and [`EdgeStore::segments`] has nothing to give).
+    const REGENERATES: bool;
+
+    /// An empty store.
+    fn empty() -> Self;
+
+    /// Forget every edge.
+    fn clear(&mut self);
+
+    /// Keep the edge `controls` that the steering function gave from `from`
+    /// toward `to`; its handle, or `None` (and nothing kept) when full.
+    fn store(
+        &mut self,
+        from: &[Real; NX],
+        to: &[Real; NX],
+        controls: &Controls<NU>,
+    ) -> Option<EdgeHandle>;
+
+    /// Forget an edge (`NO_EDGE` is ignored).
+    fn release(&mut self, edge: EdgeHandle);
+
+    /// The edge's controls into `out`: copied, or steered again with
+    /// `steer` under `valid` (the same check as when it was stored). `false`
+    /// when the edge is unknown or comes out differently (a regenerated edge
+    /// whose states `valid` now refuses: the map changed under it).
+    fn controls<S: Steer<NX, NU>>(
+        &self,
+        edge: EdgeHandle,
+        steer: &mut S,
+        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+        out: &mut Controls<NU>,
+    ) -> bool;
+
+    /// The stored segments of an edge, without steering (empty for a
+    /// regenerating store); for drawing trees.
+    fn segments(&self, edge: EdgeHandle) -> impl Iterator<Item = Segment<NU>> + '_;
+
+    /// Control steps of an edge (0 for an unknown one).
+    fn steps(&self, edge: EdgeHandle) -> u32;
+}
+
+#[derive(Clone, Copy, Debug)]
+struct PoolSeg<const NU: usize> {
+    seg: Segment<NU>,
+    next: u32,
+}
+
+/// Edges as their control segments, in singly linked chains through a
+/// fixed pool of `P` segments with a free list (16 bytes a segment for two
+/// controls).
+pub struct SegmentPool<const NU: usize, const P: usize> {
+    segs: heapless::Vec<PoolSeg<NU>, P>,
+    free: u32,
+    used: usize,
+}
+
+impl<const NU: usize, const P: usize> SegmentPool<NU, P> {
+    /// An empty pool.
+    pub const fn new() -> Self {
+        Self {
+            segs: heapless::Vec::new(),
+            free: NO_EDGE,
+            used: 0,
+        }
+    }
+
+    fn alloc(&mut self, s: Segment<NU>, next: u32) -> Option<u32> {
+        let item = PoolSeg { seg: s, next };
+        if self.free != NO_EDGE {
+            let i = self.free;
+            self.free = self.segs[i as usize].next;
+            self.segs[i as usize] = item;
+            self.used += 1;
+            Some(i)
+        } else {
+            self.segs.push(item).ok()?;
+            self.used += 1;
+            Some(self.segs.len() as u32 - 1)
+        }
+    }
+
+    /// Segments in use.
+    pub fn used(&self) -> usize {
+        self.used
+    }
+
+    fn chain(&self, head: u32) -> Chain<'_, NU, P> {
+        Chain {
+            pool: self,
+            at: head,
+        }
+    }
+}
+
+impl<const NU: usize, const P: usize> Default for SegmentPool<NU, P> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+struct Chain<'a, const NU: usize, const P: usize> {
+    pool: &'a SegmentPool<NU, P>,
+    at: u32,
+}
+
+impl<const NU: usize, const P: usize> Iterator for Chain<'_, NU, P> {
+    type Item = Segment<NU>;
+    fn next(&mut self) -> Option<Segment<NU>> {
+        let s = *self.pool.segs.get(self.at as usize)?;
+        self.at = s.next;
+        Some(s.seg)
+    }
+}
+
+impl<const NX: usize, const NU: usize, const P: usize> EdgeStore<NX, NU> for SegmentPool<NU, P> {
+    const REGENERATES: bool = false;
+
+    fn empty() -> Self {
+        Self::new()
+    }
+
+    fn clear(&mut self) {
+        *self = Self::new();
+    }
+
+    fn store(
+        &mut self,
+        _from: &[Real; NX],
+        _to: &[Real; NX],
+        c: &Controls<NU>,
+    ) -> Option<EdgeHandle> {
+        if P - self.used < c.len() {
+            return None;
+        }
+        let mut head = NO_EDGE;
+        for s in c.iter().rev() {
+            head = self.alloc(*s, head)?;
+        }
+        Some(head)
+    }
+
+    fn release(&mut self, mut head: EdgeHandle) {
+        while let Some(s) = self.segs.get_mut(head as usize) {
+            let next = s.next;
+            s.next = self.free;
+            self.free = head;
+            self.used -= 1;
+            head = next;
+        }
+    }
+
+    fn controls<S: Steer<NX, NU>>(
+        &self,
+        edge: EdgeHandle,
+        _steer: &mut S,
+        _valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+        out: &mut Controls<NU>,
+    ) -> bool {
+        out.clear();
+        for s in self.chain(edge) {
+            if out.push(s).is_err() {
+                return false;
+            }
+        }
+        true
+    }
+
+    fn segments(&self, edge: EdgeHandle) -> impl Iterator<Item = Segment<NU>> + '_ {
+        self.chain(edge)
+    }
+
+    fn steps(&self, edge: EdgeHandle) -> u32 {
+        self.chain(edge).map(|s| s.steps as u32).sum()
+    }
+}
+
+/// What regenerates one edge: the steering call's endpoints, and the step
+/// count and a checksum of the controls it gave (`NO_ENTRY` while free: a
+/// Fletcher-16 sum of bytes mod 255 never reaches it).
+#[derive(Clone, Copy, Debug)]
+struct Regen<const NX: usize> {
+    from: [Real; NX],
+    to: [Real; NX],
+    /// Control steps (while free: the next free entry).
+    steps: u16,
+    /// [`checksum`] of the controls.
+    check: u16,
+}
+
+/// Edges as what regenerates them: the endpoints of the steering call that
+/// gave them, steered again when the planner needs the controls (a
+/// deterministic steering function, such as S3F's fixed-point policy, gives
+/// the same controls again). `E` entries of `8 NX + 4` bytes: 36 for the
+/// car, 44 for the trailer, 100 for the quadrotor.
+///
+/// The step count and a 16-bit checksum of the controls are kept to tell a
+/// regenerated edge that comes out differently (when the map changed under
+/// it) from the one stored.
+pub struct RegenPool<const NX: usize, const E: usize> {
+    entries: heapless::Vec<Regen<NX>, E>,
+    free: u16,
+    used: usize,
+}
+
+const NO_ENTRY: u16 = u16::MAX;
+
+impl<const NX: usize, const E: usize> RegenPool<NX, E> {
+    const CAP_OK: () = assert!(E < NO_ENTRY as usize, "RegenPool capacity must fit a u16");
+
+    /// An empty store.
+    pub const fn new() -> Self {
+        #[allow(clippy::let_unit_value)]
+        let () = Self::CAP_OK;
+        Self {
+            entries: heapless::Vec::new(),
+            free: NO_ENTRY,
+            used: 0,
+        }
+    }
+
+    /// Edges kept.
+    pub fn used(&self) -> usize {
+        self.used
+    }
+}
+
+impl<const NX: usize, const E: usize> Default for RegenPool<NX, E> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// A 16-bit Fletcher checksum over the controls' bits and step counts.
+fn checksum<const NU: usize>(c: &Controls<NU>) -> u16 {
+    let (mut a, mut b) = (0u32, 0u32);
+    let mut add = |w: u32| {
+        for half in [w & 0xffff, w >> 16] {
+            a = (a + half) % 255;
+            b = (b + a) % 255;
+        }
+    };
+    for s in c {
+        for u in s.u {
+            add(u.to_bits());
+        }
+        add(s.steps as u32);
+    }
+    ((b << 8) | a) as u16
+}
+
+fn total_steps<const NU: usize>(c: &Controls<NU>) -> u32 {
+    c.iter().map(|s| s.steps as u32).sum()
+}
+
+impl<const NX: usize, const NU: usize, const E: usize> EdgeStore<NX, NU> for RegenPool<NX, E> {
+    const REGENERATES: bool = true;
+
+    fn empty() -> Self {
+        Self::new()
+    }
+
+    fn clear(&mut self) {
+        *self = Self::new();
+    }
+
+    fn store(
+        &mut self,
+        from: &[Real; NX],
+        to: &[Real; NX],
+        c: &Controls<NU>,
+    ) -> Option<EdgeHandle> {
+        let steps = u16::try_from(total_steps(c)).ok()?;
+        let entry = Regen {
+            from: *from,
+            to: *to,
+            steps,
+            check: checksum(c),
+        };
+        let i = if self.free != NO_ENTRY {
+            let i = self.free;
+            self.free = self.entries[i as usize].steps;
+            self.entries[i as usize] = entry;
+            i
+        } else {
+            self.entries.push(entry).ok()?;
+            self.entries.len() as u16 - 1
+        };
+        self.used += 1;
+        Some(i as EdgeHandle)
+    }
+
+    fn release(&mut self, edge: EdgeHandle) {
+        if let Some(e) = self
+            .entries
+            .get_mut(edge as usize)
+            .filter(|e| e.check != NO_ENTRY)
+        {
+            e.steps = self.free;
+            e.check = NO_ENTRY;
+            self.free = edge as u16;
+            self.used -= 1;
+        }
+    }
+
+    fn controls<S: Steer<NX, NU>>(
+        &self,
+        edge: EdgeHandle,
+        steer: &mut S,
+        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+        out: &mut Controls<NU>,
+    ) -> bool {
+        let Some(e) = self
+            .entries
+            .get(edge as usize)
+            .filter(|e| e.check != NO_ENTRY)
+        else {
+            return false;
+        };
+        out.clear();
+        steer.steer_valid(&e.from, &e.to, out, valid)
+            && total_steps(out) == e.steps as u32
+            && checksum(out) == e.check
+    }
+
+    fn segments(&self, _edge: EdgeHandle) -> impl Iterator<Item = Segment<NU>> + '_ {
+        core::iter::empty()
+    }
+
+    fn steps(&self, edge: EdgeHandle) -> u32 {
+        self.entries
+            .get(edge as usize)
+            .filter(|e| e.check != NO_ENTRY)
+            .map_or(0, |e| e.steps as u32)
     }
 }

@@ -10,10 +10,20 @@
 //! onboard, the collocation solver on the host (NLP-RRT*). Steering only
 //! proposes controls; the planner integrates them itself, so every edge is
 //! exactly what the dynamics do under those controls.
+//!
+//! Edges live in an [`EdgeStore`]: by default their control segments
+//! ([`SegmentPool`]); on a chip, what regenerates them ([`RegenPool`]),
+//! steered again whenever the planner needs the controls. Over a
+//! deterministic steering function both grow the same tree. The large
+//! buffers (two edges' controls, the best path and its candidate) are
+//! fields, not locals, so that the planner's stack stays small and a
+//! firmware can place all of it in a static.
 
 use super::{EdgeVisitor, Planner, Problem, Stats, Step};
 use crate::collision::{propagate_checked, state_valid};
-use crate::edge::{Controls, Segment, Steer};
+#[cfg(doc)]
+use crate::edge::RegenPool;
+use crate::edge::{Controls, EdgeHandle, EdgeStore, Segment, SegmentPool, Steer, NO_EDGE};
 use crate::rng::Rng;
 use crate::robot::Dynamics;
 use crate::space::{distance, distance_sq};
@@ -21,6 +31,7 @@ use crate::spatial::SpatialIndex;
 use crate::tree::{NodeId, Tree};
 use crate::verify::{Leg, Path, MAX_LEGS};
 use crate::{Error, Real};
+use core::borrow::BorrowMut;
 
 /// Iterations without a new node before [`RrtStarSettings::extend_partial`]
 /// accepts a miss.
@@ -83,105 +94,75 @@ impl RrtStarSettings {
 /// Upper bound of `max_near`.
 pub const MAX_NEAR: usize = 32;
 
-/// Node payload: state, cost from the root, and the edge's controls as a
-/// chain in the segment pool.
+/// Node payload: state, cost from the root, and the incoming edge's
+/// handle in the planner's [`EdgeStore`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StarNode<const NX: usize> {
     /// State at the node.
     pub state: [Real; NX],
     /// Duration from the root, seconds.
     pub cost: Real,
-    /// First segment of the incoming edge in the pool (`u32::MAX`: none).
-    pub head: u32,
+    /// The incoming edge in the store (`u32::MAX`: none, the root).
+    pub head: EdgeHandle,
 }
 
-#[derive(Clone, Copy, Debug)]
-struct PoolSeg<const NU: usize> {
-    seg: Segment<NU>,
-    next: u32,
+/// The planner's large state: the tree, its edges, the spatial index, the
+/// best path and its candidate, and two edges' controls. Its own type so a
+/// firmware can place it in a static initialised at compile time
+/// ([`StarMemory::with_edges`] is `const`) and lend it to the planner
+/// ([`SteerRrtStar::with_memory`]): nothing of this size is ever built on
+/// the stack.
+pub struct StarMemory<const NX: usize, const NU: usize, const CAP: usize, E> {
+    tree: Tree<StarNode<NX>, CAP>,
+    edges: E,
+    index: SpatialIndex<CAP>,
+    /// The best solution, when `has_best`.
+    best: Path<NX, NU, MAX_LEGS>,
+    has_best: bool,
+    /// Where a candidate solution is extracted before it replaces `best`.
+    spare: Path<NX, NU, MAX_LEGS>,
+    /// Controls of the edge being steered (or regenerated).
+    ctl: Controls<NU>,
+    /// Controls of the best candidate edge of an iteration.
+    keep: Controls<NU>,
 }
 
-const NIL: u32 = u32::MAX;
-
-/// Fixed-capacity storage of edge controls: singly linked chains with a free list.
-struct SegPool<const NU: usize, const P: usize> {
-    segs: heapless::Vec<PoolSeg<NU>, P>,
-    free: u32,
-    used: usize,
-}
-
-impl<const NU: usize, const P: usize> SegPool<NU, P> {
-    const fn new() -> Self {
+impl<const NX: usize, const NU: usize, const CAP: usize, E> StarMemory<NX, NU, CAP, E> {
+    /// Empty memory over an empty edge store.
+    pub const fn with_edges(edges: E) -> Self {
+        let path = Path {
+            start: [0.0; NX],
+            legs: heapless::Vec::new(),
+            tau: 0.0,
+        };
         Self {
-            segs: heapless::Vec::new(),
-            free: NIL,
-            used: 0,
-        }
-    }
-
-    fn alloc(&mut self, s: Segment<NU>, next: u32) -> Option<u32> {
-        let item = PoolSeg { seg: s, next };
-        if self.free != NIL {
-            let i = self.free;
-            self.free = self.segs[i as usize].next;
-            self.segs[i as usize] = item;
-            self.used += 1;
-            Some(i)
-        } else {
-            self.segs.push(item).ok()?;
-            self.used += 1;
-            Some(self.segs.len() as u32 - 1)
-        }
-    }
-
-    /// Store `c` as a chain; `None` (and nothing stored) if the pool is full.
-    fn store(&mut self, c: &Controls<NU>) -> Option<u32> {
-        if P - self.used < c.len() {
-            return None;
-        }
-        let mut head = NIL;
-        for s in c.iter().rev() {
-            head = self.alloc(*s, head)?;
-        }
-        Some(head)
-    }
-
-    fn release(&mut self, mut head: u32) {
-        while head != NIL {
-            let next = self.segs[head as usize].next;
-            self.segs[head as usize].next = self.free;
-            self.free = head;
-            self.used -= 1;
-            head = next;
-        }
-    }
-
-    fn chain(&self, head: u32) -> Chain<'_, NU, P> {
-        Chain {
-            pool: self,
-            at: head,
+            tree: Tree::new(),
+            edges,
+            index: SpatialIndex::new(),
+            best: Path {
+                start: [0.0; NX],
+                legs: heapless::Vec::new(),
+                tau: 0.0,
+            },
+            has_best: false,
+            spare: path,
+            ctl: Controls::new(),
+            keep: Controls::new(),
         }
     }
 }
 
-struct Chain<'a, const NU: usize, const P: usize> {
-    pool: &'a SegPool<NU, P>,
-    at: u32,
-}
-
-impl<const NU: usize, const P: usize> Iterator for Chain<'_, NU, P> {
-    type Item = Segment<NU>;
-    fn next(&mut self) -> Option<Segment<NU>> {
-        if self.at == NIL {
-            return None;
-        }
-        let s = self.pool.segs[self.at as usize];
-        self.at = s.next;
-        Some(s.seg)
+impl<const NX: usize, const NU: usize, const CAP: usize, E: EdgeStore<NX, NU>> Default
+    for StarMemory<NX, NU, CAP, E>
+{
+    fn default() -> Self {
+        Self::with_edges(E::empty())
     }
 }
 
-/// RRT* with steering over `CAP` nodes and `POOL` control segments.
+/// RRT* with steering over `CAP` nodes, keeping its edges in `E` (by
+/// default `POOL` control segments, [`SegmentPool`]) and its large state in
+/// `M`: owned by default, or a [`StarMemory`] borrowed from a static.
 pub struct SteerRrtStar<
     'a,
     D,
@@ -190,57 +171,105 @@ pub struct SteerRrtStar<
     const NU: usize,
     const CAP: usize,
     const POOL: usize,
+    E = SegmentPool<NU, POOL>,
+    M = StarMemory<NX, NU, CAP, E>,
 > {
     problem: Problem<'a, D, NX, NU>,
     steer: S,
     settings: RrtStarSettings,
-    tree: Tree<StarNode<NX>, CAP>,
-    pool: SegPool<NU, POOL>,
-    index: SpatialIndex<CAP>,
+    mem: M,
     rng: Rng,
-    best: Option<Path<NX, NU, MAX_LEGS>>,
     stats: Stats,
     steer_calls: u64,
     rewired: u64,
     stalled: u32,
+    _edges: core::marker::PhantomData<E>,
 }
 
-impl<'a, D, S, const NX: usize, const NU: usize, const CAP: usize, const POOL: usize>
-    SteerRrtStar<'a, D, S, NX, NU, CAP, POOL>
+/// Integrate controls from `x` with every sub-step checked.
+fn integrate<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    p: &Problem<'_, D, NX, NU>,
+    x: &[Real; NX],
+    segs: impl Iterator<Item = Segment<NU>>,
+) -> Option<[Real; NX]> {
+    let mut s = *x;
+    for seg in segs {
+        s = propagate_checked(&p.robot, &p.map, &p.prop, &s, &seg.u, seg.steps as u32).ok()?;
+    }
+    Some(s)
+}
+
+/// The best candidate of an iteration (its controls are the planner's `keep`).
+#[derive(Clone, Copy)]
+struct Kept<const NX: usize> {
+    cost: Real,
+    parent: NodeId,
+    end: [Real; NX],
+    /// Distance to the target of a miss (`None`: it arrived within `r_error`).
+    miss: Option<Real>,
+}
+
+impl<'a, D, S, const NX: usize, const NU: usize, const CAP: usize, const POOL: usize, E>
+    SteerRrtStar<'a, D, S, NX, NU, CAP, POOL, E>
 where
     D: Dynamics<NX, NU>,
     S: Steer<NX, NU>,
+    E: EdgeStore<NX, NU>,
 {
-    /// A planner rooted at the problem's start.
+    /// A planner rooted at the problem's start, owning its memory.
     pub fn new(
         problem: Problem<'a, D, NX, NU>,
         steer: S,
         settings: RrtStarSettings,
     ) -> Result<Self, Error> {
+        Self::with_memory(problem, steer, settings, StarMemory::default())
+    }
+}
+
+impl<'a, D, S, const NX: usize, const NU: usize, const CAP: usize, const POOL: usize, E, M>
+    SteerRrtStar<'a, D, S, NX, NU, CAP, POOL, E, M>
+where
+    D: Dynamics<NX, NU>,
+    S: Steer<NX, NU>,
+    E: EdgeStore<NX, NU>,
+    M: BorrowMut<StarMemory<NX, NU, CAP, E>>,
+{
+    /// A planner rooted at the problem's start in `memory` (cleared first):
+    /// a firmware lends it a [`StarMemory`] from a static.
+    pub fn with_memory(
+        problem: Problem<'a, D, NX, NU>,
+        steer: S,
+        settings: RrtStarSettings,
+        mut memory: M,
+    ) -> Result<Self, Error> {
         settings.validate()?;
-        let mut tree = Tree::new();
-        let root = tree
+        let m = memory.borrow_mut();
+        m.tree.clear();
+        m.edges.clear();
+        m.index.clear();
+        m.ctl.clear();
+        m.keep.clear();
+        for path in [&mut m.best, &mut m.spare] {
+            path.start = problem.start;
+            path.tau = problem.prop.tau;
+            path.legs.clear();
+        }
+        let root = m
+            .tree
             .set_root(StarNode {
                 state: problem.start,
                 cost: 0.0,
-                head: NIL,
+                head: NO_EDGE,
             })
             .map_err(|_| Error::CapacityExceeded("tree"))?;
-        let mut index = SpatialIndex::new();
-        index.insert(root.0, problem.start[0], problem.start[1]);
-        let best = problem
-            .goal
-            .contains::<D, NU>(&problem.start)
-            .then(|| Path::new(problem.start, problem.prop.tau));
+        m.index.insert(root.0, problem.start[0], problem.start[1]);
+        m.has_best = problem.goal.contains::<D, NU>(&problem.start);
         Ok(Self {
             problem,
             steer,
             settings,
-            tree,
-            pool: SegPool::new(),
-            index,
+            mem: memory,
             rng: Rng::new(settings.seed),
-            best,
             stats: Stats {
                 capacity: CAP,
                 nodes: 1,
@@ -249,15 +278,29 @@ where
             steer_calls: 0,
             rewired: 0,
             stalled: 0,
+            _edges: core::marker::PhantomData,
         })
+    }
+
+    fn m(&self) -> &StarMemory<NX, NU, CAP, E> {
+        self.mem.borrow()
+    }
+
+    fn mm(&mut self) -> &mut StarMemory<NX, NU, CAP, E> {
+        self.mem.borrow_mut()
     }
 
     /// The tree, for inspection and plots.
     pub fn tree(&self) -> &Tree<StarNode<NX>, CAP> {
-        &self.tree
+        &self.m().tree
     }
 
-    /// Steering calls so far.
+    /// The edge store.
+    pub fn edges(&self) -> &E {
+        &self.m().edges
+    }
+
+    /// Steering calls so far (regenerating an edge is not one).
     pub fn steer_calls(&self) -> u64 {
         self.steer_calls
     }
@@ -276,18 +319,13 @@ where
         c.iter().map(|s| s.steps as Real).sum::<Real>() * self.problem.prop.tau
     }
 
-    /// Integrate controls from `x` with every sub-step checked.
-    fn integrate(
-        &self,
-        x: &[Real; NX],
-        segs: impl Iterator<Item = Segment<NU>>,
-    ) -> Option<[Real; NX]> {
+    /// The controls of `edge` into `ctl` (copied or regenerated).
+    fn load_edge(&mut self, edge: EdgeHandle) -> bool {
         let p = &self.problem;
-        let mut s = *x;
-        for seg in segs {
-            s = propagate_checked(&p.robot, &p.map, &p.prop, &s, &seg.u, seg.steps as u32).ok()?;
-        }
-        Some(s)
+        let m = self.mem.borrow_mut();
+        let mut valid = |x: &[Real; NX]| state_valid(&p.robot, &p.map, x);
+        m.edges
+            .controls(edge, &mut self.steer, &mut valid, &mut m.ctl)
     }
 
     /// Up to `max_near` nodes within `near_radius` of `x`, closest first;
@@ -297,9 +335,10 @@ where
         let w = self.problem.robot.metric_weights();
         let mut out: heapless::Vec<(Real, NodeId), MAX_NEAR> = heapless::Vec::new();
         let k = self.settings.max_near;
-        self.index
+        self.m()
+            .index
             .for_each_near(x[0], x[1], r, w[0].min(w[1]), |id| {
-                let Some(n) = self.tree.get(NodeId(id)) else {
+                let Some(n) = self.m().tree.get(NodeId(id)) else {
                     return;
                 };
                 let d = distance_sq(&self.problem.robot, &n.state, x);
@@ -318,8 +357,8 @@ where
                 let _ = out.insert(pos, (d, NodeId(id)));
             });
         if out.is_empty() && fallback {
-            let (tree, robot) = (&self.tree, &self.problem.robot);
-            if let Some((d, id)) = self.index.nearest(x[0], x[1], w[0].min(w[1]), |id| {
+            let (tree, robot) = (&self.m().tree, &self.problem.robot);
+            if let Some((d, id)) = self.m().index.nearest(x[0], x[1], w[0].min(w[1]), |id| {
                 tree.get(NodeId(id))
                     .map_or(Real::INFINITY, |n| distance_sq(robot, &n.state, x))
             }) {
@@ -331,37 +370,50 @@ where
 
     /// Record `node` as the best solution if it is in the goal and cheaper.
     fn consider_goal(&mut self, node: NodeId) -> Option<Real> {
-        let n = *self.tree.get(node)?;
+        let n = *self.m().tree.get(node)?;
         if !self.problem.goal.contains::<D, NU>(&n.state)
-            || self.best.as_ref().is_some_and(|b| n.cost >= b.duration())
+            || (self.m().has_best && n.cost >= self.m().best.duration())
         {
             return None;
         }
-        let path = self.extract(node)?;
-        let cost = self.problem.verify(&path).ok()?;
-        self.best = Some(path);
+        self.extract(node)?;
+        let cost = self.problem.verify(&self.m().spare).ok()?;
+        let m = self.mm();
+        core::mem::swap(&mut m.best, &mut m.spare);
+        m.has_best = true;
         Some(cost)
     }
 
-    fn extract(&self, node: NodeId) -> Option<Path<NX, NU, MAX_LEGS>> {
-        let root = self.tree.root()?;
-        let mut path = Path::new(self.tree.get(root)?.state, self.problem.prop.tau);
+    /// The path from the root to `node` into `spare`.
+    fn extract(&mut self, node: NodeId) -> Option<()> {
+        let root = self.m().tree.root()?;
+        let start = self.m().tree.get(root)?.state;
+        let tau = self.problem.prop.tau;
+        let spare = &mut self.mm().spare;
+        spare.start = start;
+        spare.tau = tau;
+        spare.legs.clear();
         // Walk up collecting node ids, then replay the edges forward so the
         // recorded leg end states are exactly the integrated ones.
         let mut chain: heapless::Vec<NodeId, MAX_LEGS> = heapless::Vec::new();
         let mut n = node;
-        while let Some(p) = self.tree.parent(n) {
+        while let Some(p) = self.m().tree.parent(n) {
             chain.push(n).ok()?;
             n = p;
         }
-        let p = &self.problem;
-        let mut x = path.start;
+        let mut x = start;
         for id in chain.iter().rev() {
-            let head = self.tree.get(*id)?.head;
-            for seg in self.pool.chain(head) {
+            let head = self.m().tree.get(*id)?.head;
+            if !self.load_edge(head) {
+                return None;
+            }
+            let p = &self.problem;
+            let m = self.mem.borrow_mut();
+            for seg in m.ctl.iter() {
                 x = propagate_checked(&p.robot, &p.map, &p.prop, &x, &seg.u, seg.steps as u32)
                     .ok()?;
-                path.legs
+                m.spare
+                    .legs
                     .push(Leg {
                         u: seg.u,
                         steps: seg.steps,
@@ -370,13 +422,14 @@ where
                     .ok()?;
             }
         }
-        Some(path)
+        Some(())
     }
 
     fn remove_subtree(&mut self, id: NodeId) {
-        let (pool, index) = (&mut self.pool, &mut self.index);
-        self.tree.remove_subtree(id, |nid, n| {
-            pool.release(n.head);
+        let m = self.mem.borrow_mut();
+        let (edges, index) = (&mut m.edges, &mut m.index);
+        m.tree.remove_subtree(id, |nid, n| {
+            edges.release(n.head);
             index.remove(nid.0);
         });
     }
@@ -388,27 +441,27 @@ where
         let mut stack: heapless::Vec<NodeId, 256> = heapless::Vec::new();
         let _ = stack.push(moved);
         while let Some(parent) = stack.pop() {
-            let Some(pn) = self.tree.get(parent).copied() else {
+            let Some(pn) = self.m().tree.get(parent).copied() else {
                 continue;
             };
-            let kids: heapless::Vec<NodeId, 64> = self.tree.children(parent).take(64).collect();
+            let kids: heapless::Vec<NodeId, 64> = self.m().tree.children(parent).take(64).collect();
             for kid in kids {
-                let Some(k) = self.tree.get(kid).copied() else {
+                let Some(k) = self.m().tree.get(kid).copied() else {
                     continue;
                 };
-                let dur: Real = self
-                    .pool
-                    .chain(k.head)
-                    .map(|s| s.steps as Real)
-                    .sum::<Real>()
-                    * self.problem.prop.tau;
-                match self.integrate(&pn.state, self.pool.chain(k.head)) {
+                let dur = self.m().edges.steps(k.head) as Real * self.problem.prop.tau;
+                let end = if self.load_edge(k.head) {
+                    integrate(&self.problem, &pn.state, self.m().ctl.iter().copied())
+                } else {
+                    None
+                };
+                match end {
                     Some(end) => {
-                        if let Some(n) = self.tree.get_mut(kid) {
+                        if let Some(n) = self.mm().tree.get_mut(kid) {
                             n.state = end;
                             n.cost = pn.cost + dur;
                         }
-                        self.index.insert(kid.0, end[0], end[1]);
+                        self.mm().index.insert(kid.0, end[0], end[1]);
                         if let Some(c) = self.consider_goal(kid) {
                             *improved = Some(c);
                         }
@@ -422,6 +475,17 @@ where
                 }
             }
         }
+    }
+
+    /// Steer from node state `from` toward `to` into `ctl`; `false` if no
+    /// edge came out.
+    fn steer_into_ctl(&mut self, from: &[Real; NX], to: &[Real; NX]) -> bool {
+        let p = &self.problem;
+        let ctl = &mut self.mem.borrow_mut().ctl;
+        ctl.clear();
+        self.steer_calls += 1;
+        let mut valid = |x: &[Real; NX]| state_valid(&p.robot, &p.map, x);
+        self.steer.steer_valid(from, to, ctl, &mut valid) && !ctl.is_empty()
     }
 
     fn iterate(&mut self, improved: &mut Option<Real>) -> bool {
@@ -438,53 +502,67 @@ where
             }
             x
         };
-        let mut best: Option<(Real, NodeId, Controls<NU>, [Real; NX])> = None;
-        // The closest miss: (distance to the target, cost, parent, controls, end).
-        let mut miss: Option<(Real, Real, NodeId, Controls<NU>, [Real; NX])> = None;
-        let mut ctl = Controls::new();
+        // The cheapest arrival, else (after a stall) the closest miss; its
+        // controls in `keep`.
+        let mut kept: Option<Kept<NX>> = None;
         for &(_, id) in self.near(&target, true).iter() {
-            let Some(n) = self.tree.get(id).copied() else {
+            let Some(n) = self.m().tree.get(id).copied() else {
                 continue;
             };
-            ctl.clear();
-            self.steer_calls += 1;
-            let mut valid = |x: &[Real; NX]| state_valid(&p.robot, &p.map, x);
-            if !self
-                .steer
-                .steer_valid(&n.state, &target, &mut ctl, &mut valid)
-                || ctl.is_empty()
-            {
+            if !self.steer_into_ctl(&n.state, &target) {
                 continue;
             }
-            let c = n.cost + self.duration(&ctl);
-            if best.as_ref().is_some_and(|b| c >= b.0) {
+            let c = n.cost + self.duration(&self.m().ctl);
+            let arrived = kept.is_some_and(|k| k.miss.is_none());
+            if arrived && kept.is_some_and(|k| c >= k.cost) {
                 continue;
             }
-            if let Some(end) = self.integrate(&n.state, ctl.iter().copied()) {
+            if let Some(end) = integrate(&p, &n.state, self.m().ctl.iter().copied()) {
                 let d = distance(&p.robot, &end, &target);
-                if d < self.settings.r_error {
-                    best = Some((c, id, ctl.clone(), end));
+                let take = if d < self.settings.r_error {
+                    Some(None)
                 } else if self.settings.extend_partial
-                    && best.is_none()
+                    && !arrived
                     && self.stalled >= STALL_ITERATIONS
                     && d < distance(&p.robot, &n.state, &target)
-                    && miss.as_ref().is_none_or(|m| d < m.0)
+                    && kept.and_then(|k| k.miss).is_none_or(|m| d < m)
                 {
-                    miss = Some((d, c, id, ctl.clone(), end));
+                    Some(Some(d))
+                } else {
+                    None
+                };
+                if let Some(miss) = take {
+                    kept = Some(Kept {
+                        cost: c,
+                        parent: id,
+                        end,
+                        miss,
+                    });
+                    let m = self.mm();
+                    m.keep.clear();
+                    // Cannot fail: both hold MAX_EDGE_SEGMENTS.
+                    let _ = m.keep.extend_from_slice(&m.ctl);
                 }
             }
         }
-        let best = best.or_else(|| miss.map(|(_, c, id, ctl, end)| (c, id, ctl, end)));
-        let Some((cost, parent, controls, end)) = best else {
+        let Some(Kept {
+            cost, parent, end, ..
+        }) = kept
+        else {
             self.stalled = self.stalled.saturating_add(1);
             return true;
         };
         self.stalled = 0;
-        let Some(head) = self.pool.store(&controls) else {
+        let from = match self.m().tree.get(parent) {
+            Some(n) => n.state,
+            None => return true,
+        };
+        let m = self.mm();
+        let Some(head) = m.edges.store(&from, &target, &m.keep) else {
             self.stats.full_events += 1;
             return false;
         };
-        let new = match self.tree.insert(
+        let new = match self.mm().tree.insert(
             parent,
             StarNode {
                 state: end,
@@ -494,18 +572,18 @@ where
         ) {
             Ok(id) => id,
             Err(_) => {
-                self.pool.release(head);
+                self.mm().edges.release(head);
                 self.stats.full_events += 1;
                 return false;
             }
         };
-        self.index.insert(new.0, end[0], end[1]);
+        self.mm().index.insert(new.0, end[0], end[1]);
         if let Some(c) = self.consider_goal(new) {
             *improved = Some(c);
         }
         // Rewire: try to reach each near node more cheaply through `new`.
         for &(_, id) in self.near(&end, false).iter() {
-            if id == new || !self.tree.contains(id) || self.tree.root() == Some(id) {
+            if id == new || !self.m().tree.contains(id) || self.m().tree.root() == Some(id) {
                 continue;
             }
             // Never rewire an ancestor of `new` under it.
@@ -516,49 +594,43 @@ where
                     is_ancestor = true;
                     break;
                 }
-                a = self.tree.parent(x);
+                a = self.m().tree.parent(x);
             }
             if is_ancestor {
                 continue;
             }
-            let Some(target) = self.tree.get(id).copied() else {
+            let Some(target) = self.m().tree.get(id).copied() else {
                 continue;
             };
-            ctl.clear();
-            self.steer_calls += 1;
-            let mut valid = |x: &[Real; NX]| state_valid(&p.robot, &p.map, x);
-            if !self
-                .steer
-                .steer_valid(&end, &target.state, &mut ctl, &mut valid)
-                || ctl.is_empty()
-            {
+            if !self.steer_into_ctl(&end, &target.state) {
                 continue;
             }
-            let c = cost + self.duration(&ctl);
+            let c = cost + self.duration(&self.m().ctl);
             if c >= target.cost {
                 continue;
             }
-            let Some(x_new) = self.integrate(&end, ctl.iter().copied()) else {
+            let Some(x_new) = integrate(&p, &end, self.m().ctl.iter().copied()) else {
                 continue;
             };
             if distance(&p.robot, &x_new, &target.state) >= self.settings.r_error {
                 continue;
             }
-            let Some(head) = self.pool.store(&ctl) else {
+            let m = self.mm();
+            let Some(head) = m.edges.store(&end, &target.state, &m.ctl) else {
                 self.stats.full_events += 1;
                 continue;
             };
-            if !self.tree.reparent(id, new) {
-                self.pool.release(head);
+            if !self.mm().tree.reparent(id, new) {
+                self.mm().edges.release(head);
                 continue;
             }
-            self.pool.release(target.head);
-            if let Some(n) = self.tree.get_mut(id) {
+            self.mm().edges.release(target.head);
+            if let Some(n) = self.mm().tree.get_mut(id) {
                 n.state = x_new;
                 n.cost = c;
                 n.head = head;
             }
-            self.index.insert(id.0, x_new[0], x_new[1]);
+            self.mm().index.insert(id.0, x_new[0], x_new[1]);
             self.rewired += 1;
             if let Some(cst) = self.consider_goal(id) {
                 *improved = Some(cst);
@@ -569,11 +641,13 @@ where
     }
 }
 
-impl<D, S, const NX: usize, const NU: usize, const CAP: usize, const POOL: usize> Planner<NX, NU>
-    for SteerRrtStar<'_, D, S, NX, NU, CAP, POOL>
+impl<D, S, const NX: usize, const NU: usize, const CAP: usize, const POOL: usize, E, M>
+    Planner<NX, NU> for SteerRrtStar<'_, D, S, NX, NU, CAP, POOL, E, M>
 where
     D: Dynamics<NX, NU>,
     S: Steer<NX, NU>,
+    E: EdgeStore<NX, NU>,
+    M: BorrowMut<StarMemory<NX, NU, CAP, E>>,
 {
     fn step(&mut self, iterations: u32) -> Step {
         let mut improved = None;
@@ -584,10 +658,10 @@ where
                 full = true;
             }
         }
-        self.stats.nodes = self.tree.len();
+        self.stats.nodes = self.m().tree.len();
         match (improved, full) {
             (Some(_), _) => Step::Improved {
-                cost: self.best.as_ref().map_or(0.0, |b| b.duration()),
+                cost: self.best().map_or(0.0, |b| b.duration()),
             },
             (None, true) => Step::TreeFull,
             _ => Step::Searching,
@@ -595,23 +669,33 @@ where
     }
 
     fn best(&self) -> Option<&Path<NX, NU, MAX_LEGS>> {
-        self.best.as_ref()
+        let m = self.m();
+        m.has_best.then_some(&m.best)
     }
 
     fn stats(&self) -> Stats {
         self.stats
     }
 
+    /// With a regenerating store ([`EdgeStore::REGENERATES`]) the controls
+    /// are not at hand (steering needs `&mut`): each edge is visited once,
+    /// from the parent's state to the node's, with NaN controls and the
+    /// edge's step count.
     fn for_each_edge(&self, f: &mut EdgeVisitor<'_, NX, NU>) {
-        for (id, n) in self.tree.iter() {
-            let Some(parent) = self.tree.parent(id).and_then(|p| self.tree.get(p)) else {
+        for (id, n) in self.m().tree.iter() {
+            let Some(parent) = self.m().tree.parent(id).and_then(|p| self.m().tree.get(p)) else {
                 continue;
             };
+            if E::REGENERATES {
+                let steps = self.m().edges.steps(n.head).min(u16::MAX as u32) as u16;
+                f(&parent.state, &[Real::NAN; NU], steps, &n.state);
+                continue;
+            }
             // One visit per control segment (a steered edge is a curve of
             // many), re-integrated from the parent; the last ends at the node.
             let p = &self.problem;
             let mut x = parent.state;
-            let mut segs = self.pool.chain(n.head).peekable();
+            let mut segs = self.m().edges.segments(n.head).peekable();
             while let Some(seg) = segs.next() {
                 let y = if segs.peek().is_none() {
                     n.state

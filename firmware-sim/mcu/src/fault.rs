@@ -1,0 +1,55 @@
+//! Fault codes: every way the firmware can refuse to arm or fail its
+//! mission, each with a number for the log (a panic is never one of them).
+
+use s3f_core::model::ModelError;
+
+/// Why the firmware stopped.
+#[derive(Clone, Copy, Debug, PartialEq, defmt::Format)]
+pub enum Fault {
+    /// The flashed blob (truncated, corrupted, another robot, ...).
+    Model(ModelError),
+    /// The model was trained with another control period.
+    WrongTau,
+    /// The policy or its steering settings do not fit the robot.
+    Policy(s3f_core::Error),
+    /// The built-in problem or the planner's settings were refused.
+    Problem(s3f_core::Error),
+    /// No solution within the iteration budget.
+    NoPlan,
+    /// The plant left the bounds or hit an obstacle at this step.
+    Unsafe {
+        /// Control step of the execution.
+        step: u32,
+    },
+    /// The plan ended outside the goal region.
+    MissedGoal,
+}
+
+impl Fault {
+    /// The fault's number: 0x1N for the blob (N its `ModelError`), 0x2N
+    /// for the boot's other checks, 0x3N for planning, 0x4N for execution.
+    pub fn code(&self) -> u8 {
+        match self {
+            Fault::Model(e) => {
+                0x10 + match e {
+                    ModelError::Truncated => 0,
+                    ModelError::BadMagic => 1,
+                    ModelError::UnsupportedVersion(_) => 2,
+                    ModelError::Corrupted => 3,
+                    ModelError::Malformed => 4,
+                    ModelError::WrongRobot => 5,
+                    ModelError::WrongSizes => 6,
+                    ModelError::BufferTooSmall => 7,
+                    ModelError::UnknownEncoding(_) => 8,
+                    ModelError::UnknownQuantisation(_) => 9,
+                }
+            }
+            Fault::WrongTau => 0x20,
+            Fault::Policy(_) => 0x21,
+            Fault::Problem(_) => 0x30,
+            Fault::NoPlan => 0x31,
+            Fault::Unsafe { .. } => 0x40,
+            Fault::MissedGoal => 0x41,
+        }
+    }
+}

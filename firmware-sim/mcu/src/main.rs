@@ -1,0 +1,248 @@
+//! The s3f firmware for a Cortex-M4F with the budget of an nRF52840 (1 MiB
+//! flash, 256 KiB RAM; `memory.x`): boot the flashed fixed-point dubins
+//! model (CRC, robot, sizes), plan across a real BARN grid with S3F-RRT*
+//! (s3f-core's `SteerRrtStar` steered by `PolicySteer` in fixed point),
+//! execute the plan on an onboard plant model (RK4 of the same dynamics,
+//! every step checked against the map) and exit through semihosting with
+//! status 0 only after a verified arrival in the goal region. Every failure
+//! is a fault code in the log and a failing exit, never a panic.
+#![no_std]
+#![no_main]
+
+mod fault;
+mod measure;
+
+/// The planner and steering types and the budget, shared with the host
+/// test that checks them (`firmware-sim/src/memory.rs`).
+#[path = "../../src/memory.rs"]
+#[allow(dead_code)]
+mod memory;
+
+mod barn {
+    include!(concat!(env!("OUT_DIR"), "/barn.rs"));
+}
+
+use core::panic::PanicInfo;
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+use defmt_semihosting as _;
+use fault::Fault;
+use memory::{CarMemory, CarPlanner, FwSteer};
+use s3f_core::collision::state_valid;
+use s3f_core::edge::RegenPool;
+use s3f_core::integrate::Propagator;
+use s3f_core::map::MapRef;
+use s3f_core::model::Model;
+use s3f_core::planner::StarMemory;
+use s3f_core::planner::{Planner, Problem, RrtStarSettings};
+use s3f_core::policy::{load_model, MlpPolicy};
+use s3f_core::robot::{Dubins, Dynamics};
+use s3f_core::space::GoalRegion;
+use s3f_core::steer::SteerSettings;
+use s3f_core::steer::SteerWork;
+use s3f_core::Real;
+use static_cell::{ConstStaticCell, StaticCell};
+
+/// A flashed blob: 4-aligned, as the model loader reads it in place.
+#[repr(C, align(4))]
+struct Aligned<T: ?Sized>(T);
+
+/// The stripped fixed-point dubins model (`s3f strip`), in flash.
+static DUBINS: &Aligned<[u8]> = &Aligned(*include_bytes!("../../../models/dubins-fixed.s3f"));
+
+/// Most planner iterations before giving up.
+const MAX_ITERATIONS: u32 = 2000;
+/// Iterations spent improving after the first solution.
+const REFINE_ITERATIONS: u32 = 100;
+
+static MODEL: StaticCell<Model<'static>> = StaticCell::new();
+// The large state is initialised at compile time and lent to the planner
+// and the steering: nothing of its size is ever built on the stack.
+static STEER_WORK: ConstStaticCell<SteerWork<4, 2>> = ConstStaticCell::new(SteerWork::new());
+static MEMORY: ConstStaticCell<CarMemory> =
+    ConstStaticCell::new(StarMemory::with_edges(RegenPool::new()));
+
+#[entry]
+fn main() -> ! {
+    measure::paint_stack();
+    if let Some(p) = cortex_m::Peripherals::take() {
+        measure::start(p.SYST);
+    }
+    match run() {
+        Ok(()) => {
+            hprintln!("s3f-mcu: ARRIVED (exit 0)");
+            defmt::info!("arrived");
+            exit(true)
+        }
+        Err(f) => {
+            hprintln!("s3f-mcu: FAULT {} ({:?})", f.code(), f);
+            defmt::error!("fault {=u8}: {}", f.code(), f);
+            exit(false)
+        }
+    }
+}
+
+/// The rollout settings S3F-RRT* steers with: the model's, at most 80
+/// steps per call, the reward's bonus inside 0.9 `r_error` (the planner
+/// keeps an edge only if it ends within `r_error` of its target); the same
+/// as the host's `s3f plan --planner s3f-rrt*`.
+fn planner_steer(model: SteerSettings, r_error: Real) -> SteerSettings {
+    SteerSettings {
+        steps: model.steps.min(80),
+        mu: 0.9 * r_error,
+        beta: model.beta.max(10.0),
+        ..model
+    }
+}
+
+fn run() -> Result<(), Fault> {
+    let ipt = measure::calibrate();
+    hprintln!(
+        "s3f-mcu: nRF52840 budget (1 MiB flash, 256 KiB RAM); {} instructions per 1000 SysTick ticks",
+        ipt
+    );
+    // Boot: the blob's CRC, robot and sizes.
+    let model = MODEL.init(load_model::<Dubins, 4, 2>(&DUBINS.0).map_err(Fault::Model)?);
+    let prop = Propagator::default();
+    if model.header.propagator() != prop {
+        return Err(Fault::WrongTau);
+    }
+    let robot = Dubins::default();
+    let policy = MlpPolicy::new(robot, model, true).map_err(Fault::Policy)?;
+    let settings = RrtStarSettings {
+        seed: 1,
+        goal_bias: 0.1,
+        ..RrtStarSettings::default()
+    };
+    let steer_settings = planner_steer(model.header.steer_settings(), settings.r_error);
+    steer_settings.validate().map_err(Fault::Policy)?;
+    let steer = FwSteer {
+        robot,
+        policy,
+        prop,
+        settings: steer_settings,
+        work: STEER_WORK.take(),
+    };
+    hprintln!(
+        "boot: dubins model, {} bytes, widths {:?}, int{} weights",
+        DUBINS.0.len(),
+        model.header.widths.as_slice(),
+        model.header.q_bits
+    );
+
+    // The problem: BARN grid, left edge to right edge.
+    let map = MapRef::new(barn::WIDTH, &barn::CELLS).map_err(Fault::Problem)?;
+    let cell = |(r, c): (usize, usize)| map.cell_center(c, r);
+    let (sx, sy) = cell(barn::START_CELL);
+    let (gx, gy) = cell(barn::GOAL_CELL);
+    let problem = Problem::new(
+        robot,
+        map,
+        [sx, sy, 0.0, 0.0],
+        GoalRegion::new([gx, gy, 0.0, 0.0]),
+        prop,
+    )
+    .map_err(Fault::Problem)?;
+    hprintln!(
+        "problem: BARN grid {} ({} obstacle cells), ({:.2}, {:.2}) -> ({:.2}, {:.2})",
+        barn::GRID_INDEX,
+        map.obstacle_count(),
+        sx,
+        sy,
+        gx,
+        gy
+    );
+
+    let mut planner =
+        CarPlanner::with_memory(problem, steer, settings, MEMORY.take()).map_err(Fault::Problem)?;
+    let table = memory::MemoryTable::of::<Dubins, 4, 2>(memory::BUDGET_2D);
+    hprintln!(
+        "memory: planner memory {} B (tree {}, edges {}, index {}, paths {}, edge buffers {}), planner {} B, steering scratch {} B; stack so far {} B",
+        table.memory,
+        table.tree,
+        table.edges,
+        table.index,
+        table.paths,
+        table.edge_buffers,
+        table.planner,
+        table.steering_scratch,
+        measure::stack_high_water()
+    );
+    let t0 = measure::now();
+    let mut first = None;
+    let mut it = 0;
+    while it < MAX_ITERATIONS {
+        planner.step(1);
+        it += 1;
+        if first.is_none() && planner.best().is_some() {
+            first = Some(it);
+        }
+        if first.is_some_and(|f| it >= f + REFINE_ITERATIONS) {
+            break;
+        }
+    }
+    let ticks = measure::now() - t0;
+    let stats = planner.stats();
+    hprintln!(
+        "plan: {} iterations, {} nodes, {} steer calls, first solution at iteration {:?}, {} ticks",
+        stats.iterations,
+        stats.nodes,
+        planner.steer_calls(),
+        first,
+        ticks
+    );
+    let path = planner.best().ok_or(Fault::NoPlan)?;
+    let cost = problem.verify(path).map_err(Fault::Problem)?;
+    hprintln!("plan: verified, {} legs, {:.2} s", path.legs.len(), cost);
+
+    // Execute on the onboard plant: one control step per tick.
+    let mut x = problem.start;
+    let mut steps = 0u32;
+    for leg in path.legs.iter() {
+        for _ in 0..leg.steps {
+            x = prop.propagate(&robot, &x, &leg.u, 1);
+            s3f_core::space::normalize::<Dubins, 4, 2>(&mut x);
+            steps += 1;
+            if !state_valid(&robot, &map, &x) {
+                return Err(Fault::Unsafe { step: steps });
+            }
+        }
+    }
+    if !problem.goal.contains::<Dubins, 2>(&x) {
+        return Err(Fault::MissedGoal);
+    }
+    hprintln!(
+        "execute: {} steps ({:.2} s), ended at ({:.2}, {:.2}, {:.2}, {:.2}) inside the goal region",
+        steps,
+        steps as Real * prop.tau,
+        x[0],
+        x[1],
+        x[2],
+        x[3]
+    );
+    hprintln!(
+        "memory: stack high-water {} of {} bytes",
+        measure::stack_high_water(),
+        measure::stack_room()
+    );
+    let _ = robot.hold_control();
+    Ok(())
+}
+
+fn exit(ok: bool) -> ! {
+    debug::exit(if ok {
+        debug::EXIT_SUCCESS
+    } else {
+        debug::EXIT_FAILURE
+    });
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+#[panic_handler]
+fn panic(info: &PanicInfo) -> ! {
+    hprintln!("s3f-mcu: PANIC {}", info);
+    defmt::error!("panic");
+    exit(false)
+}

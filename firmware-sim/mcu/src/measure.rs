@@ -1,0 +1,126 @@
+//! Measuring on the chip: instructions by SysTick, and the stack's
+//! high-water mark by painting.
+//!
+//! SysTick counts the core clock down from a 24-bit reload; its exception
+//! counts the wraps, so [`now`] is a 64-bit tick count. Under QEMU with
+//! `-icount shift=0` virtual time advances one nanosecond per instruction and
+//! SysTick on the core clock counts at 25 MHz on the mps2-an386 board, so a
+//! tick is about 40 instructions: [`calibrate`] measures the exact ratio
+//! against a loop of known length. Without `-icount` the counts follow the
+//! host's wall clock and mean nothing.
+
+use core::sync::atomic::{AtomicU32, Ordering};
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m::peripheral::{SCB, SYST};
+use cortex_m_rt::exception;
+
+const RELOAD: u32 = 0x00FF_FFFF;
+static WRAPS: AtomicU32 = AtomicU32::new(0);
+
+#[exception]
+fn SysTick() {
+    WRAPS.fetch_add(1, Ordering::Relaxed);
+}
+
+/// Start SysTick on the core clock, counting down from its largest reload.
+pub fn start(mut syst: SYST) {
+    syst.set_clock_source(SystClkSource::Core);
+    syst.set_reload(RELOAD);
+    syst.clear_current();
+    syst.enable_interrupt();
+    syst.enable_counter();
+}
+
+/// Ticks since [`start`].
+pub fn now() -> u64 {
+    loop {
+        let w = WRAPS.load(Ordering::Acquire);
+        let mut cur = SYST::get_current();
+        // A wrap whose exception is still pending is counted here (and the
+        // counter read again after it, so that it is the wrapped value).
+        let pending = SCB::is_pendst_pending();
+        if pending {
+            cur = SYST::get_current();
+        }
+        // A wrap counted between the reads: read again.
+        if WRAPS.load(Ordering::Acquire) == w {
+            let w = w as u64 + pending as u64;
+            return w * (RELOAD as u64 + 1) + (RELOAD - cur) as u64;
+        }
+    }
+}
+
+/// Instructions per 1000 ticks, from a loop of `n` iterations whose body is
+/// a known number of instructions (its own cost measured by the
+/// difference of two lengths, so the call and read overheads cancel).
+pub fn calibrate() -> u64 {
+    let t = |n: u32| {
+        let t0 = now();
+        spin(n);
+        now() - t0
+    };
+    let (a, b) = (t(1_000_000), t(2_000_000));
+    // Each iteration of `spin` is 2 instructions (subs, bne).
+    (2 * 1_000_000 * 1000) / (b - a).max(1)
+}
+
+/// `n` iterations of a two-instruction loop.
+#[inline(never)]
+fn spin(n: u32) {
+    if n == 0 {
+        return;
+    }
+    // SAFETY: only a register is counted down; no memory is touched.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "subs {0}, {0}, #1",
+            "bne 2b",
+            inout(reg) n => _,
+            options(nomem, nostack),
+        );
+    }
+}
+
+const PAINT: u32 = 0x5A5A_A5A5;
+
+extern "C" {
+    static mut __sheap: u32;
+    static _stack_start: u32;
+}
+
+/// Paint the free RAM between the end of the statics and a little below
+/// the current stack pointer, so [`stack_high_water`] can find how deep
+/// the stack went. Call first thing in `main`.
+pub fn paint_stack() {
+    let from = core::ptr::addr_of_mut!(__sheap);
+    let sp = cortex_m::register::msp::read() as usize;
+    let mut p = from;
+    // Leave the live frames alone (256 bytes of margin).
+    while (p as usize) + 256 < sp {
+        // SAFETY: between the end of .bss/.uninit and below the stack
+        // pointer lies unused RAM (no heap in this firmware).
+        unsafe { p.write_volatile(PAINT) };
+        p = p.wrapping_add(1);
+    }
+}
+
+/// Bytes of stack used at the deepest so far: from the stack's top down to
+/// the lowest word whose paint was overwritten.
+pub fn stack_high_water() -> usize {
+    let from = core::ptr::addr_of_mut!(__sheap) as *const u32;
+    let top = core::ptr::addr_of!(_stack_start) as usize;
+    let mut p = from;
+    // SAFETY: reads of RAM between the statics' end and the stack's top.
+    while (p as usize) < top && unsafe { p.read_volatile() } == PAINT {
+        p = p.wrapping_add(1);
+    }
+    top - p as usize
+}
+
+/// Bytes between the statics' end and the stack's top: what the stack may use.
+pub fn stack_room() -> usize {
+    let from = core::ptr::addr_of_mut!(__sheap) as usize;
+    let top = core::ptr::addr_of!(_stack_start) as usize;
+    top - from
+}

@@ -1,0 +1,197 @@
+//! The firmware's memory, per robot: the exact planner and steering types
+//! the Cortex-M4F firmware (`firmware-sim/mcu`) places in its statics, the
+//! budget they must fit (a 1024-node S3F-RRT* with its steering scratch and
+//! stack in 192 KiB for the car and the trailer, of the 256 KiB of an
+//! nRF52840), and a table of what each part takes.
+//!
+//! Why here: the firmware binary and the host test that checks the budget
+//! read the same declarations, so the table cannot drift from what is
+//! flashed. No `std`: the firmware includes this file as it is.
+
+use s3f_core::edge::{Controls, RegenPool, Steer};
+use s3f_core::integrate::Propagator;
+use s3f_core::planner::{StarMemory, StarNode, SteerRrtStar};
+use s3f_core::policy::MlpPolicy;
+use s3f_core::robot::{Dubins, Dynamics, Trailer};
+use s3f_core::spatial::SpatialIndex;
+use s3f_core::steer::refine::RefineWork;
+use s3f_core::steer::{rollout_in, SteerSettings, SteerWork};
+use s3f_core::tree::Tree;
+use s3f_core::verify::{Path, MAX_LEGS};
+use s3f_core::Real;
+
+/// Tree nodes of the firmware's S3F-RRT*.
+pub const NODES: usize = 1024;
+
+/// RAM the planner, its steering and the stack may take for the car and
+/// the trailer: 192 KiB of the chip's 256 KiB (the rest holds the loop,
+/// the map and the firmware's own statics).
+pub const BUDGET_2D: usize = 192 * 1024;
+
+/// Stack the firmware reserves for the planner's call chain: the
+/// high-water mark measured by stack painting on the emulated chip
+/// (`firmware-sim/mcu` logs it and faults when it is exceeded), rounded up.
+pub const STACK_RESERVE: usize = 24 * 1024;
+
+/// S3F's steering as the firmware holds it: the fixed-point policy's
+/// rollout and its symmetric images ([`rollout_in`]), unrefined, over
+/// scratch memory borrowed from a static (so the steering function itself
+/// is a few words and the scratch is never built on the stack).
+pub struct FwSteer<D: 'static, const NX: usize, const NU: usize> {
+    /// The robot.
+    pub robot: D,
+    /// The policy over the flashed model.
+    pub policy: MlpPolicy<'static, 'static, D>,
+    /// Integration (the model's and the planner's).
+    pub prop: Propagator,
+    /// Rollout settings.
+    pub settings: SteerSettings,
+    /// The rollouts' scratch memory.
+    pub work: &'static mut SteerWork<NX, NU>,
+}
+
+impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Steer<NX, NU> for FwSteer<D, NX, NU> {
+    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
+        self.steer_valid(from, to, out, &mut |_| true)
+    }
+
+    fn steer_valid(
+        &mut self,
+        from: &[Real; NX],
+        to: &[Real; NX],
+        out: &mut Controls<NU>,
+        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    ) -> bool {
+        let r = rollout_in(
+            &self.robot,
+            &self.prop,
+            &mut self.policy,
+            &self.settings,
+            from,
+            to,
+            valid,
+            self.work,
+        );
+        out.clear();
+        match r {
+            Some(r) if !r.controls.is_empty() => out.extend_from_slice(&r.controls).is_ok(),
+            _ => false,
+        }
+    }
+}
+
+/// The planner's large state: the tree of `NODES` nodes, its edges kept
+/// as what regenerates them, the index, the paths and two edges' controls.
+pub type FwMemory<const NX: usize, const NU: usize> =
+    StarMemory<NX, NU, NODES, RegenPool<NX, NODES>>;
+
+/// The firmware's S3F-RRT* over memory borrowed from a static.
+pub type FwPlanner<D, const NX: usize, const NU: usize> = SteerRrtStar<
+    'static,
+    D,
+    FwSteer<D, NX, NU>,
+    NX,
+    NU,
+    NODES,
+    0,
+    RegenPool<NX, NODES>,
+    &'static mut FwMemory<NX, NU>,
+>;
+
+/// The car's memory.
+pub type CarMemory = FwMemory<4, 2>;
+/// The car's planner.
+pub type CarPlanner = FwPlanner<Dubins, 4, 2>;
+/// The trailer's memory.
+pub type TrailerMemory = FwMemory<5, 2>;
+/// The trailer's planner.
+pub type TrailerPlanner = FwPlanner<Trailer, 5, 2>;
+
+/// Bytes each part of one robot's planning takes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MemoryTable {
+    /// The robot.
+    pub robot: &'static str,
+    /// The tree's nodes (state, cost, edge handle, links).
+    pub tree: usize,
+    /// The edges (what regenerates each).
+    pub edges: usize,
+    /// The spatial index over the nodes.
+    pub index: usize,
+    /// Two edges' controls (the one steered, the best of an iteration).
+    pub edge_buffers: usize,
+    /// The best path and the candidate extracted beside it.
+    pub paths: usize,
+    /// The planner's memory (the parts above).
+    pub memory: usize,
+    /// The planner itself (problem, steering function, counters).
+    pub planner: usize,
+    /// The rollouts' scratch memory.
+    pub steering_scratch: usize,
+    /// Refinement's scratch memory: none, refinement is off onboard
+    /// (`RefineWork` would take [`MemoryTable::refine_work`]).
+    pub refinement_scratch: usize,
+    /// What refinement's scratch would take if configured.
+    pub refine_work: usize,
+    /// Stack reserved ([`STACK_RESERVE`]).
+    pub stack: usize,
+    /// What must fit the budget: memory, planner, steering scratch, stack.
+    pub total: usize,
+    /// The budget.
+    pub budget: usize,
+}
+
+impl MemoryTable {
+    /// The table of robot `D` under the firmware's types.
+    pub fn of<D: Dynamics<NX, NU> + 'static, const NX: usize, const NU: usize>(
+        budget: usize,
+    ) -> Self {
+        use core::mem::size_of;
+        let memory = size_of::<FwMemory<NX, NU>>();
+        let planner = size_of::<FwPlanner<D, NX, NU>>();
+        let steering_scratch = size_of::<SteerWork<NX, NU>>();
+        Self {
+            robot: D::NAME,
+            tree: size_of::<Tree<StarNode<NX>, NODES>>(),
+            edges: size_of::<RegenPool<NX, NODES>>(),
+            index: size_of::<SpatialIndex<NODES>>(),
+            edge_buffers: 2 * size_of::<Controls<NU>>(),
+            paths: 2 * size_of::<Path<NX, NU, MAX_LEGS>>(),
+            memory,
+            planner,
+            steering_scratch,
+            refinement_scratch: 0,
+            refine_work: size_of::<RefineWork<NX, NU>>(),
+            stack: STACK_RESERVE,
+            total: memory + planner + steering_scratch + STACK_RESERVE,
+            budget,
+        }
+    }
+
+    /// The tables of the robots the firmware plans for.
+    pub fn all() -> [Self; 2] {
+        [
+            Self::of::<Dubins, 4, 2>(BUDGET_2D),
+            Self::of::<Trailer, 5, 2>(BUDGET_2D),
+        ]
+    }
+
+    /// Whether the total fits the budget.
+    pub fn fits(&self) -> bool {
+        self.total <= self.budget
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_firmware_fits_its_budget() {
+        for t in MemoryTable::all() {
+            assert!(t.fits(), "{t:?}");
+            // The parts are the planner's and the steering's own.
+            assert!(t.tree + t.edges + t.index + t.edge_buffers + t.paths <= t.memory);
+        }
+    }
+}
