@@ -18,6 +18,7 @@ pub mod error;
 pub mod integrate;
 pub mod map;
 pub mod mlp;
+pub mod mlp_dsp;
 pub mod model;
 pub mod planner;
 pub mod policy;

@@ -234,6 +234,10 @@ impl<'a> DenseQ<'a> {
                     .zip(x)
                     .map(|(&w, &xi)| (w as i8 as i32) * xi as i32)
                     .sum::<i32>() as i64,
+                // A Cortex-M4's DSP kernel: the same i64 sum, exactly.
+                WeightBits::I16 if cfg!(all(feature = "dsp", target_arch = "arm")) => {
+                    crate::mlp_dsp::dot_i16(row, x)
+                }
                 WeightBits::I16 if small => {
                     let mut ws = row.chunks_exact(16);
                     let mut xs = x.chunks_exact(8);

@@ -10,6 +10,9 @@ pub enum Fault {
     Model(ModelError),
     /// The model was trained with another control period.
     WrongTau,
+    /// The fixed-point kernel disagrees with the portable one (or with the
+    /// host's forward pass).
+    Kernel,
     /// The policy or its steering settings do not fit the robot.
     Policy(s3f_core::Error),
     /// The built-in problem or the planner's settings were refused.
@@ -23,11 +26,16 @@ pub enum Fault {
     },
     /// The plan ended outside the goal region.
     MissedGoal,
+    /// The stack went deeper than the reserve the budget counts.
+    Stack {
+        /// Bytes at the deepest.
+        bytes: usize,
+    },
 }
 
 impl Fault {
     /// The fault's number: 0x1N for the blob (N its `ModelError`), 0x2N
-    /// for the boot's other checks, 0x3N for planning, 0x4N for execution.
+    /// for the boot's other checks, 0x3N for planning, 0x4N for execution, 0x50 for the stack.
     pub fn code(&self) -> u8 {
         match self {
             Fault::Model(e) => {
@@ -46,10 +54,12 @@ impl Fault {
             }
             Fault::WrongTau => 0x20,
             Fault::Policy(_) => 0x21,
+            Fault::Kernel => 0x22,
             Fault::Problem(_) => 0x30,
             Fault::NoPlan => 0x31,
             Fault::Unsafe { .. } => 0x40,
             Fault::MissedGoal => 0x41,
+            Fault::Stack { .. } => 0x50,
         }
     }
 }

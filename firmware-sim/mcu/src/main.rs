@@ -11,6 +11,7 @@
 
 mod fault;
 mod measure;
+mod speed;
 
 /// The planner and steering types and the budget, shared with the host
 /// test that checks them (`firmware-sim/src/memory.rs`).
@@ -98,7 +99,7 @@ fn planner_steer(model: SteerSettings, r_error: Real) -> SteerSettings {
 fn run() -> Result<(), Fault> {
     let ipt = measure::calibrate();
     hprintln!(
-        "s3f-mcu: nRF52840 budget (1 MiB flash, 256 KiB RAM); {} instructions per 1000 SysTick ticks",
+        "s3f-mcu: nRF52840 budget (1 MiB flash, 256 KiB RAM); {} instructions per 1000 SysTick ticks (meaningful under -icount shift=0)",
         ipt
     );
     // Boot: the blob's CRC, robot and sizes.
@@ -107,6 +108,7 @@ fn run() -> Result<(), Fault> {
     if model.header.propagator() != prop {
         return Err(Fault::WrongTau);
     }
+    boot_check(model)?;
     let robot = Dubins::default();
     let policy = MlpPolicy::new(robot, model, true).map_err(Fault::Policy)?;
     let settings = RrtStarSettings {
@@ -116,7 +118,7 @@ fn run() -> Result<(), Fault> {
     };
     let steer_settings = planner_steer(model.header.steer_settings(), settings.r_error);
     steer_settings.validate().map_err(Fault::Policy)?;
-    let steer = FwSteer {
+    let mut steer = FwSteer {
         robot,
         policy,
         prop,
@@ -153,6 +155,22 @@ fn run() -> Result<(), Fault> {
         gy
     );
 
+    // Speed: a forward pass, steering calls of the full 80 steps (targets
+    // beyond reach), the transcendentals.
+    let fwd = speed::forward_pass(ipt, &model.mlp_q);
+    hprintln!("speed: forward pass {} instructions", fwd);
+    let start = problem.start;
+    let targets: [[Real; 4]; 5] =
+        core::array::from_fn(|i| [start[0] + 6.0, start[1] - 2.0 + i as Real, 0.0, 0.0]);
+    let mut ctl = s3f_core::edge::Controls::new();
+    let (per_call, steps) = speed::steer_calls(ipt, &mut steer, &start, &targets, &mut ctl);
+    hprintln!(
+        "speed: steer call {} instructions ({} control steps returned on average; policy and its mirror image, 80 steps each)",
+        per_call,
+        steps
+    );
+    speed::transcendentals(ipt);
+
     let mut planner =
         CarPlanner::with_memory(problem, steer, settings, MEMORY.take()).map_err(Fault::Problem)?;
     let table = memory::MemoryTable::of::<Dubins, 4, 2>(memory::BUDGET_2D);
@@ -181,15 +199,21 @@ fn run() -> Result<(), Fault> {
             break;
         }
     }
-    let ticks = measure::now() - t0;
+    let instructions = (measure::now() - t0) * ipt / 1000;
     let stats = planner.stats();
     hprintln!(
-        "plan: {} iterations, {} nodes, {} steer calls, first solution at iteration {:?}, {} ticks",
+        "plan: {} iterations, {} nodes, {} steer calls, {} rewired, first solution at iteration {:?}",
         stats.iterations,
         stats.nodes,
         planner.steer_calls(),
-        first,
-        ticks
+        planner.rewired(),
+        first
+    );
+    hprintln!(
+        "speed: planning {} instructions, {} per iteration, {} per steer call (with edge checks and regeneration)",
+        instructions,
+        instructions / stats.iterations.max(1),
+        instructions / planner.steer_calls().max(1)
     );
     let path = planner.best().ok_or(Fault::NoPlan)?;
     let cost = problem.verify(path).map_err(Fault::Problem)?;
@@ -220,12 +244,54 @@ fn run() -> Result<(), Fault> {
         x[2],
         x[3]
     );
+    let stack = measure::stack_high_water();
     hprintln!(
-        "memory: stack high-water {} of {} bytes",
-        measure::stack_high_water(),
+        "memory: stack high-water {} B (reserve {} B, room {} B)",
+        stack,
+        memory::STACK_RESERVE,
         measure::stack_room()
     );
+    if stack > memory::STACK_RESERVE {
+        return Err(Fault::Stack { bytes: stack });
+    }
     let _ = robot.hold_control();
+    Ok(())
+}
+
+/// The DSP kernel against the portable one on the chip: every row of the
+/// model's 256 x 256 layer times a fixed activation vector, and a forward
+/// pass whose outputs the host computed (`memory::BOOT_CHECK_OUTPUT`).
+fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
+    use s3f_core::mlp::{DenseQ, WeightBits};
+    use s3f_core::mlp_dsp::{dot_i16, dot_i16_portable};
+    let w = &model.header.widths;
+    let (n0, n1) = (w[0] as usize, w[1] as usize);
+    let first = DenseQ::byte_len(n0, n1, WeightBits::I16);
+    let rows = model
+        .header
+        .q_weights
+        .get(first..first + 2 * n1 * n1)
+        .ok_or(Fault::Kernel)?;
+    let x: [i16; 256] = core::array::from_fn(|i| ((i as i32 * 613) % 8191 - 4095) as i16);
+    let x = x.get(..n1).ok_or(Fault::Kernel)?;
+    for row in rows.chunks_exact(2 * n1) {
+        if dot_i16(row, x) != dot_i16_portable(row, x) {
+            return Err(Fault::Kernel);
+        }
+    }
+    let mut y = [0i16; 2];
+    model
+        .mlp_q
+        .forward(&memory::BOOT_CHECK_INPUT, &mut y)
+        .map_err(Fault::Policy)?;
+    if y != memory::BOOT_CHECK_OUTPUT {
+        return Err(Fault::Kernel);
+    }
+    hprintln!(
+        "boot: DSP kernel = portable kernel on {} rows; forward pass {:?} as on the host",
+        n1,
+        y
+    );
     Ok(())
 }
 

@@ -59,6 +59,9 @@ pub fn calibrate() -> u64 {
         spin(n);
         now() - t0
     };
+    // A first measurement can straddle the counter's first reload (QEMU
+    // may count it as a wrap): warm up, then measure.
+    t(1000);
     let (a, b) = (t(1_000_000), t(2_000_000));
     // Each iteration of `spin` is 2 instructions (subs, bne).
     (2 * 1_000_000 * 1000) / (b - a).max(1)
