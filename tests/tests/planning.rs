@@ -1,6 +1,9 @@
 //! Seeded planning fixtures: every planner on an empty map and on a
-//! generated BARN-style map, for each robot, with success-rate bounds
-//! (iteration budgets, not wall time, so results are deterministic).
+//! generated BARN-style map, for each robot, with exact success counts:
+//! the budgets are iterations (`step(500)` until a solution or the budget),
+//! not wall time, and s3f-core reads no clock, so every run gives the same
+//! counts (checked across runs and thread counts). A count that moves is a
+//! change of behaviour to look at, not noise.
 
 use host_tools::io::problems::{generate, GenSettings};
 use host_tools::robot::RobotKind;
@@ -88,7 +91,7 @@ fn empty_map_dubins() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
-    assert!(rrt >= 2 && sst >= 3, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (4, 4), "solved of 5: (rrt, sst)");
 }
 
 #[test]
@@ -103,7 +106,7 @@ fn empty_map_trailer() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
-    assert!(rrt >= 4 && sst >= 4, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (5, 5), "solved of 5: (rrt, sst)");
 }
 
 fn hover(x: Real, y: Real, z: Real) -> [Real; 12] {
@@ -129,7 +132,7 @@ fn empty_map_quadrotor_climb() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
-    assert!(rrt + sst >= 2, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (1, 3), "solved of 5: (rrt, sst)");
 }
 
 /// The first generated problem of a robot (start and goal at least
@@ -159,7 +162,7 @@ fn generated_map_dubins() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 60_000);
-    assert!(rrt + sst >= 3, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (5, 2), "solved of 5: (rrt, sst)");
 }
 
 #[test]
@@ -203,7 +206,7 @@ fn generated_map_trailer() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 60_000);
-    assert!(rrt + sst >= 2, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (5, 4), "solved of 5: (rrt, sst)");
 }
 
 #[test]
@@ -220,5 +223,5 @@ fn generated_map_quadrotor_climb() {
     )
     .unwrap();
     let (rrt, sst) = both(&pr, 30_000);
-    assert!(rrt + sst >= 2, "rrt {rrt}/5, sst {sst}/5");
+    assert_eq!((rrt, sst), (0, 2), "solved of 5: (rrt, sst)");
 }

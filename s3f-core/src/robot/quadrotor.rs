@@ -1,5 +1,5 @@
 use super::symmetry::identity;
-use super::{c, DimKind, Dynamics, Footprint, Scalar, Symmetry};
+use super::{c, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::rng::Rng;
 use crate::Real;
 use core::f32::consts::{FRAC_PI_2, PI};
@@ -85,6 +85,13 @@ impl Dynamics<12, 4> for Quadrotor {
         DimKind::Rate,
         DimKind::Rate,
     ];
+    const FRAME: Option<Frame> = Some(Frame::Spatial {
+        position: [0, 1, 2],
+        velocity: [3, 4, 5],
+        yaw: 8,
+        tilt: [6, 7],
+        rates: [9, 10, 11],
+    });
     const SYMMETRIES: &'static [Symmetry<12, 4>] = &[
         Symmetry {
             name: "half-turn",
@@ -172,11 +179,24 @@ impl Dynamics<12, 4> for Quadrotor {
         [(1.994, 10.095); 4]
     }
 
+    fn rest_state(&self, x: Real, y: Real, heading: Real) -> [Real; 12] {
+        let mut s = [0.0; 12];
+        (s[0], s[1], s[2], s[8]) = (x, y, 1.5, heading);
+        s
+    }
+
     fn footprint(&self, x: &[Real; 12]) -> Footprint {
         Footprint::Sphere {
             center: [x[0], x[1], x[2]],
             radius: self.radius,
         }
+    }
+
+    /// The centre's acceleration is the thrust `S / w` along the body axis
+    /// minus gravity, whatever the attitude: at most `|S| / w + g`, with the
+    /// collective `S` fixed by the held control.
+    fn footprint_accel_bound(&self, _x0: &[Real; 12], _x1: &[Real; 12], u: &[Real; 4]) -> Real {
+        (u[0] + u[1] + u[2] + u[3]).abs() / self.mass + self.gravity.abs()
     }
 
     fn metric_weights(&self) -> [Real; 12] {

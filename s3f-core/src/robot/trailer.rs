@@ -1,4 +1,4 @@
-use super::{c, DimKind, Dynamics, Footprint, Scalar, Symmetry};
+use super::{c, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::rng::Rng;
 use crate::Real;
 use core::f32::consts::PI;
@@ -42,6 +42,12 @@ impl Dynamics<5, 2> for Trailer {
         DimKind::Velocity,
         DimKind::Angle { wrap: true },
     ];
+    const FRAME: Option<Frame> = Some(Frame::Planar {
+        position: [0, 1],
+        heading: 2,
+        speed: 3,
+        trailer: Some(4),
+    });
     const SYMMETRIES: &'static [Symmetry<5, 2>] = &[
         Symmetry::signs("mirror", [1.0, -1.0, -1.0, 1.0, -1.0], [1.0, -1.0], false),
         Symmetry::signs("reverse", [1.0, 1.0, 1.0, -1.0, 1.0], [1.0, 1.0], true),
@@ -75,6 +81,10 @@ impl Dynamics<5, 2> for Trailer {
         [(-1.0, 1.0), (-p, p)]
     }
 
+    fn rest_state(&self, x: Real, y: Real, heading: Real) -> [Real; 5] {
+        [x, y, heading, 0.0, heading]
+    }
+
     fn footprint(&self, x: &[Real; 5]) -> Footprint {
         let (s, co) = libm::sincosf(x[4]);
         Footprint::Discs {
@@ -85,6 +95,25 @@ impl Dynamics<5, 2> for Trailer {
             count: 2,
             radius: self.radius,
         }
+    }
+
+    /// With `b = theta - alpha`, the tractor's centre accelerates by `a` along
+    /// its heading and `v^2 tan(phi) / L` across it. The trailer's centre
+    /// moves at `v cos b` along `alpha` (the hitch term cancels the sideways
+    /// part), so its acceleration is `a cos b - v sin b * db/dt` along `alpha`,
+    /// with `db/dt = v tan(phi) / L - v sin(b) / D`, and `v^2 cos b sin b / D`
+    /// across it: at most `|a| + v^2 (|tan phi| / L + 1 / D)` and `v^2 / (2 D)`.
+    /// `v` is linear in time, so its largest magnitude is at an end.
+    fn footprint_accel_bound(&self, x0: &[Real; 5], x1: &[Real; 5], u: &[Real; 2]) -> Real {
+        let v = x0[3].abs().max(x1[3].abs());
+        let turn = libm::tanf(u[1]).abs() / self.wheelbase;
+        let hypot = |a: Real, b: Real| libm::sqrtf(a * a + b * b);
+        let tractor = hypot(u[0], v * v * turn);
+        let trailer = hypot(
+            u[0].abs() + v * v * (turn + 1.0 / self.hitch),
+            v * v / (2.0 * self.hitch),
+        );
+        tractor.max(trailer)
     }
 
     fn metric_weights(&self) -> [Real; 5] {
