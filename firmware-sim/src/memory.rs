@@ -8,17 +8,15 @@
 //! read the same declarations, so the table cannot drift from what is
 //! flashed. No `std`: the firmware includes this file as it is.
 
-use s3f_core::edge::{Controls, RegenPool, Steer};
-use s3f_core::integrate::Propagator;
+use s3f_core::edge::{Controls, RegenPool};
 use s3f_core::planner::{StarMemory, StarNode, SteerRrtStar};
 use s3f_core::policy::MlpPolicy;
 use s3f_core::robot::{Dubins, Dynamics, Trailer};
 use s3f_core::spatial::SpatialIndex;
 use s3f_core::steer::refine::RefineWork;
-use s3f_core::steer::{rollout_in, SteerSettings, SteerWork};
+use s3f_core::steer::{PolicySteer, SteerWork};
 use s3f_core::tree::Tree;
 use s3f_core::verify::{Path, MAX_LEGS};
-use s3f_core::Real;
 
 /// Tree nodes of the firmware's S3F-RRT*.
 pub const NODES: usize = 1024;
@@ -40,52 +38,12 @@ pub const BOOT_CHECK_INPUT: [i16; 6] = [4096, -2048, 1000, 3000, -4000, 123];
 /// runs the DSP kernel and must agree bit for bit.
 pub const BOOT_CHECK_OUTPUT: [i16; 2] = [-4486, -1454];
 
-/// S3F's steering as the firmware holds it: the fixed-point policy's
-/// rollout and its symmetric images ([`rollout_in`]), unrefined, over
-/// scratch memory borrowed from a static (so the steering function itself
-/// is a few words and the scratch is never built on the stack).
-pub struct FwSteer<D: 'static, const NX: usize, const NU: usize> {
-    /// The robot.
-    pub robot: D,
-    /// The policy over the flashed model.
-    pub policy: MlpPolicy<'static, 'static, D>,
-    /// Integration (the model's and the planner's).
-    pub prop: Propagator,
-    /// Rollout settings.
-    pub settings: SteerSettings,
-    /// The rollouts' scratch memory.
-    pub work: &'static mut SteerWork<NX, NU>,
-}
-
-impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Steer<NX, NU> for FwSteer<D, NX, NU> {
-    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
-        self.steer_valid(from, to, out, &mut |_| true)
-    }
-
-    fn steer_valid(
-        &mut self,
-        from: &[Real; NX],
-        to: &[Real; NX],
-        out: &mut Controls<NU>,
-        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    ) -> bool {
-        let r = rollout_in(
-            &self.robot,
-            &self.prop,
-            &mut self.policy,
-            &self.settings,
-            from,
-            to,
-            valid,
-            self.work,
-        );
-        out.clear();
-        match r {
-            Some(r) if !r.controls.is_empty() => out.extend_from_slice(&r.controls).is_ok(),
-            _ => false,
-        }
-    }
-}
+/// S3F's steering as the firmware holds it: `PolicySteer` over the
+/// fixed-point policy, unrefined, its rollouts' scratch borrowed from a
+/// static (so the steering function itself is a few hundred bytes, and no
+/// refinement scratch is held).
+pub type FwSteer<D, const NX: usize, const NU: usize> =
+    PolicySteer<D, MlpPolicy<'static, 'static, D>, NX, NU, &'static mut SteerWork<NX, NU>>;
 
 /// The planner's large state: the tree of `NODES` nodes, its edges kept
 /// as what regenerates them, the index, the paths and two edges' controls.
@@ -133,6 +91,8 @@ pub struct MemoryTable {
     pub memory: usize,
     /// The planner itself (problem, steering function, counters).
     pub planner: usize,
+    /// Of which the steering function (`PolicySteer` without its scratch).
+    pub steer: usize,
     /// The rollouts' scratch memory.
     pub steering_scratch: usize,
     /// Refinement's scratch memory: none, refinement is off onboard
@@ -166,6 +126,7 @@ impl MemoryTable {
             paths: 2 * size_of::<Path<NX, NU, MAX_LEGS>>(),
             memory,
             planner,
+            steer: size_of::<FwSteer<D, NX, NU>>(),
             steering_scratch,
             refinement_scratch: 0,
             refine_work: size_of::<RefineWork<NX, NU>>(),
@@ -211,6 +172,7 @@ mod tests {
             assert!(t.fits(), "{t:?}");
             // The parts are the planner's and the steering's own.
             assert!(t.tree + t.edges + t.index + t.edge_buffers + t.paths <= t.memory);
+            assert!(t.steer < t.planner && t.planner < 2048, "{t:?}");
         }
     }
 }

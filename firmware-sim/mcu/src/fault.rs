@@ -50,6 +50,10 @@ impl Fault {
                     ModelError::BufferTooSmall => 7,
                     ModelError::UnknownEncoding(_) => 8,
                     ModelError::UnknownQuantisation(_) => 9,
+                    ModelError::InvalidTau => 10,
+                    ModelError::InvalidSubsteps => 11,
+                    ModelError::InvalidSteering(_) => 12,
+                    ModelError::InvalidNormalisation(_) => 13,
                 }
             }
             Fault::WrongTau => 0x20,

@@ -1,7 +1,8 @@
 //! The s3f firmware for a Cortex-M4F with the budget of an nRF52840 (1 MiB
 //! flash, 256 KiB RAM; `memory.x`): boot the flashed fixed-point dubins
 //! model (CRC, robot, sizes), plan across a real BARN grid with S3F-RRT*
-//! (s3f-core's `SteerRrtStar` steered by `PolicySteer` in fixed point),
+//! (s3f-core's `SteerRrtStar` steered by `PolicySteer` in fixed point,
+//! unrefined, its scratch in a static),
 //! execute the plan on an onboard plant model (RK4 of the same dynamics,
 //! every step checked against the map) and exit through semihosting with
 //! status 0 only after a verified arrival in the goal region. Every failure
@@ -28,7 +29,7 @@ use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use defmt_semihosting as _;
 use fault::Fault;
-use memory::{CarMemory, CarPlanner, FwSteer};
+use memory::{CarMemory, CarPlanner};
 use s3f_core::collision::state_valid;
 use s3f_core::edge::RegenPool;
 use s3f_core::integrate::Propagator;
@@ -39,8 +40,8 @@ use s3f_core::planner::{Planner, Problem, RrtStarSettings};
 use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::robot::{Dubins, Dynamics};
 use s3f_core::space::GoalRegion;
-use s3f_core::steer::SteerSettings;
 use s3f_core::steer::SteerWork;
+use s3f_core::steer::{PolicySteer, SteerSettings};
 use s3f_core::Real;
 use static_cell::{ConstStaticCell, StaticCell};
 
@@ -118,13 +119,8 @@ fn run() -> Result<(), Fault> {
     };
     let steer_settings = planner_steer(model.header.steer_settings(), settings.r_error);
     steer_settings.validate().map_err(Fault::Policy)?;
-    let mut steer = FwSteer {
-        robot,
-        policy,
-        prop,
-        settings: steer_settings,
-        work: STEER_WORK.take(),
-    };
+    let mut steer =
+        PolicySteer::with_scratch(robot, policy, prop, steer_settings, STEER_WORK.take());
     hprintln!(
         "boot: dubins model, {} bytes, widths {:?}, int{} weights",
         DUBINS.0.len(),

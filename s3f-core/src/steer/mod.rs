@@ -35,7 +35,7 @@ mod settings;
 mod step;
 
 pub use candidates::{rollout, rollout_ensemble_in, rollout_in, Conjugate, MAX_ENSEMBLE};
-pub use policy_steer::{steer_policies, PolicySteer, SteerScratch};
+pub use policy_steer::{steer_policies, PolicySteer, SteerMemory, SteerScratch};
 pub use rollout::{cut, RewardCut, Rollout, SteerWork};
 pub use settings::{SteerSettings, Steering};
 pub use step::{bounded_step, policy_step, safe_step, Policy};

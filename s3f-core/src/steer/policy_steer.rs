@@ -37,6 +37,35 @@ impl<const NX: usize, const NU: usize> Default for SteerScratch<NX, NU> {
     }
 }
 
+/// Where a [`PolicySteer`] keeps its scratch memory: the rollouts', and
+/// the refinement's where refinement can run. Owned ([`SteerScratch`], or
+/// a bare [`SteerWork`]: no refinement, 22.6 KB less for the car and 86 KB
+/// less for the quadrotor) or borrowed from a static (`&mut` of either).
+pub trait SteerMemory<const NX: usize, const NU: usize> {
+    /// The rollouts' scratch, and the refinement's if there is one.
+    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>);
+}
+
+impl<const NX: usize, const NU: usize> SteerMemory<NX, NU> for SteerScratch<NX, NU> {
+    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>) {
+        (&mut self.rollouts, Some(&mut self.refine))
+    }
+}
+
+impl<const NX: usize, const NU: usize> SteerMemory<NX, NU> for SteerWork<NX, NU> {
+    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>) {
+        (self, None)
+    }
+}
+
+impl<M: SteerMemory<NX, NU> + ?Sized, const NX: usize, const NU: usize> SteerMemory<NX, NU>
+    for &mut M
+{
+    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>) {
+        (**self).parts()
+    }
+}
+
 /// One S3F steering call from `xa` toward `xb`: every candidate of every
 /// policy ([`rollout_ensemble_in`], stopping where `valid` refuses a
 /// state), and the best one, if it has a step, refined under `refine`
@@ -60,16 +89,46 @@ where
         rollouts,
         refine: work,
     } = scratch;
+    steer_in(
+        steering,
+        refine,
+        policies,
+        xa,
+        xb,
+        valid,
+        rollouts,
+        Some(work),
+    )
+}
+
+/// [`steer_policies`] over the scratch's parts: without a refinement
+/// scratch, nothing is refined.
+#[allow(clippy::too_many_arguments)]
+fn steer_in<'w, 'p, D, P, const NX: usize, const NU: usize>(
+    steering: &Steering<D>,
+    refine: Option<&RefineSettings>,
+    policies: impl IntoIterator<Item = &'p mut P>,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    rollouts: &'w mut SteerWork<NX, NU>,
+    work: Option<&mut RefineWork<NX, NU>>,
+) -> Option<&'w mut Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU> + 'p,
+{
     let r = rollout_ensemble_in(steering, policies, xa, xb, valid, rollouts)?;
-    if let Some(settings) = refine.filter(|_| !r.controls.is_empty()) {
+    if let (Some(settings), Some(work)) = (refine.filter(|_| !r.controls.is_empty()), work) {
         refine_rollout(steering, settings, xa, xb, r, work);
     }
     Some(r)
 }
 
 /// A [`Steer`] from a policy: S3F's steering function for the RRT*, with
-/// optional terminal refinement ([`super::refine`]).
-pub struct PolicySteer<D, P, const NX: usize, const NU: usize> {
+/// optional terminal refinement ([`super::refine`]), its scratch memory in
+/// `M` ([`SteerMemory`]: by default owned, with refinement's).
+pub struct PolicySteer<D, P, const NX: usize, const NU: usize, M = SteerScratch<NX, NU>> {
     /// The robot, its integration (must be the planner's) and the rollout
     /// settings.
     pub steering: Steering<D>,
@@ -78,7 +137,8 @@ pub struct PolicySteer<D, P, const NX: usize, const NU: usize> {
     /// More policies whose candidates are compared with the policy's (an
     /// ensemble of models, see [`rollout_ensemble_in`]; empty by default).
     pub others: heapless::Vec<P, { MAX_ENSEMBLE - 1 }>,
-    /// Refinement after each rollout (off by default).
+    /// Refinement after each rollout (off by default; only with a
+    /// scratch memory that has refinement's).
     pub refine: RefineSettings,
     /// Refine only the rollouts toward this state (the planner's goal;
     /// `None`: every rollout). Arriving exactly matters most at the goal,
@@ -86,12 +146,28 @@ pub struct PolicySteer<D, P, const NX: usize, const NU: usize> {
     /// refinement's time costs iterations.
     pub refine_only_toward: Option<[Real; NX]>,
     /// The steering's scratch memory.
-    pub scratch: SteerScratch<NX, NU>,
+    pub scratch: M,
 }
 
 impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
-    /// Steering with `policy` under `settings`, unrefined.
+    /// Steering with `policy` under `settings`, unrefined, owning its
+    /// scratch memory (refinement's included).
     pub fn new(robot: D, policy: P, prop: Propagator, settings: SteerSettings) -> Self {
+        Self::with_scratch(robot, policy, prop, settings, SteerScratch::new())
+    }
+}
+
+impl<D, P, const NX: usize, const NU: usize, M> PolicySteer<D, P, NX, NU, M> {
+    /// Steering with `policy` under `settings`, unrefined, over `scratch`:
+    /// a firmware lends one from a static, and one without refinement's
+    /// part (a [`SteerWork`]) when refinement is off.
+    pub fn with_scratch(
+        robot: D,
+        policy: P,
+        prop: Propagator,
+        settings: SteerSettings,
+        scratch: M,
+    ) -> Self {
         Self {
             steering: Steering {
                 robot,
@@ -102,7 +178,7 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
             others: heapless::Vec::new(),
             refine: RefineSettings::default(),
             refine_only_toward: None,
-            scratch: SteerScratch::new(),
+            scratch,
         }
     }
 
@@ -135,8 +211,11 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
     }
 }
 
-impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> Steer<NX, NU>
-    for PolicySteer<D, P, NX, NU>
+impl<D, P, const NX: usize, const NU: usize, M> Steer<NX, NU> for PolicySteer<D, P, NX, NU, M>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+    M: SteerMemory<NX, NU>,
 {
     fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
         self.steer_valid(from, to, out, &mut |_| true)
@@ -154,20 +233,21 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
             .refine_only_toward
             .is_none_or(|g| g == *to)
             .then_some(&self.refine);
-        let best = steer_policies(
+        let (rollouts, work) = self.scratch.parts();
+        let best = steer_in(
             &self.steering,
             refine,
             policies,
             from,
             to,
             valid,
-            &mut self.scratch,
+            rollouts,
+            work,
         );
+        out.clear();
         match best {
-            Some(r) if !r.controls.is_empty() => {
-                out.clone_from(&r.controls);
-                true
-            }
+            // Copied in place: a clone would pass through the stack.
+            Some(r) if !r.controls.is_empty() => out.extend_from_slice(&r.controls).is_ok(),
             _ => false,
         }
     }
