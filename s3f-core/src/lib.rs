@@ -20,6 +20,7 @@ mod fuzz;
 pub mod integrate;
 pub mod map;
 pub mod mlp;
+pub mod mlp_dsp;
 pub mod model;
 pub mod planner;
 pub mod policy;
