@@ -55,9 +55,10 @@ fn empty_map_dubins_in_both_arithmetics() {
         Propagator::default(),
     )
     .unwrap();
+    // Exact: the planner has no clock and the budget is in iterations.
     for fixed in [false, true] {
         let n = (0..4).filter_map(|s| solved(&pr, s, 200, fixed)).count();
-        assert!(n >= 3, "fixed point {fixed}: {n}/4 solved");
+        assert_eq!(n, 4, "fixed point {fixed}: {n}/4 solved");
     }
 }
 
@@ -81,5 +82,5 @@ fn generated_map_dubins() {
     )
     .unwrap();
     let n = (0..4).filter_map(|s| solved(&pr, s, 6000, false)).count();
-    assert!(n >= 3, "{n}/4 solved");
+    assert_eq!(n, 4, "{n}/4 solved");
 }
