@@ -9,8 +9,14 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 /// The BARN grid planned on (its reference path crosses from the left edge
-/// to the right edge); `S3F_MCU_GRID=<i>` picks another at build time.
+/// to the right edge): 5 for the car, 0 for the trailer; `S3F_MCU_GRID=<i>`
+/// picks another at build time.
 const GRID: usize = 5;
+const GRID_TRAILER: usize = 0;
+/// Columns the trailer starts and ends inside the edges: its hitched
+/// trailer reaches behind the tractor, and beyond the grid counts as an
+/// obstacle.
+const TRAILER_MARGIN: usize = 2;
 
 fn main() {
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));
@@ -21,14 +27,18 @@ fn main() {
     println!("cargo:rerun-if-changed=memory.x");
 
     println!("cargo:rerun-if-env-changed=S3F_MCU_GRID");
+    let trailer = env::var_os("CARGO_FEATURE_TRAILER").is_some();
     let grid = match env::var("S3F_MCU_GRID") {
         Ok(v) => v.parse().expect("S3F_MCU_GRID: a BARN grid index"),
+        Err(_) if trailer => GRID_TRAILER,
         Err(_) => GRID,
     };
+    let margin = if trailer { TRAILER_MARGIN } else { 0 };
     let barn = manifest.join("../../maps/barn");
     let cells = read_grid(&barn.join(format!("grid_{grid}.txt")));
     let path = read_path(&barn.join(format!("path_files/path_{grid}.npy")));
     let (first, last) = (path[0], path[path.len() - 1]);
+    let (first, last) = ((first.0, first.1 + margin), (last.0, last.1 - margin));
 
     let mut src = String::new();
     writeln!(

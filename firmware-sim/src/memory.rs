@@ -29,7 +29,7 @@ pub const BUDGET_2D: usize = 192 * 1024;
 /// Stack the firmware reserves for the planner's call chain: the
 /// high-water mark measured by stack painting on the emulated chip
 /// (`firmware-sim/mcu` logs it and faults when it is exceeded), rounded up.
-pub const STACK_RESERVE: usize = 24 * 1024;
+pub const STACK_RESERVE: usize = 28 * 1024;
 
 /// The forward pass the firmware checks at boot (normalised Q12 inputs)
 /// on the flashed `models/dubins-fixed.s3f`...

@@ -203,7 +203,9 @@ impl<const NX: usize, const NU: usize, const P: usize> EdgeStore<NX, NU> for Seg
     }
 
     fn clear(&mut self) {
-        *self = Self::new();
+        self.segs.clear();
+        self.free = NO_EDGE;
+        self.used = 0;
     }
 
     fn store(
@@ -343,7 +345,9 @@ impl<const NX: usize, const NU: usize, const E: usize> EdgeStore<NX, NU> for Reg
     }
 
     fn clear(&mut self) {
-        *self = Self::new();
+        self.entries.clear();
+        self.free = NO_ENTRY;
+        self.used = 0;
     }
 
     fn store(

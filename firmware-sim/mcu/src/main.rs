@@ -1,6 +1,7 @@
 //! The s3f firmware for a Cortex-M4F with the budget of an nRF52840 (1 MiB
-//! flash, 256 KiB RAM; `memory.x`): boot the flashed fixed-point dubins
-//! model (CRC, robot, sizes), plan across a real BARN grid with S3F-RRT*
+//! flash, 256 KiB RAM; `memory.x`): boot the flashed fixed-point model of
+//! the car (default) or of the trailer (feature `trailer`) (CRC, robot,
+//! sizes), plan across a real BARN grid with S3F-RRT*
 //! (s3f-core's `SteerRrtStar` steered by `PolicySteer` in fixed point,
 //! unrefined, its scratch in a static),
 //! execute the plan on an onboard plant model (RK4 of the same dynamics,
@@ -29,7 +30,6 @@ use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use defmt_semihosting as _;
 use fault::Fault;
-use memory::{CarMemory, CarPlanner};
 use s3f_core::collision::state_valid;
 use s3f_core::edge::RegenPool;
 use s3f_core::integrate::Propagator;
@@ -38,7 +38,7 @@ use s3f_core::model::Model;
 use s3f_core::planner::StarMemory;
 use s3f_core::planner::{Planner, Problem, RrtStarSettings};
 use s3f_core::policy::{load_model, MlpPolicy};
-use s3f_core::robot::{Dubins, Dynamics};
+use s3f_core::robot::Dynamics;
 use s3f_core::space::GoalRegion;
 use s3f_core::steer::SteerWork;
 use s3f_core::steer::{PolicySteer, SteerSettings};
@@ -49,19 +49,53 @@ use static_cell::{ConstStaticCell, StaticCell};
 #[repr(C, align(4))]
 struct Aligned<T: ?Sized>(T);
 
-/// The stripped fixed-point dubins model (`s3f strip`), in flash.
-static DUBINS: &Aligned<[u8]> = &Aligned(*include_bytes!("../../../models/dubins-fixed.s3f"));
+/// The robot flashed: its dynamics, model blob and planner types.
+#[cfg(not(feature = "trailer"))]
+mod robot {
+    pub use super::memory::{CarMemory as Memory, CarPlanner as RobotPlanner};
+    pub use s3f_core::robot::Dubins as Robot;
+    /// States and controls.
+    pub const NX: usize = 4;
+    pub const NU: usize = 2;
+    /// The stripped fixed-point dubins model (`s3f strip`), in flash.
+    pub static BLOB: &super::Aligned<[u8]> =
+        &super::Aligned(*include_bytes!("../../../models/dubins-fixed.s3f"));
+    /// Iterations spent improving after the first solution.
+    pub const REFINE_ITERATIONS: u32 = 100;
+    /// The forward pass checked at boot against the host's.
+    pub const BOOT_CHECK: Option<(&[i16], [i16; 2])> = Some((
+        &super::memory::BOOT_CHECK_INPUT,
+        super::memory::BOOT_CHECK_OUTPUT,
+    ));
+}
+
+/// The robot flashed: its dynamics, model blob and planner types.
+#[cfg(feature = "trailer")]
+mod robot {
+    pub use super::memory::{TrailerMemory as Memory, TrailerPlanner as RobotPlanner};
+    pub use s3f_core::robot::Trailer as Robot;
+    /// States and controls.
+    pub const NX: usize = 5;
+    pub const NU: usize = 2;
+    /// The stripped fixed-point trailer model (`s3f strip`), in flash.
+    pub static BLOB: &super::Aligned<[u8]> =
+        &super::Aligned(*include_bytes!("../../../models/trailer-fixed.s3f"));
+    /// Iterations spent improving after the first solution.
+    pub const REFINE_ITERATIONS: u32 = 20;
+    /// No host forward pass is recorded for the trailer's blob.
+    pub const BOOT_CHECK: Option<(&[i16], [i16; 2])> = None;
+}
+
+use robot::{Memory, Robot, RobotPlanner, BLOB, NU, NX, REFINE_ITERATIONS};
 
 /// Most planner iterations before giving up.
 const MAX_ITERATIONS: u32 = 2000;
-/// Iterations spent improving after the first solution.
-const REFINE_ITERATIONS: u32 = 100;
 
 static MODEL: StaticCell<Model<'static>> = StaticCell::new();
 // The large state is initialised at compile time and lent to the planner
 // and the steering: nothing of its size is ever built on the stack.
-static STEER_WORK: ConstStaticCell<SteerWork<4, 2>> = ConstStaticCell::new(SteerWork::new());
-static MEMORY: ConstStaticCell<CarMemory> =
+static STEER_WORK: ConstStaticCell<SteerWork<NX, NU>> = ConstStaticCell::new(SteerWork::new());
+static MEMORY: ConstStaticCell<Memory> =
     ConstStaticCell::new(StarMemory::with_edges(RegenPool::new()));
 
 #[entry]
@@ -104,13 +138,13 @@ fn run() -> Result<(), Fault> {
         ipt
     );
     // Boot: the blob's CRC, robot and sizes.
-    let model = MODEL.init(load_model::<Dubins, 4, 2>(&DUBINS.0).map_err(Fault::Model)?);
+    let model = MODEL.init(load_model::<Robot, NX, NU>(&BLOB.0).map_err(Fault::Model)?);
     let prop = Propagator::default();
     if model.header.propagator() != prop {
         return Err(Fault::WrongTau);
     }
     boot_check(model)?;
-    let robot = Dubins::default();
+    let robot = Robot::default();
     let policy = MlpPolicy::new(robot, model, true).map_err(Fault::Policy)?;
     let settings = RrtStarSettings {
         seed: 1,
@@ -122,8 +156,9 @@ fn run() -> Result<(), Fault> {
     let mut steer =
         PolicySteer::with_scratch(robot, policy, prop, steer_settings, STEER_WORK.take());
     hprintln!(
-        "boot: dubins model, {} bytes, widths {:?}, int{} weights",
-        DUBINS.0.len(),
+        "boot: {} model, {} bytes, widths {:?}, int{} weights",
+        Robot::NAME,
+        BLOB.0.len(),
         model.header.widths.as_slice(),
         model.header.q_bits
     );
@@ -136,8 +171,8 @@ fn run() -> Result<(), Fault> {
     let problem = Problem::new(
         robot,
         map,
-        [sx, sy, 0.0, 0.0],
-        GoalRegion::new([gx, gy, 0.0, 0.0]),
+        robot.rest_state(sx, sy, 0.0),
+        GoalRegion::new(robot.rest_state(gx, gy, 0.0)),
         prop,
     )
     .map_err(Fault::Problem)?;
@@ -156,8 +191,8 @@ fn run() -> Result<(), Fault> {
     let fwd = speed::forward_pass(ipt, &model.mlp_q);
     hprintln!("speed: forward pass {} instructions", fwd);
     let start = problem.start;
-    let targets: [[Real; 4]; 5] =
-        core::array::from_fn(|i| [start[0] + 6.0, start[1] - 2.0 + i as Real, 0.0, 0.0]);
+    let targets: [[Real; NX]; 5] =
+        core::array::from_fn(|i| robot.rest_state(start[0] + 6.0, start[1] - 2.0 + i as Real, 0.0));
     let mut ctl = s3f_core::edge::Controls::new();
     let (per_call, steps) = speed::steer_calls(ipt, &mut steer, &start, &targets, &mut ctl);
     hprintln!(
@@ -167,9 +202,9 @@ fn run() -> Result<(), Fault> {
     );
     speed::transcendentals(ipt);
 
-    let mut planner =
-        CarPlanner::with_memory(problem, steer, settings, MEMORY.take()).map_err(Fault::Problem)?;
-    let table = memory::MemoryTable::of::<Dubins, 4, 2>(memory::BUDGET_2D);
+    let mut planner = RobotPlanner::with_memory(problem, steer, settings, MEMORY.take())
+        .map_err(Fault::Problem)?;
+    let table = memory::MemoryTable::of::<Robot, NX, NU>(memory::BUDGET_2D);
     hprintln!(
         "memory: planner memory {} B (tree {}, edges {}, index {}, paths {}, edge buffers {}), planner {} B, steering scratch {} B; stack so far {} B",
         table.memory,
@@ -221,24 +256,21 @@ fn run() -> Result<(), Fault> {
     for leg in path.legs.iter() {
         for _ in 0..leg.steps {
             x = prop.propagate(&robot, &x, &leg.u, 1);
-            s3f_core::space::normalize::<Dubins, 4, 2>(&mut x);
+            s3f_core::space::normalize::<Robot, NX, NU>(&mut x);
             steps += 1;
             if !state_valid(&robot, &map, &x) {
                 return Err(Fault::Unsafe { step: steps });
             }
         }
     }
-    if !problem.goal.contains::<Dubins, 2>(&x) {
+    if !problem.goal.contains::<Robot, NU>(&x) {
         return Err(Fault::MissedGoal);
     }
     hprintln!(
-        "execute: {} steps ({:.2} s), ended at ({:.2}, {:.2}, {:.2}, {:.2}) inside the goal region",
+        "execute: {} steps ({:.2} s), ended at {:?} inside the goal region",
         steps,
         steps as Real * prop.tau,
-        x[0],
-        x[1],
-        x[2],
-        x[3]
+        x
     );
     let stack = measure::stack_high_water();
     hprintln!(
@@ -250,7 +282,6 @@ fn run() -> Result<(), Fault> {
     if stack > memory::STACK_RESERVE {
         return Err(Fault::Stack { bytes: stack });
     }
-    let _ = robot.hold_control();
     Ok(())
 }
 
@@ -275,19 +306,15 @@ fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
             return Err(Fault::Kernel);
         }
     }
-    let mut y = [0i16; 2];
-    model
-        .mlp_q
-        .forward(&memory::BOOT_CHECK_INPUT, &mut y)
-        .map_err(Fault::Policy)?;
-    if y != memory::BOOT_CHECK_OUTPUT {
-        return Err(Fault::Kernel);
+    hprintln!("boot: DSP kernel = portable kernel on {} rows", n1);
+    if let Some((input, want)) = robot::BOOT_CHECK {
+        let mut y = [0i16; 2];
+        model.mlp_q.forward(input, &mut y).map_err(Fault::Policy)?;
+        if y != want {
+            return Err(Fault::Kernel);
+        }
+        hprintln!("boot: forward pass {:?} as on the host", y);
     }
-    hprintln!(
-        "boot: DSP kernel = portable kernel on {} rows; forward pass {:?} as on the host",
-        n1,
-        y
-    );
     Ok(())
 }
 

@@ -21,25 +21,27 @@ fn per_run(ipt: u64, n: u32, mut f: impl FnMut(u32)) -> u64 {
 
 /// Instructions per forward pass of the fixed-point network.
 pub fn forward_pass(ipt: u64, net: &MlpQ<'_>) -> u64 {
-    let mut x = [0i16; 6];
-    let mut y = [0i16; 2];
+    let mut buf = [0i16; s3f_core::mlp::MAX_INPUTS];
+    let x = &mut buf[..net.inputs().min(s3f_core::mlp::MAX_INPUTS)];
+    let mut y = [0i16; 8];
+    let y = &mut y[..net.outputs().min(8)];
     per_run(ipt, 20, |i| {
         for (k, v) in x.iter_mut().enumerate() {
             *v = ((i as i32 * 37 + k as i32 * 911) % 8192 - 4096) as i16;
         }
-        let _ = net.forward(black_box(&x), &mut y);
+        let _ = net.forward(black_box(x), y);
         black_box(&y);
     })
 }
 
 /// Instructions per steering call from `from` toward each of `targets`,
 /// and the control steps each call returned on average.
-pub fn steer_calls<S: Steer<4, 2>>(
+pub fn steer_calls<S: Steer<NX, NU>, const NX: usize, const NU: usize>(
     ipt: u64,
     steer: &mut S,
-    from: &[f32; 4],
-    targets: &[[f32; 4]],
-    out: &mut Controls<2>,
+    from: &[f32; NX],
+    targets: &[[f32; NX]],
+    out: &mut Controls<NU>,
 ) -> (u64, u32) {
     let mut steps = 0u32;
     let n = targets.len() as u32;

@@ -130,22 +130,21 @@ pub struct StarMemory<const NX: usize, const NU: usize, const CAP: usize, E> {
 impl<const NX: usize, const NU: usize, const CAP: usize, E> StarMemory<NX, NU, CAP, E> {
     /// Empty memory over an empty edge store.
     pub const fn with_edges(edges: E) -> Self {
-        let path = Path {
-            start: [0.0; NX],
-            legs: heapless::Vec::new(),
-            tau: 0.0,
-        };
+        // A placeholder: `SteerRrtStar::with_memory` sets start and tau.
+        const fn empty<const NX: usize, const NU: usize>() -> Path<NX, NU, MAX_LEGS> {
+            Path {
+                start: [0.0; NX],
+                legs: heapless::Vec::new(),
+                tau: 0.0,
+            }
+        }
         Self {
             tree: Tree::new(),
             edges,
             index: SpatialIndex::new(),
-            best: Path {
-                start: [0.0; NX],
-                legs: heapless::Vec::new(),
-                tau: 0.0,
-            },
+            best: empty(),
             has_best: false,
-            spare: path,
+            spare: empty(),
             ctl: Controls::new(),
             keep: Controls::new(),
         }
