@@ -8,7 +8,9 @@
 //! witness set is a `pruning_radius` (delta_s) net of the states reached).
 //! The witness' previous representative becomes inactive, and inactive
 //! leaves are removed, walking up the tree, so storage is returned: unlike
-//! OMPL's control SST (see CRATES.md), dominated nodes really are retired.
+//! OMPL's control SST (1.5.2 and later, whose line marking a node inactive
+//! sits in a loop that only runs for nodes already inactive), dominated
+//! nodes really are retired.
 
 use super::{
     offer_goal, visit_edges, EdgeVisitor, Planner, Problem, PropNode, Propagation, Stats, Step,
