@@ -47,6 +47,16 @@ pub trait Steer<const NX: usize, const NU: usize> {
         let _ = valid;
         self.steer(from, to, out)
     }
+
+    /// The estimated minimum time from `from` to `to` in seconds: the
+    /// paper's measure of "near" for NearTo and NearFrom. `Real::INFINITY`
+    /// when the estimate says this steering cannot connect them; `None` when
+    /// the steering function has no estimate (the planner then ranks by the
+    /// state metric).
+    fn time_to(&mut self, from: &[Real; NX], to: &[Real; NX]) -> Option<Real> {
+        let _ = (from, to);
+        None
+    }
 }
 
 /// A steering function borrowed mutably is a steering function: a planner
@@ -64,6 +74,10 @@ impl<S: Steer<NX, NU> + ?Sized, const NX: usize, const NU: usize> Steer<NX, NU> 
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
     ) -> bool {
         (**self).steer_valid(from, to, out, valid)
+    }
+
+    fn time_to(&mut self, from: &[Real; NX], to: &[Real; NX]) -> Option<Real> {
+        (**self).time_to(from, to)
     }
 }
 
