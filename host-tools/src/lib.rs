@@ -22,6 +22,7 @@ pub mod pairs;
 pub mod par;
 pub mod plot;
 pub mod references;
+pub mod report;
 pub mod robot;
 pub mod run;
 pub mod steering;

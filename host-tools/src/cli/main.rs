@@ -10,6 +10,7 @@ mod nlp;
 mod opts;
 mod plan;
 mod problems;
+mod report;
 mod steer;
 mod train;
 
@@ -42,6 +43,10 @@ enum Cmd {
     /// Solve minimum-time boundary value problems by collocation.
     #[command(allow_negative_numbers = true)]
     Nlp(nlp::NlpArgs),
+    /// The paper's planning table and figure from `bench` results and traces
+    /// of several planners (markdown, CSV, SVG, PNG).
+    #[command(allow_negative_numbers = true)]
+    Report(report::ReportArgs),
     /// Generate a dataset of optimal trajectories (or `merge`, `stats`).
     #[command(allow_negative_numbers = true)]
     Dataset(dataset::DatasetArgs),
@@ -86,6 +91,7 @@ fn main() {
         Cmd::Plan(a) => plan::run(a),
         Cmd::Problems(a) => problems::run(a),
         Cmd::Bench(a) => bench::run(a),
+        Cmd::Report(a) => report::run(a),
         Cmd::Nlp(a) => nlp::run(a),
         Cmd::Dataset(a) => dataset::run(a),
         Cmd::Train(a) => train::run(a),
