@@ -9,7 +9,7 @@
 # data/planning):
 #   OUT/problems/SET/   problems.txt and its maps (`s3f problems`)
 #   OUT/bench/SET/      PLANNER.csv and PLANNER-trace.csv (`s3f bench`)
-#   OUT/report/         table.md, table.csv, best-cost.svg, best-cost.png
+#   OUT/report/         table.md, table.csv, best-cost.csv, .svg, .png (`s3f report`)
 # SET is dubins, trailer, quadrotor (generated maps, 5 of them) and
 # barn-dubins, barn-trailer (5 real BARN grids, left edge to right edge).
 #

@@ -161,7 +161,7 @@ impl Set {
     /// Gather `benches` into a set: the same number of problems in each,
     /// one per planner.
     pub fn new(name: &str, limit: f64, mut benches: Vec<Bench>) -> Result<Self, ReportError> {
-        benches.sort_by(|a, b| planner_rank(&a.planner).cmp(&planner_rank(&b.planner)));
+        benches.sort_by_key(|b| planner_rank(&b.planner));
         for w in benches.windows(2) {
             if w[0].runs.len() != w[1].runs.len() {
                 return Err(ReportError::ProblemCount {

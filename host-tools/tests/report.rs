@@ -149,7 +149,7 @@ fn the_report_writes_its_files() {
     );
     let md = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(
-        md.contains("| dubins (10 s) | s3f-rrt* | 4 | 0 | 1.125 | 1.000 | 11.25 | 2 | 0.55 | 0.56 | 2 | 25 |"),
+        md.contains("| dubins (10 s) | s3f-rrt* | 4 | 0 | 1.125 | 1.000 | 11.25 | 2 | 0.55 | 0.56 | 2.5 | 25 |"),
         "{md}"
     );
     assert!(md.contains(

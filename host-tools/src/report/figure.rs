@@ -120,6 +120,9 @@ fn colour(planner: &str) -> RGBColor {
     COLOURS[super::planner_rank(planner).0.min(COLOURS.len() - 1)]
 }
 
+/// The mesh: major lines only (minor ones make the PNG several times larger).
+const GRID: RGBColor = RGBColor(225, 225, 225);
+
 /// A panel's size: the cost chart above the fraction-solved strip.
 const PANEL: (u32, u32) = (560, 470);
 const COST_H: u32 = 320;
@@ -233,6 +236,8 @@ where
         chart
             .configure_mesh()
             .y_desc("mean best cost [s]")
+            .bold_line_style(GRID)
+            .light_line_style(TRANSPARENT)
             .label_style(("sans-serif", 12))
             .axis_desc_style(("sans-serif", 13))
             .draw()?;
@@ -252,6 +257,8 @@ where
             .x_desc("wall-clock time [s]")
             .y_desc("solved")
             .y_labels(3)
+            .bold_line_style(GRID)
+            .light_line_style(TRANSPARENT)
             .label_style(("sans-serif", 12))
             .axis_desc_style(("sans-serif", 13))
             .draw()?;

@@ -157,6 +157,15 @@ pub fn write_csv(rows: &[Row], path: &Path) -> Result<(), ReportError> {
     w.flush().map_err(|e| ReportError::io(path, e))
 }
 
+/// An iteration rate: whole numbers, but a slow planner's first decimal.
+fn rate(x: f64) -> String {
+    if x < 100.0 {
+        format!("{x:.1}")
+    } else {
+        format!("{x:.0}")
+    }
+}
+
 fn md(v: Option<f64>, decimals: usize) -> String {
     v.map_or("—".to_string(), |x| format!("{x:.decimals$}"))
 }
@@ -182,7 +191,7 @@ pub fn write_markdown(
             .find(|x| x.name == r.set)
             .map_or(String::new(), |x| format!(" ({} s)", x.limit));
         s.push_str(&format!(
-            "| {}{limit} | {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {:.0} | {:.0} |\n",
+            "| {}{limit} | {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
             r.set,
             r.planner,
             r.problems,
@@ -193,7 +202,7 @@ pub fn write_markdown(
             r.both.map_or("—".to_string(), |n| n.to_string()),
             md(r.ratio_mean, 2),
             md(r.ratio_of_means, 2),
-            r.iterations_per_s,
+            rate(r.iterations_per_s),
             r.iterations_median,
         ));
     }
