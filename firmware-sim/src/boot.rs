@@ -32,6 +32,71 @@ pub fn load<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     Ok(load_model::<D, NX, NU>(flash)?)
 }
 
+/// A model that passed every boot check, with what it was checked for.
+#[derive(Clone, Debug)]
+pub struct Armed<D> {
+    /// The robot.
+    pub robot: D,
+    /// The flashed model.
+    pub model: Model<'static>,
+    /// The loop's control period (the model's).
+    pub prop: Propagator,
+    /// Whether the policy runs in fixed point.
+    pub fixed_point: bool,
+}
+
+impl<D: Copy> Armed<D> {
+    /// S3F's steering function over the armed model: nothing left to refuse,
+    /// so a replanning loop builds one per planner without a failure path.
+    pub fn steer<const NX: usize, const NU: usize>(
+        &self,
+    ) -> PolicySteer<D, MlpPolicy<'_, 'static, D>, NX, NU>
+    where
+        D: Dynamics<NX, NU>,
+    {
+        let policy = MlpPolicy {
+            robot: self.robot,
+            model: &self.model,
+            fixed_point: self.fixed_point,
+        };
+        PolicySteer::new(
+            self.robot,
+            policy,
+            self.prop,
+            self.model.header.steer_settings(),
+        )
+    }
+}
+
+/// Everything boot can refuse, checked before the robot is armed: the blob
+/// for robot `D` (checksum, version, robot, sizes), that its policy runs in
+/// the chosen arithmetic (`fixed_point`, or f32 if the blob carries an f32
+/// network), its steering settings, and that it was trained at the loop's
+/// control period `prop`.
+pub fn arm<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    flash: &'static [u8],
+    robot: D,
+    prop: Propagator,
+    fixed_point: bool,
+) -> Result<Armed<D>, BootError> {
+    let model = load::<D, NX, NU>(flash)?;
+    if model.header.propagator() != prop {
+        return Err(BootError::WrongTau);
+    }
+    MlpPolicy::new(robot, &model, fixed_point).map_err(BootError::Policy)?;
+    model
+        .header
+        .steer_settings()
+        .validate()
+        .map_err(BootError::Policy)?;
+    Ok(Armed {
+        robot,
+        model,
+        prop,
+        fixed_point,
+    })
+}
+
 /// S3F's steering function over a loaded model, for a loop ticking at
 /// `prop` (which must be the model's control period).
 pub fn steer<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(

@@ -3,6 +3,8 @@
 //! the slack, drive the plant to the goal. Bad blobs are boot faults.
 
 use firmware_sim::boot::{self, BootError};
+use firmware_sim::plant::{Disturbance, Plant, SimPlant};
+use firmware_sim::replan::Rebuild;
 use firmware_sim::{Firmware, FirmwareSettings, MockClock, Phase};
 use s3f_core::integrate::Propagator;
 use s3f_core::map::Grid;
@@ -68,9 +70,8 @@ fn boots_an_ensemble_and_steers_no_worse_than_its_model() {
 
 #[test]
 fn boots_the_shipped_model_and_drives_to_the_goal() {
-    let model = boot::load::<Dubins, 4, 2>(&DUBINS.0).expect("shipped model boots");
     let prop = Propagator::default();
-    let steer = boot::steer(Dubins::default(), &model, prop, true).unwrap();
+    let armed = boot::arm(&DUBINS.0, Dubins::default(), prop, true).expect("shipped model arms");
     let g = Grid::<900>::new(30).unwrap();
     let pr = Problem::new(
         Dubins::default(),
@@ -80,25 +81,30 @@ fn boots_the_shipped_model_and_drives_to_the_goal() {
         prop,
     )
     .unwrap();
-    let settings = RrtStarSettings {
-        seed: 3,
+    let settings = |seed| RrtStarSettings {
+        seed,
         goal_bias: 0.2,
         ..RrtStarSettings::default()
     };
-    let mut planner =
-        Box::new(SteerRrtStar::<_, _, 4, 2, 512, { 512 * 48 }>::new(pr, steer, settings).unwrap());
+    let make = |p, n: u64| {
+        SteerRrtStar::<_, _, 4, 2, 512, { 512 * 48 }>::new(p, armed.steer(), settings(3 + n))
+    };
+    let mut planner = Box::new(make(pr, 0).unwrap());
     let fs = FirmwareSettings {
-        batch: 1,
+        iterations_per_tick: 1,
         ..FirmwareSettings::default()
     };
-    let mut fw = Firmware::new(pr, planner.as_mut(), fs);
+    let mut fw = Firmware::new(pr, Rebuild::new(planner.as_mut(), make), fs).unwrap();
+    let mut plant =
+        SimPlant::new(pr.robot, prop, g.view(), pr.start, Disturbance::default()).unwrap();
     // Each S3F-RRT* iteration costs 5 ms of a 50 ms tick.
     let clock = MockClock::new(5000);
-    while !matches!(fw.phase(), Phase::Arrived | Phase::Failed(_)) && fw.ticks() < 3000 {
-        fw.tick(&clock);
+    while !fw.done() && fw.stats().ticks < 3000 {
+        fw.tick(&mut plant, &clock);
     }
-    assert_eq!(fw.phase(), Phase::Arrived, "after {} ticks", fw.ticks());
-    assert!(pr.goal.contains::<Dubins, 2>(fw.plant()));
+    assert_eq!(fw.phase(), Phase::Arrived, "{:?}", fw.stats());
+    assert!(pr.goal.contains::<Dubins, 2>(&plant.state()));
+    assert!(!plant.collided());
 }
 
 #[test]
