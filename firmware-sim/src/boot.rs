@@ -6,7 +6,7 @@ use s3f_core::integrate::Propagator;
 use s3f_core::model::{Model, ModelError};
 use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::robot::Dynamics;
-use s3f_core::steer::PolicySteer;
+use s3f_core::steer::{PolicySteer, SteerSettings};
 
 /// Why boot refused the flashed model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -46,10 +46,24 @@ pub struct Armed<D> {
 }
 
 impl<D: Copy> Armed<D> {
-    /// S3F's steering function over the armed model: nothing left to refuse,
-    /// so a replanning loop builds one per planner without a failure path.
+    /// S3F's steering function over the armed model, with the model's
+    /// rollout settings: nothing left to refuse, so a replanning loop
+    /// builds one per planner without a failure path.
     pub fn steer<const NX: usize, const NU: usize>(
         &self,
+    ) -> PolicySteer<D, MlpPolicy<'_, 'static, D>, NX, NU>
+    where
+        D: Dynamics<NX, NU>,
+    {
+        self.steer_with(self.model.header.steer_settings())
+    }
+
+    /// The same with other rollout settings (a planner's cap on the steps,
+    /// its reward radius), used as given: check them with
+    /// [`SteerSettings::validate`].
+    pub fn steer_with<const NX: usize, const NU: usize>(
+        &self,
+        settings: SteerSettings,
     ) -> PolicySteer<D, MlpPolicy<'_, 'static, D>, NX, NU>
     where
         D: Dynamics<NX, NU>,
@@ -59,12 +73,7 @@ impl<D: Copy> Armed<D> {
             model: &self.model,
             fixed_point: self.fixed_point,
         };
-        PolicySteer::new(
-            self.robot,
-            policy,
-            self.prop,
-            self.model.header.steer_settings(),
-        )
+        PolicySteer::new(self.robot, policy, self.prop, settings)
     }
 }
 

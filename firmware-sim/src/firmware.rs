@@ -32,7 +32,7 @@ use s3f_core::collision::{propagate_checked, state_valid};
 use s3f_core::map::MapRef;
 use s3f_core::planner::{Problem, Step};
 use s3f_core::robot::DimKind;
-use s3f_core::space::distance;
+use s3f_core::space::{distance, wrap_angle};
 use s3f_core::verify::{Path, MAX_LEGS};
 use s3f_core::{Error, Real};
 
@@ -65,6 +65,15 @@ pub struct FirmwareSettings {
     /// Replans (of any cause) before the mission fails: a robot that keeps
     /// replanning is stuck.
     pub max_replans: u32,
+    /// A plan's point this close to rest (state metric) is where the robot
+    /// stops for a replan, if one comes soon enough: the tracker brings it
+    /// to rest there, gentler than braking out of a fast manoeuvre.
+    pub slow: Real,
+    /// Metres added to the robot's footprint for planning (and for
+    /// checking what is left of a plan against a new map): room for the
+    /// tracking error. A robot stopped closer than this to an obstacle
+    /// plans with half of it, or with its own footprint.
+    pub margin: Real,
     /// The tracking law.
     pub track: TrackSettings,
 }
@@ -84,6 +93,8 @@ impl Default for FirmwareSettings {
             rest_speed: 0.05,
             rest_rate: 0.1,
             max_replans: 20,
+            slow: 0.25,
+            margin: 0.1,
             track: TrackSettings::default(),
         }
     }
@@ -98,10 +109,14 @@ impl FirmwareSettings {
         if self.deadline_us == 0 {
             return Err(Error::InvalidSetting("deadline_us"));
         }
+        if !(self.margin.is_finite() && self.margin >= 0.0) {
+            return Err(Error::InvalidSetting("margin"));
+        }
         for (v, name) in [
             (self.tolerance, "tolerance"),
             (self.rest_speed, "rest_speed"),
             (self.rest_rate, "rest_rate"),
+            (self.slow, "slow"),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(Error::InvalidSetting(name));
@@ -145,7 +160,8 @@ pub enum Fault {
 /// Why a replan started.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Cause {
-    /// The robot strayed beyond the tolerance from the nominal.
+    /// The robot strayed beyond the tolerance from the nominal, or into
+    /// the margin the plan keeps from obstacles.
     Tracking,
     /// A map update blocks what is left of the plan (or arrived while
     /// planning on the old map).
@@ -220,6 +236,9 @@ pub struct LoopStats {
     pub restarts_full: u32,
     /// The largest tracking error seen while executing.
     pub max_tracking_error: Real,
+    /// Plans made with less than the margin (the robot had stopped, or the
+    /// goal lies, closer than that to an obstacle).
+    pub reduced_margins: u32,
 }
 
 impl LoopStats {
@@ -227,6 +246,15 @@ impl LoopStats {
     pub fn replans(&self) -> u32 {
         self.replans_tracking + self.replans_map + self.replans_goal + self.restarts_full
     }
+}
+
+/// How the robot stops for a replan.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Stop {
+    /// The robot's brake ([`SafeStop::brake`]), along the plan.
+    Brake,
+    /// The tracker, to rest at the plan's point where it was slow.
+    Hold,
 }
 
 /// Where the nominal is: leg, step within it, and the nominal state there.
@@ -240,11 +268,24 @@ struct Cursor<const NX: usize> {
 /// The onboard loop: planner, tracker, brake and the mission's state.
 pub struct Firmware<'a, P, D, const NX: usize, const NU: usize> {
     problem: Problem<'a, D, NX, NU>,
+    /// The robot the current plan was made for (inflated by the margin, or
+    /// not where that did not fit).
+    plan_robot: D,
     planner: P,
     settings: FirmwareSettings,
     maps: Mailbox<MapRef<'a>>,
     phase: Phase,
     cursor: Cursor<NX>,
+    /// While stopping: the point of the plan nearest the robot.
+    nearest: Option<Cursor<NX>>,
+    /// A replan decided while executing: its cause, the steps the robot
+    /// keeps to the plan before stopping and how it stops then (see
+    /// `stop_plan`).
+    pending: Option<(Cause, u32, Stop)>,
+    /// How the robot stops, while stopping.
+    stop: Stop,
+    /// Where the robot comes to rest with [`Stop::Hold`].
+    hold_at: [Real; NX],
     reference: Reference<NX, NU>,
     last_u: [Real; NU],
     episode_ticks: u32,
@@ -259,16 +300,19 @@ where
     P: Replan<'a, D, NX, NU>,
     D: SafeStop<NX, NU>,
 {
-    /// The loop for `problem`, with `planner` already rooted at its start
-    /// (the robot's state at boot).
+    /// The loop for `problem` (its robot as it is: the monitor's), starting
+    /// at the robot's state at boot. The loop builds every problem its
+    /// planner solves, the first one too: `planner` is restarted on it
+    /// here, whatever it was built for.
     pub fn new(
         problem: Problem<'a, D, NX, NU>,
         planner: P,
         settings: FirmwareSettings,
     ) -> Result<Self, Error> {
         settings.validate()?;
-        Ok(Self {
+        let mut fw = Self {
             problem,
+            plan_robot: problem.robot,
             planner,
             settings,
             maps: Mailbox::new(),
@@ -278,6 +322,10 @@ where
                 step: 0,
                 x: problem.start,
             },
+            nearest: None,
+            pending: None,
+            stop: Stop::Brake,
+            hold_at: problem.start,
             reference: Reference::new(),
             last_u: problem.robot.hold_control(),
             episode_ticks: 0,
@@ -285,7 +333,9 @@ where
             settle: 0,
             stop_ticks: 0,
             stats: LoopStats::default(),
-        })
+        };
+        fw.plan_from(problem.start)?;
+        Ok(fw)
     }
 
     /// The current phase.
@@ -322,6 +372,21 @@ where
         &self.cursor.x
     }
 
+    /// The nominal state `steps` control steps ahead of now, while
+    /// executing (`None` past the plan's end): where the robot will be if
+    /// it keeps to the plan.
+    pub fn nominal_ahead(&self, steps: u32) -> Option<[Real; NX]> {
+        let plan = self.plan()?;
+        let mut c = self.cursor;
+        for _ in 0..steps {
+            if c.leg >= plan.legs.len() {
+                return None;
+            }
+            advance(&mut c, plan, &self.problem);
+        }
+        Some(c.x)
+    }
+
     /// A map update: the loop adopts `map` at its next tick.
     pub fn post_map(&mut self, map: MapRef<'a>) {
         self.maps.post(map);
@@ -347,7 +412,7 @@ where
         self.episode_ticks += 1;
         let x = plant.state();
         if let Some(map) = self.maps.take() {
-            self.adopt_map(map, &mut r);
+            self.adopt_map(map, &x, &mut r);
         }
         let p = self.problem;
         if !state_valid(&p.robot, &p.map, &x) {
@@ -377,46 +442,58 @@ where
     }
 
     /// Take a new map: replan if what is left of the plan crosses it.
-    fn adopt_map(&mut self, map: MapRef<'a>, r: &mut TickReport) {
+    fn adopt_map(&mut self, map: MapRef<'a>, x: &[Real; NX], r: &mut TickReport) {
         self.problem.map = map;
         match self.phase {
             Phase::Planning => {
                 // The tree grew on the old map: start over on the new one.
-                let start = self.problem.start;
-                self.replan(Cause::MapChanged, r);
-                if self.phase == Phase::Stopping {
-                    self.restart(start);
+                if self.count(Cause::MapChanged, r) {
+                    self.restart(self.problem.start);
                 }
             }
-            Phase::Executing if self.rest_blocked() => self.replan(Cause::MapChanged, r),
+            Phase::Executing if self.rest_blocked() => {
+                // Counted once; a second update recomputes when to brake.
+                if self.pending.is_some() || self.count(Cause::MapChanged, r) {
+                    let (k, how) = self.stop_plan(x);
+                    self.pending = Some((Cause::MapChanged, k, how));
+                }
+            }
             _ => {}
         }
     }
 
     /// Whether the plan from the nominal on now crosses an obstacle.
     fn rest_blocked(&self) -> bool {
-        let Some(plan) = self.planner.best() else {
-            return false;
-        };
-        let p = &self.problem;
-        let mut x = self.cursor.x;
-        for (i, leg) in plan.legs.iter().enumerate().skip(self.cursor.leg) {
-            let done = if i == self.cursor.leg {
-                self.cursor.step
-            } else {
-                0
-            };
-            let steps = leg.steps.saturating_sub(done) as u32;
-            match propagate_checked(&p.robot, &p.map, &p.prop, &x, &leg.u, steps) {
-                Ok(y) => x = y,
-                Err(_) => return true,
-            }
-        }
-        false
+        let left = self
+            .planner
+            .best()
+            .map_or(0, |plan| remaining(plan, &self.cursor));
+        self.free_steps(left) < left
     }
 
-    /// Count a replan of `cause` and brake (or fail past `max_replans`).
-    fn replan(&mut self, cause: Cause, r: &mut TickReport) {
+    /// Nominal steps from now, up to `max`, that stay clear of the loop's
+    /// map with the plan's margin.
+    fn free_steps(&self, max: u32) -> u32 {
+        let Some(plan) = self.planner.best() else {
+            return 0;
+        };
+        let p = &self.problem;
+        let mut c = self.cursor;
+        for k in 0..max {
+            let Some(leg) = plan.legs.get(c.leg) else {
+                return k;
+            };
+            if propagate_checked(&self.plan_robot, &p.map, &p.prop, &c.x, &leg.u, 1).is_err() {
+                return k;
+            }
+            advance(&mut c, plan, p);
+        }
+        max
+    }
+
+    /// Count a replan of `cause`; `false` (and the mission failed) past
+    /// `max_replans`.
+    fn count(&mut self, cause: Cause, r: &mut TickReport) -> bool {
         let s = &mut self.stats;
         match cause {
             Cause::Tracking => s.replans_tracking += 1,
@@ -427,27 +504,120 @@ where
         r.replan = Some(cause);
         if s.replans() > self.settings.max_replans {
             self.phase = Phase::Failed(Fault::TooManyReplans);
-        } else {
-            self.phase = Phase::Stopping;
-            self.stop_ticks = 0;
+            return false;
         }
+        true
+    }
+
+    /// Start stopping `how`, from the nominal on.
+    fn begin_stop(&mut self, x: &[Real; NX], how: Stop) -> [Real; NU] {
+        self.phase = Phase::Stopping;
+        self.pending = None;
+        self.stop_ticks = 0;
+        self.stop = how;
+        self.nearest = Some(self.cursor);
+        self.hold_at = rest_of::<D, NX, NU>(&self.cursor.x);
+        self.stop_control(x)
+    }
+
+    /// When and how to stop for a replan decided now, at the measured state
+    /// `x`: the robot keeps to the part of the plan still free (at most
+    /// [`MAX_BRAKE_DELAY`] steps) up to the first point where the plan is
+    /// slow (within `slow` of rest in the state metric), and the tracker
+    /// brings it to rest there; without one, it brakes from the first of
+    /// 0, 2, 4, ... steps ahead from which the robot's brake comes to rest
+    /// clear of the map (with the plan's margin, or else without; by the
+    /// model, from the measured state now and the nominal later); and
+    /// without that, it brakes now.
+    fn stop_plan(&self, x: &[Real; NX]) -> (u32, Stop) {
+        let Some(plan) = self.planner.best() else {
+            return (0, Stop::Brake);
+        };
+        let p = &self.problem;
+        let free = self.free_steps(MAX_BRAKE_DELAY);
+        let mut c = self.cursor;
+        #[cfg(feature = "std")]
+        if std::env::var("FW_TRACE").is_ok() {
+            let mut c = self.cursor;
+            let mut v = std::vec::Vec::new();
+            for _ in 0..=free {
+                v.push((distance(&p.robot, &c.x, &rest_of::<D, NX, NU>(&c.x)) * 100.0) as i32);
+                advance(&mut c, plan, p);
+            }
+            std::eprintln!(
+                "stop_plan: free {free} remaining {} slowness {v:?}",
+                remaining(plan, &self.cursor)
+            );
+        }
+        for k in 0..=free {
+            if distance(&p.robot, &c.x, &rest_of::<D, NX, NU>(&c.x)) <= self.settings.slow {
+                return (k, Stop::Hold);
+            }
+            advance(&mut c, plan, p);
+        }
+        for robot in [&self.plan_robot, &p.robot] {
+            let (mut c, mut y) = (self.cursor, *x);
+            let mut k = 0;
+            while k <= free {
+                if self.brake_is_safe(robot, &y, c) {
+                    return (k, Stop::Brake);
+                }
+                advance(&mut c, plan, p);
+                advance(&mut c, plan, p);
+                (y, k) = (c.x, k + 2);
+            }
+        }
+        (0, Stop::Brake)
+    }
+
+    /// Whether braking from `x` (the plan's nearest point starting at `c`)
+    /// comes to rest within `max_stop_ticks` steps without `robot`'s
+    /// footprint touching the loop's map, by the model.
+    fn brake_is_safe(&self, robot: &D, x: &[Real; NX], c: Cursor<NX>) -> bool {
+        let p = &self.problem;
+        let s = &self.settings;
+        let plan = self.planner.best();
+        let mut nearest = Some(c);
+        let (mut y, mut last) = (*x, self.last_u);
+        if !state_valid(robot, &p.map, &y) {
+            return false;
+        }
+        for _ in 0..s.max_stop_ticks {
+            if at_rest::<D, NX, NU>(&y, s.rest_speed, s.rest_rate) {
+                return true;
+            }
+            last = brake_along(p, plan, &mut nearest, &y, &last);
+            y = nominal_step(&p.robot, &p.prop, &y, &last);
+            if !state_valid(robot, &p.map, &y) {
+                return false;
+            }
+        }
+        false
     }
 
     /// Restart the planner from `x` (at rest): back to Planning.
     fn restart(&mut self, x: [Real; NX]) {
-        let p = self.problem;
-        let problem = match Problem::new(p.robot, p.map, x, p.goal, p.prop) {
-            Ok(problem) => problem,
-            Err(e) => {
-                self.phase = Phase::Failed(Fault::Replan(e));
-                return;
-            }
-        };
-        if let Err(e) = self.planner.restart(problem) {
-            self.phase = Phase::Failed(Fault::Replan(e));
-            return;
+        match self.plan_from(x) {
+            Ok(()) => self.phase = Phase::Planning,
+            Err(e) => self.phase = Phase::Failed(Fault::Replan(e)),
         }
-        self.problem = problem;
+    }
+
+    /// Restart the planner on the problem from `x`: with the footprint
+    /// inflated by the margin, or by half of it, or the robot's own, the
+    /// first whose start and goal are clear.
+    fn plan_from(&mut self, x: [Real; NX]) -> Result<(), Error> {
+        let p = self.problem;
+        let m = self.settings.margin;
+        let problem = Problem::new(p.robot.inflated(m), p.map, x, p.goal, p.prop)
+            .or_else(|_| {
+                self.stats.reduced_margins += 1;
+                Problem::new(p.robot.inflated(0.5 * m), p.map, x, p.goal, p.prop)
+            })
+            .or_else(|_| Problem::new(p.robot, p.map, x, p.goal, p.prop))?;
+        self.planner.restart(problem)?;
+        self.problem.start = problem.start;
+        self.plan_robot = problem.robot;
         self.cursor = Cursor {
             leg: 0,
             step: 0,
@@ -455,7 +625,9 @@ where
         };
         self.episode_ticks = 0;
         self.first_plan_tick = None;
-        self.phase = Phase::Planning;
+        self.pending = None;
+        self.nearest = None;
+        Ok(())
     }
 
     /// Hold at rest at the planning start; move once the plan is ready.
@@ -478,27 +650,18 @@ where
             self.phase = Phase::Failed(Fault::NoPlan);
             return None;
         }
-        let p = &self.problem;
-        let n = self.settings.track.horizon as usize;
-        self.reference
-            .hold(rest_of::<D, NX, NU>(&p.start), p.robot.hold_control(), n);
-        Some(lqr_control(
-            &p.robot,
-            &p.prop,
-            &self.settings.track,
-            &self.reference,
-            x,
-        ))
+        Some(self.hold(x, rest_of::<D, NX, NU>(&self.problem.start)))
     }
 
-    /// Track the nominal; detect arrival, straying and a missed goal.
+    /// Track the nominal; detect arrival, straying and a missed goal. A
+    /// replan brakes as soon as braking is safe; until then the robot keeps
+    /// to the plan (whose part up to the robot's stop is still free).
     fn executing(&mut self, x: &[Real; NX], r: &mut TickReport) -> Option<[Real; NU]> {
         let p = self.problem;
         let Some(plan) = self.planner.best() else {
             // Cannot happen (a plan was adopted and the planner is idle),
             // but a plan that vanished is a reason to stop, not to panic.
-            self.replan(Cause::Tracking, r);
-            return Some(p.robot.brake(x, &self.last_u, &p.prop));
+            return Some(self.begin_stop(x, Stop::Brake));
         };
         let finished = self.cursor.leg >= plan.legs.len();
         let err = distance(&p.robot, x, &self.cursor.x);
@@ -512,14 +675,33 @@ where
         }
         if finished {
             self.settle += 1;
-            if self.settle > self.settings.settle_ticks {
-                self.replan(Cause::MissedGoal, r);
-                return Some(p.robot.brake(x, &self.last_u, &p.prop));
+            if self.settle > self.settings.settle_ticks || self.pending.is_some() {
+                if self.pending.is_none() && !self.count(Cause::MissedGoal, r) {
+                    return None;
+                }
+                return Some(self.begin_stop(x, Stop::Brake));
             }
-        } else if err > self.settings.tolerance {
-            self.replan(Cause::Tracking, r);
-            return Some(p.robot.brake(x, &self.last_u, &p.prop));
+        } else if self.pending.is_none()
+            && (err > self.settings.tolerance || !state_valid(&self.plan_robot, &p.map, x))
+        {
+            // Strayed, or into the margin the plan kept from obstacles.
+            if !self.count(Cause::Tracking, r) {
+                return None;
+            }
+            let (k, how) = self.stop_plan(x);
+            self.pending = Some((Cause::Tracking, k, how));
         }
+        if let Some((cause, left, how)) = self.pending {
+            if left == 0 {
+                return Some(self.begin_stop(x, how));
+            }
+            self.pending = Some((cause, left - 1, how));
+        }
+        // The plan borrowed again: `count` and the safety check needed all
+        // of `self`.
+        let Some(plan) = self.planner.best() else {
+            return Some(self.begin_stop(x, Stop::Brake));
+        };
         // The reference: the next `horizon` nominal steps, then rest at the
         // plan's end.
         let end = rest_of::<D, NX, NU>(&plan.end());
@@ -547,7 +729,6 @@ where
 
     /// Brake until at rest, then restart the planner there.
     fn stopping(&mut self, x: &[Real; NX], r: &mut TickReport) -> Option<[Real; NU]> {
-        let p = self.problem;
         let s = &self.settings;
         if at_rest::<D, NX, NU>(x, s.rest_speed, s.rest_rate) {
             self.restart(*x);
@@ -561,7 +742,43 @@ where
             self.phase = Phase::Failed(Fault::CannotStop);
             return None;
         }
-        Some(p.robot.brake(x, &self.last_u, &p.prop))
+        Some(self.stop_control(x))
+    }
+
+    /// The stopping control: the brake, or the tracker to rest.
+    fn stop_control(&mut self, x: &[Real; NX]) -> [Real; NU] {
+        match self.stop {
+            Stop::Brake => self.brake(x),
+            Stop::Hold => self.hold(x, self.hold_at),
+        }
+    }
+
+    /// The tracker to rest at `at` (the hold control there), with each
+    /// heading aimed at most [`HOLD_TURN`] from where it is: a quadrotor's
+    /// yaw, which its small yaw torque corrects slowly, would otherwise
+    /// skew the linearisation of every horizontal correction (measured: a
+    /// yaw 0.6 rad off kept a hold oscillating by 0.3 m/s until it hit an
+    /// obstacle).
+    fn hold(&mut self, x: &[Real; NX], at: [Real; NX]) -> [Real; NU] {
+        let p = &self.problem;
+        let n = self.settings.track.horizon as usize;
+        let at: [Real; NX] = core::array::from_fn(|i| match D::KINDS[i] {
+            DimKind::Angle { wrap: true } => {
+                x[i] + wrap_angle(at[i] - x[i]).clamp(-HOLD_TURN, HOLD_TURN)
+            }
+            _ => at[i],
+        });
+        self.reference.hold(at, p.robot.hold_control(), n);
+        lqr_control(&p.robot, &p.prop, &self.settings.track, &self.reference, x)
+    }
+
+    /// The brake, along the plan where the robot is on it.
+    fn brake(&mut self, x: &[Real; NX]) -> [Real; NU] {
+        let plan = match self.nearest {
+            Some(_) => self.planner.best(),
+            None => None,
+        };
+        brake_along(&self.problem, plan, &mut self.nearest, x, &self.last_u)
     }
 
     /// The planner's iterations for this tick.
@@ -579,16 +796,72 @@ where
             Step::TreeFull => {
                 r.tree_full = true;
                 self.stats.full_ticks += 1;
-                if self.planner.best().is_none() {
-                    let start = self.problem.start;
-                    self.replan(Cause::TreeFull, r);
-                    if self.phase == Phase::Stopping {
-                        self.restart(start);
-                    }
+                if self.planner.best().is_none() && self.count(Cause::TreeFull, r) {
+                    self.restart(self.problem.start);
                 }
             }
             Step::Searching => {}
         }
+    }
+}
+
+/// Most heading error (rad) the hold aims to correct at once.
+const HOLD_TURN: Real = 0.2;
+
+/// Nominal steps the brake's nearest-point search may move per tick.
+const MAX_SEARCH: usize = 40;
+
+/// Most steps the loop keeps to a plan after deciding to replan, waiting
+/// for a point from which braking is safe: 5 s at the default step, longer
+/// than an S3F edge of 80 steps, whose ends (the tree's nodes) are states
+/// the robot's brake handles well (the quadrotor's are near hover: its
+/// recovery law needs seconds to stop out of a banked turn).
+pub const MAX_BRAKE_DELAY: u32 = 100;
+
+/// Control steps of `plan` left from cursor `c`.
+fn remaining<const NX: usize, const NU: usize>(
+    plan: &Path<NX, NU, MAX_LEGS>,
+    c: &Cursor<NX>,
+) -> u32 {
+    plan.legs
+        .iter()
+        .skip(c.leg)
+        .map(|l| l.steps as u32)
+        .sum::<u32>()
+        .saturating_sub(c.step as u32)
+}
+
+/// The robot's brake from `x`, along `plan` where the robot is on it:
+/// `nearest` (the plan's point nearest the robot, `None` without a plan)
+/// moves forward while the next nominal position is closer to the robot's,
+/// and its control is the brake's `along`; without a plan, `last`.
+fn brake_along<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
+    p: &Problem<'_, D, NX, NU>,
+    plan: Option<&Path<NX, NU, MAX_LEGS>>,
+    nearest: &mut Option<Cursor<NX>>,
+    x: &[Real; NX],
+    last: &[Real; NU],
+) -> [Real; NU] {
+    let (Some(plan), Some(c)) = (plan, nearest.as_mut()) else {
+        return p.robot.brake(x, last, &p.prop);
+    };
+    let gap = |y: &[Real; NX]| -> Real {
+        (0..NX)
+            .filter(|&i| D::KINDS[i] == DimKind::Position)
+            .map(|i| (y[i] - x[i]) * (y[i] - x[i]))
+            .sum()
+    };
+    for _ in 0..MAX_SEARCH {
+        let mut next = *c;
+        advance(&mut next, plan, p);
+        if next == *c || gap(&next.x) >= gap(&c.x) {
+            break;
+        }
+        *c = next;
+    }
+    match plan.legs.get(c.leg) {
+        Some(leg) => p.robot.brake(x, &leg.u, &p.prop),
+        None => p.robot.brake(x, last, &p.prop),
     }
 }
 

@@ -11,9 +11,16 @@ use s3f_core::Real;
 
 /// A robot the loop can stop.
 pub trait SafeStop<const NX: usize, const NU: usize>: Dynamics<NX, NU> {
-    /// A control for one step from `x` that brings the robot toward rest;
-    /// `last` is the control of the previous step.
-    fn brake(&self, x: &[Real; NX], last: &[Real; NU], prop: &Propagator) -> [Real; NU];
+    /// A control for one step from `x` that brings the robot toward rest.
+    /// `along` is the plan's control where the robot is on it (the last
+    /// control applied when there is no plan): a robot that steers
+    /// geometrically brakes along the plan's path with its steering.
+    fn brake(&self, x: &[Real; NX], along: &[Real; NU], prop: &Propagator) -> [Real; NU];
+
+    /// The same robot with its footprint grown by `margin` metres: what the
+    /// loop plans with, so that a tracking error smaller than the margin
+    /// never touches an obstacle.
+    fn inflated(&self, margin: Real) -> Self;
 }
 
 /// Whether every velocity of `x` is within `speed` (m/s) and every angular
@@ -31,40 +38,64 @@ pub fn at_rest<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 }
 
 /// The car-likes' brake: the largest deceleration that does not reverse
-/// within the step, the steering held (the arc the robot is on, which is
-/// the nearest thing to the plan's path it knows without one).
+/// within the step, with the plan's steering where the robot is (its
+/// curvature does not depend on the speed, so braking keeps to the plan's
+/// path, up to the error the robot has from it).
 fn car_brake(v: Real, a_max: Real, steering: Real, prop: &Propagator) -> [Real; 2] {
     [(-v / prop.tau).clamp(-a_max, a_max), steering]
 }
 
 impl SafeStop<4, 2> for Dubins {
-    fn brake(&self, x: &[Real; 4], last: &[Real; 2], prop: &Propagator) -> [Real; 2] {
+    fn brake(&self, x: &[Real; 4], along: &[Real; 2], prop: &Propagator) -> [Real; 2] {
         let (k_lo, k_hi) = self.control_bounds()[1];
         car_brake(
             x[3],
             self.control_bounds()[0].1,
-            last[1].clamp(k_lo, k_hi),
+            along[1].clamp(k_lo, k_hi),
             prop,
         )
+    }
+
+    fn inflated(&self, margin: Real) -> Self {
+        Self {
+            radius: self.radius + margin,
+        }
     }
 }
 
 impl SafeStop<5, 2> for Trailer {
-    fn brake(&self, x: &[Real; 5], last: &[Real; 2], prop: &Propagator) -> [Real; 2] {
+    fn brake(&self, x: &[Real; 5], along: &[Real; 2], prop: &Propagator) -> [Real; 2] {
         let (p_lo, p_hi) = self.control_bounds()[1];
         car_brake(
             x[3],
             self.control_bounds()[0].1,
-            last[1].clamp(p_lo, p_hi),
+            along[1].clamp(p_lo, p_hi),
             prop,
         )
+    }
+
+    fn inflated(&self, margin: Real) -> Self {
+        Self {
+            radius: self.radius + margin,
+            ..*self
+        }
     }
 }
 
 impl SafeStop<12, 4> for Quadrotor {
-    /// The quadrotor's own recovery law: stop, level, hold altitude.
-    fn brake(&self, x: &[Real; 12], _last: &[Real; 4], _prop: &Propagator) -> [Real; 4] {
+    /// The quadrotor's own recovery law: stop, level, hold altitude. Out
+    /// of a banked climb it needs seconds and metres (its torque is small
+    /// next to hover thrust), which is why the loop stops it at a slow
+    /// point of the plan when it can (see `FirmwareSettings::slow`).
+    fn brake(&self, x: &[Real; 12], _along: &[Real; 4], _prop: &Propagator) -> [Real; 4] {
         self.recovery(x).unwrap_or_else(|| self.hold_control())
+    }
+
+    fn inflated(&self, margin: Real) -> Self {
+        Self {
+            radius: self.radius + margin,
+            ..*self
+        }
     }
 }
 

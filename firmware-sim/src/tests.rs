@@ -224,7 +224,8 @@ fn a_full_tree_is_reported_and_the_planner_starts_over() {
         full > 0 && s.full_ticks == full && s.restarts_full == full,
         "{s:?}"
     );
-    assert_eq!(fw.planner().restarts(), full as u64);
+    // One restart at boot (the loop builds its first problem too), one per full tree.
+    assert_eq!(fw.planner().restarts(), 1 + full as u64);
 }
 
 #[test]

@@ -1,0 +1,507 @@
+//! The firmware loop flies missions end to end, per robot, on a generated
+//! BARN-style map (s3f-core's CA generator) and on a real BARN grid
+//! (`maps/barn/`), under disturbance: process noise, actuator gain error and
+//! noise, random pushes and one scheduled shove, and an obstacle that
+//! appears on the plan ahead through a map-update message while the robot
+//! moves. Each mission must arrive in the goal region without touching an
+//! obstacle (judged by the plant at every RK4 sub-step, against the world
+//! as it is) and must have replanned at least once. Planning budgets are
+//! iterations, so every run repeats exactly; the car and the trailer plan
+//! with SST (random propagation is cheap), the quadrotor with S3F-RRT* and
+//! the shipped model (random propagation rarely reaches its goal).
+
+use firmware_sim::boot;
+use firmware_sim::plant::{Disturbance, Plant, SimPlant};
+use firmware_sim::replan::Rebuild;
+use firmware_sim::stop::SafeStop;
+use firmware_sim::{Firmware, FirmwareSettings, LoopStats, Phase, StdClock};
+use host_tools::io::map::load_map;
+use host_tools::io::problems::{generate, GenSettings};
+use host_tools::robot::RobotKind;
+use host_tools::run::{planner_steer, with_big_stack};
+use host_tools::HostMap;
+use s3f_core::integrate::Propagator;
+use s3f_core::map::{cells_connected, FULL};
+use s3f_core::planner::{Planner, Problem, RrtStarSettings, Sst, SstSettings, SteerRrtStar};
+use s3f_core::robot::{DimKind, Dubins, Dynamics, Quadrotor, Trailer};
+use s3f_core::space::GoalRegion;
+use s3f_core::{Error, Real};
+
+/// The blob as flashed: a 4-aligned static.
+#[repr(C, align(4))]
+struct Flash<T: ?Sized>(T);
+static QUADROTOR: &Flash<[u8]> = &Flash(*include_bytes!("../../models/quadrotor.s3f"));
+
+/// One mission.
+struct Scenario<const NX: usize> {
+    name: &'static str,
+    start: [Real; NX],
+    goal: [Real; NX],
+    noise: Disturbance,
+    settings: FirmwareSettings,
+    /// Executing ticks after which an obstacle appears on the plan ahead.
+    block_after: u32,
+    /// How far ahead on the plan (control steps) it may appear.
+    block_ahead: u32,
+    /// The obstacle appears at least this far (m) from the robot, and
+    /// beyond its braking distance at `decel` (m/s^2) with a metre to spare:
+    /// what a sensor that sees that far reports.
+    range: Real,
+    decel: Real,
+    /// Executing ticks after which the robot is shoved, and how hard (m/s).
+    shove: (u32, Real),
+    max_ticks: u32,
+}
+
+/// What happened.
+#[derive(Debug)]
+struct Outcome {
+    phase: Phase,
+    stats: LoopStats,
+    pushes: u32,
+    collided: bool,
+    min_clearance: Real,
+    blocked: bool,
+}
+
+/// The generated and the BARN maps (30 x 30, in the host's grid type).
+type Map = HostMap;
+
+/// Fly `s` on `map` with the planner `make` builds (given the problem and
+/// the restart number); the obstacle goes into `blocked` (a copy of `map`),
+/// which the loop and the world see from then on.
+fn fly<'m, D, P, F, const NX: usize, const NU: usize>(
+    s: &Scenario<NX>,
+    robot: D,
+    map: &'m Map,
+    blocked: &'m mut Map,
+    mut make: F,
+) -> Outcome
+where
+    D: SafeStop<NX, NU>,
+    P: Planner<NX, NU>,
+    F: FnMut(Problem<'m, D, NX, NU>, u64) -> Result<P, Error>,
+{
+    let prop = Propagator::default();
+    let pr = Problem::new(robot, map.view(), s.start, GoalRegion::new(s.goal), prop).unwrap();
+    let mut planner = Box::new(make(pr, 0).unwrap());
+    let mut fw = Firmware::new(pr, Rebuild::new(planner.as_mut(), make), s.settings).unwrap();
+    let mut plant = SimPlant::new(robot, prop, map.view(), s.start, s.noise).unwrap();
+    let clock = StdClock::default();
+    let (mut executing, mut plans) = (0, 0);
+    let mut shoved = false;
+    let mut tick = |fw: &mut Firmware<'m, _, D, NX, NU>, plant: &mut SimPlant<'m, D, NX, NU>| {
+        let before = fw.phase();
+        let r = fw.tick(plant, &clock);
+        if std::env::var("TRACE").is_ok()
+            && (r.phase != before || r.replan.is_some() || fw.stats().ticks % 20 == 0)
+        {
+            eprintln!(
+                "t{} {:?} {:?} err {:.2} x {:?} clr {:.3}",
+                fw.stats().ticks,
+                r.phase,
+                r.replan,
+                r.tracking_error,
+                plant.state(),
+                s3f_core::Real::NAN
+            );
+        }
+        if fw.phase() != Phase::Executing {
+            return false;
+        }
+        if fw.stats().plans != plans {
+            (plans, executing) = (fw.stats().plans, 0);
+        }
+        executing += 1;
+        if executing == s.shove.0 && !shoved {
+            plant.push(s.shove.1);
+            shoved = true;
+        }
+        executing >= s.block_after
+    };
+    // Until the obstacle appears: on the plan, the first point ahead out
+    // of the sensor's range and the braking distance, 1 m from the goal,
+    // where it does not cut the robot off the goal.
+    let mut ahead = None;
+    while !fw.done() && fw.stats().ticks < s.max_ticks && ahead.is_none() {
+        if tick(&mut fw, &mut plant) {
+            let x = plant.state();
+            let far = |a: &[Real; NX], b: &[Real; NX], d: Real| {
+                (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) >= d * d
+            };
+            let speed: Real = (0..NX)
+                .filter(|&i| D::KINDS[i] == DimKind::Velocity)
+                .map(|i| x[i] * x[i])
+                .sum::<Real>()
+                .sqrt();
+            let reach = s.range.max(1.0 + speed * speed / (2.0 * s.decel));
+            ahead = (1..=s.block_ahead)
+                .map_while(|k| fw.nominal_ahead(k))
+                .filter(|a| far(a, &x, reach) && far(a, &s.goal, 1.0))
+                .find(|a| block(blocked, a, &x, &s.goal));
+        }
+    }
+    let is_blocked = ahead.is_some();
+    let blocked: &'m Map = blocked;
+    if is_blocked {
+        fw.post_map(blocked.view());
+        plant.set_world(blocked.view());
+    }
+    while !fw.done() && fw.stats().ticks < s.max_ticks {
+        tick(&mut fw, &mut plant);
+    }
+    let o = Outcome {
+        phase: fw.phase(),
+        stats: *fw.stats(),
+        pushes: plant.pushes(),
+        collided: plant.collided(),
+        min_clearance: plant.min_clearance(),
+        blocked: is_blocked,
+    };
+    eprintln!("{}: {o:?}", s.name);
+    if o.phase == Phase::Arrived {
+        assert!(fw.problem().goal.contains::<D, NU>(&plant.state()));
+    }
+    o
+}
+
+/// Put a disc of obstacle cells (0.35 m) at `at`'s position, sparing the
+/// cells near the robot and the goal, unless that cuts the robot off the
+/// goal (4-connected free cells, with a cell of margin where there was one
+/// before); whether it was put.
+fn block<const NX: usize>(
+    g: &mut Map,
+    at: &[Real; NX],
+    robot: &[Real; NX],
+    goal: &[Real; NX],
+) -> bool {
+    let v = g.view();
+    let near = |c: usize, r: usize, p: &[Real; NX], d: Real| {
+        let (x0, y0, x1, y1) = v.cell_rect(c, r);
+        let dx = (x0 - p[0]).max(0.0).max(p[0] - x1);
+        let dy = (y0 - p[1]).max(0.0).max(p[1] - y1);
+        dx * dx + dy * dy < d * d
+    };
+    let mut cells = Vec::new();
+    for r in 0..v.width() {
+        for c in 0..v.width() {
+            if near(c, r, at, 0.35) && !near(c, r, robot, 1.0) && !near(c, r, goal, 0.6) {
+                cells.push((c, r));
+            }
+        }
+    }
+    let cell = |p: &[Real; NX]| {
+        let (c, r) = v.cell_of(p[0], p[1]);
+        (c as usize, r as usize)
+    };
+    let (a, b) = (cell(robot), cell(goal));
+    let connected = |m: &Map, inflate| cells_connected::<900>(&m.view(), a, b, inflate).unwrap();
+    let inflate = if connected(g, 1) { 1 } else { 0 };
+    let mut trial = g.clone();
+    for &(c, r) in &cells {
+        trial.set(c, r, FULL).unwrap();
+    }
+    if cells.is_empty() || !connected(&trial, inflate) {
+        return false;
+    }
+    *g = trial;
+    true
+}
+
+fn check(o: &Outcome) {
+    assert_eq!(o.phase, Phase::Arrived, "{o:?}");
+    assert!(!o.collided && o.min_clearance >= 0.0, "{o:?}");
+    assert!(o.blocked, "{o:?}");
+    assert!(o.stats.replans_map >= 1 && o.stats.replans() >= 1, "{o:?}");
+}
+
+/// The real BARN grid `i`.
+fn barn(i: usize) -> HostMap {
+    let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../maps/barn");
+    load_map(&dir.join(format!("grid_{i}.txt"))).unwrap()
+}
+
+/// Problem `k` of the generated ones for `robot` (one map, seed 11).
+fn generated<const NX: usize>(
+    robot: RobotKind,
+    sep: Real,
+    k: usize,
+) -> (HostMap, [Real; NX], [Real; NX]) {
+    let s = GenSettings {
+        count: k + 1,
+        maps: 1,
+        seed: 11,
+        min_separation: sep,
+        ..GenSettings::default()
+    };
+    let (maps, probs) = generate(robot, &s).unwrap();
+    let p = &probs[k];
+    (
+        maps[p.map].clone(),
+        p.start[..].try_into().unwrap(),
+        p.goal[..].try_into().unwrap(),
+    )
+}
+
+/// A disturbed ground robot: 2 cm/s of velocity noise per tick, 5 % gain
+/// error, 1 % actuator noise, a 0.4 m/s push every 25 s on average.
+fn ground_noise(seed: u64) -> Disturbance {
+    Disturbance {
+        seed,
+        process: 0.02,
+        gain: 0.05,
+        actuator: 0.01,
+        push_probability: 0.002,
+        push: 0.4,
+    }
+}
+
+fn sst_settings() -> FirmwareSettings {
+    FirmwareSettings {
+        iterations_per_tick: 200,
+        max_plan_ticks: 1000,
+        ..FirmwareSettings::default()
+    }
+}
+
+fn sst<'m, D: s3f_core::robot::Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    seed: u64,
+) -> impl FnMut(Problem<'m, D, NX, NU>, u64) -> Result<Sst<'m, D, NX, NU, 20_000, 20_000>, Error> {
+    move |p, n| {
+        Sst::new(
+            p,
+            SstSettings {
+                seed: seed + n,
+                ..SstSettings::default()
+            },
+        )
+    }
+}
+
+/// A BARN grid's cell centre at column `c` of the middle row: BARN runs
+/// left to right.
+fn barn_point(map: &Map, c: usize) -> (Real, Real) {
+    map.view().cell_center(c, 15)
+}
+
+fn ground<const NX: usize>(
+    name: &'static str,
+    start: [Real; NX],
+    goal: [Real; NX],
+    seed: u64,
+) -> Scenario<NX> {
+    Scenario {
+        name,
+        start,
+        goal,
+        noise: ground_noise(seed),
+        settings: sst_settings(),
+        block_after: 40,
+        block_ahead: 300,
+        range: 2.0,
+        decel: 1.0,
+        shove: (60, 0.8),
+        max_ticks: 6000,
+    }
+}
+
+/// The quadrotor at hover at (x, y, z).
+fn hover(x: Real, y: Real, z: Real) -> [Real; 12] {
+    let mut s = [0.0; 12];
+    (s[0], s[1], s[2]) = (x, y, z);
+    s
+}
+
+/// Fly the quadrotor with S3F-RRT* and the shipped model in fixed point.
+fn quadrotor(s: &Scenario<12>, map: &Map, seed: u64) -> Outcome {
+    let prop = Propagator::default();
+    let q = Quadrotor::default();
+    let armed = boot::arm(&QUADROTOR.0, q, prop, true).unwrap();
+    let rs = |seed| RrtStarSettings {
+        seed,
+        goal_bias: 0.2,
+        max_near: 4,
+        ..RrtStarSettings::default()
+    };
+    let steer = planner_steer(armed.model.header.steer_settings(), rs(0).r_error, 80);
+    let make = |p, n: u64| {
+        SteerRrtStar::<_, _, 12, 4, 512, { 512 * 48 }>::new(
+            p,
+            armed.steer_with(steer),
+            rs(seed + n),
+        )
+    };
+    let mut blocked = map.clone();
+    fly(s, q, map, &mut blocked, make)
+}
+
+/// A disturbed quadrotor: 1 cm/s and 0.01 rad/s of noise per tick, 3 %
+/// thrust gain error, 0.5 % thrust noise, a 0.3 m/s push every 25 s on
+/// average, and a shove of 0.8 m/s two seconds into each plan.
+fn flight(name: &'static str, start: [Real; 12], goal: [Real; 12], seed: u64) -> Scenario<12> {
+    Scenario {
+        name,
+        start,
+        goal,
+        noise: Disturbance {
+            seed,
+            process: 0.01,
+            gain: 0.03,
+            actuator: 0.005,
+            push_probability: 0.002,
+            push: 0.3,
+        },
+        // Its recovery law needs metres to stop out of a banked turn: a
+        // wider margin, and it stops where the plan is near hover (the
+        // tree's nodes are) when it can.
+        settings: FirmwareSettings {
+            iterations_per_tick: 2,
+            max_plan_ticks: 1000,
+            margin: 0.2,
+            slow: 0.5,
+            ..FirmwareSettings::default()
+        },
+        // Seen soon after take-off: flying a banked turn at 2.5 m/s, the
+        // quadrotor needs more room to stop than a 10 m map leaves.
+        block_after: 5,
+        block_ahead: 300,
+        range: 3.0,
+        decel: 1.0,
+        shove: (40, 0.8),
+        max_ticks: 6000,
+    }
+}
+
+/// The six missions: each robot on a generated map and on a BARN grid.
+#[derive(Clone, Copy, Debug)]
+enum Case {
+    CarGenerated,
+    CarBarn,
+    TrailerGenerated,
+    TrailerBarn,
+    QuadrotorGenerated,
+    QuadrotorBarn,
+}
+
+/// Fly `case` with `seed` (the disturbance's and the planner's).
+fn run(case: Case, seed: u64) -> Outcome {
+    with_big_stack(|| match case {
+        Case::CarGenerated => {
+            let (map, start, goal) = generated::<4>(RobotKind::Dubins, 5.0, 1);
+            let s = ground("car, generated map", start, goal, seed);
+            let mut blocked = map.clone();
+            fly(&s, Dubins::default(), &map, &mut blocked, sst(seed))
+        }
+        Case::CarBarn => {
+            let map = barn(18);
+            let ((sx, sy), (gx, gy)) = (barn_point(&map, 2), barn_point(&map, 16));
+            let s = ground(
+                "car, BARN grid 18",
+                [sx, sy, 0.0, 0.0],
+                [gx, gy, 0.0, 0.0],
+                seed,
+            );
+            let mut blocked = map.clone();
+            fly(&s, Dubins::default(), &map, &mut blocked, sst(seed))
+        }
+        Case::TrailerGenerated => {
+            let (map, start, goal) = generated::<5>(RobotKind::Trailer, 5.0, 0);
+            let s = ground("trailer, generated map", start, goal, seed);
+            let mut blocked = map.clone();
+            fly(&s, Trailer::default(), &map, &mut blocked, sst(seed))
+        }
+        Case::TrailerBarn => {
+            let map = barn(25);
+            let ((sx, sy), (gx, gy)) = (barn_point(&map, 14), barn_point(&map, 28));
+            let (start, goal) = ([sx, sy, 0.0, 0.0, 0.0], [gx, gy, 0.0, 0.0, 0.0]);
+            let s = ground("trailer, BARN grid 25", start, goal, seed);
+            let mut blocked = map.clone();
+            fly(&s, Trailer::default(), &map, &mut blocked, sst(seed))
+        }
+        Case::QuadrotorGenerated => {
+            let (map, start, goal) = generated::<12>(RobotKind::Quadrotor, 3.0, 0);
+            let s = flight("quadrotor, generated map", start, goal, seed);
+            quadrotor(&s, &map, seed)
+        }
+        Case::QuadrotorBarn => {
+            let map = barn(97);
+            let ((sx, sy), (gx, gy)) = (barn_point(&map, 2), barn_point(&map, 16));
+            let (start, goal) = (hover(sx, sy, 1.5), hover(gx, gy, 1.5));
+            let s = flight("quadrotor, BARN grid 97", start, goal, seed);
+            quadrotor(&s, &map, seed)
+        }
+    })
+}
+
+#[test]
+fn the_car_arrives_on_a_generated_map() {
+    check(&run(Case::CarGenerated, 1));
+}
+
+#[test]
+fn the_car_arrives_on_barn() {
+    check(&run(Case::CarBarn, 2));
+}
+
+#[test]
+fn the_trailer_arrives_on_a_generated_map() {
+    check(&run(Case::TrailerGenerated, 3));
+}
+
+#[test]
+fn the_trailer_arrives_on_barn() {
+    check(&run(Case::TrailerBarn, 4));
+}
+
+#[test]
+fn the_quadrotor_arrives_on_a_generated_map() {
+    check(&run(Case::QuadrotorGenerated, 5));
+}
+
+#[test]
+fn the_quadrotor_arrives_on_barn() {
+    check(&run(Case::QuadrotorBarn, 6));
+}
+
+/// How often the missions succeed over seeds 0..`SWEEP_SEEDS` (default
+/// 5): `cargo test -p s3f-tests --test firmware_scenarios -- --ignored
+/// --nocapture`. The tests above each pin one seed.
+#[test]
+#[ignore]
+fn sweep() {
+    let n = std::env::var("SWEEP_SEEDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5u64);
+    let cases = [
+        Case::CarGenerated,
+        Case::CarBarn,
+        Case::TrailerGenerated,
+        Case::TrailerBarn,
+        Case::QuadrotorGenerated,
+        Case::QuadrotorBarn,
+    ];
+    for case in cases {
+        for seed in 0..n {
+            let t = std::time::Instant::now();
+            let o = run(case, seed);
+            println!(
+                "SWEEP {case:?} seed {seed}: {:?} collided {} replans {} (tracking {}, map {}, goal {}, full {}) plans {} ticks {} overruns {} min clearance {:.3} pushes {} blocked {} {:.1} s",
+                o.phase,
+                o.collided,
+                o.stats.replans(),
+                o.stats.replans_tracking,
+                o.stats.replans_map,
+                o.stats.replans_goal,
+                o.stats.restarts_full,
+                o.stats.plans,
+                o.stats.ticks,
+                o.stats.overruns,
+                o.min_clearance,
+                o.pushes,
+                o.blocked,
+                t.elapsed().as_secs_f64()
+            );
+        }
+    }
+}
