@@ -10,16 +10,21 @@
 //!
 //! The phases:
 //! - [`Phase::Planning`]: the robot is held at rest where the planning
-//!   started (the tracker about that rest point); the planner runs; once
+//!   started (the tracker about that rest point); the planner runs on the
+//!   problem from there, with the robot's footprint grown by `margin`; once
 //!   it has a plan and `refine_ticks` more ticks to improve it, the loop
 //!   moves.
 //! - [`Phase::Executing`]: the tracker follows the plan's nominal states
 //!   step by step (closed loop). The robot arrives when the nominal has run
 //!   out and the measured state is in the goal region (within
-//!   `settle_ticks`). Tracking error beyond `tolerance`, a map update that
-//!   blocks what is left of the plan, or a missed goal start a replan.
-//! - [`Phase::Stopping`]: the robot's brake ([`SafeStop`]) until at rest,
-//!   then the planner restarts from there: back to Planning.
+//!   `settle_ticks`). Tracking error beyond `tolerance` or into the margin,
+//!   a map update that blocks what is left of the plan, or a missed goal
+//!   decide a replan, and when to stop for it: the robot keeps to the part
+//!   of the plan still free up to a point where the plan is slow, or where
+//!   braking is safe by the model, or stops now when there is neither.
+//! - [`Phase::Stopping`]: the tracker to rest at that slow point, or the
+//!   robot's brake ([`SafeStop`], along the plan), until at rest; then the
+//!   planner restarts from there: back to Planning.
 //! - [`Phase::Arrived`] and [`Phase::Failed`] end the mission.
 
 use crate::clock::Clock;
@@ -27,7 +32,7 @@ use crate::mailbox::Mailbox;
 use crate::plant::Plant;
 use crate::replan::Replan;
 use crate::stop::{at_rest, SafeStop};
-use crate::track::{lqr_control, nominal_step, Reference, TrackSettings};
+use crate::track::{apply_gain, lqr_control, lqr_gain, nominal_step, Reference, TrackSettings};
 use s3f_core::collision::{propagate_checked, state_valid};
 use s3f_core::map::MapRef;
 use s3f_core::planner::{Problem, Step};
@@ -47,9 +52,12 @@ pub struct FirmwareSettings {
     pub deadline_us: u64,
     /// Ticks spent improving the plan after the first solution, before moving.
     pub refine_ticks: u32,
-    /// Ticks one planning episode may take without a plan before the
-    /// mission fails.
+    /// Ticks the robot may wait for a plan (planner restarts included)
+    /// before the mission fails.
     pub max_plan_ticks: u32,
+    /// Ticks without a solution after which the planner starts over with
+    /// another seed (0: never; a full tree restarts it anyway).
+    pub restart_ticks: u32,
     /// Tracking error (state metric, from the nominal) beyond which the loop
     /// stops and replans.
     pub tolerance: Real,
@@ -62,7 +70,8 @@ pub struct FirmwareSettings {
     pub rest_speed: Real,
     /// ...and every angular rate within this (rad/s).
     pub rest_rate: Real,
-    /// Replans (of any cause) before the mission fails: a robot that keeps
+    /// Replans of the robot (strayed, map changed, goal missed; planner
+    /// restarts do not count) before the mission fails: a robot that keeps
     /// replanning is stuck.
     pub max_replans: u32,
     /// A plan's point this close to rest (state metric) is where the robot
@@ -80,13 +89,15 @@ pub struct FirmwareSettings {
 
 impl Default for FirmwareSettings {
     /// Four iterations per 50 ms tick within a 40 ms deadline; replan beyond
-    /// 0.5 of tracking error (the goal region's size in the metric).
+    /// 0.5 of tracking error (the goal region's size in the metric); plan
+    /// 10 cm wider than the robot.
     fn default() -> Self {
         Self {
             iterations_per_tick: 4,
             deadline_us: 40_000,
             refine_ticks: 20,
             max_plan_ticks: 2000,
+            restart_ticks: 0,
             tolerance: 0.5,
             settle_ticks: 40,
             max_stop_ticks: 200,
@@ -170,6 +181,10 @@ pub enum Cause {
     MissedGoal,
     /// The tree filled up without a solution: the planner starts over.
     TreeFull,
+    /// No solution within `restart_ticks`: the planner starts over with
+    /// another seed (a randomised planner's time to a first solution has a
+    /// long tail; fresh starts cut it).
+    Stalled,
 }
 
 /// What happened in one tick.
@@ -234,6 +249,8 @@ pub struct LoopStats {
     pub replans_goal: u32,
     /// Planner restarts after a full tree without a solution.
     pub restarts_full: u32,
+    /// Planner restarts after `restart_ticks` without a solution.
+    pub restarts_stalled: u32,
     /// The largest tracking error seen while executing.
     pub max_tracking_error: Real,
     /// Plans made with less than the margin (the robot had stopped, or the
@@ -242,9 +259,14 @@ pub struct LoopStats {
 }
 
 impl LoopStats {
-    /// Replans of every cause.
+    /// Replans of the robot: strayed, map changed, goal missed.
     pub fn replans(&self) -> u32 {
-        self.replans_tracking + self.replans_map + self.replans_goal + self.restarts_full
+        self.replans_tracking + self.replans_map + self.replans_goal
+    }
+
+    /// Restarts of the planner while waiting for a plan.
+    pub fn restarts(&self) -> u32 {
+        self.restarts_full + self.restarts_stalled
     }
 }
 
@@ -288,7 +310,10 @@ pub struct Firmware<'a, P, D, const NX: usize, const NU: usize> {
     hold_at: [Real; NX],
     reference: Reference<NX, NU>,
     last_u: [Real; NU],
+    /// Ticks since the robot began to wait for a plan.
     episode_ticks: u32,
+    /// Ticks since the planner was last restarted.
+    planner_ticks: u32,
     first_plan_tick: Option<u32>,
     settle: u32,
     stop_ticks: u32,
@@ -329,6 +354,7 @@ where
             reference: Reference::new(),
             last_u: problem.robot.hold_control(),
             episode_ticks: 0,
+            planner_ticks: 0,
             first_plan_tick: None,
             settle: 0,
             stop_ticks: 0,
@@ -410,6 +436,7 @@ where
         }
         self.stats.ticks += 1;
         self.episode_ticks += 1;
+        self.planner_ticks += 1;
         let x = plant.state();
         if let Some(map) = self.maps.take() {
             self.adopt_map(map, &x, &mut r);
@@ -491,8 +518,8 @@ where
         max
     }
 
-    /// Count a replan of `cause`; `false` (and the mission failed) past
-    /// `max_replans`.
+    /// Count a replan or a restart of `cause`; `false` (and the mission
+    /// failed) past `max_replans` replans.
     fn count(&mut self, cause: Cause, r: &mut TickReport) -> bool {
         let s = &mut self.stats;
         match cause {
@@ -500,6 +527,7 @@ where
             Cause::MapChanged => s.replans_map += 1,
             Cause::MissedGoal => s.replans_goal += 1,
             Cause::TreeFull => s.restarts_full += 1,
+            Cause::Stalled => s.restarts_stalled += 1,
         }
         r.replan = Some(cause);
         if s.replans() > self.settings.max_replans {
@@ -523,39 +551,41 @@ where
     /// When and how to stop for a replan decided now, at the measured state
     /// `x`: the robot keeps to the part of the plan still free (at most
     /// [`MAX_BRAKE_DELAY`] steps) up to the first point where the plan is
-    /// slow (within `slow` of rest in the state metric), and the tracker
-    /// brings it to rest there; without one, it brakes from the first of
+    /// slow (within `slow` of rest in the state metric) and from which the
+    /// tracker's hold comes to rest clear of the map (with the plan's
+    /// margin, by the model), and the tracker brings it to rest there;
+    /// without one, it brakes from the first of
     /// 0, 2, 4, ... steps ahead from which the robot's brake comes to rest
-    /// clear of the map (with the plan's margin, or else without; by the
-    /// model, from the measured state now and the nominal later); and
-    /// without that, it brakes now.
+    /// clear of the map (with the plan's margin, or else half of it; by
+    /// the model, from the measured state now and the nominal later); and
+    /// without that, it stops now. A robot far off the plan stops now.
     fn stop_plan(&self, x: &[Real; NX]) -> (u32, Stop) {
+        let p = &self.problem;
+        let slow =
+            |y: &[Real; NX]| distance(&p.robot, y, &rest_of::<D, NX, NU>(y)) <= self.settings.slow;
         let Some(plan) = self.planner.best() else {
             return (0, Stop::Brake);
         };
-        let p = &self.problem;
-        let free = self.free_steps(MAX_BRAKE_DELAY);
-        let mut c = self.cursor;
-        #[cfg(feature = "std")]
-        if std::env::var("FW_TRACE").is_ok() {
-            let mut c = self.cursor;
-            let mut v = std::vec::Vec::new();
-            for _ in 0..=free {
-                v.push((distance(&p.robot, &c.x, &rest_of::<D, NX, NU>(&c.x)) * 100.0) as i32);
-                advance(&mut c, plan, p);
-            }
-            std::eprintln!(
-                "stop_plan: free {free} remaining {} slowness {v:?}",
-                remaining(plan, &self.cursor)
-            );
+        // Off the plan by more than half the tolerance (a shove), the
+        // nominal says little about where the robot will be: stop now.
+        if distance(&p.robot, x, &self.cursor.x) > 0.5 * self.settings.tolerance {
+            let how = if slow(x) { Stop::Hold } else { Stop::Brake };
+            return (0, how);
         }
+        let free = self.free_steps(MAX_BRAKE_DELAY);
+        let (mut c, mut tries) = (self.cursor, 0);
         for k in 0..=free {
-            if distance(&p.robot, &c.x, &rest_of::<D, NX, NU>(&c.x)) <= self.settings.slow {
-                return (k, Stop::Hold);
+            if k % HOLD_STRIDE == 0 && tries < MAX_HOLD_TRIES && slow(&c.x) {
+                tries += 1;
+                let from = if k == 0 { *x } else { c.x };
+                if self.hold_is_safe(&from, rest_of::<D, NX, NU>(&c.x)) {
+                    return (k, Stop::Hold);
+                }
             }
             advance(&mut c, plan, p);
         }
-        for robot in [&self.plan_robot, &p.robot] {
+        let half = p.robot.inflated(0.5 * self.settings.margin);
+        for robot in [&self.plan_robot, &half] {
             let (mut c, mut y) = (self.cursor, *x);
             let mut k = 0;
             while k <= free {
@@ -567,7 +597,34 @@ where
                 (y, k) = (c.x, k + 2);
             }
         }
-        (0, Stop::Brake)
+        (0, if slow(x) { Stop::Hold } else { Stop::Brake })
+    }
+
+    /// Whether the tracker's hold at `at` brings the robot from `x` to rest
+    /// within `max_stop_ticks` steps with the plan's margin clear of the
+    /// loop's map, by the model (the gain of the rest point kept for the
+    /// whole stop, heading included).
+    fn hold_is_safe(&self, x: &[Real; NX], at: [Real; NX]) -> bool {
+        let p = &self.problem;
+        let s = &self.settings;
+        let u = p.robot.hold_control();
+        let mut reference = Reference::new();
+        reference.hold(at, u, s.track.horizon as usize);
+        let Some(gain) = lqr_gain(&p.robot, &p.prop, &s.track, &reference) else {
+            return false;
+        };
+        let mut y = *x;
+        for _ in 0..s.max_stop_ticks {
+            if !state_valid(&self.plan_robot, &p.map, &y) {
+                return false;
+            }
+            if at_rest::<D, NX, NU>(&y, s.rest_speed, s.rest_rate) {
+                return true;
+            }
+            let v = apply_gain(&p.robot, &gain, &at, &u, &y);
+            y = nominal_step(&p.robot, &p.prop, &y, &v);
+        }
+        false
     }
 
     /// Whether braking from `x` (the plan's nearest point starting at `c`)
@@ -623,7 +680,7 @@ where
             step: 0,
             x: problem.start,
         };
-        self.episode_ticks = 0;
+        self.planner_ticks = 0;
         self.first_plan_tick = None;
         self.pending = None;
         self.nearest = None;
@@ -634,7 +691,7 @@ where
     fn planning(&mut self, x: &[Real; NX], r: &mut TickReport) -> Option<[Real; NU]> {
         let ready = self
             .first_plan_tick
-            .is_some_and(|t| self.episode_ticks >= t + self.settings.refine_ticks);
+            .is_some_and(|t| self.planner_ticks >= t + self.settings.refine_ticks);
         if ready && self.planner.best().is_some() {
             self.cursor = Cursor {
                 leg: 0,
@@ -670,8 +727,10 @@ where
             self.stats.max_tracking_error = self.stats.max_tracking_error.max(err);
         }
         if finished && p.goal.contains::<D, NU>(x) {
+            // Judged on the measurement; what the robot does next is the
+            // next mission's.
             self.phase = Phase::Arrived;
-            return Some(p.robot.brake(x, &self.last_u, &p.prop));
+            return None;
         }
         if finished {
             self.settle += 1;
@@ -731,6 +790,7 @@ where
     fn stopping(&mut self, x: &[Real; NX], r: &mut TickReport) -> Option<[Real; NU]> {
         let s = &self.settings;
         if at_rest::<D, NX, NU>(x, s.rest_speed, s.rest_rate) {
+            self.episode_ticks = 0;
             self.restart(*x);
             if self.phase != Phase::Planning {
                 return None;
@@ -791,7 +851,7 @@ where
         match step {
             Step::Improved { .. } => {
                 r.improved = true;
-                self.first_plan_tick.get_or_insert(self.episode_ticks);
+                self.first_plan_tick.get_or_insert(self.planner_ticks);
             }
             Step::TreeFull => {
                 r.tree_full = true;
@@ -802,8 +862,20 @@ where
             }
             Step::Searching => {}
         }
+        let stalled = self.settings.restart_ticks > 0
+            && self.planner_ticks >= self.settings.restart_ticks
+            && self.planner.best().is_none();
+        if self.phase == Phase::Planning && stalled && self.count(Cause::Stalled, r) {
+            self.restart(self.problem.start);
+        }
     }
 }
+
+/// Steps between the slow points of a plan tried as places to stop.
+const HOLD_STRIDE: u32 = 5;
+
+/// Most slow points tried (each a simulated stop).
+const MAX_HOLD_TRIES: u32 = 12;
 
 /// Most heading error (rad) the hold aims to correct at once.
 const HOLD_TURN: Real = 0.2;

@@ -19,13 +19,17 @@
 //! - **tracks the plan closed loop**: a time-varying LQR
 //!   ([`track`]) about the verified path's nominal states, step by step, so
 //!   noise, actuator error and pushes are corrected instead of accumulated;
-//! - **replans** when the tracking error leaves its tolerance, when a map
-//!   update ([`Firmware::post_map`], a one-slot [`Mailbox`]) puts an
-//!   obstacle on what is left of the plan, or when the plan ends outside
-//!   the goal region: it brakes to rest with the robot's own law
-//!   ([`stop::SafeStop`]: the car-likes brake on their current arc, the
-//!   quadrotor flies its recovery law), holds there and plans again from
-//!   where it stopped ([`replan::Replan`]);
+//! - **replans** when the tracking error leaves its tolerance (or the
+//!   plan's margin), when a map update ([`Firmware::post_map`], a one-slot
+//!   [`Mailbox`]) puts an obstacle on what is left of the plan, or when the
+//!   plan ends outside the goal region. It plans with the footprint grown
+//!   by a margin, so that tracking errors do not touch obstacles. To stop,
+//!   it keeps to the free part of the plan up to a slow point and comes to
+//!   rest there with the tracker, or else brakes with the robot's own law
+//!   ([`stop::SafeStop`]: the car-likes decelerate with the plan's
+//!   steering, the quadrotor flies its recovery law) once a simulated stop
+//!   from there is clear; at rest, it plans again from where it stopped
+//!   ([`replan::Replan`]);
 //! - **monitors** every measured state against the map it knows: a state
 //!   out of bounds or in collision ends the mission ([`Fault::Unsafe`]).
 //!

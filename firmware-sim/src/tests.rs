@@ -100,7 +100,8 @@ fn a_push_is_corrected_or_replanned_and_the_car_still_arrives() {
     let mut planner = Box::new(sst::<8000>(pr, 1).unwrap());
     let rebuild = Rebuild::new(planner.as_mut(), |p, n| sst::<8000>(p, 1 + n));
     let settings = FirmwareSettings {
-        iterations_per_tick: 20,
+        iterations_per_tick: 50,
+        restart_ticks: 200,
         ..FirmwareSettings::default()
     };
     let mut fw = Firmware::new(pr, rebuild, settings).unwrap();
@@ -114,7 +115,7 @@ fn a_push_is_corrected_or_replanned_and_the_car_still_arrives() {
     };
     let mut plant = SimPlant::new(pr.robot, pr.prop, g.view(), pr.start, noise).unwrap();
     let clock = MockClock::new(1000);
-    let mut causes = [0; 4];
+    let mut causes = [0; 5];
     let mut executing = 0;
     let last = run(
         || {

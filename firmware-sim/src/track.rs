@@ -146,13 +146,31 @@ pub fn lqr_control<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     reference: &Reference<NX, NU>,
     x: &[Real; NX],
 ) -> [Real; NU] {
-    let (xs, us) = (&reference.xs, &reference.us);
-    let n = us.len().min(xs.len().saturating_sub(1));
-    let Some(u0) = us.first().copied() else {
+    let (Some(x0), Some(u0)) = (reference.xs.first(), reference.us.first()) else {
         return robot.hold_control();
     };
-    let bounds = robot.control_bounds();
-    let half: [Real; NU] = core::array::from_fn(|j| 0.5 * (bounds[j].1 - bounds[j].0));
+    match lqr_gain(robot, prop, settings, reference) {
+        Some(gain) => apply_gain(robot, &gain, x0, u0, x),
+        None => *u0,
+    }
+}
+
+/// The LQR gain of the reference's first step (on controls scaled by their
+/// half-ranges): the Riccati pass backwards from the reference's end.
+/// `None` without a step, or when the pass breaks down. A reference at
+/// rest gives the same gain at every tick: a caller may keep it.
+pub fn lqr_gain<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    settings: &TrackSettings,
+    reference: &Reference<NX, NU>,
+) -> Option<Gain<NX, NU>> {
+    let (xs, us) = (&reference.xs, &reference.us);
+    let n = us.len().min(xs.len().saturating_sub(1));
+    if n == 0 {
+        return None;
+    }
+    let half = half_ranges(robot);
     let w = robot.metric_weights();
     let q = SMatrix::<Real, NX, NX>::from_fn(|i, j| {
         if i == j {
@@ -168,20 +186,37 @@ pub fn lqr_control<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         let (a, b) = jacobians(robot, prop, &xs[k], &us[k], &half);
         let pb = p * b;
         let s = r + b.transpose() * pb;
-        let Some(ch) = s.cholesky() else {
-            return u0;
-        };
-        let gain = ch.solve(&(pb.transpose() * a));
+        let gain = s.cholesky()?.solve(&(pb.transpose() * a));
         p = q + a.transpose() * p * (a - b * gain);
         p = (p + p.transpose()) * 0.5;
         k0 = gain;
     }
-    if k0.iter().any(|v| !v.is_finite()) {
-        return u0;
-    }
-    let dx = SVector::<Real, NX>::from(difference::<D, NX, NU>(&xs[0], x));
-    let dz = k0 * dx;
+    k0.iter().all(|v| v.is_finite()).then_some(k0)
+}
+
+/// A feedback gain on the state error, in controls scaled by their
+/// half-ranges.
+pub type Gain<const NX: usize, const NU: usize> = SMatrix<Real, NU, NX>;
+
+/// `u0` corrected by `gain` for the error `x - x0`, clamped into the
+/// control bounds.
+pub fn apply_gain<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    gain: &Gain<NX, NU>,
+    x0: &[Real; NX],
+    u0: &[Real; NU],
+    x: &[Real; NX],
+) -> [Real; NU] {
+    let bounds = robot.control_bounds();
+    let half = half_ranges(robot);
+    let dx = SVector::<Real, NX>::from(difference::<D, NX, NU>(x0, x));
+    let dz = gain * dx;
     core::array::from_fn(|j| (u0[j] - dz[j] * half[j]).clamp(bounds[j].0, bounds[j].1))
+}
+
+fn half_ranges<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(robot: &D) -> [Real; NU] {
+    let b = robot.control_bounds();
+    core::array::from_fn(|j| 0.5 * (b[j].1 - b[j].0))
 }
 
 /// Central-difference Jacobians of one nominal step with respect to the

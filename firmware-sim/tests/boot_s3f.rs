@@ -12,6 +12,7 @@ use s3f_core::model::ModelError;
 use s3f_core::planner::{Problem, RrtStarSettings, SteerRrtStar};
 use s3f_core::robot::{Dubins, Trailer};
 use s3f_core::space::GoalRegion;
+use s3f_core::steer::SteerSettings;
 
 /// The blob as flashed: a 4-aligned static.
 #[repr(C, align(4))]
@@ -84,14 +85,25 @@ fn boots_the_shipped_model_and_drives_to_the_goal() {
     let settings = |seed| RrtStarSettings {
         seed,
         goal_bias: 0.2,
+        max_near: 4,
         ..RrtStarSettings::default()
     };
+    // Rollouts of at most 80 steps (4 s) inside the planner.
+    let steer = SteerSettings {
+        steps: 80,
+        ..armed.model.header.steer_settings()
+    };
     let make = |p, n: u64| {
-        SteerRrtStar::<_, _, 4, 2, 512, { 512 * 48 }>::new(p, armed.steer(), settings(3 + n))
+        SteerRrtStar::<_, _, 4, 2, 512, { 512 * 48 }>::new(
+            p,
+            armed.steer_with(steer),
+            settings(3 + n),
+        )
     };
     let mut planner = Box::new(make(pr, 0).unwrap());
     let fs = FirmwareSettings {
         iterations_per_tick: 1,
+        restart_ticks: 100,
         ..FirmwareSettings::default()
     };
     let mut fw = Firmware::new(pr, Rebuild::new(planner.as_mut(), make), fs).unwrap();

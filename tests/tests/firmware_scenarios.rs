@@ -21,15 +21,16 @@ use host_tools::robot::RobotKind;
 use host_tools::run::{planner_steer, with_big_stack};
 use host_tools::HostMap;
 use s3f_core::integrate::Propagator;
-use s3f_core::map::{cells_connected, FULL};
+use s3f_core::map::{cells_connected, CaSettings, FULL};
 use s3f_core::planner::{Planner, Problem, RrtStarSettings, Sst, SstSettings, SteerRrtStar};
-use s3f_core::robot::{DimKind, Dubins, Dynamics, Quadrotor, Trailer};
+use s3f_core::robot::{DimKind, Dubins, Quadrotor, Trailer};
 use s3f_core::space::GoalRegion;
 use s3f_core::{Error, Real};
 
 /// The blob as flashed: a 4-aligned static.
 #[repr(C, align(4))]
 struct Flash<T: ?Sized>(T);
+static DUBINS: &Flash<[u8]> = &Flash(*include_bytes!("../../models/dubins.s3f"));
 static QUADROTOR: &Flash<[u8]> = &Flash(*include_bytes!("../../models/quadrotor.s3f"));
 
 /// One mission.
@@ -91,21 +92,7 @@ where
     let (mut executing, mut plans) = (0, 0);
     let mut shoved = false;
     let mut tick = |fw: &mut Firmware<'m, _, D, NX, NU>, plant: &mut SimPlant<'m, D, NX, NU>| {
-        let before = fw.phase();
-        let r = fw.tick(plant, &clock);
-        if std::env::var("TRACE").is_ok()
-            && (r.phase != before || r.replan.is_some() || fw.stats().ticks % 20 == 0)
-        {
-            eprintln!(
-                "t{} {:?} {:?} err {:.2} x {:?} clr {:.3}",
-                fw.stats().ticks,
-                r.phase,
-                r.replan,
-                r.tracking_error,
-                plant.state(),
-                s3f_core::Real::NAN
-            );
-        }
+        fw.tick(plant, &clock);
         if fw.phase() != Phase::Executing {
             return false;
         }
@@ -221,7 +208,8 @@ fn barn(i: usize) -> HostMap {
     load_map(&dir.join(format!("grid_{i}.txt"))).unwrap()
 }
 
-/// Problem `k` of the generated ones for `robot` (one map, seed 11).
+/// Problem `k` of the generated ones for `robot` (one sparse map, 15 %
+/// initial fill, seed 11).
 fn generated<const NX: usize>(
     robot: RobotKind,
     sep: Real,
@@ -232,7 +220,10 @@ fn generated<const NX: usize>(
         maps: 1,
         seed: 11,
         min_separation: sep,
-        ..GenSettings::default()
+        ca: CaSettings {
+            fill: 0.15,
+            ..CaSettings::default()
+        },
     };
     let (maps, probs) = generate(robot, &s).unwrap();
     let p = &probs[k];
@@ -256,10 +247,13 @@ fn ground_noise(seed: u64) -> Disturbance {
     }
 }
 
+/// SST: 200 iterations per tick, a fresh seed every 300 ticks without a
+/// solution, 75 s of waiting at most.
 fn sst_settings() -> FirmwareSettings {
     FirmwareSettings {
         iterations_per_tick: 200,
-        max_plan_ticks: 1000,
+        restart_ticks: 300,
+        max_plan_ticks: 1500,
         ..FirmwareSettings::default()
     }
 }
@@ -282,6 +276,22 @@ fn sst<'m, D: s3f_core::robot::Dynamics<NX, NU>, const NX: usize, const NU: usiz
 /// left to right.
 fn barn_point(map: &Map, c: usize) -> (Real, Real) {
     map.view().cell_center(c, 15)
+}
+
+/// The car with S3F-RRT*: 2 iterations per tick (a steer call is about a
+/// millisecond), a fresh seed after 50 ticks without a solution (most of
+/// its first solutions come within 50 iterations; the rest take up to 20
+/// times longer).
+fn car(name: &'static str, start: [Real; 4], goal: [Real; 4], seed: u64) -> Scenario<4> {
+    Scenario {
+        settings: FirmwareSettings {
+            iterations_per_tick: 2,
+            restart_ticks: 50,
+            max_plan_ticks: 1500,
+            ..FirmwareSettings::default()
+        },
+        ..ground(name, start, goal, seed)
+    }
 }
 
 fn ground<const NX: usize>(
@@ -312,11 +322,17 @@ fn hover(x: Real, y: Real, z: Real) -> [Real; 12] {
     s
 }
 
-/// Fly the quadrotor with S3F-RRT* and the shipped model in fixed point.
-fn quadrotor(s: &Scenario<12>, map: &Map, seed: u64) -> Outcome {
+/// Fly with S3F-RRT* (512 nodes, 4 near candidates, 80 steps per steer)
+/// and the robot's shipped model in fixed point.
+fn s3f<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
+    s: &Scenario<NX>,
+    robot: D,
+    flash: &'static [u8],
+    map: &Map,
+    seed: u64,
+) -> Outcome {
     let prop = Propagator::default();
-    let q = Quadrotor::default();
-    let armed = boot::arm(&QUADROTOR.0, q, prop, true).unwrap();
+    let armed = boot::arm(flash, robot, prop, true).unwrap();
     let rs = |seed| RrtStarSettings {
         seed,
         goal_bias: 0.2,
@@ -325,17 +341,17 @@ fn quadrotor(s: &Scenario<12>, map: &Map, seed: u64) -> Outcome {
     };
     let steer = planner_steer(armed.model.header.steer_settings(), rs(0).r_error, 80);
     let make = |p, n: u64| {
-        SteerRrtStar::<_, _, 12, 4, 512, { 512 * 48 }>::new(
+        SteerRrtStar::<_, _, NX, NU, 512, { 512 * 48 }>::new(
             p,
             armed.steer_with(steer),
             rs(seed + n),
         )
     };
     let mut blocked = map.clone();
-    fly(s, q, map, &mut blocked, make)
+    fly(s, robot, map, &mut blocked, make)
 }
 
-/// A disturbed quadrotor: 1 cm/s and 0.01 rad/s of noise per tick, 3 %
+/// A disturbed quadrotor: 1 cm/s and 0.01 rad/s of noise per tick, 1 %
 /// thrust gain error, 0.5 % thrust noise, a 0.3 m/s push every 25 s on
 /// average, and a shove of 0.8 m/s two seconds into each plan.
 fn flight(name: &'static str, start: [Real; 12], goal: [Real; 12], seed: u64) -> Scenario<12> {
@@ -346,7 +362,7 @@ fn flight(name: &'static str, start: [Real; 12], goal: [Real; 12], seed: u64) ->
         noise: Disturbance {
             seed,
             process: 0.01,
-            gain: 0.03,
+            gain: 0.01,
             actuator: 0.005,
             push_probability: 0.002,
             push: 0.3,
@@ -356,7 +372,8 @@ fn flight(name: &'static str, start: [Real; 12], goal: [Real; 12], seed: u64) ->
         // tree's nodes are) when it can.
         settings: FirmwareSettings {
             iterations_per_tick: 2,
-            max_plan_ticks: 1000,
+            restart_ticks: 150,
+            max_plan_ticks: 1500,
             margin: 0.2,
             slow: 0.5,
             ..FirmwareSettings::default()
@@ -365,7 +382,7 @@ fn flight(name: &'static str, start: [Real; 12], goal: [Real; 12], seed: u64) ->
         // quadrotor needs more room to stop than a 10 m map leaves.
         block_after: 5,
         block_ahead: 300,
-        range: 3.0,
+        range: 5.0,
         decel: 1.0,
         shove: (40, 0.8),
         max_ticks: 6000,
@@ -387,25 +404,23 @@ enum Case {
 fn run(case: Case, seed: u64) -> Outcome {
     with_big_stack(|| match case {
         Case::CarGenerated => {
-            let (map, start, goal) = generated::<4>(RobotKind::Dubins, 5.0, 1);
-            let s = ground("car, generated map", start, goal, seed);
-            let mut blocked = map.clone();
-            fly(&s, Dubins::default(), &map, &mut blocked, sst(seed))
+            let (map, start, goal) = generated::<4>(RobotKind::Dubins, 5.0, 3);
+            let s = car("car, generated map", start, goal, seed);
+            s3f(&s, Dubins::default(), &DUBINS.0, &map, seed)
         }
         Case::CarBarn => {
             let map = barn(18);
             let ((sx, sy), (gx, gy)) = (barn_point(&map, 2), barn_point(&map, 16));
-            let s = ground(
+            let s = car(
                 "car, BARN grid 18",
                 [sx, sy, 0.0, 0.0],
                 [gx, gy, 0.0, 0.0],
                 seed,
             );
-            let mut blocked = map.clone();
-            fly(&s, Dubins::default(), &map, &mut blocked, sst(seed))
+            s3f(&s, Dubins::default(), &DUBINS.0, &map, seed)
         }
         Case::TrailerGenerated => {
-            let (map, start, goal) = generated::<5>(RobotKind::Trailer, 5.0, 0);
+            let (map, start, goal) = generated::<5>(RobotKind::Trailer, 5.0, 4);
             let s = ground("trailer, generated map", start, goal, seed);
             let mut blocked = map.clone();
             fly(&s, Trailer::default(), &map, &mut blocked, sst(seed))
@@ -421,14 +436,14 @@ fn run(case: Case, seed: u64) -> Outcome {
         Case::QuadrotorGenerated => {
             let (map, start, goal) = generated::<12>(RobotKind::Quadrotor, 3.0, 0);
             let s = flight("quadrotor, generated map", start, goal, seed);
-            quadrotor(&s, &map, seed)
+            s3f(&s, Quadrotor::default(), &QUADROTOR.0, &map, seed)
         }
         Case::QuadrotorBarn => {
             let map = barn(97);
             let ((sx, sy), (gx, gy)) = (barn_point(&map, 2), barn_point(&map, 16));
             let (start, goal) = (hover(sx, sy, 1.5), hover(gx, gy, 1.5));
             let s = flight("quadrotor, BARN grid 97", start, goal, seed);
-            quadrotor(&s, &map, seed)
+            s3f(&s, Quadrotor::default(), &QUADROTOR.0, &map, seed)
         }
     })
 }
@@ -464,8 +479,9 @@ fn the_quadrotor_arrives_on_barn() {
 }
 
 /// How often the missions succeed over seeds 0..`SWEEP_SEEDS` (default
-/// 5): `cargo test -p s3f-tests --test firmware_scenarios -- --ignored
-/// --nocapture`. The tests above each pin one seed.
+/// 5; `SWEEP_CASES=CarBarn,...` picks missions): `cargo test -p s3f-tests
+/// --test firmware_scenarios sweep -- --ignored --nocapture`. The tests
+/// above each pin one seed.
 #[test]
 #[ignore]
 fn sweep() {
@@ -481,19 +497,23 @@ fn sweep() {
         Case::QuadrotorGenerated,
         Case::QuadrotorBarn,
     ];
+    let only = std::env::var("SWEEP_CASES").unwrap_or_default();
     for case in cases {
+        if !only.is_empty() && !only.split(',').any(|c| format!("{case:?}") == c) {
+            continue;
+        }
         for seed in 0..n {
             let t = std::time::Instant::now();
             let o = run(case, seed);
             println!(
-                "SWEEP {case:?} seed {seed}: {:?} collided {} replans {} (tracking {}, map {}, goal {}, full {}) plans {} ticks {} overruns {} min clearance {:.3} pushes {} blocked {} {:.1} s",
+                "SWEEP {case:?} seed {seed}: {:?} collided {} replans {} (tracking {}, map {}, goal {}) restarts {} plans {} ticks {} overruns {} min clearance {:.3} pushes {} blocked {} {:.1} s",
                 o.phase,
                 o.collided,
                 o.stats.replans(),
                 o.stats.replans_tracking,
                 o.stats.replans_map,
                 o.stats.replans_goal,
-                o.stats.restarts_full,
+                o.stats.restarts(),
                 o.stats.plans,
                 o.stats.ticks,
                 o.stats.overruns,

@@ -11,7 +11,7 @@ use firmware_sim::{Firmware, FirmwareSettings, MockClock, Phase};
 use host_tools::run::planner_steer;
 use s3f_core::integrate::Propagator;
 use s3f_core::map::{Grid, FULL};
-use s3f_core::planner::{Planner, Problem, RrtStarSettings, SteerRrtStar};
+use s3f_core::planner::{Problem, RrtStarSettings, SteerRrtStar};
 use s3f_core::robot::Dubins;
 use s3f_core::space::GoalRegion;
 use std::alloc::{GlobalAlloc, Layout, System};
