@@ -48,6 +48,7 @@ pub mod boot;
 pub mod clock;
 pub mod firmware;
 pub mod mailbox;
+pub mod memory;
 pub mod plant;
 pub mod replan;
 pub mod stop;

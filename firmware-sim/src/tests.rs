@@ -57,8 +57,7 @@ fn problem(g: &Grid<900>, start: [f32; 4], goal: [f32; 4]) -> Problem<'_, Dubins
 fn plans_then_tracks_to_the_goal() {
     let g = Grid::<900>::new(30).unwrap();
     let pr = problem(&g, [-1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]);
-    let mut planner = Box::new(sst::<8000>(pr, 0).unwrap());
-    let rebuild = Rebuild::new(planner.as_mut(), |p, n| sst::<8000>(p, n));
+    let rebuild = Rebuild::new(|p, n| sst::<8000>(p, n));
     let mut fw = Firmware::new(pr, rebuild, FirmwareSettings::default()).unwrap();
     let mut plant = SimPlant::new(
         pr.robot,
@@ -97,8 +96,7 @@ fn plans_then_tracks_to_the_goal() {
 fn a_push_is_corrected_or_replanned_and_the_car_still_arrives() {
     let g = Grid::<900>::new(30).unwrap();
     let pr = problem(&g, [-2.0, -1.0, 0.0, 0.0], [2.0, 1.0, 0.0, 0.0]);
-    let mut planner = Box::new(sst::<8000>(pr, 1).unwrap());
-    let rebuild = Rebuild::new(planner.as_mut(), |p, n| sst::<8000>(p, 1 + n));
+    let rebuild = Rebuild::new(|p, n| sst::<8000>(p, 1 + n));
     let settings = FirmwareSettings {
         iterations_per_tick: 50,
         restart_ticks: 200,
@@ -148,8 +146,7 @@ fn a_push_is_corrected_or_replanned_and_the_car_still_arrives() {
 fn a_missed_deadline_is_reported_not_fatal() {
     let g = Grid::<900>::new(30).unwrap();
     let pr = problem(&g, [-1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]);
-    let mut planner = Box::new(sst::<8000>(pr, 0).unwrap());
-    let rebuild = Rebuild::new(planner.as_mut(), |p, n| sst::<8000>(p, n));
+    let rebuild = Rebuild::new(|p, n| sst::<8000>(p, n));
     let mut fw = Firmware::new(pr, rebuild, FirmwareSettings::default()).unwrap();
     let mut plant = SimPlant::new(
         pr.robot,
@@ -191,8 +188,7 @@ fn a_full_tree_is_reported_and_the_planner_starts_over() {
         }
     }
     let pr = problem(&g, [-3.0, 0.0, 0.0, 0.0], [3.0, 0.0, 0.0, 0.0]);
-    let mut planner = Box::new(sst::<64>(pr, 0).unwrap());
-    let rebuild = Rebuild::new(planner.as_mut(), |p, n| sst::<64>(p, n));
+    let rebuild = Rebuild::new(|p, n| sst::<64>(p, n));
     let settings = FirmwareSettings {
         max_plan_ticks: 400,
         max_replans: 1000,
@@ -226,7 +222,7 @@ fn a_full_tree_is_reported_and_the_planner_starts_over() {
         "{s:?}"
     );
     // One restart at boot (the loop builds its first problem too), one per full tree.
-    assert_eq!(fw.planner().restarts(), 1 + full as u64);
+    assert_eq!(fw.planner().builds(), 1 + full as u64);
 }
 
 #[test]
@@ -236,8 +232,7 @@ fn faults_end_the_mission() {
         g.set(15, r, FULL).unwrap();
     }
     let pr = problem(&g, [-2.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0]);
-    let mut planner = Box::new(sst::<2000>(pr, 0).unwrap());
-    let rebuild = Rebuild::new(planner.as_mut(), |p, n| sst::<2000>(p, n));
+    let rebuild = Rebuild::new(|p, n| sst::<2000>(p, n));
     let settings = FirmwareSettings {
         max_plan_ticks: 50,
         ..FirmwareSettings::default()
@@ -266,8 +261,7 @@ fn faults_end_the_mission() {
     // monitor sees the obstacle.
     let free = Grid::<900>::new(30).unwrap();
     let pr = problem(&free, [-2.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0]);
-    let mut planner = Box::new(sst::<2000>(pr, 0).unwrap());
-    let rebuild = Rebuild::new(planner.as_mut(), |p, n| sst::<2000>(p, n));
+    let rebuild = Rebuild::new(|p, n| sst::<2000>(p, n));
     let mut fw = Firmware::new(pr, rebuild, FirmwareSettings::default()).unwrap();
     fw.post_map(g.view());
     let mut inside = SimPlant::new(
@@ -285,7 +279,7 @@ fn faults_end_the_mission() {
 
     assert!(Firmware::new(
         pr,
-        Rebuild::new(planner.as_mut(), |p, n| sst::<2000>(p, n)),
+        Rebuild::new(|p, n| sst::<2000>(p, n)),
         FirmwareSettings {
             iterations_per_tick: 0,
             ..FirmwareSettings::default()

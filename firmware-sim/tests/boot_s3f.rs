@@ -96,17 +96,16 @@ fn boots_the_shipped_model_and_drives_to_the_goal() {
     let make = |p, n: u64| {
         SteerRrtStar::<_, _, 4, 2, 512, { 512 * 48 }>::new(
             p,
-            armed.steer_with(steer),
+            armed.steer_with(steer)?,
             settings(3 + n),
         )
     };
-    let mut planner = Box::new(make(pr, 0).unwrap());
     let fs = FirmwareSettings {
         iterations_per_tick: 1,
         restart_ticks: 100,
         ..FirmwareSettings::default()
     };
-    let mut fw = Firmware::new(pr, Rebuild::new(planner.as_mut(), make), fs).unwrap();
+    let mut fw = Firmware::new(pr, Rebuild::new(make), fs).unwrap();
     let mut plant =
         SimPlant::new(pr.robot, prop, g.view(), pr.start, Disturbance::default()).unwrap();
     // Each S3F-RRT* iteration costs 5 ms of a 50 ms tick.

@@ -11,9 +11,9 @@ use host_tools::train::export::{blob, requantize, BlobInfo};
 use host_tools::train::net::Net;
 use s3f_core::mlp::{to_q12, WeightBits, MAX_INPUTS};
 use s3f_core::policy::{input_len, load_model, MlpPolicy, ENCODING};
-use s3f_core::robot::{Dubins, Dynamics, Quadrotor, Trailer};
+use s3f_core::robot::{Dubins, Dynamics, Frame, Quadrotor, Trailer};
 use s3f_core::steer::refine::{refine_rollout, RefineSettings, RefineWork};
-use s3f_core::steer::{rollout, SteerSettings};
+use s3f_core::steer::{rollout, SteerSettings, Steering};
 use s3f_core::Real;
 use std::hint::black_box;
 
@@ -25,7 +25,12 @@ fn model_bytes<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> (Vec<
         }
     }
     let n_in = input_len::<D, NX, NU>(ENCODING).unwrap();
-    let hidden = if NX >= 12 { 3 } else { 2 };
+    // The paper's sizes: three hidden layers in space, two in the plane.
+    let hidden = if matches!(D::FRAME, Some(Frame::Spatial { .. })) {
+        3
+    } else {
+        2
+    };
     let mut widths = vec![n_in];
     widths.extend(std::iter::repeat_n(256, hidden));
     widths.push(NU);
@@ -77,7 +82,11 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         let mut out = [0i16; MAX_INPUTS];
         b.iter(|| mw.mlp_q.forward(black_box(&xq), &mut out[..NU]).unwrap())
     });
-    let (prop, st) = (m.header.propagator(), m.header.steer_settings());
+    let steering = Steering {
+        robot,
+        prop: m.header.propagator(),
+        settings: m.header.steer_settings(),
+    };
     for fixed in [false, true] {
         let name = if fixed {
             "steer_fixed_point"
@@ -86,7 +95,7 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         };
         g.bench_function(name, |b| {
             let mut p = MlpPolicy::new(robot, &m, fixed).unwrap();
-            b.iter(|| rollout(&robot, &prop, &mut p, &st, black_box(&xa), black_box(&xb)))
+            b.iter(|| rollout(&steering, &mut p, black_box(&xa), black_box(&xb)))
         });
     }
     // The same steer (f32) followed by terminal refinement, 10 iterations.
@@ -98,9 +107,9 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         };
         let mut work = Box::new(RefineWork::new());
         b.iter(|| {
-            let mut r = rollout(&robot, &prop, &mut p, &st, black_box(&xa), black_box(&xb));
+            let mut r = rollout(&steering, &mut p, black_box(&xa), black_box(&xb));
             if let Some(r) = r.as_mut() {
-                refine_rollout(&robot, &prop, &st, &rs, &xa, &xb, r, &mut work);
+                refine_rollout(&steering, &rs, &xa, &xb, r, &mut work);
             }
             r
         })

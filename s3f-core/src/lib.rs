@@ -15,9 +15,12 @@
 pub mod collision;
 pub mod edge;
 pub mod error;
+#[cfg(test)]
+mod fuzz;
 pub mod integrate;
 pub mod map;
 pub mod mlp;
+pub mod mlp_dsp;
 pub mod model;
 pub mod planner;
 pub mod policy;

@@ -79,6 +79,22 @@ impl<'a> Dense<'a> {
         4 * (n_in * n_out + n_out)
     }
 
+    /// [`Dense::byte_len`] for sizes read from untrusted bytes: `None` when
+    /// a size is out of range or the length does not fit a `usize` (on a
+    /// 32-bit target two u16 widths already overflow it).
+    pub const fn checked_byte_len(n_in: usize, n_out: usize) -> Option<usize> {
+        if n_in == 0 || n_out == 0 || n_in > MAX_WIDTH || n_out > MAX_WIDTH {
+            return None;
+        }
+        match n_in.checked_mul(n_out) {
+            Some(w) => match w.checked_add(n_out) {
+                Some(n) => n.checked_mul(4),
+                None => None,
+            },
+            None => None,
+        }
+    }
+
     fn apply(&self, x: &[f32], y: &mut [f32], tanh: bool) {
         let x = &x[..self.n_in.min(x.len())];
         if let Some(w) = self.aligned {
@@ -219,6 +235,22 @@ impl<'a> DenseQ<'a> {
         n_in * n_out * bits.bytes() + 8 * n_out
     }
 
+    /// [`DenseQ::byte_len`] for sizes read from untrusted bytes (see
+    /// [`Dense::checked_byte_len`]).
+    pub const fn checked_byte_len(n_in: usize, n_out: usize, bits: WeightBits) -> Option<usize> {
+        if n_in == 0 || n_out == 0 || n_in > MAX_WIDTH || n_out > MAX_WIDTH {
+            return None;
+        }
+        let w = match n_in.checked_mul(n_out) {
+            Some(w) => w.checked_mul(bits.bytes()),
+            None => None,
+        };
+        match (w, n_out.checked_mul(8)) {
+            (Some(w), Some(c)) => w.checked_add(c),
+            _ => None,
+        }
+    }
+
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
         let x = &x[..self.n_in.min(x.len())];
         let row_bytes = self.n_in * self.bits.bytes();
@@ -234,6 +266,10 @@ impl<'a> DenseQ<'a> {
                     .zip(x)
                     .map(|(&w, &xi)| (w as i8 as i32) * xi as i32)
                     .sum::<i32>() as i64,
+                // A Cortex-M4's DSP kernel: the same i64 sum, exactly.
+                WeightBits::I16 if cfg!(all(feature = "dsp", target_arch = "arm")) => {
+                    crate::mlp_dsp::dot_i16(row, x)
+                }
                 WeightBits::I16 if small => {
                     let mut ws = row.chunks_exact(16);
                     let mut xs = x.chunks_exact(8);

@@ -76,7 +76,7 @@ fn fly<'m, D, P, F, const NX: usize, const NU: usize>(
     robot: D,
     map: &'m Map,
     blocked: &'m mut Map,
-    mut make: F,
+    make: F,
 ) -> Outcome
 where
     D: SafeStop<NX, NU>,
@@ -85,8 +85,7 @@ where
 {
     let prop = Propagator::default();
     let pr = Problem::new(robot, map.view(), s.start, GoalRegion::new(s.goal), prop).unwrap();
-    let mut planner = Box::new(make(pr, 0).unwrap());
-    let mut fw = Firmware::new(pr, Rebuild::new(planner.as_mut(), make), s.settings).unwrap();
+    let mut fw = Firmware::new(pr, Rebuild::new(make), s.settings).unwrap();
     let mut plant = SimPlant::new(robot, prop, map.view(), s.start, s.noise).unwrap();
     let clock = StdClock::default();
     let (mut executing, mut plans) = (0, 0);
@@ -343,7 +342,7 @@ fn s3f<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
     let make = |p, n: u64| {
         SteerRrtStar::<_, _, NX, NU, 512, { 512 * 48 }>::new(
             p,
-            armed.steer_with(steer),
+            armed.steer_with(steer)?,
             rs(seed + n),
         )
     };

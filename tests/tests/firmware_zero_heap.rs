@@ -1,17 +1,19 @@
 //! No heap after boot: with a counting global allocator (this test
-//! binary's own), the firmware loop plans with S3F-RRT* and the shipped
+//! binary's own), the firmware loop plans with the firmware's S3F-RRT*
+//! (`firmware_sim::memory::planner`: 1024 nodes, edges kept as what
+//! regenerates them, memory lent from one `Onboard`) and the shipped
 //! dubins model in fixed point, steers, tracks, is shoved off its plan,
 //! sees an obstacle appear on it, stops and replans, and arrives, without
 //! a single allocation on its thread once booted.
 
 use firmware_sim::boot;
+use firmware_sim::memory::{self, planner_steer, Onboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
 use firmware_sim::{Firmware, FirmwareSettings, MockClock, Phase};
-use host_tools::run::planner_steer;
 use s3f_core::integrate::Propagator;
 use s3f_core::map::{Grid, FULL};
-use s3f_core::planner::{Problem, RrtStarSettings, SteerRrtStar};
+use s3f_core::planner::{Problem, RrtStarSettings};
 use s3f_core::robot::Dubins;
 use s3f_core::space::GoalRegion;
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -61,9 +63,9 @@ static DUBINS: &Flash<[u8]> = &Flash(*include_bytes!("../../models/dubins.s3f"))
 
 #[test]
 fn the_loop_allocates_nothing_after_boot() {
-    // A thread with room for the planner built in place on a restart.
+    // A thread with room for the onboard memory, built before it is boxed.
     std::thread::Builder::new()
-        .stack_size(256 << 20)
+        .stack_size(16 << 20)
         .spawn(fly)
         .unwrap()
         .join()
@@ -92,10 +94,9 @@ fn fly() {
         ..RrtStarSettings::default()
     };
     let steer = planner_steer(armed.model.header.steer_settings(), rs(0).r_error, 80);
-    let make = |p, n: u64| {
-        SteerRrtStar::<_, _, 4, 2, 512, { 512 * 48 }>::new(p, armed.steer_with(steer), rs(n))
-    };
-    let mut planner = Box::new(make(pr, 0).unwrap());
+    // The planner's memory, as the firmware's static.
+    let onboard = Box::new(Onboard::<4, 2>::new());
+    let make = |p, n: u64| memory::planner(&armed, p, steer, rs(n), &onboard);
     let settings = FirmwareSettings {
         iterations_per_tick: 2,
         ..FirmwareSettings::default()
@@ -110,7 +111,7 @@ fn fly() {
     };
     let mut plant = SimPlant::new(car, prop, map.view(), pr.start, noise).unwrap();
     let clock = MockClock::new(1000);
-    let mut fw = Firmware::new(pr, Rebuild::new(planner.as_mut(), make), settings).unwrap();
+    let mut fw = Firmware::new(pr, Rebuild::new(make), settings).unwrap();
 
     COUNTING.with(|c| c.set(true));
     // Shoved 1.5 m/s a second into the first plan.
@@ -158,12 +159,12 @@ fn fly() {
     eprintln!(
         "{:?} {s:?}, {} steer calls, {allocations} allocations",
         fw.phase(),
-        fw.planner().get().steer_calls()
+        fw.planner().get().map_or(0, |p| p.steer_calls())
     );
     assert_eq!(allocations, 0, "the loop allocated after boot");
     // It did plan, steer and replan (both ways), and arrived.
     assert_eq!(fw.phase(), Phase::Arrived, "{s:?}");
     assert!(placed && !plant.collided());
-    assert!(s.iterations > 0 && fw.planner().get().steer_calls() > 0);
+    assert!(s.iterations > 0 && fw.planner().get().map_or(0, |p| p.steer_calls()) > 0);
     assert!(s.replans_tracking >= 1 && s.replans_map >= 1, "{s:?}");
 }

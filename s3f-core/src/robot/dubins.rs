@@ -1,4 +1,4 @@
-use super::{DimKind, Dynamics, Footprint, Scalar, Symmetry};
+use super::{DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::Real;
 use core::f32::consts::PI;
 
@@ -31,6 +31,12 @@ impl Dynamics<4, 2> for Dubins {
         DimKind::Angle { wrap: true },
         DimKind::Velocity,
     ];
+    const FRAME: Option<Frame> = Some(Frame::Planar {
+        position: [0, 1],
+        heading: 2,
+        speed: 3,
+        trailer: None,
+    });
     const SYMMETRIES: &'static [Symmetry<4, 2>] = &[
         Symmetry::signs("mirror", [1.0, -1.0, -1.0, 1.0], [1.0, -1.0], false),
         Symmetry::signs("reverse", [1.0, 1.0, 1.0, -1.0], [1.0, 1.0], true),
@@ -50,12 +56,26 @@ impl Dynamics<4, 2> for Dubins {
         [(-1.0, 1.0), (-1.0, 1.0)]
     }
 
+    fn rest_state(&self, x: Real, y: Real, heading: Real) -> [Real; 4] {
+        [x, y, heading, 0.0]
+    }
+
     fn footprint(&self, x: &[Real; 4]) -> Footprint {
         Footprint::Discs {
             centers: [[x[0], x[1]], [0.0, 0.0]],
             count: 1,
             radius: self.radius,
         }
+    }
+
+    /// The centre moves at `v` along the heading and turns at `v k`, so its
+    /// acceleration is `a` along the heading and `v^2 k` across it (exactly
+    /// `sqrt(a^2 + v^4 k^2)`); `v` is linear in time under constant `a`, so
+    /// its largest magnitude over the sub-step is at one of the ends.
+    fn footprint_accel_bound(&self, x0: &[Real; 4], x1: &[Real; 4], u: &[Real; 2]) -> Real {
+        let v = x0[3].abs().max(x1[3].abs());
+        let turn = v * v * u[1];
+        libm::sqrtf(u[0] * u[0] + turn * turn)
     }
 
     fn metric_weights(&self) -> [Real; 4] {

@@ -10,19 +10,21 @@
 //! only; the policy is a trait (the learned MLP, or anything else).
 //!
 //! The parts, each depending only on those listed before it:
-//! - `settings`: [`SteerSettings`], the paper's rollout length and reward
-//!   and the runtime switches of every addition;
+//! - `settings`: what a steering call is given: [`Steering`] (the robot,
+//!   its integration step, the settings) and [`SteerSettings`], the paper's
+//!   rollout length and reward and the runtime switches of every addition;
 //! - `step`: one policy step ([`policy_step`]) and the step filters that
 //!   hold the velocity and rate bounds ([`bounded_step`], [`safe_step`]);
-//! - `rollout`: the paper's rollout and its reward cut, into caller-owned
-//!   scratch memory ([`Rollout`], [`SteerWork`]);
+//! - `rollout`: the paper's rollout and its reward cut ([`RewardCut`],
+//!   [`cut`]), into caller-owned scratch memory ([`Rollout`], [`SteerWork`]);
 //! - [`refine`]: terminal refinement of a rollout by iterative LQR (not in
 //!   the paper, off by default);
 //! - `candidates`: the steering call's candidates compared by the reward
 //!   (not in the paper): aim-point corrections, symmetric images
 //!   ([`Conjugate`]), backwards-in-time candidates, ensembles of models
 //!   ([`rollout`], [`rollout_in`], [`rollout_ensemble_in`]);
-//! - `policy_steer`: [`PolicySteer`], all of it behind the planners'
+//! - `policy_steer`: one steering call ([`steer_policies`], into a
+//!   [`SteerScratch`]), and [`PolicySteer`], all of it behind the planners'
 //!   [`crate::edge::Steer`] trait.
 
 mod candidates;
@@ -33,9 +35,9 @@ mod settings;
 mod step;
 
 pub use candidates::{rollout, rollout_ensemble_in, rollout_in, Conjugate, MAX_ENSEMBLE};
-pub use policy_steer::PolicySteer;
-pub use rollout::{Rollout, SteerWork};
-pub use settings::SteerSettings;
+pub use policy_steer::{steer_policies, PolicySteer, SteerMemory, SteerScratch};
+pub use rollout::{cut, RewardCut, Rollout, SteerWork};
+pub use settings::{SteerSettings, Steering};
 pub use step::{bounded_step, policy_step, safe_step, Policy};
 
 #[cfg(test)]

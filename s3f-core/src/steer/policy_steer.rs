@@ -1,55 +1,194 @@
-//! S3F's steering function for the planners: a policy (or an ensemble)
-//! behind the planner's [`Steer`] trait, with optional refinement.
+//! S3F's steering function: one steering call ([`steer_policies`]: every
+//! candidate of every policy, the best refined), and a policy (or an
+//! ensemble) behind the planners' [`Steer`] trait ([`PolicySteer`]).
 
-use super::candidates::each_policy;
 use super::refine::{refine_rollout, RefineSettings, RefineWork};
-use super::{Policy, SteerSettings, SteerWork, MAX_ENSEMBLE};
+use super::{
+    rollout_ensemble_in, Policy, Rollout, SteerSettings, SteerWork, Steering, MAX_ENSEMBLE,
+};
 use crate::edge::{Controls, Steer};
 use crate::integrate::Propagator;
 use crate::robot::Dynamics;
 use crate::{Error, Real};
 
+/// A steering call's scratch memory: the rollouts' and the refinement's
+/// (about 154 KB for the quadrotor), kept by the caller so that a firmware
+/// can place it statically and the host can reuse one per thread.
+pub struct SteerScratch<const NX: usize, const NU: usize> {
+    /// The rollouts' (and the call's result).
+    pub rollouts: SteerWork<NX, NU>,
+    /// The refinement's.
+    pub refine: RefineWork<NX, NU>,
+}
+
+impl<const NX: usize, const NU: usize> SteerScratch<NX, NU> {
+    /// Empty scratch memory.
+    pub const fn new() -> Self {
+        Self {
+            rollouts: SteerWork::new(),
+            refine: RefineWork::new(),
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> Default for SteerScratch<NX, NU> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Where a [`PolicySteer`] keeps its scratch memory: the rollouts', and
+/// the refinement's where refinement can run. Owned ([`SteerScratch`], or
+/// a bare [`SteerWork`]: no refinement, 22.6 KB less for the car and 86 KB
+/// less for the quadrotor) or borrowed from a static (`&mut` of either).
+pub trait SteerMemory<const NX: usize, const NU: usize> {
+    /// The rollouts' scratch, and the refinement's if there is one.
+    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>);
+}
+
+impl<const NX: usize, const NU: usize> SteerMemory<NX, NU> for SteerScratch<NX, NU> {
+    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>) {
+        (&mut self.rollouts, Some(&mut self.refine))
+    }
+}
+
+impl<const NX: usize, const NU: usize> SteerMemory<NX, NU> for SteerWork<NX, NU> {
+    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>) {
+        (self, None)
+    }
+}
+
+impl<M: SteerMemory<NX, NU> + ?Sized, const NX: usize, const NU: usize> SteerMemory<NX, NU>
+    for &mut M
+{
+    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>) {
+        (**self).parts()
+    }
+}
+
+/// One S3F steering call from `xa` toward `xb`: every candidate of every
+/// policy ([`rollout_ensemble_in`], stopping where `valid` refuses a
+/// state), and the best one, if it has a step, refined under `refine`
+/// (`None`: not refined). The result lives in `scratch`; `None` when
+/// nothing was steered. [`PolicySteer`] steers with this, and so does the
+/// host's evaluation, so both measure the same code.
+pub fn steer_policies<'w, 'p, D, P, const NX: usize, const NU: usize>(
+    steering: &Steering<D>,
+    refine: Option<&RefineSettings>,
+    policies: impl IntoIterator<Item = &'p mut P>,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    scratch: &'w mut SteerScratch<NX, NU>,
+) -> Option<&'w mut Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU> + 'p,
+{
+    let SteerScratch {
+        rollouts,
+        refine: work,
+    } = scratch;
+    steer_in(
+        steering,
+        refine,
+        policies,
+        xa,
+        xb,
+        valid,
+        rollouts,
+        Some(work),
+    )
+}
+
+/// [`steer_policies`] over the scratch's parts: without a refinement
+/// scratch, nothing is refined.
+#[allow(clippy::too_many_arguments)]
+fn steer_in<'w, 'p, D, P, const NX: usize, const NU: usize>(
+    steering: &Steering<D>,
+    refine: Option<&RefineSettings>,
+    policies: impl IntoIterator<Item = &'p mut P>,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    rollouts: &'w mut SteerWork<NX, NU>,
+    work: Option<&mut RefineWork<NX, NU>>,
+) -> Option<&'w mut Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU> + 'p,
+{
+    let r = rollout_ensemble_in(steering, policies, xa, xb, valid, rollouts)?;
+    if let (Some(settings), Some(work)) = (refine.filter(|_| !r.controls.is_empty()), work) {
+        refine_rollout(steering, settings, xa, xb, r, work);
+    }
+    Some(r)
+}
+
 /// A [`Steer`] from a policy: S3F's steering function for the RRT*, with
-/// optional terminal refinement ([`super::refine`]).
-pub struct PolicySteer<D, P, const NX: usize, const NU: usize> {
-    /// The robot.
-    pub robot: D,
+/// optional terminal refinement ([`super::refine`]), its scratch memory in
+/// `M` ([`SteerMemory`]: by default owned, with refinement's).
+pub struct PolicySteer<D, P, const NX: usize, const NU: usize, M = SteerScratch<NX, NU>> {
+    /// The robot, its integration (must be the planner's) and the rollout
+    /// settings.
+    pub steering: Steering<D>,
     /// The policy.
     pub policy: P,
     /// More policies whose candidates are compared with the policy's (an
-    /// ensemble of models, see [`rollout_ensemble_in`](super::rollout_ensemble_in); empty by default).
+    /// ensemble of models, see [`rollout_ensemble_in`]; empty by default).
     pub others: heapless::Vec<P, { MAX_ENSEMBLE - 1 }>,
-    /// Integration (must be the planner's).
-    pub prop: Propagator,
-    /// Rollout settings.
-    pub settings: SteerSettings,
-    /// Refinement after each rollout (off by default).
+    /// Refinement after each rollout (off by default; only with a
+    /// scratch memory that has refinement's).
     pub refine: RefineSettings,
     /// Refine only the rollouts toward this state (the planner's goal;
     /// `None`: every rollout). Arriving exactly matters most at the goal,
     /// while most of a planner's steer calls aim at random samples, where
     /// refinement's time costs iterations.
     pub refine_only_toward: Option<[Real; NX]>,
-    /// Refinement's scratch memory.
-    pub work: RefineWork<NX, NU>,
-    /// The rollouts' scratch memory.
-    pub steer_work: SteerWork<NX, NU>,
+    /// The steering's scratch memory.
+    pub scratch: M,
 }
 
 impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
-    /// Steering with `policy` under `settings`, unrefined.
-    pub fn new(robot: D, policy: P, prop: Propagator, settings: SteerSettings) -> Self {
-        Self {
-            robot,
+    /// Steering with `policy` under `settings`, unrefined, owning its
+    /// scratch memory (refinement's included); settings that cannot steer
+    /// ([`SteerSettings::validate`]) are refused, so a steering function
+    /// that exists has usable ones.
+    pub fn new(
+        robot: D,
+        policy: P,
+        prop: Propagator,
+        settings: SteerSettings,
+    ) -> Result<Self, Error> {
+        Self::with_scratch(robot, policy, prop, settings, SteerScratch::new())
+    }
+}
+
+impl<D, P, const NX: usize, const NU: usize, M> PolicySteer<D, P, NX, NU, M> {
+    /// Steering with `policy` under `settings`, unrefined, over `scratch`:
+    /// a firmware lends one from a static, and one without refinement's
+    /// part (a [`SteerWork`]) when refinement is off. Settings are checked
+    /// as by [`PolicySteer::new`].
+    pub fn with_scratch(
+        robot: D,
+        policy: P,
+        prop: Propagator,
+        settings: SteerSettings,
+        scratch: M,
+    ) -> Result<Self, Error> {
+        settings.validate()?;
+        Ok(Self {
+            steering: Steering {
+                robot,
+                prop,
+                settings,
+            },
             policy,
             others: heapless::Vec::new(),
-            prop,
-            settings,
             refine: RefineSettings::default(),
             refine_only_toward: None,
-            work: RefineWork::new(),
-            steer_work: SteerWork::new(),
-        }
+            scratch,
+        })
     }
 
     /// The same, with `others` compared too (an ensemble of models sharing
@@ -81,8 +220,11 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
     }
 }
 
-impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> Steer<NX, NU>
-    for PolicySteer<D, P, NX, NU>
+impl<D, P, const NX: usize, const NU: usize, M> Steer<NX, NU> for PolicySteer<D, P, NX, NU, M>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+    M: SteerMemory<NX, NU>,
 {
     fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
         self.steer_valid(from, to, out, &mut |_| true)
@@ -96,33 +238,25 @@ impl<D: Dynamics<NX, NU>, P: Policy<NX, NU>, const NX: usize, const NU: usize> S
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
     ) -> bool {
         let policies = core::iter::once(&mut self.policy).chain(self.others.iter_mut());
-        let best = each_policy(
-            &self.robot,
-            &self.prop,
+        let refine = self
+            .refine_only_toward
+            .is_none_or(|g| g == *to)
+            .then_some(&self.refine);
+        let (rollouts, work) = self.scratch.parts();
+        let best = steer_in(
+            &self.steering,
+            refine,
             policies,
-            &self.settings,
             from,
             to,
             valid,
-            &mut self.steer_work,
+            rollouts,
+            work,
         );
+        out.clear();
         match best {
-            Some(r) if !r.controls.is_empty() => {
-                if self.refine_only_toward.is_none_or(|g| g == *to) {
-                    refine_rollout(
-                        &self.robot,
-                        &self.prop,
-                        &self.settings,
-                        &self.refine,
-                        from,
-                        to,
-                        r,
-                        &mut self.work,
-                    );
-                }
-                out.clone_from(&r.controls);
-                true
-            }
+            // Copied in place: a clone would pass through the stack.
+            Some(r) if !r.controls.is_empty() => out.extend_from_slice(&r.controls).is_ok(),
             _ => false,
         }
     }

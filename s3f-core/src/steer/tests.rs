@@ -56,7 +56,17 @@ fn retargeting_corrects_a_systematic_miss() {
             ..SteerSettings::default()
         };
         let mut pol = Short { short, calls: 0 };
-        let r = rollout(&d, &p, &mut pol, &st, &[0.0; 4], &goal).unwrap();
+        let r = rollout(
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
+            &mut pol,
+            &[0.0; 4],
+            &goal,
+        )
+        .unwrap();
         let miss = distance(&d, r.states.last().unwrap(), &goal);
         (r, miss, pol.calls)
     };
@@ -103,7 +113,17 @@ fn symmetric_images_steer_where_the_policy_misses() {
                 self.0.control(x, g)
             }
         }
-        rollout(&d, &p, &mut Dyn(pol), &st, &[0.0; 4], goal).unwrap()
+        rollout(
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
+            &mut Dyn(pol),
+            &[0.0; 4],
+            goal,
+        )
+        .unwrap()
     };
     // The goal a hair to the left: the policy stops short, its mirror
     // image (which sees the goal to its right) arrives, and is kept.
@@ -151,12 +171,24 @@ fn steer_work_is_reused_without_leftovers() {
     ];
     let mut work = SteerWork::<4, 2>::new();
     for g in &goals {
-        let fresh = rollout(&d, &p, &mut Lopsided, &st, &[0.0; 4], g).unwrap();
-        let reused = rollout_in(
-            &d,
-            &p,
+        let fresh = rollout(
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
             &mut Lopsided,
-            &st,
+            &[0.0; 4],
+            g,
+        )
+        .unwrap();
+        let reused = rollout_in(
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
+            &mut Lopsided,
             &[0.0; 4],
             g,
             &mut |_| true,
@@ -165,10 +197,12 @@ fn steer_work_is_reused_without_leftovers() {
         assert_eq!(reused.map(|r| r.clone()), Some(fresh));
     }
     let none = rollout_in(
-        &d,
-        &p,
+        &Steering {
+            robot: d,
+            prop: p,
+            settings: st,
+        },
         &mut Lopsided,
-        &st,
         &[0.0; 4],
         &[0.0; 4],
         &mut |_| true,
@@ -192,10 +226,12 @@ fn an_ensemble_keeps_its_best_members_rollout() {
     let mut work = SteerWork::<4, 2>::new();
     let mut run = |members: &mut [Short]| {
         rollout_ensemble_in(
-            &d,
-            &p,
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
             members,
-            &st,
             &[0.0; 4],
             &goal,
             &mut |_| true,
@@ -206,10 +242,12 @@ fn an_ensemble_keeps_its_best_members_rollout() {
     };
     let alone = |short: Real| {
         rollout(
-            &d,
-            &p,
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
             &mut Short { short, calls: 0 },
-            &st,
             &[0.0; 4],
             &goal,
         )
@@ -248,7 +286,8 @@ fn an_ensemble_keeps_its_best_members_rollout() {
         },
         p,
         st,
-    );
+    )
+    .unwrap();
     let many = (0..MAX_ENSEMBLE).map(|_| Short {
         short: 0.0,
         calls: 0,
@@ -262,7 +301,8 @@ fn an_ensemble_keeps_its_best_members_rollout() {
         },
         p,
         st,
-    );
+    )
+    .unwrap();
     let mut steer = steer
         .with_others([Short {
             short: 0.0,
@@ -306,7 +346,17 @@ fn steering_backwards_in_time_replays_from_the_start() {
             reversed,
             ..SteerSettings::default()
         };
-        rollout(&d, &p, &mut ShortAhead, &st, &[0.0; 4], &goal).unwrap()
+        rollout(
+            &Steering {
+                robot: d,
+                prop: p,
+                settings: st,
+            },
+            &mut ShortAhead,
+            &[0.0; 4],
+            &goal,
+        )
+        .unwrap()
     };
     // Forward the policy stops short; the reversed query (from the
     // goal back to the start, driven in reverse) it drives exactly, and
@@ -333,10 +383,12 @@ fn rollout_stops_at_the_goal() {
     let d = Dubins::default();
     let p = Propagator::default();
     let r = rollout(
-        &d,
-        &p,
+        &Steering {
+            robot: d,
+            prop: p,
+            settings: SteerSettings::default(),
+        },
         &mut BangBang,
-        &SteerSettings::default(),
         &[0.0; 4],
         &[4.0, 0.0, 0.0, 0.0],
     )
@@ -427,7 +479,17 @@ fn safety_filter_keeps_a_reckless_quadrotor_within_bounds() {
     let mut x = hover;
     let mut left = false;
     for _ in 0..100 {
-        x = policy_step(&q, &p, &mut Reckless, &onestep, &x, &goal).0;
+        x = policy_step(
+            &Steering {
+                robot: q,
+                prop: p,
+                settings: onestep,
+            },
+            &mut Reckless,
+            &x,
+            &goal,
+        )
+        .0;
         left |= !held(&x);
     }
     assert!(left, "{x:?}");
@@ -438,7 +500,16 @@ fn safety_filter_keeps_a_reckless_quadrotor_within_bounds() {
     let mut x = hover;
     let mut untouched = 0;
     for _ in 0..100 {
-        let (y, u) = policy_step(&q, &p, &mut Reckless, &onestep, &x, &goal);
+        let (y, u) = policy_step(
+            &Steering {
+                robot: q,
+                prop: p,
+                settings: onestep,
+            },
+            &mut Reckless,
+            &x,
+            &goal,
+        );
         assert!(held(&y), "{y:?}");
         untouched += (u == Reckless.control(&x, &goal)) as usize;
         x = y;
@@ -473,10 +544,12 @@ fn degenerate_queries_and_settings() {
     let d = Dubins::default();
     let p = Propagator::default();
     assert!(rollout(
-        &d,
-        &p,
+        &Steering {
+            robot: d,
+            prop: p,
+            settings: SteerSettings::default()
+        },
         &mut BangBang,
-        &SteerSettings::default(),
         &[1.0; 4],
         &[1.0; 4]
     )
@@ -510,7 +583,7 @@ fn refinement_only_toward_the_goal() {
             short: 0.5,
             calls: 0,
         };
-        let mut s = PolicySteer::new(d, pol, p, SteerSettings::default());
+        let mut s = PolicySteer::new(d, pol, p, SteerSettings::default()).unwrap();
         if mode > 0 {
             s = s.with_refine(refine);
         }
@@ -530,4 +603,23 @@ fn refinement_only_toward_the_goal() {
     }
     assert_eq!(miss(&goal, 2), miss(&goal, 1));
     assert_eq!(miss(&other, 2), miss(&other, 0));
+}
+
+#[test]
+fn policy_steer_refuses_settings_that_cannot_steer() {
+    let bad = SteerSettings {
+        mu: Real::NAN,
+        ..SteerSettings::default()
+    };
+    assert!(bad.validate().is_err());
+    let s = PolicySteer::<_, _, 4, 2>::new(
+        Dubins::default(),
+        Short {
+            short: 0.8,
+            calls: 0,
+        },
+        Propagator::default(),
+        bad,
+    );
+    assert!(s.is_err());
 }

@@ -20,9 +20,17 @@
 //!   as these markers, so a resumed run knows the pair was tried; they are
 //!   counted, never read as data.
 //!
-//! A record is written with one `write_all` and flushed; a crash can only
-//! leave a partial last record, which the reader detects (short length or
-//! checksum) and `--resume` truncates before continuing.
+//! A record is written with one `write_all`, and the file is flushed to disk
+//! (`fsync`) at most a second after a record (see [`Writer::append`]); a
+//! crash can only leave a partial last record, which the reader detects
+//! (short length or checksum) and `--resume` truncates before continuing.
+//! A record damaged anywhere else (a flipped bit on the disk) is skipped:
+//! the reader resynchronises on the next position where a length of this
+//! header's records and its checksum check out, keeps every good record
+//! after it and reports the bytes it skipped ([`Log::skipped`]); `--resume`
+//! leaves them in place and appends after the last good record, and
+//! `dataset merge` writes the good records alone. The header is written
+//! whole or not at all (a temporary file renamed into place).
 
 use crate::pairs::random_pair;
 use crate::robot::RobotKind;
@@ -31,8 +39,13 @@ use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 const MAGIC: &[u8; 8] = b"S3FDATA1";
+/// Largest state or control dimension a header may declare.
+const MAX_DIM: u32 = 64;
+/// Payload bytes of a failure record: kind, index, status.
+const FAILURE_LEN: usize = 1 + 8 + 1;
 
 /// What a dataset file holds.
 #[derive(Clone, Debug, PartialEq)]
@@ -200,7 +213,33 @@ impl Header {
             b.0.is_empty() && (0.0..0.5).contains(&h.velocity_margin),
             "corrupt header body"
         );
+        // Sizes a record's decoding loops over: with nx >= 1 every node costs
+        // payload bytes, so a hostile header cannot make the reader spin.
+        ensure!(
+            !h.robot.is_empty()
+                && (1..=MAX_DIM).contains(&h.nx)
+                && (1..=MAX_DIM).contains(&h.nu)
+                && h.nodes >= 1
+                && h.shards >= 1
+                && h.shard < h.shards,
+            "corrupt header: robot {:?}, nx {}, nu {}, nodes {}, shard {} of {}",
+            h.robot,
+            h.nx,
+            h.nu,
+            h.nodes,
+            h.shard,
+            h.shards
+        );
         Ok((h, 8 + 4 + len + 4))
+    }
+
+    /// Payload bytes of an optimum record under this header (`None` if it
+    /// does not fit a `usize`).
+    fn optimum_len(&self) -> Option<usize> {
+        let (nx, nu, n) = (self.nx as usize, self.nu as usize, self.nodes as usize);
+        let per_node = nx.checked_add(nu)?;
+        let values = n.checked_mul(per_node)?.checked_add(2 * nx)?;
+        values.checked_mul(8)?.checked_add(1 + 8 + 8)
     }
 
     /// Whether two shards belong to one dataset.
@@ -292,51 +331,127 @@ fn decode_entry(h: &Header, p: &[u8]) -> Result<Entry> {
     }
 }
 
-/// A dataset file read back: header, good entries, and where the good
-/// part ends (a crash leaves a torn tail after it).
+/// A stretch of a dataset file between good records that holds no valid
+/// record (damaged bytes): skipped by the reader.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Skipped {
+    /// Byte offset of the stretch in the file.
+    pub offset: u64,
+    /// Its length in bytes.
+    pub bytes: u64,
+}
+
+/// A dataset file read back: header, good entries, what was skipped, and
+/// where the good part ends (a crash leaves a torn tail after it).
+#[derive(Clone, Debug)]
 pub struct Log {
     /// The header.
     pub header: Header,
     /// Valid entries in file order.
     pub entries: Vec<Entry>,
-    /// Byte length of the valid prefix.
+    /// Byte offset just past the last valid record: where appends go.
     pub valid_len: u64,
-    /// Bytes after the valid prefix (a torn or corrupt tail).
+    /// Bytes after the last valid record (a torn tail: an interrupted
+    /// write, or a damaged last record).
     pub tail_bytes: u64,
+    /// Damaged stretches between valid records, in file order.
+    pub skipped: Vec<Skipped>,
 }
 
-/// Read a dataset file, stopping at the first torn or corrupt record.
+impl Log {
+    /// Bytes of all skipped stretches.
+    pub fn skipped_bytes(&self) -> u64 {
+        self.skipped.iter().map(|s| s.bytes).sum()
+    }
+
+    /// Records the skipped stretches held, estimated from their lengths
+    /// (one at least per stretch: a damaged record is one stretch).
+    pub fn skipped_records(&self) -> u64 {
+        let full = self.header.optimum_len().map_or(u64::MAX, |n| n as u64 + 8);
+        self.skipped
+            .iter()
+            .map(|s| s.bytes.div_ceil(full).max(1))
+            .sum()
+    }
+
+    /// What to tell the user about skipped damage in `path`, if any.
+    pub fn warning(&self, path: &Path) -> Option<String> {
+        (!self.skipped.is_empty()).then(|| {
+            format!(
+                "{}: skipped {} damaged byte(s) in {} stretch(es) (about {} record(s), first at byte {}); the {} good records around them are kept (`s3f dataset merge` writes them alone)",
+                path.display(),
+                self.skipped_bytes(),
+                self.skipped.len(),
+                self.skipped_records(),
+                self.skipped[0].offset,
+                self.entries.len()
+            )
+        })
+    }
+}
+
+/// The record starting at `pos`, if its length is one this header's
+/// records have, its checksum matches and it decodes; and where it ends.
+fn record_at(h: &Header, bytes: &[u8], pos: usize) -> Option<(Entry, usize)> {
+    let body = pos.checked_add(4)?;
+    let len = u32::from_le_bytes(bytes.get(pos..body)?.try_into().ok()?) as usize;
+    if len != FAILURE_LEN && Some(len) != h.optimum_len() {
+        return None;
+    }
+    let crc_at = body.checked_add(len)?;
+    let end = crc_at.checked_add(4)?;
+    let p = bytes.get(body..crc_at)?;
+    let crc = u32::from_le_bytes(bytes.get(crc_at..end)?.try_into().ok()?);
+    if crc32fast::hash(p) != crc {
+        return None;
+    }
+    Some((decode_entry(h, p).ok()?, end))
+}
+
+/// Read a dataset file's bytes: the header (an error if it is damaged),
+/// then every valid record, skipping damaged stretches between them.
+pub fn parse_log(bytes: &[u8]) -> Result<Log> {
+    let (header, start) = Header::decode(bytes)?;
+    let mut entries = Vec::new();
+    let mut skipped = Vec::new();
+    let (mut pos, mut good_end) = (start, start);
+    while pos < bytes.len() {
+        if let Some((e, end)) = record_at(&header, bytes, pos) {
+            entries.push(e);
+            pos = end;
+            good_end = end;
+            continue;
+        }
+        // Resynchronise: the next position where a record checks out. Only
+        // the two record lengths of this header are candidates, so damaged
+        // bytes cost a comparison each, a checksum only where a length fits.
+        let next =
+            (pos + 1..bytes.len()).find_map(|q| record_at(&header, bytes, q).map(|r| (q, r)));
+        let Some((q, (e, end))) = next else { break };
+        skipped.push(Skipped {
+            offset: pos as u64,
+            bytes: (q - pos) as u64,
+        });
+        entries.push(e);
+        pos = end;
+        good_end = end;
+    }
+    Ok(Log {
+        header,
+        entries,
+        valid_len: good_end as u64,
+        tail_bytes: (bytes.len() - good_end) as u64,
+        skipped,
+    })
+}
+
+/// Read a dataset file: see [`parse_log`].
 pub fn read_log(path: &Path) -> Result<Log> {
     let mut bytes = Vec::new();
     File::open(path)
         .with_context(|| format!("cannot open {}", path.display()))?
         .read_to_end(&mut bytes)?;
-    let (header, mut pos) =
-        Header::decode(&bytes).with_context(|| format!("{}", path.display()))?;
-    let mut entries = Vec::new();
-    while pos + 4 <= bytes.len() {
-        let len = u32::from_le_bytes(bytes[pos..pos + 4].try_into()?) as usize;
-        let end = pos + 4 + len + 4;
-        if end > bytes.len() {
-            break;
-        }
-        let p = &bytes[pos + 4..pos + 4 + len];
-        let crc = u32::from_le_bytes(bytes[pos + 4 + len..end].try_into()?);
-        if crc32fast::hash(p) != crc {
-            break;
-        }
-        match decode_entry(&header, p) {
-            Ok(e) => entries.push(e),
-            Err(_) => break,
-        }
-        pos = end;
-    }
-    Ok(Log {
-        header,
-        entries,
-        valid_len: pos as u64,
-        tail_bytes: (bytes.len() - pos) as u64,
-    })
+    parse_log(&bytes).with_context(|| format!("{}", path.display()))
 }
 
 /// The file of shard `i` of `n` in `dir`.
@@ -348,12 +463,32 @@ pub fn shard_path(dir: &Path, i: u32, n: u32) -> PathBuf {
 pub struct Writer {
     file: File,
     header: Header,
+    /// What the resumed file held that was not kept or not read.
+    resumed: Option<Resumed>,
+    /// Longest time an appended record waits for `fsync`.
+    sync_every: Option<Duration>,
+    last_sync: Instant,
 }
 
+/// What `--resume` found in the file it continues.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Resumed {
+    /// Torn tail bytes cut off (an interrupted write).
+    pub cut_bytes: u64,
+    /// Damaged stretches between good records, left in place and skipped.
+    pub skipped: Vec<Skipped>,
+    /// The reader's warning about them, if any.
+    pub warning: Option<String>,
+}
+
+/// How often appended records are forced to disk by default.
+pub const SYNC_EVERY: Duration = Duration::from_secs(1);
+
 impl Writer {
-    /// Create a new shard file (refusing to overwrite), or with `resume`
-    /// reopen an existing one: its torn tail is cut off and the indices it
-    /// already holds are returned so they are not solved again.
+    /// Create a new shard file (refusing to overwrite; its header is written
+    /// whole or not at all), or with `resume` reopen an existing one: its
+    /// torn tail (and only that: never a good record) is cut off and the
+    /// indices it already holds are returned so they are not solved again.
     pub fn open(path: &Path, header: Header, resume: bool) -> Result<(Writer, Vec<u64>)> {
         if path.exists() {
             ensure!(
@@ -369,41 +504,85 @@ impl Writer {
                 log.header
             );
             let file = OpenOptions::new().write(true).open(path)?;
-            file.set_len(log.valid_len)?;
-            let mut w = Writer { file, header };
+            if log.tail_bytes > 0 {
+                file.set_len(log.valid_len)?;
+                file.sync_all()?;
+            }
+            let resumed = Resumed {
+                cut_bytes: log.tail_bytes,
+                skipped: log.skipped.clone(),
+                warning: log.warning(path),
+            };
+            let mut w = Writer::over(file, header, Some(resumed));
             w.file.seek(SeekFrom::End(0))?;
             let done = log.entries.iter().map(Entry::index).collect();
             return Ok((w, done));
         }
         if let Some(d) = path.parent() {
-            std::fs::create_dir_all(d)?;
+            if !d.as_os_str().is_empty() {
+                std::fs::create_dir_all(d)?;
+            }
         }
-        let mut file = OpenOptions::new().write(true).create_new(true).open(path)?;
-        file.write_all(&header.encode())?;
-        file.sync_all()?;
-        Ok((Writer { file, header }, Vec::new()))
+        crate::io::atomic_write_new(path, &header.encode())
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        let mut file = OpenOptions::new().append(true).open(path)?;
+        file.seek(SeekFrom::End(0))?;
+        Ok((Writer::over(file, header, None), Vec::new()))
     }
 
-    /// Append one entry (one write, then flushed to the OS).
+    fn over(file: File, header: Header, resumed: Option<Resumed>) -> Writer {
+        Writer {
+            file,
+            header,
+            resumed,
+            sync_every: Some(SYNC_EVERY),
+            last_sync: Instant::now(),
+        }
+    }
+
+    /// With a resumed file: what was cut or skipped in it.
+    pub fn resumed(&self) -> Option<&Resumed> {
+        self.resumed.as_ref()
+    }
+
+    /// Force records to disk at most `every` after they are appended
+    /// (`None`: only at [`Writer::sync`]; zero: after every record).
+    pub fn sync_every(&mut self, every: Option<Duration>) {
+        self.sync_every = every;
+    }
+
+    /// Append one entry: one write, handed to the OS at once (it survives a
+    /// kill of the process), and forced to disk (it survives a power loss)
+    /// when the last `fsync` is older than the sync interval (one second by
+    /// default, see [`Writer::sync_every`]).
     pub fn append(&mut self, e: &Entry) -> Result<()> {
         if let Entry::Optimum(r) = e {
             ensure!(
                 r.start.len() == self.header.nx as usize
+                    && r.goal.len() == self.header.nx as usize
                     && r.x.len() == self.header.nodes as usize
-                    && r.u
-                        .first()
-                        .is_none_or(|u| u.len() == self.header.nu as usize),
+                    && r.u.len() == self.header.nodes as usize
+                    && r.x.iter().all(|x| x.len() == self.header.nx as usize)
+                    && r.u.iter().all(|u| u.len() == self.header.nu as usize),
                 "record shape does not match the header"
             );
         }
         self.file.write_all(&encode_entry(e))?;
         self.file.flush()?;
+        if self
+            .sync_every
+            .is_some_and(|every| self.last_sync.elapsed() >= every)
+        {
+            self.sync()?;
+        }
         Ok(())
     }
 
     /// Force the data to disk.
     pub fn sync(&mut self) -> Result<()> {
-        Ok(self.file.sync_data()?)
+        self.file.sync_data()?;
+        self.last_sync = Instant::now();
+        Ok(())
     }
 }
 
@@ -431,6 +610,10 @@ pub struct Stats {
     pub files: usize,
     /// Bytes of torn tails seen.
     pub tail_bytes: u64,
+    /// Damaged bytes skipped between good records.
+    pub skipped_bytes: u64,
+    /// The reader's warnings about them, one per damaged file.
+    pub warnings: Vec<String>,
     /// Pairs the headers promise, summed over the seeds present.
     pub count: u64,
     /// Distinct (seed, index) pairs present.
@@ -461,6 +644,8 @@ pub fn stats(dir: &Path) -> Result<Stats> {
         let log = read_log(&f)?;
         s.files += 1;
         s.tail_bytes += log.tail_bytes;
+        s.skipped_bytes += log.skipped_bytes();
+        s.warnings.extend(log.warning(&f));
         promised.insert(log.header.seed, log.header.count);
         for e in &log.entries {
             seen.insert((log.header.seed, e.index()));
@@ -479,10 +664,30 @@ pub fn stats(dir: &Path) -> Result<Stats> {
     Ok(s)
 }
 
+/// A merge's result.
+#[derive(Clone, Debug)]
+pub struct Merged {
+    /// Entries written.
+    pub entries: usize,
+    /// The merged file's header.
+    pub header: Header,
+    /// The reader's warnings about damaged inputs (their damaged stretches
+    /// are left out of the output).
+    pub warnings: Vec<String>,
+}
+
 /// Join shard files into `out/shard-0-of-1.s3fd`: headers must agree, every
 /// index may appear once (a duplicate with different content is an error),
-/// entries are written in index order.
+/// entries are written in index order. Returns the entry count and header;
+/// [`merge_all`] also returns the warnings about damaged inputs.
 pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(usize, Header)> {
+    merge_all(inputs, out).map(|m| (m.entries, m.header))
+}
+
+/// [`merge`], with the warnings. The output is written whole or not at all
+/// (a temporary file, synced, renamed into place): a crash leaves no partial
+/// file to refuse on the next run.
+pub fn merge_all(inputs: &[PathBuf], out: &Path) -> Result<Merged> {
     let mut files = Vec::new();
     for p in inputs {
         if p.is_dir() {
@@ -494,8 +699,10 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(usize, Header)> {
     ensure!(!files.is_empty(), "no dataset files to merge");
     let mut header: Option<Header> = None;
     let mut all: BTreeMap<u64, Entry> = BTreeMap::new();
+    let mut warnings = Vec::new();
     for f in &files {
         let log = read_log(f)?;
+        warnings.extend(log.warning(f));
         match &header {
             None => header = Some(log.header.clone()),
             Some(h) => ensure!(
@@ -520,12 +727,18 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(usize, Header)> {
     h.shards = 1;
     let path = shard_path(out, 0, 1);
     ensure!(!path.exists(), "{} exists", path.display());
-    let (mut w, _) = Writer::open(&path, h.clone(), false)?;
+    let mut bytes = h.encode();
     for e in all.values() {
-        w.append(e)?;
+        bytes.extend(encode_entry(e));
     }
-    w.sync()?;
-    Ok((all.len(), h))
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    crate::io::atomic_write_new(&path, &bytes)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(Merged {
+        entries: all.len(),
+        header: h,
+        warnings,
+    })
 }
 
 /// Where a dataset's pairs come from.
@@ -558,211 +771,7 @@ pub fn todo(source: Source<'_>, h: &Header, done: &[u64]) -> Vec<(u64, crate::pa
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
+mod tests;
 
-    fn header() -> Header {
-        Header {
-            robot: "dubins".into(),
-            nx: 4,
-            nu: 2,
-            nodes: 3,
-            seed: 1,
-            count: 10,
-            shard: 0,
-            shards: 2,
-            velocity_margin: 0.0,
-        }
-    }
-
-    fn rec(i: u64) -> Entry {
-        Entry::Optimum(Record {
-            index: i,
-            tf: 1.5 + i as f64,
-            start: vec![0.0, 1.0, 2.0, 3.0],
-            goal: vec![4.0, 5.0, 6.0, 7.0],
-            x: vec![vec![0.5; 4]; 3],
-            u: vec![vec![-0.5; 2]; 3],
-        })
-    }
-
-    #[test]
-    fn round_trip_torn_tail_and_resume() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = shard_path(dir.path(), 0, 2);
-        let (mut w, done) = Writer::open(&p, header(), false).unwrap();
-        assert!(done.is_empty());
-        w.append(&rec(0)).unwrap();
-        w.append(&Entry::Failure {
-            index: 2,
-            status: "infeasible",
-        })
-        .unwrap();
-        w.append(&rec(4)).unwrap();
-        drop(w);
-        // Tear the last record as a kill -9 mid-write would.
-        let len = std::fs::metadata(&p).unwrap().len();
-        OpenOptions::new()
-            .write(true)
-            .open(&p)
-            .unwrap()
-            .set_len(len - 5)
-            .unwrap();
-        let log = read_log(&p).unwrap();
-        assert_eq!(
-            log.entries,
-            vec![
-                rec(0),
-                Entry::Failure {
-                    index: 2,
-                    status: "infeasible"
-                }
-            ]
-        );
-        assert!(log.tail_bytes > 0);
-        assert!(
-            Writer::open(&p, header(), false).is_err(),
-            "no silent overwrite"
-        );
-        let other = Header {
-            nodes: 9,
-            ..header()
-        };
-        assert!(Writer::open(&p, other, true).is_err(), "no mixing settings");
-        let margin = Header {
-            velocity_margin: 0.1,
-            ..header()
-        };
-        assert!(
-            Writer::open(&p, margin.clone(), true).is_err(),
-            "no mixing velocity margins"
-        );
-        assert!(!header().compatible(&margin));
-        let (mut w, done) = Writer::open(&p, header(), true).unwrap();
-        assert_eq!(done, vec![0, 2]);
-        assert_eq!(
-            todo(Source::Random(RobotKind::Dubins), &header(), &done)
-                .iter()
-                .map(|t| t.0)
-                .collect::<Vec<_>>(),
-            vec![4, 6, 8]
-        );
-        w.append(&rec(4)).unwrap();
-        drop(w);
-        let log = read_log(&p).unwrap();
-        assert_eq!(log.entries.len(), 3);
-        assert_eq!(log.tail_bytes, 0);
-    }
-
-    #[test]
-    fn velocity_margin_is_an_optional_trailing_field() {
-        let plain = header().encode();
-        let (h, n) = Header::decode(&plain).unwrap();
-        assert_eq!((h, n), (header(), plain.len()));
-        let m = Header {
-            velocity_margin: 0.1,
-            ..header()
-        };
-        let bytes = m.encode();
-        assert_eq!(bytes.len(), plain.len() + 8, "written only when non-zero");
-        assert_eq!(Header::decode(&bytes).unwrap().0, m);
-        let bad = Header {
-            velocity_margin: 0.7,
-            ..header()
-        };
-        assert!(
-            Header::decode(&bad.encode()).is_err(),
-            "margin out of range"
-        );
-    }
-
-    #[test]
-    fn corruption_is_detected() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = shard_path(dir.path(), 0, 2);
-        let (mut w, _) = Writer::open(&p, header(), false).unwrap();
-        w.append(&rec(0)).unwrap();
-        w.append(&rec(2)).unwrap();
-        drop(w);
-        let mut b = std::fs::read(&p).unwrap();
-        let n = b.len();
-        b[n - 20] ^= 0xff; // inside the second record's payload
-        std::fs::write(&p, &b).unwrap();
-        assert_eq!(read_log(&p).unwrap().entries, vec![rec(0)]);
-        b[3] = b'X';
-        std::fs::write(&p, &b).unwrap();
-        assert!(read_log(&p).is_err(), "bad magic");
-    }
-
-    #[test]
-    fn stats_keys_pairs_by_seed_and_index() {
-        // Two runs side by side (seeds 1 and 2, same indices) and the second
-        // shard of run 1: 3 + 2 distinct pairs of 10 + 10 promised.
-        let dir = tempfile::tempdir().unwrap();
-        let d = dir.path();
-        let (mut a, _) = Writer::open(&shard_path(d, 0, 2), header(), false).unwrap();
-        a.append(&rec(0)).unwrap();
-        a.append(&rec(2)).unwrap();
-        let one = Header {
-            shard: 1,
-            ..header()
-        };
-        let (mut b, _) = Writer::open(&shard_path(d, 1, 2), one, false).unwrap();
-        b.append(&rec(1)).unwrap();
-        let two = Header {
-            seed: 2,
-            shards: 1,
-            ..header()
-        };
-        let (mut c, _) = Writer::open(&d.join("seed2.s3fd"), two, false).unwrap();
-        c.append(&rec(0)).unwrap();
-        c.append(&rec(2)).unwrap();
-        drop((a, b, c));
-        let s = stats(d).unwrap();
-        assert_eq!((s.files, s.distinct, s.count, s.seeds), (3, 5, 20, 2));
-        assert_eq!(s.by_status["converged"], 5);
-    }
-
-    #[test]
-    fn merge_joins_shards_and_refuses_conflicts() {
-        let dir = tempfile::tempdir().unwrap();
-        let d = dir.path();
-        let (mut a, _) = Writer::open(&shard_path(&d.join("a"), 0, 2), header(), false).unwrap();
-        a.append(&rec(0)).unwrap();
-        a.append(&rec(2)).unwrap();
-        let (mut b, _) = Writer::open(
-            &shard_path(&d.join("b"), 1, 2),
-            Header {
-                shard: 1,
-                ..header()
-            },
-            false,
-        )
-        .unwrap();
-        b.append(&rec(1)).unwrap();
-        b.append(&Entry::Failure {
-            index: 3,
-            status: "max_iterations",
-        })
-        .unwrap();
-        drop((a, b));
-        let (n, h) = merge(&[d.join("a"), d.join("b")], &d.join("m")).unwrap();
-        assert_eq!((n, h.shards), (4, 1));
-        let s = stats(&d.join("m")).unwrap();
-        assert_eq!(s.by_status["converged"], 3);
-        assert_eq!(s.by_status["max_iterations"], 1);
-        let log = read_log(&shard_path(&d.join("m"), 0, 1)).unwrap();
-        assert_eq!(
-            log.entries.iter().map(Entry::index).collect::<Vec<_>>(),
-            vec![0, 1, 2, 3]
-        );
-        let (mut c, _) = Writer::open(&shard_path(&d.join("c"), 0, 2), header(), false).unwrap();
-        let mut bad = rec(0);
-        if let Entry::Optimum(r) = &mut bad {
-            r.tf = 99.0;
-        }
-        c.append(&bad).unwrap();
-        drop(c);
-        assert!(merge(&[d.join("a"), d.join("c")], &d.join("m2")).is_err());
-    }
-}
+#[cfg(test)]
+mod fuzz;

@@ -1,0 +1,239 @@
+//! The firmware's memory, per robot: the exact planner and steering types
+//! the Cortex-M4F firmware (`firmware-sim/mcu`) places in its statics, the
+//! budget they must fit (a 1024-node S3F-RRT* with its steering scratch and
+//! stack in 192 KiB for the car and the trailer, of the 256 KiB of an
+//! nRF52840), and a table of what each part takes.
+//!
+//! Why here: the firmware binary, the host tests that fly the loop with
+//! it and the test that checks the budget use the same declarations (and
+//! [`planner`], which builds the planner the same way for all of them), so
+//! the table cannot drift from what is flashed.
+
+use crate::boot::Armed;
+use crate::replan::Lent;
+use core::cell::RefCell;
+use s3f_core::edge::{Controls, RegenPool};
+use s3f_core::planner::{Problem, RrtStarSettings, StarMemory, StarNode, SteerRrtStar};
+use s3f_core::policy::MlpPolicy;
+use s3f_core::robot::{Dubins, Dynamics, Trailer};
+use s3f_core::spatial::SpatialIndex;
+use s3f_core::steer::refine::RefineWork;
+use s3f_core::steer::{PolicySteer, SteerSettings, SteerWork};
+use s3f_core::tree::Tree;
+use s3f_core::verify::{Path, MAX_LEGS};
+use s3f_core::{Error, Real};
+
+/// Tree nodes of the firmware's S3F-RRT*.
+pub const NODES: usize = 1024;
+
+/// RAM the planner, its steering and the stack may take for the car and
+/// the trailer: 192 KiB of the chip's 256 KiB (the rest holds the loop,
+/// the map and the firmware's own statics).
+pub const BUDGET_2D: usize = 192 * 1024;
+
+/// Stack the firmware reserves for the planner's call chain: the
+/// high-water mark measured by stack painting on the emulated chip
+/// (`firmware-sim/mcu` logs it and faults when it is exceeded), rounded up.
+pub const STACK_RESERVE: usize = 28 * 1024;
+
+/// The forward pass the firmware checks at boot (normalised Q12 inputs)
+/// on the flashed `models/dubins-fixed.s3f`...
+pub const BOOT_CHECK_INPUT: [i16; 6] = [4096, -2048, 1000, 3000, -4000, 123];
+/// ...and its outputs (Q12), from the portable kernel on the host: the chip
+/// runs the DSP kernel and must agree bit for bit.
+pub const BOOT_CHECK_OUTPUT: [i16; 2] = [-4486, -1454];
+
+/// S3F's steering as the firmware holds it: `PolicySteer` over the
+/// fixed-point policy, unrefined, its rollouts' scratch [`Lent`] from
+/// [`Onboard`] (so the steering function itself is a few hundred bytes,
+/// and no refinement scratch is held).
+pub type FwSteer<'m, D, const NX: usize, const NU: usize> =
+    PolicySteer<D, MlpPolicy<'m, 'static, D>, NX, NU, Lent<'m, SteerWork<NX, NU>>>;
+
+/// The planner's large state: the tree of `NODES` nodes, its edges kept
+/// as what regenerates them, the index, the paths and two edges' controls.
+pub type FwMemory<const NX: usize, const NU: usize> =
+    StarMemory<NX, NU, NODES, RegenPool<NX, NODES>>;
+
+/// The firmware's S3F-RRT* over memory lent from [`Onboard`], on a map of
+/// lifetime `'a`.
+pub type FwPlanner<'a, 'm, D, const NX: usize, const NU: usize> = SteerRrtStar<
+    'a,
+    D,
+    FwSteer<'m, D, NX, NU>,
+    NX,
+    NU,
+    NODES,
+    0,
+    RegenPool<NX, NODES>,
+    Lent<'m, FwMemory<NX, NU>>,
+>;
+
+/// The car's memory.
+pub type CarMemory = FwMemory<4, 2>;
+/// The car's planner.
+pub type CarPlanner<'a, 'm> = FwPlanner<'a, 'm, Dubins, 4, 2>;
+/// The trailer's memory.
+pub type TrailerMemory = FwMemory<5, 2>;
+/// The trailer's planner.
+pub type TrailerPlanner<'a, 'm> = FwPlanner<'a, 'm, Trailer, 5, 2>;
+
+/// Everything large the onboard planning holds, in cells: the loop's
+/// planner borrows them ([`Lent`]) for as long as it lives, and a replan
+/// (which drops the planner first) borrows them again. `const`, so that a
+/// firmware places it in a static initialised at compile time: nothing of
+/// its size is ever built on the stack.
+pub struct Onboard<const NX: usize, const NU: usize> {
+    /// The planner's memory.
+    pub planner: RefCell<FwMemory<NX, NU>>,
+    /// The rollouts' scratch.
+    pub steer: RefCell<SteerWork<NX, NU>>,
+}
+
+impl<const NX: usize, const NU: usize> Onboard<NX, NU> {
+    /// Empty memory.
+    pub const fn new() -> Self {
+        Self {
+            planner: RefCell::new(StarMemory::with_edges(RegenPool::new())),
+            steer: RefCell::new(SteerWork::new()),
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> Default for Onboard<NX, NU> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The rollout settings S3F-RRT* steers with onboard: the model's, at
+/// most `max_steps` per call, the reward's bonus inside 0.9 `r_error` (the
+/// planner keeps an edge only if it ends within `r_error` of its target);
+/// the same as the host's `s3f plan --planner s3f-rrt*`.
+pub fn planner_steer(model: SteerSettings, r_error: Real, max_steps: u16) -> SteerSettings {
+    SteerSettings {
+        steps: model.steps.min(max_steps.max(1)),
+        mu: 0.9 * r_error,
+        beta: model.beta.max(10.0),
+        ..model
+    }
+}
+
+/// The firmware's planner for `problem`: S3F-RRT* steered by the armed
+/// model under `steer`, in `memory` (refused while another planner holds
+/// it: drop that one first).
+pub fn planner<'a, 'm, D: Dynamics<NX, NU> + Copy, const NX: usize, const NU: usize>(
+    armed: &'m Armed<D>,
+    problem: Problem<'a, D, NX, NU>,
+    steer: SteerSettings,
+    settings: RrtStarSettings,
+    memory: &'m Onboard<NX, NU>,
+) -> Result<FwPlanner<'a, 'm, D, NX, NU>, Error> {
+    let steer = armed.steer_in(steer, Lent::new(&memory.steer)?)?;
+    SteerRrtStar::with_memory(problem, steer, settings, Lent::new(&memory.planner)?)
+}
+
+/// Bytes each part of one robot's planning takes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MemoryTable {
+    /// The robot.
+    pub robot: &'static str,
+    /// The tree's nodes (state, cost, edge handle, links).
+    pub tree: usize,
+    /// The edges (what regenerates each).
+    pub edges: usize,
+    /// The spatial index over the nodes.
+    pub index: usize,
+    /// Two edges' controls (the one steered, the best of an iteration).
+    pub edge_buffers: usize,
+    /// The best path and the candidate extracted beside it.
+    pub paths: usize,
+    /// The planner's memory (the parts above).
+    pub memory: usize,
+    /// The planner itself (problem, steering function, counters).
+    pub planner: usize,
+    /// Of which the steering function (`PolicySteer` without its scratch).
+    pub steer: usize,
+    /// The rollouts' scratch memory.
+    pub steering_scratch: usize,
+    /// Refinement's scratch memory: none, refinement is off onboard
+    /// (`RefineWork` would take [`MemoryTable::refine_work`]).
+    pub refinement_scratch: usize,
+    /// What refinement's scratch would take if configured.
+    pub refine_work: usize,
+    /// Stack reserved ([`STACK_RESERVE`]).
+    pub stack: usize,
+    /// What must fit the budget: memory, planner, steering scratch, stack.
+    pub total: usize,
+    /// The budget.
+    pub budget: usize,
+}
+
+impl MemoryTable {
+    /// The table of robot `D` under the firmware's types.
+    pub fn of<D: Dynamics<NX, NU> + 'static, const NX: usize, const NU: usize>(
+        budget: usize,
+    ) -> Self {
+        use core::mem::size_of;
+        let memory = size_of::<FwMemory<NX, NU>>();
+        let planner = size_of::<FwPlanner<'static, 'static, D, NX, NU>>();
+        let steering_scratch = size_of::<SteerWork<NX, NU>>();
+        Self {
+            robot: D::NAME,
+            tree: size_of::<Tree<StarNode<NX>, NODES>>(),
+            edges: size_of::<RegenPool<NX, NODES>>(),
+            index: size_of::<SpatialIndex<NODES>>(),
+            edge_buffers: 2 * size_of::<Controls<NU>>(),
+            paths: 2 * size_of::<Path<NX, NU, MAX_LEGS>>(),
+            memory,
+            planner,
+            steer: size_of::<FwSteer<'static, D, NX, NU>>(),
+            steering_scratch,
+            refinement_scratch: 0,
+            refine_work: size_of::<RefineWork<NX, NU>>(),
+            stack: STACK_RESERVE,
+            total: memory + planner + steering_scratch + STACK_RESERVE,
+            budget,
+        }
+    }
+
+    /// The tables of the robots the firmware plans for.
+    pub fn all() -> [Self; 2] {
+        [
+            Self::of::<Dubins, 4, 2>(BUDGET_2D),
+            Self::of::<Trailer, 5, 2>(BUDGET_2D),
+        ]
+    }
+
+    /// Whether the total fits the budget.
+    pub fn fits(&self) -> bool {
+        self.total <= self.budget
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_boot_check_is_the_portable_kernels_forward_pass() {
+        #[repr(C, align(4))]
+        struct Flash<T: ?Sized>(T);
+        static BLOB: &Flash<[u8]> = &Flash(*include_bytes!("../../models/dubins-fixed.s3f"));
+        let m = s3f_core::policy::load_model::<Dubins, 4, 2>(&BLOB.0).unwrap();
+        assert!(m.mlp.is_none(), "the firmware's blob is fixed-point only");
+        let mut y = [0i16; 2];
+        m.mlp_q.forward(&BOOT_CHECK_INPUT, &mut y).unwrap();
+        assert_eq!(y, BOOT_CHECK_OUTPUT);
+    }
+
+    #[test]
+    fn the_firmware_fits_its_budget() {
+        for t in MemoryTable::all() {
+            assert!(t.fits(), "{t:?}");
+            // The parts are the planner's and the steering's own.
+            assert!(t.tree + t.edges + t.index + t.edge_buffers + t.paths <= t.memory);
+            assert!(t.steer < t.planner && t.planner < 2048, "{t:?}");
+        }
+    }
+}
