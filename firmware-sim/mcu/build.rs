@@ -13,9 +13,11 @@ use std::path::{Path, PathBuf};
 /// picks another at build time.
 const GRID: usize = 5;
 const GRID_TRAILER: usize = 0;
-/// Columns the trailer starts and ends inside the edges: its hitched
-/// trailer reaches behind the tractor, and beyond the grid counts as an
-/// obstacle.
+/// Columns the robot starts and ends inside the grid's edges (beyond the
+/// grid counts as an obstacle): the car one, so that its disc is not 2 cm
+/// from the edge while the noisy onboard plant holds it at rest; the
+/// trailer two, as its hitched trailer reaches behind the tractor.
+const CAR_MARGIN: usize = 1;
 const TRAILER_MARGIN: usize = 2;
 
 fn main() {
@@ -33,12 +35,22 @@ fn main() {
         Err(_) if trailer => GRID_TRAILER,
         Err(_) => GRID,
     };
-    let margin = if trailer { TRAILER_MARGIN } else { 0 };
+    let margin = if trailer { TRAILER_MARGIN } else { CAR_MARGIN };
     let barn = manifest.join("../../maps/barn");
     let cells = read_grid(&barn.join(format!("grid_{grid}.txt")));
     let path = read_path(&barn.join(format!("path_files/path_{grid}.npy")));
-    let (first, last) = (path[0], path[path.len() - 1]);
-    let (first, last) = ((first.0, first.1 + margin), (last.0, last.1 - margin));
+    // The reference path's first cell `margin` columns in from the left
+    // edge, and its last `margin` columns in from the right: free cells.
+    let inside = |&&(_, c): &&(usize, usize)| c >= margin && c + margin < 30;
+    let first = *path
+        .iter()
+        .find(inside)
+        .expect("a path cell inside the margin");
+    let last = *path
+        .iter()
+        .rev()
+        .find(inside)
+        .expect("a path cell inside the margin");
 
     let mut src = String::new();
     writeln!(
@@ -59,13 +71,13 @@ fn main() {
     .unwrap();
     writeln!(
         src,
-        "/// (row, col) of the reference path's first cell (column 0)."
+        "/// (row, col) of the reference path's first cell {margin} columns in from the left edge."
     )
     .unwrap();
     writeln!(src, "pub const START_CELL: (usize, usize) = {first:?};").unwrap();
     writeln!(
         src,
-        "/// (row, col) of the reference path's last cell (column 29)."
+        "/// (row, col) of the reference path's last cell {margin} columns in from the right edge."
     )
     .unwrap();
     writeln!(src, "pub const GOAL_CELL: (usize, usize) = {last:?};").unwrap();

@@ -35,7 +35,13 @@
 //!
 //! The loop is generic over the planner (any s3f-core planner behind
 //! [`replan::Replan`]), the robot (any [`stop::SafeStop`]) and the plant
-//! ([`plant::Plant`]). [`plant::SimPlant`] is a plant for the host (and an
+//! ([`plant::Plant`]). The firmware's own planner is
+//! [`memory::planner`]: S3F-RRT* of 1024 nodes whose edges are kept as
+//! what regenerates them, its memory and its steering scratch
+//! [`replan::Lent`] from one [`memory::Onboard`] (a static on the chip),
+//! rebuilt in place on each replan by [`replan::Rebuild`]; the Cortex-M4F
+//! binary in `firmware-sim/mcu` runs this loop with it, and so does the
+//! host's zero-heap test. [`plant::SimPlant`] is a plant for the host (and an
 //! onboard model for the chip): the robot's dynamics with seeded process
 //! noise, actuator gain error and noise, and occasional pushes, judged at
 //! every RK4 sub-step against the world's map. [`MockClock`] makes tests

@@ -1,25 +1,24 @@
 //! The s3f firmware for a Cortex-M4F with the budget of an nRF52840 (1 MiB
 //! flash, 256 KiB RAM; `memory.x`): boot the flashed fixed-point model of
-//! the car (default) or of the trailer (feature `trailer`) (CRC, robot,
-//! sizes), plan across a real BARN grid with S3F-RRT*
-//! (s3f-core's `SteerRrtStar` steered by `PolicySteer` in fixed point,
-//! unrefined, its scratch in a static),
-//! execute the plan on an onboard plant model (RK4 of the same dynamics,
-//! every step checked against the map) and exit through semihosting with
-//! status 0 only after a verified arrival in the goal region. Every failure
-//! is a fault code in the log and a failing exit, never a panic.
+//! the car (default) or of the trailer (feature `trailer`) with
+//! `firmware_sim::boot::arm` (CRC, robot, sizes, control period), then run
+//! the same onboard loop the host tests fly (`firmware_sim::Firmware`,
+//! `no_std`, no allocator): plan across a real BARN grid with S3F-RRT*
+//! (`firmware_sim::memory::planner`: `PolicySteer` in fixed point,
+//! unrefined, its memory in a static), a fixed number of planner
+//! iterations per tick with deadline accounting, then track the plan
+//! closed loop on an onboard plant model (`firmware_sim::plant::SimPlant`:
+//! RK4 of the same dynamics with seeded noise, judged against the map at
+//! every sub-step), replanning when the loop decides to. It exits through
+//! semihosting with status 0 only after a verified arrival in the goal
+//! region. Every failure is a fault code in the log and a failing exit,
+//! never a panic.
 #![no_std]
 #![no_main]
 
 mod fault;
 mod measure;
 mod speed;
-
-/// The planner and steering types and the budget, shared with the host
-/// test that checks them (`firmware-sim/src/memory.rs`).
-#[path = "../../src/memory.rs"]
-#[allow(dead_code)]
-mod memory;
 
 mod barn {
     include!(concat!(env!("OUT_DIR"), "/barn.rs"));
@@ -30,18 +29,17 @@ use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use defmt_semihosting as _;
 use fault::Fault;
-use s3f_core::collision::state_valid;
-use s3f_core::edge::RegenPool;
+use firmware_sim::boot::{self, Armed};
+use firmware_sim::memory::{self, planner_steer, Onboard};
+use firmware_sim::plant::{Disturbance, Plant, SimPlant};
+use firmware_sim::replan::{Lent, Rebuild};
+use firmware_sim::{Clock, Firmware, FirmwareSettings, Phase};
 use s3f_core::integrate::Propagator;
 use s3f_core::map::MapRef;
 use s3f_core::model::Model;
-use s3f_core::planner::StarMemory;
 use s3f_core::planner::{Planner, Problem, RrtStarSettings};
-use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::GoalRegion;
-use s3f_core::steer::SteerWork;
-use s3f_core::steer::{PolicySteer, SteerSettings};
 use s3f_core::Real;
 use static_cell::{ConstStaticCell, StaticCell};
 
@@ -49,10 +47,9 @@ use static_cell::{ConstStaticCell, StaticCell};
 #[repr(C, align(4))]
 struct Aligned<T: ?Sized>(T);
 
-/// The robot flashed: its dynamics, model blob and planner types.
+/// The robot flashed: its dynamics and model blob.
 #[cfg(not(feature = "trailer"))]
 mod robot {
-    pub use super::memory::{CarMemory as Memory, CarPlanner as RobotPlanner};
     pub use s3f_core::robot::Dubins as Robot;
     /// States and controls.
     pub const NX: usize = 4;
@@ -60,19 +57,19 @@ mod robot {
     /// The stripped fixed-point dubins model (`s3f strip`), in flash.
     pub static BLOB: &super::Aligned<[u8]> =
         &super::Aligned(*include_bytes!("../../../models/dubins-fixed.s3f"));
-    /// Iterations spent improving after the first solution.
-    pub const REFINE_ITERATIONS: u32 = 100;
+    /// Ticks (one planner iteration each) spent improving after the first
+    /// solution.
+    pub const REFINE_TICKS: u32 = 100;
     /// The forward pass checked at boot against the host's.
     pub const BOOT_CHECK: Option<(&[i16], [i16; 2])> = Some((
-        &super::memory::BOOT_CHECK_INPUT,
-        super::memory::BOOT_CHECK_OUTPUT,
+        &firmware_sim::memory::BOOT_CHECK_INPUT,
+        firmware_sim::memory::BOOT_CHECK_OUTPUT,
     ));
 }
 
-/// The robot flashed: its dynamics, model blob and planner types.
+/// The robot flashed: its dynamics and model blob.
 #[cfg(feature = "trailer")]
 mod robot {
-    pub use super::memory::{TrailerMemory as Memory, TrailerPlanner as RobotPlanner};
     pub use s3f_core::robot::Trailer as Robot;
     /// States and controls.
     pub const NX: usize = 5;
@@ -80,23 +77,43 @@ mod robot {
     /// The stripped fixed-point trailer model (`s3f strip`), in flash.
     pub static BLOB: &super::Aligned<[u8]> =
         &super::Aligned(*include_bytes!("../../../models/trailer-fixed.s3f"));
-    /// Iterations spent improving after the first solution.
-    pub const REFINE_ITERATIONS: u32 = 20;
+    /// Ticks (one planner iteration each) spent improving after the first
+    /// solution.
+    pub const REFINE_TICKS: u32 = 20;
     /// No host forward pass is recorded for the trailer's blob.
     pub const BOOT_CHECK: Option<(&[i16], [i16; 2])> = None;
 }
 
-use robot::{Memory, Robot, RobotPlanner, BLOB, NU, NX, REFINE_ITERATIONS};
+use robot::{Robot, BLOB, NU, NX, REFINE_TICKS};
 
-/// Most planner iterations before giving up.
-const MAX_ITERATIONS: u32 = 2000;
+/// Ticks the robot may wait for a plan (one planner iteration per tick).
+const MAX_PLAN_TICKS: u32 = 2000;
 
-static MODEL: StaticCell<Model<'static>> = StaticCell::new();
-// The large state is initialised at compile time and lent to the planner
-// and the steering: nothing of its size is ever built on the stack.
-static STEER_WORK: ConstStaticCell<SteerWork<NX, NU>> = ConstStaticCell::new(SteerWork::new());
-static MEMORY: ConstStaticCell<Memory> =
-    ConstStaticCell::new(StarMemory::with_edges(RegenPool::new()));
+/// Ticks the mission may take in all.
+const MAX_TICKS: u32 = 6000;
+
+/// The clock rate the loop's deadline is accounted at: instructions
+/// (under QEMU's `-icount`) at 64 MHz, one instruction per cycle.
+const MHZ: u64 = 64;
+
+static ARMED: StaticCell<Armed<Robot>> = StaticCell::new();
+// The large state is initialised at compile time and lent to each planner
+// the loop builds and to the steering: nothing of its size is ever built
+// on the stack.
+static ONBOARD: ConstStaticCell<Onboard<NX, NU>> = ConstStaticCell::new(Onboard::new());
+
+/// The chip's time for the loop's deadline accounting: SysTick ticks as
+/// instructions (`measure::calibrate`), at [`MHZ`].
+struct ChipClock {
+    /// Instructions per 1000 SysTick ticks.
+    ipt: u64,
+}
+
+impl Clock for ChipClock {
+    fn now_us(&self) -> u64 {
+        measure::now() * self.ipt / 1000 / MHZ
+    }
+}
 
 #[entry]
 fn main() -> ! {
@@ -118,43 +135,26 @@ fn main() -> ! {
     }
 }
 
-/// The rollout settings S3F-RRT* steers with: the model's, at most 80
-/// steps per call, the reward's bonus inside 0.9 `r_error` (the planner
-/// keeps an edge only if it ends within `r_error` of its target); the same
-/// as the host's `s3f plan --planner s3f-rrt*`.
-fn planner_steer(model: SteerSettings, r_error: Real) -> SteerSettings {
-    SteerSettings {
-        steps: model.steps.min(80),
-        mu: 0.9 * r_error,
-        beta: model.beta.max(10.0),
-        ..model
-    }
-}
-
 fn run() -> Result<(), Fault> {
     let ipt = measure::calibrate();
     hprintln!(
         "s3f-mcu: nRF52840 budget (1 MiB flash, 256 KiB RAM); {} instructions per 1000 SysTick ticks (meaningful under -icount shift=0)",
         ipt
     );
-    // Boot: the blob's CRC, robot and sizes.
-    let model = MODEL.init(load_model::<Robot, NX, NU>(&BLOB.0).map_err(Fault::Model)?);
+    // Boot: the blob's CRC, robot, sizes and control period, the policy
+    // and its steering settings; then the kernel.
     let prop = Propagator::default();
-    if model.header.propagator() != prop {
-        return Err(Fault::WrongTau);
-    }
-    boot_check(model)?;
     let robot = Robot::default();
-    let policy = MlpPolicy::new(robot, model, true).map_err(Fault::Policy)?;
-    let settings = RrtStarSettings {
-        seed: 1,
+    let armed: &'static Armed<Robot> = ARMED.init(boot::arm(&BLOB.0, robot, prop, true)?);
+    let model = &armed.model;
+    boot_check(model)?;
+    let onboard: &'static Onboard<NX, NU> = ONBOARD.take();
+    let settings = |seed| RrtStarSettings {
+        seed,
         goal_bias: 0.1,
         ..RrtStarSettings::default()
     };
-    let steer_settings = planner_steer(model.header.steer_settings(), settings.r_error);
-    let mut steer =
-        PolicySteer::with_scratch(robot, policy, prop, steer_settings, STEER_WORK.take())
-            .map_err(Fault::Policy)?;
+    let steer_settings = planner_steer(model.header.steer_settings(), settings(0).r_error, 80);
     hprintln!(
         "boot: {} model, {} bytes, widths {:?}, int{} weights",
         Robot::NAME,
@@ -187,23 +187,29 @@ fn run() -> Result<(), Fault> {
     );
 
     // Speed: a forward pass, steering calls of the full 80 steps (targets
-    // beyond reach), the transcendentals.
+    // beyond reach), the transcendentals. The steering borrows the
+    // onboard scratch and gives it back before the loop starts.
     let fwd = speed::forward_pass(ipt, &model.mlp_q);
     hprintln!("speed: forward pass {} instructions", fwd);
-    let start = problem.start;
-    let targets: [[Real; NX]; 5] =
-        core::array::from_fn(|i| robot.rest_state(start[0] + 6.0, start[1] - 2.0 + i as Real, 0.0));
-    let mut ctl = s3f_core::edge::Controls::new();
-    let (per_call, steps) = speed::steer_calls(ipt, &mut steer, &start, &targets, &mut ctl);
-    hprintln!(
-        "speed: steer call {} instructions ({} control steps returned on average; policy and its mirror image, 80 steps each)",
-        per_call,
-        steps
-    );
+    {
+        let scratch = Lent::new(&onboard.steer).map_err(Fault::Policy)?;
+        let mut steer = armed
+            .steer_in::<_, NX, NU>(steer_settings, scratch)
+            .map_err(Fault::Policy)?;
+        let start = problem.start;
+        let targets: [[Real; NX]; 5] = core::array::from_fn(|i| {
+            robot.rest_state(start[0] + 6.0, start[1] - 2.0 + i as Real, 0.0)
+        });
+        let mut ctl = s3f_core::edge::Controls::new();
+        let (per_call, steps) = speed::steer_calls(ipt, &mut steer, &start, &targets, &mut ctl);
+        hprintln!(
+            "speed: steer call {} instructions ({} control steps returned on average; policy and its mirror image, 80 steps each)",
+            per_call,
+            steps
+        );
+    }
     speed::transcendentals(ipt);
 
-    let mut planner = RobotPlanner::with_memory(problem, steer, settings, MEMORY.take())
-        .map_err(Fault::Problem)?;
     let table = memory::MemoryTable::of::<Robot, NX, NU>(memory::BUDGET_2D);
     hprintln!(
         "memory: planner memory {} B (tree {}, edges {}, index {}, paths {}, edge buffers {}), planner {} B, steering scratch {} B; stack so far {} B",
@@ -217,59 +223,118 @@ fn run() -> Result<(), Fault> {
         table.steering_scratch,
         measure::stack_high_water()
     );
-    let t0 = measure::now();
-    let mut first = None;
-    let mut it = 0;
-    while it < MAX_ITERATIONS {
-        planner.step(1);
-        it += 1;
-        if first.is_none() && planner.best().is_some() {
-            first = Some(it);
+
+    // The loop: the planner is built by the loop itself for every problem
+    // (the first, and each replan's from where the robot stopped), seeded
+    // by the build's number, in the onboard memory.
+    let make = |p: Problem<'static, Robot, NX, NU>, n: u64| {
+        memory::planner(armed, p, steer_settings, settings(n), onboard)
+    };
+    let loop_settings = FirmwareSettings {
+        iterations_per_tick: 1,
+        deadline_us: 40_000,
+        refine_ticks: REFINE_TICKS,
+        max_plan_ticks: MAX_PLAN_TICKS,
+        ..FirmwareSettings::default()
+    };
+    let mut fw =
+        Firmware::new(problem, Rebuild::new(make), loop_settings).map_err(Fault::Problem)?;
+    // The onboard plant model: the robot's dynamics with seeded process
+    // noise and actuator error, for the tracker to correct.
+    let noise = Disturbance {
+        seed: 1,
+        process: 0.01,
+        gain: 0.02,
+        actuator: 0.01,
+        push_probability: 0.0,
+        push: 0.0,
+    };
+    let mut plant =
+        SimPlant::new(robot, prop, map, problem.start, noise).map_err(Fault::Problem)?;
+    let clock = ChipClock { ipt };
+    let (mut planner_us, mut planning_iterations) = (0u64, 0u64);
+    let mut plans = 0;
+    // The ticks that only track (no planner work): their count, total and
+    // worst work.
+    let (mut tracking_ticks, mut tracking_us, mut tracking_worst) = (0u64, 0u64, 0u64);
+    while !fw.done() && fw.stats().ticks < MAX_TICKS {
+        let r = fw.tick(&mut plant, &clock);
+        planner_us += r.planner_us;
+        planning_iterations += r.iterations as u64;
+        if r.phase == Phase::Executing && r.iterations == 0 {
+            tracking_ticks += 1;
+            tracking_us += r.work_us;
+            tracking_worst = tracking_worst.max(r.work_us);
         }
-        if first.is_some_and(|f| it >= f + REFINE_ITERATIONS) {
-            break;
+        if let Some(cause) = r.replan {
+            hprintln!("loop: tick {}: replan ({:?})", fw.stats().ticks, cause);
+        }
+        if fw.stats().plans != plans {
+            plans = fw.stats().plans;
+            let path = fw.plan().ok_or(Fault::NoPlan)?;
+            // The plan against the robot's own footprint and the map.
+            let cost = fw.problem().verify(path).map_err(Fault::Problem)?;
+            let s = fw.planner().stats();
+            hprintln!(
+                "plan {}: verified, {} legs, {:.2} s; {} iterations, {} nodes; moving at tick {}",
+                plans,
+                path.legs.len(),
+                cost,
+                s.iterations,
+                s.nodes,
+                fw.stats().ticks
+            );
         }
     }
-    let instructions = (measure::now() - t0) * ipt / 1000;
-    let stats = planner.stats();
+    let s = *fw.stats();
+    let steer_calls = fw.planner().get().map_or(0, |p| p.steer_calls());
+    let instructions = planner_us * MHZ;
     hprintln!(
-        "plan: {} iterations, {} nodes, {} steer calls, {} rewired, first solution at iteration {:?}",
-        stats.iterations,
-        stats.nodes,
-        planner.steer_calls(),
-        planner.rewired(),
-        first
+        "loop: {:?} after {} ticks ({:.2} s); {} plans, {} replans (tracking {}, map {}, goal {}), {} restarts; {} overruns of the {} us deadline, worst tick {} us at {} MHz",
+        fw.phase(),
+        s.ticks,
+        s.ticks as Real * prop.tau,
+        s.plans,
+        s.replans(),
+        s.replans_tracking,
+        s.replans_map,
+        s.replans_goal,
+        s.restarts(),
+        s.overruns,
+        loop_settings.deadline_us,
+        s.worst_work_us,
+        MHZ
     );
     hprintln!(
         "speed: planning {} instructions, {} per iteration, {} per steer call (with edge checks and regeneration)",
         instructions,
-        instructions / stats.iterations.max(1),
-        instructions / planner.steer_calls().max(1)
+        instructions / planning_iterations.max(1),
+        instructions / steer_calls.max(1)
     );
-    let path = planner.best().ok_or(Fault::NoPlan)?;
-    let cost = problem.verify(path).map_err(Fault::Problem)?;
-    hprintln!("plan: verified, {} legs, {:.2} s", path.legs.len(), cost);
-
-    // Execute on the onboard plant: one control step per tick.
-    let mut x = problem.start;
-    let mut steps = 0u32;
-    for leg in path.legs.iter() {
-        for _ in 0..leg.steps {
-            x = prop.propagate(&robot, &x, &leg.u, 1);
-            s3f_core::space::normalize::<Robot, NX, NU>(&mut x);
-            steps += 1;
-            if !state_valid(&robot, &map, &x) {
-                return Err(Fault::Unsafe { step: steps });
-            }
-        }
+    hprintln!(
+        "speed: tracking tick (LQR over {} steps, no planner) {} instructions on average, {} at worst, over {} ticks",
+        loop_settings.track.horizon,
+        tracking_us * MHZ / tracking_ticks.max(1),
+        tracking_worst * MHZ,
+        tracking_ticks
+    );
+    match fw.phase() {
+        Phase::Arrived => {}
+        Phase::Failed(firmware_sim::Fault::Unsafe) => return Err(Fault::Unsafe { tick: s.ticks }),
+        Phase::Failed(f) => return Err(Fault::from(f)),
+        _ => return Err(Fault::Unfinished),
+    }
+    let x = plant.state();
+    if plant.collided() {
+        return Err(Fault::Unsafe { tick: s.ticks });
     }
     if !problem.goal.contains::<Robot, NU>(&x) {
         return Err(Fault::MissedGoal);
     }
     hprintln!(
-        "execute: {} steps ({:.2} s), ended at {:?} inside the goal region",
-        steps,
-        steps as Real * prop.tau,
+        "execute: closed loop, max tracking error {:.3}, min clearance {:.3} m, ended at {:?} inside the goal region",
+        s.max_tracking_error,
+        plant.min_clearance(),
         x
     );
     let stack = measure::stack_high_water();
