@@ -312,6 +312,9 @@ pub struct Firmware<'a, P, D, const NX: usize, const NU: usize> {
     last_u: [Real; NU],
     /// Ticks since the robot began to wait for a plan.
     episode_ticks: u32,
+    /// Planner restarts for want of a solution since the robot began to
+    /// wait: each two of them shrink the margin it plans with.
+    episode_stalls: u32,
     /// Ticks since the planner was last restarted.
     planner_ticks: u32,
     first_plan_tick: Option<u32>,
@@ -354,6 +357,7 @@ where
             reference: Reference::new(),
             last_u: problem.robot.hold_control(),
             episode_ticks: 0,
+            episode_stalls: 0,
             planner_ticks: 0,
             first_plan_tick: None,
             settle: 0,
@@ -558,7 +562,8 @@ where
     /// 0, 2, 4, ... steps ahead from which the robot's brake comes to rest
     /// clear of the map (with the plan's margin, or else half of it; by
     /// the model, from the measured state now and the nominal later); and
-    /// without that, it stops now. A robot far off the plan stops now.
+    /// without that, it stops now. A robot far off the plan stops now where
+    /// that is clear by the model, and searches the plan as above where not.
     fn stop_plan(&self, x: &[Real; NX]) -> (u32, Stop) {
         let p = &self.problem;
         let slow =
@@ -566,11 +571,22 @@ where
         let Some(plan) = self.planner.best() else {
             return (0, Stop::Brake);
         };
+        let half = p.robot.inflated(0.5 * self.settings.margin);
         // Off the plan by more than half the tolerance (a shove), the
-        // nominal says little about where the robot will be: stop now.
+        // nominal says little about where the robot will be: stop now,
+        // if stopping from here is clear by the model; if it is not (a
+        // shove toward an obstacle the plan turns away from), the tracker
+        // is the safer way back, and the search below picks where to stop.
         if distance(&p.robot, x, &self.cursor.x) > 0.5 * self.settings.tolerance {
-            let how = if slow(x) { Stop::Hold } else { Stop::Brake };
-            return (0, how);
+            let (how, safe) = if slow(x) {
+                (Stop::Hold, self.hold_is_safe(x, rest_of::<D, NX, NU>(x)))
+            } else {
+                let brake = |robot: &D| self.brake_is_safe(robot, x, self.cursor);
+                (Stop::Brake, brake(&self.plan_robot) || brake(&half))
+            };
+            if safe {
+                return (0, how);
+            }
         }
         let free = self.free_steps(MAX_BRAKE_DELAY);
         let (mut c, mut tries) = (self.cursor, 0);
@@ -584,7 +600,6 @@ where
             }
             advance(&mut c, plan, p);
         }
-        let half = p.robot.inflated(0.5 * self.settings.margin);
         for robot in [&self.plan_robot, &half] {
             let (mut c, mut y) = (self.cursor, *x);
             let mut k = 0;
@@ -662,16 +677,26 @@ where
 
     /// Restart the planner on the problem from `x`: with the footprint
     /// inflated by the margin, or by half of it, or the robot's own, the
-    /// first whose start and goal are clear.
+    /// first whose start and goal are clear; after two restarts without a
+    /// solution, from half the margin on, and after four, with the robot's
+    /// own footprint (the margin is room for tracking errors, and a
+    /// passage narrower than it, after an obstacle appeared, may be the
+    /// only way left).
     fn plan_from(&mut self, x: [Real; NX]) -> Result<(), Error> {
         let p = self.problem;
         let m = self.settings.margin;
-        let problem = Problem::new(p.robot.inflated(m), p.map, x, p.goal, p.prop)
-            .or_else(|_| {
-                self.stats.reduced_margins += 1;
-                Problem::new(p.robot.inflated(0.5 * m), p.map, x, p.goal, p.prop)
-            })
-            .or_else(|_| Problem::new(p.robot, p.map, x, p.goal, p.prop))?;
+        let shrink = (self.episode_stalls / 2).min(2) as usize;
+        let mut problem = Err(Error::StartInCollision);
+        for (i, margin) in [m, 0.5 * m, 0.0].into_iter().enumerate().skip(shrink) {
+            problem = Problem::new(p.robot.inflated(margin), p.map, x, p.goal, p.prop);
+            if problem.is_ok() {
+                if i > 0 {
+                    self.stats.reduced_margins += 1;
+                }
+                break;
+            }
+        }
+        let problem = problem?;
         self.planner.restart(problem)?;
         self.problem.start = problem.start;
         self.plan_robot = problem.robot;
@@ -720,6 +745,14 @@ where
             // but a plan that vanished is a reason to stop, not to panic.
             return Some(self.begin_stop(x, Stop::Brake));
         };
+        // A robot ahead of its nominal (pushed along the plan) follows the
+        // plan from where it is on it, not from where the clock says: the
+        // nominal moves forward to the plan's point nearest the robot, so
+        // that the robot turns where the plan turns instead of cutting the
+        // corner late (measured: a car shoved 0.8 m/s forward toward a
+        // wall the plan turned away from hit it while its time-indexed
+        // reference was still 0.4 m behind).
+        catch_up(&mut self.cursor, plan, &p, x);
         let finished = self.cursor.leg >= plan.legs.len();
         let err = distance(&p.robot, x, &self.cursor.x);
         if !finished {
@@ -791,6 +824,7 @@ where
         let s = &self.settings;
         if at_rest::<D, NX, NU>(x, s.rest_speed, s.rest_rate) {
             self.episode_ticks = 0;
+            self.episode_stalls = 0;
             self.restart(*x);
             if self.phase != Phase::Planning {
                 return None;
@@ -857,6 +891,7 @@ where
                 r.tree_full = true;
                 self.stats.full_ticks += 1;
                 if self.planner.best().is_none() && self.count(Cause::TreeFull, r) {
+                    self.episode_stalls += 1;
                     self.restart(self.problem.start);
                 }
             }
@@ -866,6 +901,7 @@ where
             && self.planner_ticks >= self.settings.restart_ticks
             && self.planner.best().is_none();
         if self.phase == Phase::Planning && stalled && self.count(Cause::Stalled, r) {
+            self.episode_stalls += 1;
             self.restart(self.problem.start);
         }
     }
@@ -917,23 +953,39 @@ fn brake_along<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
     let (Some(plan), Some(c)) = (plan, nearest.as_mut()) else {
         return p.robot.brake(x, last, &p.prop);
     };
-    let gap = |y: &[Real; NX]| -> Real {
-        (0..NX)
-            .filter(|&i| D::KINDS[i] == DimKind::Position)
-            .map(|i| (y[i] - x[i]) * (y[i] - x[i]))
-            .sum()
-    };
-    for _ in 0..MAX_SEARCH {
-        let mut next = *c;
-        advance(&mut next, plan, p);
-        if next == *c || gap(&next.x) >= gap(&c.x) {
-            break;
-        }
-        *c = next;
-    }
+    catch_up(c, plan, p, x);
     match plan.legs.get(c.leg) {
         Some(leg) => p.robot.brake(x, &leg.u, &p.prop),
         None => p.robot.brake(x, last, &p.prop),
+    }
+}
+
+/// Squared distance of the position dimensions of `a` and `b`.
+fn gap<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
+    a: &[Real; NX],
+    b: &[Real; NX],
+) -> Real {
+    (0..NX)
+        .filter(|&i| D::KINDS[i] == DimKind::Position)
+        .map(|i| (a[i] - b[i]) * (a[i] - b[i]))
+        .sum()
+}
+
+/// Move cursor `c` forward along `plan` (at most [`MAX_SEARCH`] steps)
+/// while the next nominal position is closer to the robot's at `x`.
+fn catch_up<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
+    c: &mut Cursor<NX>,
+    plan: &Path<NX, NU, MAX_LEGS>,
+    p: &Problem<'_, D, NX, NU>,
+    x: &[Real; NX],
+) {
+    for _ in 0..MAX_SEARCH {
+        let mut next = *c;
+        advance(&mut next, plan, p);
+        if next == *c || gap::<D, NX, NU>(&next.x, x) >= gap::<D, NX, NU>(&c.x, x) {
+            break;
+        }
+        *c = next;
     }
 }
 

@@ -11,7 +11,7 @@
 //! the shipped model (random propagation rarely reaches its goal).
 
 use firmware_sim::boot;
-use firmware_sim::plant::{Disturbance, Plant, SimPlant};
+use firmware_sim::plant::{clearance, Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
 use firmware_sim::stop::SafeStop;
 use firmware_sim::{Firmware, FirmwareSettings, LoopStats, Phase, StdClock};
@@ -33,6 +33,9 @@ struct Flash<T: ?Sized>(T);
 static DUBINS: &Flash<[u8]> = &Flash(*include_bytes!("../../models/dubins.s3f"));
 static QUADROTOR: &Flash<[u8]> = &Flash(*include_bytes!("../../models/quadrotor.s3f"));
 
+/// Clearance (m) the robot must have to be shoved.
+const SHOVE_ROOM: Real = 1.0;
+
 /// One mission.
 struct Scenario<const NX: usize> {
     name: &'static str,
@@ -49,7 +52,8 @@ struct Scenario<const NX: usize> {
     /// what a sensor that sees that far reports.
     range: Real,
     decel: Real,
-    /// Executing ticks after which the robot is shoved, and how hard (m/s).
+    /// Executing ticks after which the robot is shoved (once it has
+    /// [`SHOVE_ROOM`] of clearance), and how hard (m/s).
     shove: (u32, Real),
     max_ticks: u32,
 }
@@ -60,6 +64,8 @@ struct Outcome {
     phase: Phase,
     stats: LoopStats,
     pushes: u32,
+    /// The scheduled shove came.
+    shoved: bool,
     collided: bool,
     min_clearance: Real,
     blocked: bool,
@@ -91,7 +97,19 @@ where
     let (mut executing, mut plans) = (0, 0);
     let mut shoved = false;
     let mut tick = |fw: &mut Firmware<'m, _, D, NX, NU>, plant: &mut SimPlant<'m, D, NX, NU>| {
-        fw.tick(plant, &clock);
+        let r = fw.tick(plant, &clock);
+        if std::env::var("S3F_TRACE").is_ok() {
+            eprintln!(
+                "TRACE {} {:?} {:?} err {:.3} x {:?} nom {:?} clear {:.3}",
+                fw.stats().ticks,
+                r.phase,
+                r.replan,
+                r.tracking_error,
+                plant.state(),
+                fw.nominal(),
+                plant.min_clearance()
+            );
+        }
         if fw.phase() != Phase::Executing {
             return false;
         }
@@ -99,7 +117,12 @@ where
             (plans, executing) = (fw.stats().plans, 0);
         }
         executing += 1;
-        if executing == s.shove.0 && !shoved {
+        // The shove comes where the robot has room for it: a car that
+        // brakes at 1 m/s^2, shoved forward at 2 m/s within a metre of a
+        // wall, hits it whatever its firmware does.
+        let x = plant.state();
+        let room = clearance(&fw.problem().map, &robot.footprint(&x)) >= SHOVE_ROOM;
+        if executing >= s.shove.0 && !shoved && room {
             plant.push(s.shove.1);
             shoved = true;
         }
@@ -140,6 +163,7 @@ where
         phase: fw.phase(),
         stats: *fw.stats(),
         pushes: plant.pushes(),
+        shoved,
         collided: plant.collided(),
         min_clearance: plant.min_clearance(),
         blocked: is_blocked,
@@ -408,8 +432,10 @@ fn run(case: Case, seed: u64) -> Outcome {
             s3f(&s, Dubins::default(), &DUBINS.0, &map, seed)
         }
         Case::CarBarn => {
+            // Across the grid: room for an obstacle beyond the braking
+            // distance ahead after 2 s of driving.
             let map = barn(18);
-            let ((sx, sy), (gx, gy)) = (barn_point(&map, 2), barn_point(&map, 16));
+            let ((sx, sy), (gx, gy)) = (barn_point(&map, 2), barn_point(&map, 27));
             let s = car(
                 "car, BARN grid 18",
                 [sx, sy, 0.0, 0.0],
@@ -438,8 +464,9 @@ fn run(case: Case, seed: u64) -> Outcome {
             s3f(&s, Quadrotor::default(), &QUADROTOR.0, &map, seed)
         }
         Case::QuadrotorBarn => {
+            // Across the grid: the obstacle appears at least 5 m ahead.
             let map = barn(97);
-            let ((sx, sy), (gx, gy)) = (barn_point(&map, 2), barn_point(&map, 16));
+            let ((sx, sy), (gx, gy)) = (barn_point(&map, 2), barn_point(&map, 27));
             let (start, goal) = (hover(sx, sy, 1.5), hover(gx, gy, 1.5));
             let s = flight("quadrotor, BARN grid 97", start, goal, seed);
             s3f(&s, Quadrotor::default(), &QUADROTOR.0, &map, seed)
