@@ -308,6 +308,9 @@ pub struct Firmware<'a, P, D, const NX: usize, const NU: usize> {
     stop: Stop,
     /// Where the robot comes to rest with [`Stop::Hold`].
     hold_at: [Real; NX],
+    /// How far (state metric) the robot was from `hold_at` when the hold
+    /// began.
+    hold_from: Real,
     reference: Reference<NX, NU>,
     last_u: [Real; NU],
     /// Ticks since the robot began to wait for a plan.
@@ -354,6 +357,7 @@ where
             pending: None,
             stop: Stop::Brake,
             hold_at: problem.start,
+            hold_from: 0.0,
             reference: Reference::new(),
             last_u: problem.robot.hold_control(),
             episode_ticks: 0,
@@ -549,6 +553,7 @@ where
         self.stop = how;
         self.nearest = Some(self.cursor);
         self.hold_at = rest_of::<D, NX, NU>(&self.cursor.x);
+        self.hold_from = distance(&self.problem.robot, x, &self.hold_at);
         self.stop_control(x)
     }
 
@@ -843,6 +848,17 @@ where
     fn stop_control(&mut self, x: &[Real; NX]) -> [Real; NU] {
         match self.stop {
             Stop::Brake => self.brake(x),
+            // A hold that moves the robot away from its rest point (the
+            // linearisation far from where it holds: measured, a quadrotor
+            // whose yaw drifted rolled past 1.4 rad) gives way to the
+            // robot's brake for the rest of the stop.
+            Stop::Hold
+                if distance(&self.problem.robot, x, &self.hold_at)
+                    > self.hold_from + self.settings.tolerance =>
+            {
+                self.stop = Stop::Brake;
+                self.brake(x)
+            }
             Stop::Hold => self.hold(x, self.hold_at),
         }
     }
