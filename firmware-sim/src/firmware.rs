@@ -479,19 +479,20 @@ where
     /// Take a new map: replan if what is left of the plan crosses it.
     fn adopt_map(&mut self, map: MapRef<'a>, x: &[Real; NX], r: &mut TickReport) {
         self.problem.map = map;
-        match self.phase {
-            Phase::Planning => {
-                // The tree grew on the old map: start over on the new one.
-                if self.count(Cause::MapChanged, r) {
-                    self.restart(self.problem.start);
-                }
+        let phase = self.phase;
+        match phase {
+            // The tree grew on the old map: start over on the new one
+            // (unless that replan was one too many).
+            Phase::Planning if self.count(Cause::MapChanged, r) => {
+                self.restart(self.problem.start);
             }
-            Phase::Executing if self.rest_blocked() => {
-                // Counted once; a second update recomputes when to brake.
-                if self.pending.is_some() || self.count(Cause::MapChanged, r) {
-                    let (k, how) = self.stop_plan(x);
-                    self.pending = Some((Cause::MapChanged, k, how));
-                }
+            // Counted once; a second update recomputes when to brake.
+            Phase::Executing
+                if self.rest_blocked()
+                    && (self.pending.is_some() || self.count(Cause::MapChanged, r)) =>
+            {
+                let (k, how) = self.stop_plan(x);
+                self.pending = Some((Cause::MapChanged, k, how));
             }
             _ => {}
         }
@@ -854,7 +855,7 @@ where
             // robot's brake for the rest of the stop.
             Stop::Hold
                 if distance(&self.problem.robot, x, &self.hold_at)
-                    > self.hold_from + self.settings.tolerance =>
+                    > self.hold_from + 2.0 * self.settings.tolerance =>
             {
                 self.stop = Stop::Brake;
                 self.brake(x)

@@ -179,9 +179,9 @@ impl<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize> SimPlant<'m, D, 
             self.push(self.settings.push);
         }
         // A motor saturates: velocities and rates stay within the robot's bounds.
-        for i in 0..NX {
+        for (i, (lo, hi)) in bounds.iter().enumerate() {
             if matches!(D::KINDS[i], DimKind::Velocity | DimKind::Rate) {
-                self.x[i] = self.x[i].clamp(bounds[i].0, bounds[i].1);
+                self.x[i] = self.x[i].clamp(*lo, *hi);
             }
         }
     }
@@ -193,10 +193,10 @@ impl<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize> SimPlant<'m, D, 
         self.pushes += 1;
         let mut dir = [0.0 as Real; NX];
         let mut norm = 0.0;
-        for i in 0..NX {
+        for (i, d) in dir.iter_mut().enumerate() {
             if D::KINDS[i] == DimKind::Velocity {
-                dir[i] = self.rng.normal();
-                norm += dir[i] * dir[i];
+                *d = self.rng.normal();
+                norm += *d * *d;
             }
         }
         let norm = libm::sqrtf(norm);
