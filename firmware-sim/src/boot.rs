@@ -10,7 +10,7 @@ use s3f_core::integrate::Propagator;
 use s3f_core::model::{Model, ModelError};
 use s3f_core::policy::{load_model, MlpPolicy};
 use s3f_core::robot::Dynamics;
-use s3f_core::steer::PolicySteer;
+use s3f_core::steer::{PolicySteer, SteerSettings};
 
 /// Why boot refused the flashed model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -85,4 +85,93 @@ pub fn steer_ensemble<'m, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>
         steer.add_other(p).map_err(BootError::Policy)?;
     }
     Ok(steer)
+}
+
+/// A model that passed every boot check, with what it was checked for.
+#[derive(Clone, Debug)]
+pub struct Armed<D> {
+    /// The robot.
+    pub robot: D,
+    /// The flashed model.
+    pub model: Model<'static>,
+    /// The loop's control period (the model's).
+    pub prop: Propagator,
+    /// Whether the policy runs in fixed point.
+    pub fixed_point: bool,
+}
+
+impl<D: Copy> Armed<D> {
+    /// The armed model's policy.
+    pub fn policy(&self) -> MlpPolicy<'_, 'static, D> {
+        MlpPolicy {
+            robot: self.robot,
+            model: &self.model,
+            fixed_point: self.fixed_point,
+        }
+    }
+
+    /// S3F's steering function over the armed model, with the model's
+    /// rollout settings (checked at boot), owning its scratch.
+    pub fn steer<const NX: usize, const NU: usize>(
+        &self,
+    ) -> Result<PolicySteer<D, MlpPolicy<'_, 'static, D>, NX, NU>, s3f_core::Error>
+    where
+        D: Dynamics<NX, NU>,
+    {
+        self.steer_with(self.model.header.steer_settings())
+    }
+
+    /// The same with other rollout settings (a planner's cap on the steps,
+    /// its reward radius); settings that cannot steer are refused.
+    pub fn steer_with<const NX: usize, const NU: usize>(
+        &self,
+        settings: SteerSettings,
+    ) -> Result<PolicySteer<D, MlpPolicy<'_, 'static, D>, NX, NU>, s3f_core::Error>
+    where
+        D: Dynamics<NX, NU>,
+    {
+        PolicySteer::new(self.robot, self.policy(), self.prop, settings)
+    }
+
+    /// The same over scratch memory `M` the caller lends (a firmware's
+    /// static, so that no steering scratch is ever built on the stack).
+    pub fn steer_in<M, const NX: usize, const NU: usize>(
+        &self,
+        settings: SteerSettings,
+        scratch: M,
+    ) -> Result<PolicySteer<D, MlpPolicy<'_, 'static, D>, NX, NU, M>, s3f_core::Error>
+    where
+        D: Dynamics<NX, NU>,
+    {
+        PolicySteer::with_scratch(self.robot, self.policy(), self.prop, settings, scratch)
+    }
+}
+
+/// Everything boot can refuse, checked before the robot is armed: the blob
+/// for robot `D` (checksum, version, robot, sizes), that its policy runs in
+/// the chosen arithmetic (`fixed_point`, or f32 if the blob carries an f32
+/// network), its steering settings, and that it was trained at the loop's
+/// control period `prop`.
+pub fn arm<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    flash: &'static [u8],
+    robot: D,
+    prop: Propagator,
+    fixed_point: bool,
+) -> Result<Armed<D>, BootError> {
+    let model = load::<D, NX, NU>(flash)?;
+    if model.header.propagator() != prop {
+        return Err(BootError::WrongTau);
+    }
+    MlpPolicy::new(robot, &model, fixed_point).map_err(BootError::Policy)?;
+    model
+        .header
+        .steer_settings()
+        .validate()
+        .map_err(BootError::Policy)?;
+    Ok(Armed {
+        robot,
+        model,
+        prop,
+        fixed_point,
+    })
 }

@@ -4,19 +4,24 @@
 //! stack in 192 KiB for the car and the trailer, of the 256 KiB of an
 //! nRF52840), and a table of what each part takes.
 //!
-//! Why here: the firmware binary and the host test that checks the budget
-//! read the same declarations, so the table cannot drift from what is
-//! flashed. No `std`: the firmware includes this file as it is.
+//! Why here: the firmware binary, the host tests that fly the loop with
+//! it and the test that checks the budget use the same declarations (and
+//! [`planner`], which builds the planner the same way for all of them), so
+//! the table cannot drift from what is flashed.
 
+use crate::boot::Armed;
+use crate::replan::Lent;
+use core::cell::RefCell;
 use s3f_core::edge::{Controls, RegenPool};
-use s3f_core::planner::{StarMemory, StarNode, SteerRrtStar};
+use s3f_core::planner::{Problem, RrtStarSettings, StarMemory, StarNode, SteerRrtStar};
 use s3f_core::policy::MlpPolicy;
 use s3f_core::robot::{Dubins, Dynamics, Trailer};
 use s3f_core::spatial::SpatialIndex;
 use s3f_core::steer::refine::RefineWork;
-use s3f_core::steer::{PolicySteer, SteerWork};
+use s3f_core::steer::{PolicySteer, SteerSettings, SteerWork};
 use s3f_core::tree::Tree;
 use s3f_core::verify::{Path, MAX_LEGS};
+use s3f_core::{Error, Real};
 
 /// Tree nodes of the firmware's S3F-RRT*.
 pub const NODES: usize = 1024;
@@ -39,38 +44,94 @@ pub const BOOT_CHECK_INPUT: [i16; 6] = [4096, -2048, 1000, 3000, -4000, 123];
 pub const BOOT_CHECK_OUTPUT: [i16; 2] = [-4486, -1454];
 
 /// S3F's steering as the firmware holds it: `PolicySteer` over the
-/// fixed-point policy, unrefined, its rollouts' scratch borrowed from a
-/// static (so the steering function itself is a few hundred bytes, and no
-/// refinement scratch is held).
-pub type FwSteer<D, const NX: usize, const NU: usize> =
-    PolicySteer<D, MlpPolicy<'static, 'static, D>, NX, NU, &'static mut SteerWork<NX, NU>>;
+/// fixed-point policy, unrefined, its rollouts' scratch [`Lent`] from
+/// [`Onboard`] (so the steering function itself is a few hundred bytes,
+/// and no refinement scratch is held).
+pub type FwSteer<'m, D, const NX: usize, const NU: usize> =
+    PolicySteer<D, MlpPolicy<'m, 'static, D>, NX, NU, Lent<'m, SteerWork<NX, NU>>>;
 
 /// The planner's large state: the tree of `NODES` nodes, its edges kept
 /// as what regenerates them, the index, the paths and two edges' controls.
 pub type FwMemory<const NX: usize, const NU: usize> =
     StarMemory<NX, NU, NODES, RegenPool<NX, NODES>>;
 
-/// The firmware's S3F-RRT* over memory borrowed from a static.
-pub type FwPlanner<D, const NX: usize, const NU: usize> = SteerRrtStar<
-    'static,
+/// The firmware's S3F-RRT* over memory lent from [`Onboard`], on a map of
+/// lifetime `'a`.
+pub type FwPlanner<'a, 'm, D, const NX: usize, const NU: usize> = SteerRrtStar<
+    'a,
     D,
-    FwSteer<D, NX, NU>,
+    FwSteer<'m, D, NX, NU>,
     NX,
     NU,
     NODES,
     0,
     RegenPool<NX, NODES>,
-    &'static mut FwMemory<NX, NU>,
+    Lent<'m, FwMemory<NX, NU>>,
 >;
 
 /// The car's memory.
 pub type CarMemory = FwMemory<4, 2>;
 /// The car's planner.
-pub type CarPlanner = FwPlanner<Dubins, 4, 2>;
+pub type CarPlanner<'a, 'm> = FwPlanner<'a, 'm, Dubins, 4, 2>;
 /// The trailer's memory.
 pub type TrailerMemory = FwMemory<5, 2>;
 /// The trailer's planner.
-pub type TrailerPlanner = FwPlanner<Trailer, 5, 2>;
+pub type TrailerPlanner<'a, 'm> = FwPlanner<'a, 'm, Trailer, 5, 2>;
+
+/// Everything large the onboard planning holds, in cells: the loop's
+/// planner borrows them ([`Lent`]) for as long as it lives, and a replan
+/// (which drops the planner first) borrows them again. `const`, so that a
+/// firmware places it in a static initialised at compile time: nothing of
+/// its size is ever built on the stack.
+pub struct Onboard<const NX: usize, const NU: usize> {
+    /// The planner's memory.
+    pub planner: RefCell<FwMemory<NX, NU>>,
+    /// The rollouts' scratch.
+    pub steer: RefCell<SteerWork<NX, NU>>,
+}
+
+impl<const NX: usize, const NU: usize> Onboard<NX, NU> {
+    /// Empty memory.
+    pub const fn new() -> Self {
+        Self {
+            planner: RefCell::new(StarMemory::with_edges(RegenPool::new())),
+            steer: RefCell::new(SteerWork::new()),
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> Default for Onboard<NX, NU> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The rollout settings S3F-RRT* steers with onboard: the model's, at
+/// most `max_steps` per call, the reward's bonus inside 0.9 `r_error` (the
+/// planner keeps an edge only if it ends within `r_error` of its target);
+/// the same as the host's `s3f plan --planner s3f-rrt*`.
+pub fn planner_steer(model: SteerSettings, r_error: Real, max_steps: u16) -> SteerSettings {
+    SteerSettings {
+        steps: model.steps.min(max_steps.max(1)),
+        mu: 0.9 * r_error,
+        beta: model.beta.max(10.0),
+        ..model
+    }
+}
+
+/// The firmware's planner for `problem`: S3F-RRT* steered by the armed
+/// model under `steer`, in `memory` (refused while another planner holds
+/// it: drop that one first).
+pub fn planner<'a, 'm, D: Dynamics<NX, NU> + Copy, const NX: usize, const NU: usize>(
+    armed: &'m Armed<D>,
+    problem: Problem<'a, D, NX, NU>,
+    steer: SteerSettings,
+    settings: RrtStarSettings,
+    memory: &'m Onboard<NX, NU>,
+) -> Result<FwPlanner<'a, 'm, D, NX, NU>, Error> {
+    let steer = armed.steer_in(steer, Lent::new(&memory.steer)?)?;
+    SteerRrtStar::with_memory(problem, steer, settings, Lent::new(&memory.planner)?)
+}
 
 /// Bytes each part of one robot's planning takes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -115,7 +176,7 @@ impl MemoryTable {
     ) -> Self {
         use core::mem::size_of;
         let memory = size_of::<FwMemory<NX, NU>>();
-        let planner = size_of::<FwPlanner<D, NX, NU>>();
+        let planner = size_of::<FwPlanner<'static, 'static, D, NX, NU>>();
         let steering_scratch = size_of::<SteerWork<NX, NU>>();
         Self {
             robot: D::NAME,
@@ -126,7 +187,7 @@ impl MemoryTable {
             paths: 2 * size_of::<Path<NX, NU, MAX_LEGS>>(),
             memory,
             planner,
-            steer: size_of::<FwSteer<D, NX, NU>>(),
+            steer: size_of::<FwSteer<'static, D, NX, NU>>(),
             steering_scratch,
             refinement_scratch: 0,
             refine_work: size_of::<RefineWork<NX, NU>>(),
