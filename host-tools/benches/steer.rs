@@ -6,14 +6,17 @@
 //! network of the paper's sizes (same cost per forward pass; a steer call
 //! then runs its full n steps, the worst case).
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
+use criterion::Criterion;
 use host_tools::train::export::{blob, requantize, BlobInfo};
 use host_tools::train::net::Net;
 use s3f_core::mlp::{to_q12, WeightBits, MAX_INPUTS};
 use s3f_core::policy::{input_len, load_model, MlpPolicy, ENCODING};
 use s3f_core::robot::{Dubins, Dynamics, Frame, Quadrotor, Trailer};
 use s3f_core::steer::refine::{refine_rollout, RefineSettings, RefineWork};
-use s3f_core::steer::{rollout, SteerSettings, Steering};
+use s3f_core::steer::{
+    rollout, rollout_ensemble_in, steer_policies, SteerScratch, SteerSettings, SteerWork, Steering,
+};
 use s3f_core::Real;
 use std::hint::black_box;
 
@@ -48,8 +51,56 @@ fn model_bytes<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> (Vec<
     (blob(&net, &info).unwrap(), "untrained")
 }
 
-fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
-    c: &mut Criterion,
+/// The benchmark thread's CPU time (`S3F_BENCH_CPU_TIME=1`): on a machine
+/// shared with other work, wall time counts the time the thread waits for a
+/// core; CPU time does not (it still counts the caches others disturb).
+struct CpuTime;
+
+impl CpuTime {
+    fn now() -> u64 {
+        #[cfg(unix)]
+        {
+            let mut t = libc::timespec {
+                tv_sec: 0,
+                tv_nsec: 0,
+            };
+            // SAFETY: `t` is a valid timespec to write into.
+            unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+            t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
+        }
+        #[cfg(not(unix))]
+        {
+            0
+        }
+    }
+}
+
+impl Measurement for CpuTime {
+    type Intermediate = u64;
+    type Value = u64;
+    fn start(&self) -> u64 {
+        Self::now()
+    }
+    fn end(&self, i: u64) -> u64 {
+        Self::now().saturating_sub(i)
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, v: &u64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        // Nanoseconds, as wall time's.
+        (&WallTime).formatter()
+    }
+}
+
+fn robot_benches<M: Measurement, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    c: &mut Criterion<M>,
     robot: D,
     xa: [Real; NX],
     xb: [Real; NX],
@@ -70,6 +121,29 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         let mut out = [0i16; MAX_INPUTS];
         b.iter(|| m.mlp_q.forward(black_box(&xq), &mut out[..NU]).unwrap())
     });
+    // Batched passes (the lockstep rollouts'): B rows at once; criterion's
+    // time divided by B is the cost per row, against B = 1 above.
+    for rows in [2usize, 4, 8] {
+        let xb: Vec<f32> = (0..rows).flat_map(|_| x.iter().copied()).collect();
+        let xbq: Vec<i16> = xb.iter().map(|&v| to_q12(v)).collect();
+        if let Some(mlp) = &m.mlp {
+            g.bench_function(format!("forward_f32_batch{rows}"), |b| {
+                let mut out = [0.0f32; MAX_INPUTS];
+                b.iter(|| {
+                    mlp.forward_batch(black_box(&xb), rows, &mut out[..rows * NU])
+                        .unwrap()
+                })
+            });
+        }
+        g.bench_function(format!("forward_fixed_point_batch{rows}"), |b| {
+            let mut out = [0i16; MAX_INPUTS];
+            b.iter(|| {
+                m.mlp_q
+                    .forward_batch(black_box(&xbq), rows, &mut out[..rows * NU])
+                    .unwrap()
+            })
+        });
+    }
     // The same network with the other weight width.
     let other = if m.header.q_bits == 16 {
         WeightBits::I8
@@ -98,6 +172,43 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             b.iter(|| rollout(&steering, &mut p, black_box(&xa), black_box(&xb)))
         });
     }
+    // One steer call of the onboard code, its candidates (the policy and
+    // its images) one after the other (a bare SteerWork) or in lockstep
+    // (a SteerScratch's tracks, batched forward passes): the same result.
+    for fixed in [false, true] {
+        let arith = if fixed { "fixed_point" } else { "f32" };
+        g.bench_function(format!("steer_call_{arith}_sequential"), |b| {
+            let mut p = MlpPolicy::new(robot, &m, fixed).unwrap();
+            let mut work = Box::new(SteerWork::new());
+            b.iter(|| {
+                rollout_ensemble_in(
+                    &steering,
+                    std::iter::once(&mut p),
+                    black_box(&xa),
+                    black_box(&xb),
+                    &mut |_| true,
+                    &mut work,
+                )
+                .map(|r| r.duration)
+            })
+        });
+        g.bench_function(format!("steer_call_{arith}_lockstep"), |b| {
+            let mut p = MlpPolicy::new(robot, &m, fixed).unwrap();
+            let mut work = Box::new(SteerScratch::new());
+            b.iter(|| {
+                steer_policies(
+                    &steering,
+                    None,
+                    std::iter::once(&mut p),
+                    black_box(&xa),
+                    black_box(&xb),
+                    &mut |_| true,
+                    &mut work,
+                )
+                .map(|r| r.duration)
+            })
+        });
+    }
     // The same steer (f32) followed by terminal refinement, 10 iterations.
     g.bench_function("steer_f32_refine10", |b| {
         let mut p = MlpPolicy::new(robot, &m, false).unwrap();
@@ -117,7 +228,7 @@ fn robot_benches<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     g.finish();
 }
 
-fn steering(c: &mut Criterion) {
+fn steering<M: Measurement>(c: &mut Criterion<M>) {
     robot_benches(
         c,
         Dubins::default(),
@@ -139,5 +250,16 @@ fn steering(c: &mut Criterion) {
     robot_benches(c, Quadrotor::default(), a, b);
 }
 
-criterion_group!(benches, steering);
-criterion_main!(benches);
+fn main() {
+    if std::env::var_os("S3F_BENCH_CPU_TIME").is_some_and(|v| v == "1") {
+        let mut c = Criterion::default()
+            .with_measurement(CpuTime)
+            .configure_from_args();
+        steering(&mut c);
+        c.final_summary();
+    } else {
+        let mut c = Criterion::default().configure_from_args();
+        steering(&mut c);
+        c.final_summary();
+    }
+}

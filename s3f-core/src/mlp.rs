@@ -27,6 +27,13 @@ pub const MAX_LAYERS: usize = 6;
 pub const MAX_INPUTS: usize = 64;
 /// One in Q12.
 pub const Q12: i32 = 4096;
+/// Most rows of one batched forward pass ([`Network::forward_batch`]): the
+/// candidates of a steering call rolled out in lockstep. Its activations
+/// live on the stack (`2 * MAX_BATCH * MAX_WIDTH` values, 32 KB in f32).
+pub const MAX_BATCH: usize = 8;
+/// Rows one f32 weight row is applied to at a time: four rows of eight
+/// partial sums are eight SSE (or four AVX) registers.
+const BLOCK: usize = 4;
 
 fn f32_at(b: &[u8], i: usize) -> f32 {
     let o = 4 * i;
@@ -92,6 +99,66 @@ impl<'a> Dense<'a> {
                 None => None,
             },
             None => None,
+        }
+    }
+
+    /// [`Dense::apply`] over `rows` inputs (`x` rows of `n_in`, `y` rows of
+    /// `n_out`): each weight row is read once per [`BLOCK`] inputs instead
+    /// of once per input, and every output is summed in the single pass's
+    /// order, so each row is bit-identical to [`Dense::apply`].
+    fn apply_batch(&self, x: &[f32], y: &mut [f32], rows: usize, tanh: bool) {
+        let (n_in, n_out) = (self.n_in, self.n_out);
+        let rows = rows.min(x.len() / n_in).min(y.len() / n_out);
+        let Some(w) = self.aligned else {
+            // Unaligned weights (not what the encoder writes): row by row.
+            for (xr, yr) in x
+                .chunks_exact(n_in)
+                .zip(y.chunks_exact_mut(n_out))
+                .take(rows)
+            {
+                self.apply(xr, yr, tanh);
+            }
+            return;
+        };
+        let mut r0 = 0;
+        while r0 < rows {
+            let take = (rows - r0).min(BLOCK);
+            let (x, y) = (&x[r0 * n_in..], &mut y[r0 * n_out..]);
+            match take {
+                4 => self.block::<4>(w, x, y, tanh),
+                3 => self.block::<3>(w, x, y, tanh),
+                2 => self.block::<2>(w, x, y, tanh),
+                _ => self.block::<1>(w, x, y, tanh),
+            }
+            r0 += take;
+        }
+    }
+
+    /// `R` rows of [`Dense::apply_batch`] (`x` and `y` hold at least `R`).
+    #[inline(always)]
+    fn block<const R: usize>(&self, w: &[f32], x: &[f32], y: &mut [f32], tanh: bool) {
+        let (n_in, n_out) = (self.n_in, self.n_out);
+        let xs: [&[f32]; R] = core::array::from_fn(|r| &x[r * n_in..(r + 1) * n_in]);
+        let n8 = n_in / 8 * 8;
+        for (o, row) in w.chunks_exact(n_in).enumerate().take(n_out) {
+            let mut acc = [[0.0f32; 8]; R];
+            for c in (0..n8).step_by(8) {
+                let wc = &row[c..c + 8];
+                for r in 0..R {
+                    let xc = &xs[r][c..c + 8];
+                    for j in 0..8 {
+                        acc[r][j] += wc[j] * xc[j];
+                    }
+                }
+            }
+            let b = f32_at(self.b, o);
+            for r in 0..R {
+                let tail: f32 = xs[r][n8..].iter().zip(&row[n8..]).map(|(a, b)| a * b).sum();
+                let a = &acc[r];
+                let sum = ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7])) + tail;
+                let z = b + sum;
+                y[r * n_out + o] = if tanh { libm::tanhf(z) } else { z };
+            }
         }
     }
 
@@ -254,50 +321,85 @@ impl<'a> DenseQ<'a> {
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
         let x = &x[..self.n_in.min(x.len())];
         let row_bytes = self.n_in * self.bits.bytes();
-        // Hidden layers see tanh outputs (|x| <= 1 in Q12): eight int16
-        // products then stay below 2^30, so they are summed in i32 (which
-        // vectorises) before joining the i64 total.
-        let small = x.iter().all(|&v| v.unsigned_abs() <= Q12 as u16);
+        let small = small_inputs(x);
         for (o, (yo, row)) in y.iter_mut().zip(self.w.chunks_exact(row_bytes)).enumerate() {
-            // Integer sums are exact in any order: let the compiler vectorise.
-            let acc: i64 = match self.bits {
-                WeightBits::I8 => row
-                    .iter()
-                    .zip(x)
-                    .map(|(&w, &xi)| (w as i8 as i32) * xi as i32)
-                    .sum::<i32>() as i64,
-                // A Cortex-M4's DSP kernel: the same i64 sum, exactly.
-                WeightBits::I16 if cfg!(all(feature = "dsp", target_arch = "arm")) => {
-                    crate::mlp_dsp::dot_i16(row, x)
-                }
-                WeightBits::I16 if small => {
-                    let mut ws = row.chunks_exact(16);
-                    let mut xs = x.chunks_exact(8);
-                    let mut acc = 0i64;
-                    for (wc, xc) in (&mut ws).zip(&mut xs) {
-                        let mut part = 0i32;
-                        for j in 0..8 {
-                            let w = i16::from_le_bytes([wc[2 * j], wc[2 * j + 1]]);
-                            part += w as i32 * xc[j] as i32;
-                        }
-                        acc += part as i64;
-                    }
-                    acc + dot_i16_i64(ws.remainder(), xs.remainder())
-                }
-                WeightBits::I16 => dot_i16_i64(row, x),
-            };
-            // Saturating: the products of a sane blob are far from the i64
-            // range, and a pathological one must not wrap around.
-            let z = (acc.saturating_mul(i32_at(self.mult, o) as i64) >> 24)
-                .clamp(i32::MIN as i64, i32::MAX as i64) as i32;
-            let z = z.saturating_add(i32_at(self.bias, o));
-            *yo = if tanh {
-                tanh_q12(z)
-            } else {
-                z.clamp(i16::MIN as i32, i16::MAX as i32) as i16
-            };
+            *yo = self.requantise(o, self.dot(row, x, small), tanh);
         }
     }
+
+    /// [`DenseQ::apply`] over `rows` inputs (`x` rows of `n_in`, `y` rows
+    /// of `n_out`): each weight row is used by every input while it is in
+    /// the cache. Integer sums are exact, so each row is bit-identical to
+    /// [`DenseQ::apply`].
+    fn apply_batch(&self, x: &[i16], y: &mut [i16], rows: usize, tanh: bool) {
+        let (n_in, n_out) = (self.n_in, self.n_out);
+        let rows = rows.min(x.len() / n_in).min(y.len() / n_out).min(MAX_BATCH);
+        let row_bytes = n_in * self.bits.bytes();
+        let mut small = [false; MAX_BATCH];
+        for (s, xr) in small.iter_mut().zip(x.chunks_exact(n_in)).take(rows) {
+            *s = small_inputs(xr);
+        }
+        for (o, row) in self.w.chunks_exact(row_bytes).enumerate().take(n_out) {
+            for (r, xr) in x.chunks_exact(n_in).enumerate().take(rows) {
+                y[r * n_out + o] = self.requantise(o, self.dot(row, xr, small[r]), tanh);
+            }
+        }
+    }
+
+    /// One weight row times the activations `x`, in i64; `small` when every
+    /// |x| <= 1 (see [`small_inputs`]).
+    #[inline(always)]
+    fn dot(&self, row: &[u8], x: &[i16], small: bool) -> i64 {
+        // Integer sums are exact in any order: let the compiler vectorise.
+        match self.bits {
+            WeightBits::I8 => row
+                .iter()
+                .zip(x)
+                .map(|(&w, &xi)| (w as i8 as i32) * xi as i32)
+                .sum::<i32>() as i64,
+            // A Cortex-M4's DSP kernel: the same i64 sum, exactly.
+            WeightBits::I16 if cfg!(all(feature = "dsp", target_arch = "arm")) => {
+                crate::mlp_dsp::dot_i16(row, x)
+            }
+            WeightBits::I16 if small => {
+                let mut ws = row.chunks_exact(16);
+                let mut xs = x.chunks_exact(8);
+                let mut acc = 0i64;
+                for (wc, xc) in (&mut ws).zip(&mut xs) {
+                    let mut part = 0i32;
+                    for j in 0..8 {
+                        let w = i16::from_le_bytes([wc[2 * j], wc[2 * j + 1]]);
+                        part += w as i32 * xc[j] as i32;
+                    }
+                    acc += part as i64;
+                }
+                acc + dot_i16_i64(ws.remainder(), xs.remainder())
+            }
+            WeightBits::I16 => dot_i16_i64(row, x),
+        }
+    }
+
+    /// Channel `o`'s output from its sum `acc`: scaled, biased, activated.
+    #[inline(always)]
+    fn requantise(&self, o: usize, acc: i64, tanh: bool) -> i16 {
+        // Saturating: the products of a sane blob are far from the i64
+        // range, and a pathological one must not wrap around.
+        let z = (acc.saturating_mul(i32_at(self.mult, o) as i64) >> 24)
+            .clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+        let z = z.saturating_add(i32_at(self.bias, o));
+        if tanh {
+            tanh_q12(z)
+        } else {
+            z.clamp(i16::MIN as i32, i16::MAX as i32) as i16
+        }
+    }
+}
+
+/// Whether every activation is within [-1, 1] (Q12): hidden layers see tanh
+/// outputs, and eight int16 products of those stay below 2^30, so they are
+/// summed in i32 (which vectorises) before joining the i64 total.
+fn small_inputs(x: &[i16]) -> bool {
+    x.iter().all(|&v| v.unsigned_abs() <= Q12 as u16)
 }
 
 /// Sum of int16 (little-endian bytes) times Q12 products in i64.
@@ -318,6 +420,19 @@ pub trait Layer: Copy {
     fn n_out(&self) -> usize;
     /// `y = act(W x + b)`, tanh if `tanh`, else linear.
     fn apply(&self, x: &[Self::A], y: &mut [Self::A], tanh: bool);
+    /// [`Layer::apply`] to `rows` inputs at once (`x` rows of `n_in()`, `y`
+    /// rows of `n_out()`), each row's outputs bit-identical to
+    /// [`Layer::apply`]'s. By default row by row.
+    fn apply_batch(&self, x: &[Self::A], y: &mut [Self::A], rows: usize, tanh: bool) {
+        let (n_in, n_out) = (self.n_in(), self.n_out());
+        for (xr, yr) in x
+            .chunks_exact(n_in)
+            .zip(y.chunks_exact_mut(n_out))
+            .take(rows)
+        {
+            self.apply(xr, yr, tanh);
+        }
+    }
 }
 
 impl Layer for Dense<'_> {
@@ -331,6 +446,9 @@ impl Layer for Dense<'_> {
     fn apply(&self, x: &[f32], y: &mut [f32], tanh: bool) {
         Dense::apply(self, x, y, tanh)
     }
+    fn apply_batch(&self, x: &[f32], y: &mut [f32], rows: usize, tanh: bool) {
+        Dense::apply_batch(self, x, y, rows, tanh)
+    }
 }
 
 impl Layer for DenseQ<'_> {
@@ -343,6 +461,9 @@ impl Layer for DenseQ<'_> {
     }
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
         DenseQ::apply(self, x, y, tanh)
+    }
+    fn apply_batch(&self, x: &[i16], y: &mut [i16], rows: usize, tanh: bool) {
+        DenseQ::apply_batch(self, x, y, rows, tanh)
     }
 }
 
@@ -398,6 +519,29 @@ impl<L: Layer> Network<L> {
             core::mem::swap(&mut a, &mut b);
         }
         out[..self.outputs()].copy_from_slice(&a[..self.outputs()]);
+        Ok(())
+    }
+
+    /// [`Network::forward`] of `rows` inputs at once (`x`: `rows` rows of
+    /// `inputs()`, back to back; `out`: rows of `outputs()`), one
+    /// matrix-matrix product per layer instead of `rows` matrix-vector
+    /// products. Each row's outputs are bit-identical to [`Network::forward`]'s.
+    /// Refuses more than [`MAX_BATCH`] rows.
+    pub fn forward_batch(&self, x: &[L::A], rows: usize, out: &mut [L::A]) -> Result<(), Error> {
+        let (n_in, n_out) = (self.inputs(), self.outputs());
+        if rows > MAX_BATCH || x.len() != rows * n_in || out.len() < rows * n_out {
+            return Err(Error::InvalidSetting("mlp batch length"));
+        }
+        let mut a = [L::A::default(); MAX_BATCH * MAX_WIDTH];
+        let mut b = [L::A::default(); MAX_BATCH * MAX_WIDTH];
+        a[..x.len()].copy_from_slice(x);
+        let last = self.layers.len() - 1;
+        for (k, l) in self.layers.iter().enumerate() {
+            let (i, o) = (rows * l.n_in(), rows * l.n_out());
+            l.apply_batch(&a[..i], &mut b[..o], rows, k != last);
+            core::mem::swap(&mut a, &mut b);
+        }
+        out[..rows * n_out].copy_from_slice(&a[..rows * n_out]);
         Ok(())
     }
 }
@@ -628,6 +772,104 @@ mod tests {
         a.apply(&x, &mut ya, true);
         b.apply(&x, &mut yb, true);
         assert_eq!(ya, yb);
+    }
+
+    /// Each row of a batched pass is the single pass's, bit for bit: f32
+    /// (aligned, and unaligned bytes) and fixed point (int8 and int16),
+    /// random networks with widths that leave tails, every batch size.
+    #[test]
+    fn batched_rows_are_single_passes_bit_for_bit() {
+        let mut rng = Rng::new(21);
+        for sizes in [
+            [(6usize, 64usize), (64, 64), (64, 2)],
+            [(18, 37), (37, 13), (13, 4)],
+            [(10, 256), (256, 256), (256, 2)],
+        ] {
+            let f: Vec<Vec<u8>> = sizes
+                .iter()
+                .map(|&(i, o)| dense_bytes(&mut rng, i, o, 0.3))
+                .collect();
+            // One byte in: the weights cannot be read in place.
+            let shifted: Vec<Vec<u8>> = f
+                .iter()
+                .map(|b| {
+                    let mut v = vec![0u8];
+                    v.extend(b);
+                    v
+                })
+                .collect();
+            let lf: Vec<Dense> = sizes
+                .iter()
+                .zip(&f)
+                .map(|(&(i, o), b)| Dense::new(i, o, b).unwrap())
+                .collect();
+            let lu: Vec<Dense> = sizes
+                .iter()
+                .zip(&shifted)
+                .map(|(&(i, o), b)| Dense::new(i, o, &b[1..]).unwrap())
+                .collect();
+            assert!(
+                lf.iter().all(|l| l.aligned.is_some()) && lu.iter().all(|l| l.aligned.is_none())
+            );
+            let n_in = sizes[0].0;
+            let n_out = sizes[2].1;
+            for mlp in [Mlp::new(&lf).unwrap(), Mlp::new(&lu).unwrap()] {
+                for rows in 0..=MAX_BATCH {
+                    let x: Vec<f32> = (0..rows * n_in).map(|_| 2.0 * rng.normal()).collect();
+                    let mut got = vec![0.0f32; rows * n_out];
+                    mlp.forward_batch(&x, rows, &mut got).unwrap();
+                    for r in 0..rows {
+                        let mut want = vec![0.0f32; n_out];
+                        mlp.forward(&x[r * n_in..(r + 1) * n_in], &mut want)
+                            .unwrap();
+                        let g = &got[r * n_out..(r + 1) * n_out];
+                        assert!(
+                            g.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()),
+                            "f32 rows {rows} row {r}: {g:?} vs {want:?}"
+                        );
+                    }
+                }
+            }
+            for bits in [WeightBits::I8, WeightBits::I16] {
+                let q: Vec<Vec<u8>> = sizes
+                    .iter()
+                    .zip(&f)
+                    .map(|(&(i, o), b)| quantise(b, i, o, bits))
+                    .collect();
+                let lq: Vec<DenseQ> = sizes
+                    .iter()
+                    .zip(&q)
+                    .map(|(&(i, o), b)| DenseQ::new(i, o, bits, b).unwrap())
+                    .collect();
+                let mq = MlpQ::new(&lq).unwrap();
+                for rows in 0..=MAX_BATCH {
+                    // Inputs past [-1, 1] too (the i64-only sums).
+                    let x: Vec<i16> = (0..rows * n_in)
+                        .map(|_| to_q12(3.0 * rng.normal()))
+                        .collect();
+                    let mut got = vec![0i16; rows * n_out];
+                    mq.forward_batch(&x, rows, &mut got).unwrap();
+                    for r in 0..rows {
+                        let mut want = vec![0i16; n_out];
+                        mq.forward(&x[r * n_in..(r + 1) * n_in], &mut want).unwrap();
+                        assert_eq!(
+                            &got[r * n_out..(r + 1) * n_out],
+                            &want[..],
+                            "{bits:?} rows {rows} row {r}"
+                        );
+                    }
+                }
+            }
+        }
+        // Wrong lengths and too many rows are refused.
+        let b = dense_bytes(&mut rng, 3, 2, 0.3);
+        let m = Mlp::new(&[Dense::new(3, 2, &b).unwrap()]).unwrap();
+        assert!(m.forward_batch(&[0.0; 5], 2, &mut [0.0; 4]).is_err());
+        assert!(m.forward_batch(&[0.0; 6], 2, &mut [0.0; 3]).is_err());
+        let big = [0.0; 3 * (MAX_BATCH + 1)];
+        assert!(m
+            .forward_batch(&big, MAX_BATCH + 1, &mut [0.0; 2 * (MAX_BATCH + 1)])
+            .is_err());
     }
 
     #[test]

@@ -17,7 +17,7 @@
 //!
 //! Outputs `y` map to controls by `u = lo + (hi - lo) (tanh(y) + 1) / 2`.
 
-use crate::mlp::{from_q12, to_q12, MAX_INPUTS};
+use crate::mlp::{from_q12, to_q12, MAX_BATCH, MAX_INPUTS};
 use crate::model::{Model, ModelError};
 use crate::robot::{DimKind, Dynamics, Frame};
 use crate::space::wrap_angle;
@@ -231,17 +231,48 @@ impl<'m, 'a, D> MlpPolicy<'m, 'a, D> {
     }
 }
 
+impl<D> MlpPolicy<'_, '_, D> {
+    /// The network's normalised inputs for (state, goal) into `inp`;
+    /// returns how many.
+    fn inputs<const NX: usize, const NU: usize>(
+        &self,
+        x: &[Real; NX],
+        goal: &[Real; NX],
+        inp: &mut [Real],
+    ) -> usize
+    where
+        D: Dynamics<NX, NU>,
+    {
+        let mut raw = [0.0; MAX_INPUTS];
+        let n = encode_as::<D, NX, NU>(self.model.header.encoding, x, goal, &mut raw);
+        let h = &self.model.header;
+        for i in 0..n.min(h.input_mean.len()).min(inp.len()) {
+            inp[i] = (raw[i] - h.input_mean[i]) * h.input_scale[i];
+        }
+        n
+    }
+
+    /// The controls of the network's outputs `y` (`ok`: the pass ran).
+    fn squash<const NX: usize, const NU: usize>(&self, y: &[Real], ok: bool) -> [Real; NU]
+    where
+        D: Dynamics<NX, NU>,
+    {
+        let b = self.robot.control_bounds();
+        // A model that does not fit the robot holds the middle of the
+        // bounds (load() already refuses mismatched sizes).
+        core::array::from_fn(|k| {
+            let t = if ok { libm::tanhf(y[k]) } else { 0.0 };
+            b[k].0 + (b[k].1 - b[k].0) * (t + 1.0) * 0.5
+        })
+    }
+}
+
 impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
     for MlpPolicy<'_, '_, D>
 {
     fn control(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> [Real; NU] {
-        let mut raw = [0.0; MAX_INPUTS];
-        let n = encode_as::<D, NX, NU>(self.model.header.encoding, x, goal, &mut raw);
-        let h = &self.model.header;
         let mut inp = [0.0; MAX_INPUTS];
-        for i in 0..n.min(h.input_mean.len()) {
-            inp[i] = (raw[i] - h.input_mean[i]) * h.input_scale[i];
-        }
+        let n = self.inputs::<NX, NU>(x, goal, &mut inp);
         let mut y = [0.0; NU];
         let ok = if self.fixed_point {
             let mut q = [0i16; MAX_INPUTS];
@@ -261,13 +292,54 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
                 .as_ref()
                 .is_some_and(|m| m.forward(&inp[..n], &mut y).is_ok())
         };
-        let b = self.robot.control_bounds();
-        // A model that does not fit the robot holds the middle of the
-        // bounds (load() already refuses mismatched sizes).
-        core::array::from_fn(|k| {
-            let t = if ok { libm::tanhf(y[k]) } else { 0.0 };
-            b[k].0 + (b[k].1 - b[k].0) * (t + 1.0) * 0.5
-        })
+        self.squash::<NX, NU>(&y, ok)
+    }
+
+    /// One batched forward pass per [`MAX_BATCH`] pairs
+    /// ([`crate::mlp::Network::forward_batch`]): each control exactly
+    /// [`Policy::control`]'s.
+    fn control_batch(&mut self, xs: &[[Real; NX]], goals: &[[Real; NX]], out: &mut [[Real; NU]]) {
+        let rows = xs.len().min(goals.len()).min(out.len());
+        if NU > MAX_INPUTS {
+            // Wider than the batch buffers below (no robot is): one by one.
+            for r in 0..rows {
+                out[r] = self.control(&xs[r], &goals[r]);
+            }
+            return;
+        }
+        let mut r0 = 0;
+        while r0 < rows {
+            let b = (rows - r0).min(MAX_BATCH);
+            let mut inp = [0.0; MAX_BATCH * MAX_INPUTS];
+            let mut n = 0;
+            for r in 0..b {
+                let mut row = [0.0; MAX_INPUTS];
+                n = self.inputs::<NX, NU>(&xs[r0 + r], &goals[r0 + r], &mut row);
+                inp[r * n..(r + 1) * n].copy_from_slice(&row[..n]);
+            }
+            let mut y = [0.0; MAX_BATCH * MAX_INPUTS];
+            let ok = if self.fixed_point {
+                let mut q = [0i16; MAX_BATCH * MAX_INPUTS];
+                for i in 0..b * n {
+                    q[i] = to_q12(inp[i]);
+                }
+                let mut o = [0i16; MAX_BATCH * MAX_INPUTS];
+                let r = self.model.mlp_q.forward_batch(&q[..b * n], b, &mut o);
+                for i in 0..b * NU {
+                    y[i] = from_q12(o[i]);
+                }
+                r.is_ok()
+            } else {
+                self.model
+                    .mlp
+                    .as_ref()
+                    .is_some_and(|m| m.forward_batch(&inp[..b * n], b, &mut y).is_ok())
+            };
+            for r in 0..b {
+                out[r0 + r] = self.squash::<NX, NU>(&y[r * NU..(r + 1) * NU], ok);
+            }
+            r0 += b;
+        }
     }
 }
 

@@ -3,8 +3,9 @@
 //! under the robot's symmetries ([`Conjugate`]), the backwards-in-time
 //! candidates, and the same for each member of an ensemble of models.
 
-use super::rollout::rollout_aimed;
+use super::rollout::{rollout_aimed, rollout_lanes, Kept, Lane, Track};
 use super::{Policy, Rollout, SteerWork, Steering};
+use crate::mlp::MAX_BATCH;
 use crate::robot::{DimKind, Dynamics, Symmetry};
 use crate::space::{difference, distance, in_bounds, normalize};
 use crate::Real;
@@ -76,39 +77,152 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU> + 'p,
 {
-    work.has_best = false;
-    for policy in policies {
-        candidates(steering, policy, xa, xb, valid, work);
+    rollout_lockstep_in(steering, policies, xa, xb, valid, work, &mut [])
+}
+
+/// [`rollout_ensemble_in`] with each policy's first rollouts (its own, its
+/// images', the backwards candidates' images) rolled out together in
+/// lockstep, one batched forward pass per step ([`Policy::control_batch`]),
+/// up to `1 + lanes.len()` at a time (`lanes`: the extra rollouts'
+/// memory; none: one after the other). The result is exactly
+/// [`rollout_ensemble_in`]'s: every rollout is the one it would be alone,
+/// and the candidates are offered in the same order (the aim-point
+/// corrections, which depend on the rollout before, follow one by one).
+/// Only `valid`'s calls interleave. Ensemble members do not share a batch:
+/// their networks differ, so there is no product to share.
+pub fn rollout_lockstep_in<'w, 'p, D, P, const NX: usize, const NU: usize>(
+    steering: &Steering<D>,
+    policies: impl IntoIterator<Item = &'p mut P>,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    work: &'w mut SteerWork<NX, NU>,
+    lanes: &mut [Track<NX, NU>],
+) -> Option<&'w mut Rollout<NX, NU>>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU> + 'p,
+{
+    work.kept.has_best = false;
+    {
+        let SteerWork { kept, track } = &mut *work;
+        let mut tracks: heapless::Vec<&mut Track<NX, NU>, MAX_BATCH> = heapless::Vec::new();
+        for t in core::iter::once(track).chain(lanes.iter_mut()) {
+            if tracks.push(t).is_err() {
+                break;
+            }
+        }
+        for policy in policies {
+            candidates(steering, policy, xa, xb, valid, kept, &mut tracks);
+        }
     }
     work.result()
 }
 
-/// Every candidate of one policy, offered to `work` in order.
+/// A candidate chain of one policy: its first rollout, and what follows it.
+#[derive(Clone, Copy)]
+enum Chain {
+    /// The policy itself (and its aim-point corrections).
+    Own,
+    /// Backwards in time through `SYMMETRIES[s]`: the image's rollout, then
+    /// its replay.
+    Reversed(usize),
+    /// The policy's image under `SYMMETRIES[s]` (and its corrections).
+    Image(usize),
+}
+
+/// Every candidate of one policy, offered to `kept` in order: the chains'
+/// first rollouts in lockstep, as many at a time as there are `tracks`.
 fn candidates<D, P, const NX: usize, const NU: usize>(
     steering: &Steering<D>,
     policy: &mut P,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    work: &mut SteerWork<NX, NU>,
+    kept: &mut Kept<NX, NU>,
+    tracks: &mut [&mut Track<NX, NU>],
 ) where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
     let settings = &steering.settings;
-    rollout_corrected(steering, policy, xa, xb, valid, work);
+    let ds = distance(&steering.robot, xa, xb);
+    if !(ds.is_finite() && ds > 0.0) || tracks.is_empty() {
+        return;
+    }
     // Backwards-in-time candidates first, then the images.
-    let (back, images) = (D::SYMMETRIES.iter(), D::SYMMETRIES.iter());
-    let order = back
-        .filter(|s| s.reverses_time)
-        .chain(images.filter(|s| !s.reverses_time));
-    for sym in order {
-        if sym.reverses_time && settings.reversed {
-            rollout_reversed(steering, policy, sym, xa, xb, valid, work);
-        } else if !sym.reverses_time && settings.symmetric {
-            let mut image = Conjugate::<D, P, NX, NU>::new(policy, sym);
-            rollout_corrected(steering, &mut image, xa, xb, valid, work);
+    let syms = D::SYMMETRIES.iter().enumerate();
+    let back = syms
+        .clone()
+        .filter(|(_, s)| s.reverses_time && settings.reversed)
+        .map(|(i, _)| Chain::Reversed(i));
+    let images = syms
+        .filter(|(_, s)| !s.reverses_time && settings.symmetric)
+        .map(|(i, _)| Chain::Image(i));
+    let mut order = core::iter::once(Chain::Own).chain(back).chain(images);
+    let width = tracks.len().min(MAX_BATCH);
+    loop {
+        let mut chains: heapless::Vec<Chain, MAX_BATCH> = heapless::Vec::new();
+        let mut lanes: heapless::Vec<Lane<NX>, MAX_BATCH> = heapless::Vec::new();
+        for c in order.by_ref().take(width) {
+            let lane = match c {
+                Chain::Own => forward_lane(xa, xb, None),
+                Chain::Image(s) => forward_lane(xa, xb, Some(s)),
+                Chain::Reversed(s) => {
+                    // The policy's rollout from R xb toward R xa; obstacles
+                    // are the original robot's: the replay is checked.
+                    let sym = &D::SYMMETRIES[s];
+                    let (mut ya, mut yb) = (sym.state(xb), sym.state(xa));
+                    normalize::<D, NX, NU>(&mut ya);
+                    normalize::<D, NX, NU>(&mut yb);
+                    Lane {
+                        start: ya,
+                        aim: yb,
+                        target: yb,
+                        image: None,
+                        checked: false,
+                    }
+                }
+            };
+            // Cannot fail: both hold `width` <= MAX_BATCH.
+            let _ = chains.push(c);
+            let _ = lanes.push(lane);
         }
+        if chains.is_empty() {
+            return;
+        }
+        let mut ok = [false; MAX_BATCH];
+        rollout_lanes(steering, policy, &lanes, valid, tracks, &mut ok);
+        for (i, c) in chains.iter().enumerate() {
+            if !ok[i] {
+                continue;
+            }
+            let track = &mut *tracks[i];
+            match *c {
+                Chain::Own => corrections(steering, policy, None, xa, xb, valid, kept, track),
+                Chain::Image(s) => {
+                    corrections(steering, policy, Some(s), xa, xb, valid, kept, track)
+                }
+                Chain::Reversed(s) => {
+                    replay_reversed(steering, &D::SYMMETRIES[s], ds, xa, xb, valid, kept, track)
+                }
+            };
+        }
+    }
+}
+
+/// The lane of a rollout from `xa` toward `xb`, of the policy or its image.
+fn forward_lane<const NX: usize>(
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    image: Option<usize>,
+) -> Lane<NX> {
+    Lane {
+        start: *xa,
+        aim: *xb,
+        target: *xb,
+        image,
+        checked: true,
     }
 }
 
@@ -150,48 +264,41 @@ where
 }
 
 /// Steering from `xa` to `xb` backwards in time through the time-reversing
-/// symmetry `sym` (see [`SteerSettings::reversed`](super::SteerSettings::reversed)): the policy's rollout
-/// from `R xb` toward `R xa`, its controls mapped and replayed in reverse
-/// order from `xa`, cut at the best reward toward `xb`, offered to `work`.
-fn rollout_reversed<D, P, const NX: usize, const NU: usize>(
+/// symmetry `sym` (see [`SteerSettings::reversed`](super::SteerSettings::reversed)),
+/// once `track` holds the policy's rollout from `R xb` toward `R xa`: its
+/// kept controls mapped and replayed in reverse order from `xa`, cut at the
+/// best reward toward `xb` (start distance `ds`), offered to `kept`.
+#[allow(clippy::too_many_arguments)]
+fn replay_reversed<D, const NX: usize, const NU: usize>(
     steering: &Steering<D>,
-    policy: &mut P,
     sym: &Symmetry<NX, NU>,
+    ds: Real,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    work: &mut SteerWork<NX, NU>,
+    kept: &mut Kept<NX, NU>,
+    track: &mut Track<NX, NU>,
 ) -> Option<()>
 where
     D: Dynamics<NX, NU>,
-    P: Policy<NX, NU>,
 {
     let Steering {
         robot,
         prop,
         settings,
     } = steering;
-    let ds = distance(robot, xa, xb);
-    if !(ds.is_finite() && ds > 0.0) {
-        return None;
-    }
-    let (mut ya, mut yb) = (sym.state(xb), sym.state(xa));
-    normalize::<D, NX, NU>(&mut ya);
-    normalize::<D, NX, NU>(&mut yb);
-    // Obstacles are the original robot's: the replay below is checked.
-    rollout_aimed(steering, policy, &ya, &yb, &yb, &mut |_| true, work)?;
     // The image's kept controls, mapped and in reverse order, in place:
     // the replay's controls.
-    let k = work.cut.steps;
-    work.us.truncate(k);
-    work.us.reverse();
-    for u in work.us.iter_mut() {
+    let k = track.cut.steps;
+    track.us.truncate(k);
+    track.us.reverse();
+    for u in track.us.iter_mut() {
         *u = sym.control_inverse(u);
     }
-    work.restart_cut();
+    track.restart_cut();
     let mut x = *xa;
     for j in 0..k {
-        x = prop.propagate(robot, &x, &work.us[j], 1);
+        x = prop.propagate(robot, &x, &track.us[j], 1);
         normalize::<D, NX, NU>(&mut x);
         // The replay is open loop from off the image's trajectory, so no
         // step projection holds its bounds: it ends where it leaves them.
@@ -199,23 +306,28 @@ where
             break;
         }
         let r = settings.reward(ds, distance(robot, &x, xb), (j + 1) as Real * prop.tau);
-        work.push_state(x, r)?;
+        track.push_state(x, r)?;
     }
-    if work.cut.steps == 0 {
+    if track.cut.steps == 0 {
         return None;
     }
-    work.offer(prop.tau)
+    kept.offer(track, prop.tau)
 }
 
-/// The aim-point corrected rollouts of one policy (see
-/// [`SteerSettings::retarget`](super::SteerSettings::retarget)), each offered to `work`.
-fn rollout_corrected<D, P, const NX: usize, const NU: usize>(
+/// Offer `track`'s first rollout of the policy (or of its image under
+/// `SYMMETRIES[image]`) to `kept`, then its aim-point corrections (see
+/// [`SteerSettings::retarget`](super::SteerSettings::retarget)), each
+/// rolled out in `track` and offered in turn.
+#[allow(clippy::too_many_arguments)]
+fn corrections<D, P, const NX: usize, const NU: usize>(
     steering: &Steering<D>,
     policy: &mut P,
+    image: Option<usize>,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    work: &mut SteerWork<NX, NU>,
+    kept: &mut Kept<NX, NU>,
+    track: &mut Track<NX, NU>,
 ) -> Option<()>
 where
     D: Dynamics<NX, NU>,
@@ -226,17 +338,16 @@ where
         prop,
         settings,
     } = steering;
-    rollout_aimed(steering, policy, xa, xb, xb, valid, work)?;
-    work.offer(prop.tau)?;
+    kept.offer(track, prop.tau)?;
     // This policy's best so far: its reward and where its cut ends.
-    let (mut best_r, mut best_end) = (work.cut.reward, work.cut_end());
+    let (mut best_r, mut best_end) = (track.cut.reward, track.cut_end());
     let mut last_end = best_end;
     let mut aim = *xb;
     for _ in 0..settings.retarget {
-        let (Some(end), Some(kept)) = (last_end, best_end) else {
+        let (Some(end), Some(kept_end)) = (last_end, best_end) else {
             break;
         };
-        if distance(robot, &kept, xb) <= settings.mu {
+        if distance(robot, &kept_end, xb) <= settings.mu {
             break;
         }
         // Move the aim by the last rollout's miss (a fixed-point iteration
@@ -253,13 +364,17 @@ where
             }
         }
         normalize::<D, NX, NU>(&mut aim);
-        if rollout_aimed(steering, policy, xa, &aim, xb, valid, work).is_none() {
+        let lane = Lane {
+            aim,
+            ..forward_lane(xa, xb, image)
+        };
+        if rollout_aimed(steering, policy, lane, valid, track).is_none() {
             break;
         }
-        work.offer(prop.tau)?;
-        last_end = work.cut_end();
-        if work.cut.reward > best_r {
-            (best_r, best_end) = (work.cut.reward, last_end);
+        kept.offer(track, prop.tau)?;
+        last_end = track.cut_end();
+        if track.cut.reward > best_r {
+            (best_r, best_end) = (track.cut.reward, last_end);
         }
     }
     Some(())

@@ -34,9 +34,13 @@ mod rollout;
 mod settings;
 mod step;
 
-pub use candidates::{rollout, rollout_ensemble_in, rollout_in, Conjugate, MAX_ENSEMBLE};
-pub use policy_steer::{steer_policies, PolicySteer, SteerMemory, SteerScratch};
-pub use rollout::{cut, RewardCut, Rollout, SteerWork};
+pub use candidates::{
+    rollout, rollout_ensemble_in, rollout_in, rollout_lockstep_in, Conjugate, MAX_ENSEMBLE,
+};
+pub use policy_steer::{
+    steer_policies, PolicySteer, SteerMemory, SteerParts, SteerScratch, LOCKSTEP,
+};
+pub use rollout::{cut, RewardCut, Rollout, SteerWork, Track};
 pub use settings::{SteerSettings, Steering};
 pub use step::{bounded_step, policy_step, safe_step, Policy};
 

@@ -2,21 +2,30 @@
 //! candidate of every policy, the best refined), and a policy (or an
 //! ensemble) behind the planners' [`Steer`] trait ([`PolicySteer`]).
 
+use super::candidates::rollout_lockstep_in;
 use super::refine::{refine_rollout, RefineSettings, RefineWork};
-use super::{
-    rollout_ensemble_in, Policy, Rollout, SteerSettings, SteerWork, Steering, MAX_ENSEMBLE,
-};
+use super::{Policy, Rollout, SteerSettings, SteerWork, Steering, Track, MAX_ENSEMBLE};
 use crate::edge::{Controls, Steer};
 use crate::integrate::Propagator;
 use crate::robot::Dynamics;
 use crate::{Error, Real};
 
-/// A steering call's scratch memory: the rollouts' and the refinement's
-/// (about 154 KB for the quadrotor), kept by the caller so that a firmware
-/// can place it statically and the host can reuse one per thread.
+/// Rollouts a [`SteerScratch`] rolls out together (lockstep): the policy
+/// and three more, enough for every candidate of the car with its mirror
+/// image and both backwards candidates, and for the default (the policy and
+/// its one image) of every robot.
+pub const LOCKSTEP: usize = 4;
+
+/// A steering call's scratch memory: the rollouts' (with the lockstep
+/// rollouts' extra [`Track`]s) and the refinement's (about 250 KB for the
+/// quadrotor, of which 96 KB are the extra tracks), kept by the caller so
+/// that a firmware can place it statically and the host can reuse one per
+/// thread.
 pub struct SteerScratch<const NX: usize, const NU: usize> {
     /// The rollouts' (and the call's result).
     pub rollouts: SteerWork<NX, NU>,
+    /// The rollouts rolled out beside the first ([`LOCKSTEP`] in all).
+    pub lanes: [Track<NX, NU>; LOCKSTEP - 1],
     /// The refinement's.
     pub refine: RefineWork<NX, NU>,
 }
@@ -26,6 +35,7 @@ impl<const NX: usize, const NU: usize> SteerScratch<NX, NU> {
     pub const fn new() -> Self {
         Self {
             rollouts: SteerWork::new(),
+            lanes: [Track::new(), Track::new(), Track::new()],
             refine: RefineWork::new(),
         }
     }
@@ -37,38 +47,49 @@ impl<const NX: usize, const NU: usize> Default for SteerScratch<NX, NU> {
     }
 }
 
+/// A steering call's parts of a [`SteerMemory`]: the rollouts', the extra
+/// lockstep tracks (none: one rollout after the other) and the
+/// refinement's, if refinement can run.
+pub type SteerParts<'a, const NX: usize, const NU: usize> = (
+    &'a mut SteerWork<NX, NU>,
+    &'a mut [Track<NX, NU>],
+    Option<&'a mut RefineWork<NX, NU>>,
+);
+
 /// Where a [`PolicySteer`] keeps its scratch memory: the rollouts', and
 /// the refinement's where refinement can run. Owned ([`SteerScratch`], or
-/// a bare [`SteerWork`]: no refinement, 22.6 KB less for the car and 86 KB
-/// less for the quadrotor) or borrowed from a static (`&mut` of either).
+/// a bare [`SteerWork`]: no refinement and no lockstep rollouts, 22.6 KB
+/// less for the car and 86 KB less for the quadrotor, and the extra
+/// tracks) or borrowed from a static (`&mut` of either).
 pub trait SteerMemory<const NX: usize, const NU: usize> {
-    /// The rollouts' scratch, and the refinement's if there is one.
-    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>);
+    /// The rollouts' scratch, the lockstep tracks, and the refinement's if
+    /// there is one.
+    fn parts(&mut self) -> SteerParts<'_, NX, NU>;
 }
 
 impl<const NX: usize, const NU: usize> SteerMemory<NX, NU> for SteerScratch<NX, NU> {
-    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>) {
-        (&mut self.rollouts, Some(&mut self.refine))
+    fn parts(&mut self) -> SteerParts<'_, NX, NU> {
+        (&mut self.rollouts, &mut self.lanes, Some(&mut self.refine))
     }
 }
 
 impl<const NX: usize, const NU: usize> SteerMemory<NX, NU> for SteerWork<NX, NU> {
-    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>) {
-        (self, None)
+    fn parts(&mut self) -> SteerParts<'_, NX, NU> {
+        (self, &mut [], None)
     }
 }
 
 impl<M: SteerMemory<NX, NU> + ?Sized, const NX: usize, const NU: usize> SteerMemory<NX, NU>
     for &mut M
 {
-    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>) {
+    fn parts(&mut self) -> SteerParts<'_, NX, NU> {
         (**self).parts()
     }
 }
 
 /// One S3F steering call from `xa` toward `xb`: every candidate of every
-/// policy ([`rollout_ensemble_in`], stopping where `valid` refuses a
-/// state), and the best one, if it has a step, refined under `refine`
+/// policy ([`rollout_ensemble_in`](super::rollout_ensemble_in), stopping where `valid` refuses a
+/// state; the first rollouts in lockstep over the scratch's tracks), and the best one, if it has a step, refined under `refine`
 /// (`None`: not refined). The result lives in `scratch`; `None` when
 /// nothing was steered. [`PolicySteer`] steers with this, and so does the
 /// host's evaluation, so both measure the same code.
@@ -85,10 +106,7 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU> + 'p,
 {
-    let SteerScratch {
-        rollouts,
-        refine: work,
-    } = scratch;
+    let (rollouts, lanes, work) = scratch.parts();
     steer_in(
         steering,
         refine,
@@ -96,14 +114,12 @@ where
         xa,
         xb,
         valid,
-        rollouts,
-        Some(work),
+        (rollouts, lanes, work),
     )
 }
 
 /// [`steer_policies`] over the scratch's parts: without a refinement
 /// scratch, nothing is refined.
-#[allow(clippy::too_many_arguments)]
 fn steer_in<'w, 'p, D, P, const NX: usize, const NU: usize>(
     steering: &Steering<D>,
     refine: Option<&RefineSettings>,
@@ -111,14 +127,13 @@ fn steer_in<'w, 'p, D, P, const NX: usize, const NU: usize>(
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    rollouts: &'w mut SteerWork<NX, NU>,
-    work: Option<&mut RefineWork<NX, NU>>,
+    (rollouts, lanes, work): SteerParts<'w, NX, NU>,
 ) -> Option<&'w mut Rollout<NX, NU>>
 where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU> + 'p,
 {
-    let r = rollout_ensemble_in(steering, policies, xa, xb, valid, rollouts)?;
+    let r = rollout_lockstep_in(steering, policies, xa, xb, valid, rollouts, lanes)?;
     if let (Some(settings), Some(work)) = (refine.filter(|_| !r.controls.is_empty()), work) {
         refine_rollout(steering, settings, xa, xb, r, work);
     }
@@ -135,7 +150,7 @@ pub struct PolicySteer<D, P, const NX: usize, const NU: usize, M = SteerScratch<
     /// The policy.
     pub policy: P,
     /// More policies whose candidates are compared with the policy's (an
-    /// ensemble of models, see [`rollout_ensemble_in`]; empty by default).
+    /// ensemble of models, see [`rollout_ensemble_in`](super::rollout_ensemble_in); empty by default).
     pub others: heapless::Vec<P, { MAX_ENSEMBLE - 1 }>,
     /// Refinement after each rollout (off by default; only with a
     /// scratch memory that has refinement's).
@@ -242,7 +257,6 @@ where
             .refine_only_toward
             .is_none_or(|g| g == *to)
             .then_some(&self.refine);
-        let (rollouts, work) = self.scratch.parts();
         let best = steer_in(
             &self.steering,
             refine,
@@ -250,8 +264,7 @@ where
             from,
             to,
             valid,
-            rollouts,
-            work,
+            self.scratch.parts(),
         );
         out.clear();
         match best {

@@ -2,10 +2,12 @@
 //! cut at the step of best reward R(t) ([`SteerSettings::reward`]), into
 //! caller-owned scratch memory ([`SteerWork`]).
 
-use super::{policy_step, Policy, SteerSettings, Steering};
+use super::step::control_step;
+use super::{Policy, SteerSettings, Steering};
 use crate::edge::{Controls, Segment, MAX_EDGE_SEGMENTS};
+use crate::mlp::MAX_BATCH;
 use crate::robot::Dynamics;
-use crate::space::distance;
+use crate::space::{distance, normalize};
 use crate::Real;
 use core::cmp::Ordering;
 
@@ -91,34 +93,23 @@ pub fn cut(
     c
 }
 
-/// The steering's scratch memory: the best rollout so far and the one
-/// being rolled out (its states and per-step controls): 67.6 KB for the
-/// quadrotor, 30.8 KB for the trailer, 26.7 KB for the car. Why a
-/// caller-owned value: with the images, the corrections and the backwards
-/// candidates, returning each candidate's result by value held up to four
-/// rollouts (34.8 KB each for the quadrotor) and a step buffer on the stack
-/// at once; now a steering call needs this one value whatever it rolls out
-/// (each rollout is offered to the best as it ends), and a firmware can
-/// place it statically.
-pub struct SteerWork<const NX: usize, const NU: usize> {
-    /// The best rollout so far (the result).
-    pub(super) best: Rollout<NX, NU>,
-    /// Whether `best` holds a candidate of this call.
-    pub(super) has_best: bool,
-    /// The current rollout's states, one per step.
+/// One rollout being rolled out: its states and per-step controls, and its
+/// cut so far. A steering call has one in its [`SteerWork`]; lockstep
+/// rollouts ([`SteerScratch`](super::SteerScratch)) have one per candidate
+/// rolled out together.
+pub struct Track<const NX: usize, const NU: usize> {
+    /// The states, one per step.
     pub(super) states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS>,
-    /// The current rollout's controls, one per step.
+    /// The controls, one per step.
     pub(super) us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS>,
-    /// The current rollout's cut.
+    /// The cut.
     pub(super) cut: RewardCut,
 }
 
-impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
-    /// Empty scratch memory.
+impl<const NX: usize, const NU: usize> Track<NX, NU> {
+    /// Empty.
     pub const fn new() -> Self {
         Self {
-            best: Rollout::new(),
-            has_best: false,
             states: heapless::Vec::new(),
             us: heapless::Vec::new(),
             cut: RewardCut::new(),
@@ -131,8 +122,8 @@ impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
         self.restart_cut();
     }
 
-    /// Forget the current rollout's states and cut, keeping its controls
-    /// (the backwards replay reuses them).
+    /// Forget the states and cut, keeping the controls (the backwards
+    /// replay reuses them).
     pub(super) fn restart_cut(&mut self) {
         self.states.clear();
         self.cut = RewardCut::new();
@@ -153,38 +144,86 @@ impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
         Some(())
     }
 
-    /// The call's best rollout, if any candidate was kept.
-    pub(super) fn result(&mut self) -> Option<&mut Rollout<NX, NU>> {
-        if self.has_best {
-            Some(&mut self.best)
-        } else {
-            None
-        }
-    }
-
-    /// Where the current rollout's cut ends, if it has a step.
+    /// Where the cut ends, if it has a step.
     pub(super) fn cut_end(&self) -> Option<[Real; NX]> {
         let k = self.cut.steps.checked_sub(1)?;
         self.states.get(k).copied()
     }
+}
 
-    /// Offer the current rollout, cut at its best reward, as the result:
+impl<const NX: usize, const NU: usize> Default for Track<NX, NU> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The best rollout a steering call has been offered.
+pub(super) struct Kept<const NX: usize, const NU: usize> {
+    /// The best rollout so far (the result).
+    pub(super) best: Rollout<NX, NU>,
+    /// Whether `best` holds a candidate of this call.
+    pub(super) has_best: bool,
+}
+
+impl<const NX: usize, const NU: usize> Kept<NX, NU> {
+    /// Offer `track`'s rollout, cut at its best reward, as the result:
     /// kept if it is the call's first or beats the best reward so far (ties
     /// keep the earlier). `None` when its controls do not fit an edge.
-    pub(super) fn offer(&mut self, tau: Real) -> Option<()> {
-        let better = self.cut.reward.partial_cmp(&self.best.reward) == Some(Ordering::Greater);
+    pub(super) fn offer(&mut self, track: &Track<NX, NU>, tau: Real) -> Option<()> {
+        let better = track.cut.reward.partial_cmp(&self.best.reward) == Some(Ordering::Greater);
         if self.has_best && !better {
             return Some(());
         }
-        let k = self.cut.steps;
-        self.best.controls = merge_steps(&self.us[..k])?;
+        let k = track.cut.steps;
+        self.best.controls = merge_steps(&track.us[..k])?;
         self.best.states.clear();
         // Cannot fail: both hold MAX_EDGE_SEGMENTS.
-        self.best.states.extend_from_slice(&self.states[..k]).ok()?;
+        self.best
+            .states
+            .extend_from_slice(&track.states[..k])
+            .ok()?;
         self.best.duration = k as Real * tau;
-        self.best.reward = self.cut.reward;
+        self.best.reward = track.cut.reward;
         self.has_best = true;
         Some(())
+    }
+}
+
+/// The steering's scratch memory: the best rollout so far and the one
+/// being rolled out (its states and per-step controls, a [`Track`]): 67.6
+/// KB for the quadrotor, 30.8 KB for the trailer, 26.7 KB for the car. Why
+/// a caller-owned value: with the images, the corrections and the
+/// backwards candidates, returning each candidate's result by value held
+/// up to four rollouts (34.8 KB each for the quadrotor) and a step buffer
+/// on the stack at once; now a steering call needs this one value whatever
+/// it rolls out (each rollout is offered to the best as it ends), and a
+/// firmware can place it statically.
+pub struct SteerWork<const NX: usize, const NU: usize> {
+    /// The best rollout so far.
+    pub(super) kept: Kept<NX, NU>,
+    /// The current rollout.
+    pub(super) track: Track<NX, NU>,
+}
+
+impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
+    /// Empty scratch memory.
+    pub const fn new() -> Self {
+        Self {
+            kept: Kept {
+                best: Rollout::new(),
+                has_best: false,
+            },
+            track: Track::new(),
+        }
+    }
+
+    /// The call's best rollout, if any candidate was kept.
+    pub(super) fn result(&mut self) -> Option<&mut Rollout<NX, NU>> {
+        if self.kept.has_best {
+            Some(&mut self.kept.best)
+        } else {
+            None
+        }
     }
 }
 
@@ -194,19 +233,43 @@ impl<const NX: usize, const NU: usize> Default for SteerWork<NX, NU> {
     }
 }
 
-/// One rollout whose policy aims at `aim`, cut by the reward toward `xb`,
-/// into `work`'s current rollout; `None` when there is nothing to steer,
-/// the states leave the finite numbers or an edge cannot hold the steps.
-pub(super) fn rollout_aimed<D, P, const NX: usize, const NU: usize>(
+/// One rollout of a lockstep group ([`rollout_lanes`]): the policy, or its
+/// image under a symmetry, rolled out from `start` aiming at `aim`, cut by
+/// the reward toward `target`.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Lane<const NX: usize> {
+    /// Where it starts.
+    pub(super) start: [Real; NX],
+    /// Where the policy aims.
+    pub(super) aim: [Real; NX],
+    /// What the reward measures progress toward.
+    pub(super) target: [Real; NX],
+    /// Conjugate the policy by this entry of [`Dynamics::SYMMETRIES`]
+    /// (`None`: the policy itself), as [`Conjugate`](super::Conjugate) does.
+    pub(super) image: Option<usize>,
+    /// Whether the caller's `valid` applies (the obstacles are the robot's
+    /// own, not an image's).
+    pub(super) checked: bool,
+}
+
+/// Roll every lane out together, step by step, into its track (`tracks[i]`
+/// for `lanes[i]`): at each step one [`Policy::control_batch`] of the lanes
+/// still running (a single [`Policy::control`] when one is left), so a
+/// network reads its weights once for all of them. A lane ends as it would
+/// alone (its reward cut, `valid` refusing a state, a state leaving the
+/// finite numbers, a full edge) and drops out of the batch. Each lane's
+/// states, controls and cut are exactly those of rolling it out alone;
+/// `ok[i]` says whether lane `i` has a rollout (`false`: nothing to steer,
+/// a state left the finite numbers or an edge cannot hold the steps). At
+/// most [`MAX_BATCH`] lanes (the rest are left alone).
+pub(super) fn rollout_lanes<D, P, const NX: usize, const NU: usize>(
     steering: &Steering<D>,
     policy: &mut P,
-    xa: &[Real; NX],
-    aim: &[Real; NX],
-    xb: &[Real; NX],
+    lanes: &[Lane<NX>],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    work: &mut SteerWork<NX, NU>,
-) -> Option<()>
-where
+    tracks: &mut [&mut Track<NX, NU>],
+    ok: &mut [bool],
+) where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
@@ -215,35 +278,102 @@ where
         prop,
         settings,
     } = steering;
-    let ds = distance(robot, xa, xb);
-    if !(ds.is_finite() && ds > 0.0) {
-        return None;
+    let n = lanes.len().min(tracks.len()).min(ok.len()).min(MAX_BATCH);
+    let mut x = [[0.0 as Real; NX]; MAX_BATCH];
+    let mut ds = [0.0 as Real; MAX_BATCH];
+    let mut running = [false; MAX_BATCH];
+    for i in 0..n {
+        let l = &lanes[i];
+        ds[i] = distance(robot, &l.start, &l.target);
+        ok[i] = ds[i].is_finite() && ds[i] > 0.0;
+        running[i] = ok[i];
+        if ok[i] {
+            tracks[i].start();
+            x[i] = l.start;
+        }
     }
-    work.start();
-    let mut x = *xa;
+    let image = |i: usize| lanes[i].image.and_then(|s| D::SYMMETRIES.get(s));
+    // The batch: the running lanes' (mapped) states and aims.
+    let mut at = [0usize; MAX_BATCH];
+    let mut bx = [[0.0 as Real; NX]; MAX_BATCH];
+    let mut bg = [[0.0 as Real; NX]; MAX_BATCH];
+    let mut bu = [[0.0 as Real; NU]; MAX_BATCH];
     for k in 0..settings.steps as usize {
-        let u;
-        (x, u) = policy_step(steering, policy, &x, aim);
-        if x.iter().any(|v| !v.is_finite()) {
-            return None;
+        let mut m = 0;
+        for i in (0..n).filter(|&i| running[i]) {
+            at[m] = i;
+            (bx[m], bg[m]) = match image(i) {
+                Some(sym) => {
+                    let (mut mx, mut mg) = (sym.state(&x[i]), sym.state(&lanes[i].aim));
+                    normalize::<D, NX, NU>(&mut mx);
+                    normalize::<D, NX, NU>(&mut mg);
+                    (mx, mg)
+                }
+                None => (x[i], lanes[i].aim),
+            };
+            m += 1;
         }
-        if !valid(&x) {
-            // The trajectory is unusable from here: cut among the steps
-            // before (the planner rejects the edge unless that cut still
-            // ends near its target).
+        if m == 0 {
             break;
         }
-        let d = distance(robot, &x, xb);
+        if m == 1 {
+            // Alone: the single pass (and its smaller stack).
+            bu[0] = policy.control(&bx[0], &bg[0]);
+        } else {
+            policy.control_batch(&bx[..m], &bg[..m], &mut bu[..m]);
+        }
         let t = (k + 1) as Real * prop.tau;
-        work.push(x, u, settings.reward(ds, d, t))?;
-        // No later step can beat the best: its reward is at most
-        // alpha + beta - t' with t' > t. Stopping here changes nothing but
-        // the work done (short edges end soon after they arrive).
-        if settings.alpha + settings.beta - (t + prop.tau) <= work.cut.reward {
-            break;
+        for j in 0..m {
+            let i = at[j];
+            let u = match image(i) {
+                Some(sym) => sym.control_inverse(&bu[j]),
+                None => bu[j],
+            };
+            let (y, u) = control_step(steering, &x[i], u);
+            x[i] = y;
+            if y.iter().any(|v| !v.is_finite()) {
+                (ok[i], running[i]) = (false, false);
+                continue;
+            }
+            if lanes[i].checked && !valid(&y) {
+                // The trajectory is unusable from here: cut among the steps
+                // before (the planner rejects the edge unless that cut
+                // still ends near its target).
+                running[i] = false;
+                continue;
+            }
+            let d = distance(robot, &y, &lanes[i].target);
+            if tracks[i].push(y, u, settings.reward(ds[i], d, t)).is_none() {
+                (ok[i], running[i]) = (false, false);
+                continue;
+            }
+            // No later step can beat the best: its reward is at most
+            // alpha + beta - t' with t' > t. Stopping here changes nothing
+            // but the work done (short edges end soon after they arrive).
+            if settings.alpha + settings.beta - (t + prop.tau) <= tracks[i].cut.reward {
+                running[i] = false;
+            }
         }
     }
-    Some(())
+}
+
+/// One rollout whose policy aims at `aim`, cut by the reward toward `xb`,
+/// into `track`; `None` when there is nothing to steer, the states leave
+/// the finite numbers or an edge cannot hold the steps.
+pub(super) fn rollout_aimed<D, P, const NX: usize, const NU: usize>(
+    steering: &Steering<D>,
+    policy: &mut P,
+    lane: Lane<NX>,
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    track: &mut Track<NX, NU>,
+) -> Option<()>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    let mut ok = [false];
+    rollout_lanes(steering, policy, &[lane], valid, &mut [track], &mut ok);
+    ok[0].then_some(())
 }
 
 /// Per-step controls as segments, consecutive equal controls merged; `None`

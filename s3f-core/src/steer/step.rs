@@ -12,6 +12,16 @@ use crate::Real;
 pub trait Policy<const NX: usize, const NU: usize> {
     /// The control to apply at `x` on the way to `goal`.
     fn control(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> [Real; NU];
+
+    /// [`Policy::control`] of several (state, goal) pairs at once, into
+    /// `out` (over the shortest of the three). A policy that can share work
+    /// between them (a network's batched forward pass) overrides this; the
+    /// controls must be exactly [`Policy::control`]'s. By default one by one.
+    fn control_batch(&mut self, xs: &[[Real; NX]], goals: &[[Real; NX]], out: &mut [[Real; NU]]) {
+        for ((x, g), u) in xs.iter().zip(goals).zip(out) {
+            *u = self.control(x, g);
+        }
+    }
 }
 
 /// One policy step from `x` toward `goal`: the policy's control (NaN to the
@@ -29,12 +39,24 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
+    let u = policy.control(x, goal);
+    control_step(steering, x, u)
+}
+
+/// The step of [`policy_step`] once the policy's control `u` is known.
+pub(super) fn control_step<D, const NX: usize, const NU: usize>(
+    steering: &Steering<D>,
+    x: &[Real; NX],
+    mut u: [Real; NU],
+) -> ([Real; NX], [Real; NU])
+where
+    D: Dynamics<NX, NU>,
+{
     let Steering {
         robot,
         prop,
         settings,
     } = steering;
-    let mut u = policy.control(x, goal);
     for (ui, (lo, hi)) in u.iter_mut().zip(robot.control_bounds()) {
         *ui = if ui.is_nan() { lo } else { ui.clamp(lo, hi) };
     }

@@ -623,3 +623,176 @@ fn policy_steer_refuses_settings_that_cannot_steer() {
     );
     assert!(s.is_err());
 }
+
+/// A model blob for `D` with random weights (hidden layers of 32, both
+/// arithmetics), for comparing steering code paths on a real network.
+fn random_blob<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    seed: u64,
+) -> std::vec::Vec<u8> {
+    use crate::mlp::Dense;
+    use crate::model::{encode as encode_blob, ModelHeader};
+    use crate::policy::{input_len, ENCODING};
+    use std::vec;
+    use std::vec::Vec;
+    let mut rng = crate::rng::Rng::new(seed);
+    let n = input_len::<D, NX, NU>(ENCODING).unwrap();
+    let widths = [n, 32, 32, NU];
+    let (mut f, mut q) = (Vec::new(), Vec::new());
+    for w in widths.windows(2) {
+        let (i, o) = (w[0], w[1]);
+        let start = f.len();
+        f.resize(start + Dense::byte_len(i, o), 0);
+        for c in f[start..].chunks_exact_mut(4) {
+            c.copy_from_slice(&(0.6 * rng.normal() / (i as f32).sqrt()).to_le_bytes());
+        }
+        for _ in 0..i * o {
+            q.push((rng.normal() * 40.0).clamp(-127.0, 127.0) as i8 as u8);
+        }
+        let mult = (2.0 / (40.0 * (i as f64).sqrt()) * (1u64 << 24) as f64) as i32;
+        for _ in 0..o {
+            q.extend(mult.to_le_bytes());
+        }
+        for _ in 0..o {
+            q.extend(((rng.normal() * 400.0) as i32).to_le_bytes());
+        }
+    }
+    let h = ModelHeader {
+        robot: D::NAME,
+        widths: widths.iter().map(|&w| w as u16).collect(),
+        encoding: ENCODING,
+        input_mean: heapless::Vec::from_slice(&vec![0.0; n]).unwrap(),
+        input_scale: heapless::Vec::from_slice(&vec![0.5; n]).unwrap(),
+        tau: 0.05,
+        substeps: 2,
+        steps: 60,
+        alpha: 10.0,
+        beta: 5.0,
+        mu: 0.6,
+        q_bits: 8,
+        align: &[],
+        f32_weights: &f,
+        q_weights: &q,
+    };
+    let mut buf: Vec<u8> = vec![0; 1 << 16];
+    let len = encode_blob(&h, &mut buf).unwrap();
+    buf.truncate(len);
+    buf
+}
+
+fn same_rollout<const NX: usize, const NU: usize>(
+    a: &Rollout<NX, NU>,
+    b: &Rollout<NX, NU>,
+) -> bool {
+    let bits = |v: &[Real]| v.iter().map(|x| x.to_bits()).collect::<std::vec::Vec<_>>();
+    a.controls.len() == b.controls.len()
+        && a.controls
+            .iter()
+            .zip(&b.controls)
+            .all(|(s, t)| s.steps == t.steps && bits(&s.u) == bits(&t.u))
+        && a.states.len() == b.states.len()
+        && a.states
+            .iter()
+            .zip(&b.states)
+            .all(|(s, t)| bits(s) == bits(t))
+        && a.duration.to_bits() == b.duration.to_bits()
+        && a.reward.to_bits() == b.reward.to_bits()
+}
+
+/// Lockstep rollouts (a [`SteerScratch`]'s tracks, batched forward passes)
+/// give exactly the rollouts one after the other (a bare [`SteerWork`]):
+/// random networks in both arithmetics, with images, backwards candidates,
+/// corrections and an obstacle, an ensemble of two.
+fn lockstep_is_sequential<D: Dynamics<NX, NU> + Default, const NX: usize, const NU: usize>(
+    queries: usize,
+) {
+    use crate::policy::{load_model, MlpPolicy};
+    let (b1, b2) = (random_blob::<D, NX, NU>(1), random_blob::<D, NX, NU>(2));
+    let (m1, m2) = (
+        load_model::<D, NX, NU>(&b1).unwrap(),
+        load_model::<D, NX, NU>(&b2).unwrap(),
+    );
+    let robot = D::default();
+    let mut rng = crate::rng::Rng::new(77);
+    let mut seq = std::boxed::Box::new(SteerWork::<NX, NU>::new());
+    let mut lock = std::boxed::Box::new(SteerScratch::<NX, NU>::new());
+    let (mut compared, mut kept) = (0, 0);
+    for q in 0..queries {
+        let sample = |rng: &mut crate::rng::Rng| -> [Real; NX] {
+            let b = robot.state_bounds();
+            let mut x: [Real; NX] =
+                core::array::from_fn(|i| rng.uniform(0.5 * b[i].0, 0.5 * b[i].1));
+            normalize::<D, NX, NU>(&mut x);
+            x
+        };
+        let (xa, xb) = (sample(&mut rng), sample(&mut rng));
+        let settings = SteerSettings {
+            steps: 60,
+            mu: 0.6,
+            retarget: (q % 3) as u8,
+            symmetric: q % 4 != 3,
+            reversed: q % 2 == 1,
+            lookahead: if q % 5 == 0 { 0 } else { 20 },
+            ..SteerSettings::default()
+        };
+        let steering = Steering {
+            robot,
+            prop: m1.header.propagator(),
+            settings,
+        };
+        for fixed in [false, true] {
+            let mut ps = [
+                MlpPolicy::new(robot, &m1, fixed).unwrap(),
+                MlpPolicy::new(robot, &m2, fixed).unwrap(),
+            ];
+            let members = 1 + q % 2;
+            // An obstacle: half the plane beyond x = 1 (some rollouts end on it).
+            let mut calls = [0usize; 2];
+            let a = rollout_ensemble_in(
+                &steering,
+                ps[..members].iter_mut(),
+                &xa,
+                &xb,
+                &mut |x| {
+                    calls[0] += 1;
+                    x[0] < 1.0
+                },
+                &mut seq,
+            )
+            .cloned();
+            let b = steer_policies(
+                &steering,
+                None,
+                ps[..members].iter_mut(),
+                &xa,
+                &xb,
+                &mut |x| {
+                    calls[1] += 1;
+                    x[0] < 1.0
+                },
+                &mut lock,
+            )
+            .cloned();
+            assert_eq!(calls[0], calls[1], "query {q}: valid() calls");
+            match (&a, &b) {
+                (Some(a), Some(b)) => {
+                    assert!(
+                        same_rollout(a, b),
+                        "query {q} fixed {fixed}: {a:?}\nvs {b:?}"
+                    );
+                    kept += 1;
+                }
+                (None, None) => {}
+                _ => panic!("query {q} fixed {fixed}: {a:?} vs {b:?}"),
+            }
+            compared += 1;
+        }
+    }
+    assert!(kept * 2 > compared, "{kept} of {compared} steered");
+}
+
+#[test]
+fn lockstep_rollouts_are_the_sequential_ones_bit_for_bit() {
+    lockstep_is_sequential::<Dubins, 4, 2>(40);
+    lockstep_is_sequential::<crate::robot::Trailer, 5, 2>(16);
+    lockstep_is_sequential::<crate::robot::Quadrotor, 12, 4>(10);
+}
