@@ -138,26 +138,16 @@ impl<'a> Dense<'a> {
     #[inline(always)]
     fn block<const R: usize>(&self, w: &[f32], x: &[f32], y: &mut [f32], tanh: bool) {
         let (n_in, n_out) = (self.n_in, self.n_out);
-        let xs: [&[f32]; R] = core::array::from_fn(|r| &x[r * n_in..(r + 1) * n_in]);
-        let n8 = n_in / 8 * 8;
+        let xs: [&[f32]; R] =
+            core::array::from_fn(|r| x.get(r * n_in..(r + 1) * n_in).unwrap_or(&[]));
         for (o, row) in w.chunks_exact(n_in).enumerate().take(n_out) {
-            let mut acc = [[0.0f32; 8]; R];
-            for c in (0..n8).step_by(8) {
-                let wc = &row[c..c + 8];
-                for r in 0..R {
-                    let xc = &xs[r][c..c + 8];
-                    for j in 0..8 {
-                        acc[r][j] += wc[j] * xc[j];
-                    }
-                }
-            }
+            let sums = dot_rows::<R>(row, &xs);
             let b = f32_at(self.b, o);
-            for r in 0..R {
-                let tail: f32 = xs[r][n8..].iter().zip(&row[n8..]).map(|(a, b)| a * b).sum();
-                let a = &acc[r];
-                let sum = ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7])) + tail;
+            for (r, &sum) in sums.iter().enumerate() {
                 let z = b + sum;
-                y[r * n_out + o] = if tanh { libm::tanhf(z) } else { z };
+                if let Some(v) = y.get_mut(r * n_out + o) {
+                    *v = if tanh { libm::tanhf(z) } else { z };
+                }
             }
         }
     }
@@ -166,23 +156,7 @@ impl<'a> Dense<'a> {
         let x = &x[..self.n_in.min(x.len())];
         if let Some(w) = self.aligned {
             for (o, (yo, row)) in y.iter_mut().zip(w.chunks_exact(self.n_in)).enumerate() {
-                let mut acc = [0.0f32; 8];
-                let mut xs = x.chunks_exact(8);
-                let mut ws = row.chunks_exact(8);
-                for (xc, wc) in (&mut xs).zip(&mut ws) {
-                    for j in 0..8 {
-                        acc[j] += wc[j] * xc[j];
-                    }
-                }
-                let tail: f32 = xs
-                    .remainder()
-                    .iter()
-                    .zip(ws.remainder())
-                    .map(|(a, b)| a * b)
-                    .sum();
-                let sum = ((acc[0] + acc[1]) + (acc[2] + acc[3]))
-                    + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
-                    + tail;
+                let [sum] = dot_rows::<1>(row, &[x]);
                 let z = f32_at(self.b, o) + sum;
                 *yo = if tanh { libm::tanhf(z) } else { z };
             }
@@ -215,6 +189,48 @@ impl<'a> Dense<'a> {
             *yo = if tanh { libm::tanhf(z) } else { z };
         }
     }
+}
+
+/// One weight row times each of `R` input rows (as long as the row), each
+/// summed in the same order: eight partial sums over chunks of eight, then
+/// `((a0 + a1) + (a2 + a3)) + ((a4 + a5) + (a6 + a7)) + tail`. Chunks as
+/// `[f32; 8]` arrays, so the compiler needs no bounds checks and keeps the
+/// eight lanes in vector registers; elementwise multiplies and adds without
+/// fusing, so every lane's result is that of the scalar loop, bit for bit.
+/// Several rows at once keep more independent sums in flight (one row's
+/// adds wait on each other) and read each weight once for all.
+#[inline(always)]
+fn dot_rows<const R: usize>(row: &[f32], xs: &[&[f32]; R]) -> [f32; R] {
+    let n8 = row.len() / 8 * 8;
+    let (head, tail) = row.split_at(n8);
+    let w8: &[[f32; 8]] = bytemuck::try_cast_slice(head).unwrap_or(&[]);
+    let x8: [&[[f32; 8]]; R] = core::array::from_fn(|r| {
+        xs[r]
+            .get(..n8)
+            .and_then(|x| bytemuck::try_cast_slice(x).ok())
+            .unwrap_or(&[])
+    });
+    let mut acc = [[0.0f32; 8]; R];
+    for (c, w) in w8.iter().enumerate() {
+        for r in 0..R {
+            if let Some(x) = x8[r].get(c) {
+                for j in 0..8 {
+                    acc[r][j] += w[j] * x[j];
+                }
+            }
+        }
+    }
+    core::array::from_fn(|r| {
+        let t: f32 = xs[r]
+            .get(n8..)
+            .unwrap_or(&[])
+            .iter()
+            .zip(tail)
+            .map(|(a, b)| a * b)
+            .sum();
+        let a = &acc[r];
+        ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7])) + t
+    })
 }
 
 /// Width of a fixed-point layer's weights.
@@ -813,11 +829,20 @@ mod tests {
             );
             let n_in = sizes[0].0;
             let n_out = sizes[2].1;
+            let unaligned = Mlp::new(&lu).unwrap();
             for mlp in [Mlp::new(&lf).unwrap(), Mlp::new(&lu).unwrap()] {
                 for rows in 0..=MAX_BATCH {
                     let x: Vec<f32> = (0..rows * n_in).map(|_| 2.0 * rng.normal()).collect();
                     let mut got = vec![0.0f32; rows * n_out];
                     mlp.forward_batch(&x, rows, &mut got).unwrap();
+                    // And the weights read in place agree with the bytes
+                    // decoded one by one (the reference loop).
+                    let mut reference = vec![0.0f32; rows * n_out];
+                    unaligned.forward_batch(&x, rows, &mut reference).unwrap();
+                    assert!(got
+                        .iter()
+                        .zip(&reference)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()));
                     for r in 0..rows {
                         let mut want = vec![0.0f32; n_out];
                         mlp.forward(&x[r * n_in..(r + 1) * n_in], &mut want)
