@@ -295,13 +295,17 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
         self.squash::<NX, NU>(&y, ok)
     }
 
-    /// One batched forward pass per [`MAX_BATCH`] pairs
-    /// ([`crate::mlp::Network::forward_batch`]): each control exactly
+    /// In f32, one batched forward pass per [`MAX_BATCH`] pairs
+    /// ([`crate::mlp::Network::forward_batch`]); in fixed point one pass
+    /// per pair: its integer kernel gains nothing from sharing the weights
+    /// (measured: 10 to 15 % slower steer calls batched, the int8 weights
+    /// already stream from the cache). Each control exactly
     /// [`Policy::control`]'s.
     fn control_batch(&mut self, xs: &[[Real; NX]], goals: &[[Real; NX]], out: &mut [[Real; NU]]) {
         let rows = xs.len().min(goals.len()).min(out.len());
-        if NU > MAX_INPUTS {
-            // Wider than the batch buffers below (no robot is): one by one.
+        if NU > MAX_INPUTS || self.fixed_point {
+            // Fixed point, or wider than the batch buffers below (no robot
+            // is): one by one.
             for r in 0..rows {
                 out[r] = self.control(&xs[r], &goals[r]);
             }
@@ -318,23 +322,12 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
                 inp[r * n..(r + 1) * n].copy_from_slice(&row[..n]);
             }
             let mut y = [0.0; MAX_BATCH * MAX_INPUTS];
-            let ok = if self.fixed_point {
-                let mut q = [0i16; MAX_BATCH * MAX_INPUTS];
-                for i in 0..b * n {
-                    q[i] = to_q12(inp[i]);
-                }
-                let mut o = [0i16; MAX_BATCH * MAX_INPUTS];
-                let r = self.model.mlp_q.forward_batch(&q[..b * n], b, &mut o);
-                for i in 0..b * NU {
-                    y[i] = from_q12(o[i]);
-                }
-                r.is_ok()
-            } else {
-                self.model
-                    .mlp
-                    .as_ref()
-                    .is_some_and(|m| m.forward_batch(&inp[..b * n], b, &mut y).is_ok())
-            };
+            // `new` refused f32 inference without an f32 network.
+            let ok = self
+                .model
+                .mlp
+                .as_ref()
+                .is_some_and(|m| m.forward_batch(&inp[..b * n], b, &mut y).is_ok());
             for r in 0..b {
                 out[r0 + r] = self.squash::<NX, NU>(&y[r * NU..(r + 1) * NU], ok);
             }
