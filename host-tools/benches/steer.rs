@@ -95,7 +95,7 @@ impl Measurement for CpuTime {
     }
     fn formatter(&self) -> &dyn ValueFormatter {
         // Nanoseconds, as wall time's.
-        (&WallTime).formatter()
+        WallTime.formatter()
     }
 }
 

@@ -17,9 +17,9 @@ use crate::{Error, Real};
 pub const LOCKSTEP: usize = 4;
 
 /// A steering call's scratch memory: the rollouts' (with the lockstep
-/// rollouts' extra [`Track`]s) and the refinement's (about 250 KB for the
-/// quadrotor, of which 96 KB are the extra tracks), kept by the caller so
-/// that a firmware can place it statically and the host can reuse one per
+/// rollouts' three extra [`Track`]s, about 33 KB each for the quadrotor
+/// and 12 KB for the car) and the refinement's, kept by the caller so that
+/// a firmware can place it statically and the host can reuse one per
 /// thread.
 pub struct SteerScratch<const NX: usize, const NU: usize> {
     /// The rollouts' (and the call's result).
