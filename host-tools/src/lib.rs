@@ -9,6 +9,7 @@
 pub mod args;
 pub mod bench;
 pub mod collocation;
+pub mod cost;
 pub mod dagger;
 pub mod dataset;
 pub mod dataset_gen;

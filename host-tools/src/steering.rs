@@ -62,12 +62,12 @@ pub fn load_models<'a, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 /// The robot a model blob is for (its header's name), checksum checked.
 pub fn blob_robot(blob: &[u8]) -> Result<String> {
     let (version, body) = s3f_core::model::checked_body(blob).map_err(|e| anyhow!("{e}"))?;
-    if version != s3f_core::model::FORMAT_VERSION {
-        let e = s3f_core::model::ModelError::UnsupportedVersion(version);
-        return Err(anyhow!("{e} (s3f requantize upgrades it)"));
-    }
-    let h: s3f_core::model::ModelHeader =
-        postcard::from_bytes(body).map_err(|_| anyhow!("model blob is malformed"))?;
+    let (h, _) = s3f_core::model::decode_body(version, body).map_err(|e| match e {
+        s3f_core::model::ModelError::UnsupportedVersion(_) => {
+            anyhow!("{e} (s3f requantize upgrades it)")
+        }
+        _ => anyhow!("{e}"),
+    })?;
     Ok(h.robot.to_string())
 }
 

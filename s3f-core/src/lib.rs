@@ -13,6 +13,7 @@
 #![deny(missing_docs)]
 
 pub mod collision;
+pub mod cost;
 pub mod edge;
 pub mod error;
 #[cfg(test)]

@@ -16,6 +16,12 @@
 //! An empty f32 section is a fixed-point-only blob (`s3f strip`): for an MCU
 //! without an FPU it carries only what that MCU runs, about a third of the
 //! bytes at int16.
+//!
+//! Version 4 may follow the header with a second section in the same body:
+//! a postcard [`CostHeader`], the learned cost-to-go network T̂ (estimated
+//! minimum time between two states, for the planner's NearTo and NearFrom;
+//! see [`crate::cost`]). Without one the body is a version-3 body; a
+//! version-3 blob still loads, with no estimate.
 
 use crate::mlp::{Dense, DenseQ, Mlp, MlpQ, WeightBits, MAX_INPUTS, MAX_LAYERS};
 use core::fmt;
@@ -23,8 +29,13 @@ use serde::{Deserialize, Serialize};
 
 /// First bytes of every model blob.
 pub const MAGIC: [u8; 4] = *b"S3FM";
-/// The blob format this crate reads and writes.
-pub const FORMAT_VERSION: u16 = 3;
+/// The blob format this crate writes (and reads).
+pub const FORMAT_VERSION: u16 = 4;
+/// The oldest blob format this crate still reads (no cost-to-go section).
+pub const OLDEST_READABLE: u16 = 3;
+/// Outputs of a cost-to-go network: the normalised log of the time, and
+/// the logit of "this steering cannot connect the two states".
+pub const COST_OUTPUTS: usize = 2;
 const PREFIX: usize = 4 + 2 + 4 + 4;
 
 /// Everything a trained policy is made of.
@@ -89,6 +100,40 @@ impl ModelHeader<'_> {
     }
 }
 
+/// The cost-to-go section (format 4): a tanh MLP over the same kind of
+/// input encoding as the policy, with two outputs ([`COST_OUTPUTS`]):
+/// `y0`, the log of the time normalised as `ln t = log_time_mean +
+/// log_time_scale * y0`, and `y1`, the logit of "unreachable".
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
+pub struct CostHeader<'a> {
+    /// Layer widths from the input to the output, e.g. `[6, 64, 64, 2]`.
+    pub widths: heapless::Vec<u16, 8>,
+    /// Input encoding identifier (as [`ModelHeader::encoding`]).
+    pub encoding: u8,
+    /// Per-input offset subtracted before scaling.
+    pub input_mean: heapless::Vec<f32, MAX_INPUTS>,
+    /// Per-input factor applied after the offset.
+    pub input_scale: heapless::Vec<f32, MAX_INPUTS>,
+    /// Offset of the log time (ln s).
+    pub log_time_mean: f32,
+    /// Factor of the log time.
+    pub log_time_scale: f32,
+    /// The longest time the network was trained on, seconds: estimates are
+    /// clamped to it (beyond it the network extrapolates).
+    pub max_time: f32,
+    /// Bits per fixed-point weight (8 or 16).
+    pub q_bits: u8,
+    /// Padding that 4-aligns the f32 weights (set by [`encode_with`]).
+    #[serde(borrow)]
+    pub align: &'a [u8],
+    /// f32 layers, back to back (empty: fixed-point only).
+    #[serde(borrow)]
+    pub f32_weights: &'a [u8],
+    /// Fixed-point layers, back to back.
+    #[serde(borrow)]
+    pub q_weights: &'a [u8],
+}
+
 /// Why a blob was refused. Each failure has its own variant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -123,6 +168,16 @@ pub enum ModelError {
     /// An input's normalisation offset is not finite, or its scale is not
     /// finite and positive (the input's index).
     InvalidNormalisation(u8),
+    /// The cost-to-go section does not decode, its layers do not add up,
+    /// or bytes follow it.
+    MalformedCost,
+    /// The cost-to-go network's input or output sizes do not fit the robot
+    /// (or its output count is not [`COST_OUTPUTS`]).
+    CostWrongSizes,
+    /// The cost-to-go section's normalisation (an input's offset or scale,
+    /// the log-time offset or scale, or the time bound) is not finite, or a
+    /// scale or the bound is not positive.
+    InvalidCostNormalisation,
 }
 
 impl fmt::Display for ModelError {
@@ -162,6 +217,14 @@ impl fmt::Display for ModelError {
                 f,
                 "model normalisation of input {i} is not finite (or its scale is not positive)"
             ),
+            ModelError::MalformedCost => write!(f, "model cost-to-go section is malformed"),
+            ModelError::CostWrongSizes => {
+                write!(f, "model cost-to-go network sizes do not match the robot")
+            }
+            ModelError::InvalidCostNormalisation => write!(
+                f,
+                "model cost-to-go normalisation is not finite (or a scale is not positive)"
+            ),
         }
     }
 }
@@ -174,6 +237,20 @@ pub struct Model<'a> {
     /// The header (rollout settings, normalisation).
     pub header: ModelHeader<'a>,
     /// The f32 network; `None` for a fixed-point-only blob.
+    pub mlp: Option<Mlp<'a>>,
+    /// The fixed-point network.
+    pub mlp_q: MlpQ<'a>,
+    /// The cost-to-go network; `None` when the blob has none (format 3,
+    /// or a format-4 blob written without one).
+    pub cost: Option<CostNet<'a>>,
+}
+
+/// A loaded cost-to-go network (see [`CostHeader`]), borrowing from the blob.
+#[derive(Debug, Clone)]
+pub struct CostNet<'a> {
+    /// Its header (normalisation, output scaling).
+    pub header: CostHeader<'a>,
+    /// The f32 network; `None` in a fixed-point-only blob.
     pub mlp: Option<Mlp<'a>>,
     /// The fixed-point network.
     pub mlp_q: MlpQ<'a>,
@@ -255,6 +332,75 @@ pub fn checked_body(blob: &[u8]) -> Result<(u16, &[u8]), ModelError> {
     Ok((version, body))
 }
 
+/// A checked body's sections: the header, and the cost-to-go header if the
+/// body has one (format 4; a format-3 body never has). Decodes only: the
+/// sections' numbers are checked by [`load_with`].
+pub fn decode_body(
+    version: u16,
+    body: &[u8],
+) -> Result<(ModelHeader<'_>, Option<CostHeader<'_>>), ModelError> {
+    if !(OLDEST_READABLE..=FORMAT_VERSION).contains(&version) {
+        return Err(ModelError::UnsupportedVersion(version));
+    }
+    let (header, rest) =
+        postcard::take_from_bytes::<ModelHeader<'_>>(body).map_err(|_| ModelError::Malformed)?;
+    if version < 4 || rest.is_empty() {
+        return Ok((header, None));
+    }
+    let (cost, rest) =
+        postcard::take_from_bytes::<CostHeader<'_>>(rest).map_err(|_| ModelError::MalformedCost)?;
+    if !rest.is_empty() {
+        return Err(ModelError::MalformedCost);
+    }
+    Ok((header, Some(cost)))
+}
+
+/// Check a cost-to-go section against the robot (`inputs_for`, as for the
+/// policy) and borrow its networks.
+fn load_cost<'a>(
+    c: CostHeader<'a>,
+    inputs_for: &impl Fn(u8) -> Option<usize>,
+) -> Result<CostNet<'a>, ModelError> {
+    let inputs = inputs_for(c.encoding).ok_or(ModelError::UnknownEncoding(c.encoding))?;
+    let w = &c.widths;
+    if w.len() < 2 || w[0] as usize != inputs || w[w.len() - 1] as usize != COST_OUTPUTS {
+        return Err(ModelError::CostWrongSizes);
+    }
+    if c.input_mean.len() != inputs || c.input_scale.len() != inputs {
+        return Err(ModelError::MalformedCost);
+    }
+    let positive = |v: f32| v.is_finite() && v > 0.0;
+    if !c.input_mean.iter().all(|m| m.is_finite())
+        || !c.input_scale.iter().all(|s| positive(*s))
+        || !c.log_time_mean.is_finite()
+        || !positive(c.log_time_scale)
+        || !positive(c.max_time)
+    {
+        return Err(ModelError::InvalidCostNormalisation);
+    }
+    let malformed = |_| ModelError::MalformedCost;
+    let mlp = if c.f32_weights.is_empty() {
+        None
+    } else {
+        let f = layers(w, c.f32_weights, Dense::new, Dense::checked_byte_len).map_err(malformed)?;
+        Some(Mlp::new(&f).map_err(|_| ModelError::MalformedCost)?)
+    };
+    let bits = WeightBits::from_bits(c.q_bits).ok_or(ModelError::UnknownQuantisation(c.q_bits))?;
+    let q = layers(
+        w,
+        c.q_weights,
+        |i, o, b| DenseQ::new(i, o, bits, b),
+        |i, o| DenseQ::checked_byte_len(i, o, bits),
+    )
+    .map_err(malformed)?;
+    let mlp_q = MlpQ::new(&q).map_err(|_| ModelError::MalformedCost)?;
+    Ok(CostNet {
+        header: c,
+        mlp,
+        mlp_q,
+    })
+}
+
 /// Check and load a blob for `robot` with `inputs` and `outputs`.
 pub fn load<'a>(
     blob: &'a [u8],
@@ -274,10 +420,7 @@ pub fn load_with<'a>(
     inputs_for: impl Fn(u8) -> Option<usize>,
 ) -> Result<Model<'a>, ModelError> {
     let (version, body) = checked_body(blob)?;
-    if version != FORMAT_VERSION {
-        return Err(ModelError::UnsupportedVersion(version));
-    }
-    let header: ModelHeader<'a> = postcard::from_bytes(body).map_err(|_| ModelError::Malformed)?;
+    let (header, cost) = decode_body(version, body)?;
     if header.robot != robot {
         return Err(ModelError::WrongRobot);
     }
@@ -305,7 +448,13 @@ pub fn load_with<'a>(
         |i, o| DenseQ::checked_byte_len(i, o, bits),
     )?;
     let mlp_q = MlpQ::new(&q).map_err(|_| ModelError::Malformed)?;
-    Ok(Model { header, mlp, mlp_q })
+    let cost = cost.map(|c| load_cost(c, &inputs_for)).transpose()?;
+    Ok(Model {
+        header,
+        mlp,
+        mlp_q,
+        cost,
+    })
 }
 
 /// Bytes of postcard's varint for `n`.
@@ -318,28 +467,70 @@ fn varint_len(mut n: usize) -> usize {
     k
 }
 
+/// Postcard-encode `value` into `buf` with the padding `set_align` puts
+/// before its f32 section chosen so that section starts at a multiple of 4
+/// from `base` (the offset of `buf` in the blob); returns the length. The
+/// value ends with its f32 section then its fixed-point one (varint length,
+/// bytes).
+fn encode_aligned<T: Serialize + Clone>(
+    value: &T,
+    set_align: impl Fn(&mut T, &'static [u8]),
+    f32_len: usize,
+    q_len: usize,
+    base: usize,
+    buf: &mut [u8],
+) -> Result<usize, ModelError> {
+    const ZEROS: [u8; 3] = [0; 3];
+    let mut v = value.clone();
+    let mut len = 0;
+    for pad in 0..4 {
+        set_align(&mut v, &ZEROS[..pad.min(3)]);
+        len = postcard::to_slice(&v, &mut *buf)
+            .map_err(|_| ModelError::BufferTooSmall)?
+            .len();
+        let f_start = base + len - q_len - varint_len(q_len) - f32_len;
+        if f_start.is_multiple_of(4) {
+            break;
+        }
+    }
+    Ok(len)
+}
+
 /// Encode a header into `buf`; returns the blob's length. The f32 weights
 /// land 4-aligned relative to the blob's start (see [`ModelHeader::align`]).
 pub fn encode(header: &ModelHeader<'_>, buf: &mut [u8]) -> Result<usize, ModelError> {
-    const ZEROS: [u8; 3] = [0; 3];
+    encode_with(header, None, buf)
+}
+
+/// Encode a header and, if given, a cost-to-go section into `buf`; returns
+/// the blob's length. Both f32 sections land 4-aligned from the blob's start.
+pub fn encode_with(
+    header: &ModelHeader<'_>,
+    cost: Option<&CostHeader<'_>>,
+    buf: &mut [u8],
+) -> Result<usize, ModelError> {
     if buf.len() < PREFIX {
         return Err(ModelError::BufferTooSmall);
     }
     let (prefix, rest) = buf.split_at_mut(PREFIX);
-    let mut h = header.clone();
-    let mut len = 0;
-    for pad in 0..4 {
-        h.align = &ZEROS[..pad.min(3)];
-        len = postcard::to_slice(&h, &mut *rest)
-            .map_err(|_| ModelError::BufferTooSmall)?
-            .len();
-        // The body ends with the fixed-point section (varint length, bytes),
-        // just after the f32 section.
-        let q = h.q_weights.len();
-        let f_start = PREFIX + len - q - varint_len(q) - h.f32_weights.len();
-        if f_start.is_multiple_of(4) {
-            break;
-        }
+    let mut len = encode_aligned(
+        header,
+        |h, a| h.align = a,
+        header.f32_weights.len(),
+        header.q_weights.len(),
+        PREFIX,
+        rest,
+    )?;
+    if let Some(c) = cost {
+        let tail = rest.get_mut(len..).ok_or(ModelError::BufferTooSmall)?;
+        len += encode_aligned(
+            c,
+            |h, a| h.align = a,
+            c.f32_weights.len(),
+            c.q_weights.len(),
+            PREFIX + len,
+            tail,
+        )?;
     }
     let body = &rest[..len];
     let crc = crc32fast::hash(body);
@@ -405,6 +596,125 @@ mod tests {
         let m = load(&wide, "dubins", 3, 2).unwrap();
         assert_eq!(m.header.q_bits, 16);
         assert_eq!((m.mlp_q.inputs(), m.mlp_q.outputs()), (3, 2));
+    }
+
+    /// The test blob's header with a cost section (3 -> 5 -> 2) edited by
+    /// `edit`, sealed; `extra` bytes appended to the body.
+    fn blob_with_cost(edit: impl FnOnce(&mut CostHeader<'_>), extra: &[u8]) -> Vec<u8> {
+        let b = blob();
+        let h = load(&b, "dubins", 3, 2).unwrap().header;
+        let f: Vec<u8> = (0..Dense::byte_len(3, 5) + Dense::byte_len(5, 2))
+            .map(|i| (i % 5) as u8)
+            .collect();
+        let q = vec![
+            2u8;
+            DenseQ::byte_len(3, 5, WeightBits::I16)
+                + DenseQ::byte_len(5, 2, WeightBits::I16)
+        ];
+        let mut c = CostHeader {
+            widths: heapless::Vec::from_slice(&[3, 5, 2]).unwrap(),
+            encoding: 1,
+            input_mean: heapless::Vec::from_slice(&[0.0; 3]).unwrap(),
+            input_scale: heapless::Vec::from_slice(&[1.0; 3]).unwrap(),
+            log_time_mean: 1.0,
+            log_time_scale: 0.6,
+            max_time: 10.0,
+            q_bits: 16,
+            align: &[],
+            f32_weights: &f,
+            q_weights: &q,
+        };
+        edit(&mut c);
+        let mut buf = vec![0u8; 8192];
+        let n = encode_with(&h, Some(&c), &mut buf).unwrap();
+        buf.truncate(n);
+        if !extra.is_empty() {
+            buf.extend_from_slice(extra);
+            let len = (buf.len() - PREFIX) as u32;
+            let crc = crc32fast::hash(&buf[PREFIX..]);
+            buf[6..10].copy_from_slice(&len.to_le_bytes());
+            buf[10..14].copy_from_slice(&crc.to_le_bytes());
+        }
+        buf
+    }
+
+    #[test]
+    fn a_cost_section_round_trips_aligned() {
+        let b = blob_with_cost(|_| (), &[]);
+        let m = load(&b, "dubins", 3, 2).unwrap();
+        let c = m.cost.as_ref().unwrap();
+        for f in [m.header.f32_weights, c.header.f32_weights] {
+            let off = f.as_ptr() as usize - b.as_ptr() as usize;
+            assert_eq!(off % 4, 0, "f32 weights at offset {off}");
+        }
+        assert_eq!((c.mlp_q.inputs(), c.mlp_q.outputs()), (3, COST_OUTPUTS));
+        assert!(c.mlp.is_some());
+        assert_eq!(c.header.max_time, 10.0);
+        // The decoded sections encode back to the same bytes.
+        let (h, ch) = decode_body(4, &b[PREFIX..]).unwrap();
+        let mut buf = vec![0u8; 8192];
+        let n = encode_with(&h, ch.as_ref(), &mut buf).unwrap();
+        assert_eq!(&buf[..n], &b[..]);
+        // Without a cost section a format-4 blob has no estimate.
+        assert!(load(&blob(), "dubins", 3, 2).unwrap().cost.is_none());
+    }
+
+    #[test]
+    fn a_format_3_blob_loads_without_an_estimate() {
+        // The same body under version 3 (the checksum covers the body only);
+        // a cost section after a format-3 header is not read.
+        for b in [blob(), blob_with_cost(|_| (), &[])] {
+            let mut old = b.clone();
+            old[4..6].copy_from_slice(&3u16.to_le_bytes());
+            let m = load(&old, "dubins", 3, 2).unwrap();
+            assert!(m.cost.is_none());
+            assert_eq!(m.header, load(&b, "dubins", 3, 2).unwrap().header);
+        }
+        let mut v2 = blob();
+        v2[4..6].copy_from_slice(&2u16.to_le_bytes());
+        assert_eq!(
+            load(&v2, "dubins", 3, 2).err(),
+            Some(ModelError::UnsupportedVersion(2))
+        );
+    }
+
+    /// A change to a cost header.
+    type CostEdit = fn(&mut CostHeader<'_>);
+
+    #[test]
+    fn a_bad_cost_section_is_refused_by_name() {
+        use ModelError::*;
+        let cases: [(CostEdit, ModelError); 11] = [
+            (|c| c.widths[2] = 3, CostWrongSizes),
+            (|c| c.widths[0] = 4, CostWrongSizes),
+            (|c| c.widths.truncate(1), CostWrongSizes),
+            (|c| c.encoding = 9, UnknownEncoding(9)),
+            (|c| c.log_time_scale = 0.0, InvalidCostNormalisation),
+            (|c| c.log_time_mean = f32::NAN, InvalidCostNormalisation),
+            (|c| c.max_time = f32::INFINITY, InvalidCostNormalisation),
+            (|c| c.input_scale[1] = -1.0, InvalidCostNormalisation),
+            (|c| c.input_mean.truncate(2), MalformedCost),
+            (|c| c.q_bits = 12, UnknownQuantisation(12)),
+            (|c| c.q_bits = 8, MalformedCost),
+        ];
+        let inputs = |e: u8| (e == 1).then_some(3);
+        for (f, want) in cases {
+            let b = blob_with_cost(f, &[]);
+            assert_eq!(load_with(&b, "dubins", 2, inputs).err(), Some(want));
+            assert!(want.to_string().starts_with("model "));
+        }
+        // Short weights, bytes after the section, a section that does not decode.
+        let short = blob_with_cost(|c| c.q_weights = &c.q_weights[1..], &[]);
+        assert_eq!(load(&short, "dubins", 3, 2).err(), Some(MalformedCost));
+        let long = blob_with_cost(|_| (), &[0]);
+        assert_eq!(load(&long, "dubins", 3, 2).err(), Some(MalformedCost));
+        let mut junk = blob();
+        junk.extend_from_slice(&[0xff; 9]);
+        let len = (junk.len() - PREFIX) as u32;
+        let crc = crc32fast::hash(&junk[PREFIX..]);
+        junk[6..10].copy_from_slice(&len.to_le_bytes());
+        junk[10..14].copy_from_slice(&crc.to_le_bytes());
+        assert_eq!(load(&junk, "dubins", 3, 2).err(), Some(MalformedCost));
     }
 
     #[test]
@@ -576,6 +886,15 @@ mod fuzz {
         }
         let mut q = [0i16; 16];
         m.mlp_q.forward(&vec![2000; n_in], &mut q).unwrap();
+        if let Some(c) = &m.cost {
+            let k = c.mlp_q.inputs();
+            assert_eq!(c.mlp_q.outputs(), COST_OUTPUTS);
+            assert!(c.header.log_time_scale > 0.0 && c.header.max_time > 0.0);
+            if let Some(f) = &c.mlp {
+                f.forward(&vec![0.5; k], &mut out).unwrap();
+            }
+            c.mlp_q.forward(&vec![2000; k], &mut q).unwrap();
+        }
         Ok(())
     }
 
@@ -764,6 +1083,42 @@ mod fuzz {
             }
         }
 
+        #[test]
+        fn shipped_blobs_with_wrong_cost_fields(
+            k in 0usize..3,
+            vals in (f32_any(), f32_any(), f32_any(), (0usize..64, f32_any()), (0usize..64, f32_any())),
+            width in (0usize..8, any::<u16>()),
+            q_bits in prop_oneof![Just(8u8), Just(16), any::<u8>()],
+            encoding in prop_oneof![Just(0u8), Just(1), any::<u8>()],
+            which in any::<u8>(),
+        ) {
+            let (robot, orig) = &shipped()[k];
+            let (_, body) = checked_body(orig).unwrap();
+            let (h, c) = decode_body(FORMAT_VERSION, body).unwrap();
+            let c = c.expect("the shipped blobs have a cost-to-go section");
+            let (lm, ls, mt, mean_v, scale_v) = vals;
+            let pick = |b: u8| which & (1 << b) != 0;
+            let mut g = c.clone();
+            if pick(0) { let i = mean_v.0 % g.input_mean.len(); g.input_mean[i] = mean_v.1; }
+            if pick(1) { let i = scale_v.0 % g.input_scale.len(); g.input_scale[i] = scale_v.1; }
+            if pick(2) { let i = width.0 % g.widths.len(); g.widths[i] = width.1; }
+            if pick(3) { g.log_time_mean = lm; }
+            if pick(4) { g.log_time_scale = ls; }
+            if pick(5) { g.max_time = mt; }
+            if pick(6) { g.q_bits = q_bits; }
+            if pick(7) { g.encoding = encoding; }
+            let mut buf = vec![0u8; orig.len() + 256];
+            let n = encode_with(&h, Some(&g), &mut buf).unwrap();
+            let r = check(&buf[..n], robot, orig);
+            if which == 0 {
+                prop_assert!(r.is_ok(), "{:?}", r);
+            }
+            let bad_scale = !(ls.is_finite() && ls > 0.0);
+            if pick(4) && bad_scale && !pick(2) && !pick(7) {
+                prop_assert_eq!(r.err(), Some(ModelError::InvalidCostNormalisation));
+            }
+        }
+
         /// The declared body length, up to u32::MAX: `PREFIX + len` once
         /// overflowed on a 32-bit target (a panic with overflow checks).
         #[test]
@@ -802,6 +1157,12 @@ mod fuzz {
     fn the_shipped_blobs_load() {
         for (robot, b) in shipped() {
             check(&b, &robot, &b).unwrap_or_else(|e| panic!("{robot}: {e}"));
+            let (v, body) = checked_body(&b).unwrap();
+            assert_eq!(v, FORMAT_VERSION, "{robot}");
+            assert!(
+                decode_body(v, body).unwrap().1.is_some(),
+                "{robot}: no cost-to-go"
+            );
         }
     }
 }

@@ -269,6 +269,14 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
             b[k].0 + (b[k].1 - b[k].0) * (t + 1.0) * 0.5
         })
     }
+
+    /// The model's cost-to-go network, in the policy's arithmetic (`None`
+    /// without one).
+    fn time_to(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> Option<Real> {
+        let net = self.model.cost.as_ref()?;
+        crate::cost::estimate::<D, NX, NU>(net, x, goal, self.fixed_point)
+            .map(|e| e.time_or_infinity())
+    }
 }
 
 #[cfg(test)]

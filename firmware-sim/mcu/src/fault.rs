@@ -54,6 +54,9 @@ impl Fault {
                     ModelError::InvalidSubsteps => 11,
                     ModelError::InvalidSteering(_) => 12,
                     ModelError::InvalidNormalisation(_) => 13,
+                    ModelError::MalformedCost => 14,
+                    ModelError::CostWrongSizes => 15,
+                    ModelError::InvalidCostNormalisation => 16,
                 }
             }
             Fault::WrongTau => 0x20,

@@ -5,6 +5,7 @@
 mod bench;
 mod blob;
 mod dataset;
+mod eval_cost;
 mod eval_steer;
 mod nlp;
 mod opts;
@@ -12,6 +13,7 @@ mod plan;
 mod problems;
 mod steer;
 mod train;
+mod train_cost;
 
 use clap::{Parser, Subcommand};
 
@@ -51,6 +53,14 @@ enum Cmd {
     /// Evaluate models against NLP optima on fresh random pairs (CSV, CDF plots).
     #[command(allow_negative_numbers = true)]
     EvalSteer(eval_steer::EvalArgs),
+    /// Train a learned cost-to-go T̂ (estimated minimum time between two
+    /// states) on a model's own rollouts and write it into the model blob.
+    #[command(allow_negative_numbers = true)]
+    TrainCost(train_cost::TrainCostArgs),
+    /// Evaluate a model's T̂ against NLP optimal times, beside the state
+    /// metric (CSV, scatter plot).
+    #[command(allow_negative_numbers = true)]
+    EvalCost(eval_cost::EvalCostArgs),
     /// Rewrite a model blob with fixed-point weights of another width (8 or
     /// 16 bits), from its f32 weights; also upgrades a format-2 blob.
     #[command(allow_negative_numbers = true)]
@@ -90,6 +100,8 @@ fn main() {
         Cmd::Dataset(a) => dataset::run(a),
         Cmd::Train(a) => train::run(a),
         Cmd::EvalSteer(a) => eval_steer::run(a),
+        Cmd::TrainCost(a) => train_cost::run(a),
+        Cmd::EvalCost(a) => eval_cost::run(a),
         Cmd::Requantize(a) => blob::requantize(a),
         Cmd::Strip(a) => blob::strip(a),
         Cmd::Retune(a) => train::retune(a),

@@ -8,7 +8,7 @@
 use super::net::Net;
 use anyhow::{ensure, Result};
 use s3f_core::mlp::WeightBits;
-use s3f_core::model::{encode, ModelHeader};
+use s3f_core::model::{encode_with, CostHeader, ModelHeader};
 use s3f_core::steer::SteerSettings;
 
 /// What a blob stores besides the weights.
@@ -80,7 +80,34 @@ pub fn blob(net: &Net, info: &BlobInfo<'_>) -> Result<Vec<u8>> {
         net.widths[0]
     );
     let f: Vec<u8> = net.params.iter().flat_map(|p| dense_bytes(p)).collect();
-    encode_layers(&net.widths, &net.params, &f, info)
+    encode_layers(&net.widths, &net.params, &f, info, None)
+}
+
+/// The fixed-point twins of f32 layers `params` of `widths`, back to back.
+pub fn quantise_layers(widths: &[usize], params: &[Vec<f32>], bits: WeightBits) -> Vec<u8> {
+    let mut q = Vec::new();
+    for (l, p) in params.iter().enumerate() {
+        q.extend(quantise(p, widths[l], widths[l + 1], bits));
+    }
+    q
+}
+
+/// f32 layers read back from their bytes (`None`: the bytes do not match
+/// `widths`).
+pub fn f32_layers(widths: &[usize], bytes: &[u8]) -> Option<Vec<Vec<f32>>> {
+    let mut params = Vec::new();
+    let mut at = 0;
+    for w in widths.windows(2) {
+        let n = 4 * (w[0] * w[1] + w[1]);
+        let b = bytes.get(at..at + n)?;
+        params.push(
+            b.chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
+        );
+        at += n;
+    }
+    (at == bytes.len()).then_some(params)
 }
 
 fn encode_layers(
@@ -88,11 +115,9 @@ fn encode_layers(
     params: &[Vec<f32>],
     f: &[u8],
     info: &BlobInfo<'_>,
+    cost: Option<&CostHeader<'_>>,
 ) -> Result<Vec<u8>> {
-    let mut q = Vec::new();
-    for (l, p) in params.iter().enumerate() {
-        q.extend(quantise(p, widths[l], widths[l + 1], info.weight_bits));
-    }
+    let q = quantise_layers(widths, params, info.weight_bits);
     let widths: Vec<u16> = widths.iter().map(|&w| w as u16).collect();
     let header = ModelHeader {
         robot: info.robot,
@@ -114,8 +139,9 @@ fn encode_layers(
         f32_weights: f,
         q_weights: &q,
     };
-    let mut buf = vec![0u8; f.len() + q.len() + 4096];
-    let n = encode(&header, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let extra = cost.map_or(0, |c| c.f32_weights.len() + c.q_weights.len() + 4096);
+    let mut buf = vec![0u8; f.len() + q.len() + 4096 + extra];
+    let n = encode_with(&header, cost, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
     buf.truncate(n);
     Ok(buf)
 }
@@ -131,35 +157,57 @@ pub fn with_reward(blob: &[u8], steer: &SteerSettings) -> Result<Vec<u8>> {
     })
 }
 
-/// `blob` (the current format) without its f32 network: what an MCU without
-/// an FPU runs, bit for bit the same fixed-point policy; and the robot it
-/// is for. Refuses a blob that is fixed-point only already.
+/// `blob` (the current format) without its f32 networks (the policy's and
+/// the cost-to-go's): what an MCU without an FPU runs, bit for bit the same
+/// fixed-point policy and estimate; and the robot it is for. Refuses a blob
+/// that is fixed-point only already.
 pub fn fixed_only(blob: &[u8]) -> Result<(Vec<u8>, String)> {
     let mut robot = String::new();
     let mut had_f32 = false;
-    let out = rewrite(blob, |h| {
+    let out = rewrite_with_cost(blob, |h, c| {
         robot = h.robot.to_string();
         had_f32 = !h.f32_weights.is_empty();
-        ModelHeader {
-            f32_weights: &[],
-            ..h
-        }
+        (
+            ModelHeader {
+                f32_weights: &[],
+                ..h
+            },
+            c.map(|c| CostHeader {
+                f32_weights: &[],
+                ..c
+            }),
+        )
     })?;
     ensure!(had_f32, "the model is fixed-point only already");
     Ok((out, robot))
 }
 
-/// Re-encode a current-format blob with its header changed by `f`.
+/// Re-encode a blob (format 3 or the current one) in the current format
+/// with its header changed by `f`, its cost-to-go section (if any) kept.
 fn rewrite(blob: &[u8], f: impl FnOnce(ModelHeader) -> ModelHeader) -> Result<Vec<u8>> {
-    use s3f_core::model::{checked_body, FORMAT_VERSION};
+    rewrite_with_cost(blob, |h, c| (f(h), c))
+}
+
+/// Re-encode a blob (format 3 or the current one) in the current format
+/// with its header and cost-to-go section changed by `f`.
+pub fn rewrite_with_cost<'a>(
+    blob: &'a [u8],
+    f: impl FnOnce(ModelHeader<'a>, Option<CostHeader<'a>>) -> (ModelHeader<'a>, Option<CostHeader<'a>>),
+) -> Result<Vec<u8>> {
+    use s3f_core::model::{checked_body, decode_body, FORMAT_VERSION, OLDEST_READABLE};
     let (version, body) = checked_body(blob).map_err(|e| anyhow::anyhow!("{e}"))?;
+    // A format-3 body is a format-4 body without a cost-to-go section.
     ensure!(
-        version == FORMAT_VERSION,
+        (OLDEST_READABLE..=FORMAT_VERSION).contains(&version),
         "model format version {version} is not this build's ({FORMAT_VERSION}): run s3f requantize first"
     );
-    let header = f(postcard::from_bytes(body)?);
-    let mut buf = vec![0u8; blob.len() + 64];
-    let n = encode(&header, &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (h, c) = decode_body(version, body).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (header, cost) = f(h, c);
+    let extra = cost
+        .as_ref()
+        .map_or(0, |c| c.f32_weights.len() + c.q_weights.len());
+    let mut buf = vec![0u8; blob.len() + extra + 4096];
+    let n = encode_with(&header, cost.as_ref(), &mut buf).map_err(|e| anyhow::anyhow!("{e}"))?;
     buf.truncate(n);
     Ok(buf)
 }
@@ -208,17 +256,39 @@ impl<'a> From<ModelHeader<'a>> for HeaderV2<'a> {
     }
 }
 
-/// `blob` (format 2 or the current one, any robot) with its fixed-point
+/// `blob` (format 2, 3 or the current one, any robot) with its fixed-point
 /// weights requantised from its f32 weights at `bits`, everything else
-/// kept; and the robot it is for.
+/// kept; and the robot it is for. A cost-to-go section is requantised at
+/// `bits` too when it has f32 weights, and kept as it is otherwise.
 pub fn requantize(blob: &[u8], bits: WeightBits) -> Result<(Vec<u8>, String)> {
-    use s3f_core::model::{checked_body, ModelHeader, FORMAT_VERSION};
+    use s3f_core::model::{checked_body, decode_body, FORMAT_VERSION, OLDEST_READABLE};
     let (version, body) = checked_body(blob).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let h: HeaderV2 = match version {
-        2 => postcard::from_bytes(body)?,
-        v if v == FORMAT_VERSION => postcard::from_bytes::<ModelHeader>(body)?.into(),
-        v => anyhow::bail!("model format version {v} is not supported (2 or {FORMAT_VERSION})"),
+    let (h, cost): (HeaderV2, Option<CostHeader>) = match version {
+        2 => (postcard::from_bytes(body)?, None),
+        v if (OLDEST_READABLE..=FORMAT_VERSION).contains(&v) => {
+            let (h, c) = decode_body(v, body).map_err(|e| anyhow::anyhow!("{e}"))?;
+            (h.into(), c)
+        }
+        v => anyhow::bail!("model format version {v} is not supported (2 to {FORMAT_VERSION})"),
     };
+    let cost_q = match &cost {
+        Some(c) if !c.f32_weights.is_empty() => {
+            let w: Vec<usize> = c.widths.iter().map(|&w| w as usize).collect();
+            let p = f32_layers(&w, c.f32_weights).ok_or_else(|| {
+                anyhow::anyhow!("model blob's cost-to-go f32 layers do not match its widths")
+            })?;
+            Some(quantise_layers(&w, &p, bits))
+        }
+        _ => None,
+    };
+    let cost = cost.map(|c| match &cost_q {
+        Some(q) => CostHeader {
+            q_bits: bits.bits(),
+            q_weights: q,
+            ..c
+        },
+        None => c,
+    });
     let widths: Vec<usize> = h.widths.iter().map(|&w| w as usize).collect();
     ensure!(widths.len() >= 2, "model blob has fewer than two widths");
     ensure!(
@@ -262,7 +332,7 @@ pub fn requantize(blob: &[u8], bits: WeightBits) -> Result<(Vec<u8>, String)> {
         weight_bits: bits,
     };
     Ok((
-        encode_layers(&widths, &params, h.f32_weights, &info)?,
+        encode_layers(&widths, &params, h.f32_weights, &info, cost.as_ref())?,
         h.robot.to_string(),
     ))
 }
@@ -448,7 +518,7 @@ mod fuzz {
         #[test]
         fn mutated_blobs(
             k in 0usize..3,
-            version in prop_oneof![Just(2u16), Just(3u16)],
+            version in prop_oneof![Just(2u16), Just(3u16), Just(4u16)],
             edits in prop::collection::vec((prop_oneof![14usize..300, any::<usize>()], any::<u8>(), 0u8..3), 1..4),
         ) {
             let mut b = shipped(k);

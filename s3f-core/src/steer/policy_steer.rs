@@ -260,4 +260,13 @@ where
             _ => false,
         }
     }
+
+    /// The smallest estimate of the policies that have one (the steering
+    /// keeps the best candidate of all of them); `None` if none has.
+    fn time_to(&mut self, from: &[Real; NX], to: &[Real; NX]) -> Option<Real> {
+        core::iter::once(&mut self.policy)
+            .chain(self.others.iter_mut())
+            .filter_map(|p| p.time_to(from, to))
+            .reduce(Real::min)
+    }
 }

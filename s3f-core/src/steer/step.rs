@@ -12,6 +12,14 @@ use crate::Real;
 pub trait Policy<const NX: usize, const NU: usize> {
     /// The control to apply at `x` on the way to `goal`.
     fn control(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> [Real; NU];
+
+    /// The estimated minimum time from `x` to `goal` (see
+    /// [`crate::edge::Steer::time_to`]); `None` for a policy without an
+    /// estimate, the default.
+    fn time_to(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> Option<Real> {
+        let _ = (x, goal);
+        None
+    }
 }
 
 /// One policy step from `x` toward `goal`: the policy's control (NaN to the
