@@ -183,4 +183,41 @@ mod tests {
         assert_eq!(e.time, 8.0);
         assert_eq!(e.time_or_infinity(), Real::INFINITY);
     }
+
+    #[test]
+    fn policy_steer_estimates_only_with_a_cost_network() {
+        use crate::edge::Steer;
+        use crate::model::Model;
+        use crate::policy::MlpPolicy;
+        use crate::steer::{PolicySteer, SteerSettings};
+        let (x, g) = ([0.0, 0.0, 0.0, 1.0], [1.0, 2.0, 0.5, 0.0]);
+        let d = Dubins::default();
+        let want = libm::expf(1.0 + 0.5 * 0.8);
+        let b = blob(0.8, -1.5, true);
+        let m = load(&b, "dubins", 6, 2).unwrap();
+        let none = Model {
+            cost: None,
+            ..m.clone()
+        };
+        let far = blob(0.8, 3.0, true);
+        let far = load(&far, "dubins", 6, 2).unwrap();
+        for fixed in [false, true] {
+            let steer = |m| {
+                let p = MlpPolicy::new(d, m, fixed).unwrap();
+                let prop = m.header.propagator();
+                std::boxed::Box::new(
+                    PolicySteer::new(d, p, prop, SteerSettings::default()).unwrap(),
+                )
+            };
+            let t = steer(&m).time_to(&x, &g).unwrap();
+            assert!((t - want).abs() < 1e-2 * want, "{t} vs {want}");
+            assert_eq!(steer(&none).time_to(&x, &g), None);
+            assert_eq!(steer(&far).time_to(&x, &g), Some(Real::INFINITY));
+            // An ensemble takes the smallest estimate of its members.
+            let mut both = steer(&far);
+            both.add_other(MlpPolicy::new(d, &m, fixed).unwrap())
+                .unwrap();
+            assert_eq!(both.time_to(&x, &g), Some(t));
+        }
+    }
 }

@@ -249,7 +249,7 @@ fn validate(
     let mut right = 0usize;
     for (r, &i) in idx.iter().enumerate() {
         let t = data.t[i];
-        right += ((y[2 * r + 1] > 0.0) == !t.is_finite()) as usize;
+        right += ((y[2 * r + 1] > 0.0) != t.is_finite()) as usize;
         if t.is_finite() {
             let est = (lm + ls * y[2 * r] as f64).exp();
             rel.push((est - t as f64).abs() / t as f64);
