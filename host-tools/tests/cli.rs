@@ -605,6 +605,38 @@ fn hostile_arguments_are_refused_by_name() {
             &["cannot read model", m],
         ),
         (
+            &["train-cost", "--robot", "dubins", "--model", m, "--out", o],
+            &["cannot read model", m],
+        ),
+        (
+            &[
+                "train-cost",
+                "--robot",
+                "dubins",
+                "--model",
+                m,
+                "--out",
+                o,
+                "--seed",
+                "9001",
+            ],
+            &["seed 9001 is the evaluation's"],
+        ),
+        (
+            &[
+                "eval-cost",
+                "--robot",
+                "dubins",
+                "--model",
+                m,
+                "--references",
+                o,
+                "--out",
+                o,
+            ],
+            &["cannot read model", m],
+        ),
+        (
             &["dataset", "--robot", "dubins", "--pairs", m, "--out", o],
             &[m],
         ),

@@ -40,10 +40,10 @@ pub struct EvalCostArgs {
 }
 
 pub fn run(a: EvalCostArgs) -> Result<()> {
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("cannot create {}", a.out.display()))?;
     let blob = std::fs::read(&a.model)
         .with_context(|| format!("cannot read model {}", a.model.display()))?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
     let refs = references(
         a.robot,
         a.seed,

@@ -256,8 +256,18 @@ impl CostEval {
         };
         vec![
             row("t_hat_f32", &self.est, 1.0, "learned cost-to-go"),
-            row("t_hat_fixed", &self.est_fixed, 1.0, "learned cost-to-go, fixed point"),
-            row("metric", &self.metric, 1.0, "weighted state metric as it is"),
+            row(
+                "t_hat_fixed",
+                &self.est_fixed,
+                1.0,
+                "learned cost-to-go, fixed point",
+            ),
+            row(
+                "metric",
+                &self.metric,
+                1.0,
+                "weighted state metric as it is",
+            ),
             row(
                 "metric_scaled",
                 &scaled,
@@ -268,7 +278,7 @@ impl CostEval {
                 "policy_time_reached",
                 &self.reached_policy_times().0,
                 1.0,
-                "policy's own time (reached queries only; their count in queries of the reach rows)",
+                "the policy's own time on the queries it reached (their count in queries)",
             ),
         ]
         .into_iter()

@@ -1,6 +1,6 @@
 //! Fitting T̂: a tanh MLP on [`Labelled`] pairs with two heads, squared
 //! error on the normalised log time (reached pairs only) and logistic loss
-//! on "unreachable" (all pairs); Adam on the training code's GEMM network,
+//! on "unreachable" (all pairs, the rare unreachable ones weighted up); Adam on the training code's GEMM network,
 //! the pairs of one rollout held out together. [`attach`] writes the fit
 //! into a model blob (f32 and fixed point), leaving the policy's bytes as
 //! they were.
@@ -157,6 +157,15 @@ pub fn fit(data: &Labelled, s: &FitSettings, mut log: impl FnMut(&str)) -> Resul
         .map(|&i| data.t[i])
         .filter(|t| t.is_finite())
         .fold(0.0f32, f32::max);
+    // Unreachable pairs are rare (every sub-piece of a rollout is reached):
+    // their logistic loss is weighted by sqrt(reached / unreachable), at most
+    // 10, so that the logit learns them instead of always saying "reached".
+    let n_u = train.iter().filter(|&&i| !data.t[i].is_finite()).count();
+    let w_u = if n_u == 0 {
+        1.0
+    } else {
+        ((logs.len() as f32 / n_u as f32).sqrt()).clamp(1.0, 10.0)
+    };
     let inputs = |idx: &[usize]| -> Vec<f32> {
         let mut x = Vec::with_capacity(idx.len() * n_in);
         for &i in idx {
@@ -191,9 +200,10 @@ pub fn fit(data: &Labelled, s: &FitSettings, mut log: impl FnMut(&str)) -> Resul
                 let t = data.t[i];
                 let p = sigmoid(y[2 * r + 1]);
                 let unreachable = !t.is_finite();
-                let label = if unreachable { 1.0 } else { 0.0 };
-                dy[2 * r + 1] = (p - label) / b;
-                loss -= ((if unreachable { p } else { 1.0 - p }).max(1e-7) as f64).ln() / b as f64;
+                let (label, w) = if unreachable { (1.0, w_u) } else { (0.0, 1.0) };
+                dy[2 * r + 1] = w * (p - label) / b;
+                loss -=
+                    (w * (if unreachable { p } else { 1.0 - p }).max(1e-7).ln()) as f64 / b as f64;
                 if !unreachable {
                     let target = ((t as f64).ln() - lm) / ls;
                     let e = y[2 * r] - target as f32;
