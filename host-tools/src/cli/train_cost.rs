@@ -39,6 +39,10 @@ pub struct TrainCostArgs {
     /// Passes over the training pairs.
     #[arg(long, default_value_t = FitSettings::default().epochs, value_parser = host_tools::args::count)]
     epochs: usize,
+    /// Weight the rare unreachable pairs' loss up by sqrt(reached /
+    /// unreachable), at most 10.
+    #[arg(long)]
+    balance_unreachable: bool,
     /// Worker threads for the rollouts.
     #[arg(long, default_value = "1", value_parser = host_tools::args::threads)]
     threads: Option<usize>,
@@ -76,6 +80,7 @@ pub fn run(a: TrainCostArgs) -> Result<()> {
         hidden: a.hidden.clone(),
         epochs: a.epochs,
         seed: ds.seed,
+        balance_unreachable: a.balance_unreachable,
         ..FitSettings::default()
     };
     let t1 = Instant::now();

@@ -1,6 +1,7 @@
 //! Fitting T̂: a tanh MLP on [`Labelled`] pairs with two heads, squared
 //! error on the normalised log time (reached pairs only) and logistic loss
-//! on "unreachable" (all pairs, the rare unreachable ones weighted up); Adam on the training code's GEMM network,
+//! on "unreachable" (all pairs, optionally the rare unreachable ones
+//! weighted up); Adam on the training code's GEMM network,
 //! the pairs of one rollout held out together. [`attach`] writes the fit
 //! into a model blob (f32 and fixed point), leaving the policy's bytes as
 //! they were.
@@ -28,6 +29,11 @@ pub struct FitSettings {
     pub holdout: f32,
     /// Seed of the initial weights and the shuffles.
     pub seed: u64,
+    /// Weight the rare unreachable pairs' logistic loss up, by
+    /// sqrt(reached / unreachable) (at most 10). Off by default: on the
+    /// quadrotor it made the output call 55 % of the evaluation queries
+    /// unreachable, a third of them wrongly.
+    pub balance_unreachable: bool,
 }
 
 impl Default for FitSettings {
@@ -39,6 +45,7 @@ impl Default for FitSettings {
             lr: 2e-3,
             holdout: 0.1,
             seed: 5,
+            balance_unreachable: false,
         }
     }
 }
@@ -158,10 +165,11 @@ pub fn fit(data: &Labelled, s: &FitSettings, mut log: impl FnMut(&str)) -> Resul
         .filter(|t| t.is_finite())
         .fold(0.0f32, f32::max);
     // Unreachable pairs are rare (every sub-piece of a rollout is reached):
-    // their logistic loss is weighted by sqrt(reached / unreachable), at most
-    // 10, so that the logit learns them instead of always saying "reached".
+    // optionally their logistic loss is weighted by sqrt(reached /
+    // unreachable), at most 10, so that the logit learns them instead of
+    // nearly always saying "reached".
     let n_u = train.iter().filter(|&&i| !data.t[i].is_finite()).count();
-    let w_u = if n_u == 0 {
+    let w_u = if n_u == 0 || !s.balance_unreachable {
         1.0
     } else {
         ((logs.len() as f32 / n_u as f32).sqrt()).clamp(1.0, 10.0)
