@@ -22,6 +22,14 @@ pub trait Policy<const NX: usize, const NU: usize> {
             *u = self.control(x, g);
         }
     }
+
+    /// The estimated minimum time from `x` to `goal` (see
+    /// [`crate::edge::Steer::time_to`]); `None` for a policy without an
+    /// estimate, the default.
+    fn time_to(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> Option<Real> {
+        let _ = (x, goal);
+        None
+    }
 }
 
 /// One policy step from `x` toward `goal`: the policy's control (NaN to the
