@@ -175,6 +175,44 @@ impl<T: Copy, const CAP: usize> Tree<T, CAP> {
         Children { tree: self, next }
     }
 
+    /// The most recent child of a live node.
+    pub fn first_child(&self, id: NodeId) -> Option<NodeId> {
+        let s = self.slots.get(id.0 as usize).filter(|s| s.alive)?;
+        (s.first_child != NONE).then_some(NodeId(s.first_child))
+    }
+
+    /// The next child of a live node's parent after it.
+    pub fn next_sibling(&self, id: NodeId) -> Option<NodeId> {
+        let s = self.slots.get(id.0 as usize).filter(|s| s.alive)?;
+        (s.next_sibling != NONE).then_some(NodeId(s.next_sibling))
+    }
+
+    /// The node after `id` in a pre-order walk of `top`'s descendants:
+    /// `id`'s first child when `descend`, else (skipping `id`'s subtree) the
+    /// next sibling of `id` or of its nearest ancestor below `top` that has
+    /// one; `None` once the walk is done. Why: a walk needs no stack, so no
+    /// depth or fan-out is too large for it, and a walker may remove `id`'s
+    /// subtree after taking the next node with `descend == false`.
+    pub fn next_in_subtree(&self, id: NodeId, top: NodeId, descend: bool) -> Option<NodeId> {
+        if descend {
+            if let Some(c) = self.first_child(id) {
+                return Some(c);
+            }
+        }
+        let mut n = id;
+        // At most one step up per level: bounded by the tree's size.
+        for _ in 0..=self.len {
+            if n == top {
+                return None;
+            }
+            if let Some(s) = self.next_sibling(n) {
+                return Some(s);
+            }
+            n = self.parent(n)?;
+        }
+        None
+    }
+
     /// Every live node with its payload, in storage order.
     pub fn iter(&self) -> impl Iterator<Item = (NodeId, &T)> + '_ {
         self.slots
@@ -395,6 +433,14 @@ mod tests {
                 }
                 let live: std::vec::Vec<_> = t.iter().map(|(id, _)| id).collect();
                 prop_assert_eq!(live.len(), t.len());
+                // The stackless walk visits every descendant of the root once.
+                let mut walked = std::collections::BTreeSet::new();
+                let mut at = t.first_child(root);
+                while let Some(n) = at {
+                    prop_assert!(walked.insert(n));
+                    at = t.next_in_subtree(n, root, true);
+                }
+                prop_assert_eq!(walked.len(), t.len() - 1);
                 prop_assert!(t.len() <= 32);
                 for &id in &live {
                     prop_assert!(t.depth(id).unwrap() < 32);

@@ -435,42 +435,41 @@ where
 
     /// PropagateRewiring: `moved` has a new state and cost; re-integrate each
     /// descendant's stored controls from its parent's new state, deleting
-    /// the subtrees that now collide. Iterative (explicit fixed stack).
+    /// the subtrees that now collide. Every descendant is visited: a
+    /// pre-order walk through the tree's own links (parents before their
+    /// children), so no stack or child list can overflow and cut it short.
     fn propagate_rewiring(&mut self, moved: NodeId, improved: &mut Option<Real>) {
-        let mut stack: heapless::Vec<NodeId, 256> = heapless::Vec::new();
-        let _ = stack.push(moved);
-        while let Some(parent) = stack.pop() {
-            let Some(pn) = self.m().tree.get(parent).copied() else {
-                continue;
+        let mut at = self.m().tree.first_child(moved);
+        while let Some(kid) = at {
+            let tree = &self.m().tree;
+            let (Some(k), Some(pn)) = (
+                tree.get(kid).copied(),
+                tree.parent(kid).and_then(|p| tree.get(p)).copied(),
+            ) else {
+                // Unreachable: the walk only yields live non-root nodes.
+                return;
             };
-            let kids: heapless::Vec<NodeId, 64> = self.m().tree.children(parent).take(64).collect();
-            for kid in kids {
-                let Some(k) = self.m().tree.get(kid).copied() else {
-                    continue;
-                };
-                let dur = self.m().edges.steps(k.head) as Real * self.problem.prop.tau;
-                let end = if self.load_edge(k.head) {
-                    integrate(&self.problem, &pn.state, self.m().ctl.iter().copied())
-                } else {
-                    None
-                };
-                match end {
-                    Some(end) => {
-                        if let Some(n) = self.mm().tree.get_mut(kid) {
-                            n.state = end;
-                            n.cost = pn.cost + dur;
-                        }
-                        self.mm().index.insert(kid.0, end[0], end[1]);
-                        if let Some(c) = self.consider_goal(kid) {
-                            *improved = Some(c);
-                        }
-                        if stack.push(kid).is_err() {
-                            // Deeper than the stack: drop the branch rather
-                            // than leave stale states in the tree.
-                            self.remove_subtree(kid);
-                        }
+            let dur = self.m().edges.steps(k.head) as Real * self.problem.prop.tau;
+            let end = if self.load_edge(k.head) {
+                integrate(&self.problem, &pn.state, self.m().ctl.iter().copied())
+            } else {
+                None
+            };
+            match end {
+                Some(end) => {
+                    if let Some(n) = self.mm().tree.get_mut(kid) {
+                        n.state = end;
+                        n.cost = pn.cost + dur;
                     }
-                    None => self.remove_subtree(kid),
+                    self.mm().index.insert(kid.0, end[0], end[1]);
+                    if let Some(c) = self.consider_goal(kid) {
+                        *improved = Some(c);
+                    }
+                    at = self.m().tree.next_in_subtree(kid, moved, true);
+                }
+                None => {
+                    at = self.m().tree.next_in_subtree(kid, moved, false);
+                    self.remove_subtree(kid);
                 }
             }
         }
@@ -556,27 +555,10 @@ where
             Some(n) => n.state,
             None => return true,
         };
-        let m = self.mm();
-        let Some(head) = m.edges.store(&from, &target, &m.keep) else {
+        let Some(new) = self.add_child(parent, &from, &target, end, cost) else {
             self.stats.full_events += 1;
             return false;
         };
-        let new = match self.mm().tree.insert(
-            parent,
-            StarNode {
-                state: end,
-                cost,
-                head,
-            },
-        ) {
-            Ok(id) => id,
-            Err(_) => {
-                self.mm().edges.release(head);
-                self.stats.full_events += 1;
-                return false;
-            }
-        };
-        self.mm().index.insert(new.0, end[0], end[1]);
         if let Some(c) = self.consider_goal(new) {
             *improved = Some(c);
         }
@@ -614,28 +596,77 @@ where
             if distance(&p.robot, &x_new, &target.state) >= self.settings.r_error {
                 continue;
             }
-            let m = self.mm();
-            let Some(head) = m.edges.store(&end, &target.state, &m.ctl) else {
-                self.stats.full_events += 1;
-                continue;
-            };
-            if !self.mm().tree.reparent(id, new) {
-                self.mm().edges.release(head);
-                continue;
-            }
-            self.mm().edges.release(target.head);
-            if let Some(n) = self.mm().tree.get_mut(id) {
-                n.state = x_new;
-                n.cost = c;
-                n.head = head;
-            }
-            self.mm().index.insert(id.0, x_new[0], x_new[1]);
-            self.rewired += 1;
-            if let Some(cst) = self.consider_goal(id) {
-                *improved = Some(cst);
-            }
-            self.propagate_rewiring(id, improved);
+            self.adopt(id, new, &target.state, x_new, c, improved);
         }
+        true
+    }
+
+    /// Store the edge in `keep` (steered from `from` toward `to`) and add its
+    /// end `end` at `cost` under `parent`; `None` (nothing kept) when the
+    /// store or the tree is full.
+    fn add_child(
+        &mut self,
+        parent: NodeId,
+        from: &[Real; NX],
+        to: &[Real; NX],
+        end: [Real; NX],
+        cost: Real,
+    ) -> Option<NodeId> {
+        let m = self.mm();
+        let head = m.edges.store(from, to, &m.keep)?;
+        let node = StarNode {
+            state: end,
+            cost,
+            head,
+        };
+        let Ok(new) = m.tree.insert(parent, node) else {
+            m.edges.release(head);
+            return None;
+        };
+        m.index.insert(new.0, end[0], end[1]);
+        Some(new)
+    }
+
+    /// Rewire `id` under `new` along the edge in `ctl` (steered from `new`
+    /// toward `to`, ending at `x_new` at `cost`), then re-propagate its
+    /// subtree. Refused (nothing changed) when the store is full or `new`
+    /// lies in `id`'s subtree.
+    fn adopt(
+        &mut self,
+        id: NodeId,
+        new: NodeId,
+        to: &[Real; NX],
+        x_new: [Real; NX],
+        cost: Real,
+        improved: &mut Option<Real>,
+    ) -> bool {
+        let Some(from) = self.m().tree.get(new).map(|n| n.state) else {
+            return false;
+        };
+        let Some(old) = self.m().tree.get(id).map(|n| n.head) else {
+            return false;
+        };
+        let m = self.mm();
+        let Some(head) = m.edges.store(&from, to, &m.ctl) else {
+            self.stats.full_events += 1;
+            return false;
+        };
+        if !self.mm().tree.reparent(id, new) {
+            self.mm().edges.release(head);
+            return false;
+        }
+        self.mm().edges.release(old);
+        if let Some(n) = self.mm().tree.get_mut(id) {
+            n.state = x_new;
+            n.cost = cost;
+            n.head = head;
+        }
+        self.mm().index.insert(id.0, x_new[0], x_new[1]);
+        self.rewired += 1;
+        if let Some(c) = self.consider_goal(id) {
+            *improved = Some(c);
+        }
+        self.propagate_rewiring(id, improved);
         true
     }
 }
@@ -773,5 +804,275 @@ mod tests {
         // 4 m rest to rest at 1 m/s^2: 4 s (quantised to 0.05 s steps).
         assert!((cost - 4.0).abs() < 0.15, "{cost}");
         assert!(p.steer_calls() > 0);
+    }
+
+    /// A cheap deterministic steering function that always answers: turn
+    /// toward the target's bearing while speeding up, then ease off. Its
+    /// edges rarely arrive, so the tests below accept any end (a huge
+    /// `r_error`): what they check is the tree, not the steering.
+    struct Drift;
+
+    impl Steer<4, 2> for Drift {
+        fn steer(&mut self, from: &[Real; 4], to: &[Real; 4], out: &mut Controls<2>) -> bool {
+            let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
+            let bearing = libm::atan2f(dy, dx);
+            let turn = crate::space::wrap_angle(bearing - from[2]).clamp(-1.0, 1.0);
+            let a = if from[3] < 1.0 { 1.0 } else { -0.5 };
+            let steps = 2 + (libm::sqrtf(dx * dx + dy * dy) * 4.0) as u16 % 30;
+            out.push(Segment {
+                u: [a, turn],
+                steps,
+            })
+            .is_ok()
+                && out
+                    .push(Segment {
+                        u: [-0.5 * a, -0.5 * turn],
+                        steps: steps / 2 + 1,
+                    })
+                    .is_ok()
+        }
+    }
+
+    type Star<'a> = SteerRrtStar<'a, Dubins, Drift, 4, 2, 512, 16384>;
+
+    fn accept_all(seed: u64) -> RrtStarSettings {
+        RrtStarSettings {
+            near_radius: 2.0,
+            max_near: MAX_NEAR,
+            r_error: 100.0,
+            goal_bias: 0.1,
+            seed,
+            extend_partial: false,
+        }
+    }
+
+    /// What every edit of the tree must keep: each node's cost is its
+    /// parent's plus its edge's duration, its stored edge re-integrates
+    /// (collision-free) from its parent's state to exactly its state, every
+    /// node reaches the root (no cycle), and the spatial index holds
+    /// exactly the live nodes, each in the bucket of its state.
+    fn check_tree(p: &Star<'_>) -> Result<(), std::string::String> {
+        let m = p.m();
+        let tree = &m.tree;
+        let root = tree.root().ok_or("no root")?;
+        let tau = p.problem.prop.tau;
+        for (id, n) in tree.iter() {
+            let mut up = id;
+            for _ in 0..tree.len() {
+                match tree.parent(up) {
+                    Some(a) => up = a,
+                    None => break,
+                }
+            }
+            if up != root {
+                return Err(std::format!("{id:?} does not reach the root"));
+            }
+            let mut here = false;
+            m.index
+                .for_each_near(n.state[0], n.state[1], 0.0, 1.0, |i| {
+                    here |= i == id.0;
+                });
+            if !here {
+                return Err(std::format!("{id:?} is not indexed at its state"));
+            }
+            let Some(parent) = tree.parent(id).and_then(|q| tree.get(q)) else {
+                continue;
+            };
+            let dur = EdgeStore::<4, 2>::steps(&m.edges, n.head) as Real * tau;
+            if (n.cost - (parent.cost + dur)).abs() > 1e-3 {
+                return Err(std::format!(
+                    "{id:?}: cost {} but parent {} + edge {dur}",
+                    n.cost,
+                    parent.cost
+                ));
+            }
+            let end = integrate(
+                &p.problem,
+                &parent.state,
+                EdgeStore::<4, 2>::segments(&m.edges, n.head),
+            );
+            if end != Some(n.state) {
+                return Err(std::format!(
+                    "{id:?}: edge ends at {end:?}, not {:?}",
+                    n.state
+                ));
+            }
+        }
+        let mut indexed = std::collections::BTreeSet::new();
+        m.index.for_each_near(0.0, 0.0, 100.0, 1.0, |i| {
+            indexed.insert(i);
+        });
+        let live: std::collections::BTreeSet<u16> = tree.iter().map(|(id, _)| id.0).collect();
+        if indexed != live {
+            return Err(std::format!("index {indexed:?} != tree {live:?}"));
+        }
+        Ok(())
+    }
+
+    fn obstacle_map(cells: &[(usize, usize)]) -> Grid<900> {
+        let mut g = Grid::<900>::new(30).unwrap();
+        for &(c, r) in cells {
+            // Keep the cells around the start and the goal free.
+            let near = |c0: usize| c.abs_diff(c0) <= 1 && (13..=16).contains(&r);
+            if !near(6) && !near(24) {
+                g.set(c, r, crate::map::FULL).unwrap();
+            }
+        }
+        g
+    }
+
+    fn problem(g: &Grid<900>) -> Problem<'_, Dubins, 4, 2> {
+        Problem::new(
+            Dubins::default(),
+            g.view(),
+            [-3.0, 0.0, 0.0, 0.0],
+            GoalRegion::new([3.0, 0.0, 0.0, 0.0]),
+            Propagator::default(),
+        )
+        .unwrap()
+    }
+
+    /// A random edge of the test's steering kind into `keep` and `ctl`.
+    fn set_edge(p: &mut Star<'_>, a: Real, k: Real, steps: u16) {
+        let m = p.mm();
+        m.keep.clear();
+        m.ctl.clear();
+        let seg = Segment { u: [a, k], steps };
+        let _ = m.keep.push(seg);
+        let _ = m.ctl.push(seg);
+    }
+
+    /// Add a child under `parent` along (a, k) held `steps` steps, if the
+    /// edge is collision-free (what the planner's insertion does).
+    fn insert(p: &mut Star<'_>, parent: NodeId, a: Real, k: Real, steps: u16) -> Option<NodeId> {
+        let n = *p.m().tree.get(parent)?;
+        set_edge(p, a, k, steps);
+        let end = integrate(&p.problem, &n.state, p.m().keep.iter().copied())?;
+        let cost = n.cost + steps as Real * p.problem.prop.tau;
+        p.add_child(parent, &n.state, &end, end, cost)
+    }
+
+    /// Rewire `id` under `parent` along (a, k) (what the planner's rewiring
+    /// does, cost or not), if that edge is collision-free.
+    fn rewire(p: &mut Star<'_>, id: NodeId, parent: NodeId, a: Real, k: Real, steps: u16) -> bool {
+        let Some(n) = p.m().tree.get(parent).copied() else {
+            return false;
+        };
+        if p.m().tree.root() == Some(id) || !p.m().tree.contains(id) {
+            return false;
+        }
+        set_edge(p, a, k, steps);
+        let Some(end) = integrate(&p.problem, &n.state, p.m().ctl.iter().copied()) else {
+            return false;
+        };
+        let cost = n.cost + steps as Real * p.problem.prop.tau;
+        p.adopt(id, parent, &end, end, cost, &mut None)
+    }
+
+    /// The regression of the 64-children cut: a rewired node with 100
+    /// children re-propagates every one of them, and a chain deeper than
+    /// any fixed stack stays whole.
+    #[test]
+    fn rewiring_reaches_every_descendant() {
+        let g = obstacle_map(&[]);
+        let mut p = std::boxed::Box::new(Star::new(problem(&g), Drift, accept_all(1)).unwrap());
+        let root = p.m().tree.root().unwrap();
+        let hub = insert(&mut p, root, 0.5, 0.0, 10).unwrap();
+        for i in 0..100 {
+            let k = -1.0 + 0.02 * i as Real;
+            insert(&mut p, hub, 0.2, k, 5).unwrap();
+        }
+        let mut tip = hub;
+        for _ in 0..300 {
+            tip = insert(&mut p, tip, 0.0, 0.0, 1).unwrap();
+        }
+        check_tree(&p).unwrap();
+        // Rewire the hub under a sibling: every descendant moves.
+        let other = insert(&mut p, root, 0.2, 0.3, 8).unwrap();
+        assert!(rewire(&mut p, hub, other, 0.4, -0.2, 9));
+        assert_eq!(p.m().tree.len(), 403);
+        check_tree(&p).unwrap();
+        assert_eq!(p.m().tree.depth(tip), Some(302));
+    }
+
+    #[derive(Clone, Debug)]
+    enum Op {
+        /// Planner iterations (its own inserts and rewires).
+        Iterate(u8),
+        /// A child of the node at this index (modulo the live count).
+        Insert(u16, i8, i8, u8),
+        /// Many children of one node (a wide fan-out).
+        Fan(u16, u8),
+        /// Rewire the first node under the second.
+        Rewire(u16, u16, i8, i8, u8),
+    }
+
+    fn op() -> impl Strategy<Value = Op> {
+        prop_oneof![
+            (1u8..20).prop_map(Op::Iterate),
+            (any::<u16>(), any::<i8>(), any::<i8>(), 1u8..40)
+                .prop_map(|(a, b, c, d)| Op::Insert(a, b, c, d)),
+            (any::<u16>(), 50u8..120).prop_map(|(a, n)| Op::Fan(a, n)),
+            (
+                any::<u16>(),
+                any::<u16>(),
+                any::<i8>(),
+                any::<i8>(),
+                1u8..40
+            )
+                .prop_map(|(a, b, c, d, e)| Op::Rewire(a, b, c, d, e)),
+        ]
+    }
+
+    fn nth(p: &Star<'_>, i: u16) -> Option<NodeId> {
+        let n = p.m().tree.len();
+        p.m()
+            .tree
+            .iter()
+            .nth(i as usize % n.max(1))
+            .map(|(id, _)| id)
+    }
+
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        /// After any sequence of inserts, rewires (with the deletions their
+        /// re-propagation makes among obstacles) and planner iterations,
+        /// the tree keeps [`check_tree`]'s invariants.
+        #[test]
+        fn tree_stays_consistent(
+            seed in 0u64..1000,
+            cells in prop::collection::vec((0usize..30, 0usize..30), 0..120),
+            ops in prop::collection::vec(op(), 1..40),
+        ) {
+            let g = obstacle_map(&cells);
+            let mut p = std::boxed::Box::new(Star::new(problem(&g), Drift, accept_all(seed)).unwrap());
+            let unit = |v: i8| v as Real / 128.0;
+            for op in ops {
+                match op {
+                    Op::Iterate(n) => { p.step(n as u32); }
+                    Op::Insert(i, a, k, steps) => {
+                        if let Some(at) = nth(&p, i) {
+                            insert(&mut p, at, unit(a), unit(k), steps as u16);
+                        }
+                    }
+                    Op::Fan(i, n) => {
+                        if let Some(at) = nth(&p, i) {
+                            for j in 0..n {
+                                let k = -1.0 + 2.0 * j as Real / n as Real;
+                                insert(&mut p, at, 0.3, k, 3 + j as u16 % 7);
+                            }
+                        }
+                    }
+                    Op::Rewire(i, j, a, k, steps) => {
+                        if let (Some(id), Some(to)) = (nth(&p, i), nth(&p, j)) {
+                            rewire(&mut p, id, to, unit(a), unit(k), steps as u16);
+                        }
+                    }
+                }
+                prop_assert!(check_tree(&p).is_ok(), "{:?}", check_tree(&p));
+            }
+        }
     }
 }
