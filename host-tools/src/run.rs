@@ -99,7 +99,7 @@ impl Default for RunSettings {
             model: None,
             ensemble: Vec::new(),
             steering: crate::steering::Options::default(),
-            steer_steps: 80,
+            steer_steps: SteerSettings::PLANNER_STEPS,
         }
     }
 }
@@ -319,11 +319,9 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             let ms = crate::steering::load_models::<D, NX, NU>(blob, &s.ensemble)?;
             let m = &ms.main;
             let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
-            let steer_settings = s.steering.apply(planner_steer(
-                model_steer,
-                s.rrt_star.r_error,
-                s.steer_steps,
-            ));
+            let steer_settings = s
+                .steering
+                .apply(model_steer.for_planner(s.rrt_star.r_error, s.steer_steps));
             anyhow::ensure!(
                 mprop == s.prop,
                 "the model steps tau = {} s in {} sub-steps; plan with the same (--tau, --substeps)",
@@ -361,19 +359,6 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             };
             drive(p.as_mut(), &problem, &s1)
         }
-    }
-}
-
-/// S3F's rollout settings inside S3F-RRT*: the model's, capped at
-/// `max_steps` per call, with the reward's bonus paid inside 0.9 `r_error`
-/// (the planner keeps an edge only if it ends within `r_error` of its
-/// target) and large enough that the rollout is cut there, not before.
-pub fn planner_steer(model: SteerSettings, r_error: Real, max_steps: u16) -> SteerSettings {
-    SteerSettings {
-        steps: model.steps.min(max_steps.max(1)),
-        mu: 0.9 * r_error,
-        beta: model.beta.max(10.0),
-        ..model
     }
 }
 

@@ -6,14 +6,13 @@
 //! nodes, rewires and best path, on a real BARN grid from left to right.
 
 use host_tools::io::map::load_map;
-use host_tools::run::planner_steer;
 use host_tools::steering;
 use s3f_core::edge::RegenPool;
 use s3f_core::planner::{Planner, Problem, RrtStarSettings, SteerRrtStar};
 use s3f_core::policy::MlpPolicy;
 use s3f_core::robot::Dubins;
 use s3f_core::space::GoalRegion;
-use s3f_core::steer::PolicySteer;
+use s3f_core::steer::{PolicySteer, SteerSettings};
 
 const BLOB: &[u8] = include_bytes!("../../models/dubins.s3f");
 
@@ -45,7 +44,7 @@ fn regenerated_edges_grow_the_same_tree_as_stored_segments() {
             Dubins::default(),
             MlpPolicy::new(Dubins::default(), &m, true).unwrap(),
             prop,
-            planner_steer(st, settings.r_error, 80),
+            st.for_planner(settings.r_error, SteerSettings::PLANNER_STEPS),
         )
         .unwrap()
     };

@@ -4,7 +4,6 @@
 
 use host_tools::io::problems::{generate, GenSettings};
 use host_tools::robot::RobotKind;
-use host_tools::run::planner_steer;
 use host_tools::steering;
 use s3f_core::integrate::Propagator;
 use s3f_core::map::Grid;
@@ -12,7 +11,7 @@ use s3f_core::planner::{Planner, Problem, RrtStarSettings, SteerRrtStar};
 use s3f_core::policy::MlpPolicy;
 use s3f_core::robot::Dubins;
 use s3f_core::space::GoalRegion;
-use s3f_core::steer::PolicySteer;
+use s3f_core::steer::{PolicySteer, SteerSettings};
 
 const BLOB: &[u8] = include_bytes!("../../models/dubins.s3f");
 
@@ -29,7 +28,7 @@ fn solved(pr: &Problem<'_, Dubins, 4, 2>, seed: u64, max_iter: u32, fixed: bool)
         Dubins::default(),
         MlpPolicy::new(Dubins::default(), &m, fixed).unwrap(),
         prop,
-        planner_steer(st, settings.r_error, 80),
+        st.for_planner(settings.r_error, SteerSettings::PLANNER_STEPS),
     )
     .unwrap();
     let mut p = Box::new(

@@ -107,6 +107,26 @@ impl SteerSettings {
         self.alpha * (ds - d) / ds - t + if d <= self.mu { self.beta } else { 0.0 }
     }
 
+    /// Most policy steps per steer call inside S3F-RRT* by default: its
+    /// connections span the near radius, a few seconds, while a model's
+    /// `steps` covers the whole state space.
+    pub const PLANNER_STEPS: u16 = 80;
+
+    /// The rollout settings S3F-RRT* steers with, from a model's: at most
+    /// `max_steps` steps per call, the reward's bonus paid inside 0.9
+    /// `r_error` (the planner keeps an edge only if it ends within `r_error`
+    /// of its target) and large enough (at least 10) that the rollout is cut
+    /// there, not before. In s3f-core so that a firmware plans with exactly
+    /// what the host's benchmarks measure.
+    pub fn for_planner(self, r_error: Real, max_steps: u16) -> SteerSettings {
+        SteerSettings {
+            steps: self.steps.min(max_steps.max(1)),
+            mu: 0.9 * r_error,
+            beta: self.beta.max(10.0),
+            ..self
+        }
+    }
+
     /// Refuse settings the rollout cannot honour.
     pub fn validate(&self) -> Result<(), Error> {
         if self.steps == 0 || self.steps as usize > MAX_EDGE_SEGMENTS {
