@@ -1,3 +1,4 @@
+use super::bound::{ground_time, Slack};
 use super::{DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::Real;
 use core::f32::consts::PI;
@@ -80,5 +81,24 @@ impl Dynamics<4, 2> for Dubins {
 
     fn metric_weights(&self) -> [Real; 4] {
         [1.0, 1.0, 0.5, 0.5]
+    }
+
+    /// The path is at least the straight line and at least the heading
+    /// change at the least turning radius (`|theta'| = |v k| <= |v| k_max`),
+    /// driven with `|v| <= 3` m/s and `|a| <= 1` m/s^2.
+    fn min_time_bound(&self, a: &[Real; 4], b: &[Real; 4], slack: Slack) -> Real {
+        let v_max = self.state_bounds()[3].1;
+        let [(_, a_max), (_, k_max)] = self.control_bounds();
+        let dist = libm::hypotf(b[0] - a[0], b[1] - a[1]);
+        let turn = crate::space::wrap_angle(b[2] - a[2]);
+        ground_time(
+            dist,
+            &[(turn, 1.0 / k_max)],
+            a[3],
+            b[3],
+            v_max,
+            a_max,
+            slack,
+        )
     }
 }

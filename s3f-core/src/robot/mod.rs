@@ -2,11 +2,13 @@
 //! over the scalar ([`Scalar`]), so the same function serves f32 onboard, f64 in the
 //! collocation solver and dual numbers for exact Jacobians on the host.
 
+mod bound;
 mod dubins;
 mod quadrotor;
 mod symmetry;
 mod trailer;
 
+pub use bound::{double_integrator_time, Slack};
 pub use dubins::Dubins;
 pub use quadrotor::Quadrotor;
 pub use symmetry::Symmetry;
@@ -212,6 +214,15 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
     /// one-step projection ([`crate::steer::bounded_step`]) holds the bounds.
     fn recovery(&self, _x: &[Real; NX]) -> Option<[Real; NU]> {
         None
+    }
+
+    /// A lower bound, in seconds, on the time of any trajectory from `a` to
+    /// within `slack` of `b` under the dynamics and the state and control
+    /// bounds: admissible, so a planner may prune with it and never lose
+    /// the optimum (see [`Slack`]). 0 (the default): no bound known.
+    fn min_time_bound(&self, a: &[Real; NX], b: &[Real; NX], slack: Slack) -> Real {
+        let _ = (a, b, slack);
+        0.0
     }
 
     /// A planner's random target state. Uniform over the bounds (circular

@@ -1,3 +1,4 @@
+use super::bound::{double_integrator_time, Slack};
 use super::symmetry::identity;
 use super::{c, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::rng::Rng;
@@ -203,6 +204,38 @@ impl Dynamics<12, 4> for Quadrotor {
         [
             1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.25, 0.25, 0.25,
         ]
+    }
+
+    /// Each axis on its own, a double integrator: the thrust tilts the
+    /// body axis, so a horizontal acceleration is at most `S_max / w`, and
+    /// a vertical one at most `S_max / w - g` up and `g` down (the thrust
+    /// never pulls); speeds within the state bounds. Pitch, roll and yaw
+    /// turn no faster than their rate bounds. The largest of these.
+    fn min_time_bound(&self, a: &[Real; 12], b: &[Real; 12], slack: Slack) -> Real {
+        let sb = self.state_bounds();
+        let thrust: Real = self.control_bounds().iter().map(|c| c.1).sum();
+        let up = thrust / self.mass;
+        let accel = [up, up, (up - self.gravity).max(self.gravity)];
+        let mut t: Real = 0.0;
+        for (i, a_max) in accel.into_iter().enumerate() {
+            let d = b[i] - a[i];
+            let dir = if d < 0.0 { -1.0 } else { 1.0 };
+            let v_max = sb[3 + i].1;
+            let v1 = (!slack.free_velocity).then_some(dir * b[3 + i]);
+            let ti =
+                double_integrator_time(d.abs() - slack.position, dir * a[3 + i], v1, v_max, a_max);
+            t = t.max(ti);
+        }
+        for (i, wraps) in [(6, false), (7, false), (8, true)] {
+            let d = b[i] - a[i];
+            let d = if wraps {
+                crate::space::wrap_angle(d)
+            } else {
+                d
+            };
+            t = t.max((d.abs() - slack.angle).max(0.0) / sb[i + 3].1);
+        }
+        t
     }
 
     fn hold_control(&self) -> [Real; 4] {

@@ -1,3 +1,4 @@
+use super::bound::{ground_time, Slack};
 use super::{c, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::rng::Rng;
 use crate::Real;
@@ -118,6 +119,20 @@ impl Dynamics<5, 2> for Trailer {
 
     fn metric_weights(&self) -> [Real; 5] {
         [1.0, 1.0, 0.5, 0.5, 0.5]
+    }
+
+    /// The path is at least the straight line, the tractor's heading change
+    /// at its least turning radius (`|theta'| <= |v| tan(phi_max) / L`) and
+    /// the trailer's at the hitch length (`|alpha'| <= |v| / D`), driven
+    /// with `|v| <= 1` m/s and `|a| <= 1` m/s^2.
+    fn min_time_bound(&self, a: &[Real; 5], b: &[Real; 5], slack: Slack) -> Real {
+        let v_max = self.state_bounds()[3].1;
+        let [(_, a_max), (_, phi_max)] = self.control_bounds();
+        let r_min = self.wheelbase / libm::tanf(phi_max);
+        let dist = libm::hypotf(b[0] - a[0], b[1] - a[1]);
+        let wrap = crate::space::wrap_angle;
+        let turns = [(wrap(b[2] - a[2]), r_min), (wrap(b[4] - a[4]), self.hitch)];
+        ground_time(dist, &turns, a[3], b[3], v_max, a_max, slack)
     }
 
     /// Targets with the trailer within a quarter turn of the tractor's
