@@ -7,7 +7,7 @@ use host_tools::args::{above, at_least, in_half_open, in_range};
 use host_tools::collocation::Settings;
 use host_tools::robot::RobotKind;
 use host_tools::run::{PlannerKind, RunSettings};
-use s3f_core::planner::Propagation;
+use s3f_core::planner::{Near, NearFrom, Propagation, RrtStarSettings, MAX_NEAR};
 use s3f_core::Real;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -85,8 +85,54 @@ pub struct PlannerOpts {
     /// Most policy steps per s3f-rrt* steer call.
     #[arg(long, default_value_t = RunSettings::default().steer_steps, value_parser = at_least(1u16))]
     steer_steps: u16,
+    /// RRT*s' NearTo order: by cost-to-come plus the estimated time to the
+    /// sample (the model's learned cost-to-go where it has one, else the
+    /// robot's admissible time bound), or by the state metric (the paper
+    /// as first read here; with --steer-from 32 it steers from every
+    /// candidate).
+    #[arg(long, value_enum, default_value_t = NearArg::Time)]
+    near: NearArg,
+    /// RRT*s steer from at most this many NearTo candidates, the first in
+    /// --near's order.
+    #[arg(long, default_value_t = RrtStarSettings::default().steer_from,
+          value_parser = in_range(1usize, MAX_NEAR))]
+    steer_from: usize,
+    /// Which near nodes RRT*s' rewiring steers to: all (the paper), those
+    /// the admissible time bound says could get cheaper (exact), or those
+    /// the estimate says could (a heuristic).
+    #[arg(long, value_enum, default_value_t = NearFromArg::Bound)]
+    near_from: NearFromArg,
+    /// No informed pruning of samples and NearTo candidates by the time
+    /// bounds once a solution exists.
+    #[arg(long)]
+    no_prune: bool,
+    /// RRT*s steer each new node to the goal when it is estimated within
+    /// this many seconds (0: off).
+    #[arg(long, default_value_t = RrtStarSettings::default().goal_horizon,
+          value_parser = in_range(0.0f32, 1000.0))]
+    goal_horizon: Real,
     #[command(flatten)]
     rollout: RolloutArgs,
+}
+
+/// `--near`: NearTo's order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum NearArg {
+    /// Cost-to-come plus the estimated time to the sample.
+    Time,
+    /// The state metric, closest first.
+    Metric,
+}
+
+/// `--near-from`: which near nodes rewiring steers to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum NearFromArg {
+    /// Every near node.
+    All,
+    /// Those the admissible bound says could get cheaper.
+    Bound,
+    /// Those the time estimate says could get cheaper.
+    Estimate,
 }
 
 /// A file shipped in the repository, `rel` (e.g. `models/dubins.s3f`):
@@ -159,6 +205,18 @@ impl PlannerOpts {
         s.propagation.goal_bias = self.goal_bias;
         s.sst.selection_radius = self.selection_radius;
         s.sst.pruning_radius = self.pruning_radius;
+        s.rrt_star.near = match self.near {
+            NearArg::Time => Near::Time,
+            NearArg::Metric => Near::Metric,
+        };
+        s.rrt_star.steer_from = self.steer_from;
+        s.rrt_star.near_from = match self.near_from {
+            NearFromArg::All => NearFrom::All,
+            NearFromArg::Bound => NearFrom::Bound,
+            NearFromArg::Estimate => NearFrom::Estimate,
+        };
+        s.rrt_star.prune = !self.no_prune;
+        s.rrt_star.goal_horizon = self.goal_horizon;
         Ok(s)
     }
 }

@@ -10,7 +10,7 @@ mod rrt_star;
 mod sst;
 
 pub use rrt::{Rrt, RrtSettings};
-pub use rrt_star::{RrtStarSettings, StarMemory, StarNode, SteerRrtStar};
+pub use rrt_star::{Near, NearFrom, RrtStarSettings, StarMemory, StarNode, SteerRrtStar, MAX_NEAR};
 pub use sst::{Sst, SstSettings};
 
 use crate::collision::{propagate_checked, state_valid};

@@ -25,7 +25,7 @@ use crate::collision::{propagate_checked, state_valid};
 use crate::edge::RegenPool;
 use crate::edge::{Controls, EdgeHandle, EdgeStore, Segment, SegmentPool, Steer, NO_EDGE};
 use crate::rng::Rng;
-use crate::robot::Dynamics;
+use crate::robot::{DimKind, Dynamics, Slack};
 use crate::space::{distance, distance_sq};
 use crate::spatial::SpatialIndex;
 use crate::tree::{NodeId, Tree};
@@ -37,6 +37,34 @@ use core::borrow::BorrowMut;
 /// accepts a miss.
 pub const STALL_ITERATIONS: u32 = 20;
 
+/// How NearTo orders the candidates it steers from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Near {
+    /// By the state metric, closest first (how this project read the
+    /// paper's NearTo before a time estimate existed; for the ablation).
+    Metric,
+    /// By cost-to-come plus the estimated time to the sample: the
+    /// steering's [`Steer::time_to`] where it has one, else the robot's
+    /// admissible [`Dynamics::min_time_bound`]. The paper's "near": the
+    /// time of the optimal trajectory.
+    Time,
+}
+
+/// Which near nodes NearFrom steers to for rewiring.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum NearFrom {
+    /// Every node the index returns (the paper).
+    All,
+    /// Only nodes the admissible bound says could get cheaper through the
+    /// new node: exact, it skips only steers that could never rewire.
+    Bound,
+    /// Only nodes the steering's time estimate says could get cheaper (the
+    /// bound where it has none): a heuristic, it may skip a rewire.
+    Estimate,
+}
+
 /// Settings of the steering RRT*.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RrtStarSettings {
@@ -44,6 +72,22 @@ pub struct RrtStarSettings {
     pub near_radius: Real,
     /// ...at most this many, the closest first.
     pub max_near: usize,
+    /// How NearTo orders the candidates.
+    pub near: Near,
+    /// NearTo steers from at most this many candidates, the first in its
+    /// order; a candidate whose cost-to-come plus the admissible bound to
+    /// the sample cannot beat an arrival already found is skipped (exact).
+    pub steer_from: usize,
+    /// Which near nodes NearFrom tries to rewire.
+    pub near_from: NearFrom,
+    /// Informed pruning once a solution exists: skip samples whose bound
+    /// from the start plus bound to the goal reaches the best cost, and
+    /// candidates whose cost-to-come plus bound to the goal does (both
+    /// admissible: a state on a cheaper path is never skipped).
+    pub prune: bool,
+    /// Steer each new node to the goal when its estimated time there is at
+    /// most this many seconds (about what one steer call reaches; 0: off).
+    pub goal_horizon: Real,
     /// A steered trajectory must end within this metric distance of its target.
     pub r_error: Real,
     /// Probability of sampling the goal state.
@@ -64,6 +108,11 @@ impl Default for RrtStarSettings {
         Self {
             near_radius: 3.0,
             max_near: 8,
+            near: Near::Time,
+            steer_from: 3,
+            near_from: NearFrom::Bound,
+            prune: true,
+            goal_horizon: 4.0,
             r_error: 0.25,
             goal_bias: 0.05,
             seed: 0,
@@ -73,7 +122,21 @@ impl Default for RrtStarSettings {
 }
 
 impl RrtStarSettings {
-    /// Refuse radii that are not positive and biases outside [0, 1].
+    /// The paper's planner: metric NearTo steering from every candidate,
+    /// NearFrom over every near node, no pruning, no goal connection.
+    pub fn paper() -> Self {
+        Self {
+            near: Near::Metric,
+            steer_from: MAX_NEAR,
+            near_from: NearFrom::All,
+            prune: false,
+            goal_horizon: 0.0,
+            ..Self::default()
+        }
+    }
+
+    /// Refuse radii that are not positive, biases outside [0, 1], candidate
+    /// counts outside 1..=[`MAX_NEAR`] and negative horizons.
     pub fn validate(&self) -> Result<(), Error> {
         if !(self.near_radius.is_finite() && self.near_radius > 0.0) {
             return Err(Error::InvalidSetting("near_radius"));
@@ -86,6 +149,12 @@ impl RrtStarSettings {
         }
         if !(0.0..=1.0).contains(&self.goal_bias) {
             return Err(Error::InvalidSetting("goal_bias"));
+        }
+        if self.steer_from == 0 || self.steer_from > MAX_NEAR {
+            return Err(Error::InvalidSetting("steer_from"));
+        }
+        if !(self.goal_horizon.is_finite() && self.goal_horizon >= 0.0) {
+            return Err(Error::InvalidSetting("goal_horizon"));
         }
         Ok(())
     }
@@ -367,6 +436,108 @@ where
         out
     }
 
+    /// The cost of the best solution, if any.
+    fn best_duration(&self) -> Option<Real> {
+        let m = self.m();
+        m.has_best.then(|| m.best.duration())
+    }
+
+    /// How far an arrival may end from its target: within `r_error` in the
+    /// metric, so within `r_error` over the smallest weight in position
+    /// and in each angle, at any speed.
+    fn arrival_slack(&self) -> Slack {
+        let w = self.problem.robot.metric_weights();
+        let smallest = |f: fn(DimKind) -> bool| {
+            (0..NX)
+                .filter(|&i| f(D::KINDS[i]))
+                .map(|i| w[i])
+                .fold(Real::INFINITY, Real::min)
+        };
+        let r = self.settings.r_error;
+        Slack {
+            position: r / smallest(|k| k == DimKind::Position),
+            angle: r / smallest(|k| matches!(k, DimKind::Angle { .. })),
+            free_velocity: true,
+        }
+    }
+
+    /// The admissible bound from `x` into the goal region.
+    fn bound_to_goal(&self, x: &[Real; NX]) -> Real {
+        let g = &self.problem.goal;
+        let slack = Slack {
+            position: g.tol.position,
+            angle: g.tol.angle,
+            free_velocity: true,
+        };
+        self.problem.robot.min_time_bound(x, &g.state, slack)
+    }
+
+    /// The steering's estimate from `a` to `b` where it has one, else the
+    /// admissible bound within `slack`.
+    fn estimate(&mut self, a: &[Real; NX], b: &[Real; NX], slack: Slack) -> Real {
+        match self.steer.time_to(a, b) {
+            Some(t) => t,
+            None => self.problem.robot.min_time_bound(a, b, slack),
+        }
+    }
+
+    /// Whether informed pruning skips the sample `x`: no path through it
+    /// can beat the best solution, by the admissible bounds.
+    fn outside_informed(&self, x: &[Real; NX]) -> bool {
+        let Some(best) = self.best_duration().filter(|_| self.settings.prune) else {
+            return false;
+        };
+        let p = &self.problem;
+        p.robot.min_time_bound(&p.start, x, Slack::EXACT) + self.bound_to_goal(x) >= best
+    }
+
+    /// Steer from `node` to the goal when the estimate says one steer call
+    /// may reach it, keeping the edge if it ends in the goal region.
+    fn connect_goal(&mut self, node: NodeId, improved: &mut Option<Real>) {
+        let p = self.problem;
+        let Some(n) = self.m().tree.get(node).copied() else {
+            return;
+        };
+        if p.goal.contains::<D, NU>(&n.state) {
+            return;
+        }
+        let best = self.best_duration();
+        if best.is_some_and(|b| n.cost + self.bound_to_goal(&n.state) >= b) {
+            return;
+        }
+        let est = match self.steer.time_to(&n.state, &p.goal.state) {
+            Some(t) => t,
+            None => self.bound_to_goal(&n.state),
+        };
+        // A NaN estimate connects nothing.
+        let within = est <= self.settings.goal_horizon;
+        if !within || !self.steer_into_ctl(&n.state, &p.goal.state) {
+            return;
+        }
+        let cost = n.cost + self.duration(&self.m().ctl);
+        if best.is_some_and(|b| cost >= b) {
+            return;
+        }
+        let Some(end) = integrate(&p, &n.state, self.m().ctl.iter().copied()) else {
+            return;
+        };
+        if !p.goal.contains::<D, NU>(&end) {
+            return;
+        }
+        let m = self.mm();
+        m.keep.clear();
+        // Cannot fail: both hold MAX_EDGE_SEGMENTS.
+        let _ = m.keep.extend_from_slice(&m.ctl);
+        match self.add_child(node, &n.state, &p.goal.state, end, cost) {
+            Some(id) => {
+                if let Some(c) = self.consider_goal(id) {
+                    *improved = Some(c);
+                }
+            }
+            None => self.stats.full_events += 1,
+        }
+    }
+
     /// Record `node` as the best solution if it is in the goal and cheaper.
     fn consider_goal(&mut self, node: NodeId) -> Option<Real> {
         let n = *self.m().tree.get(node)?;
@@ -494,19 +665,54 @@ where
         } else {
             let mut x = p.robot.sample_state(&mut self.rng);
             let mut tries = 0;
-            while !state_valid(&p.robot, &p.map, &x) && tries < 100 {
+            while (!state_valid(&p.robot, &p.map, &x) || self.outside_informed(&x)) && tries < 100 {
                 x = p.robot.sample_state(&mut self.rng);
                 tries += 1;
             }
+            if self.outside_informed(&x) {
+                return true;
+            }
             x
         };
-        // The cheapest arrival, else (after a stall) the closest miss; its
-        // controls in `keep`.
-        let mut kept: Option<Kept<NX>> = None;
-        for &(_, id) in self.near(&target, true).iter() {
+        let arrive = self.arrival_slack();
+        let best = self.best_duration();
+        // NearTo: the candidates in the settings' order.
+        let mut order: heapless::Vec<(Real, NodeId), MAX_NEAR> = heapless::Vec::new();
+        for &(d, id) in self.near(&target, true).iter() {
             let Some(n) = self.m().tree.get(id).copied() else {
                 continue;
             };
+            if self.settings.prune
+                && best.is_some_and(|b| n.cost + self.bound_to_goal(&n.state) >= b)
+            {
+                continue;
+            }
+            let key = match self.settings.near {
+                Near::Metric => d,
+                Near::Time => n.cost + self.estimate(&n.state, &target, arrive),
+            };
+            if key.is_finite() {
+                // Cannot fail: at most MAX_NEAR candidates.
+                let _ = order.push((key, id));
+            }
+        }
+        if self.settings.near == Near::Time {
+            order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        }
+        // The cheapest arrival, else (after a stall) the closest miss; its
+        // controls in `keep`.
+        let mut kept: Option<Kept<NX>> = None;
+        for &(_, id) in order.iter().take(self.settings.steer_from) {
+            let Some(n) = self.m().tree.get(id).copied() else {
+                continue;
+            };
+            // No arrival from here can beat the one kept (exact).
+            if kept.is_some_and(|k| {
+                k.miss.is_none()
+                    && n.cost + p.robot.min_time_bound(&n.state, &target, arrive) >= k.cost
+            }) {
+                continue;
+            }
             if !self.steer_into_ctl(&n.state, &target) {
                 continue;
             }
@@ -567,6 +773,19 @@ where
             if id == new || !self.m().tree.contains(id) || self.m().tree.root() == Some(id) {
                 continue;
             }
+            let Some(old) = self.m().tree.get(id).copied() else {
+                continue;
+            };
+            let skip = match self.settings.near_from {
+                NearFrom::All => false,
+                NearFrom::Bound => {
+                    cost + p.robot.min_time_bound(&end, &old.state, arrive) >= old.cost
+                }
+                NearFrom::Estimate => cost + self.estimate(&end, &old.state, arrive) >= old.cost,
+            };
+            if skip {
+                continue;
+            }
             // Never rewire an ancestor of `new` under it.
             let mut a = Some(new);
             let mut is_ancestor = false;
@@ -597,6 +816,9 @@ where
                 continue;
             }
             self.adopt(id, new, &target.state, x_new, c, improved);
+        }
+        if self.settings.goal_horizon > 0.0 {
+            self.connect_goal(new, improved);
         }
         true
     }
@@ -835,7 +1057,14 @@ mod tests {
 
     type Star<'a> = SteerRrtStar<'a, Dubins, Drift, 4, 2, 512, 16384>;
 
-    fn accept_all(seed: u64) -> RrtStarSettings {
+    /// The paper's planner, or (`informed`) the default with time-ranked
+    /// NearTo, bounded NearFrom, pruning and goal connections.
+    fn accept_all(seed: u64, informed: bool) -> RrtStarSettings {
+        let base = if informed {
+            RrtStarSettings::default()
+        } else {
+            RrtStarSettings::paper()
+        };
         RrtStarSettings {
             near_radius: 2.0,
             max_near: MAX_NEAR,
@@ -843,6 +1072,7 @@ mod tests {
             goal_bias: 0.1,
             seed,
             extend_partial: false,
+            ..base
         }
     }
 
@@ -975,7 +1205,8 @@ mod tests {
     #[test]
     fn rewiring_reaches_every_descendant() {
         let g = obstacle_map(&[]);
-        let mut p = std::boxed::Box::new(Star::new(problem(&g), Drift, accept_all(1)).unwrap());
+        let mut p =
+            std::boxed::Box::new(Star::new(problem(&g), Drift, accept_all(1, false)).unwrap());
         let root = p.m().tree.root().unwrap();
         let hub = insert(&mut p, root, 0.5, 0.0, 10).unwrap();
         for i in 0..100 {
@@ -1043,11 +1274,12 @@ mod tests {
         #[test]
         fn tree_stays_consistent(
             seed in 0u64..1000,
+            informed in any::<bool>(),
             cells in prop::collection::vec((0usize..30, 0usize..30), 0..120),
             ops in prop::collection::vec(op(), 1..40),
         ) {
             let g = obstacle_map(&cells);
-            let mut p = std::boxed::Box::new(Star::new(problem(&g), Drift, accept_all(seed)).unwrap());
+            let mut p = std::boxed::Box::new(Star::new(problem(&g), Drift, accept_all(seed, informed)).unwrap());
             let unit = |v: i8| v as Real / 128.0;
             for op in ops {
                 match op {
