@@ -293,9 +293,13 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             drive(p.as_mut(), &problem, s)
         }
         PlannerKind::NlpRrtStar => {
+            // The solver's edges have no step cap, and each goal connection
+            // would be one more solve.
             let settings = RrtStarSettings {
                 seed: s.seed,
                 goal_bias: s.propagation.goal_bias.max(0.1),
+                steer_horizon: Real::INFINITY,
+                connect_goal: false,
                 ..s.rrt_star
             };
             let steer = NlpSteer::new(robot, NlpSteer::<D>::fast_settings(), s.prop.tau);
@@ -340,9 +344,11 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             if s.steering.refine_goal_only {
                 steer = steer.refining_only_toward(problem.goal.state);
             }
+            // One steer call's longest edge: its step cap.
             let settings = RrtStarSettings {
                 seed: s.seed,
                 goal_bias: s.propagation.goal_bias.max(0.1),
+                steer_horizon: steer_settings.steps as Real * s.prop.tau,
                 ..s.rrt_star
             };
             let mut p = Box::new(SteerRrtStar::<

@@ -106,11 +106,10 @@ pub struct PlannerOpts {
     /// bounds once a solution exists.
     #[arg(long)]
     no_prune: bool,
-    /// RRT*s steer each new node to the goal when it is estimated within
-    /// this many seconds (0: off).
-    #[arg(long, default_value_t = RrtStarSettings::default().goal_horizon,
-          value_parser = in_range(0.0f32, 1000.0))]
-    goal_horizon: Real,
+    /// RRT*s do not steer each new node to the goal (by default they do
+    /// when it is estimated within one steer call's horizon).
+    #[arg(long)]
+    no_connect_goal: bool,
     #[command(flatten)]
     rollout: RolloutArgs,
 }
@@ -216,7 +215,7 @@ impl PlannerOpts {
             NearFromArg::Estimate => NearFrom::Estimate,
         };
         s.rrt_star.prune = !self.no_prune;
-        s.rrt_star.goal_horizon = self.goal_horizon;
+        s.rrt_star.connect_goal = !self.no_connect_goal;
         Ok(s)
     }
 }

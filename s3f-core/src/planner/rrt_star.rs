@@ -85,9 +85,14 @@ pub struct RrtStarSettings {
     /// candidates whose cost-to-come plus bound to the goal does (both
     /// admissible: a state on a cheaper path is never skipped).
     pub prune: bool,
-    /// Steer each new node to the goal when its estimated time there is at
-    /// most this many seconds (about what one steer call reaches; 0: off).
-    pub goal_horizon: Real,
+    /// The longest edge one steer call makes, in seconds (the rollout's
+    /// step cap times tau; infinity: none known). A target the admissible
+    /// bound puts farther is not steered to (no edge could arrive; exact),
+    /// except toward a partial extension.
+    pub steer_horizon: Real,
+    /// Steer each new node to the goal when its estimated time there is
+    /// within `steer_horizon`.
+    pub connect_goal: bool,
     /// A steered trajectory must end within this metric distance of its target.
     pub r_error: Real,
     /// Probability of sampling the goal state.
@@ -112,7 +117,8 @@ impl Default for RrtStarSettings {
             steer_from: 3,
             near_from: NearFrom::Bound,
             prune: true,
-            goal_horizon: 4.0,
+            steer_horizon: 4.0,
+            connect_goal: true,
             r_error: 0.25,
             goal_bias: 0.05,
             seed: 0,
@@ -130,7 +136,8 @@ impl RrtStarSettings {
             steer_from: MAX_NEAR,
             near_from: NearFrom::All,
             prune: false,
-            goal_horizon: 0.0,
+            steer_horizon: Real::INFINITY,
+            connect_goal: false,
             ..Self::default()
         }
     }
@@ -153,8 +160,8 @@ impl RrtStarSettings {
         if self.steer_from == 0 || self.steer_from > MAX_NEAR {
             return Err(Error::InvalidSetting("steer_from"));
         }
-        if !(self.goal_horizon.is_finite() && self.goal_horizon >= 0.0) {
-            return Err(Error::InvalidSetting("goal_horizon"));
+        if self.steer_horizon.is_nan() || self.steer_horizon <= 0.0 {
+            return Err(Error::InvalidSetting("steer_horizon"));
         }
         Ok(())
     }
@@ -510,7 +517,7 @@ where
             None => self.bound_to_goal(&n.state),
         };
         // A NaN estimate connects nothing.
-        let within = est <= self.settings.goal_horizon;
+        let within = est <= self.settings.steer_horizon;
         if !within || !self.steer_into_ctl(&n.state, &p.goal.state) {
             return;
         }
@@ -702,15 +709,21 @@ where
         // The cheapest arrival, else (after a stall) the closest miss; its
         // controls in `keep`.
         let mut kept: Option<Kept<NX>> = None;
+        let horizon = if self.settings.extend_partial && self.stalled >= STALL_ITERATIONS {
+            Real::INFINITY
+        } else {
+            self.settings.steer_horizon
+        };
         for &(_, id) in order.iter().take(self.settings.steer_from) {
             let Some(n) = self.m().tree.get(id).copied() else {
                 continue;
             };
+            let lb = p.robot.min_time_bound(&n.state, &target, arrive);
+            if lb > horizon {
+                continue;
+            }
             // No arrival from here can beat the one kept (exact).
-            if kept.is_some_and(|k| {
-                k.miss.is_none()
-                    && n.cost + p.robot.min_time_bound(&n.state, &target, arrive) >= k.cost
-            }) {
+            if kept.is_some_and(|k| k.miss.is_none() && n.cost + lb >= k.cost) {
                 continue;
             }
             if !self.steer_into_ctl(&n.state, &target) {
@@ -776,13 +789,15 @@ where
             let Some(old) = self.m().tree.get(id).copied() else {
                 continue;
             };
-            let skip = match self.settings.near_from {
-                NearFrom::All => false,
-                NearFrom::Bound => {
-                    cost + p.robot.min_time_bound(&end, &old.state, arrive) >= old.cost
-                }
-                NearFrom::Estimate => cost + self.estimate(&end, &old.state, arrive) >= old.cost,
-            };
+            let lb = p.robot.min_time_bound(&end, &old.state, arrive);
+            let skip = lb > self.settings.steer_horizon
+                || match self.settings.near_from {
+                    NearFrom::All => false,
+                    NearFrom::Bound => cost + lb >= old.cost,
+                    NearFrom::Estimate => {
+                        cost + self.estimate(&end, &old.state, arrive) >= old.cost
+                    }
+                };
             if skip {
                 continue;
             }
@@ -817,7 +832,7 @@ where
             }
             self.adopt(id, new, &target.state, x_new, c, improved);
         }
-        if self.settings.goal_horizon > 0.0 {
+        if self.settings.connect_goal {
             self.connect_goal(new, improved);
         }
         true
