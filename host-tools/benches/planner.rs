@@ -2,7 +2,8 @@
 //! models (`models/ROBOT.s3f`), on a generated BARN-style problem: the
 //! planner is warmed up for 100 iterations, then each measured call is one
 //! more iteration of the same run (sample, NearTo, steer, rewire).
-//! Iterations per second are the inverse of the reported time.
+//! Iterations per second are the inverse of the reported time. Each robot
+//! twice: the default search, and the paper's (`RrtStarSettings::paper`).
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use host_tools::io::problems::{generate, GenSettings};
@@ -20,6 +21,8 @@ use std::time::Duration;
 fn iteration<D: Dynamics<NX, NU> + Default + Send + Sync, const NX: usize, const NU: usize>(
     c: &mut Criterion,
     kind: RobotKind,
+    search: &str,
+    base: RrtStarSettings,
 ) {
     let path = format!("{}/../models/{}.s3f", env!("CARGO_MANIFEST_DIR"), D::NAME);
     let Ok(bytes) = std::fs::read(&path) else {
@@ -40,15 +43,18 @@ fn iteration<D: Dynamics<NX, NU> + Default + Send + Sync, const NX: usize, const
     let robot = D::default();
     let prop = m.header.propagator();
     let pr = Problem::new(robot, maps[0].view(), start, GoalRegion::new(goal), prop).unwrap();
-    let settings = RrtStarSettings {
-        seed: 1,
-        goal_bias: 0.1,
-        ..RrtStarSettings::default()
-    };
     let steer_settings = m
         .header
         .steer_settings()
-        .for_planner(settings.r_error, SteerSettings::PLANNER_STEPS);
+        .for_planner(base.r_error, SteerSettings::PLANNER_STEPS);
+    // As `s3f plan` sets it: one steer call's longest edge.
+    let horizon = steer_settings.steps as Real * prop.tau;
+    let settings = RrtStarSettings {
+        seed: 1,
+        goal_bias: 0.1,
+        steer_horizon: base.steer_horizon.min(horizon),
+        ..base
+    };
     let policy = MlpPolicy::new(robot, &m, false).unwrap();
     let steer = PolicySteer::new(robot, policy, prop, steer_settings).unwrap();
     // Built and warmed on a large stack (the planner is built in place
@@ -61,12 +67,12 @@ fn iteration<D: Dynamics<NX, NU> + Default + Send + Sync, const NX: usize, const
         p.step(100);
         p
     });
-    c.bench_function(&format!("s3f-rrt* iteration {}", D::NAME), |b| {
+    c.bench_function(&format!("s3f-rrt* iteration {} {search}", D::NAME), |b| {
         b.iter(|| p.step(1))
     });
     let s = p.stats();
     eprintln!(
-        "{}: {} iterations, {} nodes, {} steer calls",
+        "{} {search}: {} iterations, {} nodes, {} steer calls",
         D::NAME,
         s.iterations,
         s.nodes,
@@ -75,9 +81,14 @@ fn iteration<D: Dynamics<NX, NU> + Default + Send + Sync, const NX: usize, const
 }
 
 fn benches(c: &mut Criterion) {
-    iteration::<Dubins, 4, 2>(c, RobotKind::Dubins);
-    iteration::<Trailer, 5, 2>(c, RobotKind::Trailer);
-    iteration::<Quadrotor, 12, 4>(c, RobotKind::Quadrotor);
+    for (search, s) in [
+        ("default", RrtStarSettings::default()),
+        ("paper", RrtStarSettings::paper()),
+    ] {
+        iteration::<Dubins, 4, 2>(c, RobotKind::Dubins, search, s);
+        iteration::<Trailer, 5, 2>(c, RobotKind::Trailer, search, s);
+        iteration::<Quadrotor, 12, 4>(c, RobotKind::Quadrotor, search, s);
+    }
 }
 
 criterion_group! {
