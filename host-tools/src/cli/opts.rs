@@ -85,12 +85,12 @@ pub struct PlannerOpts {
     /// Most policy steps per s3f-rrt* steer call.
     #[arg(long, default_value_t = RunSettings::default().steer_steps, value_parser = at_least(1u16))]
     steer_steps: u16,
-    /// RRT*s' NearTo order: by cost-to-come plus the estimated time to the
-    /// sample (the model's learned cost-to-go where it has one, else the
-    /// robot's admissible time bound), or by the state metric (the paper
-    /// as first read here; with --steer-from 32 it steers from every
-    /// candidate).
-    #[arg(long, value_enum, default_value_t = NearArg::Time)]
+    /// RRT*s' NearTo order: by the state metric (the paper as first read
+    /// here; with --steer-from 32 it steers from every candidate), or by
+    /// cost-to-come plus the estimated time to the sample (the model's
+    /// learned cost-to-go where it has one, else the robot's admissible
+    /// time bound).
+    #[arg(long, value_enum, default_value_t = NearArg::Metric)]
     near: NearArg,
     /// RRT*s steer from at most this many NearTo candidates, the first in
     /// --near's order.

@@ -42,7 +42,7 @@ pub const STALL_ITERATIONS: u32 = 20;
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Near {
     /// By the state metric, closest first (how this project read the
-    /// paper's NearTo before a time estimate existed; for the ablation).
+    /// paper's NearTo before a time estimate existed).
     Metric,
     /// By cost-to-come plus the estimated time to the sample: the
     /// steering's [`Steer::time_to`] where it has one, else the robot's
@@ -113,7 +113,10 @@ impl Default for RrtStarSettings {
         Self {
             near_radius: 3.0,
             max_near: 8,
-            near: Near::Time,
+            // Measured on 10 problems per robot without a learned time
+            // estimate (the bound alone): the metric failed on 14 of 30,
+            // time on 17, and found first solutions sooner.
+            near: Near::Metric,
             steer_from: 3,
             near_from: NearFrom::Bound,
             prune: true,
