@@ -34,41 +34,50 @@ fn regenerated_edges_grow_the_same_tree_as_stored_segments() {
         prop,
     )
     .unwrap();
-    let settings = RrtStarSettings {
-        seed: 1,
-        goal_bias: 0.1,
-        ..RrtStarSettings::default()
-    };
-    let steer = || {
-        PolicySteer::new(
-            Dubins::default(),
-            MlpPolicy::new(Dubins::default(), &m, true).unwrap(),
-            prop,
-            st.for_planner(settings.r_error, SteerSettings::PLANNER_STEPS),
-        )
-        .unwrap()
-    };
-    let mut segs = Box::new(
-        SteerRrtStar::<_, _, 4, 2, 1024, { 1024 * 80 }>::new(pr, steer(), settings).unwrap(),
-    );
-    let mut regen = Box::new(
-        SteerRrtStar::<_, _, 4, 2, 1024, 0, RegenPool<4, 1024>>::new(pr, steer(), settings)
-            .unwrap(),
-    );
-    for _ in 0..30 {
-        segs.step(5);
-        regen.step(5);
-        assert_eq!(segs.stats(), regen.stats());
-        assert_eq!(segs.rewired(), regen.rewired());
-        assert_eq!(segs.best(), regen.best());
+    for (paper, base) in [
+        (true, RrtStarSettings::paper()),
+        (false, RrtStarSettings::default()),
+    ] {
+        let settings = RrtStarSettings {
+            seed: 1,
+            goal_bias: 0.1,
+            ..base
+        };
+        let steer = || {
+            PolicySteer::new(
+                Dubins::default(),
+                MlpPolicy::new(Dubins::default(), &m, true).unwrap(),
+                prop,
+                st.for_planner(settings.r_error, SteerSettings::PLANNER_STEPS),
+            )
+            .unwrap()
+        };
+        let mut segs = Box::new(
+            SteerRrtStar::<_, _, 4, 2, 1024, { 1024 * 80 }>::new(pr, steer(), settings).unwrap(),
+        );
+        let mut regen = Box::new(
+            SteerRrtStar::<_, _, 4, 2, 1024, 0, RegenPool<4, 1024>>::new(pr, steer(), settings)
+                .unwrap(),
+        );
+        for _ in 0..30 {
+            segs.step(5);
+            regen.step(5);
+            assert_eq!(segs.stats(), regen.stats());
+            assert_eq!(segs.rewired(), regen.rewired());
+            assert_eq!(segs.best(), regen.best());
+        }
+        // The paper's search rewires within these iterations; the default
+        // skips the rewires its time bound rules out.
+        if paper {
+            assert!(regen.rewired() > 0, "rewiring was exercised");
+        }
+        let best = regen
+            .best()
+            .expect("grid 5 is solved within 150 iterations");
+        pr.verify(best).unwrap();
+        let a: Vec<_> = segs.tree().iter().map(|(_, n)| n.state).collect();
+        let b: Vec<_> = regen.tree().iter().map(|(_, n)| n.state).collect();
+        assert_eq!(a, b);
+        assert_eq!(regen.edges().used(), regen.tree().len() - 1);
     }
-    assert!(regen.rewired() > 0, "rewiring was exercised");
-    let best = regen
-        .best()
-        .expect("grid 5 is solved within 150 iterations");
-    pr.verify(best).unwrap();
-    let a: Vec<_> = segs.tree().iter().map(|(_, n)| n.state).collect();
-    let b: Vec<_> = regen.tree().iter().map(|(_, n)| n.state).collect();
-    assert_eq!(a, b);
-    assert_eq!(regen.edges().used(), regen.tree().len() - 1);
 }
