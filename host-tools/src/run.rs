@@ -99,7 +99,7 @@ impl Default for RunSettings {
             model: None,
             ensemble: Vec::new(),
             steering: crate::steering::Options::default(),
-            steer_steps: 80,
+            steer_steps: SteerSettings::PLANNER_STEPS,
         }
     }
 }
@@ -293,9 +293,13 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             drive(p.as_mut(), &problem, s)
         }
         PlannerKind::NlpRrtStar => {
+            // The solver's edges have no step cap, and each goal connection
+            // would be one more solve.
             let settings = RrtStarSettings {
                 seed: s.seed,
                 goal_bias: s.propagation.goal_bias.max(0.1),
+                steer_horizon: Real::INFINITY,
+                connect_goal: false,
                 ..s.rrt_star
             };
             let steer = NlpSteer::new(robot, NlpSteer::<D>::fast_settings(), s.prop.tau);
@@ -319,11 +323,9 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             let ms = crate::steering::load_models::<D, NX, NU>(blob, &s.ensemble)?;
             let m = &ms.main;
             let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
-            let steer_settings = s.steering.apply(planner_steer(
-                model_steer,
-                s.rrt_star.r_error,
-                s.steer_steps,
-            ));
+            let steer_settings = s
+                .steering
+                .apply(model_steer.for_planner(s.rrt_star.r_error, s.steer_steps));
             anyhow::ensure!(
                 mprop == s.prop,
                 "the model steps tau = {} s in {} sub-steps; plan with the same (--tau, --substeps)",
@@ -342,9 +344,11 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             if s.steering.refine_goal_only {
                 steer = steer.refining_only_toward(problem.goal.state);
             }
+            // One steer call's longest edge: its step cap.
             let settings = RrtStarSettings {
                 seed: s.seed,
                 goal_bias: s.propagation.goal_bias.max(0.1),
+                steer_horizon: steer_settings.steps as Real * s.prop.tau,
                 ..s.rrt_star
             };
             let mut p = Box::new(SteerRrtStar::<
@@ -361,19 +365,6 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             };
             drive(p.as_mut(), &problem, &s1)
         }
-    }
-}
-
-/// S3F's rollout settings inside S3F-RRT*: the model's, capped at
-/// `max_steps` per call, with the reward's bonus paid inside 0.9 `r_error`
-/// (the planner keeps an edge only if it ends within `r_error` of its
-/// target) and large enough that the rollout is cut there, not before.
-pub fn planner_steer(model: SteerSettings, r_error: Real, max_steps: u16) -> SteerSettings {
-    SteerSettings {
-        steps: model.steps.min(max_steps.max(1)),
-        mu: 0.9 * r_error,
-        beta: model.beta.max(10.0),
-        ..model
     }
 }
 
