@@ -21,7 +21,7 @@ use s3f_core::steer::refine::RefineWork;
 use s3f_core::steer::{PolicySteer, SteerSettings, SteerWork};
 use s3f_core::tree::Tree;
 use s3f_core::verify::{Path, MAX_LEGS};
-use s3f_core::{Error, Real};
+use s3f_core::Error;
 
 /// Tree nodes of the firmware's S3F-RRT*.
 pub const NODES: usize = 1024;
@@ -103,19 +103,6 @@ impl<const NX: usize, const NU: usize> Onboard<NX, NU> {
 impl<const NX: usize, const NU: usize> Default for Onboard<NX, NU> {
     fn default() -> Self {
         Self::new()
-    }
-}
-
-/// The rollout settings S3F-RRT* steers with onboard: the model's, at
-/// most `max_steps` per call, the reward's bonus inside 0.9 `r_error` (the
-/// planner keeps an edge only if it ends within `r_error` of its target);
-/// the same as the host's `s3f plan --planner s3f-rrt*`.
-pub fn planner_steer(model: SteerSettings, r_error: Real, max_steps: u16) -> SteerSettings {
-    SteerSettings {
-        steps: model.steps.min(max_steps.max(1)),
-        mu: 0.9 * r_error,
-        beta: model.beta.max(10.0),
-        ..model
     }
 }
 

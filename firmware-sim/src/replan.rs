@@ -11,8 +11,7 @@
 use core::borrow::{Borrow, BorrowMut};
 use core::cell::{RefCell, RefMut};
 use s3f_core::planner::{EdgeVisitor, Planner, Problem, Stats, Step};
-use s3f_core::steer::refine::RefineWork;
-use s3f_core::steer::{SteerMemory, SteerWork};
+use s3f_core::steer::{SteerMemory, SteerParts};
 use s3f_core::verify::{Path, MAX_LEGS};
 use s3f_core::Error;
 
@@ -118,7 +117,7 @@ impl<T> BorrowMut<T> for Lent<'_, T> {
 }
 
 impl<T: SteerMemory<NX, NU>, const NX: usize, const NU: usize> SteerMemory<NX, NU> for Lent<'_, T> {
-    fn parts(&mut self) -> (&mut SteerWork<NX, NU>, Option<&mut RefineWork<NX, NU>>) {
+    fn parts(&mut self) -> SteerParts<'_, NX, NU> {
         self.0.parts()
     }
 }

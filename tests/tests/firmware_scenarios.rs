@@ -18,13 +18,14 @@ use firmware_sim::{Firmware, FirmwareSettings, LoopStats, Phase, StdClock};
 use host_tools::io::map::load_map;
 use host_tools::io::problems::{generate, GenSettings};
 use host_tools::robot::RobotKind;
-use host_tools::run::{planner_steer, with_big_stack};
+use host_tools::run::with_big_stack;
 use host_tools::HostMap;
 use s3f_core::integrate::Propagator;
 use s3f_core::map::{cells_connected, CaSettings, FULL};
 use s3f_core::planner::{Planner, Problem, RrtStarSettings, Sst, SstSettings, SteerRrtStar};
 use s3f_core::robot::{DimKind, Dubins, Quadrotor, Trailer};
 use s3f_core::space::GoalRegion;
+use s3f_core::steer::SteerSettings;
 use s3f_core::{Error, Real};
 
 /// The blob as flashed: a 4-aligned static.
@@ -365,7 +366,11 @@ fn s3f<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
         max_near: 4,
         ..RrtStarSettings::default()
     };
-    let steer = planner_steer(armed.model.header.steer_settings(), rs(0).r_error, 80);
+    let steer = armed
+        .model
+        .header
+        .steer_settings()
+        .for_planner(rs(0).r_error, SteerSettings::PLANNER_STEPS);
     let make = |p, n: u64| {
         SteerRrtStar::<_, _, NX, NU, 512, { 512 * 48 }>::new(
             p,

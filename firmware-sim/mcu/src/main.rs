@@ -30,7 +30,7 @@ use cortex_m_semihosting::{debug, hprintln};
 use defmt_semihosting as _;
 use fault::Fault;
 use firmware_sim::boot::{self, Armed};
-use firmware_sim::memory::{self, planner_steer, Onboard};
+use firmware_sim::memory::{self, Onboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::{Lent, Rebuild};
 use firmware_sim::{Clock, Firmware, FirmwareSettings, Phase};
@@ -40,6 +40,7 @@ use s3f_core::model::Model;
 use s3f_core::planner::{Planner, Problem, RrtStarSettings};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::GoalRegion;
+use s3f_core::steer::SteerSettings;
 use s3f_core::Real;
 use static_cell::{ConstStaticCell, StaticCell};
 
@@ -154,7 +155,10 @@ fn run() -> Result<(), Fault> {
         goal_bias: 0.1,
         ..RrtStarSettings::default()
     };
-    let steer_settings = planner_steer(model.header.steer_settings(), settings(0).r_error, 80);
+    let steer_settings = model
+        .header
+        .steer_settings()
+        .for_planner(settings(0).r_error, SteerSettings::PLANNER_STEPS);
     hprintln!(
         "boot: {} model, {} bytes, widths {:?}, int{} weights",
         Robot::NAME,

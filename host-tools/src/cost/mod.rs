@@ -9,7 +9,7 @@ pub mod eval;
 pub mod fit;
 
 /// Labels are the times of the policy's steering as S3F-RRT* steers:
-/// the model's rollout settings under `run::planner_steer` with the
+/// the model's rollout settings under `SteerSettings::for_planner` with the
 /// planner's `r_error` (its reward bonus inside 0.9 `r_error`), the
 /// runtime defaults (bounds, symmetric images, corrections), but the
 /// model's whole horizon rather than the planner's step cap, so that an
@@ -19,9 +19,5 @@ pub fn label_settings(
     model: s3f_core::steer::SteerSettings,
     r_error: s3f_core::Real,
 ) -> s3f_core::steer::SteerSettings {
-    crate::steering::Options::default().apply(crate::run::planner_steer(
-        model,
-        r_error,
-        model.steps,
-    ))
+    crate::steering::Options::default().apply(model.for_planner(r_error, model.steps))
 }
