@@ -12,6 +12,7 @@ pub mod collocation;
 pub mod dagger;
 pub mod dataset;
 pub mod dataset_gen;
+pub mod distil;
 pub mod eval;
 #[cfg(test)]
 mod fuzz;

@@ -5,6 +5,7 @@
 mod bench;
 mod blob;
 mod dataset;
+mod distil;
 mod eval_steer;
 mod nlp;
 mod opts;
@@ -70,6 +71,10 @@ enum Cmd {
     /// file for `dataset --pairs`: DAgger-style data aggregation).
     #[command(allow_negative_numbers = true)]
     Dagger(steer::DaggerArgs),
+    /// Train a smaller student policy on a teacher model's steering (its
+    /// reaching rollouts on random pairs, then optional DAgger rounds).
+    #[command(allow_negative_numbers = true)]
+    Distil(distil::DistilArgs),
 }
 
 fn main() {
@@ -95,6 +100,7 @@ fn main() {
         Cmd::Retune(a) => train::retune(a),
         Cmd::Steer(a) => steer::steer(a),
         Cmd::Dagger(a) => steer::dagger(a),
+        Cmd::Distil(a) => distil::run(a),
     };
     if let Err(e) = r {
         eprintln!("error: {e:#}");
