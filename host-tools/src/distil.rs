@@ -490,8 +490,8 @@ mod tests {
                 let x: [f32; 4] = core::array::from_fn(|i| r.x[k][i] as f32);
                 let u: [f32; 2] = core::array::from_fn(|i| r.u[k][i] as f32);
                 let y = prop.propagate(&d, &x, &u, 1);
-                for i in 0..4 {
-                    let e = (y[i] as f64 - r.x[k + 1][i]).abs();
+                for (i, (&yi, &xi)) in y.iter().zip(&r.x[k + 1]).enumerate() {
+                    let e = (yi as f64 - xi).abs();
                     // Angles: the same up to the unwrapping's whole turns.
                     let e = if i == 2 {
                         (e + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
