@@ -597,6 +597,10 @@ fn hostile_arguments_are_refused_by_name() {
             &["cannot read model", m],
         ),
         (
+            &["distil", "--robot", "dubins", "--teacher", m, "--out", o],
+            &["cannot read teacher", m],
+        ),
+        (
             &["requantize", "--model", m, "--bits", "8", "--out", o],
             &["cannot read model", m],
         ),
