@@ -13,6 +13,7 @@ pub mod cost;
 pub mod dagger;
 pub mod dataset;
 pub mod dataset_gen;
+pub mod distil;
 pub mod eval;
 #[cfg(test)]
 mod fuzz;
