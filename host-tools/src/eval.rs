@@ -2,14 +2,16 @@
 //! query in f32 and in fixed point, scored as the paper scores S3F (the
 //! distance left to the goal, d_f / d_s <= 0.1, and the cost against the
 //! optimum, <= 1.25 x NLP), written as a CSV row per query, a summary row
-//! per model and CDF curves.
+//! per model and CDF curves. The distance criterion is also reported in the
+//! plain Euclidean state distance (angles wrapped, no weights), so the
+//! figures compare with work that does not use the project's metric.
 
 use crate::plot::{cdf_plot, Curve};
 use crate::references::Reference;
 use crate::robot::RobotKind;
 use crate::steering::{self, Options};
 use anyhow::Result;
-use s3f_core::robot::Dynamics;
+use s3f_core::robot::{DimKind, Dynamics};
 use std::path::Path;
 
 /// Per-query figures of one model in one arithmetic.
@@ -17,6 +19,8 @@ use std::path::Path;
 pub struct Steered {
     /// Distance left to the goal at the rollout's end (state metric).
     pub df: Vec<f64>,
+    /// The same in the plain Euclidean state distance ([`euclidean`]).
+    pub df_euclid: Vec<f64>,
     /// Duration of the steered trajectory, seconds.
     pub cost: Vec<f64>,
     /// Whether the trajectory stayed within the state bounds.
@@ -38,14 +42,17 @@ pub struct Evaluation {
     pub attempted: usize,
     /// Start distance d_s of every query (state metric).
     pub ds: Vec<f64>,
+    /// Start distance of every query in the plain Euclidean state distance.
+    pub ds_euclid: Vec<f64>,
     /// The f32 policy's figures.
     pub f32: Steered,
     /// The fixed-point policy's figures.
     pub fixed: Steered,
 }
 
-/// Columns of the per-query CSV.
-pub const QUERY_HEADER: [&str; 12] = [
+/// Columns of the per-query CSV (`_euclid`: the plain Euclidean state
+/// distance, angles wrapped).
+pub const QUERY_HEADER: [&str; 15] = [
     "index",
     "d_s",
     "d_f",
@@ -58,10 +65,14 @@ pub const QUERY_HEADER: [&str; 12] = [
     "nlp_s",
     "admissible",
     "admissible_fixed",
+    "d_s_euclid",
+    "d_f_euclid",
+    "d_f_euclid_fixed",
 ];
 
-/// Columns of `summary.csv`, a row per model.
-pub const SUMMARY_HEADER: [&str; 17] = [
+/// Columns of `summary.csv`, a row per model (`_euclid`: d_f / d_s <= 0.1
+/// in the plain Euclidean state distance, alone and with the cost).
+pub const SUMMARY_HEADER: [&str; 21] = [
     "label",
     "robot",
     "queries",
@@ -79,6 +90,10 @@ pub const SUMMARY_HEADER: [&str; 17] = [
     "steer_ms_fixed",
     "nlp_ms",
     "nlp_over_steer",
+    "reach_euclid_f32",
+    "reach_euclid_fixed",
+    "both_euclid_f32",
+    "both_euclid_fixed",
 ];
 
 /// The shares of queries one arithmetic meets the paper's criteria on.
@@ -98,6 +113,10 @@ pub struct Scores {
     pub all: f64,
     /// Mean wall time of a steer call, seconds.
     pub mean_steer_s: f64,
+    /// d_f / d_s <= 0.1 in the plain Euclidean state distance.
+    pub reach_euclid: f64,
+    /// That and the cost criterion at once.
+    pub both_euclid: f64,
 }
 
 fn frac(v: impl Iterator<Item = bool>) -> f64 {
@@ -113,6 +132,25 @@ fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
+/// The plain Euclidean distance between two states: every dimension in its
+/// own unit, unweighted, circular angles the short way round.
+pub fn euclidean<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    a: &[f64],
+    b: &[f64],
+) -> f64 {
+    use std::f64::consts::TAU;
+    (0..NX)
+        .map(|i| {
+            let mut d = b[i] - a[i];
+            if D::KINDS[i] == (DimKind::Angle { wrap: true }) {
+                d -= TAU * (d / TAU).round();
+            }
+            d * d
+        })
+        .sum::<f64>()
+        .sqrt()
+}
+
 /// Steer from every query's start to its goal in f32 and in fixed point
 /// (models loaded once, one thread: the steer times are figures too).
 fn steer_queries<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
@@ -123,11 +161,11 @@ fn steer_queries<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     seed: u64,
     opts: Options,
     queries: &[Reference],
-) -> Result<(Vec<f64>, [Steered; 2])> {
+) -> Result<([Vec<f64>; 2], [Steered; 2])> {
     let m = steering::load_models::<D, NX, NU>(blob, ensemble)?;
     let mut work = steering::Work::boxed();
     let mut out = [Steered::default(), Steered::default()];
-    let mut ds = vec![];
+    let (mut ds, mut ds_euclid) = (vec![], vec![]);
     for r in queries {
         let (a, b) = crate::pairs::random_pair(kind, seed, r.index);
         for (fixed_point, st) in [false, true].into_iter().zip(out.iter_mut()) {
@@ -138,14 +176,16 @@ fn steer_queries<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             let o = steering::steer(robot, &m, &o, &mut work, &a, &b)?;
             if !fixed_point {
                 ds.push(o.ds);
+                ds_euclid.push(euclidean::<D, NX, NU>(&a, &b));
             }
             st.df.push(o.df);
+            st.df_euclid.push(euclidean::<D, NX, NU>(&o.end, &b));
             st.cost.push(o.duration);
             st.admissible.push(o.admissible);
             st.secs.push(o.secs);
         }
     }
-    Ok((ds, out))
+    Ok(([ds, ds_euclid], out))
 }
 
 /// Evaluate the model `blob` (with `ensemble` members beside it, steered
@@ -173,7 +213,7 @@ pub fn evaluate(
         .iter()
         .take_while(|r| conv.last().is_none_or(|l| r.index <= l.index))
         .count();
-    let (ds, [f32, fixed]) = crate::with_robot!(robot, |r| steer_queries(
+    let ([ds, ds_euclid], [f32, fixed]) = crate::with_robot!(robot, |r| steer_queries(
         r, robot, blob, ensemble, seed, opts, &conv
     ))?;
     Ok(Evaluation {
@@ -182,6 +222,7 @@ pub fn evaluate(
         queries: conv,
         attempted,
         ds,
+        ds_euclid,
         f32,
         fixed,
     })
@@ -191,6 +232,15 @@ impl Evaluation {
     /// d_f / d_s of every query.
     pub fn distance_ratios(&self, s: &Steered) -> Vec<f64> {
         s.df.iter().zip(&self.ds).map(|(f, d)| f / d).collect()
+    }
+
+    /// d_f / d_s of every query in the plain Euclidean state distance.
+    pub fn euclid_ratios(&self, s: &Steered) -> Vec<f64> {
+        s.df_euclid
+            .iter()
+            .zip(&self.ds_euclid)
+            .map(|(f, d)| f / d)
+            .collect()
     }
 
     /// Steered cost over NLP cost of every query.
@@ -210,6 +260,7 @@ impl Evaluation {
             .zip(&c)
             .map(|(&d, &c)| d <= 0.1 && c <= 1.25)
             .collect();
+        let e = self.euclid_ratios(s);
         Scores {
             reach: frac(d.iter().map(|&v| v <= 0.1)),
             cost: frac(c.iter().map(|&v| v <= 1.25)),
@@ -217,6 +268,8 @@ impl Evaluation {
             admissible: frac(s.admissible.iter().copied()),
             all: frac(meets.iter().zip(&s.admissible).map(|(&m, &ok)| m && ok)),
             mean_steer_s: mean(&s.secs),
+            reach_euclid: frac(e.iter().map(|&v| v <= 0.1)),
+            both_euclid: frac(e.iter().zip(&c).map(|(&e, &c)| e <= 0.1 && c <= 1.25)),
         }
     }
 
@@ -244,6 +297,9 @@ impl Evaluation {
                 format!("{:.6}", r.solve_s),
                 (f.admissible[i] as u8).to_string(),
                 (q.admissible[i] as u8).to_string(),
+                format!("{:.6}", self.ds_euclid[i]),
+                format!("{:.6}", f.df_euclid[i]),
+                format!("{:.6}", q.df_euclid[i]),
             ])?;
         }
         w.flush()?;
@@ -272,6 +328,10 @@ impl Evaluation {
             format!("{:.4}", 1e3 * q.mean_steer_s),
             format!("{:.2}", 1e3 * nlp_s),
             format!("{:.1}", nlp_s / f.mean_steer_s.max(1e-12)),
+            format!("{:.4}", f.reach_euclid),
+            format!("{:.4}", q.reach_euclid),
+            format!("{:.4}", f.both_euclid),
+            format!("{:.4}", q.both_euclid),
         ]
     }
 
@@ -279,13 +339,15 @@ impl Evaluation {
     pub fn describe(&self) -> String {
         let line = |s: &Scores| {
             format!(
-                "d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, both {:5.1}%; within the state bounds {:5.1}%, all three {:5.1}%; mean steer {:.3} ms",
+                "d_f/d_s <= 0.1 on {:5.1}%, cost <= 1.25 x NLP on {:5.1}%, both {:5.1}%; within the state bounds {:5.1}%, all three {:5.1}%; mean steer {:.3} ms\n               plain Euclidean distance (angles wrapped): d_f/d_s <= 0.1 on {:5.1}%, with the cost {:5.1}%",
                 100.0 * s.reach,
                 100.0 * s.cost,
                 100.0 * s.both,
                 100.0 * s.admissible,
                 100.0 * s.all,
-                1e3 * s.mean_steer_s
+                1e3 * s.mean_steer_s,
+                100.0 * s.reach_euclid,
+                100.0 * s.both_euclid
             )
         };
         let (f, q) = (self.scores(&self.f32), self.scores(&self.fixed));
@@ -389,8 +451,10 @@ mod tests {
             queries: vec![reference(0, 2.0), reference(3, 4.0)],
             attempted: 4,
             ds: vec![1.0, 2.0],
+            ds_euclid: vec![2.0, 2.0],
             f32: Steered {
                 df: vec![0.05, 0.5],
+                df_euclid: vec![0.3, 0.1],
                 cost: vec![2.4, 4.0],
                 admissible: vec![false, true],
                 secs: vec![0.001, 0.003],
@@ -401,10 +465,20 @@ mod tests {
         assert_eq!((s.reach, s.cost, s.both), (0.5, 1.0, 0.5));
         assert_eq!((s.admissible, s.all), (0.5, 0.0));
         assert!((s.mean_steer_s - 0.002).abs() < 1e-12);
+        assert_eq!((s.reach_euclid, s.both_euclid), (0.5, 0.5));
         let row = e.summary_record();
         assert_eq!(row.len(), SUMMARY_HEADER.len());
         assert_eq!(&row[..4], ["m", "dubins", "2", "0.5000"]);
         assert_eq!(row[16], "250.0");
+        assert_eq!(&row[17..], ["0.5000", "0.0000", "0.5000", "0.0000"]);
+    }
+
+    #[test]
+    fn euclidean_wraps_angles_and_weighs_nothing() {
+        use s3f_core::robot::Dubins;
+        let pi = std::f64::consts::PI;
+        let d = euclidean::<Dubins, 4, 2>(&[0.0, 0.0, pi - 0.1, 0.0], &[3.0, 0.0, -pi + 0.1, 4.0]);
+        assert!((d - (9.0f64 + 0.04 + 16.0).sqrt()).abs() < 1e-12, "{d}");
     }
 
     #[test]

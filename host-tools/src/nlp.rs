@@ -28,6 +28,8 @@ pub struct NlpResult {
     pub x: Vec<Vec<f64>>,
     /// Controls at the collocation nodes.
     pub u: Vec<Vec<f64>>,
+    /// The guess family the optimum came from (empty unless converged).
+    pub family: String,
 }
 
 fn generic<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
@@ -48,6 +50,7 @@ fn generic<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             reached: None,
             x: vec![],
             u: vec![],
+            family: String::new(),
         };
     };
     let (r, secs) = timed(|| solve(&robot, &a, &b, s));
@@ -61,6 +64,7 @@ fn generic<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             reached: Some(o.reached.to_vec()),
             x: o.traj.x.iter().map(|v| v.to_vec()).collect(),
             u: o.traj.u.iter().map(|v| v.to_vec()).collect(),
+            family: o.family,
         },
         Err(e) => NlpResult {
             status: e.status(),
@@ -71,6 +75,7 @@ fn generic<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             reached: None,
             x: vec![],
             u: vec![],
+            family: String::new(),
         },
     }
 }
@@ -115,7 +120,8 @@ pub fn solve_pairs(
 }
 
 /// Write results as `s3f nlp`'s CSV: `index,status,tf,solve_s,iterations`,
-/// then the reached state (empty unless converged).
+/// then the reached state and the winning guess family (empty unless
+/// converged).
 pub fn write_csv(path: &Path, robot: RobotKind, results: &[NlpResult]) -> Result<()> {
     let mut w =
         csv::Writer::from_path(path).with_context(|| format!("cannot write {}", path.display()))?;
@@ -123,6 +129,7 @@ pub fn write_csv(path: &Path, robot: RobotKind, results: &[NlpResult]) -> Result
         .map(String::from)
         .to_vec();
     header.extend(robot.state_names().iter().map(|n| n.to_string()));
+    header.push("guess".into());
     w.write_record(&header)?;
     for (i, r) in results.iter().enumerate() {
         let mut row = vec![
@@ -136,6 +143,7 @@ pub fn write_csv(path: &Path, robot: RobotKind, results: &[NlpResult]) -> Result
             Some(x) => row.extend(x.iter().map(|v| format!("{v:.6}"))),
             None => row.extend(std::iter::repeat_n(String::new(), robot.nx())),
         }
+        row.push(r.family.clone());
         w.write_record(&row)?;
     }
     w.flush()?;
@@ -172,4 +180,139 @@ pub fn describe(robot: RobotKind, results: &[NlpResult]) -> String {
         text += &format!("\nsolve time of converged pairs: median {m:.3} s, p95 {p:.3} s");
     }
     text
+}
+
+/// One solution drawn by [`plot_solutions`].
+pub struct Drawn<'a> {
+    /// Legend label (e.g. the search and its time).
+    pub label: String,
+    /// The solution.
+    pub result: &'a NlpResult,
+}
+
+fn footprint_points<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: D,
+    x: &[Vec<f64>],
+) -> Vec<Vec<(f64, f64)>> {
+    use s3f_core::robot::Footprint;
+    let mut lines = vec![vec![], vec![]];
+    for v in x {
+        let s: [f32; NX] = core::array::from_fn(|i| v.get(i).copied().unwrap_or(0.0) as f32);
+        match robot.footprint(&s) {
+            Footprint::Discs { centers, count, .. } => {
+                for (line, c) in lines.iter_mut().zip(&centers[..count]) {
+                    line.push((c[0] as f64, c[1] as f64));
+                }
+            }
+            Footprint::Sphere { center, .. } => {
+                lines[0].push((center[0] as f64, center[1] as f64));
+            }
+        }
+    }
+    lines.retain(|l| !l.is_empty());
+    lines
+}
+
+/// Draw solutions of one pair in the plane (SVG, or PNG by extension): the
+/// robot's first footprint disc solid with a dot at every node, a towed
+/// trailer's disc dashed, a colour per solution; start (green) and goal
+/// (black) marked.
+pub fn plot_solutions(
+    out: &Path,
+    robot: RobotKind,
+    pair: &Pair,
+    title: &str,
+    drawn: &[Drawn<'_>],
+) -> Result<()> {
+    use plotters::prelude::*;
+    crate::plot::register_fonts();
+    let dims = (640, 660);
+    if out
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+    {
+        draw_solutions(
+            BitMapBackend::new(out, dims).into_drawing_area(),
+            robot,
+            pair,
+            title,
+            drawn,
+        )
+    } else {
+        draw_solutions(
+            SVGBackend::new(out, dims).into_drawing_area(),
+            robot,
+            pair,
+            title,
+            drawn,
+        )
+    }
+}
+
+fn draw_solutions<DB: plotters::prelude::DrawingBackend>(
+    root: plotters::prelude::DrawingArea<DB, plotters::coord::Shift>,
+    robot: RobotKind,
+    pair: &Pair,
+    title: &str,
+    drawn: &[Drawn<'_>],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    use plotters::prelude::*;
+    const COLOURS: [RGBColor; 4] = [
+        RGBColor(30, 80, 220),
+        RGBColor(220, 60, 30),
+        RGBColor(20, 150, 60),
+        RGBColor(150, 60, 190),
+    ];
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 17))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(44)
+        .build_cartesian_2d(-5.5f64..5.5, -5.5f64..5.5)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style(("sans-serif", 12))
+        .draw()?;
+    for (k, d) in drawn.iter().enumerate() {
+        let c = COLOURS[k % COLOURS.len()];
+        let lines = crate::with_robot!(robot, |r| footprint_points(r, &d.result.x));
+        for (j, line) in lines.iter().enumerate() {
+            if j == 0 {
+                chart
+                    .draw_series(LineSeries::new(line.clone(), c.stroke_width(2)))?
+                    .label(d.label.clone())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                    });
+                chart.draw_series(line.iter().map(|&p| Circle::new(p, 2, c.filled())))?;
+            } else {
+                chart.draw_series(DashedLineSeries::new(line.clone(), 5, 4, c.stroke_width(1)))?;
+            }
+        }
+    }
+    for (x, colour) in [(&pair.0, RGBColor(20, 170, 60)), (&pair.1, BLACK)] {
+        let pts = crate::with_robot!(robot, |r| footprint_points(r, &[x.clone()]));
+        for (j, p) in pts.iter().enumerate() {
+            let size = if j == 0 { 6 } else { 4 };
+            chart.draw_series(
+                p.iter()
+                    .map(|&q| Circle::new(q, size, colour.stroke_width(2))),
+            )?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()?;
+    root.present()?;
+    Ok(())
 }

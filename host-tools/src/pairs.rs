@@ -45,6 +45,17 @@ pub fn parse_pairs(text: &str, robot: RobotKind, file: &str) -> anyhow::Result<V
     Ok(out)
 }
 
+/// Pairs in the pairs-file format, a line each (`{:?}` of f64: read back exactly).
+pub fn format_pairs(pairs: &[Pair]) -> String {
+    pairs
+        .iter()
+        .map(|(a, b)| {
+            let v: Vec<String> = a.iter().chain(b).map(|x| format!("{x:?}")).collect();
+            v.join(" ") + "\n"
+        })
+        .collect()
+}
+
 /// One random state for boundary-value problems.
 ///
 /// dubins and trailer: uniform over the full state space, as the paper
@@ -107,6 +118,15 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("f:2") && e.contains("value 7"), "{e}");
+    }
+
+    #[test]
+    fn formatted_pairs_read_back_exactly() {
+        let p: Vec<Pair> = (0..3)
+            .map(|i| random_pair(RobotKind::Trailer, 5, i))
+            .collect();
+        let q = parse_pairs(&format_pairs(&p), RobotKind::Trailer, "f").unwrap();
+        assert_eq!(p, q);
     }
 
     #[test]

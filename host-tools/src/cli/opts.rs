@@ -31,17 +31,43 @@ pub struct NlpOpts {
     /// robot's bounds; the dataset header records it).
     #[arg(long, default_value_t = 0.0, value_parser = in_half_open(0.0f64, 0.5))]
     velocity_margin: f64,
+    /// A wide search instead of the default multi-start: exactly K guesses
+    /// (every structured family, the rest random), the best --refine
+    /// distinct coarse solutions refined and the fastest kept.
+    #[arg(long, value_parser = in_range(1usize, 1000))]
+    starts: Option<usize>,
+    /// Coarse solutions refined at full resolution (default: the solver's,
+    /// 6 with --starts).
+    #[arg(long, value_parser = in_range(1usize, 1000))]
+    refine: Option<usize>,
+    /// Without the trailer's extra guess families (hitch folding either
+    /// way, one-cusp manoeuvres).
+    #[arg(long)]
+    no_hitch_families: bool,
 }
 
 impl NlpOpts {
+    /// The wide search's guess count, if asked for.
+    pub fn starts(&self) -> Option<usize> {
+        self.starts
+    }
+
     pub fn settings(&self) -> Settings {
+        let base = match self.starts {
+            Some(k) => Settings::wide(k, self.refine.unwrap_or(6)),
+            None => Settings {
+                refine: self.refine.unwrap_or(Settings::default().refine),
+                ..Settings::default()
+            },
+        };
         Settings {
             nodes: self.nodes,
             coarse_nodes: self.coarse_nodes,
             noisy_guesses: self.noisy_guesses,
             refine_check: !self.no_refine_check,
             velocity_margin: self.velocity_margin,
-            ..Settings::default()
+            hitch_families: base.hitch_families && !self.no_hitch_families,
+            ..base
         }
     }
 }

@@ -93,6 +93,15 @@ pub struct Settings {
     /// boundary states keep the full bounds, and the interior ones are never
     /// held tighter than the boundary states, so every query stays posable.
     pub velocity_margin: f64,
+    /// A towed trailer's extra guess families (hitch folding either way,
+    /// one-cusp manoeuvres: see `guess::structured`).
+    pub hitch_families: bool,
+    /// Wide search: exactly this many guesses (every structured family,
+    /// the rest random), 0 for the default set plus `noisy_guesses`.
+    pub starts: usize,
+    /// Refine the best `refine` distinct coarse solutions and keep the
+    /// fastest checked optimum, instead of the first that passes.
+    pub keep_best: bool,
 }
 
 impl Default for Settings {
@@ -117,7 +126,41 @@ impl Default for Settings {
             seed: 0,
             qp_max_iter: 100,
             velocity_margin: 0.0,
+            hitch_families: true,
+            starts: 0,
+            keep_best: false,
         }
+    }
+}
+
+impl Settings {
+    /// A wide search of `starts` guesses that refines the best `refine`
+    /// distinct coarse solutions and keeps the fastest: the reference the
+    /// default multi-start is measured against.
+    pub fn wide(starts: usize, refine: usize) -> Self {
+        Self {
+            starts,
+            refine,
+            keep_best: true,
+            hitch_families: true,
+            ..Self::default()
+        }
+    }
+
+    /// Refuse settings no solve can use.
+    pub fn validate(&self) -> Result<(), SolveError> {
+        if self.nodes < 3 || self.coarse_nodes < 3 {
+            return Err(SolveError::InvalidInput(
+                "nodes and coarse_nodes must be at least 3".into(),
+            ));
+        }
+        if !(0.0..0.5).contains(&self.velocity_margin) {
+            return Err(SolveError::InvalidInput(format!(
+                "velocity_margin must be in [0, 0.5), got {}",
+                self.velocity_margin
+            )));
+        }
+        Ok(())
     }
 }
 
@@ -136,6 +179,8 @@ pub struct Optimum<const NX: usize, const NU: usize> {
     pub reached: [f64; NX],
     /// Final time at twice the nodes (when checked).
     pub tf_fine: Option<f64>,
+    /// The guess family this optimum was refined from.
+    pub family: String,
 }
 
 /// Why no optimum was returned.
@@ -613,33 +658,31 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 ) -> Result<Optimum<NX, NU>, SolveError> {
     validate(robot, xa, "start")?;
     validate(robot, xb, "goal")?;
-    if s.nodes < 3 || s.coarse_nodes < 3 {
-        return Err(SolveError::InvalidInput(
-            "nodes and coarse_nodes must be at least 3".into(),
-        ));
-    }
-    if !(0.0..0.5).contains(&s.velocity_margin) {
-        return Err(SolveError::InvalidInput(format!(
-            "velocity_margin must be in [0, 0.5), got {}",
-            s.velocity_margin
-        )));
-    }
+    s.validate()?;
     if let Some(why) = guess::not_viable(robot, xa, xb) {
         return Err(SolveError::Infeasible(why));
     }
     let mut total = 0;
     let mut counts = [0usize; 3]; // infeasible, max-iterations, numerical
     let mut last_numerical = String::new();
-    let mut coarse: Vec<([f64; NX], Trajectory<NX, NU>)> = Vec::new();
+    let mut coarse: Vec<([f64; NX], Trajectory<NX, NU>, String)> = Vec::new();
     let coarse_settings = Settings {
         max_iterations: s.coarse_iterations,
         ..s.clone()
     };
-    for (goal, g) in guess::guesses(robot, xa, xb, s.coarse_nodes, s.noisy_guesses, s.seed) {
-        match scvx(robot, xa, &goal, g, &coarse_settings, s.coarse_defect_tol) {
+    for g in guess::guesses(robot, xa, xb, s.coarse_nodes, s) {
+        let (goal, family) = (g.goal, g.family);
+        match scvx(
+            robot,
+            xa,
+            &goal,
+            g.traj,
+            &coarse_settings,
+            s.coarse_defect_tol,
+        ) {
             RunEnd::Converged(t, it) => {
                 total += it;
-                coarse.push((goal, t));
+                coarse.push((goal, t, family));
             }
             RunEnd::Infeasible => counts[0] += 1,
             RunEnd::MaxIterations(last) => {
@@ -647,7 +690,7 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 counts[1] += 1;
                 // A feasible coarse iterate still seeds the refinement well.
                 if let Some(t) = last {
-                    coarse.push((goal, t));
+                    coarse.push((goal, t, family));
                 }
             }
             RunEnd::Numerical(e) => {
@@ -657,8 +700,23 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         }
     }
     coarse.sort_by(|a, b| a.1.tf.total_cmp(&b.1.tf));
+    if s.keep_best {
+        // Two coarse solutions to the same goal within 0.5 % of each other
+        // are taken for one local optimum: refine only the first.
+        let mut kept: Vec<([f64; NX], Trajectory<NX, NU>, String)> = Vec::new();
+        for c in coarse {
+            let same = kept
+                .iter()
+                .any(|k| k.0 == c.0 && (k.1.tf - c.1.tf).abs() <= 0.005 * c.1.tf);
+            if !same {
+                kept.push(c);
+            }
+        }
+        coarse = kept;
+    }
     let mut last_err = None;
-    for (goal, t) in coarse.into_iter().take(s.refine.max(1)) {
+    let mut best: Option<Optimum<NX, NU>> = None;
+    for (goal, t, family) in coarse.into_iter().take(s.refine.max(1)) {
         let fine_settings = s;
         let fine = match scvx(
             robot,
@@ -691,13 +749,21 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         if !s.refine_check {
             match check_feasible(robot, &fine.0, &goal) {
                 Ok(reached) => {
-                    return Ok(Optimum {
+                    let o = Optimum {
                         traj: fine.0,
                         iterations: fine.1,
                         total_iterations: total,
                         reached,
                         tf_fine: None,
-                    })
+                        family,
+                    };
+                    if !s.keep_best {
+                        return Ok(o);
+                    }
+                    if best.as_ref().is_none_or(|b| o.traj.tf < b.traj.tf) {
+                        best = Some(o);
+                    }
+                    continue;
                 }
                 Err(e) => {
                     last_err = Some(SolveError::NumericalError(e));
@@ -752,13 +818,24 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             um: fine2.u.iter().skip(1).step_by(2).copied().collect(),
             tf: fine2.tf,
         };
-        return Ok(Optimum {
+        let o = Optimum {
             traj,
             iterations: fine.1,
             total_iterations: total,
             reached,
             tf_fine,
-        });
+            family,
+        };
+        if !s.keep_best {
+            return Ok(o);
+        }
+        if best.as_ref().is_none_or(|b| o.traj.tf < b.traj.tf) {
+            best = Some(o);
+        }
+    }
+    if let Some(mut o) = best {
+        o.total_iterations = total;
+        return Ok(o);
     }
     if let Some(e) = last_err {
         return Err(e);
