@@ -297,7 +297,7 @@ where
         }
     }
     for (x, colour) in [(&pair.0, RGBColor(20, 170, 60)), (&pair.1, BLACK)] {
-        let pts = crate::with_robot!(robot, |r| footprint_points(r, &[x.clone()]));
+        let pts = crate::with_robot!(robot, |r| footprint_points(r, std::slice::from_ref(x)));
         for (j, p) in pts.iter().enumerate() {
             let size = if j == 0 { 6 } else { 4 };
             chart.draw_series(

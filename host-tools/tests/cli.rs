@@ -541,7 +541,10 @@ fn nlp_writes_the_documented_columns() {
     );
     let csv = std::fs::read_to_string(d.join("n.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines[0], "index,status,tf,solve_s,iterations,x,y,theta,v");
+    assert_eq!(
+        lines[0],
+        "index,status,tf,solve_s,iterations,x,y,theta,v,guess"
+    );
     let row: Vec<&str> = lines[1].split(',').collect();
     assert_eq!(row[1], "converged");
     let tf: f64 = row[2].parse().unwrap();

@@ -3,7 +3,6 @@
 use crate::opts::{read_pairs, NlpOpts};
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use host_tools::collocation::Settings;
 use host_tools::nlp::{
     describe, plot_solutions, solve_pair, solve_pairs, write_csv, Drawn, NlpResult,
 };
@@ -31,7 +30,8 @@ pub struct NlpArgs {
     save_pairs: Option<PathBuf>,
     /// Draw each converged pair's solution into this folder (pair-I.svg,
     /// the first 20 pairs); with --starts, the default multi-start's
-    /// solution beside the wide search's.
+    /// solution beside the wide search's (the one before the trailer's
+    /// extra guess families with --no-hitch-families).
     #[arg(long)]
     plot: Option<PathBuf>,
     /// Results CSV.
@@ -92,7 +92,7 @@ fn plot(dir: &Path, a: &NlpArgs, pairs: &[Pair], results: &[NlpResult]) -> Resul
         }];
         let default;
         if wide.is_some() {
-            default = solve_pair(a.robot, pair, &Settings::default());
+            default = solve_pair(a.robot, pair, &a.nlp.default_settings());
             drawn.push(Drawn {
                 label: label("default", &default),
                 result: &default,

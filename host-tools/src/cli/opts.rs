@@ -52,6 +52,18 @@ impl NlpOpts {
         self.starts
     }
 
+    /// These settings without the wide search: the default multi-start
+    /// (with `--no-hitch-families`, the one before the trailer's extra
+    /// families), for pictures beside a wide search.
+    pub fn default_settings(&self) -> Settings {
+        Self {
+            starts: None,
+            refine: None,
+            ..self.clone()
+        }
+        .settings()
+    }
+
     pub fn settings(&self) -> Settings {
         let base = match self.starts {
             Some(k) => Settings::wide(k, self.refine.unwrap_or(6)),

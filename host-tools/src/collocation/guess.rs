@@ -10,6 +10,11 @@ fn wrap(a: f64) -> f64 {
     a - 2.0 * PI * ((a + PI) / (2.0 * PI)).floor()
 }
 
+/// Whether the robot tows a trailer (its extra guess families apply).
+pub fn tows_trailer<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> bool {
+    car_like::<D, NX, NU>() && trailer::<D, NX, NU>().is_some()
+}
+
 /// Car-like robots (dubins, trailer): a planar frame with the heading at 2
 /// and the speed at 3, controls (acceleration, steering).
 fn car_like<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> bool {
@@ -247,7 +252,9 @@ fn cusp<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 /// The default multi-start set: for each goal winding (0, +1, -1 turns;
 /// only 0 for the quadrotor) a straight-line guess and, for car-like
 /// robots, forward and reverse drives. With `hitch_families` a towed
-/// trailer adds, at the nearest winding, the hitch folding either way round
+/// trailer keeps only the nearest winding of those (all three with
+/// `every_winding`, as the wide search) and adds the hitch
+/// folding either way round
 /// (the trailer's heading a turn more or less than the tractor's) and
 /// moving evenly between the two hitch angles, driven forward and in
 /// reverse, and the one-cusp manoeuvres (forward then reverse and reverse
@@ -260,9 +267,17 @@ pub fn structured<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     xb: &[f64; NX],
     n: usize,
     hitch_families: bool,
+    every_winding: bool,
 ) -> Vec<Guess<NX, NU>> {
     let car = car_like::<D, NX, NU>();
-    let windings: &[f64] = if car { &[0.0, 1.0, -1.0] } else { &[0.0] };
+    let hitch = car && hitch_families && trailer::<D, NX, NU>().is_some();
+    // A whole extra turn of tractor and trailer together never won on
+    // uniform trailer pairs in the bounds; the hitch windings below did.
+    let windings: &[f64] = if car && (every_winding || !hitch) {
+        &[0.0, 1.0, -1.0]
+    } else {
+        &[0.0]
+    };
     let mut out = Vec::new();
     for &w in windings {
         let g = goal_winding::<D, NX, NU>(xa, xb, w, 0.0);
@@ -280,7 +295,7 @@ pub fn structured<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             }
         }
     }
-    if !(car && hitch_families && trailer::<D, NX, NU>().is_some()) {
+    if !hitch {
         return out;
     }
     for h in [0.0, 1.0, -1.0] {
@@ -341,7 +356,7 @@ pub fn guesses<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 ) -> Vec<Guess<NX, NU>> {
     let mut rng = Rng::new(s.seed ^ 0x9e37_79b9);
     if s.starts == 0 {
-        let mut out = structured(robot, xa, xb, n, s.hitch_families);
+        let mut out = structured(robot, xa, xb, n, s.hitch_families, false);
         let base = out.len();
         for j in 0..s.noisy_guesses {
             let mut g = out[j % base].clone();
@@ -351,7 +366,7 @@ pub fn guesses<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         }
         return out;
     }
-    let mut out = structured(robot, xa, xb, n, true);
+    let mut out = structured(robot, xa, xb, n, true, true);
     out.truncate(s.starts);
     let car = car_like::<D, NX, NU>();
     let b = robot.state_bounds();

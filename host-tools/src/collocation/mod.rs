@@ -26,7 +26,10 @@
 //! routes): several guesses are solved on a coarse grid, the best few are
 //! refined at full resolution, and the winner is re-solved at twice the
 //! nodes and kept only if its time moves by at most 1 % (which catches the
-//! spurious long "optima" of near-infeasible pairs). Every returned optimum
+//! spurious long "optima" of near-infeasible pairs). The trailer's folded
+//! hitch adds classes (the hitch unfolding either way round, manoeuvres with
+//! a cusp) that get guess families of their own; `Settings::wide` is the
+//! wide search a default solve is measured against. Every returned optimum
 //! has passed a re-integration of its transcribed controls from the start.
 
 mod guess;
@@ -94,7 +97,8 @@ pub struct Settings {
     /// held tighter than the boundary states, so every query stays posable.
     pub velocity_margin: f64,
     /// A towed trailer's extra guess families (hitch folding either way,
-    /// one-cusp manoeuvres: see `guess::structured`).
+    /// one-cusp manoeuvres: see `guess::structured`); the best `refine`
+    /// distinct coarse solutions are then all refined and the fastest kept.
     pub hitch_families: bool,
     /// Wide search: exactly this many guesses (every structured family,
     /// the rest random), 0 for the default set plus `noisy_guesses`.
@@ -700,7 +704,10 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         }
     }
     coarse.sort_by(|a, b| a.1.tf.total_cmp(&b.1.tf));
-    if s.keep_best {
+    // With its extra families the trailer's coarse ranking is close between
+    // classes: refine the best `refine` distinct ones and keep the fastest.
+    let keep_best = s.keep_best || (s.hitch_families && guess::tows_trailer::<D, NX, NU>());
+    if keep_best {
         // Two coarse solutions to the same goal within 0.5 % of each other
         // are taken for one local optimum: refine only the first.
         let mut kept: Vec<([f64; NX], Trajectory<NX, NU>, String)> = Vec::new();
@@ -757,7 +764,7 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                         tf_fine: None,
                         family,
                     };
-                    if !s.keep_best {
+                    if !keep_best {
                         return Ok(o);
                     }
                     if best.as_ref().is_none_or(|b| o.traj.tf < b.traj.tf) {
@@ -826,7 +833,7 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             tf_fine,
             family,
         };
-        if !s.keep_best {
+        if !keep_best {
             return Ok(o);
         }
         if best.as_ref().is_none_or(|b| o.traj.tf < b.traj.tf) {
