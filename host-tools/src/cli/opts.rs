@@ -125,10 +125,9 @@ pub struct PlannerOpts {
     steer_steps: u16,
     /// RRT*s' NearTo order: by the state metric (the paper as first read
     /// here; with --steer-from 32 it steers from every candidate), or by
-    /// cost-to-come plus the estimated time to the sample (the model's
-    /// learned cost-to-go where it has one, else the robot's admissible
-    /// time bound).
-    #[arg(long, value_enum, default_value_t = NearArg::Metric)]
+    /// cost-to-come plus the model's learned cost-to-go to the sample (the
+    /// metric's order for a model without one).
+    #[arg(long, value_enum, default_value_t = NearArg::Time)]
     near: NearArg,
     /// RRT*s steer from at most this many NearTo candidates, the first in
     /// --near's order.
@@ -137,8 +136,9 @@ pub struct PlannerOpts {
     steer_from: usize,
     /// Which near nodes RRT*s' rewiring steers to: all (the paper), those
     /// the admissible time bound says could get cheaper (exact), or those
-    /// the estimate says could (a heuristic).
-    #[arg(long, value_enum, default_value_t = NearFromArg::Bound)]
+    /// the learned estimate says could (a heuristic; the bound for a model
+    /// without one).
+    #[arg(long, value_enum, default_value_t = NearFromArg::Estimate)]
     near_from: NearFromArg,
     /// No informed pruning of samples and NearTo candidates by the time
     /// bounds once a solution exists.

@@ -44,10 +44,13 @@ pub enum Near {
     /// By the state metric, closest first (how this project read the
     /// paper's NearTo before a time estimate existed).
     Metric,
-    /// By cost-to-come plus the estimated time to the sample: the
-    /// steering's [`Steer::time_to`] where it has one, else the robot's
-    /// admissible [`Dynamics::min_time_bound`]. The paper's "near": the
-    /// time of the optimal trajectory.
+    /// By cost-to-come plus the steering's estimated time to the sample
+    /// ([`Steer::time_to`], the model's learned cost-to-go); a candidate it
+    /// calls unreachable is not steered from. The paper's "near": the time
+    /// of the optimal trajectory. A steering function without an estimate
+    /// keeps the metric's order: ordered by the admissible
+    /// [`Dynamics::min_time_bound`] instead, 10 problems per robot failed
+    /// 17 of 30 against the metric's 14.
     Time,
 }
 
@@ -113,12 +116,13 @@ impl Default for RrtStarSettings {
         Self {
             near_radius: 3.0,
             max_near: 8,
-            // Measured on 10 problems per robot without a learned time
-            // estimate (the bound alone): the metric failed on 14 of 30,
-            // time on 17, and found first solutions sooner.
-            near: Near::Metric,
+            // Measured with the shipped models' learned cost-to-go on 10
+            // problems per robot (`s3f bench`, 10 s; quadrotor 20 s): time
+            // and estimate failed 6 of 30 against the metric and the bound's
+            // 10, with cheaper paths (docs/planning.md).
+            near: Near::Time,
             steer_from: 3,
-            near_from: NearFrom::Bound,
+            near_from: NearFrom::Estimate,
             prune: true,
             steer_horizon: 4.0,
             connect_goal: true,
@@ -699,7 +703,10 @@ where
             }
             let key = match self.settings.near {
                 Near::Metric => d,
-                Near::Time => n.cost + self.estimate(&n.state, &target, arrive),
+                Near::Time => match self.steer.time_to(&n.state, &target) {
+                    Some(t) => n.cost + t,
+                    None => d,
+                },
             };
             if key.is_finite() {
                 // Cannot fail: at most MAX_NEAR candidates.
