@@ -107,17 +107,34 @@ pub fn write_curves(curves: &[Curve], path: &Path) -> Result<(), ReportError> {
     w.flush().map_err(|e| ReportError::io(path, e))
 }
 
-const COLOURS: [RGBColor; 6] = [
+const COLOURS: [RGBColor; 4] = [
     RGBColor(200, 140, 0),
     RGBColor(20, 150, 60),
     RGBColor(150, 60, 190),
     RGBColor(30, 80, 220),
+];
+
+/// Colours of planners the paper does not name (variants such as
+/// `s3f-rrt* f32`), picked by their name so that a planner keeps its colour
+/// in every panel.
+const OTHER_COLOURS: [RGBColor; 5] = [
     RGBColor(220, 60, 30),
     RGBColor(60, 60, 60),
+    RGBColor(0, 160, 170),
+    RGBColor(230, 90, 170),
+    RGBColor(130, 90, 40),
 ];
 
 fn colour(planner: &str) -> RGBColor {
-    COLOURS[super::planner_rank(planner).0.min(COLOURS.len() - 1)]
+    match COLOURS.get(super::planner_rank(planner).0) {
+        Some(c) => *c,
+        None => {
+            let h = planner
+                .bytes()
+                .fold(0usize, |h, b| h.wrapping_mul(31).wrapping_add(b as usize));
+            OTHER_COLOURS[h % OTHER_COLOURS.len()]
+        }
+    }
 }
 
 /// The mesh: major lines only (minor ones make the PNG several times larger).
