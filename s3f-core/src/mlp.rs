@@ -543,6 +543,11 @@ impl<L: Layer> Network<L> {
     /// matrix-matrix product per layer instead of `rows` matrix-vector
     /// products. Each row's outputs are bit-identical to [`Network::forward`]'s.
     /// Refuses more than [`MAX_BATCH`] rows.
+    ///
+    /// Never inlined: its two batch buffers (32 KB in f32) then sit in its
+    /// own stack frame, taken only while it runs, not in the frame of every
+    /// caller that merely may call it (a fixed-point rollout on a chip).
+    #[inline(never)]
     pub fn forward_batch(&self, x: &[L::A], rows: usize, out: &mut [L::A]) -> Result<(), Error> {
         let (n_in, n_out) = (self.inputs(), self.outputs());
         if rows > MAX_BATCH || x.len() != rows * n_in || out.len() < rows * n_out {

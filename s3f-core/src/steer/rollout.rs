@@ -175,7 +175,8 @@ impl<const NX: usize, const NU: usize> Kept<NX, NU> {
             return Some(());
         }
         let k = track.cut.steps;
-        self.best.controls = merge_steps(&track.us[..k])?;
+        // In place: a `Controls` by value is several KB of stack (a chip's).
+        merge_steps_into(&track.us[..k], &mut self.best.controls)?;
         self.best.states.clear();
         // Cannot fail: both hold MAX_EDGE_SEGMENTS.
         self.best
@@ -380,11 +381,36 @@ where
 /// when they need more segments than an edge holds.
 pub(super) fn merge_steps<const NU: usize>(us: &[[Real; NU]]) -> Option<Controls<NU>> {
     let mut controls = Controls::new();
+    merge_steps_into(us, &mut controls)?;
+    Some(controls)
+}
+
+/// [`merge_steps`] into `out`, which is left untouched (`None`) when the
+/// segments would not fit an edge.
+pub(super) fn merge_steps_into<const NU: usize>(
+    us: &[[Real; NU]],
+    out: &mut Controls<NU>,
+) -> Option<()> {
+    // Count the segments first, so that a refusal leaves `out` as it was.
+    let mut segments = 0usize;
+    let mut run = 0u32;
+    for (i, u) in us.iter().enumerate() {
+        if i == 0 || us[i - 1] != *u || run == u16::MAX as u32 {
+            segments += 1;
+            run = 0;
+        }
+        run += 1;
+    }
+    if segments > out.capacity() {
+        return None;
+    }
+    out.clear();
     for u in us {
-        match controls.last_mut() {
+        match out.last_mut() {
             Some(s) if s.u == *u && s.steps < u16::MAX => s.steps += 1,
-            _ => controls.push(Segment { u: *u, steps: 1 }).ok()?,
+            // Cannot fail: counted above.
+            _ => out.push(Segment { u: *u, steps: 1 }).ok()?,
         }
     }
-    Some(controls)
+    Some(())
 }
