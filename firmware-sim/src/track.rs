@@ -17,6 +17,7 @@ use nalgebra::{SMatrix, SVector};
 use s3f_core::integrate::{rk4_step, Propagator};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::{difference, normalize};
+use s3f_core::steer::refine::step_jacobians;
 use s3f_core::{Error, Real};
 
 /// Longest look-ahead of the tracker, in control steps.
@@ -220,7 +221,8 @@ fn half_ranges<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(robot: &D)
 }
 
 /// Central-difference Jacobians of one nominal step with respect to the
-/// state and to the controls scaled by their half-ranges.
+/// state and to the controls scaled by their half-ranges (the refinement's
+/// [`step_jacobians`] over the nominal step).
 fn jacobians<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
@@ -228,35 +230,7 @@ fn jacobians<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     u: &[Real; NU],
     half: &[Real; NU],
 ) -> (SMatrix<Real, NX, NX>, SMatrix<Real, NX, NU>) {
-    const H: Real = 1e-3;
-    let mut a = SMatrix::<Real, NX, NX>::zeros();
-    let mut b = SMatrix::<Real, NX, NU>::zeros();
-    for i in 0..NX {
-        let (mut xp, mut xm) = (*x, *x);
-        xp[i] += H;
-        xm[i] -= H;
-        let d = difference::<D, NX, NU>(
-            &nominal_step(robot, prop, &xm, u),
-            &nominal_step(robot, prop, &xp, u),
-        );
-        for (row, v) in d.iter().enumerate() {
-            a[(row, i)] = v / (2.0 * H);
-        }
-    }
-    for j in 0..NU {
-        let h = H * half[j];
-        let (mut up, mut um) = (*u, *u);
-        up[j] += h;
-        um[j] -= h;
-        let d = difference::<D, NX, NU>(
-            &nominal_step(robot, prop, x, &um),
-            &nominal_step(robot, prop, x, &up),
-        );
-        for (row, v) in d.iter().enumerate() {
-            b[(row, j)] = v / (2.0 * H);
-        }
-    }
-    (a, b)
+    step_jacobians::<D, NX, NU>(x, u, half, |x, u| nominal_step(robot, prop, x, u))
 }
 
 #[cfg(test)]

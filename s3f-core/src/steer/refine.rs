@@ -579,6 +579,20 @@ fn jacobians<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     u: &[Real; NU],
     half: &[Real; NU],
 ) -> (SMatrix<Real, NX, NX>, SMatrix<Real, NX, NU>) {
+    step_jacobians::<D, NX, NU>(x, u, half, |x, u| step(robot, prop, x, u))
+}
+
+/// Central-difference Jacobians of any one-step map `step` at (`x`, `u`)
+/// with respect to the state and to the controls scaled by `half` (their
+/// half-ranges), differences taken by [`difference`] (angles the short
+/// way). Public so that a tracker linearising its own step (the firmware's
+/// LQR) shares this code with the refinement.
+pub fn step_jacobians<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    x: &[Real; NX],
+    u: &[Real; NU],
+    half: &[Real; NU],
+    step: impl Fn(&[Real; NX], &[Real; NU]) -> [Real; NX],
+) -> (SMatrix<Real, NX, NX>, SMatrix<Real, NX, NU>) {
     const H: Real = 1e-3;
     let mut a = SMatrix::<Real, NX, NX>::zeros();
     let mut b = SMatrix::<Real, NX, NU>::zeros();
@@ -586,7 +600,7 @@ fn jacobians<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         let (mut xp, mut xm) = (*x, *x);
         xp[i] += H;
         xm[i] -= H;
-        let d = difference::<D, NX, NU>(&step(robot, prop, &xm, u), &step(robot, prop, &xp, u));
+        let d = difference::<D, NX, NU>(&step(&xm, u), &step(&xp, u));
         for r in 0..NX {
             a[(r, i)] = d[r] / (2.0 * H);
         }
@@ -596,7 +610,7 @@ fn jacobians<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         let (mut up, mut um) = (*u, *u);
         up[j] += h;
         um[j] -= h;
-        let d = difference::<D, NX, NU>(&step(robot, prop, x, &um), &step(robot, prop, x, &up));
+        let d = difference::<D, NX, NU>(&step(x, &um), &step(x, &up));
         for r in 0..NX {
             b[(r, j)] = d[r] / (2.0 * H);
         }
