@@ -16,7 +16,11 @@
 # Run from the repository's root. Environment: S3F (the binary, default
 # target/release/s3f), SEED (problems, default 777), PLANNER_SEED (default
 # 1), JOBS (benches at a time, default 2: one planner per core; a bench is
-# single-threaded).
+# single-threaded and counts its budget in its thread's CPU time), PLANNERS
+# (default "rrt sst nlp-rrt* s3f-rrt*"), SETS (default all five),
+# MODEL_DIR (S3F-RRT*'s models, ROBOT.s3f, default models), VARIANTS
+# (S3F-RRT* variants for the ablation, a line each, LABEL=ARGS, e.g.
+# "s3f-rrt* metric=--near metric"; ARGS are `s3f bench` flags).
 #
 # Resumable: a bench writes PLANNER.csv.part and is renamed when done, so a
 # bench whose CSV holds N rows and has its trace is skipped on a rerun; a
@@ -35,8 +39,10 @@ S3F=${S3F:-target/release/s3f}
 SEED=${SEED:-777}
 PLANNER_SEED=${PLANNER_SEED:-1}
 JOBS=${JOBS:-2}
-PLANNERS=(rrt sst "nlp-rrt*" "s3f-rrt*")
-SETS="dubins trailer quadrotor barn-dubins barn-trailer"
+PLANNERS=${PLANNERS:-rrt sst nlp-rrt* s3f-rrt*}
+SETS=${SETS:-dubins trailer quadrotor barn-dubins barn-trailer}
+VARIANTS=${VARIANTS:-}
+MODEL_DIR=${MODEL_DIR:-models}
 
 if [ ! -x "$S3F" ]; then
     echo "no s3f binary at $S3F: cargo build --release -p host-tools --bin s3f, or set S3F" >&2
@@ -70,38 +76,62 @@ for set in $SETS; do
     esac
 done
 
-# One bench: SET PLANNER (file names spell * as -star).
+# One bench: SET LABEL PLANNER [ARGS...]; LABEL names the CSVs' planner
+# column and the files (spelling * as -star and spaces as -).
 bench_one() {
-    local set=$1 planner=$2
-    local name=${planner//\*/-star}
+    local set=$1 label=$2 planner=$3
+    shift 3
+    local name=${label//\*/-star}
+    name=${name// /-}
     local dir="$OUT/bench/$set"
     local csv="$dir/$name.csv" trace="$dir/$name-trace.csv"
     if [ -f "$csv" ] && [ -f "$trace" ] && [ "$(($(wc -l < "$csv") - 1))" = "$N" ]; then
-        echo "bench $set $planner: complete, skipped"
+        echo "bench $set $label: complete, skipped"
         return 0
     fi
     mkdir -p "$dir"
     local t
     t=$(limit_of "$set")
-    echo "bench $set $planner: $N problems, $t s each ($(date -u +%H:%M:%S))"
-    "$S3F" bench --planner "$planner" --problems "$OUT/problems/$set/problems.txt" \
+    echo "bench $set $label: $N problems, $t s each ($(date -u +%H:%M:%S))"
+    # $MODEL_DIR/ROBOT.s3f when a variant names no model of its own.
+    local model=()
+    case " $* " in
+        *" --model "*) ;;
+        *) if [ "$planner" = "s3f-rrt*" ]; then model=(--model "$MODEL_DIR/$(robot_of "$set").s3f"); fi ;;
+    esac
+    "$S3F" bench --planner "$planner" --label "$label" "${model[@]}" "$@" \
+        --problems "$OUT/problems/$set/problems.txt" \
         --time "$t" --seed "$PLANNER_SEED" --out "$csv.part" --trace "$trace.part" \
         > "$dir/$name.log" 2>&1 || {
-        echo "bench $set $planner failed: see $dir/$name.log" >&2
+        echo "bench $set $label failed: see $dir/$name.log" >&2
         return 1
     }
     mv "$trace.part" "$trace"
     mv "$csv.part" "$csv"
-    echo "bench $set $planner: $(tail -n 2 "$dir/$name.log" | head -n 1)"
+    echo "bench $set $label: $(tail -n 2 "$dir/$name.log" | head -n 1)"
 }
 export -f bench_one limit_of robot_of
-export OUT N T_CAR T_QUAD S3F PLANNER_SEED
+export OUT N T_CAR T_QUAD S3F PLANNER_SEED MODEL_DIR
 
-for set in $SETS; do
-    for planner in "${PLANNERS[@]}"; do
-        echo "$set $planner"
+read -r -a PLANNER_LIST <<< "$PLANNERS"
+# Every bench as a line: SET, LABEL, PLANNER, ARGS..., tab-separated.
+{
+    for set in $SETS; do
+        for planner in "${PLANNER_LIST[@]}"; do
+            printf '%s\t%s\t%s\n' "$set" "$planner" "$planner"
+        done
+        if [ -n "$VARIANTS" ]; then
+            while IFS= read -r v; do
+                [ -n "$v" ] || continue
+                label=${v%%=*}
+                read -r -a args <<< "${v#*=}"
+                printf '%s\t%s\ts3f-rrt*' "$set" "$label"
+                printf '\t%s' "${args[@]}"
+                printf '\n'
+            done <<< "$VARIANTS"
+        fi
     done
-done | xargs -P "$JOBS" -L 1 bash -c 'bench_one "$1" "$2"' _
+} | xargs -d '\n' -P "$JOBS" -n 1 bash -c 'IFS=$'"'"'\t'"'"' read -r -a f <<< "$1"; bench_one "${f[@]}"' _
 
 "$S3F" report --dir "$OUT/bench" --out "$OUT/report" \
     --limit "dubins=$T_CAR,trailer=$T_CAR,quadrotor=$T_QUAD,barn-dubins=$T_CAR,barn-trailer=$T_CAR"

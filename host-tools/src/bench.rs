@@ -23,7 +23,8 @@ pub const RESULTS_HEADER: [&str; 8] = [
 ];
 
 /// Columns of the trace CSV, a row per improvement of a problem's best
-/// cost: `t_s` is wall clock, `iteration` the planner iterations by then.
+/// cost: `t_s` the planning thread's CPU seconds by then (`s3f bench`'s
+/// clock), `iteration` the planner iterations by then.
 pub const TRACE_HEADER: [&str; 5] = ["problem", "planner", "t_s", "best_cost_s", "iteration"];
 
 /// Where a benchmark writes.
@@ -36,6 +37,10 @@ pub struct Outputs {
     /// Best solutions CSV: `problem,segment,duration_s,u1..`, the controls
     /// piecewise constant (padded to the widest robot of the file).
     pub solutions: Option<PathBuf>,
+    /// What the CSVs' `planner` column says (`None`: the planner's name):
+    /// variants of one planner (other settings, another model) then sit
+    /// side by side in one `s3f report`.
+    pub label: Option<String>,
 }
 
 /// What a benchmark found.
@@ -99,6 +104,15 @@ pub fn bench(
     out: &Outputs,
     mut on_problem: impl FnMut(usize, &Report, usize) -> Result<()>,
 ) -> Result<Summary> {
+    let name = match &out.label {
+        None => settings.planner.name(),
+        Some(l) if l.trim().is_empty() || l.contains(['\n', '\r', ',']) => {
+            anyhow::bail!(
+                "a planner label needs a non-blank name without commas or line breaks, not {l:?}"
+            )
+        }
+        Some(l) => l.as_str(),
+    };
     let mut results = csv::Writer::from_path(&out.results)
         .with_context(|| format!("cannot write {}", out.results.display()))?;
     results.write_record(RESULTS_HEADER)?;
@@ -126,7 +140,6 @@ pub fn bench(
         problems: problems.len(),
         ..Summary::default()
     };
-    let name = settings.planner.name();
     for (i, p) in problems.iter().enumerate() {
         if !maps.contains_key(&p.map_path) {
             let m = load_map(&p.map_path).with_context(|| {

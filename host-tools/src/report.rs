@@ -2,7 +2,7 @@
 //! of several planners on the same problems: its table (failure rate, time
 //! to the first solution) with the best cost at the limit, the cost against
 //! SST's and the iteration rate, and its figure (mean best cost against
-//! wall-clock time, a panel per problem set).
+//! planning time, a panel per problem set).
 //!
 //! Input: per problem set (a robot on one kind of map), a results CSV and a
 //! trace CSV per planner, as `s3f bench --out --trace` writes them. The

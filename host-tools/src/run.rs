@@ -1,5 +1,6 @@
 //! Planner runs on the host: build a problem from file values, drive a
-//! planner against the wall clock or an iteration budget, and report what
+//! planner against a clock (wall or the thread's CPU time) or an iteration
+//! budget, and report what
 //! happened in plain vectors (so the CLI, benches and plots need no const
 //! generics).
 
@@ -49,8 +50,10 @@ impl PlannerKind {
 pub struct RunSettings {
     /// Which planner.
     pub planner: PlannerKind,
-    /// Wall-clock budget (`Duration::MAX`: none).
+    /// Time budget by `clock` (`Duration::MAX`: none).
     pub time_limit: Duration,
+    /// What the time budget and the reported times count.
+    pub clock: RunClock,
     /// Iteration budget (`None`: none). The run ends at whichever budget
     /// runs out first; with this one alone, what the run does is
     /// independent of the machine's speed.
@@ -88,6 +91,7 @@ impl Default for RunSettings {
         Self {
             planner: PlannerKind::Sst,
             time_limit: Duration::from_secs(5),
+            clock: RunClock::Wall,
             iterations: None,
             seed: 0,
             prop: Propagator::default(),
@@ -100,6 +104,47 @@ impl Default for RunSettings {
             ensemble: Vec::new(),
             steering: crate::steering::Options::default(),
             steer_steps: SteerSettings::PLANNER_STEPS,
+        }
+    }
+}
+
+/// The clock a run's budget and times are read from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunClock {
+    /// Wall-clock time: what a user waiting for a plan sees (`s3f plan`).
+    Wall,
+    /// The CPU time of the thread that plans (every planner runs on one
+    /// thread): what the planner itself spent, whatever else the machine
+    /// runs, so that benchmarks on a shared machine give each planner the
+    /// same budget (`s3f bench`). On a quiet machine, one planner per
+    /// core, both clocks agree.
+    ThreadCpu,
+}
+
+/// A started [`RunClock`].
+enum Started {
+    Wall(Instant),
+    ThreadCpu(cpu_time::ThreadTime),
+}
+
+impl Started {
+    fn start(clock: RunClock) -> anyhow::Result<Self> {
+        Ok(match clock {
+            RunClock::Wall => Self::Wall(Instant::now()),
+            RunClock::ThreadCpu => {
+                Self::ThreadCpu(cpu_time::ThreadTime::try_now().map_err(|e| {
+                    anyhow::anyhow!("this system cannot read the thread's CPU time: {e}")
+                })?)
+            }
+        })
+    }
+
+    fn elapsed(&self) -> anyhow::Result<Duration> {
+        match self {
+            Self::Wall(t) => Ok(t.elapsed()),
+            Self::ThreadCpu(t) => t
+                .try_elapsed()
+                .map_err(|e| anyhow::anyhow!("reading the thread's CPU time: {e}")),
         }
     }
 }
@@ -181,12 +226,12 @@ fn drive<P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usi
     s: &RunSettings,
 ) -> anyhow::Result<Report> {
     let mut r = Report::default();
-    let t0 = Instant::now();
+    let t0 = Started::start(s.clock)?;
     // Iterations asked of the planner so far: a full tree stops counting
     // its own, and the budget must still run out.
     let mut asked = 0u64;
     loop {
-        if t0.elapsed() >= s.time_limit {
+        if t0.elapsed()? >= s.time_limit {
             break;
         }
         let batch = match s.iterations {
@@ -196,7 +241,7 @@ fn drive<P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usi
         };
         asked += batch as u64;
         if let Step::Improved { cost } = planner.step(batch) {
-            let t = t0.elapsed().as_secs_f64();
+            let t = t0.elapsed()?.as_secs_f64();
             if r.time_to_first.is_none() {
                 r.time_to_first = Some(t);
                 r.first_cost = Some(cost as f64);

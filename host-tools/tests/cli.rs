@@ -168,6 +168,7 @@ fn problems_bench_and_solutions_round_trip() {
         .arg(d.join("r2.csv"))
         .arg("--solutions")
         .arg(d.join("s.csv"))
+        .args(["--label", "rrt variant"])
         .output()
         .unwrap();
     assert!(
@@ -178,6 +179,31 @@ fn problems_bench_and_solutions_round_trip() {
     let results = std::fs::read_to_string(d.join("r2.csv")).unwrap();
     let sol = std::fs::read_to_string(d.join("s.csv")).unwrap();
     assert_eq!(sol.lines().next(), Some("problem,segment,duration_s,u1,u2"));
+    // The label names the planner column of every row.
+    assert!(results
+        .lines()
+        .skip(1)
+        .all(|l| l.split(',').nth(1) == Some("rrt variant")));
+    // A label that would break the CSV is refused before anything is written.
+    let bad = s3f()
+        .args([
+            "bench",
+            "--planner",
+            "rrt",
+            "--iterations",
+            "1",
+            "--label",
+            "a,b",
+        ])
+        .arg("--problems")
+        .arg(d.join("easy.txt"))
+        .arg("--out")
+        .arg(d.join("r3.csv"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("label"));
+    assert!(!d.join("r3.csv").exists());
     let problems = read_problems(&d.join("easy.txt")).unwrap();
     let prop = Propagator::default();
     let mut checked = 0;

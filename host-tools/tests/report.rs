@@ -163,7 +163,7 @@ fn the_report_writes_its_files() {
         "s3f-rrt*",
         "sst",
         "mean best cost [s]",
-        "wall-clock time [s]",
+        "planning time (thread CPU) [s]",
         "dubins: 4 problems, 10 s",
     ] {
         assert!(svg.contains(text), "no `{text}` in the SVG");

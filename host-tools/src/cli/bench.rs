@@ -6,7 +6,7 @@ use clap::Args;
 use host_tools::args::{count_u64, positive_secs};
 use host_tools::bench::{bench, check_problems, Outputs};
 use host_tools::io::problems::read_problems;
-use host_tools::run::PlannerKind;
+use host_tools::run::{PlannerKind, RunClock};
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -18,12 +18,15 @@ pub struct BenchArgs {
     /// Problems file.
     #[arg(long)]
     problems: PathBuf,
-    /// Wall-clock seconds per problem [default: 10, none with --iterations alone].
+    /// Seconds per problem [default: 10, none with --iterations alone], of
+    /// the planning thread's CPU time: each planner gets the same budget
+    /// however loaded the machine is (on a quiet machine, one bench per core,
+    /// the same as wall-clock seconds). The times reported count the same.
     #[arg(long, value_parser = positive_secs)]
     time: Option<f64>,
     /// Iteration budget per problem: stop after N planner iterations. Alone,
     /// it makes the benchmark independent of the machine (the same seed and
-    /// N write the same files but for their wall-clock columns); with
+    /// N write the same files but for their time columns); with
     /// --time, each run ends at whichever budget runs out first.
     #[arg(long, value_name = "N", value_parser = count_u64)]
     iterations: Option<u64>,
@@ -36,6 +39,11 @@ pub struct BenchArgs {
     /// Best solutions CSV (piecewise-constant controls).
     #[arg(long)]
     solutions: Option<PathBuf>,
+    /// The CSVs' planner column (default: the planner's name), e.g.
+    /// `--label 's3f-rrt* metric'` for a variant beside the default in one
+    /// `s3f report`.
+    #[arg(long)]
+    label: Option<String>,
     #[command(flatten)]
     opts: PlannerOpts,
 }
@@ -44,11 +52,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let problems = read_problems(&a.problems)?;
     check_problems(&problems, a.planner, &a.problems)?;
     let budget = Budget::new(a.time, 10.0, a.iterations)?;
-    let settings = a.opts.settings_for(problems[0].robot, a.planner, &budget)?;
+    let mut settings = a.opts.settings_for(problems[0].robot, a.planner, &budget)?;
+    settings.clock = RunClock::ThreadCpu;
     let out = Outputs {
         results: a.out.clone(),
         trace: a.trace.clone(),
         solutions: a.solutions.clone(),
+        label: a.label.clone(),
     };
     let n = problems.len();
     let summary = bench(&problems, &a.problems, &settings, &out, |i, _, solved| {
@@ -59,7 +69,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     println!();
     println!(
         "{}: failure rate {:.1}% ({} of {n} unsolved), median time to first solution {}",
-        a.planner.name(),
+        a.label.as_deref().unwrap_or(a.planner.name()),
         summary.failure_rate(),
         n - summary.solved,
         summary

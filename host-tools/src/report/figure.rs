@@ -1,4 +1,4 @@
-//! The paper's figure: mean best cost against wall-clock time, a panel per
+//! The paper's figure: mean best cost against planning time, a panel per
 //! problem set, every planner on it. As in the paper, the mean at time t is
 //! over the problems solved by t (a best cost exists only once a solution
 //! does), so a curve can rise when a hard problem joins it; the fraction of
@@ -203,7 +203,7 @@ where
 {
     root.fill(&WHITE)?;
     root.draw(&Text::new(
-        "Mean best cost against wall-clock time (over the problems solved by then; \
+        "Mean best cost against planning time (over the problems solved by then; \
          below: the fraction solved)",
         (14, 10),
         ("sans-serif", 19).into_font().color(&BLACK),
@@ -271,7 +271,7 @@ where
             .y_label_area_size(52)
             .build_cartesian_2d(0.0..t_end, 0.0..1.0)?;
         frac.configure_mesh()
-            .x_desc("wall-clock time [s]")
+            .x_desc("planning time (thread CPU) [s]")
             .y_desc("solved")
             .y_labels(3)
             .bold_line_style(GRID)

@@ -16,7 +16,7 @@ pub struct ProblemRun {
     pub best_cost: Option<f64>,
     /// Planner iterations run.
     pub iterations: u64,
-    /// (wall-clock s, best cost s) at every improvement, in time order.
+    /// (planning s, best cost s) at every improvement, in time order.
     pub trace: Vec<(f64, f64)>,
 }
 
