@@ -134,12 +134,13 @@ impl<D: Copy> Armed<D> {
     }
 
     /// The same over scratch memory `M` the caller lends (a firmware's
-    /// static, so that no steering scratch is ever built on the stack).
-    pub fn steer_in<M, const NX: usize, const NU: usize>(
+    /// static, so that no steering scratch is ever built on the stack),
+    /// whose rollouts hold `STEPS` steps (at least the settings' steps).
+    pub fn steer_in<M, const NX: usize, const NU: usize, const STEPS: usize>(
         &self,
         settings: SteerSettings,
         scratch: M,
-    ) -> Result<PolicySteer<D, MlpPolicy<'_, 'static, D>, NX, NU, M>, s3f_core::Error>
+    ) -> Result<PolicySteer<D, MlpPolicy<'_, 'static, D>, NX, NU, M, STEPS>, s3f_core::Error>
     where
         D: Dynamics<NX, NU>,
     {

@@ -116,8 +116,12 @@ impl<T> BorrowMut<T> for Lent<'_, T> {
     }
 }
 
-impl<T: SteerMemory<NX, NU>, const NX: usize, const NU: usize> SteerMemory<NX, NU> for Lent<'_, T> {
-    fn parts(&mut self) -> SteerParts<'_, NX, NU> {
+impl<T, const NX: usize, const NU: usize, const STEPS: usize> SteerMemory<NX, NU, STEPS>
+    for Lent<'_, T>
+where
+    T: SteerMemory<NX, NU, STEPS>,
+{
+    fn parts(&mut self) -> SteerParts<'_, NX, NU, STEPS> {
         self.0.parts()
     }
 }

@@ -179,7 +179,7 @@ fn robot_benches<M: Measurement, D: Dynamics<NX, NU>, const NX: usize, const NU:
         let arith = if fixed { "fixed_point" } else { "f32" };
         g.bench_function(format!("steer_call_{arith}_sequential"), |b| {
             let mut p = MlpPolicy::new(robot, &m, fixed).unwrap();
-            let mut work = Box::new(SteerWork::new());
+            let mut work = Box::new(SteerWork::<NX, NU>::new());
             b.iter(|| {
                 rollout_ensemble_in(
                     &steering,

@@ -25,7 +25,7 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
-    let mut work = SteerWork::new();
+    let mut work = SteerWork::<NX, NU>::new();
     rollout_in(steering, policy, xa, xb, &mut |_| true, &mut work).cloned()
 }
 
@@ -37,14 +37,14 @@ where
 /// best reward kept (ties keep the policy's own rollout); with
 /// `settings.reversed`, the backwards candidates too. All in `work`, whose
 /// best rollout is returned.
-pub fn rollout_in<'w, D, P, const NX: usize, const NU: usize>(
+pub fn rollout_in<'w, D, P, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     policy: &mut P,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    work: &'w mut SteerWork<NX, NU>,
-) -> Option<&'w mut Rollout<NX, NU>>
+    work: &'w mut SteerWork<NX, NU, STEPS>,
+) -> Option<&'w mut Rollout<NX, NU, STEPS>>
 where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
@@ -65,14 +65,14 @@ pub const MAX_ENSEMBLE: usize = 6;
 /// policy's symmetric images, a second network trained for the same robot
 /// misses on other queries, and the reward, known onboard, picks. The
 /// policies must share `steering.prop` (one model's integration step).
-pub fn rollout_ensemble_in<'w, 'p, D, P, const NX: usize, const NU: usize>(
+pub fn rollout_ensemble_in<'w, 'p, D, P, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     policies: impl IntoIterator<Item = &'p mut P>,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    work: &'w mut SteerWork<NX, NU>,
-) -> Option<&'w mut Rollout<NX, NU>>
+    work: &'w mut SteerWork<NX, NU, STEPS>,
+) -> Option<&'w mut Rollout<NX, NU, STEPS>>
 where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU> + 'p,
@@ -90,15 +90,15 @@ where
 /// corrections, which depend on the rollout before, follow one by one).
 /// Only `valid`'s calls interleave. Ensemble members do not share a batch:
 /// their networks differ, so there is no product to share.
-pub fn rollout_lockstep_in<'w, 'p, D, P, const NX: usize, const NU: usize>(
+pub fn rollout_lockstep_in<'w, 'p, D, P, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     policies: impl IntoIterator<Item = &'p mut P>,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    work: &'w mut SteerWork<NX, NU>,
-    lanes: &mut [Track<NX, NU>],
-) -> Option<&'w mut Rollout<NX, NU>>
+    work: &'w mut SteerWork<NX, NU, STEPS>,
+    lanes: &mut [Track<NX, NU, STEPS>],
+) -> Option<&'w mut Rollout<NX, NU, STEPS>>
 where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU> + 'p,
@@ -106,7 +106,7 @@ where
     work.kept.has_best = false;
     {
         let SteerWork { kept, track } = &mut *work;
-        let mut tracks: heapless::Vec<&mut Track<NX, NU>, MAX_BATCH> = heapless::Vec::new();
+        let mut tracks: heapless::Vec<&mut Track<NX, NU, STEPS>, MAX_BATCH> = heapless::Vec::new();
         for t in core::iter::once(track).chain(lanes.iter_mut()) {
             if tracks.push(t).is_err() {
                 break;
@@ -133,14 +133,14 @@ enum Chain {
 
 /// Every candidate of one policy, offered to `kept` in order: the chains'
 /// first rollouts in lockstep, as many at a time as there are `tracks`.
-fn candidates<D, P, const NX: usize, const NU: usize>(
+fn candidates<D, P, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     policy: &mut P,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    kept: &mut Kept<NX, NU>,
-    tracks: &mut [&mut Track<NX, NU>],
+    kept: &mut Kept<NX, NU, STEPS>,
+    tracks: &mut [&mut Track<NX, NU, STEPS>],
 ) where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
@@ -269,15 +269,15 @@ where
 /// kept controls mapped and replayed in reverse order from `xa`, cut at the
 /// best reward toward `xb` (start distance `ds`), offered to `kept`.
 #[allow(clippy::too_many_arguments)]
-fn replay_reversed<D, const NX: usize, const NU: usize>(
+fn replay_reversed<D, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     sym: &Symmetry<NX, NU>,
     ds: Real,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    kept: &mut Kept<NX, NU>,
-    track: &mut Track<NX, NU>,
+    kept: &mut Kept<NX, NU, STEPS>,
+    track: &mut Track<NX, NU, STEPS>,
 ) -> Option<()>
 where
     D: Dynamics<NX, NU>,
@@ -319,15 +319,15 @@ where
 /// [`SteerSettings::retarget`](super::SteerSettings::retarget)), each
 /// rolled out in `track` and offered in turn.
 #[allow(clippy::too_many_arguments)]
-fn corrections<D, P, const NX: usize, const NU: usize>(
+fn corrections<D, P, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     policy: &mut P,
     image: Option<usize>,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    kept: &mut Kept<NX, NU>,
-    track: &mut Track<NX, NU>,
+    kept: &mut Kept<NX, NU, STEPS>,
+    track: &mut Track<NX, NU, STEPS>,
 ) -> Option<()>
 where
     D: Dynamics<NX, NU>,

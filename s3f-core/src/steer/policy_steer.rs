@@ -5,7 +5,7 @@
 use super::candidates::rollout_lockstep_in;
 use super::refine::{refine_rollout, RefineSettings, RefineWork};
 use super::{Policy, Rollout, SteerSettings, SteerWork, Steering, Track, MAX_ENSEMBLE};
-use crate::edge::{Controls, Steer};
+use crate::edge::{Controls, Steer, MAX_EDGE_SEGMENTS};
 use crate::integrate::Propagator;
 use crate::robot::Dynamics;
 use crate::{Error, Real};
@@ -50,9 +50,9 @@ impl<const NX: usize, const NU: usize> Default for SteerScratch<NX, NU> {
 /// A steering call's parts of a [`SteerMemory`]: the rollouts', the extra
 /// lockstep tracks (none: one rollout after the other) and the
 /// refinement's, if refinement can run.
-pub type SteerParts<'a, const NX: usize, const NU: usize> = (
-    &'a mut SteerWork<NX, NU>,
-    &'a mut [Track<NX, NU>],
+pub type SteerParts<'a, const NX: usize, const NU: usize, const STEPS: usize = MAX_EDGE_SEGMENTS> = (
+    &'a mut SteerWork<NX, NU, STEPS>,
+    &'a mut [Track<NX, NU, STEPS>],
     Option<&'a mut RefineWork<NX, NU>>,
 );
 
@@ -61,10 +61,10 @@ pub type SteerParts<'a, const NX: usize, const NU: usize> = (
 /// a bare [`SteerWork`]: no refinement and no lockstep rollouts, 22.6 KB
 /// less for the car and 86 KB less for the quadrotor, and the extra
 /// tracks) or borrowed from a static (`&mut` of either).
-pub trait SteerMemory<const NX: usize, const NU: usize> {
+pub trait SteerMemory<const NX: usize, const NU: usize, const STEPS: usize = MAX_EDGE_SEGMENTS> {
     /// The rollouts' scratch, the lockstep tracks, and the refinement's if
     /// there is one.
-    fn parts(&mut self) -> SteerParts<'_, NX, NU>;
+    fn parts(&mut self) -> SteerParts<'_, NX, NU, STEPS>;
 }
 
 impl<const NX: usize, const NU: usize> SteerMemory<NX, NU> for SteerScratch<NX, NU> {
@@ -73,16 +73,19 @@ impl<const NX: usize, const NU: usize> SteerMemory<NX, NU> for SteerScratch<NX, 
     }
 }
 
-impl<const NX: usize, const NU: usize> SteerMemory<NX, NU> for SteerWork<NX, NU> {
-    fn parts(&mut self) -> SteerParts<'_, NX, NU> {
+impl<const NX: usize, const NU: usize, const STEPS: usize> SteerMemory<NX, NU, STEPS>
+    for SteerWork<NX, NU, STEPS>
+{
+    fn parts(&mut self) -> SteerParts<'_, NX, NU, STEPS> {
         (self, &mut [], None)
     }
 }
 
-impl<M: SteerMemory<NX, NU> + ?Sized, const NX: usize, const NU: usize> SteerMemory<NX, NU>
-    for &mut M
+impl<M, const NX: usize, const NU: usize, const STEPS: usize> SteerMemory<NX, NU, STEPS> for &mut M
+where
+    M: SteerMemory<NX, NU, STEPS> + ?Sized,
 {
-    fn parts(&mut self) -> SteerParts<'_, NX, NU> {
+    fn parts(&mut self) -> SteerParts<'_, NX, NU, STEPS> {
         (**self).parts()
     }
 }
@@ -120,15 +123,15 @@ where
 
 /// [`steer_policies`] over the scratch's parts: without a refinement
 /// scratch, nothing is refined.
-fn steer_in<'w, 'p, D, P, const NX: usize, const NU: usize>(
+fn steer_in<'w, 'p, D, P, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     refine: Option<&RefineSettings>,
     policies: impl IntoIterator<Item = &'p mut P>,
     xa: &[Real; NX],
     xb: &[Real; NX],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    (rollouts, lanes, work): SteerParts<'w, NX, NU>,
-) -> Option<&'w mut Rollout<NX, NU>>
+    (rollouts, lanes, work): SteerParts<'w, NX, NU, STEPS>,
+) -> Option<&'w mut Rollout<NX, NU, STEPS>>
 where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU> + 'p,
@@ -143,7 +146,14 @@ where
 /// A [`Steer`] from a policy: S3F's steering function for the RRT*, with
 /// optional terminal refinement ([`super::refine`]), its scratch memory in
 /// `M` ([`SteerMemory`]: by default owned, with refinement's).
-pub struct PolicySteer<D, P, const NX: usize, const NU: usize, M = SteerScratch<NX, NU>> {
+pub struct PolicySteer<
+    D,
+    P,
+    const NX: usize,
+    const NU: usize,
+    M = SteerScratch<NX, NU>,
+    const STEPS: usize = MAX_EDGE_SEGMENTS,
+> {
     /// The robot, its integration (must be the planner's) and the rollout
     /// settings.
     pub steering: Steering<D>,
@@ -179,11 +189,16 @@ impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
     }
 }
 
-impl<D, P, const NX: usize, const NU: usize, M> PolicySteer<D, P, NX, NU, M> {
+impl<D, P, const NX: usize, const NU: usize, M, const STEPS: usize>
+    PolicySteer<D, P, NX, NU, M, STEPS>
+{
     /// Steering with `policy` under `settings`, unrefined, over `scratch`:
     /// a firmware lends one from a static, and one without refinement's
-    /// part (a [`SteerWork`]) when refinement is off. Settings are checked
-    /// as by [`PolicySteer::new`].
+    /// part (a [`SteerWork`]) when refinement is off, and one sized to its
+    /// step cap (`STEPS`, the rollouts' capacity: the planner's 80 steps
+    /// take 10.6 KB of the quadrotor's scratch, 512 take 67.6 KB). Settings
+    /// are checked as by [`PolicySteer::new`], and their steps against
+    /// `STEPS`.
     pub fn with_scratch(
         robot: D,
         policy: P,
@@ -192,6 +207,9 @@ impl<D, P, const NX: usize, const NU: usize, M> PolicySteer<D, P, NX, NU, M> {
         scratch: M,
     ) -> Result<Self, Error> {
         settings.validate()?;
+        if settings.steps as usize > STEPS {
+            return Err(Error::InvalidSetting("steps beyond the scratch's capacity"));
+        }
         Ok(Self {
             steering: Steering {
                 robot,
@@ -235,11 +253,12 @@ impl<D, P, const NX: usize, const NU: usize, M> PolicySteer<D, P, NX, NU, M> {
     }
 }
 
-impl<D, P, const NX: usize, const NU: usize, M> Steer<NX, NU> for PolicySteer<D, P, NX, NU, M>
+impl<D, P, const NX: usize, const NU: usize, M, const STEPS: usize> Steer<NX, NU>
+    for PolicySteer<D, P, NX, NU, M, STEPS>
 where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
-    M: SteerMemory<NX, NU>,
+    M: SteerMemory<NX, NU, STEPS>,
 {
     fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
         self.steer_valid(from, to, out, &mut |_| true)

@@ -30,7 +30,7 @@
 //! feedback form lands 57 of the 79 misses of its six-model ensemble (the
 //! other 19 leave the state bounds before refinement starts).
 
-use super::rollout::merge_steps;
+use super::rollout::merge_steps_into;
 use super::step::bounded_step;
 use super::{Rollout, Steering};
 use crate::edge::MAX_EDGE_SEGMENTS;
@@ -621,12 +621,12 @@ pub fn step_jacobians<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 /// Refine a rollout from `xa` toward `xb` in place: afterwards its controls,
 /// states, duration and reward (under `steering`'s settings) describe the refined
 /// trajectory. Returns whether it changed.
-pub fn refine_rollout<D, const NX: usize, const NU: usize>(
+pub fn refine_rollout<D, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     settings: &RefineSettings,
     xa: &[Real; NX],
     xb: &[Real; NX],
-    r: &mut Rollout<NX, NU>,
+    r: &mut Rollout<NX, NU, STEPS>,
     work: &mut RefineWork<NX, NU>,
 ) -> bool
 where
@@ -650,16 +650,15 @@ where
         return false;
     }
     // `us` is no longer than the rollout it came from: both fit.
-    let Some(controls) = merge_steps(&us) else {
+    if merge_steps_into(&us, &mut r.controls).is_none() {
         return false;
-    };
+    }
     r.states.clear();
     let mut x = *xa;
     for u in &us {
         x = step(robot, prop, &x, u);
         let _ = r.states.push(x);
     }
-    r.controls = controls;
     r.duration = us.len() as Real * prop.tau;
     r.reward = steering
         .settings

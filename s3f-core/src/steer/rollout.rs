@@ -4,7 +4,7 @@
 
 use super::step::control_step;
 use super::{Policy, SteerSettings, Steering};
-use crate::edge::{Controls, Segment, MAX_EDGE_SEGMENTS};
+use crate::edge::{Segment, MAX_EDGE_SEGMENTS};
 use crate::mlp::MAX_BATCH;
 use crate::robot::Dynamics;
 use crate::space::{distance, normalize};
@@ -13,18 +13,18 @@ use core::cmp::Ordering;
 
 /// A rollout's result: controls up to the chosen end, and where it ends.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Rollout<const NX: usize, const NU: usize> {
+pub struct Rollout<const NX: usize, const NU: usize, const STEPS: usize = MAX_EDGE_SEGMENTS> {
     /// One control per step (consecutive equal controls merged).
-    pub controls: Controls<NU>,
+    pub controls: heapless::Vec<Segment<NU>, STEPS>,
     /// States after each kept step (`[0]` is after the first step).
-    pub states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS>,
+    pub states: heapless::Vec<[Real; NX], STEPS>,
     /// Duration of the kept controls, seconds.
     pub duration: Real,
     /// Reward of the chosen end.
     pub reward: Real,
 }
 
-impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
+impl<const NX: usize, const NU: usize, const STEPS: usize> Rollout<NX, NU, STEPS> {
     /// An empty rollout (no step, reward minus infinity).
     pub const fn new() -> Self {
         Self {
@@ -36,7 +36,7 @@ impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
     }
 }
 
-impl<const NX: usize, const NU: usize> Default for Rollout<NX, NU> {
+impl<const NX: usize, const NU: usize, const STEPS: usize> Default for Rollout<NX, NU, STEPS> {
     fn default() -> Self {
         Self::new()
     }
@@ -97,16 +97,16 @@ pub fn cut(
 /// cut so far. A steering call has one in its [`SteerWork`]; lockstep
 /// rollouts ([`SteerScratch`](super::SteerScratch)) have one per candidate
 /// rolled out together.
-pub struct Track<const NX: usize, const NU: usize> {
+pub struct Track<const NX: usize, const NU: usize, const STEPS: usize = MAX_EDGE_SEGMENTS> {
     /// The states, one per step.
-    pub(super) states: heapless::Vec<[Real; NX], MAX_EDGE_SEGMENTS>,
+    pub(super) states: heapless::Vec<[Real; NX], STEPS>,
     /// The controls, one per step.
-    pub(super) us: heapless::Vec<[Real; NU], MAX_EDGE_SEGMENTS>,
+    pub(super) us: heapless::Vec<[Real; NU], STEPS>,
     /// The cut.
     pub(super) cut: RewardCut,
 }
 
-impl<const NX: usize, const NU: usize> Track<NX, NU> {
+impl<const NX: usize, const NU: usize, const STEPS: usize> Track<NX, NU, STEPS> {
     /// Empty.
     pub const fn new() -> Self {
         Self {
@@ -151,25 +151,25 @@ impl<const NX: usize, const NU: usize> Track<NX, NU> {
     }
 }
 
-impl<const NX: usize, const NU: usize> Default for Track<NX, NU> {
+impl<const NX: usize, const NU: usize, const STEPS: usize> Default for Track<NX, NU, STEPS> {
     fn default() -> Self {
         Self::new()
     }
 }
 
 /// The best rollout a steering call has been offered.
-pub(super) struct Kept<const NX: usize, const NU: usize> {
+pub(super) struct Kept<const NX: usize, const NU: usize, const STEPS: usize> {
     /// The best rollout so far (the result).
-    pub(super) best: Rollout<NX, NU>,
+    pub(super) best: Rollout<NX, NU, STEPS>,
     /// Whether `best` holds a candidate of this call.
     pub(super) has_best: bool,
 }
 
-impl<const NX: usize, const NU: usize> Kept<NX, NU> {
+impl<const NX: usize, const NU: usize, const STEPS: usize> Kept<NX, NU, STEPS> {
     /// Offer `track`'s rollout, cut at its best reward, as the result:
     /// kept if it is the call's first or beats the best reward so far (ties
     /// keep the earlier). `None` when its controls do not fit an edge.
-    pub(super) fn offer(&mut self, track: &Track<NX, NU>, tau: Real) -> Option<()> {
+    pub(super) fn offer(&mut self, track: &Track<NX, NU, STEPS>, tau: Real) -> Option<()> {
         let better = track.cut.reward.partial_cmp(&self.best.reward) == Some(Ordering::Greater);
         if self.has_best && !better {
             return Some(());
@@ -199,14 +199,14 @@ impl<const NX: usize, const NU: usize> Kept<NX, NU> {
 /// on the stack at once; now a steering call needs this one value whatever
 /// it rolls out (each rollout is offered to the best as it ends), and a
 /// firmware can place it statically.
-pub struct SteerWork<const NX: usize, const NU: usize> {
+pub struct SteerWork<const NX: usize, const NU: usize, const STEPS: usize = MAX_EDGE_SEGMENTS> {
     /// The best rollout so far.
-    pub(super) kept: Kept<NX, NU>,
+    pub(super) kept: Kept<NX, NU, STEPS>,
     /// The current rollout.
-    pub(super) track: Track<NX, NU>,
+    pub(super) track: Track<NX, NU, STEPS>,
 }
 
-impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
+impl<const NX: usize, const NU: usize, const STEPS: usize> SteerWork<NX, NU, STEPS> {
     /// Empty scratch memory.
     pub const fn new() -> Self {
         Self {
@@ -219,7 +219,7 @@ impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
     }
 
     /// The call's best rollout, if any candidate was kept.
-    pub(super) fn result(&mut self) -> Option<&mut Rollout<NX, NU>> {
+    pub(super) fn result(&mut self) -> Option<&mut Rollout<NX, NU, STEPS>> {
         if self.kept.has_best {
             Some(&mut self.kept.best)
         } else {
@@ -228,7 +228,7 @@ impl<const NX: usize, const NU: usize> SteerWork<NX, NU> {
     }
 }
 
-impl<const NX: usize, const NU: usize> Default for SteerWork<NX, NU> {
+impl<const NX: usize, const NU: usize, const STEPS: usize> Default for SteerWork<NX, NU, STEPS> {
     fn default() -> Self {
         Self::new()
     }
@@ -263,12 +263,12 @@ pub(super) struct Lane<const NX: usize> {
 /// `ok[i]` says whether lane `i` has a rollout (`false`: nothing to steer,
 /// a state left the finite numbers or an edge cannot hold the steps). At
 /// most [`MAX_BATCH`] lanes (the rest are left alone).
-pub(super) fn rollout_lanes<D, P, const NX: usize, const NU: usize>(
+pub(super) fn rollout_lanes<D, P, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     policy: &mut P,
     lanes: &[Lane<NX>],
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    tracks: &mut [&mut Track<NX, NU>],
+    tracks: &mut [&mut Track<NX, NU, STEPS>],
     ok: &mut [bool],
 ) where
     D: Dynamics<NX, NU>,
@@ -361,12 +361,12 @@ pub(super) fn rollout_lanes<D, P, const NX: usize, const NU: usize>(
 /// One rollout whose policy aims at `aim`, cut by the reward toward `xb`,
 /// into `track`; `None` when there is nothing to steer, the states leave
 /// the finite numbers or an edge cannot hold the steps.
-pub(super) fn rollout_aimed<D, P, const NX: usize, const NU: usize>(
+pub(super) fn rollout_aimed<D, P, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     policy: &mut P,
     lane: Lane<NX>,
     valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-    track: &mut Track<NX, NU>,
+    track: &mut Track<NX, NU, STEPS>,
 ) -> Option<()>
 where
     D: Dynamics<NX, NU>,
@@ -377,19 +377,12 @@ where
     ok[0].then_some(())
 }
 
-/// Per-step controls as segments, consecutive equal controls merged; `None`
-/// when they need more segments than an edge holds.
-pub(super) fn merge_steps<const NU: usize>(us: &[[Real; NU]]) -> Option<Controls<NU>> {
-    let mut controls = Controls::new();
-    merge_steps_into(us, &mut controls)?;
-    Some(controls)
-}
-
-/// [`merge_steps`] into `out`, which is left untouched (`None`) when the
-/// segments would not fit an edge.
-pub(super) fn merge_steps_into<const NU: usize>(
+/// Per-step controls as segments into `out`, consecutive equal controls
+/// merged; `out` is left untouched (`None`) when they need more segments
+/// than it holds.
+pub(super) fn merge_steps_into<const NU: usize, const C: usize>(
     us: &[[Real; NU]],
-    out: &mut Controls<NU>,
+    out: &mut heapless::Vec<Segment<NU>, C>,
 ) -> Option<()> {
     // Count the segments first, so that a refusal leaves `out` as it was.
     let mut segments = 0usize;
