@@ -101,6 +101,14 @@ pub trait EdgeStore<const NX: usize, const NU: usize> {
     /// An empty store.
     fn empty() -> Self;
 
+    /// `x` as this store keeps a steering call's endpoint: the planner
+    /// steers between these, so that what a regenerating store keeps steers
+    /// again to exactly the same controls. The state itself for a store that
+    /// keeps it whole (the default).
+    fn key(x: &[Real; NX]) -> [Real; NX] {
+        *x
+    }
+
     /// Forget every edge.
     fn clear(&mut self);
 
@@ -273,13 +281,69 @@ impl<const NX: usize, const NU: usize, const P: usize> EdgeStore<NX, NU> for Seg
     }
 }
 
-/// What regenerates one edge: the steering call's endpoints, and the step
-/// count and a checksum of the controls it gave (`NO_ENTRY` while free: a
-/// Fletcher-16 sum of bytes mod 255 never reaches it).
+/// How a regenerating store keeps a steering call's endpoint.
+///
+/// Why a choice: the endpoints are most of an edge's entry (`8 NX` of
+/// `8 NX + 4` bytes), and 12-state robots need them smaller to fit a
+/// chip. [`Exact`] keeps the state; [`Q11`] keeps it in 16 bits a
+/// coordinate. The planner steers from and to the kept form
+/// ([`EdgeStore::key`]), so regeneration is exact either way.
+pub trait Endpoint<const NX: usize>: Copy {
+    /// The kept form of `x`.
+    fn pack(x: &[Real; NX]) -> Self;
+    /// The state it stands for.
+    fn unpack(&self) -> [Real; NX];
+}
+
+/// An endpoint kept whole (`4 NX` bytes).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Exact<const NX: usize>([Real; NX]);
+
+impl<const NX: usize> Endpoint<NX> for Exact<NX> {
+    fn pack(x: &[Real; NX]) -> Self {
+        Self(*x)
+    }
+    fn unpack(&self) -> [Real; NX] {
+        self.0
+    }
+}
+
+/// An endpoint in signed Q11 fixed point, 16 bits a coordinate (`2 NX`
+/// bytes): steps of 1/2048 (0.5 mm, 0.5 mrad) over [-16, 16), saturated
+/// outside (every state bound of the robots here is within it; a
+/// saturated coordinate is still kept exactly as steered). A steering call
+/// from and toward the rounded states moves its start by at most 0.25 mm
+/// a coordinate: far below the planner's `r_error`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Q11<const NX: usize>([i16; NX]);
+
+impl<const NX: usize> Q11<NX> {
+    /// Steps per unit.
+    const ONE: Real = 2048.0;
+}
+
+impl<const NX: usize> Endpoint<NX> for Q11<NX> {
+    fn pack(x: &[Real; NX]) -> Self {
+        // NaN packs to 0 (`as` saturates and maps NaN to 0): the planner
+        // never steers from a state that is not finite.
+        Self(core::array::from_fn(|i| {
+            libm::roundf(x[i] * Self::ONE) as i16
+        }))
+    }
+    fn unpack(&self) -> [Real; NX] {
+        // Exact: every i16 / 2048 is an f32.
+        core::array::from_fn(|i| self.0[i] as Real / Self::ONE)
+    }
+}
+
+/// What regenerates one edge: the steering call's endpoints (in the
+/// store's form `K`), and the step count and a checksum of the controls it
+/// gave (`NO_ENTRY` while free: a Fletcher-16 sum of bytes mod 255 never
+/// reaches it).
 #[derive(Clone, Copy, Debug)]
-struct Regen<const NX: usize> {
-    from: [Real; NX],
-    to: [Real; NX],
+struct Regen<K> {
+    from: K,
+    to: K,
     /// Control steps (while free: the next free entry).
     steps: u16,
     /// [`checksum`] of the controls.
@@ -289,21 +353,22 @@ struct Regen<const NX: usize> {
 /// Edges as what regenerates them: the endpoints of the steering call that
 /// gave them, steered again when the planner needs the controls (a
 /// deterministic steering function, such as S3F's fixed-point policy, gives
-/// the same controls again). `E` entries of `8 NX + 4` bytes: 36 for the
-/// car, 44 for the trailer, 100 for the quadrotor.
+/// the same controls again). `E` entries of `8 NX + 4` bytes with [`Exact`]
+/// endpoints (36 for the car, 44 for the trailer, 100 for the quadrotor),
+/// `4 NX + 4` with [`Q11`] ones (52 for the quadrotor).
 ///
 /// The step count and a 16-bit checksum of the controls are kept to tell a
 /// regenerated edge that comes out differently (when the map changed under
 /// it) from the one stored.
-pub struct RegenPool<const NX: usize, const E: usize> {
-    entries: heapless::Vec<Regen<NX>, E>,
+pub struct RegenPool<const NX: usize, const E: usize, K = Exact<NX>> {
+    entries: heapless::Vec<Regen<K>, E>,
     free: u16,
     used: usize,
 }
 
 const NO_ENTRY: u16 = u16::MAX;
 
-impl<const NX: usize, const E: usize> RegenPool<NX, E> {
+impl<const NX: usize, const E: usize, K> RegenPool<NX, E, K> {
     const CAP_OK: () = assert!(E < NO_ENTRY as usize, "RegenPool capacity must fit a u16");
 
     /// An empty store.
@@ -323,7 +388,7 @@ impl<const NX: usize, const E: usize> RegenPool<NX, E> {
     }
 }
 
-impl<const NX: usize, const E: usize> Default for RegenPool<NX, E> {
+impl<const NX: usize, const E: usize, K> Default for RegenPool<NX, E, K> {
     fn default() -> Self {
         Self::new()
     }
@@ -351,11 +416,17 @@ fn total_steps<const NU: usize>(c: &Controls<NU>) -> u32 {
     c.iter().map(|s| s.steps as u32).sum()
 }
 
-impl<const NX: usize, const NU: usize, const E: usize> EdgeStore<NX, NU> for RegenPool<NX, E> {
+impl<const NX: usize, const NU: usize, const E: usize, K: Endpoint<NX>> EdgeStore<NX, NU>
+    for RegenPool<NX, E, K>
+{
     const REGENERATES: bool = true;
 
     fn empty() -> Self {
         Self::new()
+    }
+
+    fn key(x: &[Real; NX]) -> [Real; NX] {
+        K::pack(x).unpack()
     }
 
     fn clear(&mut self) {
@@ -372,8 +443,8 @@ impl<const NX: usize, const NU: usize, const E: usize> EdgeStore<NX, NU> for Reg
     ) -> Option<EdgeHandle> {
         let steps = u16::try_from(total_steps(c)).ok()?;
         let entry = Regen {
-            from: *from,
-            to: *to,
+            from: K::pack(from),
+            to: K::pack(to),
             steps,
             check: checksum(c),
         };
@@ -418,7 +489,7 @@ impl<const NX: usize, const NU: usize, const E: usize> EdgeStore<NX, NU> for Reg
             return false;
         };
         out.clear();
-        steer.steer_valid(&e.from, &e.to, out, valid)
+        steer.steer_valid(&e.from.unpack(), &e.to.unpack(), out, valid)
             && total_steps(out) == e.steps as u32
             && checksum(out) == e.check
     }

@@ -190,7 +190,7 @@ pub struct StarNode<const NX: usize> {
 }
 
 /// The planner's large state: the tree, its edges, the spatial index, the
-/// best path and its candidate, and two edges' controls. Its own type so a
+/// best path, and two edges' controls. Its own type so a
 /// firmware can place it in a static initialised at compile time
 /// ([`StarMemory::with_edges`] is `const`) and lend it to the planner
 /// ([`SteerRrtStar::with_memory`]): nothing of this size is ever built on
@@ -199,11 +199,14 @@ pub struct StarMemory<const NX: usize, const NU: usize, const CAP: usize, E> {
     tree: Tree<StarNode<NX>, CAP>,
     edges: E,
     index: SpatialIndex<CAP>,
-    /// The best solution, when `has_best`.
+    /// The best solution, when `has_best`: the path to `best_node` (as it
+    /// was extracted). A candidate is extracted in its place (one path of
+    /// memory, not two: 34.8 KB for the quadrotor); one that does not come
+    /// out (more legs than a path holds, or refused by the verifier) has
+    /// the previous best node's path extracted again.
     best: Path<NX, NU, MAX_LEGS>,
     has_best: bool,
-    /// Where a candidate solution is extracted before it replaces `best`.
-    spare: Path<NX, NU, MAX_LEGS>,
+    best_node: NodeId,
     /// Controls of the edge being steered (or regenerated).
     ctl: Controls<NU>,
     /// Controls of the best candidate edge of an iteration.
@@ -227,7 +230,7 @@ impl<const NX: usize, const NU: usize, const CAP: usize, E> StarMemory<NX, NU, C
             index: SpatialIndex::new(),
             best: empty(),
             has_best: false,
-            spare: empty(),
+            best_node: NodeId(0),
             ctl: Controls::new(),
             keep: Controls::new(),
         }
@@ -331,11 +334,9 @@ where
         m.index.clear();
         m.ctl.clear();
         m.keep.clear();
-        for path in [&mut m.best, &mut m.spare] {
-            path.start = problem.start;
-            path.tau = problem.prop.tau;
-            path.legs.clear();
-        }
+        m.best.start = problem.start;
+        m.best.tau = problem.prop.tau;
+        m.best.legs.clear();
         let root = m
             .tree
             .set_root(StarNode {
@@ -346,6 +347,7 @@ where
             .map_err(|_| Error::CapacityExceeded("tree"))?;
         m.index.insert(root.0, problem.start[0], problem.start[1]);
         m.has_best = problem.goal.contains::<D, NU>(&problem.start);
+        m.best_node = root;
         Ok(Self {
             problem,
             steer,
@@ -560,23 +562,38 @@ where
         {
             return None;
         }
+        let previous = self.m().has_best.then_some(self.m().best_node);
+        if let Some(cost) = self.extract_verified(node) {
+            return Some(cost);
+        }
+        // Rare (a path longer than `MAX_LEGS`): the previous best again,
+        // if its node is still there and its path still comes out.
+        if let Some(prev) = previous.filter(|&p| self.m().tree.contains(p)) {
+            self.extract_verified(prev);
+        }
+        None
+    }
+
+    /// The path to `node` as the best, verified; its cost, or `None` (and
+    /// no best) if it does not come out or the verifier refuses it.
+    fn extract_verified(&mut self, node: NodeId) -> Option<Real> {
+        self.mm().has_best = false;
         self.extract(node)?;
-        let cost = self.problem.verify(&self.m().spare).ok()?;
+        let cost = self.problem.verify(&self.m().best).ok()?;
         let m = self.mm();
-        core::mem::swap(&mut m.best, &mut m.spare);
-        m.has_best = true;
+        (m.has_best, m.best_node) = (true, node);
         Some(cost)
     }
 
-    /// The path from the root to `node` into `spare`.
+    /// The path from the root to `node` into `best`.
     fn extract(&mut self, node: NodeId) -> Option<()> {
         let root = self.m().tree.root()?;
         let start = self.m().tree.get(root)?.state;
         let tau = self.problem.prop.tau;
-        let spare = &mut self.mm().spare;
-        spare.start = start;
-        spare.tau = tau;
-        spare.legs.clear();
+        let best = &mut self.mm().best;
+        best.start = start;
+        best.tau = tau;
+        best.legs.clear();
         // Walk up collecting node ids, then replay the edges forward so the
         // recorded leg end states are exactly the integrated ones.
         let mut chain: heapless::Vec<NodeId, MAX_LEGS> = heapless::Vec::new();
@@ -596,7 +613,7 @@ where
             for seg in m.ctl.iter() {
                 x = propagate_checked(&p.robot, &p.map, &p.prop, &x, &seg.u, seg.steps as u32)
                     .ok()?;
-                m.spare
+                m.best
                     .legs
                     .push(Leg {
                         u: seg.u,
@@ -660,15 +677,17 @@ where
         }
     }
 
-    /// Steer from node state `from` toward `to` into `ctl`; `false` if no
-    /// edge came out.
+    /// Steer from node state `from` toward `to` into `ctl` (both as the
+    /// edge store keeps them, [`EdgeStore::key`], so that a stored edge
+    /// regenerates exactly); `false` if no edge came out.
     fn steer_into_ctl(&mut self, from: &[Real; NX], to: &[Real; NX]) -> bool {
         let p = &self.problem;
         let ctl = &mut self.mem.borrow_mut().ctl;
         ctl.clear();
         self.steer_calls += 1;
         let mut valid = |x: &[Real; NX]| state_valid(&p.robot, &p.map, x);
-        self.steer.steer_valid(from, to, ctl, &mut valid) && !ctl.is_empty()
+        let (from, to) = (E::key(from), E::key(to));
+        self.steer.steer_valid(&from, &to, ctl, &mut valid) && !ctl.is_empty()
     }
 
     fn iterate(&mut self, improved: &mut Option<Real>) -> bool {
