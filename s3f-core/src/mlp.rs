@@ -368,6 +368,10 @@ impl<'a> DenseQ<'a> {
     fn dot(&self, row: &[u8], x: &[i16], small: bool) -> i64 {
         // Integer sums are exact in any order: let the compiler vectorise.
         match self.bits {
+            // A Cortex-M4's DSP kernel: the same wrapping i32 sum, exactly.
+            WeightBits::I8 if cfg!(all(feature = "dsp", target_arch = "arm")) => {
+                crate::mlp_dsp::dot_i8(row, x) as i64
+            }
             WeightBits::I8 => row
                 .iter()
                 .zip(x)

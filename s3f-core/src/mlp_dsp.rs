@@ -5,6 +5,10 @@
 //! product instead of the portable loop's eight or nine (measured on the
 //! emulated chip: `docs/firmware.md`).
 //!
+//! int8 weights (the smallest blobs) take `SXTB16` (two bytes of a word
+//! sign-extended into two 16-bit halves) and `SMLAD` (two 16x16 products
+//! added to a 32-bit sum): four products in two multiply instructions.
+//!
 //! Behind the `dsp` feature, on ARM (an ARMv7E-M core: `thumbv7em-*`).
 //! Exact: every product and the 64-bit sum are the portable kernel's, so
 //! the network's outputs are bit-identical on every target. Inline assembly
@@ -110,6 +114,105 @@ fn dot_i16_dsp(w: &[u8], x: &[i16]) -> i64 {
     acc + dot_i16_portable(wc.remainder(), xc.remainder())
 }
 
+/// Sum of int8 weights times Q12 activations, in i32 (wrapping, as the
+/// portable network's int8 layers sum): over the shorter of the two.
+#[inline]
+pub fn dot_i8(w: &[u8], x: &[i16]) -> i32 {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    {
+        dot_i8_dsp(w, x)
+    }
+    #[cfg(not(all(feature = "dsp", target_arch = "arm")))]
+    {
+        dot_i8_portable(w, x)
+    }
+}
+
+/// The portable int8 kernel: each product in i32, summed wrapping.
+pub fn dot_i8_portable(w: &[u8], x: &[i16]) -> i32 {
+    w.iter().zip(x).fold(0i32, |a, (&w, &xi)| {
+        a.wrapping_add(w as i8 as i32 * xi as i32)
+    })
+}
+
+/// What `SXTB16 r, w` computes: bytes 0 and 2 of `w`, sign-extended, as
+/// the low and high halves (`SXTB16 r, w, ROR #8`: bytes 1 and 3).
+pub fn sxtb16_model(w: u32) -> u32 {
+    let lo = w as u8 as i8 as i16 as u16 as u32;
+    let hi = (w >> 16) as u8 as i8 as i16 as u16 as u32;
+    lo | (hi << 16)
+}
+
+/// What `SMLAD acc, a, b, acc` computes: `acc + a.lo * b.lo + a.hi * b.hi`
+/// with the halves as signed 16-bit values, in 32 bits (wrapping).
+pub fn smlad_model(acc: i32, a: u32, b: u32) -> i32 {
+    let lo = |v: u32| v as u16 as i16 as i32;
+    let hi = |v: u32| (v >> 16) as u16 as i16 as i32;
+    acc.wrapping_add(lo(a).wrapping_mul(lo(b)))
+        .wrapping_add(hi(a).wrapping_mul(hi(b)))
+}
+
+/// The algorithm of the int8 DSP kernel with the models in place of the
+/// instructions: four products a round (weights 0 and 2, then 1 and 3,
+/// against the activations packed to match), then the last up to three
+/// portably.
+pub fn dot_i8_quads_model(w: &[u8], x: &[i16]) -> i32 {
+    let n = w.len().min(x.len());
+    let (w, x) = (&w[..n], &x[..n]);
+    let mut acc = 0i32;
+    let (mut wc, mut xc) = (w.chunks_exact(4), x.chunks_exact(4));
+    for (wq, xq) in (&mut wc).zip(&mut xc) {
+        let word = u32::from_le_bytes([wq[0], wq[1], wq[2], wq[3]]);
+        let (even, odd) = (sxtb16_model(word), sxtb16_model(word.rotate_right(8)));
+        let (x02, x13) = (pair_x(&[xq[0], xq[2]]), pair_x(&[xq[1], xq[3]]));
+        acc = smlad_model(acc, even, x02);
+        acc = smlad_model(acc, odd, x13);
+    }
+    acc.wrapping_add(dot_i8_portable(wc.remainder(), xc.remainder()))
+}
+
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+fn dot_i8_dsp(w: &[u8], x: &[i16]) -> i32 {
+    let n = w.len().min(x.len());
+    let (w, x) = (&w[..n], &x[..n]);
+    let mut acc = 0i32;
+    let (mut wc, mut xc) = (w.chunks_exact(4), x.chunks_exact(4));
+    for (wq, xq) in (&mut wc).zip(&mut xc) {
+        // SAFETY: `wq` holds 4 bytes and `xq` 4 i16 (8 bytes); unaligned
+        // word loads are allowed on ARMv7E-M (one LDR each).
+        let (wv, x01, x23) = unsafe {
+            let px = xq.as_ptr() as *const u32;
+            (
+                (wq.as_ptr() as *const u32).read_unaligned(),
+                px.read_unaligned(),
+                px.add(1).read_unaligned(),
+            )
+        };
+        // SAFETY: register arithmetic only (no memory, no stack; SMLAD
+        // sets only the Q flag, which nothing here reads).
+        unsafe {
+            core::arch::asm!(
+                "sxtb16 {e}, {w}",
+                "sxtb16 {o}, {w}, ror #8",
+                "pkhbt {a}, {x01}, {x23}, lsl #16",
+                "pkhtb {b}, {x23}, {x01}, asr #16",
+                "smlad {acc}, {e}, {a}, {acc}",
+                "smlad {acc}, {o}, {b}, {acc}",
+                acc = inout(reg) acc,
+                w = in(reg) wv,
+                x01 = in(reg) x01,
+                x23 = in(reg) x23,
+                e = out(reg) _,
+                o = out(reg) _,
+                a = out(reg) _,
+                b = out(reg) _,
+                options(pure, nomem, nostack),
+            );
+        }
+    }
+    acc.wrapping_add(dot_i8_portable(wc.remainder(), xc.remainder()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -139,6 +242,33 @@ mod tests {
         assert_eq!(
             smlald_model(0, 0xffff_8000, 0x7fff_8000),
             (1 << 30) - 0x7fff
+        );
+    }
+
+    #[test]
+    fn the_int8_kernel_is_the_portable_one_bit_for_bit() {
+        let mut rng = Rng::new(19);
+        for n in [0usize, 1, 3, 4, 5, 8, 18, 64, 255, 256, 512] {
+            for scale in [0.3f32, 1.0, 8.0] {
+                let w: Vec<u8> = (0..n)
+                    .map(|_| (rng.normal() * 60.0).clamp(-128.0, 127.0) as i8 as u8)
+                    .collect();
+                let x: Vec<i16> = (0..n)
+                    .map(|_| (rng.normal() * scale * 4096.0).clamp(-32768.0, 32767.0) as i16)
+                    .collect();
+                let want = dot_i8_portable(&w, &x);
+                assert_eq!(dot_i8_quads_model(&w, &x), want, "n {n}");
+                assert_eq!(dot_i8(&w, &x), want, "n {n}");
+            }
+        }
+        // The extremes, and a sum that wraps the same way in both.
+        let w = [0x80u8; 512];
+        let x = [i16::MIN; 512];
+        assert_eq!(dot_i8_quads_model(&w, &x), dot_i8_portable(&w, &x));
+        assert_eq!(sxtb16_model(0x80ff_7f01), 0xffff_0001);
+        assert_eq!(
+            smlad_model(i32::MAX, 0x0001_0001, 0x0001_0001),
+            i32::MIN + 1
         );
     }
 }
