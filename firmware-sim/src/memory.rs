@@ -1,8 +1,9 @@
 //! The firmware's memory, per robot: the exact planner and steering types
 //! the Cortex-M4F firmware (`firmware-sim/mcu`) places in its statics, the
 //! budget they must fit (a 1024-node S3F-RRT* with its steering scratch and
-//! stack in 192 KiB for the car and the trailer, of the 256 KiB of an
-//! nRF52840), and a table of what each part takes.
+//! stack in 192 KiB for the car and the trailer, 224 KiB for the
+//! quadrotor, of the 256 KiB of an nRF52840), and a table of what each
+//! part takes.
 //!
 //! Why here: the firmware binary, the host tests that fly the loop with
 //! it and the test that checks the budget use the same declarations (and
@@ -12,10 +13,10 @@
 use crate::boot::Armed;
 use crate::replan::Lent;
 use core::cell::RefCell;
-use s3f_core::edge::{Controls, RegenPool};
+use s3f_core::edge::{Controls, Endpoint, Exact, RegenPool, Q11};
 use s3f_core::planner::{Problem, RrtStarSettings, StarMemory, StarNode, SteerRrtStar};
 use s3f_core::policy::MlpPolicy;
-use s3f_core::robot::{Dubins, Dynamics, Trailer};
+use s3f_core::robot::{Dubins, Dynamics, Quadrotor, Trailer};
 use s3f_core::spatial::SpatialIndex;
 use s3f_core::steer::refine::RefineWork;
 use s3f_core::steer::{PolicySteer, SteerSettings, SteerWork};
@@ -31,6 +32,14 @@ pub const NODES: usize = 1024;
 /// the map and the firmware's own statics).
 pub const BUDGET_2D: usize = 192 * 1024;
 
+/// The same for the quadrotor (12 states): 224 KiB.
+pub const BUDGET_QUADROTOR: usize = 224 * 1024;
+
+/// Steps a firmware rollout holds: the planner's cap on a steering call
+/// ([`SteerSettings::PLANNER_STEPS`]), so that the steering scratch holds
+/// 80 steps, not 512 (the quadrotor's takes 10.6 KB instead of 67.6 KB).
+pub const STEPS: usize = SteerSettings::PLANNER_STEPS as usize;
+
 /// Stack the firmware reserves for the planner's call chain: the
 /// high-water mark measured by stack painting on the emulated chip
 /// (`firmware-sim/mcu` logs it and faults when it is exceeded), rounded up.
@@ -43,21 +52,35 @@ pub const BOOT_CHECK_INPUT: [i16; 6] = [4096, -2048, 1000, 3000, -4000, 123];
 /// runs the DSP kernel and must agree bit for bit.
 pub const BOOT_CHECK_OUTPUT: [i16; 2] = [-4486, -1454];
 
+/// The rollouts' scratch memory of the firmware's steering, [`STEPS`]
+/// steps long.
+pub type FwWork<const NX: usize, const NU: usize> = SteerWork<NX, NU, STEPS>;
+
+/// The forward pass the firmware checks at boot on the flashed
+/// `models/quadrotor-fixed.s3f` (int8 weights; normalised Q12 inputs)...
+pub const QUADROTOR_BOOT_CHECK_INPUT: [i16; 18] = [
+    4096, -2048, 1000, 3000, -4000, 123, 0, 2500, -1500, 800, -800, 64, 4096, 0, -300, 300, 1200,
+    -2200,
+];
+/// ...and its outputs (Q12), from the portable kernel on the host.
+pub const QUADROTOR_BOOT_CHECK_OUTPUT: [i16; 4] = [-327, -5947, -6260, 464];
+
 /// S3F's steering as the firmware holds it: `PolicySteer` over the
 /// fixed-point policy, unrefined, its rollouts' scratch [`Lent`] from
 /// [`Onboard`] (so the steering function itself is a few hundred bytes,
 /// and no refinement scratch is held).
 pub type FwSteer<'m, D, const NX: usize, const NU: usize> =
-    PolicySteer<D, MlpPolicy<'m, 'static, D>, NX, NU, Lent<'m, SteerWork<NX, NU>>>;
+    PolicySteer<D, MlpPolicy<'m, 'static, D>, NX, NU, Lent<'m, FwWork<NX, NU>>, STEPS>;
 
 /// The planner's large state: the tree of `NODES` nodes, its edges kept
-/// as what regenerates them, the index, the paths and two edges' controls.
-pub type FwMemory<const NX: usize, const NU: usize> =
-    StarMemory<NX, NU, NODES, RegenPool<NX, NODES>>;
+/// as what regenerates them (their endpoints in the form `K`), the index,
+/// the best path and two edges' controls.
+pub type FwMemory<const NX: usize, const NU: usize, K = Exact<NX>> =
+    StarMemory<NX, NU, NODES, RegenPool<NX, NODES, K>>;
 
 /// The firmware's S3F-RRT* over memory lent from [`Onboard`], on a map of
 /// lifetime `'a`.
-pub type FwPlanner<'a, 'm, D, const NX: usize, const NU: usize> = SteerRrtStar<
+pub type FwPlanner<'a, 'm, D, const NX: usize, const NU: usize, K = Exact<NX>> = SteerRrtStar<
     'a,
     D,
     FwSteer<'m, D, NX, NU>,
@@ -65,8 +88,8 @@ pub type FwPlanner<'a, 'm, D, const NX: usize, const NU: usize> = SteerRrtStar<
     NU,
     NODES,
     0,
-    RegenPool<NX, NODES>,
-    Lent<'m, FwMemory<NX, NU>>,
+    RegenPool<NX, NODES, K>,
+    Lent<'m, FwMemory<NX, NU, K>>,
 >;
 
 /// The car's memory.
@@ -77,20 +100,25 @@ pub type CarPlanner<'a, 'm> = FwPlanner<'a, 'm, Dubins, 4, 2>;
 pub type TrailerMemory = FwMemory<5, 2>;
 /// The trailer's planner.
 pub type TrailerPlanner<'a, 'm> = FwPlanner<'a, 'm, Trailer, 5, 2>;
+/// The quadrotor's memory: its edges' endpoints in 16 bits a coordinate
+/// ([`Q11`]: 52-byte edges instead of 100), for the 12 states to fit.
+pub type QuadrotorMemory = FwMemory<12, 4, Q11<12>>;
+/// The quadrotor's planner.
+pub type QuadrotorPlanner<'a, 'm> = FwPlanner<'a, 'm, Quadrotor, 12, 4, Q11<12>>;
 
 /// Everything large the onboard planning holds, in cells: the loop's
 /// planner borrows them ([`Lent`]) for as long as it lives, and a replan
 /// (which drops the planner first) borrows them again. `const`, so that a
 /// firmware places it in a static initialised at compile time: nothing of
 /// its size is ever built on the stack.
-pub struct Onboard<const NX: usize, const NU: usize> {
+pub struct Onboard<const NX: usize, const NU: usize, K = Exact<NX>> {
     /// The planner's memory.
-    pub planner: RefCell<FwMemory<NX, NU>>,
+    pub planner: RefCell<FwMemory<NX, NU, K>>,
     /// The rollouts' scratch.
-    pub steer: RefCell<SteerWork<NX, NU>>,
+    pub steer: RefCell<FwWork<NX, NU>>,
 }
 
-impl<const NX: usize, const NU: usize> Onboard<NX, NU> {
+impl<const NX: usize, const NU: usize, K> Onboard<NX, NU, K> {
     /// Empty memory.
     pub const fn new() -> Self {
         Self {
@@ -100,7 +128,7 @@ impl<const NX: usize, const NU: usize> Onboard<NX, NU> {
     }
 }
 
-impl<const NX: usize, const NU: usize> Default for Onboard<NX, NU> {
+impl<const NX: usize, const NU: usize, K> Default for Onboard<NX, NU, K> {
     fn default() -> Self {
         Self::new()
     }
@@ -109,13 +137,17 @@ impl<const NX: usize, const NU: usize> Default for Onboard<NX, NU> {
 /// The firmware's planner for `problem`: S3F-RRT* steered by the armed
 /// model under `steer`, in `memory` (refused while another planner holds
 /// it: drop that one first).
-pub fn planner<'a, 'm, D: Dynamics<NX, NU> + Copy, const NX: usize, const NU: usize>(
+pub fn planner<'a, 'm, D, K, const NX: usize, const NU: usize>(
     armed: &'m Armed<D>,
     problem: Problem<'a, D, NX, NU>,
     steer: SteerSettings,
     settings: RrtStarSettings,
-    memory: &'m Onboard<NX, NU>,
-) -> Result<FwPlanner<'a, 'm, D, NX, NU>, Error> {
+    memory: &'m Onboard<NX, NU, K>,
+) -> Result<FwPlanner<'a, 'm, D, NX, NU, K>, Error>
+where
+    D: Dynamics<NX, NU> + Copy,
+    K: Endpoint<NX>,
+{
     let steer = armed.steer_in(steer, Lent::new(&memory.steer)?)?;
     SteerRrtStar::with_memory(problem, steer, settings, Lent::new(&memory.planner)?)
 }
@@ -133,7 +165,7 @@ pub struct MemoryTable {
     pub index: usize,
     /// Two edges' controls (the one steered, the best of an iteration).
     pub edge_buffers: usize,
-    /// The best path and the candidate extracted beside it.
+    /// The best path (a candidate is extracted in its place).
     pub paths: usize,
     /// The planner's memory (the parts above).
     pub memory: usize,
@@ -158,20 +190,22 @@ pub struct MemoryTable {
 
 impl MemoryTable {
     /// The table of robot `D` under the firmware's types.
-    pub fn of<D: Dynamics<NX, NU> + 'static, const NX: usize, const NU: usize>(
-        budget: usize,
-    ) -> Self {
+    pub fn of<D, K, const NX: usize, const NU: usize>(budget: usize) -> Self
+    where
+        D: Dynamics<NX, NU> + 'static,
+        K: Endpoint<NX> + 'static,
+    {
         use core::mem::size_of;
-        let memory = size_of::<FwMemory<NX, NU>>();
-        let planner = size_of::<FwPlanner<'static, 'static, D, NX, NU>>();
-        let steering_scratch = size_of::<SteerWork<NX, NU>>();
+        let memory = size_of::<FwMemory<NX, NU, K>>();
+        let planner = size_of::<FwPlanner<'static, 'static, D, NX, NU, K>>();
+        let steering_scratch = size_of::<FwWork<NX, NU>>();
         Self {
             robot: D::NAME,
             tree: size_of::<Tree<StarNode<NX>, NODES>>(),
-            edges: size_of::<RegenPool<NX, NODES>>(),
+            edges: size_of::<RegenPool<NX, NODES, K>>(),
             index: size_of::<SpatialIndex<NODES>>(),
             edge_buffers: 2 * size_of::<Controls<NU>>(),
-            paths: 2 * size_of::<Path<NX, NU, MAX_LEGS>>(),
+            paths: size_of::<Path<NX, NU, MAX_LEGS>>(),
             memory,
             planner,
             steer: size_of::<FwSteer<'static, D, NX, NU>>(),
@@ -185,10 +219,11 @@ impl MemoryTable {
     }
 
     /// The tables of the robots the firmware plans for.
-    pub fn all() -> [Self; 2] {
+    pub fn all() -> [Self; 3] {
         [
-            Self::of::<Dubins, 4, 2>(BUDGET_2D),
-            Self::of::<Trailer, 5, 2>(BUDGET_2D),
+            Self::of::<Dubins, Exact<4>, 4, 2>(BUDGET_2D),
+            Self::of::<Trailer, Exact<5>, 5, 2>(BUDGET_2D),
+            Self::of::<Quadrotor, Q11<12>, 12, 4>(BUDGET_QUADROTOR),
         ]
     }
 
@@ -212,6 +247,22 @@ mod tests {
         let mut y = [0i16; 2];
         m.mlp_q.forward(&BOOT_CHECK_INPUT, &mut y).unwrap();
         assert_eq!(y, BOOT_CHECK_OUTPUT);
+    }
+
+    #[test]
+    fn the_quadrotor_boot_check_is_the_portable_kernels_forward_pass() {
+        #[repr(C, align(4))]
+        struct Flash<T: ?Sized>(T);
+        static BLOB: &Flash<[u8]> = &Flash(*include_bytes!("../../models/quadrotor-fixed.s3f"));
+        let m = s3f_core::policy::load_model::<Quadrotor, 12, 4>(&BLOB.0).unwrap();
+        assert!(m.mlp.is_none(), "the firmware's blob is fixed-point only");
+        assert_eq!(m.header.q_bits, 8, "int8 weights: 256 KiB of flash");
+        assert!(BLOB.0.len() <= 256 * 1024, "{} bytes", BLOB.0.len());
+        let mut y = [0i16; 4];
+        m.mlp_q
+            .forward(&QUADROTOR_BOOT_CHECK_INPUT, &mut y)
+            .unwrap();
+        assert_eq!(y, QUADROTOR_BOOT_CHECK_OUTPUT);
     }
 
     #[test]
