@@ -9,10 +9,15 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 /// The BARN grid planned on (its reference path crosses from the left edge
-/// to the right edge): 5 for the car, 0 for the trailer; `S3F_MCU_GRID=<i>`
-/// picks another at build time.
+/// to the right edge): 5 for the car, 0 for the trailer, 97 for the
+/// quadrotor; `S3F_MCU_GRID=<i>` picks another at build time.
 const GRID: usize = 5;
 const GRID_TRAILER: usize = 0;
+const GRID_QUADROTOR: usize = 97;
+/// The quadrotor flies the host missions' crossing (`tests/tests/
+/// firmware_scenarios.rs`): the middle row, from column 2 to column 27,
+/// hovering at 1.5 m over the grid's extruded obstacles.
+const QUADROTOR_CELLS: ((usize, usize), (usize, usize)) = ((15, 2), (15, 27));
 /// Columns the robot starts and ends inside the grid's edges (beyond the
 /// grid counts as an obstacle): the car one, so that its disc is not 2 cm
 /// from the edge while the noisy onboard plant holds it at rest; the
@@ -30,9 +35,11 @@ fn main() {
 
     println!("cargo:rerun-if-env-changed=S3F_MCU_GRID");
     let trailer = env::var_os("CARGO_FEATURE_TRAILER").is_some();
+    let quadrotor = env::var_os("CARGO_FEATURE_QUADROTOR").is_some();
     let grid = match env::var("S3F_MCU_GRID") {
         Ok(v) => v.parse().expect("S3F_MCU_GRID: a BARN grid index"),
         Err(_) if trailer => GRID_TRAILER,
+        Err(_) if quadrotor => GRID_QUADROTOR,
         Err(_) => GRID,
     };
     let margin = if trailer { TRAILER_MARGIN } else { CAR_MARGIN };
@@ -42,15 +49,28 @@ fn main() {
     // The reference path's first cell `margin` columns in from the left
     // edge, and its last `margin` columns in from the right: free cells.
     let inside = |&&(_, c): &&(usize, usize)| c >= margin && c + margin < 30;
-    let first = *path
-        .iter()
-        .find(inside)
-        .expect("a path cell inside the margin");
-    let last = *path
-        .iter()
-        .rev()
-        .find(inside)
-        .expect("a path cell inside the margin");
+    let (first, last) = if quadrotor {
+        let (a, b) = QUADROTOR_CELLS;
+        for (r, c) in [a, b] {
+            assert_eq!(
+                cells[r * 30 + c],
+                0,
+                "grid {grid}: cell ({r}, {c}) is not free"
+            );
+        }
+        (a, b)
+    } else {
+        let first = *path
+            .iter()
+            .find(inside)
+            .expect("a path cell inside the margin");
+        let last = *path
+            .iter()
+            .rev()
+            .find(inside)
+            .expect("a path cell inside the margin");
+        (first, last)
+    };
 
     let mut src = String::new();
     writeln!(
@@ -71,13 +91,13 @@ fn main() {
     .unwrap();
     writeln!(
         src,
-        "/// (row, col) of the reference path's first cell {margin} columns in from the left edge."
+        "/// (row, col) of the start: the reference path's first cell {margin} columns in from the left edge (the quadrotor: its missions' start)."
     )
     .unwrap();
     writeln!(src, "pub const START_CELL: (usize, usize) = {first:?};").unwrap();
     writeln!(
         src,
-        "/// (row, col) of the reference path's last cell {margin} columns in from the right edge."
+        "/// (row, col) of the goal: the reference path's last cell {margin} columns in from the right edge (the quadrotor: its missions' goal)."
     )
     .unwrap();
     writeln!(src, "pub const GOAL_CELL: (usize, usize) = {last:?};").unwrap();

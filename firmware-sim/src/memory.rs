@@ -45,6 +45,10 @@ pub const STEPS: usize = SteerSettings::PLANNER_STEPS as usize;
 /// (`firmware-sim/mcu` logs it and faults when it is exceeded), rounded up.
 pub const STACK_RESERVE: usize = 28 * 1024;
 
+/// The quadrotor's stack reserve: its 12-state rollouts, safety filter
+/// and tracker go deeper (measured the same way).
+pub const STACK_RESERVE_QUADROTOR: usize = 36 * 1024;
+
 /// The forward pass the firmware checks at boot (normalised Q12 inputs)
 /// on the flashed `models/dubins-fixed.s3f`...
 pub const BOOT_CHECK_INPUT: [i16; 6] = [4096, -2048, 1000, 3000, -4000, 123];
@@ -180,7 +184,7 @@ pub struct MemoryTable {
     pub refinement_scratch: usize,
     /// What refinement's scratch would take if configured.
     pub refine_work: usize,
-    /// Stack reserved ([`STACK_RESERVE`]).
+    /// Stack reserved ([`STACK_RESERVE`], [`STACK_RESERVE_QUADROTOR`]).
     pub stack: usize,
     /// What must fit the budget: memory, planner, steering scratch, stack.
     pub total: usize,
@@ -189,8 +193,9 @@ pub struct MemoryTable {
 }
 
 impl MemoryTable {
-    /// The table of robot `D` under the firmware's types.
-    pub fn of<D, K, const NX: usize, const NU: usize>(budget: usize) -> Self
+    /// The table of robot `D` under the firmware's types, with `stack`
+    /// reserved.
+    pub fn of<D, K, const NX: usize, const NU: usize>(budget: usize, stack: usize) -> Self
     where
         D: Dynamics<NX, NU> + 'static,
         K: Endpoint<NX> + 'static,
@@ -212,8 +217,8 @@ impl MemoryTable {
             steering_scratch,
             refinement_scratch: 0,
             refine_work: size_of::<RefineWork<NX, NU>>(),
-            stack: STACK_RESERVE,
-            total: memory + planner + steering_scratch + STACK_RESERVE,
+            stack,
+            total: memory + planner + steering_scratch + stack,
             budget,
         }
     }
@@ -221,9 +226,9 @@ impl MemoryTable {
     /// The tables of the robots the firmware plans for.
     pub fn all() -> [Self; 3] {
         [
-            Self::of::<Dubins, Exact<4>, 4, 2>(BUDGET_2D),
-            Self::of::<Trailer, Exact<5>, 5, 2>(BUDGET_2D),
-            Self::of::<Quadrotor, Q11<12>, 12, 4>(BUDGET_QUADROTOR),
+            Self::of::<Dubins, Exact<4>, 4, 2>(BUDGET_2D, STACK_RESERVE),
+            Self::of::<Trailer, Exact<5>, 5, 2>(BUDGET_2D, STACK_RESERVE),
+            Self::of::<Quadrotor, Q11<12>, 12, 4>(BUDGET_QUADROTOR, STACK_RESERVE_QUADROTOR),
         ]
     }
 

@@ -1,6 +1,7 @@
 //! The s3f firmware for a Cortex-M4F with the budget of an nRF52840 (1 MiB
 //! flash, 256 KiB RAM; `memory.x`): boot the flashed fixed-point model of
-//! the car (default) or of the trailer (feature `trailer`) with
+//! the car (default), the trailer (feature `trailer`) or the quadrotor
+//! (feature `quadrotor`) with
 //! `firmware_sim::boot::arm` (CRC, robot, sizes, control period), then run
 //! the same onboard loop the host tests fly (`firmware_sim::Firmware`,
 //! `no_std`, no allocator): plan across a real BARN grid with S3F-RRT*
@@ -48,9 +49,13 @@ use static_cell::{ConstStaticCell, StaticCell};
 #[repr(C, align(4))]
 struct Aligned<T: ?Sized>(T);
 
+#[cfg(all(feature = "trailer", feature = "quadrotor"))]
+compile_error!("features `trailer` and `quadrotor` each pick the robot: enable one");
+
 /// The robot flashed: its dynamics and model blob.
-#[cfg(not(feature = "trailer"))]
+#[cfg(not(any(feature = "trailer", feature = "quadrotor")))]
 mod robot {
+    pub use s3f_core::edge::Exact as Endpoint;
     pub use s3f_core::robot::Dubins as Robot;
     /// States and controls.
     pub const NX: usize = 4;
@@ -62,15 +67,23 @@ mod robot {
     /// solution.
     pub const REFINE_TICKS: u32 = 100;
     /// The forward pass checked at boot against the host's.
-    pub const BOOT_CHECK: Option<(&[i16], [i16; 2])> = Some((
+    pub const BOOT_CHECK: Option<(&[i16], &[i16])> = Some((
         &firmware_sim::memory::BOOT_CHECK_INPUT,
-        firmware_sim::memory::BOOT_CHECK_OUTPUT,
+        &firmware_sim::memory::BOOT_CHECK_OUTPUT,
     ));
+    /// The RAM budget of its planning, and its stack's part.
+    pub const BUDGET: usize = firmware_sim::memory::BUDGET_2D;
+    pub const STACK_RESERVE: usize = firmware_sim::memory::STACK_RESERVE;
+    /// The loop's settings for this robot.
+    pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
+        base
+    }
 }
 
 /// The robot flashed: its dynamics and model blob.
 #[cfg(feature = "trailer")]
 mod robot {
+    pub use s3f_core::edge::Exact as Endpoint;
     pub use s3f_core::robot::Trailer as Robot;
     /// States and controls.
     pub const NX: usize = 5;
@@ -82,10 +95,54 @@ mod robot {
     /// solution.
     pub const REFINE_TICKS: u32 = 20;
     /// No host forward pass is recorded for the trailer's blob.
-    pub const BOOT_CHECK: Option<(&[i16], [i16; 2])> = None;
+    pub const BOOT_CHECK: Option<(&[i16], &[i16])> = None;
+    /// The RAM budget of its planning, and its stack's part.
+    pub const BUDGET: usize = firmware_sim::memory::BUDGET_2D;
+    pub const STACK_RESERVE: usize = firmware_sim::memory::STACK_RESERVE;
+    /// The loop's settings for this robot.
+    pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
+        base
+    }
 }
 
-use robot::{Robot, BLOB, NU, NX, REFINE_TICKS};
+/// The robot flashed: its dynamics and model blob.
+#[cfg(feature = "quadrotor")]
+mod robot {
+    /// Edges' endpoints in 16 bits a coordinate: 12 states fit 224 KiB.
+    pub use s3f_core::edge::Q11 as Endpoint;
+    pub use s3f_core::robot::Quadrotor as Robot;
+    /// States and controls.
+    pub const NX: usize = 12;
+    pub const NU: usize = 4;
+    /// The stripped fixed-point quadrotor model (int8 weights: `s3f
+    /// requantize --bits 8`, then `s3f strip`), in flash.
+    pub static BLOB: &super::Aligned<[u8]> =
+        &super::Aligned(*include_bytes!("../../../models/quadrotor-fixed.s3f"));
+    /// Ticks (one planner iteration each) spent improving after the first
+    /// solution.
+    pub const REFINE_TICKS: u32 = 20;
+    /// The forward pass checked at boot against the host's.
+    pub const BOOT_CHECK: Option<(&[i16], &[i16])> = Some((
+        &firmware_sim::memory::QUADROTOR_BOOT_CHECK_INPUT,
+        &firmware_sim::memory::QUADROTOR_BOOT_CHECK_OUTPUT,
+    ));
+    /// The RAM budget of its planning, and its stack's part.
+    pub const BUDGET: usize = firmware_sim::memory::BUDGET_QUADROTOR;
+    pub const STACK_RESERVE: usize = firmware_sim::memory::STACK_RESERVE_QUADROTOR;
+    /// The loop's settings for this robot: the host missions' (its recovery
+    /// law needs room to stop out of a banked turn: a wider margin, and it
+    /// stops where the plan is near hover when it can).
+    pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
+        firmware_sim::FirmwareSettings {
+            restart_ticks: 150,
+            margin: 0.2,
+            slow: 0.5,
+            ..base
+        }
+    }
+}
+
+use robot::{Endpoint, Robot, BLOB, NU, NX, REFINE_TICKS};
 
 /// Ticks the robot may wait for a plan (one planner iteration per tick).
 const MAX_PLAN_TICKS: u32 = 2000;
@@ -101,7 +158,8 @@ static ARMED: StaticCell<Armed<Robot>> = StaticCell::new();
 // The large state is initialised at compile time and lent to each planner
 // the loop builds and to the steering: nothing of its size is ever built
 // on the stack.
-static ONBOARD: ConstStaticCell<Onboard<NX, NU>> = ConstStaticCell::new(Onboard::new());
+static ONBOARD: ConstStaticCell<Onboard<NX, NU, Endpoint<NX>>> =
+    ConstStaticCell::new(Onboard::new());
 
 /// The chip's time for the loop's deadline accounting: SysTick ticks as
 /// instructions (`measure::calibrate`), at [`MHZ`].
@@ -149,7 +207,7 @@ fn run() -> Result<(), Fault> {
     let armed: &'static Armed<Robot> = ARMED.init(boot::arm(&BLOB.0, robot, prop, true)?);
     let model = &armed.model;
     boot_check(model)?;
-    let onboard: &'static Onboard<NX, NU> = ONBOARD.take();
+    let onboard: &'static Onboard<NX, NU, Endpoint<NX>> = ONBOARD.take();
     let settings = |seed| RrtStarSettings {
         seed,
         goal_bias: 0.1,
@@ -198,7 +256,7 @@ fn run() -> Result<(), Fault> {
     {
         let scratch = Lent::new(&onboard.steer).map_err(Fault::Policy)?;
         let mut steer = armed
-            .steer_in::<_, NX, NU>(steer_settings, scratch)
+            .steer_in::<_, NX, NU, { memory::STEPS }>(steer_settings, scratch)
             .map_err(Fault::Policy)?;
         let start = problem.start;
         let targets: [[Real; NX]; 5] = core::array::from_fn(|i| {
@@ -214,7 +272,8 @@ fn run() -> Result<(), Fault> {
     }
     speed::transcendentals(ipt);
 
-    let table = memory::MemoryTable::of::<Robot, NX, NU>(memory::BUDGET_2D);
+    let table =
+        memory::MemoryTable::of::<Robot, Endpoint<NX>, NX, NU>(robot::BUDGET, robot::STACK_RESERVE);
     hprintln!(
         "memory: planner memory {} B (tree {}, edges {}, index {}, paths {}, edge buffers {}), planner {} B, steering scratch {} B; stack so far {} B",
         table.memory,
@@ -234,13 +293,13 @@ fn run() -> Result<(), Fault> {
     let make = |p: Problem<'static, Robot, NX, NU>, n: u64| {
         memory::planner(armed, p, steer_settings, settings(n), onboard)
     };
-    let loop_settings = FirmwareSettings {
+    let loop_settings = robot::loop_settings(FirmwareSettings {
         iterations_per_tick: 1,
         deadline_us: 40_000,
         refine_ticks: REFINE_TICKS,
         max_plan_ticks: MAX_PLAN_TICKS,
         ..FirmwareSettings::default()
-    };
+    });
     let mut fw =
         Firmware::new(problem, Rebuild::new(make), loop_settings).map_err(Fault::Problem)?;
     // The onboard plant model: the robot's dynamics with seeded process
@@ -258,6 +317,9 @@ fn run() -> Result<(), Fault> {
     let clock = ChipClock { ipt };
     let (mut planner_us, mut planning_iterations) = (0u64, 0u64);
     let mut plans = 0;
+    // Steer calls of the planners built so far (a replan builds another,
+    // whose count starts again), and of the current one.
+    let (mut steer_calls_before, mut steer_calls_now) = (0u64, 0u64);
     // The ticks that only track (no planner work): their count, total and
     // worst work.
     let (mut tracking_ticks, mut tracking_us, mut tracking_worst) = (0u64, 0u64, 0u64);
@@ -265,6 +327,11 @@ fn run() -> Result<(), Fault> {
         let r = fw.tick(&mut plant, &clock);
         planner_us += r.planner_us;
         planning_iterations += r.iterations as u64;
+        let calls = fw.planner().get().map_or(0, |p| p.steer_calls());
+        if calls < steer_calls_now {
+            steer_calls_before += steer_calls_now;
+        }
+        steer_calls_now = calls;
         if r.phase == Phase::Executing && r.iterations == 0 {
             tracking_ticks += 1;
             tracking_us += r.work_us;
@@ -291,7 +358,7 @@ fn run() -> Result<(), Fault> {
         }
     }
     let s = *fw.stats();
-    let steer_calls = fw.planner().get().map_or(0, |p| p.steer_calls());
+    let steer_calls = steer_calls_before + steer_calls_now;
     let instructions = planner_us * MHZ;
     hprintln!(
         "loop: {:?} after {} ticks ({:.2} s); {} plans, {} replans (tracking {}, map {}, goal {}), {} restarts; {} overruns of the {} us deadline, worst tick {} us at {} MHz",
@@ -345,40 +412,52 @@ fn run() -> Result<(), Fault> {
     hprintln!(
         "memory: stack high-water {} B (reserve {} B, room {} B)",
         stack,
-        memory::STACK_RESERVE,
+        robot::STACK_RESERVE,
         measure::stack_room()
     );
-    if stack > memory::STACK_RESERVE {
+    if stack > robot::STACK_RESERVE {
         return Err(Fault::Stack { bytes: stack });
     }
     Ok(())
 }
 
-/// The DSP kernel against the portable one on the chip: every row of the
-/// model's 256 x 256 layer times a fixed activation vector, and a forward
-/// pass whose outputs the host computed (`memory::BOOT_CHECK_OUTPUT`).
+/// The DSP kernel against the portable one on the chip, for the blob's
+/// weight width (int16 or int8): every row of the model's second layer
+/// (256 x 256) times a fixed activation vector, and a forward pass whose
+/// outputs the host computed (`memory::BOOT_CHECK_OUTPUT`).
 fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
     use s3f_core::mlp::{DenseQ, WeightBits};
-    use s3f_core::mlp_dsp::{dot_i16, dot_i16_portable};
+    use s3f_core::mlp_dsp::{dot_i16, dot_i16_portable, dot_i8, dot_i8_portable};
     let w = &model.header.widths;
     let (n0, n1) = (w[0] as usize, w[1] as usize);
-    let first = DenseQ::byte_len(n0, n1, WeightBits::I16);
+    let bits = WeightBits::from_bits(model.header.q_bits).ok_or(Fault::Kernel)?;
+    let first = DenseQ::byte_len(n0, n1, bits);
+    let row_bytes = bits.bytes() * n1;
     let rows = model
         .header
         .q_weights
-        .get(first..first + 2 * n1 * n1)
+        .get(first..first + row_bytes * n1)
         .ok_or(Fault::Kernel)?;
     let x: [i16; 256] = core::array::from_fn(|i| ((i as i32 * 613) % 8191 - 4095) as i16);
     let x = x.get(..n1).ok_or(Fault::Kernel)?;
-    for row in rows.chunks_exact(2 * n1) {
-        if dot_i16(row, x) != dot_i16_portable(row, x) {
+    for row in rows.chunks_exact(row_bytes) {
+        let same = match bits {
+            WeightBits::I16 => dot_i16(row, x) == dot_i16_portable(row, x),
+            WeightBits::I8 => dot_i8(row, x) == dot_i8_portable(row, x),
+        };
+        if !same {
             return Err(Fault::Kernel);
         }
     }
-    hprintln!("boot: DSP kernel = portable kernel on {} rows", n1);
+    hprintln!(
+        "boot: DSP kernel = portable kernel on {} rows (int{})",
+        n1,
+        bits.bits()
+    );
     if let Some((input, want)) = robot::BOOT_CHECK {
-        let mut y = [0i16; 2];
-        model.mlp_q.forward(input, &mut y).map_err(Fault::Policy)?;
+        let mut y = [0i16; 8];
+        let y = y.get_mut(..want.len()).ok_or(Fault::Kernel)?;
+        model.mlp_q.forward(input, y).map_err(Fault::Policy)?;
         if y != want {
             return Err(Fault::Kernel);
         }
