@@ -505,3 +505,66 @@ impl<const NX: usize, const NU: usize, const E: usize, K: Endpoint<NX>> EdgeStor
             .map_or(0, |e| e.steps as u32)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A steering function whose controls depend on every bit of its
+    /// endpoints, counting its calls.
+    struct Exacting(u32);
+
+    impl Steer<2, 1> for Exacting {
+        fn steer(&mut self, from: &[Real; 2], to: &[Real; 2], out: &mut Controls<1>) -> bool {
+            self.0 += 1;
+            out.clear();
+            let u = from[0] * 3.0 - from[1] + to[0] * 0.5 + to[1];
+            out.push(Segment { u: [u], steps: 3 }).is_ok()
+        }
+    }
+
+    #[test]
+    fn q11_keeps_a_state_within_a_quarter_step_and_is_idempotent() {
+        let x = [1.234_567, -4.999_9];
+        let k = <RegenPool<2, 4, Q11<2>> as EdgeStore<2, 1>>::key(&x);
+        for i in 0..2 {
+            assert!((k[i] - x[i]).abs() <= 0.5 / 2048.0, "{k:?}");
+        }
+        assert_eq!(Q11::<2>::pack(&k).unpack(), k);
+        // Saturated outside [-16, 16), and NaN to 0.
+        assert_eq!(
+            Q11::<2>::pack(&[40.0, Real::NAN]).unpack(),
+            [32767.0 / 2048.0, 0.0]
+        );
+        // The exact store's key is the state itself.
+        assert_eq!(<RegenPool<2, 4> as EdgeStore<2, 1>>::key(&x), x);
+    }
+
+    #[test]
+    fn a_q11_edge_regenerates_exactly_when_steered_between_keys() {
+        type Pool = RegenPool<2, 4, Q11<2>>;
+        let (from, to) = ([0.123_456, 2.5], [-3.333_33, 0.777_77]);
+        let (kf, kt) = (
+            <Pool as EdgeStore<2, 1>>::key(&from),
+            <Pool as EdgeStore<2, 1>>::key(&to),
+        );
+        let mut steer = Exacting(0);
+        let mut c = Controls::new();
+        assert!(steer.steer(&kf, &kt, &mut c));
+        let mut pool = Pool::new();
+        let h = EdgeStore::<2, 1>::store(&mut pool, &from, &to, &c).unwrap();
+        let mut again = Controls::new();
+        assert!(pool.controls(h, &mut steer, &mut |_| true, &mut again));
+        assert_eq!(again, c);
+        assert_eq!(EdgeStore::<2, 1>::steps(&pool, h), 3);
+        // Steered between the unrounded states, the controls differ: the
+        // checksum tells.
+        let mut raw = Controls::new();
+        assert!(steer.steer(&from, &to, &mut raw));
+        assert_ne!(raw, c);
+        let h = EdgeStore::<2, 1>::store(&mut pool, &from, &to, &raw).unwrap();
+        assert!(!pool.controls(h, &mut steer, &mut |_| true, &mut again));
+        assert_eq!(core::mem::size_of::<Regen<Q11<12>>>(), 52);
+        assert_eq!(core::mem::size_of::<Regen<Exact<12>>>(), 100);
+    }
+}
