@@ -3,7 +3,9 @@
 //! planner is warmed up for 100 iterations, then each measured call is one
 //! more iteration of the same run (sample, NearTo, steer, rewire).
 //! Iterations per second are the inverse of the reported time. Each robot
-//! twice: the default search, and the paper's (`RrtStarSettings::paper`).
+//! twice: the default search, and the paper's (`RrtStarSettings::paper`),
+//! both with the policy in fixed point, as `s3f plan` and `s3f bench` steer
+//! by default.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use host_tools::io::problems::{generate, GenSettings};
@@ -55,7 +57,7 @@ fn iteration<D: Dynamics<NX, NU> + Default + Send + Sync, const NX: usize, const
         steer_horizon: base.steer_horizon.min(horizon),
         ..base
     };
-    let policy = MlpPolicy::new(robot, &m, false).unwrap();
+    let policy = MlpPolicy::new(robot, &m, true).unwrap();
     let steer = PolicySteer::new(robot, policy, prop, steer_settings).unwrap();
     // Built and warmed on a large stack (the planner is built in place
     // before it is boxed); one iteration needs little.

@@ -286,6 +286,10 @@ pub struct DenseQ<'a> {
     w: &'a [u8],
     mult: &'a [u8],
     bias: &'a [u8],
+    /// Whether some int16 weight is -32768 (never written by the exporter,
+    /// whose range is symmetric): such a layer keeps the i64 sums, since
+    /// sixteen of its products could reach 2^31 ([`dot_i16_blocks`]).
+    full_range: bool,
 }
 
 impl<'a> DenseQ<'a> {
@@ -303,13 +307,18 @@ impl<'a> DenseQ<'a> {
         if bytes.len() != Self::byte_len(n_in, n_out, bits) {
             return Err(Error::InvalidSetting("layer bytes"));
         }
+        let w = &bytes[..nw];
+        let full_range = bits == WeightBits::I16
+            && w.chunks_exact(2)
+                .any(|b| i16::from_le_bytes([b[0], b[1]]) == i16::MIN);
         Ok(Self {
             n_in,
             n_out,
             bits,
-            w: &bytes[..nw],
+            w,
             mult: &bytes[nw..nw + 4 * n_out],
             bias: &bytes[nw + 4 * n_out..],
+            full_range,
         })
     }
 
@@ -377,20 +386,7 @@ impl<'a> DenseQ<'a> {
             WeightBits::I16 if cfg!(all(feature = "dsp", target_arch = "arm")) => {
                 crate::mlp_dsp::dot_i16(row, x)
             }
-            WeightBits::I16 if small => {
-                let mut ws = row.chunks_exact(16);
-                let mut xs = x.chunks_exact(8);
-                let mut acc = 0i64;
-                for (wc, xc) in (&mut ws).zip(&mut xs) {
-                    let mut part = 0i32;
-                    for j in 0..8 {
-                        let w = i16::from_le_bytes([wc[2 * j], wc[2 * j + 1]]);
-                        part += w as i32 * xc[j] as i32;
-                    }
-                    acc += part as i64;
-                }
-                acc + dot_i16_i64(ws.remainder(), xs.remainder())
-            }
+            WeightBits::I16 if small && !self.full_range => dot_i16_blocks(row, x),
             WeightBits::I16 => dot_i16_i64(row, x),
         }
     }
@@ -412,10 +408,41 @@ impl<'a> DenseQ<'a> {
 }
 
 /// Whether every activation is within [-1, 1] (Q12): hidden layers see tanh
-/// outputs, and eight int16 products of those stay below 2^30, so they are
-/// summed in i32 (which vectorises) before joining the i64 total.
+/// outputs, whose int16 products are summed in i32 blocks
+/// ([`dot_i16_blocks`], which vectorises) before joining the i64 total.
 fn small_inputs(x: &[i16]) -> bool {
     x.iter().all(|&v| v.unsigned_abs() <= Q12 as u16)
+}
+
+/// Products per i32 block of [`dot_i16_blocks`].
+const BLOCK_I16: usize = 16;
+
+/// The exact i64 sum of int16 weights (little-endian bytes, none -32768)
+/// times activations within [-1, 1] (Q12), over the shorter of the two:
+/// blocks of 16 products summed in i32, each block's sum joining the i64
+/// total. Exact: a block's sum is at most 16 * 32767 * 4096 < 2^31 in
+/// magnitude, and wrapping i32 arithmetic is exact modulo 2^32, so however
+/// the compiler splits a block into vector lanes (on x86_64, `pmaddwd` and
+/// `paddd` over SSE2, no target feature asked for), the block's total is
+/// the true one. The weights are read sixteen at a time as a plain array
+/// (bytes decoded one by one do not vectorise), so each block is a few
+/// vector instructions instead of sixteen multiply-adds.
+fn dot_i16_blocks(w: &[u8], x: &[i16]) -> i64 {
+    let n = (w.len() / 2).min(x.len());
+    let (w, x) = (&w[..2 * n], &x[..n]);
+    let (wb, wt) = w.as_chunks::<{ 2 * BLOCK_I16 }>();
+    let (xb, xt) = x.as_chunks::<BLOCK_I16>();
+    let mut total = 0i64;
+    for (wc, xc) in wb.iter().zip(xb) {
+        let wq: [i16; BLOCK_I16] = bytemuck::cast(*wc);
+        let mut s = 0i32;
+        for k in 0..BLOCK_I16 {
+            // `from_le`: the bytes are little-endian (a no-op on x86_64 and ARM).
+            s = s.wrapping_add((i16::from_le(wq[k]) as i32).wrapping_mul(xc[k] as i32));
+        }
+        total += s as i64;
+    }
+    total + dot_i16_i64(wt, xt)
 }
 
 /// Sum of int16 (little-endian bytes) times Q12 products in i64.
@@ -752,6 +779,53 @@ mod tests {
             l.apply(&x, &mut y, false);
             assert_eq!(y[0], want, "input scale {scale}");
         }
+    }
+
+    /// The blocked i32 kernel is the i64 sum exactly, at the extremes of
+    /// its range too (every product +-32767 * 4096, blocks of one sign),
+    /// for lengths with and without a tail; a layer holding a -32768
+    /// weight (whose sixteen products could reach 2^31) keeps the i64 sums
+    /// and still agrees.
+    #[test]
+    fn blocked_int16_sums_are_the_i64_sums_bit_for_bit() {
+        let mut rng = Rng::new(17);
+        for n in [1usize, 15, 16, 17, 33, 64, 255, 256, 512] {
+            for case in 0..6 {
+                let w: Vec<i16> = (0..n)
+                    .map(|_| match case {
+                        0 => i16::MAX,
+                        1 => -i16::MAX,
+                        _ => (rng.normal() * 12000.0).clamp(-32767.0, 32767.0) as i16,
+                    })
+                    .collect();
+                let x: Vec<i16> = (0..n)
+                    .map(|_| match case {
+                        0 | 1 => Q12 as i16,
+                        2 => -(Q12 as i16),
+                        _ => (rng.normal() * 3000.0).clamp(-4096.0, 4096.0) as i16,
+                    })
+                    .collect();
+                let wb: Vec<u8> = w.iter().flat_map(|v| v.to_le_bytes()).collect();
+                assert_eq!(
+                    dot_i16_blocks(&wb, &x),
+                    dot_i16_i64(&wb, &x),
+                    "n {n} case {case}"
+                );
+                // Unequal lengths: over the shorter.
+                assert_eq!(
+                    dot_i16_blocks(&wb[..2 * (n / 2)], &x),
+                    dot_i16_i64(&wb[..2 * (n / 2)], &x)
+                );
+            }
+        }
+        // Sixteen products of (-32768) * (-4096) are 2^31: past i32.
+        let mut bytes: Vec<u8> = (0..16).flat_map(|_| i16::MIN.to_le_bytes()).collect();
+        bytes.extend((1i32 << 24).to_le_bytes());
+        bytes.extend(0i32.to_le_bytes());
+        let l = DenseQ::new(16, 1, WeightBits::I16, &bytes).unwrap();
+        assert!(l.full_range);
+        let x = [-(Q12 as i16); 16];
+        assert_eq!(l.dot(&bytes[..32], &x, true), 1i64 << 31);
     }
 
     #[test]

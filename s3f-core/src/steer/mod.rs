@@ -15,6 +15,9 @@
 //!   rollout length and reward and the runtime switches of every addition;
 //! - `step`: one policy step ([`policy_step`]) and the step filters that
 //!   hold the velocity and rate bounds ([`bounded_step`], [`safe_step`]);
+//! - `stop`: when a rollout may stop without changing its cut
+//!   ([`may_improve`]: the reward's time term and the robot's admissible
+//!   time bound);
 //! - `rollout`: the paper's rollout and its reward cut ([`RewardCut`],
 //!   [`cut`]), into caller-owned scratch memory ([`Rollout`], [`SteerWork`]);
 //! - [`refine`]: terminal refinement of a rollout by iterative LQR (not in
@@ -33,6 +36,7 @@ pub mod refine;
 mod rollout;
 mod settings;
 mod step;
+mod stop;
 
 pub use candidates::{
     rollout, rollout_ensemble_in, rollout_in, rollout_lockstep_in, Conjugate, MAX_ENSEMBLE,
@@ -43,6 +47,7 @@ pub use policy_steer::{
 pub use rollout::{cut, RewardCut, Rollout, SteerWork, Track};
 pub use settings::{SteerSettings, Steering};
 pub use step::{bounded_step, policy_step, safe_step, Policy};
+pub use stop::{may_improve, metric_slack};
 
 #[cfg(test)]
 mod tests;

@@ -3,6 +3,7 @@
 //! caller-owned scratch memory ([`SteerWork`]).
 
 use super::step::control_step;
+use super::stop::may_improve;
 use super::{Policy, SteerSettings, Steering};
 use crate::edge::{Controls, Segment, MAX_EDGE_SEGMENTS};
 use crate::mlp::MAX_BATCH;
@@ -348,10 +349,13 @@ pub(super) fn rollout_lanes<D, P, const NX: usize, const NU: usize>(
                 (ok[i], running[i]) = (false, false);
                 continue;
             }
-            // No later step can beat the best: its reward is at most
-            // alpha + beta - t' with t' > t. Stopping here changes nothing
-            // but the work done (short edges end soon after they arrive).
-            if settings.alpha + settings.beta - (t + prop.tau) <= tracks[i].cut.reward {
+            // No later step can beat the best (by the reward's ceiling and
+            // the robot's time bound): stopping here changes nothing but
+            // the work done, for arrivals (short edges end soon after they
+            // arrive) and misses (a rollout that can no longer get closer
+            // in the steps left) alike.
+            let (target, best) = (&lanes[i].target, tracks[i].cut.reward);
+            if !may_improve(robot, settings, prop.tau, &y, target, ds[i], k + 1, best) {
                 running[i] = false;
             }
         }

@@ -796,3 +796,109 @@ fn lockstep_rollouts_are_the_sequential_ones_bit_for_bit() {
     lockstep_is_sequential::<crate::robot::Trailer, 5, 2>(16);
     lockstep_is_sequential::<crate::robot::Quadrotor, 12, 4>(10);
 }
+
+/// A policy counting its calls (the steps a rollout took).
+struct Counted<P> {
+    inner: P,
+    calls: usize,
+}
+impl<P: Policy<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU> for Counted<P> {
+    fn control(&mut self, x: &[Real; NX], g: &[Real; NX]) -> [Real; NU] {
+        self.calls += 1;
+        self.inner.control(x, g)
+    }
+}
+
+/// The early stop ([`may_improve`]) leaves every rollout's cut as rolling
+/// out to the cap gives it, bit for bit: the reference rolls the policy
+/// out for every step with [`policy_step`] and cuts with [`cut`]. Random
+/// networks in both arithmetics, targets near and far, under the
+/// planner's settings and a model's. Returns the steps the stopped and the
+/// full rollouts took.
+fn early_stop_is_exact<D: Dynamics<NX, NU> + Default, const NX: usize, const NU: usize>(
+    queries: usize,
+) -> (usize, usize) {
+    use crate::policy::{load_model, MlpPolicy};
+    let blob = random_blob::<D, NX, NU>(5);
+    let m = load_model::<D, NX, NU>(&blob).unwrap();
+    let robot = D::default();
+    let mut rng = crate::rng::Rng::new(91);
+    let (mut stopped, mut full) = (0, 0);
+    for q in 0..queries {
+        let b = robot.state_bounds();
+        let mut xa: [Real; NX] = core::array::from_fn(|i| rng.uniform(0.5 * b[i].0, 0.5 * b[i].1));
+        normalize::<D, NX, NU>(&mut xa);
+        // Half the targets within a metre or so of the start.
+        let spread = if q % 2 == 0 { 0.1 } else { 0.5 };
+        let mut xb: [Real; NX] = core::array::from_fn(|i| {
+            (xa[i] + rng.uniform(spread * b[i].0, spread * b[i].1)).clamp(b[i].0, b[i].1)
+        });
+        normalize::<D, NX, NU>(&mut xb);
+        let model = SteerSettings {
+            steps: 60,
+            mu: 0.6,
+            symmetric: false,
+            ..SteerSettings::default()
+        };
+        let settings = if q % 3 == 0 {
+            model
+        } else {
+            model.for_planner(0.25 + 0.1 * (q % 4) as Real, 80)
+        };
+        let steering = Steering {
+            robot,
+            prop: m.header.propagator(),
+            settings,
+        };
+        for fixed in [false, true] {
+            let mut p = Counted {
+                inner: MlpPolicy::new(robot, &m, fixed).unwrap(),
+                calls: 0,
+            };
+            let got = rollout(&steering, &mut p, &xa, &xb);
+            stopped += p.calls;
+            // The reference: every step to the cap, then the cut.
+            let ds = distance(&robot, &xa, &xb);
+            let (mut x, mut states, mut us) = (xa, std::vec::Vec::new(), std::vec::Vec::new());
+            for _ in 0..settings.steps {
+                let (y, u) = policy_step(&steering, &mut p.inner, &x, &xb);
+                if y.iter().any(|v| !v.is_finite()) {
+                    break;
+                }
+                x = y;
+                states.push(y);
+                us.push(u);
+            }
+            full += states.len();
+            let c = cut(
+                &settings,
+                ds,
+                steering.prop.tau,
+                states.iter().map(|s| distance(&robot, s, &xb)),
+            );
+            let Some(r) = got else {
+                assert!(states.len() < settings.steps as usize, "query {q}: no rollout");
+                continue;
+            };
+            let k = c.steps;
+            assert_eq!(r.reward.to_bits(), c.reward.to_bits(), "query {q} fixed {fixed}");
+            assert_eq!(r.states.len(), k, "query {q} fixed {fixed}");
+            let bits = |v: &[Real]| v.iter().map(|x| x.to_bits()).collect::<std::vec::Vec<_>>();
+            assert!(r.states.iter().zip(&states).all(|(a, b)| bits(a) == bits(b)));
+            let want = super::rollout::merge_steps(&us[..k]).unwrap();
+            assert_eq!(r.controls, want, "query {q} fixed {fixed}");
+        }
+    }
+    (stopped, full)
+}
+
+#[test]
+fn early_stops_leave_every_cut_unchanged() {
+    let (s, f) = early_stop_is_exact::<Dubins, 4, 2>(60);
+    // The stop saves steps (the random networks mostly miss).
+    assert!(s * 10 < f * 9, "dubins: {s} steps against {f}");
+    let (s, f) = early_stop_is_exact::<crate::robot::Trailer, 5, 2>(30);
+    assert!(s < f, "trailer: {s} steps against {f}");
+    let (s, f) = early_stop_is_exact::<crate::robot::Quadrotor, 12, 4>(12);
+    assert!(s <= f, "quadrotor: {s} steps against {f}");
+}
