@@ -81,9 +81,8 @@ pub fn may_improve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     let left = settings.steps as usize - k.min(settings.steps as usize);
     let budget = left as Real * tau * (1.0 + BUDGET_MARGIN) + tau;
     let radius = |bonus: Real| ds * (1.0 - (best + next - bonus) / alpha);
-    let reachable = |r: Real| {
-        r > 0.0 && robot.min_time_bound(y, target, metric_slack(robot, r)) <= budget
-    };
+    let reachable =
+        |r: Real| r > 0.0 && robot.min_time_bound(y, target, metric_slack(robot, r)) <= budget;
     // A miss's radius first: while it is in reach, one bound decides.
     reachable(radius(0.0)) || reachable(radius(beta).min(mu))
 }

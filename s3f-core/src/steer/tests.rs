@@ -877,14 +877,25 @@ fn early_stop_is_exact<D: Dynamics<NX, NU> + Default, const NX: usize, const NU:
                 states.iter().map(|s| distance(&robot, s, &xb)),
             );
             let Some(r) = got else {
-                assert!(states.len() < settings.steps as usize, "query {q}: no rollout");
+                assert!(
+                    states.len() < settings.steps as usize,
+                    "query {q}: no rollout"
+                );
                 continue;
             };
             let k = c.steps;
-            assert_eq!(r.reward.to_bits(), c.reward.to_bits(), "query {q} fixed {fixed}");
+            assert_eq!(
+                r.reward.to_bits(),
+                c.reward.to_bits(),
+                "query {q} fixed {fixed}"
+            );
             assert_eq!(r.states.len(), k, "query {q} fixed {fixed}");
             let bits = |v: &[Real]| v.iter().map(|x| x.to_bits()).collect::<std::vec::Vec<_>>();
-            assert!(r.states.iter().zip(&states).all(|(a, b)| bits(a) == bits(b)));
+            assert!(r
+                .states
+                .iter()
+                .zip(&states)
+                .all(|(a, b)| bits(a) == bits(b)));
             let want = super::rollout::merge_steps(&us[..k]).unwrap();
             assert_eq!(r.controls, want, "query {q} fixed {fixed}");
         }
