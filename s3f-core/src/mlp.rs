@@ -40,11 +40,6 @@ fn f32_at(b: &[u8], i: usize) -> f32 {
     f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
 }
 
-fn i32_at(b: &[u8], i: usize) -> i32 {
-    let o = 4 * i;
-    i32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
-}
-
 /// One f32 dense layer borrowed from little-endian bytes. When the bytes
 /// are 4-aligned (as the model encoder arranges) on a little-endian target,
 /// the weights are read in place as `&[f32]`, which the compiler vectorises.
@@ -347,8 +342,11 @@ impl<'a> DenseQ<'a> {
         let x = &x[..self.n_in.min(x.len())];
         let row_bytes = self.n_in * self.bits.bytes();
         let small = small_inputs(x);
-        for (o, (yo, row)) in y.iter_mut().zip(self.w.chunks_exact(row_bytes)).enumerate() {
-            *yo = self.requantise(o, self.dot(row, x, small), tanh);
+        for (yo, (row, (m, b))) in y
+            .iter_mut()
+            .zip(self.w.chunks_exact(row_bytes).zip(self.channels()))
+        {
+            *yo = requantise(self.dot(row, x, small), m, b, tanh);
         }
     }
 
@@ -364,9 +362,10 @@ impl<'a> DenseQ<'a> {
         for (s, xr) in small.iter_mut().zip(x.chunks_exact(n_in)).take(rows) {
             *s = small_inputs(xr);
         }
-        for (o, row) in self.w.chunks_exact(row_bytes).enumerate().take(n_out) {
+        let channels = self.w.chunks_exact(row_bytes).zip(self.channels());
+        for (o, (row, (m, b))) in channels.enumerate().take(n_out) {
             for (r, xr) in x.chunks_exact(n_in).enumerate().take(rows) {
-                y[r * n_out + o] = self.requantise(o, self.dot(row, xr, small[r]), tanh);
+                y[r * n_out + o] = requantise(self.dot(row, xr, small[r]), m, b, tanh);
             }
         }
     }
@@ -391,19 +390,30 @@ impl<'a> DenseQ<'a> {
         }
     }
 
-    /// Channel `o`'s output from its sum `acc`: scaled, biased, activated.
-    #[inline(always)]
-    fn requantise(&self, o: usize, acc: i64, tanh: bool) -> i16 {
-        // Saturating: the products of a sane blob are far from the i64
-        // range, and a pathological one must not wrap around.
-        let z = (acc.saturating_mul(i32_at(self.mult, o) as i64) >> 24)
-            .clamp(i32::MIN as i64, i32::MAX as i64) as i32;
-        let z = z.saturating_add(i32_at(self.bias, o));
-        if tanh {
-            tanh_q12(z)
-        } else {
-            z.clamp(i16::MIN as i32, i16::MAX as i32) as i16
-        }
+    /// Each output channel's multiplier and bias, in order. Decoded as
+    /// whole words (indexing the bytes one by one cost more than the
+    /// requantisation itself).
+    fn channels(&self) -> impl Iterator<Item = (i32, i32)> + '_ {
+        let (m, _) = self.mult.as_chunks::<4>();
+        let (b, _) = self.bias.as_chunks::<4>();
+        m.iter()
+            .zip(b)
+            .map(|(m, b)| (i32::from_le_bytes(*m), i32::from_le_bytes(*b)))
+    }
+}
+
+/// A channel's output from its sum `acc`, multiplier `mult` and bias
+/// `bias`: scaled, biased, activated.
+#[inline(always)]
+fn requantise(acc: i64, mult: i32, bias: i32, tanh: bool) -> i16 {
+    // Saturating: the products of a sane blob are far from the i64
+    // range, and a pathological one must not wrap around.
+    let z = (acc.saturating_mul(mult as i64) >> 24).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+    let z = z.saturating_add(bias);
+    if tanh {
+        tanh_q12(z)
+    } else {
+        z.clamp(i16::MIN as i32, i16::MAX as i32) as i16
     }
 }
 
