@@ -12,7 +12,9 @@
 //! 64 inputs and 512 hidden units every accumulator stays below 2^28. int16
 //! weights (256 times finer, for robots whose closed loop amplifies the
 //! int8 rounding) accumulate in i64, which a Cortex-M4 does in one
-//! instruction per two products (`SMLALD`). Each channel's requantisation
+//! instruction per two products (`SMLALD`); elsewhere the hidden layers'
+//! sums (inputs within [-1, 1]) go in exact i32 blocks of 16 products,
+//! which vectorise (`pmaddwd` on x86_64). Each channel's requantisation
 //! multiplies by `m_o = round(s_o * 2^24)` (i64 product, shift 24) and adds
 //! the bias in Q12; tanh is a 257-entry table over [-4, 4) with linear
 //! interpolation (error below 1e-4).
