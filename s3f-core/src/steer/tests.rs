@@ -896,7 +896,8 @@ fn early_stop_is_exact<D: Dynamics<NX, NU> + Default, const NX: usize, const NU:
                 .iter()
                 .zip(&states)
                 .all(|(a, b)| bits(a) == bits(b)));
-            let want = super::rollout::merge_steps(&us[..k]).unwrap();
+            let mut want = r.controls.clone();
+            super::rollout::merge_steps_into(&us[..k], &mut want).unwrap();
             assert_eq!(r.controls, want, "query {q} fixed {fixed}");
         }
     }
