@@ -55,9 +55,11 @@ mod robot {
     /// States and controls.
     pub const NX: usize = 4;
     pub const NU: usize = 2;
-    /// The stripped fixed-point dubins model (`s3f strip`), in flash.
+    /// The planning model's stripped fixed-point twin (`s3f strip`), in
+    /// flash: the 2 x 64 student plans better than the 2 x 256 teacher and
+    /// steers in a fifth of the instructions (models/dubins-plan.md).
     pub static BLOB: &super::Aligned<[u8]> =
-        &super::Aligned(*include_bytes!("../../../models/dubins-fixed.s3f"));
+        &super::Aligned(*include_bytes!("../../../models/dubins-plan-fixed.s3f"));
     /// Ticks (one planner iteration each) spent improving after the first
     /// solution.
     pub const REFINE_TICKS: u32 = 100;
@@ -355,8 +357,9 @@ fn run() -> Result<(), Fault> {
 }
 
 /// The DSP kernel against the portable one on the chip: every row of the
-/// model's 256 x 256 layer times a fixed activation vector, and a forward
-/// pass whose outputs the host computed (`memory::BOOT_CHECK_OUTPUT`).
+/// model's second (hidden to hidden) layer times a fixed activation
+/// vector, and a forward pass whose outputs the host computed
+/// (`memory::BOOT_CHECK_OUTPUT`).
 fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
     use s3f_core::mlp::{DenseQ, WeightBits};
     use s3f_core::mlp_dsp::{dot_i16, dot_i16_portable};

@@ -114,7 +114,8 @@ pub struct PlannerOpts {
     #[arg(long, default_value_t = s3f_core::planner::SstSettings::default().pruning_radius,
           value_parser = above(0.0f32))]
     pruning_radius: Real,
-    /// Model blob for s3f-rrt* (default: the shipped models/ROBOT.s3f).
+    /// Model blob for s3f-rrt* (default: the shipped models/ROBOT-plan.s3f,
+    /// else models/ROBOT.s3f).
     #[arg(long)]
     model: Option<PathBuf>,
     /// Run s3f-rrt*'s policy in f32. By default it runs in fixed point, as
@@ -188,9 +189,14 @@ pub fn shipped(rel: &Path) -> Option<PathBuf> {
     .find(|p| p.exists())
 }
 
-/// The shipped model of `robot`: `models/ROBOT.s3f` (see [`shipped`]).
+/// The shipped model S3F-RRT\* plans with for `robot` (see [`shipped`]):
+/// `models/ROBOT-plan.s3f` where one is shipped (a smaller student that
+/// plans better than the steering model; its card has the figures), else
+/// `models/ROBOT.s3f`.
 fn shipped_model(robot: RobotKind) -> Option<PathBuf> {
-    shipped(&Path::new("models").join(format!("{robot}.s3f"))).filter(|p| p.is_file())
+    [format!("{robot}-plan.s3f"), format!("{robot}.s3f")]
+        .iter()
+        .find_map(|f| shipped(&Path::new("models").join(f)).filter(|p| p.is_file()))
 }
 
 impl PlannerOpts {
