@@ -57,7 +57,7 @@ mod robot {
     pub const NU: usize = 2;
     /// The planning model's stripped fixed-point twin (`s3f strip`), in
     /// flash: the 2 x 64 student plans better than the 2 x 256 teacher and
-    /// steers in a fifth of the instructions (models/dubins-plan.md).
+    /// steers in 22 % of its instructions (models/dubins-plan.md).
     pub static BLOB: &super::Aligned<[u8]> =
         &super::Aligned(*include_bytes!("../../../models/dubins-plan-fixed.s3f"));
     /// Ticks (one planner iteration each) spent improving after the first
