@@ -41,7 +41,7 @@ pub const STACK_RESERVE: usize = 28 * 1024;
 pub const BOOT_CHECK_INPUT: [i16; 6] = [4096, -2048, 1000, 3000, -4000, 123];
 /// ...and its outputs (Q12), from the portable kernel on the host: the chip
 /// runs the DSP kernel and must agree bit for bit.
-pub const BOOT_CHECK_OUTPUT: [i16; 2] = [-3681, -11288];
+pub const BOOT_CHECK_OUTPUT: [i16; 2] = [-6123, -6808];
 
 /// S3F's steering as the firmware holds it: `PolicySteer` over the
 /// fixed-point policy, unrefined, its rollouts' scratch [`Lent`] from
