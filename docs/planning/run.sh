@@ -18,7 +18,8 @@
 # 1), JOBS (benches at a time, default 2: one planner per core; a bench is
 # single-threaded and counts its budget in its thread's CPU time), PLANNERS
 # (default "rrt sst nlp-rrt* s3f-rrt*"), SETS (default all five),
-# MODEL_DIR (S3F-RRT*'s models, ROBOT.s3f, default models), VARIANTS
+# MODEL_DIR (S3F-RRT*'s models, MODEL_DIR/ROBOT.s3f; default: the CLI's,
+# models/ROBOT-plan.s3f where shipped, else models/ROBOT.s3f), VARIANTS
 # (S3F-RRT* variants for the ablation, a line each, LABEL=ARGS, e.g.
 # "s3f-rrt* metric=--near metric"; ARGS are `s3f bench` flags).
 #
@@ -42,7 +43,7 @@ JOBS=${JOBS:-2}
 PLANNERS=${PLANNERS:-rrt sst nlp-rrt* s3f-rrt*}
 SETS=${SETS:-dubins trailer quadrotor barn-dubins barn-trailer}
 VARIANTS=${VARIANTS:-}
-MODEL_DIR=${MODEL_DIR:-models}
+MODEL_DIR=${MODEL_DIR:-}
 
 if [ ! -x "$S3F" ]; then
     echo "no s3f binary at $S3F: cargo build --release -p host-tools --bin s3f, or set S3F" >&2
@@ -93,11 +94,14 @@ bench_one() {
     local t
     t=$(limit_of "$set")
     echo "bench $set $label: $N problems, $t s each ($(date -u +%H:%M:%S))"
-    # $MODEL_DIR/ROBOT.s3f when a variant names no model of its own.
+    # $MODEL_DIR/ROBOT.s3f, if set, when a variant names no model of its
+    # own; else the CLI's default (models/ROBOT-plan.s3f, else ROBOT.s3f).
     local model=()
     case " $* " in
         *" --model "*) ;;
-        *) if [ "$planner" = "s3f-rrt*" ]; then model=(--model "$MODEL_DIR/$(robot_of "$set").s3f"); fi ;;
+        *) if [ "$planner" = "s3f-rrt*" ] && [ -n "$MODEL_DIR" ]; then
+               model=(--model "$MODEL_DIR/$(robot_of "$set").s3f")
+           fi ;;
     esac
     "$S3F" bench --planner "$planner" --label "$label" "${model[@]}" "$@" \
         --problems "$OUT/problems/$set/problems.txt" \
