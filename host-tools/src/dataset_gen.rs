@@ -4,7 +4,7 @@
 
 use crate::collocation::Settings;
 use crate::dataset::{self, Entry, Header, Record, Source, Writer};
-use crate::pairs::Pair;
+use crate::pairs::{Pair, Region};
 use crate::robot::RobotKind;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
@@ -18,6 +18,8 @@ pub enum Pairs {
         count: u64,
         /// Their seed.
         seed: u64,
+        /// Where they are drawn.
+        region: Region,
     },
     /// The pairs of a file, its checksum standing in for the seed.
     File {
@@ -76,9 +78,13 @@ pub fn open(
     out: &Path,
     resume: bool,
 ) -> Result<Shard> {
-    let (count, seed) = match pairs {
-        Pairs::Random { count, seed } => (*count, *seed),
-        Pairs::File { pairs, seed } => (pairs.len() as u64, *seed),
+    let (count, seed, region) = match pairs {
+        Pairs::Random {
+            count,
+            seed,
+            region,
+        } => (*count, *seed, *region),
+        Pairs::File { pairs, seed } => (pairs.len() as u64, *seed, Region::Default),
     };
     let header = Header {
         robot: robot.name().to_string(),
@@ -90,6 +96,7 @@ pub fn open(
         shard,
         shards,
         velocity_margin: settings.velocity_margin,
+        region,
     };
     let path = dataset::shard_path(out, shard, shards);
     let (writer, done) = Writer::open(&path, header.clone(), resume)?;

@@ -218,6 +218,7 @@ pub fn write_records(
             shard: 0,
             shards: 1,
             velocity_margin: 0.0,
+            region: crate::pairs::Region::Default,
         };
         let path = dir.join(format!("{prefix}len-{:03}.s3fd", nodes - 1));
         let (mut w, _) = Writer::open(&path, header, false)?;

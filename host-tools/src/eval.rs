@@ -5,7 +5,10 @@
 //! per model and CDF curves. The distance criterion is also reported in the
 //! plain Euclidean state distance (angles wrapped, no weights), so the
 //! figures compare with work that does not use the project's metric.
+//! The quadrotor's figures are also split by the pair's yaw change
+//! (at most pi/2, the shipped data's range, and beyond).
 
+use crate::pairs::Region;
 use crate::plot::{cdf_plot, Curve};
 use crate::references::Reference;
 use crate::robot::RobotKind;
@@ -44,6 +47,9 @@ pub struct Evaluation {
     pub ds: Vec<f64>,
     /// Start distance of every query in the plain Euclidean state distance.
     pub ds_euclid: Vec<f64>,
+    /// Yaw change of every query, the short way round (quadrotor; empty
+    /// for the other robots).
+    pub yaw: Vec<f64>,
     /// The f32 policy's figures.
     pub f32: Steered,
     /// The fixed-point policy's figures.
@@ -158,16 +164,17 @@ fn steer_queries<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     kind: RobotKind,
     blob: &[u8],
     ensemble: &[Vec<u8>],
-    seed: u64,
+    (region, seed): (Region, u64),
     opts: Options,
     queries: &[Reference],
-) -> Result<([Vec<f64>; 2], [Steered; 2])> {
+) -> Result<([Vec<f64>; 3], [Steered; 2])> {
     let m = steering::load_models::<D, NX, NU>(blob, ensemble)?;
     let mut work = steering::Work::boxed();
     let mut out = [Steered::default(), Steered::default()];
-    let (mut ds, mut ds_euclid) = (vec![], vec![]);
+    let (mut ds, mut ds_euclid, mut yaw) = (vec![], vec![], vec![]);
     for r in queries {
-        let (a, b) = crate::pairs::random_pair(kind, seed, r.index);
+        let (a, b) = crate::pairs::random_pair_in(kind, region, seed, r.index);
+        yaw.extend(crate::pairs::yaw_change(kind, (&a, &b)));
         for (fixed_point, st) in [false, true].into_iter().zip(out.iter_mut()) {
             let o = Options {
                 fixed_point,
@@ -185,20 +192,21 @@ fn steer_queries<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             st.secs.push(o.secs);
         }
     }
-    Ok(([ds, ds_euclid], out))
+    Ok(([ds, ds_euclid, yaw], out))
 }
 
 /// Evaluate the model `blob` (with `ensemble` members beside it, steered
 /// with `opts`; its arithmetic is overridden: both are scored) on the first
 /// `queries` converged references of `refs` (sorted by index, as
-/// [`crate::references::references`] returns them).
+/// [`crate::references::references`] returns them), the pairs of `seed`
+/// in `region`.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     label: String,
     robot: RobotKind,
     blob: &[u8],
     ensemble: &[Vec<u8>],
-    seed: u64,
+    (region, seed): (Region, u64),
     opts: Options,
     refs: &[Reference],
     queries: usize,
@@ -213,8 +221,14 @@ pub fn evaluate(
         .iter()
         .take_while(|r| conv.last().is_none_or(|l| r.index <= l.index))
         .count();
-    let ([ds, ds_euclid], [f32, fixed]) = crate::with_robot!(robot, |r| steer_queries(
-        r, robot, blob, ensemble, seed, opts, &conv
+    let ([ds, ds_euclid, yaw], [f32, fixed]) = crate::with_robot!(robot, |r| steer_queries(
+        r,
+        robot,
+        blob,
+        ensemble,
+        (region, seed),
+        opts,
+        &conv
     ))?;
     Ok(Evaluation {
         label,
@@ -223,12 +237,80 @@ pub fn evaluate(
         attempted,
         ds,
         ds_euclid,
+        yaw,
         f32,
         fixed,
     })
 }
 
+impl Steered {
+    fn pick(&self, keep: &[bool]) -> Steered {
+        fn pick<T: Clone>(v: &[T], keep: &[bool]) -> Vec<T> {
+            v.iter()
+                .zip(keep)
+                .filter(|(_, &k)| k)
+                .map(|(x, _)| x.clone())
+                .collect()
+        }
+        Steered {
+            df: pick(&self.df, keep),
+            df_euclid: pick(&self.df_euclid, keep),
+            cost: pick(&self.cost, keep),
+            admissible: pick(&self.admissible, keep),
+            secs: pick(&self.secs, keep),
+        }
+    }
+}
+
 impl Evaluation {
+    /// The queries `keep` marks, as an evaluation of their own labelled
+    /// `label` (`attempted` then counts the kept queries alone).
+    pub fn subset(&self, label: String, keep: &[bool]) -> Evaluation {
+        let pick = |v: &[f64]| -> Vec<f64> {
+            v.iter()
+                .zip(keep)
+                .filter(|(_, &k)| k)
+                .map(|(x, _)| *x)
+                .collect()
+        };
+        let queries: Vec<Reference> = self
+            .queries
+            .iter()
+            .zip(keep)
+            .filter(|(_, &k)| k)
+            .map(|(r, _)| r.clone())
+            .collect();
+        Evaluation {
+            label,
+            robot: self.robot,
+            attempted: queries.len(),
+            queries,
+            ds: pick(&self.ds),
+            ds_euclid: pick(&self.ds_euclid),
+            yaw: pick(&self.yaw),
+            f32: self.f32.pick(keep),
+            fixed: self.fixed.pick(keep),
+        }
+    }
+
+    /// The quadrotor's queries split by yaw change, at most pi/2 (the
+    /// default region's range) and beyond, each part labelled
+    /// `LABEL yaw<=pi/2` / `LABEL yaw>pi/2`; none unless both parts have
+    /// queries (the default region's never turn beyond pi/2; the other
+    /// robots have no yaw).
+    pub fn split_by_yaw(&self) -> Vec<Evaluation> {
+        let half = std::f64::consts::FRAC_PI_2;
+        let small: Vec<bool> = self.yaw.iter().map(|&y| y <= half).collect();
+        if self.yaw.len() != self.queries.len() || small.iter().all(|&s| s == small[0]) {
+            return vec![];
+        }
+        let big: Vec<bool> = small.iter().map(|&s| !s).collect();
+        vec![
+            self.subset(format!("{} yaw<=pi/2", self.label), &small),
+            self.subset(format!("{} yaw>pi/2", self.label), &big),
+        ]
+    }
+
     /// d_f / d_s of every query.
     pub fn distance_ratios(&self, s: &Steered) -> Vec<f64> {
         s.df.iter().zip(&self.ds).map(|(f, d)| f / d).collect()
@@ -452,6 +534,7 @@ mod tests {
             attempted: 4,
             ds: vec![1.0, 2.0],
             ds_euclid: vec![2.0, 2.0],
+            yaw: vec![],
             f32: Steered {
                 df: vec![0.05, 0.5],
                 df_euclid: vec![0.3, 0.1],
@@ -471,6 +554,47 @@ mod tests {
         assert_eq!(&row[..4], ["m", "dubins", "2", "0.5000"]);
         assert_eq!(row[16], "250.0");
         assert_eq!(&row[17..], ["0.5000", "0.0000", "0.5000", "0.0000"]);
+        assert!(e.split_by_yaw().is_empty(), "no yaw: no split");
+    }
+
+    #[test]
+    fn the_quadrotors_queries_split_by_yaw_change() {
+        let steered = Steered {
+            df: vec![0.05, 0.5, 0.01],
+            df_euclid: vec![0.3, 0.1, 0.0],
+            cost: vec![2.4, 4.0, 1.0],
+            admissible: vec![false, true, true],
+            secs: vec![0.001, 0.003, 0.002],
+        };
+        let e = Evaluation {
+            label: "q".into(),
+            robot: RobotKind::Quadrotor,
+            queries: vec![reference(0, 2.0), reference(3, 4.0), reference(5, 1.0)],
+            attempted: 6,
+            ds: vec![1.0, 2.0, 1.0],
+            ds_euclid: vec![2.0, 2.0, 1.0],
+            yaw: vec![0.3, 2.9, 1.5],
+            f32: steered.clone(),
+            fixed: steered,
+        };
+        let parts = e.split_by_yaw();
+        assert_eq!(parts.len(), 2);
+        assert_eq!(parts[0].label, "q yaw<=pi/2");
+        assert_eq!(parts[1].label, "q yaw>pi/2");
+        assert_eq!(
+            parts[0].queries.iter().map(|r| r.index).collect::<Vec<_>>(),
+            [0, 5]
+        );
+        let (small, big) = (
+            parts[0].scores(&parts[0].f32),
+            parts[1].scores(&parts[1].fixed),
+        );
+        assert_eq!((small.reach, small.cost, small.admissible), (1.0, 1.0, 0.5));
+        assert_eq!((big.reach, big.cost, big.reach_euclid), (0.0, 1.0, 1.0));
+        assert_eq!(parts[1].yaw, [2.9]);
+        // No split of queries all on one side.
+        let near = e.subset("n".into(), &[true, false, true]);
+        assert!(near.split_by_yaw().is_empty());
     }
 
     #[test]

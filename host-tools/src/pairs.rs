@@ -56,6 +56,57 @@ pub fn format_pairs(pairs: &[Pair]) -> String {
         .collect()
 }
 
+/// Where random pairs are drawn: the robots' default region, or a named
+/// variant of it (a dataset records its region in its header, a reference
+/// cache in its file name).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Region {
+    /// `random_state`'s region (the quadrotor near hover, yaw within
+    /// pi/4): the shipped models' data and the committed seed-9001
+    /// references. Kept as the default so that those stay reproducible.
+    #[default]
+    Default,
+    /// The default region with the heading uniform on the circle at both
+    /// ends: the quadrotor near hover at any yaw (yaw changes up to pi),
+    /// the region S3F-RRT* samples (`Quadrotor::sample_state`). The dubins
+    /// car's and the trailer's headings already are uniform: for them it is
+    /// the default region.
+    AnyYaw,
+}
+
+impl Region {
+    /// Code in a dataset header (0: the default).
+    pub fn code(self) -> u8 {
+        match self {
+            Region::Default => 0,
+            Region::AnyYaw => 1,
+        }
+    }
+
+    /// The region of header code `c`, if one.
+    pub fn from_code(c: u8) -> Option<Region> {
+        match c {
+            0 => Some(Region::Default),
+            1 => Some(Region::AnyYaw),
+            _ => None,
+        }
+    }
+
+    /// The name on the command line and in file names.
+    pub fn name(self) -> &'static str {
+        match self {
+            Region::Default => "default",
+            Region::AnyYaw => "any-yaw",
+        }
+    }
+}
+
+impl std::fmt::Display for Region {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// One random state for boundary-value problems.
 ///
 /// dubins and trailer: uniform over the full state space, as the paper
@@ -95,11 +146,38 @@ pub fn random_state(robot: RobotKind, rng: &mut Rng) -> Vec<f64> {
     }
 }
 
+/// One random state of `region` (see [`Region`]). With
+/// [`Region::AnyYaw`] the quadrotor's state is [`random_state`]'s with the
+/// yaw then redrawn on the circle, so both regions consume the generator
+/// alike up to that draw.
+pub fn random_state_in(robot: RobotKind, region: Region, rng: &mut Rng) -> Vec<f64> {
+    let mut s = random_state(robot, rng);
+    if region == Region::AnyYaw && robot == RobotKind::Quadrotor {
+        s[8] = rng.uniform(-PI as f32, PI as f32) as f64;
+    }
+    s
+}
+
 /// Pair `index` of the random stream `seed`: each index has its own
 /// generator, so any subset (a shard, a resumed run) is reproducible alone.
 pub fn random_pair(robot: RobotKind, seed: u64, index: u64) -> Pair {
+    random_pair_in(robot, Region::Default, seed, index)
+}
+
+/// Pair `index` of the random stream `seed` in `region`.
+pub fn random_pair_in(robot: RobotKind, region: Region, seed: u64, index: u64) -> Pair {
     let mut rng = Rng::new(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(index));
-    (random_state(robot, &mut rng), random_state(robot, &mut rng))
+    let a = random_state_in(robot, region, &mut rng);
+    (a, random_state_in(robot, region, &mut rng))
+}
+
+/// The yaw change of a quadrotor pair, the short way round, in [0, pi]
+/// (`None` for the other robots).
+pub fn yaw_change(robot: RobotKind, (a, b): (&[f64], &[f64])) -> Option<f64> {
+    (robot == RobotKind::Quadrotor).then(|| {
+        let d = b[8] - a[8];
+        (d - std::f64::consts::TAU * (d / std::f64::consts::TAU).round()).abs()
+    })
 }
 
 #[cfg(test)]
@@ -141,5 +219,45 @@ mod tests {
         );
         let (a, _) = random_pair(RobotKind::Quadrotor, 1, 2);
         assert!(a[2] >= 0.5 && a[2] <= 4.5 && a[6].abs() <= 0.2);
+    }
+
+    #[test]
+    fn any_yaw_redraws_the_quadrotors_yaw_alone() {
+        let q = RobotKind::Quadrotor;
+        // The default region's stream is unchanged by the regions' code.
+        assert_eq!(
+            random_pair_in(q, Region::Default, 9001, 4),
+            random_pair(q, 9001, 4)
+        );
+        let (mut big, n) = (0, 2000);
+        for i in 0..n {
+            let (a, b) = random_pair_in(q, Region::AnyYaw, 121, i);
+            for s in [&a, &b] {
+                assert!(s[8].abs() <= PI && s[6].abs() <= 0.2 && s[7].abs() <= 0.2);
+                assert!(s[2] >= 0.5 && s[2] <= 4.5 && s[5].abs() <= 0.3);
+                assert!(s[9..].iter().all(|r| r.abs() <= 0.2));
+            }
+            let d = yaw_change(q, (&a, &b)).unwrap();
+            assert!((0.0..=PI).contains(&d));
+            big += (d > PI / 2.0) as usize;
+            // The default region never changes yaw by more than pi/2.
+            let (a, b) = random_pair(q, 121, i);
+            assert!(yaw_change(q, (&a, &b)).unwrap() <= PI / 2.0);
+        }
+        // Uniform yaw at both ends: the change is uniform on [0, pi].
+        let share = big as f64 / n as f64;
+        assert!((share - 0.5).abs() < 0.05, "{share}");
+        // The other robots' headings already are uniform.
+        let t = RobotKind::Trailer;
+        assert_eq!(
+            random_pair_in(t, Region::AnyYaw, 3, 1),
+            random_pair(t, 3, 1)
+        );
+        assert_eq!(yaw_change(t, (&[0.0; 5], &[1.0; 5])), None);
+        assert_eq!(
+            Region::from_code(Region::AnyYaw.code()),
+            Some(Region::AnyYaw)
+        );
+        assert_eq!(Region::from_code(7), None);
     }
 }

@@ -1,8 +1,10 @@
 //! The NLP reference cache of `s3f eval-steer`: minimum-time optima of the
 //! seeded random pairs (`pairs::random_pair`), one CSV row per solve,
-//! `seed,index,status,tf,solve_s`. Rows are appended as solves finish, so a
+//! `seed,index,status,tf,solve_s`; pairs of a region other than the
+//! default (`pairs::Region`) have a cache file of their own. Rows are appended as solves finish, so a
 //! killed run resumes where it stopped and a cache can ship with the models.
 
+use crate::pairs::Region;
 use crate::robot::RobotKind;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
@@ -10,7 +12,7 @@ use std::path::{Path, PathBuf};
 /// One NLP reference: pair index, status, optimal time, solve time.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Reference {
-    /// Index of the random pair (`pairs::random_pair(robot, seed, index)`).
+    /// Index of the random pair (`pairs::random_pair_in(robot, region, seed, index)`).
     pub index: u64,
     /// The solver's status (`converged`, `infeasible`, ...).
     pub status: String,
@@ -27,9 +29,14 @@ impl Reference {
     }
 }
 
-/// The cache file of `robot` and `seed` in folder `dir`.
-pub fn cache_path(dir: &Path, robot: RobotKind, seed: u64) -> PathBuf {
-    dir.join(format!("{robot}-nlp-seed{seed}.csv"))
+/// The cache file of `robot`, `region` and `seed` in folder `dir`:
+/// ROBOT-nlp-seedS.csv for the default region, ROBOT-REGION-nlp-seedS.csv
+/// for another.
+pub fn cache_path(dir: &Path, robot: RobotKind, region: Region, seed: u64) -> PathBuf {
+    match region {
+        Region::Default => dir.join(format!("{robot}-nlp-seed{seed}.csv")),
+        r => dir.join(format!("{robot}-{r}-nlp-seed{seed}.csv")),
+    }
 }
 
 /// The references in the cache file `path` (none if it does not exist).
@@ -90,11 +97,13 @@ fn append_to(path: &Path) -> Result<csv::Writer<std::fs::File>> {
     Ok(w)
 }
 
-/// Solve (or read back from `path`) NLP references for `robot` until
+/// Solve (or read back from `path`) NLP references for `robot`'s pairs
+/// in `region` until
 /// `want` of them converged; sorted by pair index. Pairs are solved in
 /// batches a little larger than what is missing, on `threads` workers.
 pub fn references(
     robot: RobotKind,
+    region: Region,
     seed: u64,
     want: usize,
     path: &Path,
@@ -123,7 +132,7 @@ pub fn references(
             threads,
             &format!("nlp references {robot}"),
             |&i| {
-                let pair = crate::pairs::random_pair(robot, seed, i);
+                let pair = crate::pairs::random_pair_in(robot, region, seed, i);
                 crate::nlp::solve_pair(robot, &pair, &settings)
             },
             |_, &i, r| {
@@ -158,8 +167,10 @@ mod tests {
     #[test]
     fn a_torn_cache_resumes_and_another_seed_is_refused() {
         let dir = tempfile::tempdir().unwrap();
-        let path = cache_path(dir.path(), RobotKind::Dubins, 4);
+        let path = cache_path(dir.path(), RobotKind::Dubins, Region::Default, 4);
         assert!(path.ends_with("dubins-nlp-seed4.csv"));
+        let any = cache_path(dir.path(), RobotKind::Quadrotor, Region::AnyYaw, 4);
+        assert!(any.ends_with("quadrotor-any-yaw-nlp-seed4.csv"));
         // Two rows solved, a third torn off mid-write by a killed run.
         std::fs::write(
             &path,
@@ -180,7 +191,7 @@ mod tests {
         let have = read_cache(&path, 4).unwrap();
         assert_eq!(have.iter().map(|r| r.index).collect::<Vec<_>>(), [0, 1, 2]);
         // A new cache starts with its header.
-        let fresh = cache_path(dir.path(), RobotKind::Trailer, 4);
+        let fresh = cache_path(dir.path(), RobotKind::Trailer, Region::Default, 4);
         append_to(&fresh).unwrap().flush().unwrap();
         assert_eq!(
             std::fs::read_to_string(&fresh).unwrap(),

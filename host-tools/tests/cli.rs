@@ -797,6 +797,7 @@ fn damaged_dataset_records_are_reported() {
         shard: 0,
         shards: 1,
         velocity_margin: 0.0,
+        region: host_tools::pairs::Region::Default,
     };
     let (mut w, _) = Writer::open(&p, header, false).unwrap();
     let mut ends = Vec::new();

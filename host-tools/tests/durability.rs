@@ -19,6 +19,7 @@ fn header(shard: u32, nodes: u32) -> Header {
         shard,
         shards: 2,
         velocity_margin: 0.0,
+        region: host_tools::pairs::Region::Default,
     }
 }
 

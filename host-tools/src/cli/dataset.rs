@@ -7,6 +7,7 @@ use clap::{Args, Subcommand};
 use host_tools::dataset;
 use host_tools::dataset_gen::{self, Pairs};
 use host_tools::nlp::median_p95;
+use host_tools::pairs::Region;
 use host_tools::robot::RobotKind;
 use std::path::PathBuf;
 
@@ -47,6 +48,11 @@ struct DatasetGen {
     /// Seed of the random pairs.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Where the random pairs are drawn: `any-yaw` gives the quadrotor
+    /// any heading at both ends (`pairs::Region`); recorded in the header,
+    /// so `--resume` continues in the same region.
+    #[arg(long, value_enum, default_value_t = Region::Default, conflicts_with = "pairs")]
+    region: Region,
     /// Output folder.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -124,6 +130,7 @@ fn generate(g: DatasetGen) -> Result<()> {
         None => Pairs::Random {
             count: g.count.context("dataset needs --count (or --pairs)")?,
             seed: g.seed,
+            region: g.region,
         },
     };
     let (shard, shards) = dataset::parse_shard(&g.shard)?;

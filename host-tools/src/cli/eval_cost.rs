@@ -5,6 +5,7 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use host_tools::cost::eval::{evaluate, SUMMARY_HEADER};
+use host_tools::pairs::Region;
 use host_tools::references::{cache_path, references};
 use host_tools::robot::RobotKind;
 use std::path::PathBuf;
@@ -46,9 +47,10 @@ pub fn run(a: EvalCostArgs) -> Result<()> {
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     let refs = references(
         a.robot,
+        Region::Default,
         a.seed,
         a.queries,
-        &cache_path(&a.references, a.robot, a.seed),
+        &cache_path(&a.references, a.robot, Region::Default, a.seed),
         a.threads,
     )?;
     let e = evaluate(a.robot, &blob, a.seed, &refs, a.queries, a.r_error)?;

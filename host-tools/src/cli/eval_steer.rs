@@ -5,6 +5,7 @@ use crate::opts::RolloutArgs;
 use anyhow::{Context, Result};
 use clap::Args;
 use host_tools::eval::{evaluate, label, write_plots, SUMMARY_HEADER};
+use host_tools::pairs::Region;
 use host_tools::references::{cache_path, references};
 use host_tools::robot::RobotKind;
 use std::path::PathBuf;
@@ -25,6 +26,11 @@ pub struct EvalArgs {
     /// Seed of the random pairs (use one the training data did not).
     #[arg(long, default_value_t = 9001)]
     seed: u64,
+    /// Where the random pairs are drawn (`pairs::Region`): `any-yaw`
+    /// gives the quadrotor any heading at both ends; its references have
+    /// a cache file of their own (ROBOT-any-yaw-nlp-seedS.csv).
+    #[arg(long, value_enum, default_value_t = Region::Default)]
+    region: Region,
     /// Output folder (CSV per model, plots, the NLP reference cache).
     #[arg(long)]
     out: PathBuf,
@@ -63,8 +69,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
     std::fs::create_dir_all(cache).with_context(|| format!("cannot create {}", cache.display()))?;
     if a.references_only {
         for (k, &robot) in a.robot.iter().enumerate() {
-            let path = cache_path(cache, robot, a.seed);
-            let refs = references(robot, a.seed, queries(k), &path, a.threads)?;
+            let path = cache_path(cache, robot, a.region, a.seed);
+            let refs = references(robot, a.region, a.seed, queries(k), &path, a.threads)?;
             let n = refs.iter().filter(|r| r.status == "converged").count();
             println!(
                 "{robot}: {n} converged NLP references in {}",
@@ -82,9 +88,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
             .with_context(|| format!("cannot read model {}", model.display()))?;
         let refs = references(
             robot,
+            a.region,
             a.seed,
             queries(k),
-            &cache_path(cache, robot, a.seed),
+            &cache_path(cache, robot, a.region, a.seed),
             a.threads,
         )?;
         let ensemble = a.rollout.ensemble_for(robot, &a.robot)?;
@@ -93,7 +100,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
             robot,
             &blob,
             &ensemble,
-            a.seed,
+            (a.region, a.seed),
             a.rollout.options(false)?,
             &refs,
             queries(k),
@@ -101,6 +108,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
         e.write_queries(&a.out.join(format!("{}.csv", e.label)))?;
         println!("{}", e.describe());
         summary.write_record(e.summary_record())?;
+        for part in e.split_by_yaw() {
+            println!("{}", part.describe());
+            summary.write_record(part.summary_record())?;
+        }
         let (d, c) = e.curves(k);
         dist_curves.extend(d);
         cost_curves.extend(c);

@@ -99,6 +99,11 @@ pub struct TrainArgs {
     /// run with it only retunes.
     #[arg(long)]
     tune_symmetric: bool,
+    /// Start from this model's f32 network (same robot, encoding and
+    /// widths) instead of random weights; its first layer is re-expressed
+    /// for this run's input normalisation. Give it again with --resume.
+    #[arg(long, value_name = "MODEL")]
+    init: Option<PathBuf>,
     /// Stop after this many epochs, as if killed (tests resumption).
     #[arg(long, hide = true)]
     stop_after: Option<usize>,
@@ -134,6 +139,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     s.supervise = a.supervise;
     s.stop_after = a.stop_after;
     s.tune_symmetric = a.tune_symmetric;
+    s.init = a.init;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.threads.unwrap_or(0))
         .build()?;

@@ -18,6 +18,7 @@ fn header() -> Header {
         shard: 0,
         shards: 1,
         velocity_margin: 0.0,
+        region: crate::pairs::Region::Default,
     }
 }
 
@@ -107,7 +108,7 @@ proptest! {
             1 => (nx % 2, nu % 2, nodes),
             _ => (nx, nu, nodes),
         };
-        let h = Header { robot, nx, nu, nodes, seed: 0, count: 9, shard, shards, velocity_margin: margin };
+        let h = Header { robot, nx, nu, nodes, seed: 0, count: 9, shard, shards, velocity_margin: margin, region: Region::Default };
         let mut b = h.encode();
         b.extend(encode_entry(&Entry::Failure { index: 0, status: "infeasible" }));
         // An optimum record of the length these sizes give, if short.

@@ -8,7 +8,9 @@
 //! length   u32      bytes of the header body that follows
 //! body     robot name (u8 length + UTF-8), nx u32, nu u32, nodes u32,
 //!          seed u64, count u64, shard u32, shards u32, then optionally
-//!          velocity margin f64 (absent: 0, the files written before it)
+//!          velocity margin f64 (absent: 0, the files written before it),
+//!          then optionally the pairs' region u8 (`pairs::Region::code`;
+//!          absent: the default region)
 //! crc      u32      CRC32 of the body
 //! ```
 //! then records, each `length u32 | payload | crc32(payload) u32`, where the
@@ -32,7 +34,7 @@
 //! `dataset merge` writes the good records alone. The header is written
 //! whole or not at all (a temporary file renamed into place).
 
-use crate::pairs::random_pair;
+use crate::pairs::{random_pair_in, Region};
 use crate::robot::RobotKind;
 use anyhow::{bail, ensure, Context, Result};
 use std::collections::BTreeMap;
@@ -69,6 +71,9 @@ pub struct Header {
     /// The NLP's `velocity_margin` (0: the robot's own bounds). Written only
     /// when non-zero, so files without it keep their bytes.
     pub velocity_margin: f64,
+    /// Where the random pairs were drawn (`pairs::Region`). Written only
+    /// when not the default, so files without it keep their bytes.
+    pub region: Region,
 }
 
 /// One optimal trajectory.
@@ -173,8 +178,11 @@ impl Header {
         put_u64(&mut body, self.count);
         put_u32(&mut body, self.shard);
         put_u32(&mut body, self.shards);
-        if self.velocity_margin != 0.0 {
+        if self.velocity_margin != 0.0 || self.region != Region::Default {
             put_f64(&mut body, self.velocity_margin);
+        }
+        if self.region != Region::Default {
+            body.push(self.region.code());
         }
         let mut out = MAGIC.to_vec();
         put_u32(&mut out, body.len() as u32);
@@ -208,6 +216,11 @@ impl Header {
             shard: b.u32()?,
             shards: b.u32()?,
             velocity_margin: if b.0.is_empty() { 0.0 } else { b.f64()? },
+            region: if b.0.is_empty() {
+                Region::Default
+            } else {
+                Region::from_code(b.u8()?).context("corrupt header: unknown region")?
+            },
         };
         ensure!(
             b.0.is_empty() && (0.0..0.5).contains(&h.velocity_margin),
@@ -252,6 +265,7 @@ impl Header {
             self.seed,
             self.count,
             self.velocity_margin,
+            self.region,
         ) == (
             &o.robot,
             o.nx,
@@ -260,6 +274,7 @@ impl Header {
             o.seed,
             o.count,
             o.velocity_margin,
+            o.region,
         )
     }
 }
@@ -764,7 +779,7 @@ pub fn todo(source: Source<'_>, h: &Header, done: &[u64]) -> Vec<(u64, crate::pa
     shard_indices(h.count, h.shard, h.shards)
         .filter(|i| !done.contains(i))
         .map(|i| match source {
-            Source::Random(robot) => (i, random_pair(robot, h.seed, i)),
+            Source::Random(robot) => (i, random_pair_in(robot, h.region, h.seed, i)),
             Source::File(p) => (i, p[i as usize].clone()),
         })
         .collect()

@@ -11,6 +11,7 @@ fn header() -> Header {
         shard: 0,
         shards: 2,
         velocity_margin: 0.0,
+        region: crate::pairs::Region::Default,
     }
 }
 
@@ -113,6 +114,48 @@ fn velocity_margin_is_an_optional_trailing_field() {
         Header::decode(&bad.encode()).is_err(),
         "margin out of range"
     );
+}
+
+#[test]
+fn the_region_is_an_optional_trailing_field_and_resumes_in_kind() {
+    use crate::pairs::{random_pair_in, Region};
+    let plain = header().encode();
+    let any = Header {
+        robot: "quadrotor".into(),
+        nx: 12,
+        nu: 4,
+        region: Region::AnyYaw,
+        ..header()
+    };
+    let bytes = any.encode();
+    // The margin (zero here) and a byte: files of the default region keep
+    // their bytes.
+    assert_eq!(
+        bytes.len(),
+        plain.len() + "quadrotor".len() - "dubins".len() + 9
+    );
+    assert_eq!(Header::decode(&bytes).unwrap().0, any);
+    let default = Header {
+        region: Region::Default,
+        ..any.clone()
+    };
+    assert!(!any.compatible(&default), "no mixing regions");
+    // A resumed run draws the rest of its pairs in its header's region.
+    let t = todo(Source::Random(RobotKind::Quadrotor), &any, &[0, 2]);
+    assert_eq!(t[0].0, 4);
+    assert_eq!(
+        t[0].1,
+        random_pair_in(RobotKind::Quadrotor, Region::AnyYaw, 1, 4)
+    );
+    // An unknown region code is refused (checksum recomputed).
+    let mut body = bytes[12..bytes.len() - 4].to_vec();
+    *body.last_mut().unwrap() = 9;
+    let mut bad = MAGIC.to_vec();
+    put_u32(&mut bad, body.len() as u32);
+    bad.extend_from_slice(&body);
+    put_u32(&mut bad, crc32fast::hash(&body));
+    let e = Header::decode(&bad).unwrap_err().to_string();
+    assert!(e.contains("unknown region"), "{e}");
 }
 
 #[test]

@@ -106,6 +106,10 @@ pub struct TrainSettings {
     /// Stop (as if killed) after this many epochs of the run, checkpoint
     /// written; for testing resumption.
     pub stop_after: Option<usize>,
+    /// Start from this model blob's f32 network (same robot, encoding and
+    /// widths) instead of random weights: new data for a shipped model
+    /// without relearning what it knows ([`init_net`]).
+    pub init: Option<PathBuf>,
 }
 
 impl TrainSettings {
@@ -141,6 +145,7 @@ impl TrainSettings {
             tune_reward: true,
             tune_symmetric: false,
             stop_after: None,
+            init: None,
         }
     }
 
@@ -170,8 +175,61 @@ impl TrainSettings {
             format!("|bw{}", self.bound_weight)
         } else {
             String::new()
+        } + &self
+            .init
+            .as_ref()
+            .map_or(String::new(), |p| format!("|init{}", p.display()))
+    }
+}
+
+/// The f32 network of the model blob `path` as a starting point, its first
+/// layer re-expressed for the normalisation `mean`, `scale` of this run's
+/// inputs, so that it computes the blob's function of the raw inputs
+/// exactly: with x_old = (r - m_old) s_old and r = x / s + m,
+/// W x_old + b = (W s_old / s) x + b + W (m - m_old) s_old.
+pub fn init_net(
+    path: &Path,
+    robot: &str,
+    encoding: u8,
+    widths: &[usize],
+    (mean, scale): (&[f32], &[f32]),
+) -> Result<Net> {
+    use s3f_core::model::{checked_body, decode_body};
+    let blob =
+        std::fs::read(path).with_context(|| format!("cannot read model {}", path.display()))?;
+    let bad = |e: s3f_core::model::ModelError| anyhow::anyhow!("{}: {e}", path.display());
+    let (version, body) = checked_body(&blob).map_err(bad)?;
+    let (h, _) = decode_body(version, body).map_err(bad)?;
+    ensure!(
+        h.robot == robot && h.encoding == encoding,
+        "{} is a {} model of input encoding {}, not {robot} of encoding {encoding}",
+        path.display(),
+        h.robot,
+        h.encoding
+    );
+    let w: Vec<usize> = h.widths.iter().map(|&w| w as usize).collect();
+    ensure!(
+        w == widths,
+        "{} has layers {w:?}, this run {widths:?} (set --hidden to match)",
+        path.display()
+    );
+    ensure!(
+        !h.f32_weights.is_empty(),
+        "{} is fixed-point only: start from its f32 blob",
+        path.display()
+    );
+    let mut params = export::f32_layers(&w, h.f32_weights)
+        .with_context(|| format!("{}: malformed f32 layers", path.display()))?;
+    let n_in = w[0];
+    let (wt, b) = params[0].split_at_mut(n_in * w[1]);
+    for (o, row) in wt.chunks_exact_mut(n_in).enumerate() {
+        for (i, v) in row.iter_mut().enumerate() {
+            let (m0, s0) = (h.input_mean[i], h.input_scale[i]);
+            b[o] += *v * (mean[i] - m0) * s0;
+            *v *= s0 / scale[i];
         }
     }
+    Ok(Net { widths: w, params })
 }
 
 /// Validation steering figures of one model.
@@ -669,7 +727,10 @@ pub fn train<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize
                 ckpt_path.display()
             );
         }
-        let net = Net::new(&widths, s.seed);
+        let net = match &s.init {
+            Some(p) => init_net(p, D::NAME, s.encoding, &widths, (&mean, &scale))?,
+            None => Net::new(&widths, s.seed),
+        };
         let adam = Adam::new(&net);
         Checkpoint {
             epoch: 0,
@@ -921,6 +982,51 @@ impl<D> LossFn<'_, D> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A warm start computes the blob's function of the raw inputs under
+    /// the new normalisation, and refuses a network of other widths.
+    #[test]
+    fn a_warm_start_keeps_the_blobs_function() {
+        let widths = [4, 6, 2];
+        let net = Net::new(&widths, 3);
+        let (m0, s0) = ([0.5f32, -1.0, 2.0, 0.0], [2.0f32, 0.5, 1.0, 4.0]);
+        let blob = export::blob(
+            &net,
+            &export::BlobInfo {
+                robot: "dubins",
+                encoding: 1,
+                mean: &m0,
+                scale: &s0,
+                tau: 0.05,
+                substeps: 2,
+                steer: SteerSettings::default(),
+                weight_bits: s3f_core::mlp::WeightBits::I16,
+            },
+        )
+        .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.s3f");
+        std::fs::write(&path, &blob).unwrap();
+        let (m1, s1) = ([0.0f32, 1.0, -2.0, 3.0], [1.0f32, 3.0, 0.25, 0.5]);
+        let warm = init_net(&path, "dubins", 1, &widths, (&m1, &s1)).unwrap();
+        let raw = [0.3f32, -0.7, 1.9, 2.2];
+        let norm = |m: &[f32], s: &[f32]| -> Vec<f32> {
+            raw.iter()
+                .zip(m.iter().zip(s))
+                .map(|(r, (m, s))| (r - m) * s)
+                .collect()
+        };
+        let old = net.forward(&norm(&m0, &s0), 1);
+        let new = warm.forward(&norm(&m1, &s1), 1);
+        let (a, b) = (old.a.last().unwrap(), new.a.last().unwrap());
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() < 1e-5, "{a:?} {b:?}");
+        }
+        let e = init_net(&path, "dubins", 1, &[4, 5, 2], (&m1, &s1)).unwrap_err();
+        assert!(e.to_string().contains("has layers"), "{e}");
+        let e = init_net(&path, "trailer", 1, &widths, (&m1, &s1)).unwrap_err();
+        assert!(e.to_string().contains("not trailer"), "{e}");
+    }
 
     /// The candidate kept is the one whose cut has the best reward, as
     /// onboard; with one candidate the score is the single rollout's.
