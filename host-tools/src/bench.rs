@@ -36,7 +36,32 @@ pub struct Outputs {
     /// Best solutions CSV: `problem,segment,duration_s,u1..`, the controls
     /// piecewise constant (padded to the widest robot of the file).
     pub solutions: Option<PathBuf>,
+    /// Search counts CSV ([`COUNTS_HEADER`]), a row per problem, for a
+    /// steering RRT* (other planners write none).
+    pub counts: Option<PathBuf>,
 }
+
+/// Columns of the search counts CSV: `problem`, `solved`, then
+/// [`SearchCounts`](s3f_core::planner::SearchCounts)'s fields and the
+/// nodes rewiring moved.
+pub const COUNTS_HEADER: [&str; 16] = [
+    "problem",
+    "solved",
+    "iterations",
+    "samples_pruned",
+    "unreachable_samples",
+    "steers_to",
+    "steers_empty",
+    "collided",
+    "arrived",
+    "arrival_nodes",
+    "partial_nodes",
+    "rewire_steers",
+    "rewired",
+    "goal_steers",
+    "goal_arrivals",
+    "goals_lost",
+];
 
 /// What a benchmark found.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -121,6 +146,15 @@ pub fn bench(
         h.extend((1..=max_nu).map(|i| format!("u{i}")));
         w.write_record(&h)?;
     }
+    let mut counts = out
+        .counts
+        .as_ref()
+        .filter(|_| settings.planner == PlannerKind::S3fRrtStar)
+        .map(csv::Writer::from_path)
+        .transpose()?;
+    if let Some(w) = counts.as_mut() {
+        w.write_record(COUNTS_HEADER)?;
+    }
     let mut maps: HashMap<PathBuf, HostMap> = HashMap::new();
     let mut summary = Summary {
         problems: problems.len(),
@@ -171,6 +205,28 @@ pub fn bench(
                 row.resize(3 + max_nu, String::new());
                 w.write_record(&row)?;
             }
+            w.flush()?;
+        }
+        if let (Some(w), Some((c, rewired))) = (counts.as_mut(), r.search) {
+            let row = [
+                r.iterations,
+                c.samples_pruned,
+                c.unreachable_samples,
+                c.steers_to,
+                c.steers_empty,
+                c.collided,
+                c.arrived,
+                c.arrival_nodes,
+                c.partial_nodes,
+                c.rewire_steers,
+                rewired,
+                c.goal_steers,
+                c.goal_arrivals,
+                c.goals_lost,
+            ];
+            let mut rec = vec![i.to_string(), r.solved.to_string()];
+            rec.extend(row.iter().map(|v| v.to_string()));
+            w.write_record(&rec)?;
             w.flush()?;
         }
         if r.solved {

@@ -5,10 +5,11 @@
 
 use crate::nlp_steer::NlpSteer;
 use crate::{HostMap, HOST_CAP};
+use s3f_core::edge::SegmentPool;
 use s3f_core::integrate::Propagator;
 use s3f_core::planner::{
-    Planner, Problem, Propagation, Rrt, RrtSettings, RrtStarSettings, Sst, SstSettings,
-    SteerRrtStar, Step,
+    Planner, Problem, Propagation, Rrt, RrtSettings, RrtStarSettings, SearchCounts, Sst,
+    SstSettings, StarMemory, SteerRrtStar, Step,
 };
 use s3f_core::policy::MlpPolicy;
 use s3f_core::robot::Dynamics;
@@ -156,6 +157,9 @@ pub struct Report {
     pub edges: Vec<([Real; 2], [Real; 2])>,
     /// Tree node positions (x, y, and z for the quadrotor), if collected.
     pub nodes_xyz: Vec<[Real; 3]>,
+    /// Where a steering RRT*'s iterations and steer calls went (and the
+    /// nodes its rewiring moved); `None` for the other planners.
+    pub search: Option<(SearchCounts, u64)>,
 }
 
 /// One improvement of the best cost during a run.
@@ -175,7 +179,13 @@ fn to_array<const N: usize>(v: &[Real], what: &str) -> anyhow::Result<[Real; N]>
 }
 
 /// Drive `planner` until a budget runs out; fill the report.
-fn drive<P: Planner<NX, NU>, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+fn drive<
+    P: Planner<NX, NU, LEGS>,
+    D: Dynamics<NX, NU>,
+    const NX: usize,
+    const NU: usize,
+    const LEGS: usize,
+>(
     planner: &mut P,
     problem: &Problem<'_, D, NX, NU>,
     s: &RunSettings,
@@ -351,6 +361,7 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 steer_horizon: steer_settings.steps as Real * s.prop.tau,
                 ..s.rrt_star
             };
+            type Pool<const NU: usize> = SegmentPool<NU, { S3F_CAP * 48 }>;
             let mut p = Box::new(SteerRrtStar::<
                 D,
                 PolicySteer<D, MlpPolicy<'_, '_, D>, NX, NU>,
@@ -358,18 +369,29 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 NU,
                 S3F_CAP,
                 { S3F_CAP * 48 },
+                Pool<NU>,
+                StarMemory<NX, NU, S3F_CAP, Pool<NU>, S3F_LEGS>,
+                S3F_LEGS,
             >::new(problem, steer, settings)?);
             let s1 = RunSettings {
                 batch: 1,
                 ..s.clone()
             };
-            drive(p.as_mut(), &problem, &s1)
+            let mut r = drive(p.as_mut(), &problem, &s1)?;
+            r.search = Some((p.counts(), p.rewired()));
+            Ok(r)
         }
     }
 }
 
 /// Tree capacity of S3F-RRT* runs (every node keeps its edge's controls).
 pub const S3F_CAP: usize = 16_384;
+
+/// Legs a solution of an S3F-RRT* run holds: a learned edge is a leg per
+/// control step, so this is 204.8 s of motion at 0.05 s a step. The
+/// planner's default (`MAX_LEGS`, 512: 25.6 s, what a firmware can hold)
+/// lost every trailer solution longer than that.
+pub const S3F_LEGS: usize = 4096;
 
 /// Run `f` on a thread with a 1 GiB stack: the planners keep their trees
 /// inline (no allocator in s3f-core), which is too large for a default stack.

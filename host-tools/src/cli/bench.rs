@@ -36,6 +36,10 @@ pub struct BenchArgs {
     /// Best solutions CSV (piecewise-constant controls).
     #[arg(long)]
     solutions: Option<PathBuf>,
+    /// Search counts CSV of s3f-rrt* (where its iterations and steer calls
+    /// went), a row per problem.
+    #[arg(long)]
+    counts: Option<PathBuf>,
     #[command(flatten)]
     opts: PlannerOpts,
 }
@@ -49,6 +53,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         results: a.out.clone(),
         trace: a.trace.clone(),
         solutions: a.solutions.clone(),
+        counts: a.counts.clone(),
     };
     let n = problems.len();
     let summary = bench(&problems, &a.problems, &settings, &out, |i, _, solved| {

@@ -164,4 +164,20 @@ fn print_report(r: &Report) {
         ),
         _ => println!("no solution: {} iterations, {} nodes", r.iterations, r.nodes),
     }
+    if let Some((c, rewired)) = r.search {
+        println!(
+            "search: {} samples pruned, {} out of reach; {} steers toward samples ({} empty, {} collided, {} arrived); nodes: {} arrivals, {} partial; {} rewiring steers ({rewired} rewired); {} goal steers ({} in the goal)",
+            c.samples_pruned,
+            c.unreachable_samples,
+            c.steers_to,
+            c.steers_empty,
+            c.collided,
+            c.arrived,
+            c.arrival_nodes,
+            c.partial_nodes,
+            c.rewire_steers,
+            c.goal_steers,
+            c.goal_arrivals
+        );
+    }
 }

@@ -10,7 +10,9 @@ mod rrt_star;
 mod sst;
 
 pub use rrt::{Rrt, RrtSettings};
-pub use rrt_star::{Near, NearFrom, RrtStarSettings, StarMemory, StarNode, SteerRrtStar, MAX_NEAR};
+pub use rrt_star::{
+    Near, NearFrom, RrtStarSettings, SearchCounts, StarMemory, StarNode, SteerRrtStar, MAX_NEAR,
+};
 pub use sst::{Sst, SstSettings};
 
 use crate::collision::{propagate_checked, state_valid};
@@ -122,12 +124,17 @@ pub type EdgeVisitor<'f, const NX: usize, const NU: usize> =
     dyn FnMut(&[Real; NX], &[Real; NU], u16, &[Real; NX]) + 'f;
 
 /// The interface shared by RRT, SST and the RRT* variants.
-pub trait Planner<const NX: usize, const NU: usize> {
+///
+/// A solution holds at most `LEGS` legs (constant-control segments): one
+/// per control step of a learned steering's edge, so 512 legs of 0.05 s
+/// are 25.6 s of motion, shorter than many of the trailer's solutions; a
+/// host planner holds more ([`SteerRrtStar`]'s last parameter).
+pub trait Planner<const NX: usize, const NU: usize, const LEGS: usize = MAX_LEGS> {
     /// Run at most `iterations` iterations.
     fn step(&mut self, iterations: u32) -> Step;
 
     /// The best verified solution so far.
-    fn best(&self) -> Option<&Path<NX, NU, MAX_LEGS>>;
+    fn best(&self) -> Option<&Path<NX, NU, LEGS>>;
 
     /// Counters.
     fn stats(&self) -> Stats;
@@ -157,11 +164,13 @@ pub trait Planner<const NX: usize, const NU: usize> {
 
 /// A planner borrowed mutably is a planner (lets a loop drive one that
 /// lives in a `static` or a box).
-impl<P: Planner<NX, NU> + ?Sized, const NX: usize, const NU: usize> Planner<NX, NU> for &mut P {
+impl<P: Planner<NX, NU, LEGS> + ?Sized, const NX: usize, const NU: usize, const LEGS: usize>
+    Planner<NX, NU, LEGS> for &mut P
+{
     fn step(&mut self, iterations: u32) -> Step {
         (**self).step(iterations)
     }
-    fn best(&self) -> Option<&Path<NX, NU, MAX_LEGS>> {
+    fn best(&self) -> Option<&Path<NX, NU, LEGS>> {
         (**self).best()
     }
     fn stats(&self) -> Stats {

@@ -33,10 +33,6 @@ use crate::verify::{Leg, Path, MAX_LEGS};
 use crate::{Error, Real};
 use core::borrow::BorrowMut;
 
-/// Iterations without a new node before [`RrtStarSettings::extend_partial`]
-/// accepts a miss.
-pub const STALL_ITERATIONS: u32 = 20;
-
 /// How NearTo orders the candidates it steers from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -90,8 +86,9 @@ pub struct RrtStarSettings {
     pub prune: bool,
     /// The longest edge one steer call makes, in seconds (the rollout's
     /// step cap times tau; infinity: none known). A target the admissible
-    /// bound puts farther is not steered to (no edge could arrive; exact),
-    /// except toward a partial extension.
+    /// bound puts farther is not steered to for an arrival or a rewire (no
+    /// edge could arrive; exact); with `extend_partial` a sample is steered
+    /// toward at any distance.
     pub steer_horizon: Real,
     /// Steer each new node to the goal when its estimated time there is
     /// within `steer_horizon`.
@@ -102,12 +99,15 @@ pub struct RrtStarSettings {
     pub goal_bias: Real,
     /// Seed of the sampler.
     pub seed: u64,
-    /// After `STALL_ITERATIONS` iterations in a row added nothing, keep the
-    /// collision-free edge that got closest to the sample (if closer than
-    /// its parent was) even though it misses `r_error`: an RRT-style
-    /// extension. Not in the paper's algorithm: from a cramped start a
-    /// learned steer rarely lands within `r_error` of a random target, and
-    /// without this the tree can stall there for good.
+    /// When no candidate arrives within `r_error`, keep the collision-free
+    /// edge that got closest to the sample (if closer than its parent was):
+    /// an RRT-style extension, toward samples at any distance. Not in the
+    /// paper's algorithm: a learned steer lands within `r_error` of a random
+    /// target on about one call in ten, so without this the tree grows only
+    /// there and stalls in cramped places. Every iteration (measured on 20
+    /// problems per robot, 10 s: car 1 failure against 3, trailer 10
+    /// against 14) rather than only after 20 iterations without a node, as
+    /// before (docs/planning.md, 2026-12-21).
     pub extend_partial: bool,
 }
 
@@ -121,7 +121,10 @@ impl Default for RrtStarSettings {
             // and estimate failed 6 of 30 against the metric and the bound's
             // 10, with cheaper paths (docs/planning.md).
             near: Near::Time,
-            steer_from: 3,
+            // 2 of 1, 2, 3 with partial extensions (20 problems per robot,
+            // 10 s): the car 1 failure with each, best cost 0.59 / 0.68 /
+            // 0.92 of SST's; the trailer 11 / 7 / 10 failures.
+            steer_from: 2,
             near_from: NearFrom::Estimate,
             prune: true,
             steer_horizon: 4.0,
@@ -177,6 +180,40 @@ impl RrtStarSettings {
 /// Upper bound of `max_near`.
 pub const MAX_NEAR: usize = 32;
 
+/// Where a run's iterations and steer calls went: what explains a search
+/// that stalls (samples pruned or out of reach, steers that miss
+/// `r_error`, edges that collide) without a debugger.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct SearchCounts {
+    /// Samples skipped by informed pruning.
+    pub samples_pruned: u64,
+    /// Iterations whose candidates were all pruned or beyond the horizon
+    /// (no steer call toward the sample).
+    pub unreachable_samples: u64,
+    /// NearTo steer calls (toward a sample).
+    pub steers_to: u64,
+    /// ...that returned no edge.
+    pub steers_empty: u64,
+    /// ...whose edge collided when re-integrated.
+    pub collided: u64,
+    /// ...that ended within `r_error` of the sample.
+    pub arrived: u64,
+    /// Iterations that added a node by a partial extension (a miss).
+    pub partial_nodes: u64,
+    /// Iterations that added a node by an arrival.
+    pub arrival_nodes: u64,
+    /// Rewiring steer calls (the rewires they made: [`SteerRrtStar::rewired`]).
+    pub rewire_steers: u64,
+    /// Goal-connection steer calls.
+    pub goal_steers: u64,
+    /// Goal connections that ended in the goal region.
+    pub goal_arrivals: u64,
+    /// Nodes in the goal cheaper than the best solution whose path could
+    /// not be kept (longer than a path holds, or refused by verification).
+    pub goals_lost: u64,
+}
+
 /// Node payload: state, cost from the root, and the incoming edge's
 /// handle in the planner's [`EdgeStore`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -195,26 +232,34 @@ pub struct StarNode<const NX: usize> {
 /// ([`StarMemory::with_edges`] is `const`) and lend it to the planner
 /// ([`SteerRrtStar::with_memory`]): nothing of this size is ever built on
 /// the stack.
-pub struct StarMemory<const NX: usize, const NU: usize, const CAP: usize, E> {
+pub struct StarMemory<
+    const NX: usize,
+    const NU: usize,
+    const CAP: usize,
+    E,
+    const LEGS: usize = MAX_LEGS,
+> {
     tree: Tree<StarNode<NX>, CAP>,
     edges: E,
     index: SpatialIndex<CAP>,
     /// The best solution, when `has_best`.
-    best: Path<NX, NU, MAX_LEGS>,
+    best: Path<NX, NU, LEGS>,
     has_best: bool,
     /// Where a candidate solution is extracted before it replaces `best`.
-    spare: Path<NX, NU, MAX_LEGS>,
+    spare: Path<NX, NU, LEGS>,
     /// Controls of the edge being steered (or regenerated).
     ctl: Controls<NU>,
     /// Controls of the best candidate edge of an iteration.
     keep: Controls<NU>,
 }
 
-impl<const NX: usize, const NU: usize, const CAP: usize, E> StarMemory<NX, NU, CAP, E> {
+impl<const NX: usize, const NU: usize, const CAP: usize, E, const LEGS: usize>
+    StarMemory<NX, NU, CAP, E, LEGS>
+{
     /// Empty memory over an empty edge store.
     pub const fn with_edges(edges: E) -> Self {
         // A placeholder: `SteerRrtStar::with_memory` sets start and tau.
-        const fn empty<const NX: usize, const NU: usize>() -> Path<NX, NU, MAX_LEGS> {
+        const fn empty<const NX: usize, const NU: usize, const L: usize>() -> Path<NX, NU, L> {
             Path {
                 start: [0.0; NX],
                 legs: heapless::Vec::new(),
@@ -234,8 +279,13 @@ impl<const NX: usize, const NU: usize, const CAP: usize, E> StarMemory<NX, NU, C
     }
 }
 
-impl<const NX: usize, const NU: usize, const CAP: usize, E: EdgeStore<NX, NU>> Default
-    for StarMemory<NX, NU, CAP, E>
+impl<
+        const NX: usize,
+        const NU: usize,
+        const CAP: usize,
+        E: EdgeStore<NX, NU>,
+        const LEGS: usize,
+    > Default for StarMemory<NX, NU, CAP, E, LEGS>
 {
     fn default() -> Self {
         Self::with_edges(E::empty())
@@ -255,6 +305,7 @@ pub struct SteerRrtStar<
     const POOL: usize,
     E = SegmentPool<NU, POOL>,
     M = StarMemory<NX, NU, CAP, E>,
+    const LEGS: usize = MAX_LEGS,
 > {
     problem: Problem<'a, D, NX, NU>,
     steer: S,
@@ -264,7 +315,7 @@ pub struct SteerRrtStar<
     stats: Stats,
     steer_calls: u64,
     rewired: u64,
-    stalled: u32,
+    counts: SearchCounts,
     _edges: core::marker::PhantomData<E>,
 }
 
@@ -291,8 +342,17 @@ struct Kept<const NX: usize> {
     miss: Option<Real>,
 }
 
-impl<'a, D, S, const NX: usize, const NU: usize, const CAP: usize, const POOL: usize, E>
-    SteerRrtStar<'a, D, S, NX, NU, CAP, POOL, E>
+impl<
+        'a,
+        D,
+        S,
+        const NX: usize,
+        const NU: usize,
+        const CAP: usize,
+        const POOL: usize,
+        E,
+        const LEGS: usize,
+    > SteerRrtStar<'a, D, S, NX, NU, CAP, POOL, E, StarMemory<NX, NU, CAP, E, LEGS>, LEGS>
 where
     D: Dynamics<NX, NU>,
     S: Steer<NX, NU>,
@@ -308,13 +368,23 @@ where
     }
 }
 
-impl<'a, D, S, const NX: usize, const NU: usize, const CAP: usize, const POOL: usize, E, M>
-    SteerRrtStar<'a, D, S, NX, NU, CAP, POOL, E, M>
+impl<
+        'a,
+        D,
+        S,
+        const NX: usize,
+        const NU: usize,
+        const CAP: usize,
+        const POOL: usize,
+        E,
+        M,
+        const LEGS: usize,
+    > SteerRrtStar<'a, D, S, NX, NU, CAP, POOL, E, M, LEGS>
 where
     D: Dynamics<NX, NU>,
     S: Steer<NX, NU>,
     E: EdgeStore<NX, NU>,
-    M: BorrowMut<StarMemory<NX, NU, CAP, E>>,
+    M: BorrowMut<StarMemory<NX, NU, CAP, E, LEGS>>,
 {
     /// A planner rooted at the problem's start in `memory` (cleared first):
     /// a firmware lends it a [`StarMemory`] from a static.
@@ -359,16 +429,16 @@ where
             },
             steer_calls: 0,
             rewired: 0,
-            stalled: 0,
+            counts: SearchCounts::default(),
             _edges: core::marker::PhantomData,
         })
     }
 
-    fn m(&self) -> &StarMemory<NX, NU, CAP, E> {
+    fn m(&self) -> &StarMemory<NX, NU, CAP, E, LEGS> {
         self.mem.borrow()
     }
 
-    fn mm(&mut self) -> &mut StarMemory<NX, NU, CAP, E> {
+    fn mm(&mut self) -> &mut StarMemory<NX, NU, CAP, E, LEGS> {
         self.mem.borrow_mut()
     }
 
@@ -385,6 +455,11 @@ where
     /// Steering calls so far (regenerating an edge is not one).
     pub fn steer_calls(&self) -> u64 {
         self.steer_calls
+    }
+
+    /// Where the iterations and steer calls went so far.
+    pub fn counts(&self) -> SearchCounts {
+        self.counts
     }
 
     /// Nodes moved by rewiring so far.
@@ -525,7 +600,11 @@ where
         };
         // A NaN estimate connects nothing.
         let within = est <= self.settings.steer_horizon;
-        if !within || !self.steer_into_ctl(&n.state, &p.goal.state) {
+        if !within {
+            return;
+        }
+        self.counts.goal_steers += 1;
+        if !self.steer_into_ctl(&n.state, &p.goal.state) {
             return;
         }
         let cost = n.cost + self.duration(&self.m().ctl);
@@ -538,6 +617,7 @@ where
         if !p.goal.contains::<D, NU>(&end) {
             return;
         }
+        self.counts.goal_arrivals += 1;
         let m = self.mm();
         m.keep.clear();
         // Cannot fail: both hold MAX_EDGE_SEGMENTS.
@@ -560,8 +640,14 @@ where
         {
             return None;
         }
-        self.extract(node)?;
-        let cost = self.problem.verify(&self.m().spare).ok()?;
+        if self.extract(node).is_none() {
+            self.counts.goals_lost += 1;
+            return None;
+        }
+        let Ok(cost) = self.problem.verify(&self.m().spare) else {
+            self.counts.goals_lost += 1;
+            return None;
+        };
         let m = self.mm();
         core::mem::swap(&mut m.best, &mut m.spare);
         m.has_best = true;
@@ -579,7 +665,7 @@ where
         spare.legs.clear();
         // Walk up collecting node ids, then replay the edges forward so the
         // recorded leg end states are exactly the integrated ones.
-        let mut chain: heapless::Vec<NodeId, MAX_LEGS> = heapless::Vec::new();
+        let mut chain: heapless::Vec<NodeId, LEGS> = heapless::Vec::new();
         let mut n = node;
         while let Some(p) = self.m().tree.parent(n) {
             chain.push(n).ok()?;
@@ -684,6 +770,7 @@ where
                 tries += 1;
             }
             if self.outside_informed(&x) {
+                self.counts.samples_pruned += 1;
                 return true;
             }
             x
@@ -716,14 +803,15 @@ where
         if self.settings.near == Near::Time {
             order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         }
-        // The cheapest arrival, else (after a stall) the closest miss; its
-        // controls in `keep`.
+        // The cheapest arrival, else the closest miss; its controls in `keep`.
         let mut kept: Option<Kept<NX>> = None;
-        let horizon = if self.settings.extend_partial && self.stalled >= STALL_ITERATIONS {
+        let partial = self.settings.extend_partial;
+        let horizon = if partial {
             Real::INFINITY
         } else {
             self.settings.steer_horizon
         };
+        let mut steered = false;
         for &(_, id) in order.iter().take(self.settings.steer_from) {
             let Some(n) = self.m().tree.get(id).copied() else {
                 continue;
@@ -736,7 +824,10 @@ where
             if kept.is_some_and(|k| k.miss.is_none() && n.cost + lb >= k.cost) {
                 continue;
             }
+            steered = true;
+            self.counts.steers_to += 1;
             if !self.steer_into_ctl(&n.state, &target) {
+                self.counts.steers_empty += 1;
                 continue;
             }
             let c = n.cost + self.duration(&self.m().ctl);
@@ -744,42 +835,53 @@ where
             if arrived && kept.is_some_and(|k| c >= k.cost) {
                 continue;
             }
-            if let Some(end) = integrate(&p, &n.state, self.m().ctl.iter().copied()) {
-                let d = distance(&p.robot, &end, &target);
-                let take = if d < self.settings.r_error {
-                    Some(None)
-                } else if self.settings.extend_partial
-                    && !arrived
-                    && self.stalled >= STALL_ITERATIONS
-                    && d < distance(&p.robot, &n.state, &target)
-                    && kept.and_then(|k| k.miss).is_none_or(|m| d < m)
-                {
-                    Some(Some(d))
-                } else {
-                    None
-                };
-                if let Some(miss) = take {
-                    kept = Some(Kept {
-                        cost: c,
-                        parent: id,
-                        end,
-                        miss,
-                    });
-                    let m = self.mm();
-                    m.keep.clear();
-                    // Cannot fail: both hold MAX_EDGE_SEGMENTS.
-                    let _ = m.keep.extend_from_slice(&m.ctl);
-                }
+            let Some(end) = integrate(&p, &n.state, self.m().ctl.iter().copied()) else {
+                self.counts.collided += 1;
+                continue;
+            };
+            let d = distance(&p.robot, &end, &target);
+            let take = if d < self.settings.r_error {
+                self.counts.arrived += 1;
+                Some(None)
+            } else if partial
+                && !arrived
+                && d < distance(&p.robot, &n.state, &target)
+                && kept.and_then(|k| k.miss).is_none_or(|m| d < m)
+            {
+                Some(Some(d))
+            } else {
+                None
+            };
+            if let Some(miss) = take {
+                kept = Some(Kept {
+                    cost: c,
+                    parent: id,
+                    end,
+                    miss,
+                });
+                let m = self.mm();
+                m.keep.clear();
+                // Cannot fail: both hold MAX_EDGE_SEGMENTS.
+                let _ = m.keep.extend_from_slice(&m.ctl);
             }
         }
+        if !steered {
+            self.counts.unreachable_samples += 1;
+        }
         let Some(Kept {
-            cost, parent, end, ..
+            cost,
+            parent,
+            end,
+            miss,
         }) = kept
         else {
-            self.stalled = self.stalled.saturating_add(1);
             return true;
         };
-        self.stalled = 0;
+        if miss.is_some() {
+            self.counts.partial_nodes += 1;
+        } else {
+            self.counts.arrival_nodes += 1;
+        }
         let from = match self.m().tree.get(parent) {
             Some(n) => n.state,
             None => return true,
@@ -827,6 +929,7 @@ where
             let Some(target) = self.m().tree.get(id).copied() else {
                 continue;
             };
+            self.counts.rewire_steers += 1;
             if !self.steer_into_ctl(&end, &target.state) {
                 continue;
             }
@@ -918,13 +1021,22 @@ where
     }
 }
 
-impl<D, S, const NX: usize, const NU: usize, const CAP: usize, const POOL: usize, E, M>
-    Planner<NX, NU> for SteerRrtStar<'_, D, S, NX, NU, CAP, POOL, E, M>
+impl<
+        D,
+        S,
+        const NX: usize,
+        const NU: usize,
+        const CAP: usize,
+        const POOL: usize,
+        E,
+        M,
+        const LEGS: usize,
+    > Planner<NX, NU, LEGS> for SteerRrtStar<'_, D, S, NX, NU, CAP, POOL, E, M, LEGS>
 where
     D: Dynamics<NX, NU>,
     S: Steer<NX, NU>,
     E: EdgeStore<NX, NU>,
-    M: BorrowMut<StarMemory<NX, NU, CAP, E>>,
+    M: BorrowMut<StarMemory<NX, NU, CAP, E, LEGS>>,
 {
     fn step(&mut self, iterations: u32) -> Step {
         let mut improved = None;
@@ -945,7 +1057,7 @@ where
         }
     }
 
-    fn best(&self) -> Option<&Path<NX, NU, MAX_LEGS>> {
+    fn best(&self) -> Option<&Path<NX, NU, LEGS>> {
         let m = self.m();
         m.has_best.then_some(&m.best)
     }
@@ -1051,6 +1163,45 @@ mod tests {
         // 4 m rest to rest at 1 m/s^2: 4 s (quantised to 0.05 s steps).
         assert!((cost - 4.0).abs() < 0.15, "{cost}");
         assert!(p.steer_calls() > 0);
+    }
+
+    /// A solution longer than the planner's path holds is counted lost, not
+    /// kept; with room for its legs the same search keeps it.
+    #[test]
+    fn a_path_longer_than_its_legs_is_lost_and_counted() {
+        let g = Grid::<900>::new(30).unwrap();
+        let goal = GoalRegion::new([2.0, 0.0, 0.0, 0.0]);
+        let pr = Problem::new(
+            Dubins::default(),
+            g.view(),
+            [-2.0, 0.0, 0.0, 0.0],
+            goal,
+            Propagator::default(),
+        )
+        .unwrap();
+        let settings = RrtStarSettings {
+            goal_bias: 0.3,
+            ..RrtStarSettings::default()
+        };
+        type Pool = SegmentPool<2, 1024>;
+        // Every Greedy edge is two legs: one leg holds no solution.
+        let mut short = std::boxed::Box::new(
+            SteerRrtStar::<_, _, 4, 2, 256, 1024, Pool, StarMemory<4, 2, 256, Pool, 1>, 1>::new(
+                pr, Greedy, settings,
+            )
+            .unwrap(),
+        );
+        let mut long = std::boxed::Box::new(
+            SteerRrtStar::<_, _, 4, 2, 256, 1024>::new(pr, Greedy, settings).unwrap(),
+        );
+        for _ in 0..50 {
+            short.step(10);
+            long.step(10);
+        }
+        assert!(short.best().is_none());
+        assert!(short.counts().goals_lost > 0);
+        assert!(long.best().is_some());
+        assert_eq!(long.counts().goals_lost, 0);
     }
 
     /// A cheap deterministic steering function that always answers: turn
