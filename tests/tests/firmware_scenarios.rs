@@ -364,7 +364,7 @@ fn s3f<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
         seed,
         goal_bias: 0.2,
         max_near: 4,
-        ..RrtStarSettings::default()
+        ..RrtStarSettings::for_robot::<D, NX, NU>()
     };
     let steer = armed
         .model

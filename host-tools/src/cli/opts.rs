@@ -7,7 +7,9 @@ use host_tools::args::{above, at_least, in_half_open, in_range};
 use host_tools::collocation::Settings;
 use host_tools::robot::RobotKind;
 use host_tools::run::{PlannerKind, RunSettings};
+use host_tools::with_robot;
 use s3f_core::planner::{Near, NearFrom, Propagation, RrtStarSettings, MAX_NEAR};
+use s3f_core::robot::Dynamics;
 use s3f_core::Real;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -132,10 +134,10 @@ pub struct PlannerOpts {
     #[arg(long, value_enum, default_value_t = NearArg::Time)]
     near: NearArg,
     /// RRT*s steer from at most this many NearTo candidates, the first in
-    /// --near's order.
-    #[arg(long, default_value_t = RrtStarSettings::default().steer_from,
-          value_parser = in_range(1usize, MAX_NEAR))]
-    steer_from: usize,
+    /// --near's order [default: the robot's, 2 for the car and the trailer,
+    /// 3 for the quadrotor].
+    #[arg(long, value_parser = in_range(1usize, MAX_NEAR))]
+    steer_from: Option<usize>,
     /// Which near nodes RRT*s' rewiring steers to: all (the paper), those
     /// the admissible time bound says could get cheaper (exact), or those
     /// the learned estimate says could (a heuristic; the bound for a model
@@ -211,6 +213,9 @@ impl PlannerOpts {
         budget: &Budget,
     ) -> Result<RunSettings> {
         let mut s = self.settings(planner, budget)?;
+        let base = with_robot!(robot, |r| rrt_star_defaults(&r));
+        s.rrt_star.partial_after = base.partial_after;
+        s.rrt_star.steer_from = self.steer_from.unwrap_or(base.steer_from);
         if planner == PlannerKind::S3fRrtStar {
             let path = self
                 .model
@@ -248,7 +253,6 @@ impl PlannerOpts {
             NearArg::Time => Near::Time,
             NearArg::Metric => Near::Metric,
         };
-        s.rrt_star.steer_from = self.steer_from;
         s.rrt_star.near_from = match self.near_from {
             NearFromArg::All => NearFrom::All,
             NearFromArg::Bound => NearFrom::Bound,
@@ -430,4 +434,11 @@ pub fn read_pairs(path: &Path, robot: RobotKind) -> Result<Vec<host_tools::pairs
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     host_tools::pairs::parse_pairs(&text, robot, &path.display().to_string())
+}
+
+/// [`RrtStarSettings::for_robot`] for the robot `_r` is.
+fn rrt_star_defaults<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    _r: &D,
+) -> RrtStarSettings {
+    RrtStarSettings::for_robot::<D, NX, NU>()
 }

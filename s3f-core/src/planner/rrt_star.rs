@@ -99,16 +99,18 @@ pub struct RrtStarSettings {
     pub goal_bias: Real,
     /// Seed of the sampler.
     pub seed: u64,
-    /// When no candidate arrives within `r_error`, keep the collision-free
-    /// edge that got closest to the sample (if closer than its parent was):
-    /// an RRT-style extension, toward samples at any distance. Not in the
-    /// paper's algorithm: a learned steer lands within `r_error` of a random
-    /// target on about one call in ten, so without this the tree grows only
-    /// there and stalls in cramped places. Every iteration (measured on 20
-    /// problems per robot, 10 s: car 1 failure against 3, trailer 10
-    /// against 14) rather than only after 20 iterations without a node, as
-    /// before (docs/planning.md, 2026-12-21).
-    pub extend_partial: bool,
+    /// When no candidate arrives within `r_error` and this many iterations
+    /// in a row added no node, keep the collision-free edge that got
+    /// closest to the sample (if closer than its parent was): an RRT-style
+    /// extension, toward samples at any distance (`None`: never). Not in
+    /// the paper's algorithm: a learned steer lands within `r_error` of a
+    /// random target on about one call in ten, so growing only by arrivals
+    /// the tree stalls in cramped places. `Some(0)`, every iteration, by
+    /// default: on 20 problems per robot (10 s) the car failed 1 against
+    /// `Some(20)`'s 3, the trailer 10 against 14 (docs/planning.md,
+    /// 2026-12-21). A robot that flies keeps `Some(20)`
+    /// ([`RrtStarSettings::for_robot`]).
+    pub partial_after: Option<u32>,
 }
 
 impl Default for RrtStarSettings {
@@ -132,12 +134,30 @@ impl Default for RrtStarSettings {
             r_error: 0.25,
             goal_bias: 0.05,
             seed: 0,
-            extend_partial: true,
+            partial_after: Some(0),
         }
     }
 }
 
 impl RrtStarSettings {
+    /// The defaults for robot `D`: [`Default`]'s for a ground robot; for
+    /// one that flies (a spatial [`Frame`](crate::robot::Frame), the
+    /// quadrotor) a partial extension only after 20 iterations without a
+    /// node and steering from the best 3 candidates, the search before
+    /// 2026-12-21: on 10 problems (20 s) it failed 1 in each of three runs,
+    /// while partial extensions every iteration failed 1, 3 and 3 (steering
+    /// from 3: 2) and steering from 2 failed 3 (docs/planning.md).
+    pub fn for_robot<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> Self {
+        match D::FRAME.and_then(|f| f.height()) {
+            Some(_) => Self {
+                partial_after: Some(20),
+                steer_from: 3,
+                ..Self::default()
+            },
+            None => Self::default(),
+        }
+    }
+
     /// The paper's planner: metric NearTo steering from every candidate,
     /// NearFrom over every near node, no pruning, no goal connection.
     pub fn paper() -> Self {
@@ -316,6 +336,8 @@ pub struct SteerRrtStar<
     steer_calls: u64,
     rewired: u64,
     counts: SearchCounts,
+    /// Iterations in a row without a new node.
+    stalled: u32,
     _edges: core::marker::PhantomData<E>,
 }
 
@@ -430,6 +452,7 @@ where
             steer_calls: 0,
             rewired: 0,
             counts: SearchCounts::default(),
+            stalled: 0,
             _edges: core::marker::PhantomData,
         })
     }
@@ -805,7 +828,10 @@ where
         }
         // The cheapest arrival, else the closest miss; its controls in `keep`.
         let mut kept: Option<Kept<NX>> = None;
-        let partial = self.settings.extend_partial;
+        let partial = self
+            .settings
+            .partial_after
+            .is_some_and(|n| self.stalled >= n);
         let horizon = if partial {
             Real::INFINITY
         } else {
@@ -875,8 +901,10 @@ where
             miss,
         }) = kept
         else {
+            self.stalled = self.stalled.saturating_add(1);
             return true;
         };
+        self.stalled = 0;
         if miss.is_some() {
             self.counts.partial_nodes += 1;
         } else {
@@ -1165,6 +1193,23 @@ mod tests {
         assert!(p.steer_calls() > 0);
     }
 
+    /// A ground robot gets the defaults; one that flies the search it kept.
+    #[test]
+    fn robots_that_fly_keep_partial_extensions_after_a_stall() {
+        use crate::robot::{Quadrotor, Trailer};
+        assert_eq!(
+            RrtStarSettings::for_robot::<Dubins, 4, 2>(),
+            RrtStarSettings::default()
+        );
+        assert_eq!(
+            RrtStarSettings::for_robot::<Trailer, 5, 2>(),
+            RrtStarSettings::default()
+        );
+        let q = RrtStarSettings::for_robot::<Quadrotor, 12, 4>();
+        assert_eq!((q.partial_after, q.steer_from), (Some(20), 3));
+        q.validate().unwrap();
+    }
+
     /// A solution longer than the planner's path holds is counted lost, not
     /// kept; with room for its legs the same search keeps it.
     #[test]
@@ -1247,7 +1292,7 @@ mod tests {
             r_error: 100.0,
             goal_bias: 0.1,
             seed,
-            extend_partial: false,
+            partial_after: None,
             ..base
         }
     }
