@@ -44,6 +44,10 @@ pub struct BenchArgs {
     /// `s3f report`.
     #[arg(long)]
     label: Option<String>,
+    /// Search counts CSV of s3f-rrt* (where its iterations and steer calls
+    /// went), a row per problem.
+    #[arg(long)]
+    counts: Option<PathBuf>,
     #[command(flatten)]
     opts: PlannerOpts,
 }
@@ -59,6 +63,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         trace: a.trace.clone(),
         solutions: a.solutions.clone(),
         label: a.label.clone(),
+        counts: a.counts.clone(),
     };
     let n = problems.len();
     let summary = bench(&problems, &a.problems, &settings, &out, |i, _, solved| {
