@@ -70,12 +70,17 @@ fn plans_then_tracks_to_the_goal() {
     let clock = MockClock::new(1000);
     let mut planning = 0;
     let last = run(
-        || fw.tick(&mut plant, &clock),
+        || {
+            let r = fw.tick(&mut plant, &clock);
+            // The task's share before the tick: a planner step of four
+            // iterations, or the trajectory, or a request, or nothing.
+            assert!(matches!(fw.last_step().iterations, 0 | 4));
+            r
+        },
         5000,
         |r| {
             if r.phase == Phase::Planning {
                 planning += 1;
-                assert_eq!(r.iterations, 4);
                 assert!(!r.overrun, "{r:?}");
             }
         },
@@ -98,8 +103,8 @@ fn a_push_is_corrected_or_replanned_and_the_car_still_arrives() {
     let pr = problem(&g, [-2.0, -1.0, 0.0, 0.0], [2.0, 1.0, 0.0, 0.0]);
     let rebuild = Rebuild::new(|p, n| sst::<8000>(p, 1 + n));
     let settings = FirmwareSettings {
-        iterations_per_tick: 50,
-        restart_ticks: 200,
+        iterations_per_step: 50,
+        restart_steps: 200,
         ..FirmwareSettings::default()
     };
     let mut fw = Firmware::new(pr, rebuild, settings).unwrap();
@@ -156,24 +161,22 @@ fn a_missed_deadline_is_reported_not_fatal() {
         Disturbance::default(),
     )
     .unwrap();
-    // Every read of the clock costs 30 ms: a planning tick reads it four
-    // times (90 ms of work), a tracking tick twice (30 ms).
-    let clock = MockClock::new(30_000);
+    // Every read of the clock costs 45 ms: a tick reads it twice, so each
+    // one takes 45 ms of work, over the 40 ms deadline.
+    let clock = MockClock::new(45_000);
     let mut late = 0;
     let last = run(
         || fw.tick(&mut plant, &clock),
         5000,
         |r| {
             late += r.overrun as u32;
-            if r.phase == Phase::Planning {
-                assert!(r.overrun && r.work_us == 90_000, "{r:?}");
-            }
+            assert!(r.overrun && r.work_us == 45_000, "{r:?}");
         },
     );
     assert_eq!(last.phase, Phase::Arrived);
     let s = fw.stats();
     assert_eq!(s.overruns, late);
-    assert!(s.overruns > 0 && s.worst_work_us == 90_000, "{s:?}");
+    assert!(s.overruns == s.ticks && s.worst_work_us == 45_000, "{s:?}");
     // The same work as on time: the budget is iterations, not time.
     assert_eq!(s.plans, 1);
 }
@@ -204,22 +207,31 @@ fn a_full_tree_is_reported_and_the_planner_starts_over() {
     )
     .unwrap();
     let clock = MockClock::new(1000);
-    let mut full = 0;
+    let (mut full, mut reported) = (0, 0);
     let last = run(
-        || fw.tick(&mut plant, &clock),
-        300,
-        |r| {
-            full += r.tree_full as u32;
-            if r.tree_full {
-                assert_eq!(r.replan, Some(Cause::TreeFull), "{r:?}");
+        || {
+            let r = fw.tick(&mut plant, &clock);
+            let step = fw.last_step();
+            full += step.tree_full as u32;
+            if step.tree_full {
+                assert_eq!(step.restart, Some(Cause::TreeFull), "{step:?}");
             }
+            r
         },
+        300,
+        |r| reported += (r.replan == Some(Cause::TreeFull)) as u32,
     );
     assert_eq!(last.phase, Phase::Planning, "not fatal");
-    let s = fw.stats();
+    let s = fw.task_stats();
     assert!(
-        full > 0 && s.full_ticks == full && s.restarts_full == full,
+        full > 0 && s.full_steps == full && s.restarts_full == full,
         "{s:?}"
+    );
+    // Each restart reaches the tick's report (the last one may still be
+    // in flight).
+    assert!(
+        reported + 1 >= full && reported <= full,
+        "{reported} {full}"
     );
     // One restart at boot (the loop builds its first problem too), one per full tree.
     assert_eq!(fw.planner().builds(), 1 + full as u64);
@@ -281,7 +293,7 @@ fn faults_end_the_mission() {
         pr,
         Rebuild::new(|p, n| sst::<2000>(p, n)),
         FirmwareSettings {
-            iterations_per_tick: 0,
+            iterations_per_step: 0,
             ..FirmwareSettings::default()
         }
     )

@@ -5,11 +5,14 @@
 //! follows its controls exactly, and a real plant never does (noise,
 //! actuator error, pushes). Why this one: it needs nothing but the robot's
 //! [`Dynamics`], so the same law tracks the car, the trailer and the
-//! quadrotor. Each tick linearises one control step (RK4, the planner's
-//! propagator) along the next `horizon` steps of the nominal by central
-//! differences, runs a Riccati pass backwards from the end of that window,
-//! and applies the nominal control plus the first gain times the state
-//! error, clamped into the control bounds. The state error is weighted by
+//! quadrotor. Each step's gain comes from the next `horizon` steps of the
+//! nominal: each linearised (one control step, RK4, the planner's
+//! propagator, by central differences), then a Riccati pass backwards
+//! from the end of that window; the control is the nominal control plus
+//! the first gain times the state error, clamped into the control bounds.
+//! The planner task computes every step's gain once per plan
+//! ([`crate::trajectory`]), each step linearised once; the tick only
+//! applies it. The state error is weighted by
 //! the planner's metric (so "close" means the same to the tracker and to the
 //! planner), controls by their half-ranges.
 
@@ -158,8 +161,10 @@ pub fn lqr_control<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 
 /// The LQR gain of the reference's first step (on controls scaled by their
 /// half-ranges): the Riccati pass backwards from the reference's end.
-/// `None` without a step, or when the pass breaks down. A reference at
-/// rest gives the same gain at every tick: a caller may keep it.
+/// `None` without a step, or when the pass breaks down. A step equal to
+/// the one after it reuses its linearisation (the same numbers: a hold's
+/// reference, one rest point repeated, costs one linearisation instead of
+/// `horizon`).
 pub fn lqr_gain<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
@@ -171,28 +176,105 @@ pub fn lqr_gain<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     if n == 0 {
         return None;
     }
-    let half = half_ranges(robot);
-    let w = robot.metric_weights();
-    let q = SMatrix::<Real, NX, NX>::from_fn(|i, j| {
-        if i == j {
-            settings.state_weight * w[i] * w[i]
-        } else {
-            0.0
-        }
-    });
-    let r = SMatrix::<Real, NU, NU>::identity() * settings.control_weight;
-    let mut p = q;
+    let w = Weights::of(robot, settings);
+    let mut p = w.q;
     let mut k0 = SMatrix::<Real, NU, NX>::zeros();
+    let mut last: Option<(usize, Linear<NX, NU>)> = None;
     for k in (0..n).rev() {
-        let (a, b) = jacobians(robot, prop, &xs[k], &us[k], &half);
-        let pb = p * b;
-        let s = r + b.transpose() * pb;
-        let gain = s.cholesky()?.solve(&(pb.transpose() * a));
-        p = q + a.transpose() * p * (a - b * gain);
-        p = (p + p.transpose()) * 0.5;
-        k0 = gain;
+        let lin = match last {
+            Some((j, lin)) if xs[j] == xs[k] && us[j] == us[k] => lin,
+            _ => linearise(robot, prop, &xs[k], &us[k]),
+        };
+        last = Some((k, lin));
+        k0 = w.step(&mut p, &lin)?;
     }
     k0.iter().all(|v| v.is_finite()).then_some(k0)
+}
+
+/// The gain of holding rest point `at` with control `u` over `horizon`
+/// steps: [`lqr_gain`] of that hold's reference, from one linearisation.
+pub fn hold_gain<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    settings: &TrackSettings,
+    at: &[Real; NX],
+    u: &[Real; NU],
+) -> Option<Gain<NX, NU>> {
+    let lin = linearise(robot, prop, at, u);
+    window_gain(robot, settings, (0..settings.horizon).map(|_| &lin))
+}
+
+/// The gain of the first of a window of linearised steps, given from the
+/// window's end backwards: the Riccati pass of [`lqr_gain`] over steps
+/// linearised beforehand (the planner task linearises each step of a plan
+/// once and passes every window of `horizon` steps through this).
+pub fn window_gain<'l, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    settings: &TrackSettings,
+    backwards: impl Iterator<Item = &'l Linear<NX, NU>>,
+) -> Option<Gain<NX, NU>> {
+    let w = Weights::of(robot, settings);
+    let mut p = w.q;
+    let mut k0 = None;
+    for lin in backwards {
+        k0 = Some(w.step(&mut p, lin)?);
+    }
+    k0.filter(|k| k.iter().all(|v| v.is_finite()))
+}
+
+/// One control step linearised: the Jacobians of the nominal step with
+/// respect to the state and to the controls scaled by their half-ranges.
+pub type Linear<const NX: usize, const NU: usize> = (SMatrix<Real, NX, NX>, SMatrix<Real, NX, NU>);
+
+/// A zero linearisation (`const`, for scratch in a static).
+pub const fn zero_linear<const NX: usize, const NU: usize>() -> Linear<NX, NU> {
+    (
+        SMatrix::from_array_storage(nalgebra::ArrayStorage([[0.0; NX]; NX])),
+        SMatrix::from_array_storage(nalgebra::ArrayStorage([[0.0; NX]; NU])),
+    )
+}
+
+/// [`jacobians`] at `x` under `u`.
+pub fn linearise<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    prop: &Propagator,
+    x: &[Real; NX],
+    u: &[Real; NU],
+) -> Linear<NX, NU> {
+    jacobians(robot, prop, x, u, &half_ranges(robot))
+}
+
+/// The tracking cost's weights.
+struct Weights<const NX: usize, const NU: usize> {
+    q: SMatrix<Real, NX, NX>,
+    r: SMatrix<Real, NU, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Weights<NX, NU> {
+    fn of<D: Dynamics<NX, NU>>(robot: &D, settings: &TrackSettings) -> Self {
+        let w = robot.metric_weights();
+        let q = SMatrix::<Real, NX, NX>::from_fn(|i, j| {
+            if i == j {
+                settings.state_weight * w[i] * w[i]
+            } else {
+                0.0
+            }
+        });
+        let r = SMatrix::<Real, NU, NU>::identity() * settings.control_weight;
+        Self { q, r }
+    }
+
+    /// One Riccati step backwards through `lin`: the cost-to-go `p` of the
+    /// step after it becomes this step's; the step's gain.
+    fn step(&self, p: &mut SMatrix<Real, NX, NX>, lin: &Linear<NX, NU>) -> Option<Gain<NX, NU>> {
+        let (a, b) = lin;
+        let pb = *p * b;
+        let s = self.r + b.transpose() * pb;
+        let gain = s.cholesky()?.solve(&(pb.transpose() * a));
+        let next = self.q + a.transpose() * *p * (a - b * gain);
+        *p = (next + next.transpose()) * 0.5;
+        Some(gain)
+    }
 }
 
 /// A feedback gain on the state error, in controls scaled by their

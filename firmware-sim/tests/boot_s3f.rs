@@ -101,8 +101,8 @@ fn boots_the_shipped_model_and_drives_to_the_goal() {
         )
     };
     let fs = FirmwareSettings {
-        iterations_per_tick: 1,
-        restart_ticks: 100,
+        iterations_per_step: 1,
+        restart_steps: 100,
         ..FirmwareSettings::default()
     };
     let mut fw = Firmware::new(pr, Rebuild::new(make), fs).unwrap();

@@ -14,7 +14,7 @@ use firmware_sim::boot;
 use firmware_sim::plant::{clearance, Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
 use firmware_sim::stop::SafeStop;
-use firmware_sim::{Firmware, FirmwareSettings, LoopStats, Phase, StdClock};
+use firmware_sim::{Firmware, FirmwareSettings, LoopStats, Phase, StdClock, TaskStats};
 use host_tools::io::map::load_map;
 use host_tools::io::problems::{generate, GenSettings};
 use host_tools::robot::RobotKind;
@@ -64,6 +64,7 @@ struct Scenario<const NX: usize> {
 struct Outcome {
     phase: Phase,
     stats: LoopStats,
+    task: TaskStats,
     pushes: u32,
     /// The scheduled shove came.
     shoved: bool,
@@ -164,6 +165,7 @@ where
     let o = Outcome {
         phase: fw.phase(),
         stats: *fw.stats(),
+        task: *fw.task_stats(),
         pushes: plant.pushes(),
         shoved,
         collided: plant.collided(),
@@ -278,8 +280,8 @@ fn ground_noise(seed: u64) -> Disturbance {
 /// starts).
 fn sst_settings() -> FirmwareSettings {
     FirmwareSettings {
-        iterations_per_tick: 200,
-        restart_ticks: 300,
+        iterations_per_step: 200,
+        restart_steps: 300,
         max_plan_ticks: 3000,
         ..FirmwareSettings::default()
     }
@@ -312,8 +314,8 @@ fn barn_point(map: &Map, c: usize) -> (Real, Real) {
 fn car(name: &'static str, start: [Real; 4], goal: [Real; 4], seed: u64) -> Scenario<4> {
     Scenario {
         settings: FirmwareSettings {
-            iterations_per_tick: 2,
-            restart_ticks: 50,
+            iterations_per_step: 2,
+            restart_steps: 50,
             max_plan_ticks: 1500,
             ..FirmwareSettings::default()
         },
@@ -402,8 +404,8 @@ fn flight(name: &'static str, start: [Real; 12], goal: [Real; 12], seed: u64) ->
         // wider margin, and it stops where the plan is near hover (the
         // tree's nodes are) when it can.
         settings: FirmwareSettings {
-            iterations_per_tick: 2,
-            restart_ticks: 150,
+            iterations_per_step: 2,
+            restart_steps: 150,
             max_plan_ticks: 1500,
             margin: 0.2,
             slow: 0.5,
@@ -555,7 +557,7 @@ fn sweep() {
                 o.stats.replans_tracking,
                 o.stats.replans_map,
                 o.stats.replans_goal,
-                o.stats.restarts(),
+                o.task.restarts(),
                 o.stats.plans,
                 o.stats.ticks,
                 o.stats.overruns,

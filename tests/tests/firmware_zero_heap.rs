@@ -102,8 +102,12 @@ fn fly() {
     // The planner's memory, as the firmware's static.
     let onboard = Box::new(Onboard::<4, 2>::new());
     let make = |p, n: u64| memory::planner(&armed, p, steer, rs(n), &onboard);
+    // The chip's ratio: one S3F-RRT* iteration (30.7 M instructions on the
+    // Cortex-M4F) per ten 50 ms ticks of a 64 MHz chip (3.2 M each).
     let settings = FirmwareSettings {
-        iterations_per_tick: 2,
+        iterations_per_step: 1,
+        planner_period: 10,
+        max_plan_ticks: 20_000,
         ..FirmwareSettings::default()
     };
     let noise = Disturbance {
@@ -121,7 +125,7 @@ fn fly() {
     COUNTING.with(|c| c.set(true));
     // Shoved 1.5 m/s a second into the first plan.
     let mut executing = 0;
-    while !fw.done() && fw.stats().ticks < 4000 && fw.stats().replans() == 0 {
+    while !fw.done() && fw.stats().ticks < 40_000 && fw.stats().replans() == 0 {
         fw.tick(&mut plant, &clock);
         if fw.phase() == Phase::Executing {
             executing += 1;
@@ -133,7 +137,7 @@ fn fly() {
     // Then, on the next plan, an obstacle 2 m ahead on it.
     let plans = fw.stats().plans;
     while !fw.done()
-        && fw.stats().ticks < 8000
+        && fw.stats().ticks < 80_000
         && (fw.phase() != Phase::Executing || fw.stats().plans == plans)
     {
         fw.tick(&mut plant, &clock);
@@ -154,7 +158,7 @@ fn fly() {
     let blocked = &blocked;
     fw.post_map(blocked.view());
     plant.set_world(blocked.view());
-    while !fw.done() && fw.stats().ticks < 12_000 {
+    while !fw.done() && fw.stats().ticks < 120_000 {
         fw.tick(&mut plant, &clock);
     }
     COUNTING.with(|c| c.set(false));
@@ -170,6 +174,8 @@ fn fly() {
     // It did plan, steer and replan (both ways), and arrived.
     assert_eq!(fw.phase(), Phase::Arrived, "{s:?}");
     assert!(placed && !plant.collided());
-    assert!(s.iterations > 0 && fw.planner().get().map_or(0, |p| p.steer_calls()) > 0);
+    assert!(
+        fw.task_stats().iterations > 0 && fw.planner().get().map_or(0, |p| p.steer_calls()) > 0
+    );
     assert!(s.replans_tracking >= 1 && s.replans_map >= 1, "{s:?}");
 }

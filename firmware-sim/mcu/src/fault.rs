@@ -36,6 +36,9 @@ pub enum Fault {
     CannotStop,
     /// The mission neither arrived nor failed within its ticks.
     Unfinished,
+    /// The scheduled disturbance (an obstacle on the plan ahead) did not
+    /// come, or forced no replan: the run did not show what it must.
+    Undisturbed,
     /// The stack went deeper than the reserve the budget counts.
     Stack {
         /// Bytes at the deepest.
@@ -80,6 +83,7 @@ impl Fault {
             Fault::MissedGoal => 0x41,
             Fault::CannotStop => 0x42,
             Fault::Unfinished => 0x43,
+            Fault::Undisturbed => 0x44,
             Fault::Stack { .. } => 0x50,
         }
     }

@@ -2,20 +2,23 @@
 //! flash, 256 KiB RAM; `memory.x`): boot the flashed fixed-point model of
 //! the car (default) or of the trailer (feature `trailer`) with
 //! `firmware_sim::boot::arm` (CRC, robot, sizes, control period), then run
-//! the same onboard loop the host tests fly (`firmware_sim::Firmware`,
-//! `no_std`, no allocator): plan across a real BARN grid with S3F-RRT*
-//! (`firmware_sim::memory::planner`: `PolicySteer` in fixed point,
-//! unrefined, its memory in a static), a fixed number of planner
-//! iterations per tick with deadline accounting, then track the plan
-//! closed loop on an onboard plant model (`firmware_sim::plant::SimPlant`:
+//! the same onboard loop the host tests fly, as two tasks: the control
+//! tick (`firmware_sim::Control`: hold, track, brake) in the SysTick
+//! interrupt every 50 ms of a 64 MHz chip, and the planner task
+//! (`firmware_sim::PlannerTask`: S3F-RRT* across a real BARN grid with
+//! `firmware_sim::memory::planner`, the plan's feedback gains, where to
+//! stop for a replan) in thread mode, preempted by the tick. They share a
+//! `firmware_sim::Link` behind a critical section; nothing is allocated.
+//! The tick drives an onboard plant model (`firmware_sim::plant::SimPlant`:
 //! RK4 of the same dynamics with seeded noise, judged against the map at
-//! every sub-step), replanning when the loop decides to. It exits through
-//! semihosting with status 0 only after a verified arrival in the goal
-//! region. Every failure is a fault code in the log and a failing exit,
-//! never a panic.
+//! every sub-step); an obstacle appears on the plan ahead by a map update,
+//! which must force a replan. It exits through semihosting with status 0
+//! only after a verified arrival in the goal region. Every failure is a
+//! fault code in the log and a failing exit, never a panic.
 #![no_std]
 #![no_main]
 
+mod block;
 mod fault;
 mod measure;
 mod speed;
@@ -24,16 +27,20 @@ mod barn {
     include!(concat!(env!("OUT_DIR"), "/barn.rs"));
 }
 
+use core::cell::RefCell;
 use core::panic::PanicInfo;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
+use critical_section::Mutex;
 use defmt_semihosting as _;
 use fault::Fault;
 use firmware_sim::boot::{self, Armed};
+use firmware_sim::link::{self as shared, Link, Shared};
 use firmware_sim::memory::{self, Onboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::{Lent, Rebuild};
-use firmware_sim::{Clock, Firmware, FirmwareSettings, Phase};
+use firmware_sim::trajectory::GainWork;
+use firmware_sim::{Cause, Clock, Control, FirmwareSettings, Phase, PlannerTask};
 use s3f_core::integrate::Propagator;
 use s3f_core::map::MapRef;
 use s3f_core::model::Model;
@@ -58,9 +65,8 @@ mod robot {
     /// The stripped fixed-point dubins model (`s3f strip`), in flash.
     pub static BLOB: &super::Aligned<[u8]> =
         &super::Aligned(*include_bytes!("../../../models/dubins-fixed.s3f"));
-    /// Ticks (one planner iteration each) spent improving after the first
-    /// solution.
-    pub const REFINE_TICKS: u32 = 100;
+    /// Planner iterations spent improving after the first solution.
+    pub const REFINE_STEPS: u32 = 100;
     /// The forward pass checked at boot against the host's.
     pub const BOOT_CHECK: Option<(&[i16], [i16; 2])> = Some((
         &firmware_sim::memory::BOOT_CHECK_INPUT,
@@ -78,30 +84,50 @@ mod robot {
     /// The stripped fixed-point trailer model (`s3f strip`), in flash.
     pub static BLOB: &super::Aligned<[u8]> =
         &super::Aligned(*include_bytes!("../../../models/trailer-fixed.s3f"));
-    /// Ticks (one planner iteration each) spent improving after the first
-    /// solution.
-    pub const REFINE_TICKS: u32 = 20;
+    /// Planner iterations spent improving after the first solution.
+    pub const REFINE_STEPS: u32 = 20;
     /// No host forward pass is recorded for the trailer's blob.
     pub const BOOT_CHECK: Option<(&[i16], [i16; 2])> = None;
 }
 
-use robot::{Robot, BLOB, NU, NX, REFINE_TICKS};
+use robot::{Robot, BLOB, NU, NX, REFINE_STEPS};
 
-/// Ticks the robot may wait for a plan (one planner iteration per tick).
-const MAX_PLAN_TICKS: u32 = 2000;
+/// Ticks the robot may wait for a first solution: 20 minutes of a 64 MHz
+/// chip, at 0.5 s (the car) to 1.2 s (the trailer) per planner iteration.
+const MAX_PLAN_TICKS: u32 = 24_000;
 
 /// Ticks the mission may take in all.
-const MAX_TICKS: u32 = 6000;
+const MAX_TICKS: u32 = 60_000;
 
 /// The clock rate the loop's deadline is accounted at: instructions
 /// (under QEMU's `-icount`) at 64 MHz, one instruction per cycle.
 const MHZ: u64 = 64;
+
+/// The control period, microseconds (the model's 50 ms step).
+const PERIOD_US: u64 = 50_000;
+
+/// Control steps the trajectory holds (25.6 s).
+const STEPS: usize = firmware_sim::trajectory::CHIP_STEPS;
+
+/// Ticks into a plan's execution after which the obstacle appears.
+const BLOCK_AFTER: u32 = 40;
+
+/// Plan steps ahead searched for the obstacle's place.
+const BLOCK_AHEAD: usize = 300;
 
 static ARMED: StaticCell<Armed<Robot>> = StaticCell::new();
 // The large state is initialised at compile time and lent to each planner
 // the loop builds and to the steering: nothing of its size is ever built
 // on the stack.
 static ONBOARD: ConstStaticCell<Onboard<NX, NU>> = ConstStaticCell::new(Onboard::new());
+/// The planner task's scratch for the plan's gains.
+static GAINS: ConstStaticCell<GainWork<NX, NU>> = ConstStaticCell::new(GainWork::new());
+/// What the tick and the task share: requests, replies, the trajectory.
+static LINK: Shared<Link<'static, Robot, NX, NU, STEPS>> = Mutex::new(RefCell::new(Link::new()));
+/// The tick's own state, with the onboard plant it drives.
+static TICK: Shared<Option<Tick>> = Mutex::new(RefCell::new(None));
+/// The map after the obstacle appeared.
+static BLOCKED: StaticCell<[u8; block::CELLS]> = StaticCell::new();
 
 /// The chip's time for the loop's deadline accounting: SysTick ticks as
 /// instructions (`measure::calibrate`), at [`MHZ`].
@@ -114,6 +140,109 @@ impl Clock for ChipClock {
     fn now_us(&self) -> u64 {
         measure::now() * self.ipt / 1000 / MHZ
     }
+}
+
+/// Ticks of one kind: how many, their work in all and at worst (us).
+#[derive(Clone, Copy, Default)]
+struct Work {
+    ticks: u64,
+    us: u64,
+    worst: u64,
+}
+
+impl Work {
+    fn add(&mut self, us: u64) {
+        self.ticks += 1;
+        self.us += us;
+        self.worst = self.worst.max(us);
+    }
+    /// Average and worst, in instructions.
+    fn instructions(&self) -> (u64, u64) {
+        (self.us * MHZ / self.ticks.max(1), self.worst * MHZ)
+    }
+}
+
+/// The control tick's state in the SysTick interrupt.
+struct Tick {
+    control: Control<'static, Robot, NX, NU>,
+    plant: SimPlant<'static, Robot, NX, NU>,
+    clock: ChipClock,
+    /// Every tick's work (us), for the task's own accounting.
+    work_us: u64,
+    tracking: Work,
+    holding: Work,
+    stopping: Work,
+    /// Ticks into the current plan's execution.
+    executing: u32,
+    /// The last replan (or planner restart) and its tick.
+    replan: Option<(u32, Cause)>,
+}
+
+/// The control tick, from the SysTick exception (`measure`).
+pub fn control_tick() {
+    critical_section::with(|cs| {
+        let mut t = TICK.borrow_ref_mut(cs);
+        let Some(t) = t.as_mut() else {
+            return;
+        };
+        if t.control.done() {
+            return;
+        }
+        let r = t.control.tick(&mut t.plant, &t.clock, &LINK);
+        t.work_us += r.work_us;
+        match r.phase {
+            Phase::Executing => {
+                t.executing += 1;
+                t.tracking.add(r.work_us);
+            }
+            Phase::Planning => {
+                t.executing = 0;
+                t.holding.add(r.work_us);
+            }
+            Phase::Stopping => t.stopping.add(r.work_us),
+            _ => {}
+        }
+        if let Some(c) = r.replan {
+            t.replan = Some((t.control.stats().ticks, c));
+        }
+    });
+}
+
+/// Thread mode's view of the tick.
+struct Seen {
+    done: bool,
+    ticks: u32,
+    phase: Phase,
+    plans: u32,
+    executing: u32,
+    work_us: u64,
+    replan: Option<(u32, Cause)>,
+}
+
+fn seen() -> Seen {
+    critical_section::with(|cs| {
+        let t = TICK.borrow_ref(cs);
+        match t.as_ref() {
+            Some(t) => Seen {
+                done: t.control.done(),
+                ticks: t.control.stats().ticks,
+                phase: t.control.phase(),
+                plans: t.control.stats().plans,
+                executing: t.executing,
+                work_us: t.work_us,
+                replan: t.replan,
+            },
+            None => Seen {
+                done: true,
+                ticks: 0,
+                phase: Phase::Planning,
+                plans: 0,
+                executing: 0,
+                work_us: 0,
+                replan: None,
+            },
+        }
+    })
 }
 
 #[entry]
@@ -228,21 +357,23 @@ fn run() -> Result<(), Fault> {
         measure::stack_high_water()
     );
 
-    // The loop: the planner is built by the loop itself for every problem
-    // (the first, and each replan's from where the robot stopped), seeded
-    // by the build's number, in the onboard memory.
+    // The loop: the planner is built by the task for every problem (the
+    // first, and each replan's from where the robot stopped), seeded by
+    // the build's number, in the onboard memory.
     let make = |p: Problem<'static, Robot, NX, NU>, n: u64| {
         memory::planner(armed, p, steer_settings, settings(n), onboard)
     };
     let loop_settings = FirmwareSettings {
-        iterations_per_tick: 1,
+        iterations_per_step: 1,
         deadline_us: 40_000,
-        refine_ticks: REFINE_TICKS,
+        refine_steps: REFINE_STEPS,
         max_plan_ticks: MAX_PLAN_TICKS,
         ..FirmwareSettings::default()
     };
-    let mut fw =
-        Firmware::new(problem, Rebuild::new(make), loop_settings).map_err(Fault::Problem)?;
+    let mut task =
+        PlannerTask::new(problem, Rebuild::new(make), loop_settings).map_err(Fault::Problem)?;
+    let gains: &'static mut GainWork<NX, NU> = GAINS.take();
+    let control = Control::new(problem, loop_settings, &LINK).map_err(Fault::Problem)?;
     // The onboard plant model: the robot's dynamics with seeded process
     // noise and actuator error, for the tracker to correct.
     let noise = Disturbance {
@@ -253,49 +384,135 @@ fn run() -> Result<(), Fault> {
         push_probability: 0.0,
         push: 0.0,
     };
-    let mut plant =
-        SimPlant::new(robot, prop, map, problem.start, noise).map_err(Fault::Problem)?;
-    let clock = ChipClock { ipt };
-    let (mut planner_us, mut planning_iterations) = (0u64, 0u64);
-    let mut plans = 0;
-    // The ticks that only track (no planner work): their count, total and
-    // worst work.
-    let (mut tracking_ticks, mut tracking_us, mut tracking_worst) = (0u64, 0u64, 0u64);
-    while !fw.done() && fw.stats().ticks < MAX_TICKS {
-        let r = fw.tick(&mut plant, &clock);
-        planner_us += r.planner_us;
-        planning_iterations += r.iterations as u64;
-        if r.phase == Phase::Executing && r.iterations == 0 {
-            tracking_ticks += 1;
-            tracking_us += r.work_us;
-            tracking_worst = tracking_worst.max(r.work_us);
+    let plant = SimPlant::new(robot, prop, map, problem.start, noise).map_err(Fault::Problem)?;
+    critical_section::with(|cs| {
+        TICK.borrow_ref_mut(cs).replace(Tick {
+            control,
+            plant,
+            clock: ChipClock { ipt },
+            work_us: 0,
+            tracking: Work::default(),
+            holding: Work::default(),
+            stopping: Work::default(),
+            executing: 0,
+            replan: None,
+        });
+    });
+    // SysTick at the control period from now on: 50 ms of a 64 MHz chip.
+    let period = PERIOD_US * MHZ * 1000 / ipt.max(1);
+    hprintln!(
+        "loop: control tick in SysTick every {} us at {} MHz ({} SysTick ticks), planner task in thread mode",
+        PERIOD_US,
+        MHZ,
+        period
+    );
+    measure::set_period(period as u32);
+
+    // Thread mode: the planner task, and the world's side of the run (the
+    // obstacle that appears, the log).
+    let (mut planning_us, mut gains_us, mut answer_us) = (0u64, 0u64, 0u64);
+    let (mut planning_iterations, mut expanded, mut answers) = (0u64, 0u64, 0u64);
+    let (mut plans, mut last_replan) = (0, None);
+    let mut blocked: Option<MapRef<'static>> = None;
+    let mut tried_at = 0;
+    let mut cells = Some(BLOCKED.init(barn::CELLS));
+    loop {
+        let s = seen();
+        if s.done || s.ticks >= MAX_TICKS {
+            break;
         }
-        if let Some(cause) = r.replan {
-            hprintln!("loop: tick {}: replan ({:?})", fw.stats().ticks, cause);
+        if s.replan != last_replan {
+            last_replan = s.replan;
+            if let Some((tick, cause)) = s.replan {
+                hprintln!("loop: tick {}: replan ({:?})", tick, cause);
+            }
         }
-        if fw.stats().plans != plans {
-            plans = fw.stats().plans;
-            let path = fw.plan().ok_or(Fault::NoPlan)?;
+        if s.plans != plans && s.phase == Phase::Executing {
+            plans = s.plans;
+            let path = task.plan().ok_or(Fault::NoPlan)?;
             // The plan against the robot's own footprint and the map.
-            let cost = fw.problem().verify(path).map_err(Fault::Problem)?;
-            let s = fw.planner().stats();
+            let cost = task.problem().verify(path).map_err(Fault::Problem)?;
+            let st = task.planner().stats();
             hprintln!(
                 "plan {}: verified, {} legs, {:.2} s; {} iterations, {} nodes; moving at tick {}",
                 plans,
                 path.legs.len(),
                 cost,
-                s.iterations,
-                s.nodes,
-                fw.stats().ticks
+                st.iterations,
+                st.nodes,
+                s.ticks
             );
         }
+        if blocked.is_none()
+            && s.phase == Phase::Executing
+            && s.executing >= BLOCK_AFTER
+            && s.ticks != tried_at
+        {
+            tried_at = s.ticks;
+            if let Some(c) = cells.take() {
+                if place_obstacle(map, c, &problem) {
+                    let c: &'static [u8; block::CELLS] = c;
+                    let m = MapRef::new(barn::WIDTH, c).map_err(Fault::Problem)?;
+                    critical_section::with(|cs| {
+                        if let Some(t) = TICK.borrow_ref_mut(cs).as_mut() {
+                            t.control.post_map(m, &LINK);
+                            t.plant.set_world(m);
+                        }
+                    });
+                    blocked = Some(m);
+                    hprintln!(
+                        "world: tick {}: an obstacle appears on the plan ahead ({} obstacle cells); map update posted",
+                        s.ticks,
+                        m.obstacle_count()
+                    );
+                } else {
+                    cells = Some(c);
+                }
+            }
+        }
+        let t0 = measure::now();
+        let step = task.step(&LINK, gains);
+        let t1 = measure::now();
+        // The step's own time: less the ticks that preempted it.
+        let ticks_us = seen().work_us - s.work_us;
+        let us = ((t1 - t0) * ipt / 1000 / MHZ).saturating_sub(ticks_us);
+        if step.iterations > 0 {
+            planning_us += us;
+            planning_iterations += step.iterations as u64;
+        } else if step.expanded > 0 {
+            gains_us += us;
+            expanded += step.expanded as u64;
+        } else if step.answered {
+            answer_us += us;
+            answers += 1;
+        }
+        if !step.worked() {
+            cortex_m::asm::wfi();
+        }
     }
-    let s = *fw.stats();
-    let steer_calls = fw.planner().get().map_or(0, |p| p.steer_calls());
-    let instructions = planner_us * MHZ;
+    measure::stop_ticking();
+
+    let (s, phase, x, collided, clearance, tracking, holding, stopping) =
+        critical_section::with(|cs| {
+            let t = TICK.borrow_ref(cs);
+            let t = t.as_ref().ok_or(Fault::Unfinished)?;
+            Ok::<_, Fault>((
+                *t.control.stats(),
+                t.control.phase(),
+                t.plant.state(),
+                t.plant.collided(),
+                t.plant.min_clearance(),
+                t.tracking,
+                t.holding,
+                t.stopping,
+            ))
+        })?;
+    let ts = *task.stats();
+    let steer_calls = task.planner().get().map_or(0, |p| p.steer_calls());
+    let instructions = planning_us * MHZ;
     hprintln!(
-        "loop: {:?} after {} ticks ({:.2} s); {} plans, {} replans (tracking {}, map {}, goal {}), {} restarts; {} overruns of the {} us deadline, worst tick {} us at {} MHz",
-        fw.phase(),
+        "loop: {:?} after {} ticks ({:.2} s); {} plans, {} replans (tracking {}, map {}, goal {}), {} restarts; {} overruns of the control tick's {} us deadline, worst tick {} us at {} MHz",
+        phase,
         s.ticks,
         s.ticks as Real * prop.tau,
         s.plans,
@@ -303,33 +520,45 @@ fn run() -> Result<(), Fault> {
         s.replans_tracking,
         s.replans_map,
         s.replans_goal,
-        s.restarts(),
+        ts.restarts(),
         s.overruns,
         loop_settings.deadline_us,
         s.worst_work_us,
         MHZ
     );
+    let (ta, tw) = tracking.instructions();
+    let (ha, hw) = holding.instructions();
+    let (sa, sw) = stopping.instructions();
     hprintln!(
-        "speed: planning {} instructions, {} per iteration, {} per steer call (with edge checks and regeneration)",
+        "speed: control tick, instructions on average and at worst: tracking {} / {} over {} ticks (stored gains), holding {} / {} over {}, stopping {} / {} over {}",
+        ta,
+        tw,
+        tracking.ticks,
+        ha,
+        hw,
+        holding.ticks,
+        sa,
+        sw,
+        stopping.ticks
+    );
+    hprintln!(
+        "speed: planner task: planning {} instructions, {} per iteration, {} per steer call (with edge checks and regeneration); gains {} per trajectory step over {} steps; {} requests answered, {} instructions each (stop searches {})",
         instructions,
         instructions / planning_iterations.max(1),
-        instructions / steer_calls.max(1)
+        instructions / steer_calls.max(1),
+        gains_us * MHZ / expanded.max(1),
+        expanded,
+        answers,
+        answer_us * MHZ / answers.max(1),
+        ts.stop_searches
     );
-    hprintln!(
-        "speed: tracking tick (LQR over {} steps, no planner) {} instructions on average, {} at worst, over {} ticks",
-        loop_settings.track.horizon,
-        tracking_us * MHZ / tracking_ticks.max(1),
-        tracking_worst * MHZ,
-        tracking_ticks
-    );
-    match fw.phase() {
+    match phase {
         Phase::Arrived => {}
         Phase::Failed(firmware_sim::Fault::Unsafe) => return Err(Fault::Unsafe { tick: s.ticks }),
         Phase::Failed(f) => return Err(Fault::from(f)),
         _ => return Err(Fault::Unfinished),
     }
-    let x = plant.state();
-    if plant.collided() {
+    if collided {
         return Err(Fault::Unsafe { tick: s.ticks });
     }
     if !problem.goal.contains::<Robot, NU>(&x) {
@@ -338,9 +567,12 @@ fn run() -> Result<(), Fault> {
     hprintln!(
         "execute: closed loop, max tracking error {:.3}, min clearance {:.3} m, ended at {:?} inside the goal region",
         s.max_tracking_error,
-        plant.min_clearance(),
+        clearance,
         x
     );
+    if blocked.is_none() || s.replans() == 0 {
+        return Err(Fault::Undisturbed);
+    }
     let stack = measure::stack_high_water();
     hprintln!(
         "memory: stack high-water {} B (reserve {} B, room {} B)",
@@ -352,6 +584,39 @@ fn run() -> Result<(), Fault> {
         return Err(Fault::Stack { bytes: stack });
     }
     Ok(())
+}
+
+/// The obstacle on the plan ahead of the robot now (see [`block`]), put
+/// into `cells`; whether the plan ahead had a place for it.
+fn place_obstacle(
+    map: MapRef<'static>,
+    cells: &mut [u8; block::CELLS],
+    problem: &Problem<'static, Robot, NX, NU>,
+) -> bool {
+    let Some((x, at)) = critical_section::with(|cs| {
+        let t = TICK.borrow_ref(cs);
+        let t = t.as_ref()?;
+        Some((t.plant.state(), t.control.cursor()?))
+    }) else {
+        return false;
+    };
+    let goal = problem.goal.state;
+    let speed = x[3].abs();
+    let reach = block::RANGE.max(1.0 + speed * speed / 2.0);
+    let far = |a: (Real, Real), b: (Real, Real), d: Real| {
+        (a.0 - b.0) * (a.0 - b.0) + (a.1 - b.1) * (a.1 - b.1) >= d * d
+    };
+    let (xy, goal) = ((x[0], x[1]), (goal[0], goal[1]));
+    for k in 1..=BLOCK_AHEAD {
+        let Some(p) = shared::with(&LINK, |l| l.trajectory.get(at + k).map(|p| p.x)) else {
+            break;
+        };
+        let p = (p[0], p[1]);
+        if far(p, xy, reach) && far(p, goal, 1.0) && block::block(&map, cells, p, xy, goal) {
+            return true;
+        }
+    }
+    false
 }
 
 /// The DSP kernel against the portable one on the chip: every row of the

@@ -1,5 +1,7 @@
 //! Measuring on the chip: instructions by SysTick, and the stack's
-//! high-water mark by painting.
+//! high-water mark by painting. SysTick is also the control period's
+//! timer: once [`set_period`] has set it to the period, every wrap runs the
+//! control tick (`crate::control_tick`) in its exception.
 //!
 //! SysTick counts the core clock down from a 24-bit reload; its exception
 //! counts the wraps, so [`now`] is a 64-bit tick count. Under QEMU with
@@ -9,26 +11,63 @@
 //! against a loop of known length. Without `-icount` the counts follow the
 //! host's wall clock and mean nothing.
 
-use core::sync::atomic::{AtomicU32, Ordering};
+use core::cell::Cell;
+use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m::peripheral::{SCB, SYST};
 use cortex_m_rt::exception;
+use critical_section::Mutex;
 
-const RELOAD: u32 = 0x00FF_FFFF;
+/// The counter's largest reload, for measuring before the loop runs.
+const MAX_RELOAD: u32 = 0x00FF_FFFF;
+static RELOAD: AtomicU32 = AtomicU32::new(MAX_RELOAD);
 static WRAPS: AtomicU32 = AtomicU32::new(0);
+/// Ticks counted before the last reload change.
+static BASE: Mutex<Cell<u64>> = Mutex::new(Cell::new(0));
+/// Whether a wrap runs the control tick.
+static TICKING: AtomicBool = AtomicBool::new(false);
 
 #[exception]
 fn SysTick() {
     WRAPS.fetch_add(1, Ordering::Relaxed);
+    if TICKING.load(Ordering::Relaxed) {
+        crate::control_tick();
+    }
 }
 
 /// Start SysTick on the core clock, counting down from its largest reload.
 pub fn start(mut syst: SYST) {
     syst.set_clock_source(SystClkSource::Core);
-    syst.set_reload(RELOAD);
+    syst.set_reload(MAX_RELOAD);
     syst.clear_current();
     syst.enable_interrupt();
     syst.enable_counter();
+}
+
+/// Wrap every `ticks` SysTick ticks from now on, and run the control tick
+/// at every wrap: the control period. [`now`] stays monotonic.
+pub fn set_period(ticks: u32) {
+    let reload = ticks.clamp(2, MAX_RELOAD + 1) - 1;
+    critical_section::with(|cs| {
+        let t = now();
+        // SAFETY: SysTick's registers, written with interrupts masked; the
+        // counter is restarted from the new reload.
+        let syst = unsafe { &*SYST::PTR };
+        unsafe {
+            syst.rvr.write(reload);
+            syst.cvr.write(0);
+        }
+        SCB::clear_pendst();
+        WRAPS.store(0, Ordering::Relaxed);
+        RELOAD.store(reload, Ordering::Relaxed);
+        BASE.borrow(cs).set(t);
+        TICKING.store(true, Ordering::Relaxed);
+    });
+}
+
+/// Stop running the control tick (the counter goes on).
+pub fn stop_ticking() {
+    TICKING.store(false, Ordering::Relaxed);
 }
 
 /// Ticks since [`start`].
@@ -44,8 +83,10 @@ pub fn now() -> u64 {
         }
         // A wrap counted between the reads: read again.
         if WRAPS.load(Ordering::Acquire) == w {
+            let reload = RELOAD.load(Ordering::Relaxed);
+            let base = critical_section::with(|cs| BASE.borrow(cs).get());
             let w = w as u64 + pending as u64;
-            return w * (RELOAD as u64 + 1) + (RELOAD - cur) as u64;
+            return base + w * (reload as u64 + 1) + (reload.saturating_sub(cur)) as u64;
         }
     }
 }
