@@ -256,7 +256,7 @@ where
             self.last_u = u;
         }
         if let Some(blocked_only) = self.ask.take() {
-            if self.phase == Phase::Executing {
+            if matches!(self.phase, Phase::Executing | Phase::Stopping) {
                 // The earliest the tick can act on the answer is the next
                 // tick: the search starts where the model says the robot
                 // will be then, at the step the tick will aim at.
@@ -285,6 +285,21 @@ where
                 }
                 let left = (at as usize).saturating_sub(self.cursor) as u32;
                 self.pending = Some((a.cause, left, how));
+            }
+            // The stop begun at once for a robot off its plan: kept (the
+            // way the task says) if stopping now is right, else back to
+            // the plan up to where the task says to stop.
+            Reply::Stop { at, how } if self.phase == Phase::Stopping => {
+                let Some(a) = self.awaiting.take() else {
+                    return;
+                };
+                if at as usize <= self.cursor {
+                    self.stop = how;
+                } else {
+                    let left = (at as usize - self.cursor) as u32;
+                    self.phase = Phase::Executing;
+                    self.pending = Some((a.cause, left, how));
+                }
             }
             Reply::Solution => self.found = true,
             Reply::Clear => self.awaiting = None,
@@ -465,11 +480,21 @@ where
             if !self.count(Cause::Tracking, r) {
                 return None;
             }
+            // Stop now (the tracker's hold where the robot is slow, else
+            // the brake): what the task's search answers for a robot off
+            // its plan when that is safe by the model. The task checks it
+            // from where the stop takes the robot by the next tick, and may
+            // send the robot back to the plan up to a safer place instead.
+            let p = &self.problem;
+            let slow = distance(&p.robot, x, &rest_of::<D, NX, NU>(x)) <= self.settings.slow;
+            let how = if slow { Stop::Hold } else { Stop::Brake };
+            let u = self.begin_stop(x, how, &l.trajectory);
             self.awaiting = Some(Awaiting {
                 cause: Cause::Tracking,
                 counted: true,
             });
             self.ask = Some(false);
+            return Some(u);
         }
         if let Some((cause, left, how)) = self.pending {
             if left == 0 {
