@@ -509,17 +509,20 @@ fn the_trailer_arrives_on_barn() {
 
 #[test]
 fn the_quadrotor_arrives_on_a_generated_map() {
-    check(&run(Case::QuadrotorGenerated, 5));
+    // Not every seed arrives here: with the control tick apart from the
+    // planner task, seed 2 of 0..6 (the single-task loop: 0, 1 and 5;
+    // `sweep` measures it, docs/firmware.md has both).
+    check(&run(Case::QuadrotorGenerated, 2));
 }
 
 #[test]
 fn the_quadrotor_arrives_on_barn() {
-    // Not every seed arrives here (the `sweep` below, under the default
-    // search: seeds 0, 1, 4 and 5 of 0..6 arrive): with seed 2 the
-    // tracker's hold during a stop diverges (linearised far from hover) and
-    // the quadrotor hits an obstacle before the brake takes over; with seed
-    // 3 no plan comes in time.
-    check(&run(Case::QuadrotorBarn, 0));
+    // Not every seed arrives here (the `sweep` below; docs/firmware.md has
+    // the figures of the two-task loop and of the single-task one): the
+    // tracker's hold during a stop diverges (linearised far from hover)
+    // and the quadrotor hits an obstacle before the brake takes over, or
+    // no plan comes in time.
+    check(&run(Case::QuadrotorBarn, 1));
 }
 
 /// How often the missions succeed over seeds 0..`SWEEP_SEEDS` (default
