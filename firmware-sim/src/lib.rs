@@ -28,8 +28,9 @@
 //! - **tracks the plan closed loop** ([`track`]): noise, actuator error
 //!   and pushes are corrected instead of accumulated;
 //! - **replans** when the tracking error leaves its tolerance (or the
-//!   plan's margin), when a map update ([`Firmware::post_map`], a one-slot
-//!   [`Mailbox`]) puts an obstacle on what is left of the plan, or when the
+//!   plan's margin), when a map update ([`Firmware::post_map`], adopted
+//!   between two ticks) puts an obstacle on what is left of the plan, or
+//!   when the
 //!   plan ends outside the goal region. It plans with the footprint grown
 //!   by a margin, so that tracking errors do not touch obstacles. The task
 //!   decides where and how to stop (simulated stops by the model): the

@@ -1,6 +1,6 @@
-//! A one-slot mailbox: how messages reach the loop between two ticks (a
-//! map update from perception). Only the latest value matters, so a newer
-//! one replaces an unread one, like embassy's `Signal`.
+//! A one-slot mailbox: how the control tick's requests reach the planner
+//! task ([`crate::link::Link::requests`]). Only the latest value matters,
+//! so a newer one replaces an unread one, like embassy's `Signal`.
 
 /// A one-slot mailbox.
 #[derive(Debug)]

@@ -4,8 +4,9 @@
 //! It answers the tick's [`Request`]s through the [`Link`]: it plans (a
 //! fixed number of planner iterations per [`PlannerTask::step`], so the
 //! work per call is bounded), turns an adopted plan into the
-//! [`Trajectory`] the tick follows (every step's nominal state, control
-//! and feedback gain, a bounded chunk per call), and decides where and how
+//! [`crate::trajectory::Trajectory`] the tick follows (every step's nominal state, control
+//! and feedback gain, all of it in the step after the plan is ready, the
+//! link taken for a few steps at a time), and decides where and how
 //! to stop for a replan (simulated stops along the plan, by the model).
 //! On the chip it runs in thread mode and the tick preempts it; on the
 //! host [`crate::Firmware`] interleaves the two.

@@ -234,7 +234,8 @@ pub const fn zero_linear<const NX: usize, const NU: usize>() -> Linear<NX, NU> {
     )
 }
 
-/// [`jacobians`] at `x` under `u`.
+/// The central-difference Jacobians of one nominal step at `x` under `u`
+/// (controls scaled by their half-ranges).
 pub fn linearise<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     robot: &D,
     prop: &Propagator,
