@@ -179,7 +179,7 @@ pub enum Cause {
     MissedGoal,
     /// The tree filled up without a solution: the planner starts over.
     TreeFull,
-    /// No solution within `restart_ticks`: the planner starts over with
+    /// No solution within `restart_steps`: the planner starts over with
     /// another seed (a randomised planner's time to a first solution has a
     /// long tail; fresh starts cut it).
     Stalled,
