@@ -58,11 +58,11 @@ fn fly() {
     let onboard = Box::new(Onboard::<12, 4, Q11<12>>::new());
     let make = |p, n: u64| memory::planner(&armed, p, steer, rs(n), &onboard);
     let settings = FirmwareSettings {
-        iterations_per_tick: 1,
+        iterations_per_step: 1,
         deadline_us: 40_000,
-        refine_ticks: 20,
+        refine_steps: 20,
         max_plan_ticks: 2000,
-        restart_ticks: 150,
+        restart_steps: 150,
         margin: 0.2,
         slow: 0.5,
         ..FirmwareSettings::default()
@@ -80,8 +80,8 @@ fn fly() {
     let mut fw = Firmware::new(problem, Rebuild::new(make), settings).unwrap();
     let (mut iterations, mut plans) = (0u64, 0);
     while !fw.done() && fw.stats().ticks < 6000 {
-        let r = fw.tick(&mut plant, &clock);
-        iterations += r.iterations as u64;
+        fw.tick(&mut plant, &clock);
+        iterations += fw.last_step().iterations as u64;
         if fw.stats().plans != plans {
             plans = fw.stats().plans;
             let s = fw.planner().stats();
@@ -102,7 +102,7 @@ fn fly() {
         s.ticks,
         iterations,
         s.replans(),
-        s.restarts(),
+        fw.task_stats().restarts(),
         s.max_tracking_error,
         plant.min_clearance()
     );
