@@ -1,9 +1,9 @@
 //! The firmware's memory, per robot: the exact planner and steering types
 //! the Cortex-M4F firmware (`firmware-sim/mcu`) places in its statics, the
 //! budget they must fit (a 1024-node S3F-RRT* with its steering scratch and
-//! stack in 192 KiB for the car and the trailer, 224 KiB for the
-//! quadrotor, of the 256 KiB of an nRF52840), and a table of what each
-//! part takes.
+//! stack in 192 KiB for the car and the trailer, a 512-node one in 170 KiB
+//! for the quadrotor, of the 256 KiB of an nRF52840), and a table of what
+//! each part takes.
 //!
 //! Why here: the firmware binary, the host tests that fly the loop with
 //! it and the test that checks the budget use the same declarations (and
@@ -24,16 +24,23 @@ use s3f_core::tree::Tree;
 use s3f_core::verify::{Path, MAX_LEGS};
 use s3f_core::Error;
 
-/// Tree nodes of the firmware's S3F-RRT*.
+/// Tree nodes of the firmware's S3F-RRT* for the car and the trailer.
 pub const NODES: usize = 1024;
+
+/// Tree nodes of the quadrotor's: the host missions' S3F-RRT* size
+/// (`tests/tests/firmware_scenarios.rs`), so that its two-task loop's
+/// trajectory fits beside it (a 1024-node tree takes 62.5 KB more).
+pub const QUADROTOR_NODES: usize = 512;
 
 /// RAM the planner, its steering and the stack may take for the car and
 /// the trailer: 192 KiB of the chip's 256 KiB (the rest holds the loop,
 /// the map and the firmware's own statics).
 pub const BUDGET_2D: usize = 192 * 1024;
 
-/// The same for the quadrotor (12 states): 224 KiB.
-pub const BUDGET_QUADROTOR: usize = 224 * 1024;
+/// The same for the quadrotor (12 states, [`QUADROTOR_NODES`]): 170 KiB,
+/// which leaves its loop's 192-step trajectory of 12 states and 4 x 12
+/// gains room beside it.
+pub const BUDGET_QUADROTOR: usize = 170 * 1024;
 
 /// Steps a firmware rollout holds: the planner's cap on a steering call
 /// ([`SteerSettings::PLANNER_STEPS`]), so that the steering scratch holds
@@ -46,8 +53,9 @@ pub const STEPS: usize = SteerSettings::PLANNER_STEPS as usize;
 pub const STACK_RESERVE: usize = 28 * 1024;
 
 /// The quadrotor's stack reserve: its 12-state rollouts, safety filter
-/// and tracker go deeper (measured the same way).
-pub const STACK_RESERVE_QUADROTOR: usize = 36 * 1024;
+/// and the control tick's 12-state frames on top of the planner's go
+/// deeper (measured the same way: 41 332 B).
+pub const STACK_RESERVE_QUADROTOR: usize = 42 * 1024;
 
 /// The forward pass the firmware checks at boot (normalised Q12 inputs)
 /// on the flashed `models/dubins-fixed.s3f`...
@@ -76,24 +84,32 @@ pub const QUADROTOR_BOOT_CHECK_OUTPUT: [i16; 4] = [-327, -5947, -6260, 464];
 pub type FwSteer<'m, D, const NX: usize, const NU: usize> =
     PolicySteer<D, MlpPolicy<'m, 'static, D>, NX, NU, Lent<'m, FwWork<NX, NU>>, STEPS>;
 
-/// The planner's large state: the tree of `NODES` nodes, its edges kept
-/// as what regenerates them (their endpoints in the form `K`), the index,
+/// The planner's large state: the tree of `N` nodes, its edges kept as
+/// what regenerates them (their endpoints in the form `K`), the index,
 /// the best path and two edges' controls.
-pub type FwMemory<const NX: usize, const NU: usize, K = Exact<NX>> =
-    StarMemory<NX, NU, NODES, RegenPool<NX, NODES, K>>;
+pub type FwMemory<const NX: usize, const NU: usize, K = Exact<NX>, const N: usize = NODES> =
+    StarMemory<NX, NU, N, RegenPool<NX, N, K>>;
 
 /// The firmware's S3F-RRT* over memory lent from [`Onboard`], on a map of
 /// lifetime `'a`.
-pub type FwPlanner<'a, 'm, D, const NX: usize, const NU: usize, K = Exact<NX>> = SteerRrtStar<
+pub type FwPlanner<
+    'a,
+    'm,
+    D,
+    const NX: usize,
+    const NU: usize,
+    K = Exact<NX>,
+    const N: usize = NODES,
+> = SteerRrtStar<
     'a,
     D,
     FwSteer<'m, D, NX, NU>,
     NX,
     NU,
-    NODES,
+    N,
     0,
-    RegenPool<NX, NODES, K>,
-    Lent<'m, FwMemory<NX, NU, K>>,
+    RegenPool<NX, N, K>,
+    Lent<'m, FwMemory<NX, NU, K, N>>,
 >;
 
 /// The car's memory.
@@ -106,23 +122,25 @@ pub type TrailerMemory = FwMemory<5, 2>;
 pub type TrailerPlanner<'a, 'm> = FwPlanner<'a, 'm, Trailer, 5, 2>;
 /// The quadrotor's memory: its edges' endpoints in 16 bits a coordinate
 /// ([`Q11`]: 52-byte edges instead of 100), for the 12 states to fit.
-pub type QuadrotorMemory = FwMemory<12, 4, Q11<12>>;
+pub type QuadrotorMemory = FwMemory<12, 4, Q11<12>, QUADROTOR_NODES>;
 /// The quadrotor's planner.
-pub type QuadrotorPlanner<'a, 'm> = FwPlanner<'a, 'm, Quadrotor, 12, 4, Q11<12>>;
+pub type QuadrotorPlanner<'a, 'm> = FwPlanner<'a, 'm, Quadrotor, 12, 4, Q11<12>, QUADROTOR_NODES>;
+/// The quadrotor's onboard memory.
+pub type QuadrotorOnboard = Onboard<12, 4, Q11<12>, QUADROTOR_NODES>;
 
 /// Everything large the onboard planning holds, in cells: the loop's
 /// planner borrows them ([`Lent`]) for as long as it lives, and a replan
 /// (which drops the planner first) borrows them again. `const`, so that a
 /// firmware places it in a static initialised at compile time: nothing of
 /// its size is ever built on the stack.
-pub struct Onboard<const NX: usize, const NU: usize, K = Exact<NX>> {
+pub struct Onboard<const NX: usize, const NU: usize, K = Exact<NX>, const N: usize = NODES> {
     /// The planner's memory.
-    pub planner: RefCell<FwMemory<NX, NU, K>>,
+    pub planner: RefCell<FwMemory<NX, NU, K, N>>,
     /// The rollouts' scratch.
     pub steer: RefCell<FwWork<NX, NU>>,
 }
 
-impl<const NX: usize, const NU: usize, K> Onboard<NX, NU, K> {
+impl<const NX: usize, const NU: usize, K, const N: usize> Onboard<NX, NU, K, N> {
     /// Empty memory.
     pub const fn new() -> Self {
         Self {
@@ -132,7 +150,7 @@ impl<const NX: usize, const NU: usize, K> Onboard<NX, NU, K> {
     }
 }
 
-impl<const NX: usize, const NU: usize, K> Default for Onboard<NX, NU, K> {
+impl<const NX: usize, const NU: usize, K, const N: usize> Default for Onboard<NX, NU, K, N> {
     fn default() -> Self {
         Self::new()
     }
@@ -141,13 +159,13 @@ impl<const NX: usize, const NU: usize, K> Default for Onboard<NX, NU, K> {
 /// The firmware's planner for `problem`: S3F-RRT* steered by the armed
 /// model under `steer`, in `memory` (refused while another planner holds
 /// it: drop that one first).
-pub fn planner<'a, 'm, D, K, const NX: usize, const NU: usize>(
+pub fn planner<'a, 'm, D, K, const NX: usize, const NU: usize, const N: usize>(
     armed: &'m Armed<D>,
     problem: Problem<'a, D, NX, NU>,
     steer: SteerSettings,
     settings: RrtStarSettings,
-    memory: &'m Onboard<NX, NU, K>,
-) -> Result<FwPlanner<'a, 'm, D, NX, NU, K>, Error>
+    memory: &'m Onboard<NX, NU, K, N>,
+) -> Result<FwPlanner<'a, 'm, D, NX, NU, K, N>, Error>
 where
     D: Dynamics<NX, NU> + Copy,
     K: Endpoint<NX>,
@@ -195,20 +213,23 @@ pub struct MemoryTable {
 impl MemoryTable {
     /// The table of robot `D` under the firmware's types, with `stack`
     /// reserved.
-    pub fn of<D, K, const NX: usize, const NU: usize>(budget: usize, stack: usize) -> Self
+    pub fn of<D, K, const NX: usize, const NU: usize, const N: usize>(
+        budget: usize,
+        stack: usize,
+    ) -> Self
     where
         D: Dynamics<NX, NU> + 'static,
         K: Endpoint<NX> + 'static,
     {
         use core::mem::size_of;
-        let memory = size_of::<FwMemory<NX, NU, K>>();
-        let planner = size_of::<FwPlanner<'static, 'static, D, NX, NU, K>>();
+        let memory = size_of::<FwMemory<NX, NU, K, N>>();
+        let planner = size_of::<FwPlanner<'static, 'static, D, NX, NU, K, N>>();
         let steering_scratch = size_of::<FwWork<NX, NU>>();
         Self {
             robot: D::NAME,
-            tree: size_of::<Tree<StarNode<NX>, NODES>>(),
-            edges: size_of::<RegenPool<NX, NODES, K>>(),
-            index: size_of::<SpatialIndex<NODES>>(),
+            tree: size_of::<Tree<StarNode<NX>, N>>(),
+            edges: size_of::<RegenPool<NX, N, K>>(),
+            index: size_of::<SpatialIndex<N>>(),
             edge_buffers: 2 * size_of::<Controls<NU>>(),
             paths: size_of::<Path<NX, NU, MAX_LEGS>>(),
             memory,
@@ -226,9 +247,12 @@ impl MemoryTable {
     /// The tables of the robots the firmware plans for.
     pub fn all() -> [Self; 3] {
         [
-            Self::of::<Dubins, Exact<4>, 4, 2>(BUDGET_2D, STACK_RESERVE),
-            Self::of::<Trailer, Exact<5>, 5, 2>(BUDGET_2D, STACK_RESERVE),
-            Self::of::<Quadrotor, Q11<12>, 12, 4>(BUDGET_QUADROTOR, STACK_RESERVE_QUADROTOR),
+            Self::of::<Dubins, Exact<4>, 4, 2, NODES>(BUDGET_2D, STACK_RESERVE),
+            Self::of::<Trailer, Exact<5>, 5, 2, NODES>(BUDGET_2D, STACK_RESERVE),
+            Self::of::<Quadrotor, Q11<12>, 12, 4, QUADROTOR_NODES>(
+                BUDGET_QUADROTOR,
+                STACK_RESERVE_QUADROTOR,
+            ),
         ]
     }
 
@@ -270,9 +294,11 @@ mod tests {
         assert_eq!(y, QUADROTOR_BOOT_CHECK_OUTPUT);
     }
 
+    /// `--nocapture` prints the table (docs/firmware.md, "Memory").
     #[test]
     fn the_firmware_fits_its_budget() {
         for t in MemoryTable::all() {
+            eprintln!("{t:?}");
             assert!(t.fits(), "{t:?}");
             // The parts are the planner's and the steering's own.
             assert!(t.tree + t.edges + t.index + t.edge_buffers + t.paths <= t.memory);

@@ -192,13 +192,11 @@ impl<const NX: usize, const NU: usize> GainWork<NX, NU> {
 /// what its RAM leaves beside the planner's budget.
 pub const CHIP_STEPS: usize = 512;
 
-/// Control steps the quadrotor's chip trajectory holds: what its RAM
-/// leaves beside its 224 KiB planner budget (a step of 12 states and a
-/// 4 x 12 gain is 264 B, and the gains' scratch is 24.6 KB). Far fewer
-/// than its plans take (65 to 105 steps on BARN grid 97's crossing): the
-/// task refuses every plan as too long, so the quadrotor's firmware links
-/// but does not fly under the two-task loop yet.
-pub const QUADROTOR_CHIP_STEPS: usize = 16;
+/// Control steps the quadrotor's chip trajectory holds (9.6 s): what its
+/// RAM leaves beside its 170 KiB planner budget, a step of 12 states and
+/// a 4 x 12 gain being 264 B (its plans on BARN grid 97's crossing on the
+/// chip took 62 to 148 steps).
+pub const QUADROTOR_CHIP_STEPS: usize = 192;
 
 #[cfg(test)]
 mod tests {

@@ -1,19 +1,18 @@
 //! The quadrotor firmware's mission on the host: the planner, settings,
 //! map, blob and plant of `firmware-sim/mcu --features quadrotor` (BARN
 //! grid 97 extruded, the middle row from column 2 to column 27 at 1.5 m;
-//! the firmware's S3F-RRT* of 1024 nodes with Q11 edge endpoints and
+//! the firmware's S3F-RRT* of 512 nodes with Q11 edge endpoints and
 //! 80-step scratch, the int8 `models/quadrotor-fixed.s3f`; 1 cm/s of
 //! process noise, 2 % thrust gain error, 1 % thrust noise), so a change
 //! that would make the chip's run fail shows in `cargo test` first. The
 //! chip runs the same arithmetic (fixed-point policy, software `libm`).
 
 use firmware_sim::boot;
-use firmware_sim::memory::{self, Onboard};
+use firmware_sim::memory::{self, QuadrotorOnboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
 use firmware_sim::{Firmware, FirmwareSettings, MockClock, Phase};
 use host_tools::io::map::load_map;
-use s3f_core::edge::Q11;
 use s3f_core::integrate::Propagator;
 use s3f_core::planner::{Planner, Problem, RrtStarSettings};
 use s3f_core::robot::{Dynamics, Quadrotor};
@@ -55,7 +54,7 @@ fn fly() {
         .header
         .steer_settings()
         .for_planner(rs(0).r_error, SteerSettings::PLANNER_STEPS);
-    let onboard = Box::new(Onboard::<12, 4, Q11<12>>::new());
+    let onboard = Box::new(QuadrotorOnboard::new());
     let make = |p, n: u64| memory::planner(&armed, p, steer, rs(n), &onboard);
     let settings = FirmwareSettings {
         iterations_per_step: 1,

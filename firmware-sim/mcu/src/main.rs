@@ -82,6 +82,8 @@ mod robot {
     pub const STACK_RESERVE: usize = firmware_sim::memory::STACK_RESERVE;
     /// Control steps its trajectory holds.
     pub const TRAJECTORY_STEPS: usize = firmware_sim::trajectory::CHIP_STEPS;
+    /// Its tree's nodes.
+    pub const NODES: usize = firmware_sim::memory::NODES;
     /// The loop's settings for this robot.
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
         base
@@ -108,6 +110,8 @@ mod robot {
     pub const STACK_RESERVE: usize = firmware_sim::memory::STACK_RESERVE;
     /// Control steps its trajectory holds.
     pub const TRAJECTORY_STEPS: usize = firmware_sim::trajectory::CHIP_STEPS;
+    /// Its tree's nodes.
+    pub const NODES: usize = firmware_sim::memory::NODES;
     /// The loop's settings for this robot.
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
         base
@@ -117,7 +121,7 @@ mod robot {
 /// The robot flashed: its dynamics and model blob.
 #[cfg(feature = "quadrotor")]
 mod robot {
-    /// Edges' endpoints in 16 bits a coordinate: 12 states fit 224 KiB.
+    /// Edges' endpoints in 16 bits a coordinate: 12 states fit 170 KiB.
     pub use s3f_core::edge::Q11 as Endpoint;
     pub use s3f_core::robot::Quadrotor as Robot;
     /// States and controls.
@@ -137,9 +141,10 @@ mod robot {
     /// The RAM budget of its planning, and its stack's part.
     pub const BUDGET: usize = firmware_sim::memory::BUDGET_QUADROTOR;
     pub const STACK_RESERVE: usize = firmware_sim::memory::STACK_RESERVE_QUADROTOR;
-    /// Control steps its trajectory holds: what its RAM leaves, too few
-    /// for its plans (see `QUADROTOR_CHIP_STEPS`).
+    /// Control steps its trajectory holds (9.6 s).
     pub const TRAJECTORY_STEPS: usize = firmware_sim::trajectory::QUADROTOR_CHIP_STEPS;
+    /// Its tree's nodes.
+    pub const NODES: usize = firmware_sim::memory::QUADROTOR_NODES;
     /// The loop's settings for this robot: the host missions' (its recovery
     /// law needs room to stop out of a banked turn: a wider margin, and it
     /// stops where the plan is near hover when it can).
@@ -183,7 +188,7 @@ static ARMED: StaticCell<Armed<Robot>> = StaticCell::new();
 // The large state is initialised at compile time and lent to each planner
 // the loop builds and to the steering: nothing of its size is ever built
 // on the stack.
-static ONBOARD: ConstStaticCell<Onboard<NX, NU, Endpoint<NX>>> =
+static ONBOARD: ConstStaticCell<Onboard<NX, NU, Endpoint<NX>, { robot::NODES }>> =
     ConstStaticCell::new(Onboard::new());
 /// The planner task's scratch for the plan's gains.
 static GAINS: ConstStaticCell<GainWork<NX, NU>> = ConstStaticCell::new(GainWork::new());
@@ -343,7 +348,7 @@ fn run() -> Result<(), Fault> {
     let armed: &'static Armed<Robot> = ARMED.init(boot::arm(&BLOB.0, robot, prop, true)?);
     let model = &armed.model;
     boot_check(model)?;
-    let onboard: &'static Onboard<NX, NU, Endpoint<NX>> = ONBOARD.take();
+    let onboard: &'static Onboard<NX, NU, Endpoint<NX>, { robot::NODES }> = ONBOARD.take();
     let settings = |seed| RrtStarSettings {
         seed,
         goal_bias: 0.1,
@@ -408,8 +413,10 @@ fn run() -> Result<(), Fault> {
     }
     speed::transcendentals(ipt);
 
-    let table =
-        memory::MemoryTable::of::<Robot, Endpoint<NX>, NX, NU>(robot::BUDGET, robot::STACK_RESERVE);
+    let table = memory::MemoryTable::of::<Robot, Endpoint<NX>, NX, NU, { robot::NODES }>(
+        robot::BUDGET,
+        robot::STACK_RESERVE,
+    );
     hprintln!(
         "memory: planner memory {} B (tree {}, edges {}, index {}, paths {}, edge buffers {}), planner {} B, steering scratch {} B; stack so far {} B",
         table.memory,
