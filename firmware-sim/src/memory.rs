@@ -294,11 +294,9 @@ mod tests {
         assert_eq!(y, QUADROTOR_BOOT_CHECK_OUTPUT);
     }
 
-    /// `--nocapture` prints the table (docs/firmware.md, "Memory").
     #[test]
     fn the_firmware_fits_its_budget() {
         for t in MemoryTable::all() {
-            eprintln!("{t:?}");
             assert!(t.fits(), "{t:?}");
             // The parts are the planner's and the steering's own.
             assert!(t.tree + t.edges + t.index + t.edge_buffers + t.paths <= t.memory);
