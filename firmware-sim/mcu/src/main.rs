@@ -67,11 +67,13 @@ mod robot {
     /// States and controls.
     pub const NX: usize = 4;
     pub const NU: usize = 2;
-    /// The planning model's stripped fixed-point twin (`s3f strip`), in
-    /// flash: the 2 x 64 student plans better than the 2 x 256 teacher and
-    /// steers in 22 % of its instructions (models/dubins-plan.md).
+    /// The shipped model's stripped fixed-point twin (`s3f strip`), in
+    /// flash. The host plans with the 2 x 64 student (`dubins-plan.s3f`,
+    /// 22 % of the instructions per steer call), but on this mission, with
+    /// the obstacle that appears, it collides while stopping; the 2 x 256
+    /// teacher arrives (docs/firmware.md, "Not done yet").
     pub static BLOB: &super::Aligned<[u8]> =
-        &super::Aligned(*include_bytes!("../../../models/dubins-plan-fixed.s3f"));
+        &super::Aligned(*include_bytes!("../../../models/dubins-fixed.s3f"));
     /// Planner iterations spent improving after the first solution.
     pub const REFINE_STEPS: u32 = 100;
     /// The forward pass checked at boot against the host's.
