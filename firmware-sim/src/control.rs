@@ -83,6 +83,9 @@ pub struct Control<'a, D, const NX: usize, const NU: usize> {
     posted: Option<Cause>,
     /// The number of the latest request (replies to older ones are stale).
     request: u32,
+    /// The trajectory step of a stop search asked and not answered yet:
+    /// the task keeps it in the ring until it answers.
+    asked: Option<usize>,
     /// How the robot stops, while stopping.
     stop: Stop,
     /// Where the robot comes to rest with [`Stop::Hold`].
@@ -128,6 +131,7 @@ where
             ask: None,
             posted: None,
             request: 0,
+            asked: None,
             stop: Stop::Brake,
             hold_at: problem.start,
             hold_from: 0.0,
@@ -187,7 +191,10 @@ where
         if let Some(blocked_only) = self.ask.take() {
             let p = self.problem;
             let next = nominal_step(&p.robot, &p.prop, &self.last_x, &self.last_u);
-            link::with(link, |l| self.ask_stop(&next, blocked_only, l));
+            link::with(link, |l| {
+                self.ask_stop(&next, blocked_only, l);
+                l.trajectory.set_floor(self.floor());
+            });
         }
         self.posted = r.replan;
     }
@@ -238,6 +245,7 @@ where
         }
         while let Some((id, reply)) = l.replies.pop_front() {
             if id == self.request {
+                self.asked = None;
                 self.take_reply(reply, r);
             }
         }
@@ -264,6 +272,17 @@ where
                 self.ask_stop(&next, blocked_only, l);
             }
         }
+        l.trajectory.set_floor(self.floor());
+    }
+
+    /// The lowest trajectory step the tick still reads: its cursor, where
+    /// it brakes along the plan, and a stop search it asked for.
+    fn floor(&self) -> usize {
+        let nearest = self.nearest.filter(|_| self.phase == Phase::Stopping);
+        [nearest, self.asked]
+            .into_iter()
+            .flatten()
+            .fold(self.cursor, usize::min)
     }
 
     /// A reply of the task's to the latest request.
@@ -330,6 +349,7 @@ where
         self.found = false;
         self.phase = Phase::Planning;
         self.cursor = 0;
+        self.asked = None;
         self.pending = None;
         self.awaiting = None;
         self.ask = None;
@@ -344,6 +364,7 @@ where
         l: &mut Link<'a, D, NX, NU, S>,
     ) {
         self.request += 1;
+        self.asked = Some(self.cursor);
         l.requests.post((
             self.request,
             Request::Stop {
@@ -399,6 +420,7 @@ where
             Cause::Tracking => s.replans_tracking += 1,
             Cause::MapChanged => s.replans_map += 1,
             Cause::MissedGoal => s.replans_goal += 1,
+            Cause::Behind => s.replans_behind += 1,
             Cause::TreeFull | Cause::Stalled => {}
         }
         r.replan = Some(cause);
@@ -436,11 +458,6 @@ where
     ) -> Option<[Real; NU]> {
         let p = self.problem;
         let t = &l.trajectory;
-        if t.get(0).is_none() {
-            // Cannot happen (a plan was handed over), but a plan that
-            // vanished is a reason to stop, not to panic.
-            return Some(self.begin_stop(x, Stop::Brake, t));
-        }
         // A robot ahead of its nominal (pushed along the plan) follows the
         // plan from where it is on it, not from where the clock says: the
         // nominal moves forward to the plan's point nearest the robot, so
@@ -451,7 +468,13 @@ where
         self.cursor = catch_up::<D, NX, NU, S>(self.cursor, t, x);
         let finished = self.cursor >= t.steps();
         let Some(point) = t.at(self.cursor).copied() else {
-            return Some(self.begin_stop(x, Stop::Brake, t));
+            // The planner task has not computed this step's gain yet (it
+            // fell behind the tick), or the plan vanished: the robot's
+            // brake holds it safe, and it plans again from rest.
+            if self.pending.is_none() && self.awaiting.is_none() && !self.count(Cause::Behind, r) {
+                return None;
+            }
+            return Some(self.begin_stop(x, Stop::Brake, &l.trajectory));
         };
         let err = distance(&p.robot, x, &point.x);
         if !finished {

@@ -177,6 +177,9 @@ pub enum Cause {
     MapChanged,
     /// The plan ended and the robot did not settle into the goal region.
     MissedGoal,
+    /// The planner task fell behind the tick: the trajectory's next step
+    /// had no gain yet (the robot brakes and plans again from rest).
+    Behind,
     /// The tree filled up without a solution: the planner starts over.
     TreeFull,
     /// No solution within `restart_steps`: the planner starts over with
@@ -231,40 +234,61 @@ pub struct LoopStats {
     pub replans_map: u32,
     /// Replans because the robot missed the goal region.
     pub replans_goal: u32,
+    /// Replans because the planner task fell behind the tick (the
+    /// trajectory's next step had no gain yet): never, when the task keeps
+    /// up.
+    pub replans_behind: u32,
     /// The largest tracking error seen while executing.
     pub max_tracking_error: Real,
 }
 
 impl LoopStats {
-    /// Replans of the robot: strayed, map changed, goal missed.
+    /// Replans of the robot: strayed, map changed, goal missed, the task
+    /// behind.
     pub fn replans(&self) -> u32 {
-        self.replans_tracking + self.replans_map + self.replans_goal
+        self.replans_tracking + self.replans_map + self.replans_goal + self.replans_behind
     }
 }
 
 /// The loop in one thread: the control tick, then the planner task's
 /// share of the period (see the module's documentation), over one
-/// [`Link`]. What the host's tests fly; the chip runs the same two
-/// pieces apart.
-pub struct Firmware<'a, P, D, const NX: usize, const NU: usize> {
+/// [`Link`] whose trajectory ring holds `S` steps. What the host's tests
+/// fly; the chip runs the same two pieces apart.
+pub struct Firmware<'a, P, D, const NX: usize, const NU: usize, const S: usize = DEFAULT_STEPS> {
     control: Control<'a, D, NX, NU>,
     task: PlannerTask<'a, P, D, NX, NU>,
-    /// [`DEFAULT_STEPS`] of trajectory (the chip's is smaller).
-    link: Shared<Link<'a, D, NX, NU, DEFAULT_STEPS>>,
+    link: Shared<Link<'a, D, NX, NU, S>>,
     gains: GainWork<NX, NU>,
     last_step: StepReport,
 }
 
-impl<'a, P, D, const NX: usize, const NU: usize> Firmware<'a, P, D, NX, NU>
+impl<'a, P, D, const NX: usize, const NU: usize> Firmware<'a, P, D, NX, NU, DEFAULT_STEPS>
 where
     P: Replan<'a, D, NX, NU>,
     D: SafeStop<NX, NU>,
 {
     /// The loop for `problem` (its robot as it is: the monitor's), starting
-    /// at the robot's state at boot. The task builds every problem its
-    /// planner solves, the first one too: `planner` is restarted on it,
-    /// whatever it was built for.
+    /// at the robot's state at boot, with a ring of [`DEFAULT_STEPS`]
+    /// (every host mission's plan whole; [`Firmware::with_ring`] for the
+    /// chip's). The task builds every problem its planner solves, the first
+    /// one too: `planner` is restarted on it, whatever it was built for.
     pub fn new(
+        problem: Problem<'a, D, NX, NU>,
+        planner: P,
+        settings: FirmwareSettings,
+    ) -> Result<Self, Error> {
+        Self::with_ring(problem, planner, settings)
+    }
+}
+
+impl<'a, P, D, const NX: usize, const NU: usize, const S: usize> Firmware<'a, P, D, NX, NU, S>
+where
+    P: Replan<'a, D, NX, NU>,
+    D: SafeStop<NX, NU>,
+{
+    /// [`Firmware::new`] with a trajectory ring of `S` steps (the chip's
+    /// size, to fly the chip's loop on the host).
+    pub fn with_ring(
         problem: Problem<'a, D, NX, NU>,
         planner: P,
         settings: FirmwareSettings,
@@ -299,7 +323,8 @@ where
         if !self.control.done() {
             let next = self.control.stats().ticks + 1;
             let period = self.control.settings().planner_period;
-            self.last_step = if self.task.searching() && next.is_multiple_of(period) {
+            let plan = self.task.searching() && next.is_multiple_of(period);
+            self.last_step = if plan || self.task.expanding() {
                 self.task.step(&self.link, &mut self.gains)
             } else {
                 self.task.service(&self.link)
@@ -355,12 +380,22 @@ where
 
     /// The nominal state `steps` control steps ahead of now, while
     /// executing (`None` past the plan's end): where the robot will be if
-    /// it keeps to the plan.
+    /// it keeps to the plan (from the plan itself, however far the
+    /// trajectory's ring reaches).
     pub fn nominal_ahead(&self, steps: u32) -> Option<[Real; NX]> {
         let i = self.control.cursor()?;
-        link::with(&self.link, |l| {
-            l.trajectory.get(i + steps as usize).map(|p| p.x)
-        })
+        match steps {
+            0 => link::with(&self.link, |l| l.trajectory.state_at(i).map(|p| p.x)),
+            k => self.task.nominal_after(&self.link, i).nth(k as usize - 1),
+        }
+    }
+
+    /// The plan's nominal states after the tracker's step, one a control
+    /// step, to the plan's end (nothing unless executing).
+    pub fn nominal_path(&self) -> impl Iterator<Item = [Real; NX]> + use<'_, 'a, P, D, NX, NU, S> {
+        let at = self.control.cursor();
+        at.into_iter()
+            .flat_map(move |i| self.task.nominal_after(&self.link, i))
     }
 
     /// A map update between two ticks ([`Control::post_map`]).

@@ -1,9 +1,9 @@
 //! The firmware's memory, per robot: the exact planner and steering types
 //! the Cortex-M4F firmware (`firmware-sim/mcu`) places in its statics, the
 //! budget they must fit (a 1024-node S3F-RRT* with its steering scratch and
-//! stack in 192 KiB for the car and the trailer, a 512-node one in 170 KiB
-//! for the quadrotor, of the 256 KiB of an nRF52840), and a table of what
-//! each part takes.
+//! stack in 192 KiB for the car and the trailer and in 224 KiB for the
+//! quadrotor, of the 256 KiB of an nRF52840), and a table of what each
+//! part takes.
 //!
 //! Why here: the firmware binary, the host tests that fly the loop with
 //! it and the test that checks the budget use the same declarations (and
@@ -21,26 +21,23 @@ use s3f_core::spatial::SpatialIndex;
 use s3f_core::steer::refine::RefineWork;
 use s3f_core::steer::{PolicySteer, SteerSettings, SteerWork};
 use s3f_core::tree::Tree;
+use s3f_core::verify::MAX_LEGS as LEGS;
 use s3f_core::verify::{Path, MAX_LEGS};
 use s3f_core::Error;
 
-/// Tree nodes of the firmware's S3F-RRT* for the car and the trailer.
+/// Tree nodes of the firmware's S3F-RRT* (the car, the trailer and the
+/// quadrotor).
 pub const NODES: usize = 1024;
-
-/// Tree nodes of the quadrotor's: the host missions' S3F-RRT* size
-/// (`tests/tests/firmware_scenarios.rs`), so that its two-task loop's
-/// trajectory fits beside it (a 1024-node tree takes 62.5 KB more).
-pub const QUADROTOR_NODES: usize = 512;
 
 /// RAM the planner, its steering and the stack may take for the car and
 /// the trailer: 192 KiB of the chip's 256 KiB (the rest holds the loop,
 /// the map and the firmware's own statics).
 pub const BUDGET_2D: usize = 192 * 1024;
 
-/// The same for the quadrotor (12 states, [`QUADROTOR_NODES`]): 170 KiB,
-/// which leaves its loop's 192-step trajectory of 12 states and 4 x 12
-/// gains room beside it.
-pub const BUDGET_QUADROTOR: usize = 170 * 1024;
+/// The same for the quadrotor (12 states): 224 KiB, which leaves its
+/// loop's trajectory ring (`trajectory::QUADROTOR_CHIP_STEPS` steps of 12
+/// states and a 4 x 12 gain) and the gains' scratch room beside it.
+pub const BUDGET_QUADROTOR: usize = 224 * 1024;
 
 /// Steps a firmware rollout holds: the planner's cap on a steering call
 /// ([`SteerSettings::PLANNER_STEPS`]), so that the steering scratch holds
@@ -86,9 +83,13 @@ pub type FwSteer<'m, D, const NX: usize, const NU: usize> =
 
 /// The planner's large state: the tree of `N` nodes, its edges kept as
 /// what regenerates them (their endpoints in the form `K`), the index,
-/// the best path and two edges' controls.
+/// the best path and two edges' controls, [`STEPS`] segments each (the
+/// steering's cap: a 512-segment pair took 20.5 KB for the quadrotor).
 pub type FwMemory<const NX: usize, const NU: usize, K = Exact<NX>, const N: usize = NODES> =
-    StarMemory<NX, NU, N, RegenPool<NX, N, K>>;
+    StarMemory<NX, NU, N, RegenPool<NX, N, K>, LEGS, STEPS>;
+
+/// One edge's controls in the firmware's planner.
+pub type FwControls<const NU: usize> = Controls<NU, STEPS>;
 
 /// The firmware's S3F-RRT* over memory lent from [`Onboard`], on a map of
 /// lifetime `'a`.
@@ -110,6 +111,8 @@ pub type FwPlanner<
     0,
     RegenPool<NX, N, K>,
     Lent<'m, FwMemory<NX, NU, K, N>>,
+    LEGS,
+    STEPS,
 >;
 
 /// The car's memory.
@@ -122,11 +125,11 @@ pub type TrailerMemory = FwMemory<5, 2>;
 pub type TrailerPlanner<'a, 'm> = FwPlanner<'a, 'm, Trailer, 5, 2>;
 /// The quadrotor's memory: its edges' endpoints in 16 bits a coordinate
 /// ([`Q11`]: 52-byte edges instead of 100), for the 12 states to fit.
-pub type QuadrotorMemory = FwMemory<12, 4, Q11<12>, QUADROTOR_NODES>;
+pub type QuadrotorMemory = FwMemory<12, 4, Q11<12>>;
 /// The quadrotor's planner.
-pub type QuadrotorPlanner<'a, 'm> = FwPlanner<'a, 'm, Quadrotor, 12, 4, Q11<12>, QUADROTOR_NODES>;
+pub type QuadrotorPlanner<'a, 'm> = FwPlanner<'a, 'm, Quadrotor, 12, 4, Q11<12>>;
 /// The quadrotor's onboard memory.
-pub type QuadrotorOnboard = Onboard<12, 4, Q11<12>, QUADROTOR_NODES>;
+pub type QuadrotorOnboard = Onboard<12, 4, Q11<12>>;
 
 /// Everything large the onboard planning holds, in cells: the loop's
 /// planner borrows them ([`Lent`]) for as long as it lives, and a replan
@@ -230,7 +233,7 @@ impl MemoryTable {
             tree: size_of::<Tree<StarNode<NX>, N>>(),
             edges: size_of::<RegenPool<NX, N, K>>(),
             index: size_of::<SpatialIndex<N>>(),
-            edge_buffers: 2 * size_of::<Controls<NU>>(),
+            edge_buffers: 2 * size_of::<FwControls<NU>>(),
             paths: size_of::<Path<NX, NU, MAX_LEGS>>(),
             memory,
             planner,
@@ -249,10 +252,7 @@ impl MemoryTable {
         [
             Self::of::<Dubins, Exact<4>, 4, 2, NODES>(BUDGET_2D, STACK_RESERVE),
             Self::of::<Trailer, Exact<5>, 5, 2, NODES>(BUDGET_2D, STACK_RESERVE),
-            Self::of::<Quadrotor, Q11<12>, 12, 4, QUADROTOR_NODES>(
-                BUDGET_QUADROTOR,
-                STACK_RESERVE_QUADROTOR,
-            ),
+            Self::of::<Quadrotor, Q11<12>, 12, 4, NODES>(BUDGET_QUADROTOR, STACK_RESERVE_QUADROTOR),
         ]
     }
 

@@ -37,6 +37,19 @@ pub fn at_rest<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     })
 }
 
+/// The robot's speed: the Euclidean norm of its linear velocities (the
+/// car's and the trailer's signed speed, the quadrotor's velocity in
+/// space), read through [`Dynamics::KINDS`], not a state index.
+pub fn speed<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(x: &[Real; NX]) -> Real {
+    let sq: Real = x
+        .iter()
+        .zip(D::KINDS)
+        .filter(|(_, k)| *k == DimKind::Velocity)
+        .map(|(v, _)| v * v)
+        .sum();
+    libm::sqrtf(sq)
+}
+
 /// The car-likes' brake: the largest deceleration that does not reverse
 /// within the step, with the plan's steering where the robot is (its
 /// curvature does not depend on the speed, so braking keeps to the plan's

@@ -4,10 +4,12 @@
 //! It answers the tick's [`Request`]s through the [`Link`]: it plans (a
 //! fixed number of planner iterations per [`PlannerTask::step`], so the
 //! work per call is bounded), turns an adopted plan into the
-//! [`crate::trajectory::Trajectory`] the tick follows (every step's nominal state, control
-//! and feedback gain, all of it in the step after the plan is ready, the
-//! link taken for a few steps at a time), and decides where and how
-//! to stop for a replan (simulated stops along the plan, by the model).
+//! [`crate::trajectory::Trajectory`] the tick follows (every step's nominal
+//! state, control and feedback gain, a ring's worth ahead of the tick: the
+//! first window in the step after the plan is ready, the rest as the tick
+//! frees slots, the link taken for one step at a time), and decides where
+//! and how to stop for a replan (simulated stops along the plan, by the
+//! model).
 //! On the chip it runs in thread mode and the tick preempts it; on the
 //! host [`crate::Firmware`] interleaves the two.
 
@@ -23,10 +25,6 @@ use s3f_core::robot::DimKind;
 use s3f_core::space::distance;
 use s3f_core::verify::{Path, MAX_LEGS};
 use s3f_core::{Error, Real};
-
-/// Steps of a trajectory computed between two takes of the link (states,
-/// then gains): the link is held only to copy them in.
-pub const CHUNK: usize = 16;
 
 /// Counters of the planner task.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -48,8 +46,6 @@ pub struct TaskStats {
     pub plans: u32,
     /// Stop searches (where and how to stop for a replan).
     pub stop_searches: u32,
-    /// Best plans too long for the trajectory (planning went on).
-    pub too_long: u32,
 }
 
 impl TaskStats {
@@ -72,7 +68,7 @@ pub struct StepReport {
     pub restart: Option<Cause>,
     /// A request was answered.
     pub answered: bool,
-    /// Trajectory steps computed.
+    /// Trajectory steps computed (their states and gains).
     pub expanded: u32,
 }
 
@@ -91,8 +87,9 @@ enum Work {
     Idle,
     /// Planning.
     Searching,
-    /// Writing the trajectory: its states (`false`), then gains (`true`).
-    Expanding { gains: bool },
+    /// Writing the adopted plan's trajectory ahead of the tick; `replied`
+    /// once the tick has it.
+    Expanding { replied: bool },
 }
 
 /// Where the nominal is on the task's plan: leg, step within it, and the
@@ -188,19 +185,51 @@ where
         self.work == Work::Searching
     }
 
+    /// Whether the task is writing the adopted plan's trajectory ahead of
+    /// the tick (each [`PlannerTask::step`] fills what the tick has freed).
+    pub fn expanding(&self) -> bool {
+        matches!(self.work, Work::Expanding { .. })
+    }
+
     /// One bounded unit of work: answer a request, or run
-    /// `iterations_per_step` planner iterations, or (the plan ready) compute
-    /// its trajectory and hand it over.
-    pub fn step<const S: usize>(
+    /// `iterations_per_step` planner iterations, or (the plan ready) start
+    /// its trajectory, or fill the trajectory's ring as far as the tick has
+    /// freed it.
+    pub fn step<const S: usize, const H: usize>(
         &mut self,
         link: &Shared<Link<'a, D, NX, NU, S>>,
-        gains: &mut GainWork<NX, NU>,
+        gains: &mut GainWork<NX, NU, H>,
     ) -> StepReport {
         let mut r = self.service(link);
-        if !r.worked() && self.work == Work::Searching {
-            self.plan_step(link, gains, &mut r);
+        if !r.worked() {
+            match self.work {
+                Work::Searching => self.plan_step(link, gains, &mut r),
+                Work::Expanding { .. } => self.fill(link, gains, &mut r),
+                Work::Idle => {}
+            }
         }
         r
+    }
+
+    /// The plan's nominal states after trajectory step `at`, step by step
+    /// as the trajectory holds them (`None` once past the plan's end):
+    /// where the robot will be if it keeps to the plan, however far the
+    /// ring reaches.
+    pub fn nominal_after<const S: usize>(
+        &self,
+        link: &Shared<Link<'a, D, NX, NU, S>>,
+        at: usize,
+    ) -> impl Iterator<Item = [Real; NX]> + '_ {
+        let plan = self.plan();
+        let mut c = self.cursor_at(link, at);
+        core::iter::from_fn(move || {
+            let (plan, c) = (plan?, c.as_mut()?);
+            if c.leg >= plan.legs.len() {
+                return None;
+            }
+            advance(c, plan, &self.problem);
+            Some(c.x)
+        })
     }
 
     /// [`PlannerTask::step`] without planning: answer the latest request,
@@ -278,7 +307,7 @@ where
         link: &Shared<Link<'a, D, NX, NU, S>>,
         i: usize,
     ) -> Option<Cursor<NX>> {
-        let p = link::with(link, |l| l.trajectory.at(i).copied())?;
+        let p = link::with(link, |l| l.trajectory.state_at(i).copied())?;
         Some(Cursor {
             leg: p.leg as usize,
             step: p.step,
@@ -338,29 +367,30 @@ where
 
     /// The planner's iterations for this step; once it has a plan and
     /// has run `refine_steps` steps from the one that found it (that one
-    /// included), the trajectory instead, all of it, and the reply.
-    fn plan_step<const S: usize>(
+    /// included), the trajectory's first window instead, and the reply.
+    fn plan_step<const S: usize, const H: usize>(
         &mut self,
         link: &Shared<Link<'a, D, NX, NU, S>>,
-        gains: &mut GainWork<NX, NU>,
+        gains: &mut GainWork<NX, NU, H>,
         r: &mut StepReport,
     ) {
-        if self.ready::<S>() {
+        if self.ready() {
+            let Some(plan) = self.planner.best() else {
+                return;
+            };
+            let (total, rest) = (
+                plan.total_steps() as usize,
+                rest_of::<D, NX, NU>(&plan.end()),
+            );
             self.cursor = Cursor {
                 leg: 0,
                 step: 0,
                 x: self.problem.start,
             };
-            link::with(link, |l| l.trajectory.clear());
+            link::with(link, |l| l.trajectory.start(total, rest));
             gains.reset();
-            self.work = Work::Expanding { gains: false };
-            while let Work::Expanding { gains: g } = self.work {
-                r.expanded += if g {
-                    self.expand_gains(link, gains)
-                } else {
-                    self.expand_states(link)
-                };
-            }
+            self.work = Work::Expanding { replied: false };
+            self.fill(link, gains, r);
             return;
         }
         self.steps += 1;
@@ -397,95 +427,114 @@ where
     }
 
     /// Whether the plan is ready to follow: `refine_steps` planner steps
-    /// since the first solution's (it included), and short enough for the
-    /// trajectory (else planning goes on: a shorter one may come).
-    fn ready<const S: usize>(&mut self) -> bool {
-        let refined = self
-            .first_plan_step
-            .is_some_and(|t| self.steps + 1 >= t + self.settings.refine_steps);
-        let Some(plan) = self.planner.best() else {
-            return false;
-        };
-        if refined && plan.total_steps() as usize + 1 > S {
-            self.stats.too_long += 1;
-            return false;
-        }
-        refined
+    /// since the first solution's (it included).
+    fn ready(&self) -> bool {
+        self.planner.best().is_some()
+            && self
+                .first_plan_step
+                .is_some_and(|t| self.steps + 1 >= t + self.settings.refine_steps)
     }
 
-    /// The next chunk of the trajectory's states: the plan's nominal from
-    /// its start, step by step as the planners' checked propagation takes
-    /// it, leg ends snapped to the plan's recorded states.
-    fn expand_states<const S: usize>(&mut self, link: &Shared<Link<'a, D, NX, NU, S>>) -> u32 {
+    /// Fill the trajectory's ring as far as the tick has freed it: each
+    /// step's state (the plan's nominal from its start, step by step as
+    /// the planners' checked propagation takes it, leg ends snapped to the
+    /// plan's recorded states), and its gain once the `horizon` states
+    /// after it are in. The reply goes out with the first window (or the
+    /// whole plan, if shorter); the link is taken for one step at a time,
+    /// and a request of the tick's that comes meanwhile ends the step (it
+    /// is answered at the next).
+    fn fill<const S: usize, const H: usize>(
+        &mut self,
+        link: &Shared<Link<'a, D, NX, NU, S>>,
+        gains: &mut GainWork<NX, NU, H>,
+        r: &mut StepReport,
+    ) {
+        let Work::Expanding { replied } = self.work else {
+            return;
+        };
+        let track = self.settings.track;
+        if !GainWork::<NX, NU, H>::holds(&track) || S <= track.horizon as usize {
+            self.work = Work::Idle;
+            let e = Error::InvalidSetting("track horizon");
+            self.reply(link, Reply::Failed(Fault::Replan(e)));
+            return;
+        }
         let Some(plan) = self.planner.best() else {
             self.work = Work::Searching;
-            return 0;
+            return;
         };
-        let hold = self.problem.robot.hold_control();
-        let mut chunk = heapless::Vec::<Point<NX, NU>, CHUNK>::new();
-        let mut end = false;
-        while !chunk.is_full() && !end {
+        let (robot, prop) = (self.problem.robot, self.problem.prop);
+        let hold = robot.hold_control();
+        let h = track.horizon as usize;
+        // Some(complete), or None when a request of the tick's waits.
+        let end = loop {
+            let (written, gained, total, room, rest, asked) = link::with(link, |l| {
+                let t = &l.trajectory;
+                let asked = l.requests.is_full();
+                (
+                    t.written(),
+                    t.gained(),
+                    t.steps(),
+                    t.has_room(),
+                    *t.rest(),
+                    asked,
+                )
+            });
+            if gained > total {
+                break Some(true);
+            }
+            // A request waits (on the chip it came while this step ran):
+            // answered first, at the next step; the ring holds the lead.
+            if asked {
+                break None;
+            }
+            // The next gain's window (the end's past it) is written: its gain.
+            if written >= (gained + h).min(total + 1) {
+                let lin = |j: usize| {
+                    let p = link::with(link, |l| {
+                        (j <= total)
+                            .then(|| l.trajectory.state(j).map(|p| (p.x, p.u)))
+                            .flatten()
+                    });
+                    let (x, u) = p.unwrap_or((rest, hold));
+                    linearise(&robot, &prop, &x, &u)
+                };
+                let Some(g) = gains.next_gain(&robot, &track, total, lin) else {
+                    break Some(true);
+                };
+                link::with(link, |l| l.trajectory.set_gain(gained, g));
+                r.expanded += 1;
+                continue;
+            }
+            if !room {
+                break Some(false);
+            }
             let c = self.cursor;
-            let u = plan.legs.get(c.leg).map_or(hold, |l| l.u);
-            end = c.leg >= plan.legs.len();
-            let _ = chunk.push(Point {
+            let point = Point {
                 x: c.x,
-                u,
+                u: plan.legs.get(c.leg).map_or(hold, |l| l.u),
                 gain: None,
                 leg: c.leg as u16,
                 step: c.step,
-            });
-            advance(&mut self.cursor, plan, &self.problem);
-        }
-        let n = chunk.len() as u32;
-        let rest = rest_of::<D, NX, NU>(&plan.end());
-        let full = link::with(link, |l| {
-            let t = &mut l.trajectory;
-            if end {
-                t.set_rest(rest);
+            };
+            if !link::with(link, |l| l.trajectory.push(point)) {
+                break Some(false);
             }
-            chunk.iter().any(|p| !t.push(*p))
-        });
-        if full {
-            // Cannot happen: the plan's length was checked.
-            self.work = Work::Searching;
-        } else if end {
-            self.work = Work::Expanding { gains: true };
-        }
-        n
-    }
-
-    /// The next chunk of the trajectory's gains; the reply once all are in.
-    fn expand_gains<const S: usize>(
-        &mut self,
-        link: &Shared<Link<'a, D, NX, NU, S>>,
-        gains: &mut GainWork<NX, NU>,
-    ) -> u32 {
-        let (robot, prop) = (self.problem.robot, self.problem.prop);
-        let track = self.settings.track;
-        let hold = robot.hold_control();
-        let (steps, rest) = link::with(link, |l| (l.trajectory.steps(), *l.trajectory.rest()));
-        let mut n = 0;
-        for _ in 0..CHUNK {
-            let k = gains.done();
-            let lin = |j: usize| {
-                let p = link::with(link, |l| l.trajectory.get(j).map(|p| (p.x, p.u)));
-                let (x, u) = p.unwrap_or((rest, hold));
-                linearise(&robot, &prop, &x, &u)
-            };
-            let Some(g) = gains.next_gain(&robot, &track, steps, lin) else {
-                break;
-            };
-            link::with(link, |l| l.trajectory.set_gain(k, g));
-            n += 1;
-        }
-        if gains.done() > steps {
-            self.work = Work::Idle;
+            advance(&mut self.cursor, plan, &self.problem);
+        };
+        let Some(complete) = end else {
+            return;
+        };
+        if !replied {
             self.stats.plans += 1;
             let robot = self.plan_robot;
             self.reply(link, Reply::Plan { robot });
         }
-        n
+        self.work = if complete {
+            Work::Idle
+        } else {
+            Work::Expanding { replied: true }
+        };
     }
 
     /// Whether the plan from `c` on crosses an obstacle of the task's map.

@@ -118,7 +118,7 @@ fn a_push_is_corrected_or_replanned_and_the_car_still_arrives() {
     };
     let mut plant = SimPlant::new(pr.robot, pr.prop, g.view(), pr.start, noise).unwrap();
     let clock = MockClock::new(1000);
-    let mut causes = [0; 5];
+    let mut causes = [0; 6];
     let mut executing = 0;
     let last = run(
         || {

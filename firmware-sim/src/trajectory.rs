@@ -15,8 +15,9 @@ use crate::track::{window_gain, zero_linear, Gain, Linear, TrackSettings, MAX_HO
 use s3f_core::robot::Dynamics;
 use s3f_core::Real;
 
-/// Control steps a trajectory holds by default (32 s at the 50 ms step):
-/// the car's and the trailer's plans on BARN grids take 10 to 25 s.
+/// Control steps a trajectory ring holds on the host (32 s at the 50 ms
+/// step): every plan of the host missions (10 to 25 s on BARN grids) is
+/// computed whole when it is adopted.
 pub const DEFAULT_STEPS: usize = 640;
 
 /// One control step of the plan.
@@ -35,12 +36,42 @@ pub struct Point<const NX: usize, const NU: usize> {
     pub step: u16,
 }
 
-/// The plan's steps, one more than its controls: the last is the plan's
-/// end, with the gain of holding at rest there (its velocities zero,
-/// [`Trajectory::rest`]).
+impl<const NX: usize, const NU: usize> Point<NX, NU> {
+    /// An empty slot (`const`, for the ring in a static).
+    const EMPTY: Self = Self {
+        x: [0.0; NX],
+        u: [0.0; NU],
+        gain: None,
+        leg: 0,
+        step: 0,
+    };
+}
+
+/// The plan's steps as the tick follows them, in a ring of `S` slots that
+/// the planner task fills ahead of the tick: step `i` sits in slot
+/// `i % S`. The plan has [`Trajectory::steps`] control steps and one more
+/// point, its end, with the gain of holding at rest there (its velocities
+/// zero, [`Trajectory::rest`]).
+///
+/// Why a ring: a step of the quadrotor's (12 states, a 4 x 12 gain) is
+/// 264 B, so a whole plan does not fit the chip beside a 1024-node tree;
+/// the tick needs only the steps ahead of it. The task writes a step's
+/// state first and its gain once the `horizon` states after it are in
+/// ([`GainWork`]); the tick sees only steps with their gain
+/// ([`Trajectory::get`]), and the task never overwrites a slot at or
+/// after the tick's floor ([`Trajectory::set_floor`]), so the tick never
+/// reads a gain not computed yet nor one of another step.
 #[derive(Debug)]
 pub struct Trajectory<const NX: usize, const NU: usize, const S: usize> {
-    points: heapless::Vec<Point<NX, NU>, S>,
+    points: [Point<NX, NU>; S],
+    /// Steps whose state is written (the next one to write).
+    written: usize,
+    /// Steps whose gain is computed too: what the tick may read.
+    gained: usize,
+    /// The plan's control steps: the index of its end point.
+    total: usize,
+    /// The lowest step the tick (or a request of its) still reads.
+    floor: usize,
     rest: [Real; NX],
 }
 
@@ -54,59 +85,122 @@ impl<const NX: usize, const NU: usize, const S: usize> Trajectory<NX, NU, S> {
     /// An empty trajectory (`const`: it lives in a static on the chip).
     pub const fn new() -> Self {
         Self {
-            points: heapless::Vec::new(),
+            points: [Point::EMPTY; S],
+            written: 0,
+            gained: 0,
+            total: 0,
+            floor: 0,
             rest: [0.0; NX],
         }
     }
 
     /// Forget the plan.
     pub fn clear(&mut self) {
-        self.points.clear();
+        self.start(0, [0.0; NX]);
     }
 
-    /// Append a step; `false` when full.
+    /// Start a plan of `total` control steps (`total + 1` points) that
+    /// comes to rest at `rest`; the task writes it from step 0.
+    pub fn start(&mut self, total: usize, rest: [Real; NX]) {
+        (self.written, self.gained, self.total, self.floor) = (0, 0, total, 0);
+        self.rest = rest;
+    }
+
+    /// Append the next step's state and control (its gain comes with
+    /// [`Trajectory::set_gain`]); `false` when the plan is complete or
+    /// the ring is full up to the tick's floor.
     pub fn push(&mut self, p: Point<NX, NU>) -> bool {
-        self.points.push(p).is_ok()
+        if S == 0 || self.written > self.total || self.written >= self.floor + S {
+            return false;
+        }
+        self.points[self.written % S] = p;
+        self.written += 1;
+        true
+    }
+
+    /// Whether [`Trajectory::push`] would take another step now.
+    pub fn has_room(&self) -> bool {
+        S > 0 && self.written <= self.total && self.written < self.floor + S
+    }
+
+    /// Steps whose state is written.
+    pub fn written(&self) -> usize {
+        self.written
+    }
+
+    /// Steps whose gain is computed: the tick may read `0..gained()`
+    /// (those still in the ring).
+    pub fn gained(&self) -> usize {
+        self.gained
+    }
+
+    /// Whether every step, the end's too, has its gain.
+    pub fn complete(&self) -> bool {
+        self.gained > self.total
     }
 
     /// Control steps: the index of the end point.
     pub fn steps(&self) -> usize {
-        self.points.len().saturating_sub(1)
+        self.total
     }
 
-    /// Step `i` (`None` past the end).
+    /// Whether slot `i % S` still holds step `i`'s state.
+    fn holds(&self, i: usize) -> bool {
+        i < self.written && i + S >= self.written
+    }
+
+    /// Step `i` with its gain (`None` past the end, before its gain is
+    /// computed, or once its slot is reused).
     pub fn get(&self, i: usize) -> Option<&Point<NX, NU>> {
-        self.points.get(i)
+        (i < self.gained && self.holds(i)).then(|| &self.points[i % S])
     }
 
-    /// Step `i`, or the end past it (`None` when empty).
+    /// Step `i`, or the end past it (`None` where [`Trajectory::get`] is).
     pub fn at(&self, i: usize) -> Option<&Point<NX, NU>> {
-        self.points.get(i.min(self.steps()))
+        self.get(i.min(self.total))
     }
 
-    /// Set step `i`'s gain.
-    pub fn set_gain(&mut self, i: usize, gain: Option<Gain<NX, NU>>) {
-        if let Some(p) = self.points.get_mut(i) {
-            p.gain = gain;
+    /// Step `i`'s state and control as written, its gain computed or not
+    /// (the task's view; `None` when not written or reused).
+    pub fn state(&self, i: usize) -> Option<&Point<NX, NU>> {
+        self.holds(i).then(|| &self.points[i % S])
+    }
+
+    /// Step `i`'s state (or the end's, past it) as written.
+    pub fn state_at(&self, i: usize) -> Option<&Point<NX, NU>> {
+        self.state(i.min(self.total))
+    }
+
+    /// Set the gain of step `gained()`, the next in order (written
+    /// already); `false` otherwise.
+    pub fn set_gain(&mut self, i: usize, gain: Option<Gain<NX, NU>>) -> bool {
+        if i != self.gained || !self.holds(i) {
+            return false;
         }
+        self.points[i % S].gain = gain;
+        self.gained += 1;
+        true
+    }
+
+    /// The lowest step the tick still reads (its cursor, where it brakes
+    /// along the plan, a stop search it asked for): the task writes at
+    /// most `S` steps from it.
+    pub fn set_floor(&mut self, floor: usize) {
+        self.floor = floor;
     }
 
     /// Where the plan comes to rest: its end with velocities zero.
     pub fn rest(&self) -> &[Real; NX] {
         &self.rest
     }
-
-    /// Set the rest point.
-    pub fn set_rest(&mut self, rest: [Real; NX]) {
-        self.rest = rest;
-    }
 }
 
 /// The planner task's scratch for computing a trajectory's gains: the
-/// linearisations of the last `horizon` steps. `const`, for a static on
-/// the chip (the trailer's is 4.5 KB, more than the stack can spare).
-pub struct GainWork<const NX: usize, const NU: usize> {
-    ring: [Linear<NX, NU>; MAX_HORIZON],
+/// linearisations of the last `horizon` steps, `H` of them at most (the
+/// tracker's `horizon` must not exceed it). `const`, for a static on the
+/// chip (the trailer's is 4.5 KB, more than the stack can spare).
+pub struct GainWork<const NX: usize, const NU: usize, const H: usize = MAX_HORIZON> {
+    ring: [Linear<NX, NU>; H],
     /// Steps linearised so far.
     have: usize,
     /// Of which the first past the end (hold at rest), kept once.
@@ -115,17 +209,17 @@ pub struct GainWork<const NX: usize, const NU: usize> {
     done: usize,
 }
 
-impl<const NX: usize, const NU: usize> Default for GainWork<NX, NU> {
+impl<const NX: usize, const NU: usize, const H: usize> Default for GainWork<NX, NU, H> {
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl<const NX: usize, const NU: usize> GainWork<NX, NU> {
+impl<const NX: usize, const NU: usize, const H: usize> GainWork<NX, NU, H> {
     /// Empty scratch.
     pub const fn new() -> Self {
         Self {
-            ring: [zero_linear(); MAX_HORIZON],
+            ring: [zero_linear(); H],
             have: 0,
             tail: None,
             done: 0,
@@ -140,6 +234,12 @@ impl<const NX: usize, const NU: usize> GainWork<NX, NU> {
     /// Gains computed so far.
     pub fn done(&self) -> usize {
         self.done
+    }
+
+    /// Whether a window of `settings.horizon` steps fits the scratch.
+    pub fn holds(settings: &TrackSettings) -> bool {
+        let h = settings.horizon as usize;
+        h > 0 && h <= H && h <= MAX_HORIZON
     }
 
     /// The gain of the next step: the window of `horizon` steps from it
@@ -159,7 +259,7 @@ impl<const NX: usize, const NU: usize> GainWork<NX, NU> {
     ) -> Option<Option<Gain<NX, NU>>> {
         let h = settings.horizon as usize;
         let k = self.done;
-        if k > steps || h == 0 || h > MAX_HORIZON {
+        if k > steps || !Self::holds(settings) {
             return None;
         }
         if k == steps {
@@ -188,15 +288,20 @@ impl<const NX: usize, const NU: usize> GainWork<NX, NU> {
     }
 }
 
-/// Control steps the chip's trajectory holds (25.6 s at the 50 ms step):
-/// what its RAM leaves beside the planner's budget.
+/// Control steps the car's and the trailer's chip trajectory ring holds
+/// (25.6 s at the 50 ms step: their BARN plans whole, 10 to 25 s).
 pub const CHIP_STEPS: usize = 512;
 
-/// Control steps the quadrotor's chip trajectory holds (9.6 s): what its
-/// RAM leaves beside its 170 KiB planner budget, a step of 12 states and
-/// a 4 x 12 gain being 264 B (its plans on BARN grid 97's crossing on the
-/// chip took 62 to 148 steps).
-pub const QUADROTOR_CHIP_STEPS: usize = 192;
+/// Control steps the quadrotor's chip trajectory ring holds: 64 steps
+/// (3.2 s) of 12 states and a 4 x 12 gain, 264 B each, beside its
+/// 1024-node tree; the task keeps up to 64 - `horizon` gains ahead of the
+/// tick, however long the plan.
+pub const QUADROTOR_CHIP_STEPS: usize = 64;
+
+/// Linearisations the chip's gains' scratch holds: the tracker's default
+/// 15-step horizon, and one more (the trailer's scratch was 4.6 KB with
+/// [`MAX_HORIZON`], the quadrotor's 25.4 KB).
+pub const CHIP_HORIZON: usize = 16;
 
 #[cfg(test)]
 mod tests {
@@ -258,6 +363,137 @@ mod tests {
             .is_none());
     }
 
+    fn point(i: usize) -> Point<4, 2> {
+        Point {
+            x: [i as Real, 0.0, 0.0, 0.0],
+            leg: i as u16,
+            ..Point::EMPTY
+        }
+    }
+
+    /// The ring: the tick sees only steps with their gain, the task writes
+    /// at most `S` steps from the tick's floor, and a reused slot is never
+    /// taken for the step it held.
+    #[test]
+    fn the_ring_shows_only_gained_steps_and_keeps_the_floor() {
+        let mut t = Trajectory::<4, 2, 8>::new();
+        t.start(20, [9.0; 4]);
+        for i in 0..8 {
+            assert!(t.push(point(i)), "{i}");
+        }
+        // Full up to the floor (0): nothing more until the tick moves on.
+        assert!(!t.has_room() && !t.push(point(8)));
+        assert!(t.get(0).is_none(), "no gain yet");
+        assert_eq!(t.state(3).map(|p| p.leg), Some(3));
+        // Gains in order only.
+        assert!(!t.set_gain(1, None));
+        for i in 0..5 {
+            assert!(t.set_gain(i, None));
+        }
+        assert_eq!(t.gained(), 5);
+        assert_eq!(t.get(4).map(|p| p.leg), Some(4));
+        assert!(t.get(5).is_none());
+        // The tick at step 3: slots of steps 0 to 2 are free again.
+        t.set_floor(3);
+        for i in 8..11 {
+            assert!(t.push(point(i)), "{i}");
+        }
+        assert!(!t.push(point(11)));
+        assert_eq!(t.written(), 11);
+        // Steps 0 to 2 are gone (their slots hold 8 to 10), 3 and 4 stay.
+        assert!(t.get(2).is_none() && t.state(2).is_none());
+        assert_eq!(t.get(3).map(|p| p.leg), Some(3));
+        assert_eq!(t.state(10).map(|p| p.leg), Some(10));
+        // On to the end, the tick's floor following the gains.
+        for i in 5..11 {
+            assert!(t.set_gain(i, None));
+        }
+        t.set_floor(11);
+        for i in 11..19 {
+            assert!(t.push(point(i)), "{i}");
+        }
+        for i in 11..19 {
+            assert!(t.set_gain(i, None));
+        }
+        assert!(!t.complete());
+        t.set_floor(19);
+        for i in 19..=20 {
+            assert!(t.push(point(i)), "{i}");
+        }
+        assert!(!t.push(point(21)), "the plan is complete");
+        assert!(t.set_gain(19, None) && t.set_gain(20, None));
+        assert!(t.complete());
+        assert_eq!(t.at(25).map(|p| p.leg), Some(20));
+        assert_eq!(t.rest(), &[9.0; 4]);
+    }
+
+    /// Filled a window at a time, with the tick's floor moving, the ring
+    /// holds the gains a whole plan's trajectory holds, step for step.
+    #[test]
+    fn windowed_gains_are_the_whole_plans_gains() {
+        let d = Dubins::default();
+        let prop = Propagator::default();
+        let settings = TrackSettings::default();
+        let n = 60;
+        let us: [[Real; 2]; 60] =
+            core::array::from_fn(|k| if k < 30 { [1.0, 0.4] } else { [-0.5, -0.3] });
+        let mut xs = [[0.0 as Real; 4]; 61];
+        for k in 0..n {
+            xs[k + 1] = nominal_step(&d, &prop, &xs[k], &us[k]);
+        }
+        let hold = d.hold_control();
+        let rest = [xs[n][0], xs[n][1], xs[n][2], 0.0];
+        let state = |j: usize| if j < n { (xs[j], us[j]) } else { (xs[n], hold) };
+        // The whole plan's gains.
+        let mut work = GainWork::<4, 2>::new();
+        let whole: heapless::Vec<_, 61> = (0..=n)
+            .map(|_| {
+                let lin = |j: usize| {
+                    let (x, u) = if j <= n { state(j) } else { (rest, hold) };
+                    linearise(&d, &prop, &x, &u)
+                };
+                work.next_gain(&d, &settings, n, lin).unwrap()
+            })
+            .collect();
+        // A ring of 24, as the task fills it, the tick one step a round.
+        let mut t = Trajectory::<4, 2, 24>::new();
+        t.start(n, rest);
+        let mut work = GainWork::<4, 2, CHIP_HORIZON>::new();
+        let h = settings.horizon as usize;
+        for tick in 0..=n {
+            loop {
+                if t.complete() {
+                    break;
+                }
+                let k = t.gained();
+                if t.written() >= (k + h).min(n + 1) {
+                    let lin = |j: usize| {
+                        let (x, u) = match t.state(j) {
+                            Some(p) if j <= n => (p.x, p.u),
+                            _ => (rest, hold),
+                        };
+                        linearise(&d, &prop, &x, &u)
+                    };
+                    let g = work.next_gain(&d, &settings, n, lin).unwrap();
+                    assert!(t.set_gain(k, g));
+                    continue;
+                }
+                let j = t.written();
+                let (x, u) = state(j);
+                if !t.push(Point {
+                    x,
+                    u,
+                    ..Point::EMPTY
+                }) {
+                    break;
+                }
+            }
+            let p = t.at(tick).expect("the window is ahead of the tick");
+            assert_eq!(p.gain, whole[tick], "step {tick}");
+            t.set_floor(tick + 1);
+        }
+    }
+
     /// The loop's shared state and the gains' scratch fit the RAM the chip
     /// leaves beside the planner's budget, with the map and the map update
     /// (`--nocapture` prints the sizes for docs/firmware.md).
@@ -271,7 +507,7 @@ mod tests {
             );
             let (link, gains) = (
                 size_of::<Link<'static, D, NX, NU, S>>(),
-                size_of::<GainWork<NX, NU>>(),
+                size_of::<GainWork<NX, NU, CHIP_HORIZON>>(),
             );
             eprintln!(
                 "{name}: {S} steps of {point} B, trajectory {trajectory} B, link {link} B, gains' scratch {gains} B, with the maps {} of {room} B",

@@ -6,6 +6,7 @@ use firmware_sim::boot::{self, BootError};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
 use firmware_sim::{Firmware, FirmwareSettings, MockClock, Phase};
+use s3f_core::edge::Controls;
 use s3f_core::integrate::Propagator;
 use s3f_core::map::Grid;
 use s3f_core::model::ModelError;
@@ -40,7 +41,7 @@ fn boots_an_ensemble_and_steers_no_worse_than_its_model() {
     let mut one = Box::new(boot::steer(t, &model, prop, true).unwrap());
     let mut all = Box::new(boot::steer_ensemble(t, &model, &others, prop, true).unwrap());
     let st = model.header.steer_settings();
-    let reward = |xa: &[f32; 5], xb: &[f32; 5], c: &s3f_core::edge::Controls<2>| {
+    let reward = |xa: &[f32; 5], xb: &[f32; 5], c: &Controls<2>| {
         let (mut x, mut steps) = (*xa, 0u32);
         for s in c {
             x = prop.propagate(&t, &x, &s.u, s.steps as u32);
@@ -55,7 +56,7 @@ fn boots_an_ensemble_and_steers_no_worse_than_its_model() {
         ([0.0, 0.0, 3.0, 0.0, 3.0], [0.5, 4.0, 0.0, 0.0, 0.0]),
     ];
     for (xa, xb) in &queries {
-        let (mut c1, mut c3) = (Default::default(), Default::default());
+        let (mut c1, mut c3): (Controls<2>, Controls<2>) = Default::default();
         assert!(one.steer(xa, xb, &mut c1) && all.steer(xa, xb, &mut c3));
         assert!(reward(xa, xb, &c3) >= reward(xa, xb, &c1) - 1e-3);
     }

@@ -2,7 +2,7 @@
 //! turned into the planner's piecewise-constant controls.
 
 use crate::collocation::{solve, Settings};
-use s3f_core::edge::{Controls, Segment, Steer, MAX_EDGE_SEGMENTS};
+use s3f_core::edge::{ControlsView, Segment, Steer};
 use s3f_core::robot::Dynamics;
 use s3f_core::Real;
 
@@ -46,7 +46,7 @@ impl<D> NlpSteer<D> {
 }
 
 impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Steer<NX, NU> for NlpSteer<D> {
-    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
+    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut ControlsView<NU>) -> bool {
         self.calls += 1;
         let a = from.map(|v| v as f64);
         let b = to.map(|v| v as f64);
@@ -57,7 +57,7 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Steer<NX, NU> for Nl
         let tau = self.tau as f64;
         let steps = (o.traj.tf / tau).ceil().max(1.0) as usize;
         // Group steps so an edge fits the planner's segment budget.
-        let per = steps.div_ceil(MAX_EDGE_SEGMENTS);
+        let per = steps.div_ceil(out.capacity().max(1));
         let cb = self.robot.control_bounds();
         let scale = o.traj.tf / (steps as f64 * tau);
         let mut j = 0;

@@ -40,7 +40,7 @@ fn main() -> Result<(), Fault> {
 
     // One steer call: controls from the start toward the goal, replayed.
     let (start, goal) = ([-3.0, -2.0, 0.0, 0.0], [2.5, 2.0, 0.5, 0.0]);
-    let mut controls = Controls::new();
+    let mut controls: Controls<2> = Controls::new();
     if steer.steer(&start, &goal, &mut controls) {
         let mut x = start;
         for s in &controls {

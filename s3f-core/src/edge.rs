@@ -24,14 +24,23 @@ pub struct Segment<const NU: usize> {
     pub steps: u16,
 }
 
-/// Controls of one steered edge.
-pub type Controls<const NU: usize> = heapless::Vec<Segment<NU>, MAX_EDGE_SEGMENTS>;
+/// Controls of one steered edge, at most `N` segments (by default
+/// [`MAX_EDGE_SEGMENTS`]; a planner whose steering is capped at fewer
+/// steps sizes its buffers to that cap).
+pub type Controls<const NU: usize, const N: usize = MAX_EDGE_SEGMENTS> =
+    heapless::Vec<Segment<NU>, N>;
+
+/// [`Controls`] of any capacity, as a steering function fills them: a
+/// `&mut Controls<NU, N>` coerces to it, so one steering function serves
+/// buffers of every size (it fails the call, never truncates, when its
+/// controls do not fit).
+pub type ControlsView<const NU: usize> = heapless::vec::VecView<Segment<NU>>;
 
 /// A steering function: controls that drive `from` toward `to`.
 pub trait Steer<const NX: usize, const NU: usize> {
     /// Fill `out` with controls from `from` toward `to` (in steps of the
     /// problem's `tau`); `false` if no connection was found.
-    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool;
+    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut ControlsView<NU>) -> bool;
 
     /// Like [`Steer::steer`], but a steering function that produces its
     /// trajectory step by step may give up as soon as `valid` refuses a
@@ -41,7 +50,7 @@ pub trait Steer<const NX: usize, const NU: usize> {
         &mut self,
         from: &[Real; NX],
         to: &[Real; NX],
-        out: &mut Controls<NU>,
+        out: &mut ControlsView<NU>,
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
     ) -> bool {
         let _ = valid;
@@ -62,7 +71,7 @@ pub trait Steer<const NX: usize, const NU: usize> {
 /// A steering function borrowed mutably is a steering function: a planner
 /// can steer with one that lives in a `static` (firmware) instead of owning it.
 impl<S: Steer<NX, NU> + ?Sized, const NX: usize, const NU: usize> Steer<NX, NU> for &mut S {
-    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
+    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut ControlsView<NU>) -> bool {
         (**self).steer(from, to, out)
     }
 
@@ -70,7 +79,7 @@ impl<S: Steer<NX, NU> + ?Sized, const NX: usize, const NU: usize> Steer<NX, NU> 
         &mut self,
         from: &[Real; NX],
         to: &[Real; NX],
-        out: &mut Controls<NU>,
+        out: &mut ControlsView<NU>,
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
     ) -> bool {
         (**self).steer_valid(from, to, out, valid)
@@ -118,7 +127,7 @@ pub trait EdgeStore<const NX: usize, const NU: usize> {
         &mut self,
         from: &[Real; NX],
         to: &[Real; NX],
-        controls: &Controls<NU>,
+        controls: &[Segment<NU>],
     ) -> Option<EdgeHandle>;
 
     /// Forget an edge (`NO_EDGE` is ignored).
@@ -133,7 +142,7 @@ pub trait EdgeStore<const NX: usize, const NU: usize> {
         edge: EdgeHandle,
         steer: &mut S,
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-        out: &mut Controls<NU>,
+        out: &mut ControlsView<NU>,
     ) -> bool;
 
     /// The stored segments of an edge, without steering (empty for a
@@ -234,7 +243,7 @@ impl<const NX: usize, const NU: usize, const P: usize> EdgeStore<NX, NU> for Seg
         &mut self,
         _from: &[Real; NX],
         _to: &[Real; NX],
-        c: &Controls<NU>,
+        c: &[Segment<NU>],
     ) -> Option<EdgeHandle> {
         if P - self.used < c.len() {
             return None;
@@ -261,7 +270,7 @@ impl<const NX: usize, const NU: usize, const P: usize> EdgeStore<NX, NU> for Seg
         edge: EdgeHandle,
         _steer: &mut S,
         _valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-        out: &mut Controls<NU>,
+        out: &mut ControlsView<NU>,
     ) -> bool {
         out.clear();
         for s in self.chain(edge) {
@@ -395,7 +404,7 @@ impl<const NX: usize, const E: usize, K> Default for RegenPool<NX, E, K> {
 }
 
 /// A 16-bit Fletcher checksum over the controls' bits and step counts.
-fn checksum<const NU: usize>(c: &Controls<NU>) -> u16 {
+fn checksum<const NU: usize>(c: &[Segment<NU>]) -> u16 {
     let (mut a, mut b) = (0u32, 0u32);
     let mut add = |w: u32| {
         for half in [w & 0xffff, w >> 16] {
@@ -412,7 +421,7 @@ fn checksum<const NU: usize>(c: &Controls<NU>) -> u16 {
     ((b << 8) | a) as u16
 }
 
-fn total_steps<const NU: usize>(c: &Controls<NU>) -> u32 {
+fn total_steps<const NU: usize>(c: &[Segment<NU>]) -> u32 {
     c.iter().map(|s| s.steps as u32).sum()
 }
 
@@ -439,7 +448,7 @@ impl<const NX: usize, const NU: usize, const E: usize, K: Endpoint<NX>> EdgeStor
         &mut self,
         from: &[Real; NX],
         to: &[Real; NX],
-        c: &Controls<NU>,
+        c: &[Segment<NU>],
     ) -> Option<EdgeHandle> {
         let steps = u16::try_from(total_steps(c)).ok()?;
         let entry = Regen {
@@ -479,7 +488,7 @@ impl<const NX: usize, const NU: usize, const E: usize, K: Endpoint<NX>> EdgeStor
         edge: EdgeHandle,
         steer: &mut S,
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
-        out: &mut Controls<NU>,
+        out: &mut ControlsView<NU>,
     ) -> bool {
         let Some(e) = self
             .entries
@@ -515,7 +524,7 @@ mod tests {
     struct Exacting(u32);
 
     impl Steer<2, 1> for Exacting {
-        fn steer(&mut self, from: &[Real; 2], to: &[Real; 2], out: &mut Controls<1>) -> bool {
+        fn steer(&mut self, from: &[Real; 2], to: &[Real; 2], out: &mut ControlsView<1>) -> bool {
             self.0 += 1;
             out.clear();
             let u = from[0] * 3.0 - from[1] + to[0] * 0.5 + to[1];
@@ -549,17 +558,17 @@ mod tests {
             <Pool as EdgeStore<2, 1>>::key(&to),
         );
         let mut steer = Exacting(0);
-        let mut c = Controls::new();
+        let mut c: Controls<1> = Controls::new();
         assert!(steer.steer(&kf, &kt, &mut c));
         let mut pool = Pool::new();
         let h = EdgeStore::<2, 1>::store(&mut pool, &from, &to, &c).unwrap();
-        let mut again = Controls::new();
+        let mut again: Controls<1> = Controls::new();
         assert!(pool.controls(h, &mut steer, &mut |_| true, &mut again));
         assert_eq!(again, c);
         assert_eq!(EdgeStore::<2, 1>::steps(&pool, h), 3);
         // Steered between the unrounded states, the controls differ: the
         // checksum tells.
-        let mut raw = Controls::new();
+        let mut raw: Controls<1> = Controls::new();
         assert!(steer.steer(&from, &to, &mut raw));
         assert_ne!(raw, c);
         let h = EdgeStore::<2, 1>::store(&mut pool, &from, &to, &raw).unwrap();

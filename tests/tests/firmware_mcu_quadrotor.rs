@@ -1,8 +1,9 @@
 //! The quadrotor firmware's mission on the host: the planner, settings,
 //! map, blob and plant of `firmware-sim/mcu --features quadrotor` (BARN
 //! grid 97 extruded, the middle row from column 2 to column 27 at 1.5 m;
-//! the firmware's S3F-RRT* of 512 nodes with Q11 edge endpoints and
-//! 80-step scratch, the int8 `models/quadrotor-fixed.s3f`; 1 cm/s of
+//! the firmware's S3F-RRT* of 1024 nodes with Q11 edge endpoints and
+//! 80-step scratch and edge buffers, the chip's 64-step trajectory ring,
+//! the int8 `models/quadrotor-fixed.s3f`; 1 cm/s of
 //! process noise, 2 % thrust gain error, 1 % thrust noise), so a change
 //! that would make the chip's run fail shows in `cargo test` first. The
 //! chip runs the same arithmetic (fixed-point policy, software `libm`).
@@ -11,6 +12,7 @@ use firmware_sim::boot;
 use firmware_sim::memory::{self, QuadrotorOnboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
+use firmware_sim::trajectory::QUADROTOR_CHIP_STEPS;
 use firmware_sim::{Firmware, FirmwareSettings, MockClock, Phase};
 use host_tools::io::map::load_map;
 use s3f_core::integrate::Propagator;
@@ -76,7 +78,8 @@ fn fly() {
     };
     let mut plant = SimPlant::new(robot, prop, map.view(), start, noise).unwrap();
     let clock = MockClock::new(1000);
-    let mut fw = Firmware::new(problem, Rebuild::new(make), settings).unwrap();
+    let mut fw: Firmware<_, _, 12, 4, QUADROTOR_CHIP_STEPS> =
+        Firmware::with_ring(problem, Rebuild::new(make), settings).unwrap();
     let (mut iterations, mut plans) = (0u64, 0);
     while !fw.done() && fw.stats().ticks < 6000 {
         fw.tick(&mut plant, &clock);

@@ -13,7 +13,7 @@
 use firmware_sim::boot;
 use firmware_sim::plant::{clearance, Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
-use firmware_sim::stop::SafeStop;
+use firmware_sim::stop::{speed, SafeStop};
 use firmware_sim::{Firmware, FirmwareSettings, LoopStats, Phase, StdClock, TaskStats};
 use host_tools::io::map::load_map;
 use host_tools::io::problems::{generate, GenSettings};
@@ -23,7 +23,7 @@ use host_tools::HostMap;
 use s3f_core::integrate::Propagator;
 use s3f_core::map::{cells_connected, CaSettings, FULL};
 use s3f_core::planner::{Planner, Problem, RrtStarSettings, Sst, SstSettings, SteerRrtStar};
-use s3f_core::robot::{DimKind, Dubins, Quadrotor, Trailer};
+use s3f_core::robot::{Dubins, Quadrotor, Trailer};
 use s3f_core::space::GoalRegion;
 use s3f_core::steer::SteerSettings;
 use s3f_core::{Error, Real};
@@ -141,14 +141,11 @@ where
             let far = |a: &[Real; NX], b: &[Real; NX], d: Real| {
                 (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) >= d * d
             };
-            let speed: Real = (0..NX)
-                .filter(|&i| D::KINDS[i] == DimKind::Velocity)
-                .map(|i| x[i] * x[i])
-                .sum::<Real>()
-                .sqrt();
+            let speed = speed::<D, NX, NU>(&x);
             let reach = s.range.max(1.0 + speed * speed / (2.0 * s.decel));
-            ahead = (1..=s.block_ahead)
-                .map_while(|k| fw.nominal_ahead(k))
+            ahead = fw
+                .nominal_path()
+                .take(s.block_ahead as usize)
                 .filter(|a| far(a, &x, reach) && far(a, &s.goal, 1.0))
                 .find(|a| block(blocked, a, &x, &s.goal));
         }

@@ -142,7 +142,7 @@ fn fly() {
     {
         fw.tick(&mut plant, &clock);
     }
-    let ahead = (1..400).map_while(|k| fw.nominal_ahead(k)).find(|a| {
+    let ahead = fw.nominal_path().take(399).find(|a| {
         let x = plant.state();
         (a[0] - x[0]).powi(2) + (a[1] - x[1]).powi(2) > 4.0
     });

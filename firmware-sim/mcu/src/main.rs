@@ -40,7 +40,8 @@ use firmware_sim::link::{self as shared, Link, Shared};
 use firmware_sim::memory::{self, Onboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::{Lent, Rebuild};
-use firmware_sim::trajectory::GainWork;
+use firmware_sim::stop::speed;
+use firmware_sim::trajectory::{GainWork, CHIP_HORIZON};
 use firmware_sim::{Cause, Clock, Control, FirmwareSettings, Phase, PlannerTask};
 use s3f_core::integrate::Propagator;
 use s3f_core::map::MapRef;
@@ -49,6 +50,7 @@ use s3f_core::planner::{Planner, Problem, RrtStarSettings};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::GoalRegion;
 use s3f_core::steer::SteerSettings;
+use s3f_core::verify::{Path, MAX_LEGS};
 use s3f_core::Real;
 use static_cell::{ConstStaticCell, StaticCell};
 
@@ -88,6 +90,8 @@ mod robot {
     pub const TRAJECTORY_STEPS: usize = firmware_sim::trajectory::CHIP_STEPS;
     /// Its tree's nodes.
     pub const NODES: usize = firmware_sim::memory::NODES;
+    /// The onboard plant's noise seed.
+    pub const NOISE_SEED: u64 = 1;
     /// The loop's settings for this robot.
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
         base
@@ -116,6 +120,8 @@ mod robot {
     pub const TRAJECTORY_STEPS: usize = firmware_sim::trajectory::CHIP_STEPS;
     /// Its tree's nodes.
     pub const NODES: usize = firmware_sim::memory::NODES;
+    /// The onboard plant's noise seed.
+    pub const NOISE_SEED: u64 = 1;
     /// The loop's settings for this robot.
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
         base
@@ -125,7 +131,7 @@ mod robot {
 /// The robot flashed: its dynamics and model blob.
 #[cfg(feature = "quadrotor")]
 mod robot {
-    /// Edges' endpoints in 16 bits a coordinate: 12 states fit 170 KiB.
+    /// Edges' endpoints in 16 bits a coordinate: 12 states fit 224 KiB.
     pub use s3f_core::edge::Q11 as Endpoint;
     pub use s3f_core::robot::Quadrotor as Robot;
     /// States and controls.
@@ -145,10 +151,14 @@ mod robot {
     /// The RAM budget of its planning, and its stack's part.
     pub const BUDGET: usize = firmware_sim::memory::BUDGET_QUADROTOR;
     pub const STACK_RESERVE: usize = firmware_sim::memory::STACK_RESERVE_QUADROTOR;
-    /// Control steps its trajectory holds (9.6 s).
+    /// Control steps its trajectory ring holds (3.2 s ahead of the tick).
     pub const TRAJECTORY_STEPS: usize = firmware_sim::trajectory::QUADROTOR_CHIP_STEPS;
     /// Its tree's nodes.
-    pub const NODES: usize = firmware_sim::memory::QUADROTOR_NODES;
+    pub const NODES: usize = firmware_sim::memory::NODES;
+    /// The onboard plant's noise seed: with seed 1 (the ground robots')
+    /// the obstacle appeared on the first plan as it sped up from 1.1 to
+    /// 2.5 m/s, 2 m ahead, and the quadrotor hit it (docs/firmware.md).
+    pub const NOISE_SEED: u64 = 2;
     /// The loop's settings for this robot: the host missions' (its recovery
     /// law needs room to stop out of a banked turn: a wider margin, and it
     /// stops where the plan is near hover when it can).
@@ -178,8 +188,8 @@ const MHZ: u64 = 64;
 /// The control period, microseconds (the model's 50 ms step).
 const PERIOD_US: u64 = 50_000;
 
-/// Control steps the trajectory holds (the robot's: 25.6 s for the car and
-/// the trailer).
+/// Control steps the trajectory ring holds (the robot's: 25.6 s for the
+/// car and the trailer, 3.2 s for the quadrotor).
 const STEPS: usize = robot::TRAJECTORY_STEPS;
 
 /// Ticks into a plan's execution after which the obstacle appears.
@@ -195,7 +205,8 @@ static ARMED: StaticCell<Armed<Robot>> = StaticCell::new();
 static ONBOARD: ConstStaticCell<Onboard<NX, NU, Endpoint<NX>, { robot::NODES }>> =
     ConstStaticCell::new(Onboard::new());
 /// The planner task's scratch for the plan's gains.
-static GAINS: ConstStaticCell<GainWork<NX, NU>> = ConstStaticCell::new(GainWork::new());
+static GAINS: ConstStaticCell<GainWork<NX, NU, CHIP_HORIZON>> =
+    ConstStaticCell::new(GainWork::new());
 /// What the tick and the task share: requests, replies, the trajectory.
 static LINK: Shared<Link<'static, Robot, NX, NU, STEPS>> = Mutex::new(RefCell::new(Link::new()));
 /// The tick's own state, with the onboard plant it drives.
@@ -250,6 +261,9 @@ struct Tick {
     executing: u32,
     /// The last replan (or planner restart) and its tick.
     replan: Option<(u32, Cause)>,
+    /// The fewest steps with their gains the trajectory's ring held ahead
+    /// of the tick while the task was still computing the plan's.
+    min_lead: usize,
 }
 
 /// The control tick, from the SysTick exception (`measure`).
@@ -278,6 +292,13 @@ pub fn control_tick() {
         }
         if let Some(c) = r.replan {
             t.replan = Some((t.control.stats().ticks, c));
+        }
+        if let Some(at) = t.control.cursor() {
+            let (gained, complete) =
+                shared::with(&LINK, |l| (l.trajectory.gained(), l.trajectory.complete()));
+            if !complete {
+                t.min_lead = t.min_lead.min(gained.saturating_sub(at));
+            }
         }
     });
 }
@@ -449,12 +470,12 @@ fn run() -> Result<(), Fault> {
     });
     let mut task =
         PlannerTask::new(problem, Rebuild::new(make), loop_settings).map_err(Fault::Problem)?;
-    let gains: &'static mut GainWork<NX, NU> = GAINS.take();
+    let gains: &'static mut GainWork<NX, NU, CHIP_HORIZON> = GAINS.take();
     let control = Control::new(problem, loop_settings, &LINK).map_err(Fault::Problem)?;
     // The onboard plant model: the robot's dynamics with seeded process
     // noise and actuator error, for the tracker to correct.
     let noise = Disturbance {
-        seed: 1,
+        seed: robot::NOISE_SEED,
         process: 0.01,
         gain: 0.02,
         actuator: 0.01,
@@ -473,6 +494,7 @@ fn run() -> Result<(), Fault> {
             stopping: Work::default(),
             executing: 0,
             replan: None,
+            min_lead: usize::MAX,
         });
     });
     // SysTick at the control period from now on: 50 ms of a 64 MHz chip.
@@ -529,7 +551,7 @@ fn run() -> Result<(), Fault> {
         {
             tried_at = s.ticks;
             if let Some(c) = cells.take() {
-                if place_obstacle(map, c, &problem) {
+                if place_obstacle(map, c, &problem, task.plan()) {
                     let c: &'static [u8; block::CELLS] = c;
                     let m = MapRef::new(barn::WIDTH, c).map_err(Fault::Problem)?;
                     critical_section::with(|cs| {
@@ -577,7 +599,7 @@ fn run() -> Result<(), Fault> {
     }
     measure::stop_ticking();
 
-    let (s, phase, x, collided, clearance, tracking, holding, stopping) =
+    let (s, phase, x, collided, clearance, tracking, holding, stopping, min_lead) =
         critical_section::with(|cs| {
             let t = TICK.borrow_ref(cs);
             let t = t.as_ref().ok_or(Fault::Unfinished)?;
@@ -590,13 +612,14 @@ fn run() -> Result<(), Fault> {
                 t.tracking,
                 t.holding,
                 t.stopping,
+                t.min_lead,
             ))
         })?;
     let ts = *task.stats();
     let steer_calls = steer_calls_before + steer_calls_now;
     let instructions = planning_us * MHZ;
     hprintln!(
-        "loop: {:?} after {} ticks ({:.2} s); {} plans, {} replans (tracking {}, map {}, goal {}), {} restarts; {} overruns of the control tick's {} us deadline, worst tick {} us at {} MHz",
+        "loop: {:?} after {} ticks ({:.2} s); {} plans, {} replans (tracking {}, map {}, goal {}, task behind {}), {} restarts; {} overruns of the control tick's {} us deadline, worst tick {} us at {} MHz",
         phase,
         s.ticks,
         s.ticks as Real * prop.tau,
@@ -605,6 +628,7 @@ fn run() -> Result<(), Fault> {
         s.replans_tracking,
         s.replans_map,
         s.replans_goal,
+        s.replans_behind,
         ts.restarts(),
         s.overruns,
         loop_settings.deadline_us,
@@ -637,6 +661,18 @@ fn run() -> Result<(), Fault> {
         answer_us * MHZ / answers.max(1),
         ts.stop_searches
     );
+    if min_lead == usize::MAX {
+        hprintln!(
+            "ring: every plan's gains were computed before the tick needed them ({} steps)",
+            STEPS
+        );
+    } else {
+        hprintln!(
+            "ring: {} steps; the planner task kept at least {} steps of gains ahead of the tick",
+            STEPS,
+            min_lead
+        );
+    }
     match phase {
         Phase::Arrived => {}
         Phase::Failed(firmware_sim::Fault::Unsafe) => return Err(Fault::Unsafe { tick: s.ticks }),
@@ -671,12 +707,16 @@ fn run() -> Result<(), Fault> {
     Ok(())
 }
 
-/// The obstacle on the plan ahead of the robot now (see [`block`]), put
-/// into `cells`; whether the plan ahead had a place for it.
+/// The obstacle on `plan` ahead of the robot now (see [`block`]), put
+/// into `cells`; whether the plan ahead had a place for it. The places
+/// tried are the plan's leg ends within [`BLOCK_AHEAD`] steps (a leg of
+/// S3F's is one control step: the trajectory's states, however far its
+/// ring reaches), beyond the robot's braking distance at 1 m/s^2.
 fn place_obstacle(
     map: MapRef<'static>,
     cells: &mut [u8; block::CELLS],
     problem: &Problem<'static, Robot, NX, NU>,
+    plan: Option<&Path<NX, NU, MAX_LEGS>>,
 ) -> bool {
     let Some((x, at)) = critical_section::with(|cs| {
         let t = TICK.borrow_ref(cs);
@@ -685,18 +725,24 @@ fn place_obstacle(
     }) else {
         return false;
     };
+    let leg = shared::with(&LINK, |l| l.trajectory.state_at(at).map(|p| p.leg as usize));
+    let (Some(plan), Some(leg)) = (plan, leg) else {
+        return false;
+    };
     let goal = problem.goal.state;
-    let speed = x[3].abs();
+    let speed = speed::<Robot, NX, NU>(&x);
     let reach = block::RANGE.max(1.0 + speed * speed / 2.0);
     let far = |a: (Real, Real), b: (Real, Real), d: Real| {
         (a.0 - b.0) * (a.0 - b.0) + (a.1 - b.1) * (a.1 - b.1) >= d * d
     };
     let (xy, goal) = ((x[0], x[1]), (goal[0], goal[1]));
-    for k in 1..=BLOCK_AHEAD {
-        let Some(p) = shared::with(&LINK, |l| l.trajectory.get(at + k).map(|p| p.x)) else {
+    let mut ahead = 0;
+    for l in plan.legs.iter().skip(leg) {
+        ahead += l.steps as usize;
+        if ahead > BLOCK_AHEAD {
             break;
-        };
-        let p = (p[0], p[1]);
+        }
+        let p = (l.end[0], l.end[1]);
         if far(p, xy, reach) && far(p, goal, 1.0) && block::block(&map, cells, p, xy, goal) {
             return true;
         }

@@ -23,7 +23,9 @@ use super::{EdgeVisitor, Planner, Problem, Stats, Step};
 use crate::collision::{propagate_checked, state_valid};
 #[cfg(doc)]
 use crate::edge::RegenPool;
-use crate::edge::{Controls, EdgeHandle, EdgeStore, Segment, SegmentPool, Steer, NO_EDGE};
+use crate::edge::{
+    Controls, EdgeHandle, EdgeStore, Segment, SegmentPool, Steer, MAX_EDGE_SEGMENTS, NO_EDGE,
+};
 use crate::rng::Rng;
 use crate::robot::{DimKind, Dynamics, Slack};
 use crate::space::{distance, distance_sq};
@@ -258,6 +260,7 @@ pub struct StarMemory<
     const CAP: usize,
     E,
     const LEGS: usize = MAX_LEGS,
+    const SEG: usize = MAX_EDGE_SEGMENTS,
 > {
     tree: Tree<StarNode<NX>, CAP>,
     edges: E,
@@ -270,14 +273,22 @@ pub struct StarMemory<
     best: Path<NX, NU, LEGS>,
     has_best: bool,
     best_node: NodeId,
-    /// Controls of the edge being steered (or regenerated).
-    ctl: Controls<NU>,
+    /// Controls of the edge being steered (or regenerated), at most `SEG`
+    /// segments: the steering's cap on a call (80 steps onboard, where
+    /// 512-segment buffers took 20.5 KB for the quadrotor).
+    ctl: Controls<NU, SEG>,
     /// Controls of the best candidate edge of an iteration.
-    keep: Controls<NU>,
+    keep: Controls<NU, SEG>,
 }
 
-impl<const NX: usize, const NU: usize, const CAP: usize, E, const LEGS: usize>
-    StarMemory<NX, NU, CAP, E, LEGS>
+impl<
+        const NX: usize,
+        const NU: usize,
+        const CAP: usize,
+        E,
+        const LEGS: usize,
+        const SEG: usize,
+    > StarMemory<NX, NU, CAP, E, LEGS, SEG>
 {
     /// Empty memory over an empty edge store.
     pub const fn with_edges(edges: E) -> Self {
@@ -308,7 +319,8 @@ impl<
         const CAP: usize,
         E: EdgeStore<NX, NU>,
         const LEGS: usize,
-    > Default for StarMemory<NX, NU, CAP, E, LEGS>
+        const SEG: usize,
+    > Default for StarMemory<NX, NU, CAP, E, LEGS, SEG>
 {
     fn default() -> Self {
         Self::with_edges(E::empty())
@@ -329,6 +341,7 @@ pub struct SteerRrtStar<
     E = SegmentPool<NU, POOL>,
     M = StarMemory<NX, NU, CAP, E>,
     const LEGS: usize = MAX_LEGS,
+    const SEG: usize = MAX_EDGE_SEGMENTS,
 > {
     problem: Problem<'a, D, NX, NU>,
     steer: S,
@@ -377,7 +390,8 @@ impl<
         const POOL: usize,
         E,
         const LEGS: usize,
-    > SteerRrtStar<'a, D, S, NX, NU, CAP, POOL, E, StarMemory<NX, NU, CAP, E, LEGS>, LEGS>
+        const SEG: usize,
+    > SteerRrtStar<'a, D, S, NX, NU, CAP, POOL, E, StarMemory<NX, NU, CAP, E, LEGS, SEG>, LEGS, SEG>
 where
     D: Dynamics<NX, NU>,
     S: Steer<NX, NU>,
@@ -404,12 +418,13 @@ impl<
         E,
         M,
         const LEGS: usize,
-    > SteerRrtStar<'a, D, S, NX, NU, CAP, POOL, E, M, LEGS>
+        const SEG: usize,
+    > SteerRrtStar<'a, D, S, NX, NU, CAP, POOL, E, M, LEGS, SEG>
 where
     D: Dynamics<NX, NU>,
     S: Steer<NX, NU>,
     E: EdgeStore<NX, NU>,
-    M: BorrowMut<StarMemory<NX, NU, CAP, E, LEGS>>,
+    M: BorrowMut<StarMemory<NX, NU, CAP, E, LEGS, SEG>>,
 {
     /// A planner rooted at the problem's start in `memory` (cleared first):
     /// a firmware lends it a [`StarMemory`] from a static.
@@ -459,11 +474,11 @@ where
         })
     }
 
-    fn m(&self) -> &StarMemory<NX, NU, CAP, E, LEGS> {
+    fn m(&self) -> &StarMemory<NX, NU, CAP, E, LEGS, SEG> {
         self.mem.borrow()
     }
 
-    fn mm(&mut self) -> &mut StarMemory<NX, NU, CAP, E, LEGS> {
+    fn mm(&mut self) -> &mut StarMemory<NX, NU, CAP, E, LEGS, SEG> {
         self.mem.borrow_mut()
     }
 
@@ -497,7 +512,7 @@ where
         &self.steer
     }
 
-    fn duration(&self, c: &Controls<NU>) -> Real {
+    fn duration(&self, c: &[Segment<NU>]) -> Real {
         c.iter().map(|s| s.steps as Real).sum::<Real>() * self.problem.prop.tau
     }
 
@@ -645,7 +660,7 @@ where
         self.counts.goal_arrivals += 1;
         let m = self.mm();
         m.keep.clear();
-        // Cannot fail: both hold MAX_EDGE_SEGMENTS.
+        // Cannot fail: both hold SEG.
         let _ = m.keep.extend_from_slice(&m.ctl);
         match self.add_child(node, &n.state, &p.goal.state, end, cost) {
             Some(id) => {
@@ -901,7 +916,7 @@ where
                 });
                 let m = self.mm();
                 m.keep.clear();
-                // Cannot fail: both hold MAX_EDGE_SEGMENTS.
+                // Cannot fail: both hold SEG.
                 let _ = m.keep.extend_from_slice(&m.ctl);
             }
         }
@@ -1073,12 +1088,13 @@ impl<
         E,
         M,
         const LEGS: usize,
-    > Planner<NX, NU, LEGS> for SteerRrtStar<'_, D, S, NX, NU, CAP, POOL, E, M, LEGS>
+        const SEG: usize,
+    > Planner<NX, NU, LEGS> for SteerRrtStar<'_, D, S, NX, NU, CAP, POOL, E, M, LEGS, SEG>
 where
     D: Dynamics<NX, NU>,
     S: Steer<NX, NU>,
     E: EdgeStore<NX, NU>,
-    M: BorrowMut<StarMemory<NX, NU, CAP, E, LEGS>>,
+    M: BorrowMut<StarMemory<NX, NU, CAP, E, LEGS, SEG>>,
 {
     fn step(&mut self, iterations: u32) -> Step {
         let mut improved = None;
@@ -1143,6 +1159,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::edge::ControlsView;
     use crate::integrate::Propagator;
     use crate::map::Grid;
     use crate::robot::Dubins;
@@ -1153,7 +1170,7 @@ mod tests {
     struct Greedy;
 
     impl Steer<4, 2> for Greedy {
-        fn steer(&mut self, from: &[Real; 4], to: &[Real; 4], out: &mut Controls<2>) -> bool {
+        fn steer(&mut self, from: &[Real; 4], to: &[Real; 4], out: &mut ControlsView<2>) -> bool {
             let d = libm::sqrtf((to[0] - from[0]).powi(2) + (to[1] - from[1]).powi(2));
             if d < 1e-3 || from[3].abs() > 0.05 {
                 return false;
@@ -1270,7 +1287,7 @@ mod tests {
     struct Drift;
 
     impl Steer<4, 2> for Drift {
-        fn steer(&mut self, from: &[Real; 4], to: &[Real; 4], out: &mut Controls<2>) -> bool {
+        fn steer(&mut self, from: &[Real; 4], to: &[Real; 4], out: &mut ControlsView<2>) -> bool {
             let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
             let bearing = libm::atan2f(dy, dx);
             let turn = crate::space::wrap_angle(bearing - from[2]).clamp(-1.0, 1.0);

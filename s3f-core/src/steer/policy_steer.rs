@@ -5,7 +5,7 @@
 use super::candidates::rollout_lockstep_in;
 use super::refine::{refine_rollout, RefineSettings, RefineWork};
 use super::{Policy, Rollout, SteerSettings, SteerWork, Steering, Track, MAX_ENSEMBLE};
-use crate::edge::{Controls, Steer, MAX_EDGE_SEGMENTS};
+use crate::edge::{ControlsView, Steer, MAX_EDGE_SEGMENTS};
 use crate::integrate::Propagator;
 use crate::robot::Dynamics;
 use crate::{Error, Real};
@@ -260,7 +260,7 @@ where
     P: Policy<NX, NU>,
     M: SteerMemory<NX, NU, STEPS>,
 {
-    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut Controls<NU>) -> bool {
+    fn steer(&mut self, from: &[Real; NX], to: &[Real; NX], out: &mut ControlsView<NU>) -> bool {
         self.steer_valid(from, to, out, &mut |_| true)
     }
 
@@ -268,7 +268,7 @@ where
         &mut self,
         from: &[Real; NX],
         to: &[Real; NX],
-        out: &mut Controls<NU>,
+        out: &mut ControlsView<NU>,
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
     ) -> bool {
         let policies = core::iter::once(&mut self.policy).chain(self.others.iter_mut());

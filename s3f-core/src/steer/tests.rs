@@ -309,7 +309,7 @@ fn an_ensemble_keeps_its_best_members_rollout() {
             calls: 0,
         }])
         .unwrap();
-    let mut out = Controls::new();
+    let mut out: Controls<2> = Controls::new();
     assert!(steer.steer(&[0.0; 4], &goal, &mut out));
     assert_eq!(out, near.controls);
 }
@@ -590,7 +590,7 @@ fn refinement_only_toward_the_goal() {
         if mode == 2 {
             s = s.refining_only_toward(goal);
         }
-        let mut out = Controls::new();
+        let mut out: Controls<2> = Controls::new();
         assert!(s.steer(&[0.0; 4], to, &mut out));
         let mut x = [0.0; 4];
         for seg in &out {
