@@ -466,8 +466,7 @@ where
         let (robot, prop) = (self.problem.robot, self.problem.prop);
         let hold = robot.hold_control();
         let h = track.horizon as usize;
-        // Some(complete), or None when a request of the tick's waits.
-        let end = loop {
+        let complete = loop {
             let (written, gained, total, room, rest, asked) = link::with(link, |l| {
                 let t = &l.trajectory;
                 let asked = l.requests.is_full();
@@ -481,12 +480,12 @@ where
                 )
             });
             if gained > total {
-                break Some(true);
+                break true;
             }
             // A request waits (on the chip it came while this step ran):
             // answered first, at the next step; the ring holds the lead.
             if asked {
-                break None;
+                break false;
             }
             // The next gain's window (the end's past it) is written: its gain.
             if written >= (gained + h).min(total + 1) {
@@ -500,14 +499,14 @@ where
                     linearise(&robot, &prop, &x, &u)
                 };
                 let Some(g) = gains.next_gain(&robot, &track, total, lin) else {
-                    break Some(true);
+                    break true;
                 };
                 link::with(link, |l| l.trajectory.set_gain(gained, g));
                 r.expanded += 1;
                 continue;
             }
             if !room {
-                break Some(false);
+                break false;
             }
             let c = self.cursor;
             let point = Point {
@@ -518,12 +517,9 @@ where
                 step: c.step,
             };
             if !link::with(link, |l| l.trajectory.push(point)) {
-                break Some(false);
+                break false;
             }
             advance(&mut self.cursor, plan, &self.problem);
-        };
-        let Some(complete) = end else {
-            return;
         };
         if !replied {
             self.stats.plans += 1;
