@@ -48,6 +48,9 @@ pub struct TaskStats {
     pub plans: u32,
     /// Stop searches (where and how to stop for a replan).
     pub stop_searches: u32,
+    /// Stop searches that found no stop clear of the map by the model
+    /// (the robot stops at once all the same: nothing safer is known).
+    pub unsafe_stops: u32,
     /// Best plans too long for the trajectory (planning went on).
     pub too_long: u32,
 }
@@ -261,7 +264,8 @@ where
                     self.reply(link, Reply::Clear);
                     return;
                 }
-                let (k, how) = self.stop_plan(&x, &c, &last);
+                let (k, how, clear) = self.stop_plan(&x, &c, &last);
+                self.stats.unsafe_stops += !clear as u32;
                 self.reply(link, Reply::Stop { at: at + k, how });
             }
         }
@@ -525,13 +529,19 @@ where
     /// map (with the plan's margin, or else half of it; by the model, from
     /// the measured state now and the nominal later); and without that, it
     /// stops now. A robot far off the plan stops now where that is clear by
-    /// the model, and searches the plan as above where not.
-    fn stop_plan(&self, x: &[Real; NX], cursor: &Cursor<NX>, last: &[Real; NU]) -> (u32, Stop) {
+    /// the model, and searches the plan as above where not. The last of the
+    /// three says whether the stop is clear of the map by the model.
+    fn stop_plan(
+        &self,
+        x: &[Real; NX],
+        cursor: &Cursor<NX>,
+        last: &[Real; NU],
+    ) -> (u32, Stop, bool) {
         let p = &self.problem;
         let slow =
             |y: &[Real; NX]| distance(&p.robot, y, &rest_of::<D, NX, NU>(y)) <= self.settings.slow;
         let Some(plan) = self.planner.best() else {
-            return (0, Stop::Brake);
+            return (0, Stop::Brake, false);
         };
         let half = p.robot.inflated(0.5 * self.settings.margin);
         // Off the plan by more than half the tolerance (a shove), the
@@ -547,7 +557,7 @@ where
                 (Stop::Brake, brake(&self.plan_robot) || brake(&half))
             };
             if safe {
-                return (0, how);
+                return (0, how, true);
             }
         }
         let free = self.free_steps(cursor, MAX_BRAKE_DELAY);
@@ -557,7 +567,7 @@ where
                 tries += 1;
                 let from = if k == 0 { *x } else { c.x };
                 if self.hold_is_safe(&from, rest_of::<D, NX, NU>(&c.x)) {
-                    return (k, Stop::Hold);
+                    return (k, Stop::Hold, true);
                 }
             }
             advance(&mut c, plan, p);
@@ -567,14 +577,14 @@ where
             let mut k = 0;
             while k <= free {
                 if self.brake_is_safe(robot, &y, c, last) {
-                    return (k, Stop::Brake);
+                    return (k, Stop::Brake, true);
                 }
                 advance(&mut c, plan, p);
                 advance(&mut c, plan, p);
                 (y, k) = (c.x, k + 2);
             }
         }
-        (0, if slow(x) { Stop::Hold } else { Stop::Brake })
+        (0, if slow(x) { Stop::Hold } else { Stop::Brake }, false)
     }
 
     /// Whether the tracker's hold at `at` brings the robot from `x` to rest

@@ -67,13 +67,11 @@ mod robot {
     /// States and controls.
     pub const NX: usize = 4;
     pub const NU: usize = 2;
-    /// The shipped model's stripped fixed-point twin (`s3f strip`), in
-    /// flash. The host plans with the 2 x 64 student (`dubins-plan.s3f`,
-    /// 22 % of the instructions per steer call), but on this mission, with
-    /// the obstacle that appears, it collides while stopping; the 2 x 256
-    /// teacher arrives (docs/firmware.md, "Not done yet").
+    /// The planning model's stripped fixed-point twin (`s3f strip`), in
+    /// flash: the 2 x 64 student the host plans with (`dubins-plan.s3f`),
+    /// a fifth of the teacher's instructions per steer call.
     pub static BLOB: &super::Aligned<[u8]> =
-        &super::Aligned(*include_bytes!("../../../models/dubins-fixed.s3f"));
+        &super::Aligned(*include_bytes!("../../../models/dubins-plan-fixed.s3f"));
     /// Planner iterations spent improving after the first solution.
     pub const REFINE_STEPS: u32 = 100;
     /// The forward pass checked at boot against the host's.
@@ -416,6 +414,16 @@ fn run() -> Result<(), Fault> {
         );
     }
     speed::transcendentals(ipt);
+    {
+        let steering = s3f_core::steer::Steering {
+            robot,
+            prop,
+            settings: steer_settings,
+        };
+        let start = problem.start;
+        let to = robot.rest_state(start[0] + 3.0, start[1] - 1.0, 0.5);
+        speed::step_parts(ipt, robot, model, &steering, &start, &to);
+    }
 
     let table = memory::MemoryTable::of::<Robot, Endpoint<NX>, NX, NU, { robot::NODES }>(
         robot::BUDGET,
@@ -627,7 +635,7 @@ fn run() -> Result<(), Fault> {
         stopping.ticks
     );
     hprintln!(
-        "speed: planner task: planning {} instructions, {} per iteration, {} per steer call (with edge checks and regeneration); gains {} per trajectory step over {} steps; {} requests answered, {} instructions each (stop searches {})",
+        "speed: planner task: planning {} instructions, {} per iteration, {} per steer call (with edge checks and regeneration); gains {} per trajectory step over {} steps; {} requests answered, {} instructions each (stop searches {}, {} without a stop clear by the model)",
         instructions,
         instructions / planning_iterations.max(1),
         instructions / steer_calls.max(1),
@@ -635,7 +643,8 @@ fn run() -> Result<(), Fault> {
         expanded,
         answers,
         answer_us * MHZ / answers.max(1),
-        ts.stop_searches
+        ts.stop_searches,
+        ts.unsafe_stops
     );
     match phase {
         Phase::Arrived => {}
@@ -688,6 +697,8 @@ fn place_obstacle(
     let goal = problem.goal.state;
     let speed = x[3].abs();
     let reach = block::RANGE.max(1.0 + speed * speed / 2.0);
+    // The disc's nearest cell beyond the braking distance, a metre to spare.
+    let stop = 1.0 + speed * speed / 2.0;
     let far = |a: (Real, Real), b: (Real, Real), d: Real| {
         (a.0 - b.0) * (a.0 - b.0) + (a.1 - b.1) * (a.1 - b.1) >= d * d
     };
@@ -697,7 +708,7 @@ fn place_obstacle(
             break;
         };
         let p = (p[0], p[1]);
-        if far(p, xy, reach) && far(p, goal, 1.0) && block::block(&map, cells, p, xy, goal) {
+        if far(p, xy, reach) && far(p, goal, 1.0) && block::block(&map, cells, p, xy, goal, stop) {
             return true;
         }
     }

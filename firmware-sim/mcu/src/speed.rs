@@ -100,3 +100,95 @@ pub fn transcendentals(ipt: u64) {
         hprintln!("speed: {} libm {} / micromath {} instructions", name, l, m);
     }
 }
+
+/// Where one policy step of a steering rollout spends its instructions:
+/// the input encoding (frame, sines and cosines, normalisation to Q12),
+/// the network (its layers' inner products, requantisation and tanh
+/// apart), the squashing of the outputs (tanh), the step through the
+/// bound filter (RK4), and the reward and early-stop checks. Each part is
+/// run on its own, `N` times, at states along a turn toward a goal ahead.
+pub fn step_parts<D: s3f_core::robot::Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    ipt: u64,
+    robot: D,
+    model: &s3f_core::model::Model<'_>,
+    steering: &s3f_core::steer::Steering<D>,
+    from: &[f32; NX],
+    to: &[f32; NX],
+) {
+    use s3f_core::mlp::{to_q12, MAX_INPUTS};
+    use s3f_core::policy::{encode_as, MlpPolicy};
+    use s3f_core::steer::{bounded_step, may_improve, Policy};
+    const N: u32 = 50;
+    let x = |i: u32| {
+        let mut x = *from;
+        x[0] += i as f32 * 0.01;
+        x[2] = black_box(i as f32 * 0.05 - 1.2);
+        x[NX - 1] = 1.0;
+        x
+    };
+    let h = &model.header;
+    let encoding = h.encoding;
+    let encode = per_run(ipt, N, |i| {
+        let mut raw = [0.0; MAX_INPUTS];
+        let n = encode_as::<D, NX, NU>(encoding, &black_box(x(i)), to, &mut raw);
+        let mut q = [0i16; MAX_INPUTS];
+        for k in 0..n.min(h.input_mean.len()) {
+            q[k] = to_q12((raw[k] - h.input_mean[k]) * h.input_scale[k]);
+        }
+        black_box(&q);
+    });
+    let forward = forward_pass(ipt, &model.mlp_q);
+    let (n0, n1) = (h.widths[0] as usize, h.widths[1] as usize);
+    let row = &h.q_weights[..2 * n1.max(n0)];
+    let xs = [1234i16; 512];
+    let dot = per_run(ipt, N, |i| {
+        black_box(s3f_core::mlp_dsp::dot_i16(black_box(row), &xs[..n1]));
+        black_box(i);
+    });
+    let tanh_q = per_run(ipt, N, |i| {
+        black_box(s3f_core::mlp::tanh_q12(black_box(i as i32 * 311 - 8000)));
+    });
+    let squash = per_run(ipt, N, |i| {
+        let y = black_box(i as f32 * 0.03 - 0.7);
+        black_box([libm::tanhf(y), libm::tanhf(-y)]);
+    });
+    let mut policy = match MlpPolicy::new(robot, model, true) {
+        Ok(p) => p,
+        Err(_) => return,
+    };
+    let control = per_run(ipt, N, |i| {
+        black_box(policy.control(&black_box(x(i)), to));
+    });
+    let u = |i: u32| core::array::from_fn::<f32, NU, _>(|k| (i as f32 * 0.02 + k as f32) % 1.0);
+    let step = per_run(ipt, N, |i| {
+        black_box(bounded_step(&robot, &steering.prop, &black_box(x(i)), u(i)));
+    });
+    let ds = s3f_core::space::distance(&robot, from, to);
+    let checks = per_run(ipt, N, |i| {
+        let y = black_box(x(i));
+        let d = s3f_core::space::distance(&robot, &y, to);
+        let r = steering.settings.reward(ds, d, 0.05 * i as f32);
+        black_box(may_improve(
+            &robot,
+            &steering.settings,
+            steering.prop.tau,
+            &y,
+            to,
+            ds,
+            i as usize,
+            r - 1.0,
+        ));
+    });
+    hprintln!(
+        "speed: policy step parts, instructions: encoding {} | forward pass {} (one {}-input row {}, tanh_q12 {}) | squash {} | policy control in all {} | bounded RK4 step {} | reward and early-stop check {}",
+        encode,
+        forward,
+        n1,
+        dot,
+        tanh_q,
+        squash,
+        control,
+        step,
+        checks
+    );
+}
