@@ -31,6 +31,7 @@ pub mod space;
 pub mod spatial;
 pub mod steer;
 pub mod tree;
+pub mod trig;
 pub mod verify;
 
 pub use error::Error;

@@ -569,8 +569,12 @@ impl<L: Layer> Network<L> {
         if x.len() != self.inputs() || out.len() < self.outputs() {
             return Err(Error::InvalidSetting("mlp input/output length"));
         }
-        let mut a = [L::A::default(); MAX_WIDTH];
-        let mut b = [L::A::default(); MAX_WIDTH];
+        let mut bufs = [[L::A::default(); MAX_WIDTH]; 2];
+        let [a, b] = &mut bufs;
+        // The layers ping-pong between the two buffers: the references are
+        // swapped, not the contents (swapping 1 KB arrays after every layer
+        // took an eighth of a small network's pass on a Cortex-M4).
+        let (mut a, mut b) = (a, b);
         a[..x.len()].copy_from_slice(x);
         let last = self.layers.len() - 1;
         for (k, l) in self.layers.iter().enumerate() {
@@ -596,8 +600,10 @@ impl<L: Layer> Network<L> {
         if rows > MAX_BATCH || x.len() != rows * n_in || out.len() < rows * n_out {
             return Err(Error::InvalidSetting("mlp batch length"));
         }
-        let mut a = [L::A::default(); MAX_BATCH * MAX_WIDTH];
-        let mut b = [L::A::default(); MAX_BATCH * MAX_WIDTH];
+        let mut bufs = [[L::A::default(); MAX_BATCH * MAX_WIDTH]; 2];
+        let [a, b] = &mut bufs;
+        // Swapping the references, not the contents (see `forward`).
+        let (mut a, mut b) = (a, b);
         a[..x.len()].copy_from_slice(x);
         let last = self.layers.len() - 1;
         for (k, l) in self.layers.iter().enumerate() {

@@ -80,6 +80,48 @@ fn dot_i16_dsp(w: &[u8], x: &[i16]) -> i64 {
     let n = (w.len() / 2).min(x.len());
     let (w, x) = (&w[..2 * n], &x[..n]);
     let (mut lo, mut hi) = (0u32, 0u32);
+    // Eight products a round (four words of weights, four of activations:
+    // the loop's own instructions over twice the products), then rounds
+    // of four.
+    let (mut w8, mut x8) = (w.chunks_exact(16), x.chunks_exact(8));
+    for (wq, xq) in (&mut w8).zip(&mut x8) {
+        // SAFETY: `wq` holds 16 bytes and `xq` 8 i16 (16 bytes); unaligned
+        // word loads are allowed on ARMv7E-M (one LDR each).
+        let (w0, w1, w2, w3, x0, x1, x2, x3) = unsafe {
+            let (pw, px) = (wq.as_ptr() as *const u32, xq.as_ptr() as *const u32);
+            (
+                pw.read_unaligned(),
+                pw.add(1).read_unaligned(),
+                pw.add(2).read_unaligned(),
+                pw.add(3).read_unaligned(),
+                px.read_unaligned(),
+                px.add(1).read_unaligned(),
+                px.add(2).read_unaligned(),
+                px.add(3).read_unaligned(),
+            )
+        };
+        // SAFETY: register arithmetic only (no memory, no stack, no flags).
+        unsafe {
+            core::arch::asm!(
+                "smlald {lo}, {hi}, {w0}, {x0}",
+                "smlald {lo}, {hi}, {w1}, {x1}",
+                "smlald {lo}, {hi}, {w2}, {x2}",
+                "smlald {lo}, {hi}, {w3}, {x3}",
+                lo = inout(reg) lo,
+                hi = inout(reg) hi,
+                w0 = in(reg) w0,
+                x0 = in(reg) x0,
+                w1 = in(reg) w1,
+                x1 = in(reg) x1,
+                w2 = in(reg) w2,
+                x2 = in(reg) x2,
+                w3 = in(reg) w3,
+                x3 = in(reg) x3,
+                options(pure, nomem, nostack, preserves_flags),
+            );
+        }
+    }
+    let (w, x) = (w8.remainder(), x8.remainder());
     // Four products a round: two words of weights, two of activations.
     let (mut wc, mut xc) = (w.chunks_exact(8), x.chunks_exact(4));
     for (wq, xq) in (&mut wc).zip(&mut xc) {

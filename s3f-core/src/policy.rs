@@ -19,7 +19,7 @@
 
 use crate::mlp::{from_q12, to_q12, MAX_BATCH, MAX_INPUTS};
 use crate::model::{Model, ModelError};
-use crate::robot::{DimKind, Dynamics, Frame};
+use crate::robot::{sin_cos, DimKind, Dynamics, Frame};
 use crate::space::wrap_angle;
 use crate::steer::Policy;
 use crate::{Error, Real};
@@ -117,13 +117,14 @@ pub fn encode<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             trailer,
         } => {
             let (dx, dy) = (g[ix] - x[ix], g[iy] - x[iy]);
-            let (s, c) = libm::sincosf(x[heading]);
+            let (s, c) = sin_cos(x[heading]);
             let e = wrap_angle(g[heading] - x[heading]);
+            let (se, ce) = sin_cos(e);
             let mut v = [
                 c * dx + s * dy,
                 -s * dx + c * dy,
-                libm::sinf(e),
-                libm::cosf(e),
+                se,
+                ce,
                 x[speed],
                 g[speed],
                 0.0,
@@ -133,10 +134,8 @@ pub fn encode<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             ];
             let n = if let Some(t) = trailer {
                 let (h, hg) = (x[heading] - x[t], g[heading] - g[t]);
-                v[6] = libm::sinf(h);
-                v[7] = libm::cosf(h);
-                v[8] = libm::sinf(hg);
-                v[9] = libm::cosf(hg);
+                (v[6], v[7]) = sin_cos(h);
+                (v[8], v[9]) = sin_cos(hg);
                 10
             } else {
                 6

@@ -1,5 +1,5 @@
 use super::bound::{ground_time, Slack};
-use super::{DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
+use super::{sin_cos, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::Real;
 use core::f32::consts::PI;
 
@@ -46,7 +46,8 @@ impl Dynamics<4, 2> for Dubins {
 
     fn derivative<S: Scalar>(&self, x: &[S; 4], u: &[S; 2]) -> [S; 4] {
         let (th, v) = (x[2], x[3]);
-        [v * th.cos(), v * th.sin(), v * u[1], u[0]]
+        let (s, c) = sin_cos(th);
+        [v * c, v * s, v * u[1], u[0]]
     }
 
     fn state_bounds(&self) -> [(Real, Real); 4] {

@@ -253,6 +253,25 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
 pub trait Scalar: nalgebra::RealField + Copy {}
 impl<T: nalgebra::RealField + Copy> Scalar for T {}
 
+/// The sine and cosine of `a`: in `f32` (every propagation of the
+/// planners, the steering and the firmware, and the policy's input
+/// encoding) [`crate::trig::sin_cos`], single precision throughout, which
+/// a Cortex-M4F computes in about 60 instructions instead of `libm`'s
+/// 2 500 (its reduction is in double precision); in any other scalar
+/// (`f64` in the collocation solver and the datasets, dual numbers for
+/// Jacobians) the scalar's own. The choice is made by type at compile
+/// time.
+#[inline]
+pub fn sin_cos<S: Scalar>(a: S) -> (S, S) {
+    match (&a as &dyn core::any::Any).downcast_ref::<f32>() {
+        Some(&v) => {
+            let (s, co) = crate::trig::sin_cos(v);
+            (c(s as f64), c(co as f64))
+        }
+        None => a.sin_cos(),
+    }
+}
+
 /// A constant in any scalar.
 #[inline]
 pub fn c<S: Scalar>(v: f64) -> S {

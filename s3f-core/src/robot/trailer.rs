@@ -1,5 +1,5 @@
 use super::bound::{ground_time, Slack};
-use super::{c, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
+use super::{c, sin_cos, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::rng::Rng;
 use crate::Real;
 use core::f32::consts::PI;
@@ -64,12 +64,13 @@ impl Dynamics<5, 2> for Trailer {
         let l: S = c(self.wheelbase as f64);
         let d: S = c(self.hitch as f64);
         let (th, v, al) = (x[2], x[3], x[4]);
+        let (s, co) = sin_cos(th);
         [
-            v * th.cos(),
-            v * th.sin(),
+            v * co,
+            v * s,
             v / l * u[1].tan(),
             u[0],
-            v / d * (th - al).sin(),
+            v / d * sin_cos(th - al).0,
         ]
     }
 
