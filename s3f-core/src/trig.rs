@@ -13,7 +13,7 @@
 //! and `cosf` in f32 throughout: the argument reduced by multiples of pi/4
 //! in three parts (Cody and Waite), then minimax polynomials of degree 7
 //! and 8 on [-pi/4, pi/4]; within 2e-7 of the exact values for |a| up to
-//! 8192 (the tests), about 60 instructions for both.
+//! 8192 (the tests), 46 instructions for both on the emulated chip.
 
 /// 4 / pi.
 const FOPI: f32 = 1.273_239_5;

@@ -1,7 +1,8 @@
 //! Speed on the chip, in instructions (under QEMU's `-icount shift=0`;
 //! see [`crate::measure`]): a policy forward pass, a steering call, and the
-//! f32 transcendentals the policy's encoding and squashing use, from `libm`
-//! (what s3f-core calls) and from `micromath`'s approximations.
+//! f32 transcendentals: `libm`'s, `micromath`'s approximations, and the
+//! single-precision sine and cosine s3f-core's f32 paths call
+//! (`s3f_core::trig`); and a policy step's parts.
 
 use crate::measure::now;
 use core::hint::black_box;
@@ -99,6 +100,18 @@ pub fn transcendentals(ipt: u64) {
     for (name, l, m) in rows {
         hprintln!("speed: {} libm {} / micromath {} instructions", name, l, m);
     }
+    // What s3f-core's f32 paths call: sine and cosine together, in f32.
+    let both = per_run(ipt, N, |i| {
+        black_box(s3f_core::trig::sin_cos(arg(i)));
+    });
+    let both_libm = per_run(ipt, N, |i| {
+        black_box(libm::sincosf(arg(i)));
+    });
+    hprintln!(
+        "speed: sin and cos together: s3f_core::trig::sin_cos {} / libm sincosf {} instructions",
+        both,
+        both_libm
+    );
 }
 
 /// Where one policy step of a steering rollout spends its instructions:

@@ -256,8 +256,8 @@ impl<T: nalgebra::RealField + Copy> Scalar for T {}
 /// The sine and cosine of `a`: in `f32` (every propagation of the
 /// planners, the steering and the firmware, and the policy's input
 /// encoding) [`crate::trig::sin_cos`], single precision throughout, which
-/// a Cortex-M4F computes in about 60 instructions instead of `libm`'s
-/// 2 500 (its reduction is in double precision); in any other scalar
+/// a Cortex-M4F computes in 46 instructions instead of `libm`'s 2 376
+/// (its reduction is in double precision); in any other scalar
 /// (`f64` in the collocation solver and the datasets, dual numbers for
 /// Jacobians) the scalar's own. The choice is made by type at compile
 /// time.
