@@ -152,10 +152,16 @@ pub fn step_parts<D: s3f_core::robot::Dynamics<NX, NU>, const NX: usize, const N
     });
     let forward = forward_pass(ipt, &model.mlp_q);
     let (n0, n1) = (h.widths[0] as usize, h.widths[1] as usize);
+    // One row of the blob's own weight width (int16 or int8).
+    let int8 = h.q_bits == 8;
     let row = &h.q_weights[..2 * n1.max(n0)];
     let xs = [1234i16; 512];
     let dot = per_run(ipt, N, |i| {
-        black_box(s3f_core::mlp_dsp::dot_i16(black_box(row), &xs[..n1]));
+        if int8 {
+            black_box(s3f_core::mlp_dsp::dot_i8(black_box(&row[..n1]), &xs[..n1]));
+        } else {
+            black_box(s3f_core::mlp_dsp::dot_i16(black_box(row), &xs[..n1]));
+        }
         black_box(i);
     });
     let tanh_q = per_run(ipt, N, |i| {
