@@ -7,9 +7,9 @@
 //! sparing the cells within a metre of the robot and 0.6 m of the goal,
 //! and only if the robot's cell still reaches the goal's through free
 //! cells (with a cell of margin where there was one before): the host's
-//! mission tests' rule, and one more condition for the car and the
-//! trailer: the disc's nearest cell, not only its centre, must lie beyond
-//! the braking distance with a metre to spare (`min_gap`). Why: the cells within 0.35 m of the centre reach
+//! mission tests' rule, and one more condition: the disc's nearest cell,
+//! not only its centre, must lie beyond the braking distance with a metre
+//! to spare (`min_gap`). Why: the cells within 0.35 m of the centre reach
 //! up to 0.8 m toward the robot (a cell is a third of a metre), so a disc
 //! placed by its centre alone could leave a car at 2 m/s no room to stop
 //! (measured on 2026-12-22: the car's 2 x 64 student, at 1.99 m/s when the

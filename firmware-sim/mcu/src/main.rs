@@ -90,11 +90,6 @@ mod robot {
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
         base
     }
-    /// How far the obstacle's nearest cell must be from the robot at
-    /// `speed`: beyond the braking distance at 1 m/s^2, a metre to spare.
-    pub fn obstacle_gap(speed: s3f_core::Real) -> s3f_core::Real {
-        1.0 + speed * speed / 2.0
-    }
 }
 
 /// The robot flashed: its dynamics and model blob.
@@ -122,11 +117,6 @@ mod robot {
     /// The loop's settings for this robot.
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
         base
-    }
-    /// How far the obstacle's nearest cell must be from the robot at
-    /// `speed`: beyond the braking distance at 1 m/s^2, a metre to spare.
-    pub fn obstacle_gap(speed: s3f_core::Real) -> s3f_core::Real {
-        1.0 + speed * speed / 2.0
     }
 }
 
@@ -167,13 +157,6 @@ mod robot {
             slow: 0.5,
             ..base
         }
-    }
-    /// The obstacle's nearest cell is not held to the braking distance:
-    /// the quadrotor stops at a slow point of its plan where it can, and
-    /// on grid 97's crossing that rule left the obstacle no place (the run
-    /// ended undisturbed, 2026-12-22); its disc is placed by its centre.
-    pub fn obstacle_gap(_speed: s3f_core::Real) -> s3f_core::Real {
-        0.0
     }
 }
 
@@ -714,8 +697,8 @@ fn place_obstacle(
     let goal = problem.goal.state;
     let speed = x[3].abs();
     let reach = block::RANGE.max(1.0 + speed * speed / 2.0);
-    // The disc's nearest cell beyond the robot's stopping room.
-    let stop = robot::obstacle_gap(speed);
+    // The disc's nearest cell beyond the braking distance, a metre to spare.
+    let stop = 1.0 + speed * speed / 2.0;
     let far = |a: (Real, Real), b: (Real, Real), d: Real| {
         (a.0 - b.0) * (a.0 - b.0) + (a.1 - b.1) * (a.1 - b.1) >= d * d
     };
