@@ -181,7 +181,12 @@ const PERIOD_US: u64 = 50_000;
 const STEPS: usize = robot::TRAJECTORY_STEPS;
 
 /// Ticks into a plan's execution after which the obstacle appears.
+#[cfg(not(feature = "quadrotor"))]
 const BLOCK_AFTER: u32 = 40;
+/// The quadrotor's: its first plan strays past the tolerance about 30
+/// ticks in, and the plan after that can be too short for the obstacle.
+#[cfg(feature = "quadrotor")]
+const BLOCK_AFTER: u32 = 20;
 
 /// Plan steps ahead searched for the obstacle's place.
 const BLOCK_AHEAD: usize = 300;
