@@ -1,32 +1,60 @@
 //! criterion bench of one S3F-RRT* iteration per robot with the shipped
-//! models (`models/ROBOT.s3f`), on a generated BARN-style problem: the
+//! models (`models/ROBOT.s3f`, and the car's planning student
+//! `models/dubins-plan.s3f`), on a generated BARN-style problem: the
 //! planner is warmed up for 100 iterations, then each measured call is one
 //! more iteration of the same run (sample, NearTo, steer, rewire).
 //! Iterations per second are the inverse of the reported time. Each robot
-//! twice: the default search, and the paper's (`RrtStarSettings::paper`),
+//! with the default search, and the paper's (`RrtStarSettings::paper`),
 //! both with the policy in fixed point, as `s3f plan` and `s3f bench` steer
-//! by default.
+//! by default; the default search twice more: its steer calls' rollouts in
+//! lockstep (batched forward passes, as the planners steer) and one after
+//! the other (`sequential`, a bare `SteerWork`). The two build the same
+//! tree, so they time the same iterations. `S3F_BENCH_CPU_TIME=1` measures
+//! the thread's CPU time instead of the wall clock (for a shared machine).
 
-use criterion::{criterion_group, criterion_main, Criterion};
+#[path = "common/cpu_time.rs"]
+mod cpu_time;
+
+use cpu_time::CpuTime;
+use criterion::measurement::Measurement;
+use criterion::Criterion;
 use host_tools::io::problems::{generate, GenSettings};
 use host_tools::robot::RobotKind;
 use host_tools::run::{with_big_stack, S3F_CAP};
 use host_tools::steering;
+use s3f_core::edge::Steer;
 use s3f_core::planner::{Planner, Problem, RrtStarSettings, SteerRrtStar};
 use s3f_core::policy::MlpPolicy;
 use s3f_core::robot::{Dubins, Dynamics, Quadrotor, Trailer};
 use s3f_core::space::GoalRegion;
-use s3f_core::steer::{PolicySteer, SteerSettings};
+use s3f_core::steer::{PolicySteer, SteerSettings, SteerWork};
 use s3f_core::Real;
 use std::time::Duration;
 
-fn iteration<D: Dynamics<NX, NU> + Default + Send + Sync, const NX: usize, const NU: usize>(
-    c: &mut Criterion,
+/// How a steer call rolls out its candidates.
+#[derive(Clone, Copy, PartialEq)]
+enum Rollouts {
+    /// Together, one batched forward pass per step (`SteerScratch`).
+    Lockstep,
+    /// One after the other (a bare `SteerWork`).
+    Sequential,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn iteration<
+    M: Measurement + 'static,
+    D: Dynamics<NX, NU> + Default + Send + Sync,
+    const NX: usize,
+    const NU: usize,
+>(
+    c: &mut Criterion<M>,
     kind: RobotKind,
+    model: &str,
     search: &str,
     base: RrtStarSettings,
+    rollouts: Rollouts,
 ) {
-    let path = format!("{}/../models/{}.s3f", env!("CARGO_MANIFEST_DIR"), D::NAME);
+    let path = format!("{}/../models/{model}.s3f", env!("CARGO_MANIFEST_DIR"));
     let Ok(bytes) = std::fs::read(&path) else {
         eprintln!("no {path}: skipped");
         return;
@@ -58,7 +86,35 @@ fn iteration<D: Dynamics<NX, NU> + Default + Send + Sync, const NX: usize, const
         ..base
     };
     let policy = MlpPolicy::new(robot, &m, true).unwrap();
-    let steer = PolicySteer::new(robot, policy, prop, steer_settings).unwrap();
+    let mut name = format!("s3f-rrt* iteration {model} {search}");
+    match rollouts {
+        Rollouts::Lockstep => {
+            let steer = PolicySteer::new(robot, policy, prop, steer_settings).unwrap();
+            measure(c, &name, pr, steer, settings);
+        }
+        Rollouts::Sequential => {
+            name.push_str(" sequential");
+            let work = SteerWork::<NX, NU>::new();
+            let steer =
+                PolicySteer::with_scratch(robot, policy, prop, steer_settings, work).unwrap();
+            measure(c, &name, pr, steer, settings);
+        }
+    }
+}
+
+/// Warm a planner steering with `steer` up for 100 iterations, then time
+/// one more iteration per call.
+fn measure<M, D, S, const NX: usize, const NU: usize>(
+    c: &mut Criterion<M>,
+    name: &str,
+    pr: Problem<'_, D, NX, NU>,
+    steer: S,
+    settings: RrtStarSettings,
+) where
+    M: Measurement + 'static,
+    D: Dynamics<NX, NU> + Send + Sync,
+    S: Steer<NX, NU> + Send,
+{
     // Built and warmed on a large stack (the planner is built in place
     // before it is boxed); one iteration needs little.
     let mut p = with_big_stack(|| {
@@ -69,36 +125,46 @@ fn iteration<D: Dynamics<NX, NU> + Default + Send + Sync, const NX: usize, const
         p.step(100);
         p
     });
-    c.bench_function(&format!("s3f-rrt* iteration {} {search}", D::NAME), |b| {
-        b.iter(|| p.step(1))
-    });
+    c.bench_function(name, |b| b.iter(|| p.step(1)));
     let s = p.stats();
     eprintln!(
-        "{} {search}: {} iterations, {} nodes, {} steer calls",
-        D::NAME,
+        "{name}: {} iterations, {} nodes, {} steer calls",
         s.iterations,
         s.nodes,
         p.steer_calls()
     );
 }
 
-fn benches(c: &mut Criterion) {
-    for (search, s) in [
-        ("default", RrtStarSettings::default()),
-        ("paper", RrtStarSettings::paper()),
+fn benches<M: Measurement + 'static>(c: &mut Criterion<M>) {
+    use Rollouts::{Lockstep, Sequential};
+    for (search, s, rollouts) in [
+        ("default", RrtStarSettings::default(), Lockstep),
+        ("default", RrtStarSettings::default(), Sequential),
+        ("paper", RrtStarSettings::paper(), Lockstep),
     ] {
-        iteration::<Dubins, 4, 2>(c, RobotKind::Dubins, search, s);
-        iteration::<Trailer, 5, 2>(c, RobotKind::Trailer, search, s);
-        iteration::<Quadrotor, 12, 4>(c, RobotKind::Quadrotor, search, s);
+        for model in ["dubins", "dubins-plan"] {
+            iteration::<M, Dubins, 4, 2>(c, RobotKind::Dubins, model, search, s, rollouts);
+        }
+        iteration::<M, Trailer, 5, 2>(c, RobotKind::Trailer, "trailer", search, s, rollouts);
+        iteration::<M, Quadrotor, 12, 4>(c, RobotKind::Quadrotor, "quadrotor", search, s, rollouts);
     }
 }
 
-criterion_group! {
-    name = planner;
-    config = Criterion::default()
-        .sample_size(10)
+fn config<M: Measurement + 'static>(c: Criterion<M>) -> Criterion<M> {
+    c.sample_size(10)
         .warm_up_time(Duration::from_secs(2))
-        .measurement_time(Duration::from_secs(8));
-    targets = benches
+        .measurement_time(Duration::from_secs(8))
+        .configure_from_args()
 }
-criterion_main!(planner);
+
+fn main() {
+    if std::env::var_os("S3F_BENCH_CPU_TIME").is_some_and(|v| v == "1") {
+        let mut c = config(Criterion::default().with_measurement(CpuTime));
+        benches(&mut c);
+        c.final_summary();
+    } else {
+        let mut c = config(Criterion::default());
+        benches(&mut c);
+        c.final_summary();
+    }
+}

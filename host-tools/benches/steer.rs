@@ -6,7 +6,11 @@
 //! network of the paper's sizes (same cost per forward pass; a steer call
 //! then runs its full n steps, the worst case).
 
-use criterion::measurement::{Measurement, ValueFormatter, WallTime};
+#[path = "common/cpu_time.rs"]
+mod cpu_time;
+
+use cpu_time::CpuTime;
+use criterion::measurement::Measurement;
 use criterion::Criterion;
 use host_tools::train::export::{blob, requantize, BlobInfo};
 use host_tools::train::net::Net;
@@ -49,54 +53,6 @@ fn model_bytes<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> (Vec<
         weight_bits: WeightBits::I8,
     };
     (blob(&net, &info).unwrap(), "untrained")
-}
-
-/// The benchmark thread's CPU time (`S3F_BENCH_CPU_TIME=1`): on a machine
-/// shared with other work, wall time counts the time the thread waits for a
-/// core; CPU time does not (it still counts the caches others disturb).
-struct CpuTime;
-
-impl CpuTime {
-    fn now() -> u64 {
-        #[cfg(unix)]
-        {
-            let mut t = libc::timespec {
-                tv_sec: 0,
-                tv_nsec: 0,
-            };
-            // SAFETY: `t` is a valid timespec to write into.
-            unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
-            t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
-        }
-        #[cfg(not(unix))]
-        {
-            0
-        }
-    }
-}
-
-impl Measurement for CpuTime {
-    type Intermediate = u64;
-    type Value = u64;
-    fn start(&self) -> u64 {
-        Self::now()
-    }
-    fn end(&self, i: u64) -> u64 {
-        Self::now().saturating_sub(i)
-    }
-    fn add(&self, a: &u64, b: &u64) -> u64 {
-        a + b
-    }
-    fn zero(&self) -> u64 {
-        0
-    }
-    fn to_f64(&self, v: &u64) -> f64 {
-        *v as f64
-    }
-    fn formatter(&self) -> &dyn ValueFormatter {
-        // Nanoseconds, as wall time's.
-        WallTime.formatter()
-    }
 }
 
 fn robot_benches<M: Measurement, D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(

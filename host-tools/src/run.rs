@@ -85,6 +85,11 @@ pub struct RunSettings {
     /// span the near radius, a few seconds; the model's n covers the whole
     /// state space).
     pub steer_steps: u16,
+    /// Let S3F-RRT* use the model's learned cost-to-go T̂ where it has one
+    /// (off: the planner is given none, so NearTo keeps the metric's order
+    /// and NearFrom and goal connections use the admissible bound; for the
+    /// ablation).
+    pub cost_to_go: bool,
 }
 
 impl Default for RunSettings {
@@ -105,6 +110,7 @@ impl Default for RunSettings {
             ensemble: Vec::new(),
             steering: crate::steering::Options::default(),
             steer_steps: SteerSettings::PLANNER_STEPS,
+            cost_to_go: true,
         }
     }
 }
@@ -375,7 +381,11 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
                 .model
                 .as_deref()
                 .ok_or_else(|| anyhow::anyhow!("s3f-rrt* needs a model (--model)"))?;
-            let ms = crate::steering::load_models::<D, NX, NU>(blob, &s.ensemble)?;
+            let mut ms = crate::steering::load_models::<D, NX, NU>(blob, &s.ensemble)?;
+            if !s.cost_to_go {
+                ms.main.cost = None;
+                ms.others.iter_mut().for_each(|o| o.cost = None);
+            }
             let m = &ms.main;
             let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
             let steer_settings = s

@@ -361,6 +361,87 @@ fn an_iteration_budget_reproduces_files_and_pictures() {
     );
 }
 
+/// The ablation's switches set the searches they name: `--paper-search` is
+/// the paper's flags spelt out, `--no-cost-to-go` plans as the metric and
+/// the bound do without an estimate, and a switch does not combine with
+/// the flags it sets.
+#[test]
+fn ablation_switches_set_the_searches_they_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let st = s3f()
+        .args([
+            "problems", "--robot", "dubins", "--count", "2", "--maps", "1", "--seed", "6", "--out",
+        ])
+        .arg(d.join("set"))
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let bench = |name: &str, flags: &[&str]| {
+        let out = s3f()
+            .args(["bench", "--planner", "s3f-rrt*", "--iterations", "40"])
+            .args(flags)
+            .arg("--problems")
+            .arg(d.join("set/problems.txt"))
+            .arg("--out")
+            .arg(d.join(format!("{name}.csv")))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let csv = std::fs::read_to_string(d.join(format!("{name}.csv"))).unwrap();
+        without(&csv, &["time_to_first_s"])
+    };
+    let paper = bench("paper", &["--paper-search"]);
+    let spelt = bench(
+        "spelt",
+        &[
+            "--near",
+            "metric",
+            "--steer-from",
+            "32",
+            "--near-from",
+            "all",
+            "--no-prune",
+            "--no-connect-goal",
+        ],
+    );
+    assert_eq!(paper, spelt);
+    let none = bench("none", &["--no-cost-to-go"]);
+    let by_bound = bench(
+        "bound",
+        &[
+            "--no-cost-to-go",
+            "--near",
+            "metric",
+            "--near-from",
+            "bound",
+        ],
+    );
+    assert_eq!(none, by_bound);
+    let out = s3f()
+        .args([
+            "bench",
+            "--planner",
+            "s3f-rrt*",
+            "--paper-search",
+            "--no-prune",
+        ])
+        .arg("--problems")
+        .arg(d.join("set/problems.txt"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("'--paper-search' cannot be used with '--no-prune'"),
+        "{err}"
+    );
+}
+
 /// A grid in BARN's text format: walls on the top and bottom rows and a
 /// few obstacles in between.
 fn barn_grid(k: usize) -> String {

@@ -153,6 +153,19 @@ pub struct PlannerOpts {
     /// when it is estimated within one steer call's horizon).
     #[arg(long)]
     no_connect_goal: bool,
+    /// S3F-RRT* plans without the model's learned cost-to-go T̂: NearTo in
+    /// the metric's order, NearFrom and goal connections by the admissible
+    /// time bound (as with a model that has none); for the ablation.
+    #[arg(long)]
+    no_cost_to_go: bool,
+    /// RRT*s search as the paper does (`RrtStarSettings::paper`): NearTo by
+    /// the state metric steering from every candidate, rewiring every near
+    /// node, no informed pruning, no goal connections (it keeps the
+    /// default's partial extension every iteration, for every robot); for
+    /// the ablation beside the default search. The flags it sets do not
+    /// combine with it.
+    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal"])]
+    paper_search: bool,
     #[command(flatten)]
     rollout: RolloutArgs,
 }
@@ -219,9 +232,13 @@ impl PlannerOpts {
         budget: &Budget,
     ) -> Result<RunSettings> {
         let mut s = self.settings(planner, budget)?;
-        let base = with_robot!(robot, |r| rrt_star_defaults(&r));
-        s.rrt_star.partial_after = base.partial_after;
-        s.rrt_star.steer_from = self.steer_from.unwrap_or(base.steer_from);
+        if self.paper_search {
+            s.rrt_star = RrtStarSettings::paper();
+        } else {
+            let base = with_robot!(robot, |r| rrt_star_defaults(&r));
+            s.rrt_star.partial_after = base.partial_after;
+            s.rrt_star.steer_from = self.steer_from.unwrap_or(base.steer_from);
+        }
         if planner == PlannerKind::S3fRrtStar {
             let path = self
                 .model
@@ -236,6 +253,7 @@ impl PlannerOpts {
             s.steering = self.rollout.options(!self.f32)?;
             s.ensemble = self.rollout.ensemble_for(robot, &[robot])?;
             s.steer_steps = self.steer_steps;
+            s.cost_to_go = !self.no_cost_to_go;
         }
         Ok(s)
     }
