@@ -88,17 +88,13 @@ mod robot {
     pub const TRAJECTORY_STEPS: usize = firmware_sim::trajectory::CHIP_STEPS;
     /// Its tree's nodes.
     pub const NODES: usize = firmware_sim::memory::NODES;
-    /// The onboard plant's noise seed.
-    pub const NOISE_SEED: u64 = 1;
     /// The loop's settings for this robot.
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
         base
     }
-    /// How far the obstacle's nearest cell must be from the robot at
-    /// `speed`: beyond the braking distance at 1 m/s^2, a metre to spare.
-    pub fn obstacle_gap(speed: s3f_core::Real) -> s3f_core::Real {
-        1.0 + speed * speed / 2.0
-    }
+    /// The obstacle's nearest cell, not only its centre, lies beyond the
+    /// braking distance (a fast plan leaves no room to stop otherwise).
+    pub const GAP_TO_NEAREST_CELL: bool = true;
 }
 
 /// The robot flashed: its dynamics and model blob.
@@ -123,17 +119,13 @@ mod robot {
     pub const TRAJECTORY_STEPS: usize = firmware_sim::trajectory::CHIP_STEPS;
     /// Its tree's nodes.
     pub const NODES: usize = firmware_sim::memory::NODES;
-    /// The onboard plant's noise seed.
-    pub const NOISE_SEED: u64 = 1;
     /// The loop's settings for this robot.
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
         base
     }
-    /// How far the obstacle's nearest cell must be from the robot at
-    /// `speed`: beyond the braking distance at 1 m/s^2, a metre to spare.
-    pub fn obstacle_gap(speed: s3f_core::Real) -> s3f_core::Real {
-        1.0 + speed * speed / 2.0
-    }
+    /// The obstacle's nearest cell, not only its centre, lies beyond the
+    /// braking distance (a fast plan leaves no room to stop otherwise).
+    pub const GAP_TO_NEAREST_CELL: bool = true;
 }
 
 /// The robot flashed: its dynamics and model blob.
@@ -163,10 +155,6 @@ mod robot {
     pub const TRAJECTORY_STEPS: usize = firmware_sim::trajectory::QUADROTOR_CHIP_STEPS;
     /// Its tree's nodes.
     pub const NODES: usize = firmware_sim::memory::NODES;
-    /// The onboard plant's noise seed, the ground robots' (with the
-    /// obstacle placed by its centre, 20 ticks into a plan, it arrives;
-    /// docs/firmware.md has the seeds and placements tried).
-    pub const NOISE_SEED: u64 = 1;
     /// The loop's settings for this robot: the host missions' (its recovery
     /// law needs room to stop out of a banked turn: a wider margin, and it
     /// stops where the plan is near hover when it can).
@@ -183,12 +171,15 @@ mod robot {
     /// on grid 97's crossing the ground robots' rule left the obstacle no
     /// place on any plan (fault 0x44, 2026-12-22); its disc is placed by
     /// its centre, beyond the braking distance.
-    pub fn obstacle_gap(_speed: s3f_core::Real) -> s3f_core::Real {
-        0.0
-    }
+    pub const GAP_TO_NEAREST_CELL: bool = false;
 }
 
 use robot::{Endpoint, Robot, BLOB, NU, NX, REFINE_STEPS};
+
+/// The onboard plant's noise seed, every robot's (the quadrotor arrives
+/// with it when its obstacle is placed by its centre 20 ticks into a plan;
+/// docs/firmware.md has the seeds and placements tried).
+const NOISE_SEED: u64 = 1;
 
 /// Ticks the robot may wait for a first solution: 20 minutes of a 64 MHz
 /// chip, at 0.5 s (the car) to 1.2 s (the trailer) per planner iteration.
@@ -506,7 +497,7 @@ fn run() -> Result<(), Fault> {
     // The onboard plant model: the robot's dynamics with seeded process
     // noise and actuator error, for the tracker to correct.
     let noise = Disturbance {
-        seed: robot::NOISE_SEED,
+        seed: NOISE_SEED,
         process: 0.01,
         gain: 0.02,
         actuator: 0.01,
@@ -763,9 +754,15 @@ fn place_obstacle(
     };
     let goal = problem.goal.state;
     let speed = speed::<Robot, NX, NU>(&x);
-    let reach = block::RANGE.max(1.0 + speed * speed / 2.0);
-    // The disc's nearest cell beyond the robot's stopping room.
-    let stop = robot::obstacle_gap(speed);
+    // The braking distance at 1 m/s^2, a metre to spare.
+    let braking = 1.0 + speed * speed / 2.0;
+    let reach = block::RANGE.max(braking);
+    // How far the disc's nearest cell must be from the robot.
+    let stop = if robot::GAP_TO_NEAREST_CELL {
+        braking
+    } else {
+        0.0
+    };
     let far = |a: (Real, Real), b: (Real, Real), d: Real| {
         (a.0 - b.0) * (a.0 - b.0) + (a.1 - b.1) * (a.1 - b.1) >= d * d
     };
