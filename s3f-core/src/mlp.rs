@@ -343,6 +343,21 @@ impl<'a> DenseQ<'a> {
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
         let x = &x[..self.n_in.min(x.len())];
         let row_bytes = self.n_in * self.bits.bytes();
+        if cfg!(all(feature = "dsp", target_arch = "arm")) && self.bits == WeightBits::I16 {
+            // A Cortex-M4: the rows' sums by pairs in one loop
+            // ([`crate::mlp_dsp::rows_i16`]), sixteen channels at a time.
+            let mut acc = [0i64; 16];
+            let blocks = self.w.chunks(16 * row_bytes).zip(y.chunks_mut(16));
+            let mut ch = self.channels();
+            for (w, y) in blocks {
+                let acc = &mut acc[..y.len()];
+                crate::mlp_dsp::rows_i16(w, self.n_in, x, acc);
+                for (yo, (&a, (m, b))) in y.iter_mut().zip(acc.iter().zip(&mut ch)) {
+                    *yo = requantise(a, m, b, tanh);
+                }
+            }
+            return;
+        }
         let small = small_inputs(x);
         for (yo, (row, (m, b))) in y
             .iter_mut()
@@ -413,8 +428,24 @@ impl<'a> DenseQ<'a> {
 #[inline(always)]
 fn requantise(acc: i64, mult: i32, bias: i32, tanh: bool) -> i16 {
     // Saturating: the products of a sane blob are far from the i64
-    // range, and a pathological one must not wrap around.
-    let z = (acc.saturating_mul(mult as i64) >> 24).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+    // range, and a pathological one must not wrap around. A sum within
+    // i32 (every sum of a sane blob) cannot reach it: |acc * mult| <= 2^62,
+    // so its product is one 32 x 32 -> 64 multiply (`SMULL` on a
+    // Cortex-M4, where the saturating i64 product is about 20 instructions).
+    let p = match i32::try_from(acc) {
+        Ok(a) => crate::mlp_dsp::mul_i32(a, mult),
+        Err(_) => acc.saturating_mul(mult as i64),
+    };
+    // `(p >> 24)` clamped to i32: it fits when the high word does in 24
+    // bits (then two instructions make it).
+    let hi = (p >> 32) as i32;
+    let z = if hi >> 23 == hi >> 31 {
+        (p >> 24) as i32
+    } else if hi < 0 {
+        i32::MIN
+    } else {
+        i32::MAX
+    };
     let z = z.saturating_add(bias);
     if tanh {
         tanh_q12(z)
@@ -530,7 +561,19 @@ impl Layer for DenseQ<'_> {
 #[derive(Clone, Debug)]
 pub struct Network<L> {
     layers: heapless::Vec<L, MAX_LAYERS>,
+    /// The widest layer's inputs or outputs: what the pass's buffers hold.
+    width: usize,
 }
+
+/// Width of [`Network::forward`]'s activation buffers for networks no
+/// wider: clearing two buffers of [`MAX_WIDTH`] took a 6-64-64-2 fixed-point
+/// pass 770 instructions on a Cortex-M4.
+const SMALL_WIDTH: usize = 64;
+
+/// A forward pass's two activation buffers, word-aligned so that a layer's
+/// inputs start on a word (the DSP kernel's `LDRD`s need it).
+#[repr(C, align(8))]
+struct Buffers<A, const W: usize>([[A; W]; 2]);
 
 /// The f32 network.
 pub type Mlp<'a> = Network<Dense<'a>>;
@@ -551,7 +594,11 @@ impl<L: Layer> Network<L> {
             v.push(*l)
                 .map_err(|_| Error::CapacityExceeded("mlp layers"))?;
         }
-        Ok(Self { layers: v })
+        let width = layers.iter().map(|l| l.n_in().max(l.n_out())).max();
+        Ok(Self {
+            layers: v,
+            width: width.unwrap_or(MAX_WIDTH),
+        })
     }
 
     /// Inputs expected.
@@ -569,8 +616,19 @@ impl<L: Layer> Network<L> {
         if x.len() != self.inputs() || out.len() < self.outputs() {
             return Err(Error::InvalidSetting("mlp input/output length"));
         }
-        let mut bufs = [[L::A::default(); MAX_WIDTH]; 2];
-        let [a, b] = &mut bufs;
+        if self.width <= SMALL_WIDTH {
+            self.forward_in::<SMALL_WIDTH>(x, out);
+        } else {
+            self.forward_in::<MAX_WIDTH>(x, out);
+        }
+        Ok(())
+    }
+
+    /// [`Network::forward`] in buffers of `W` activations (at least the
+    /// network's width; lengths checked by the caller).
+    fn forward_in<const W: usize>(&self, x: &[L::A], out: &mut [L::A]) {
+        let mut bufs = Buffers([[L::A::default(); W]; 2]);
+        let [a, b] = &mut bufs.0;
         // The layers ping-pong between the two buffers: the references are
         // swapped, not the contents (swapping 1 KB arrays after every layer
         // took an eighth of a small network's pass on a Cortex-M4).
@@ -582,7 +640,6 @@ impl<L: Layer> Network<L> {
             core::mem::swap(&mut a, &mut b);
         }
         out[..self.outputs()].copy_from_slice(&a[..self.outputs()]);
-        Ok(())
     }
 
     /// [`Network::forward`] of `rows` inputs at once (`x`: `rows` rows of

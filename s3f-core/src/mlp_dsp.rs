@@ -39,6 +39,32 @@ pub fn dot_i16_portable(w: &[u8], x: &[i16]) -> i64 {
         .sum()
 }
 
+/// `a * b` in i64: one `SMULL` on the DSP path (where LLVM, knowing an
+/// i64 operand fits i32, multiplies in 64 x 32 bits: four instructions).
+#[inline(always)]
+pub fn mul_i32(a: i32, b: i32) -> i64 {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    {
+        let (lo, hi): (u32, u32);
+        // SAFETY: register arithmetic only (no memory, no stack, no flags).
+        unsafe {
+            core::arch::asm!(
+                "smull {lo}, {hi}, {a}, {b}",
+                lo = lateout(reg) lo,
+                hi = lateout(reg) hi,
+                a = in(reg) a,
+                b = in(reg) b,
+                options(pure, nomem, nostack, preserves_flags),
+            );
+        }
+        ((hi as u64) << 32 | lo as u64) as i64
+    }
+    #[cfg(not(all(feature = "dsp", target_arch = "arm")))]
+    {
+        a as i64 * b as i64
+    }
+}
+
 /// What one `SMLALD acc, a, b` computes: `acc + a.lo * b.lo + a.hi * b.hi`
 /// with the halves as signed 16-bit values, in 64 bits.
 pub fn smlald_model(acc: i64, a: u32, b: u32) -> i64 {
@@ -154,6 +180,248 @@ fn dot_i16_dsp(w: &[u8], x: &[i16]) -> i64 {
     let acc = ((hi as u64) << 32 | lo as u64) as i64;
     // The last up to three products.
     acc + dot_i16_portable(wc.remainder(), xc.remainder())
+}
+
+/// Two int16 weight rows (`w0`, `w1`) times the same activations `x` (over
+/// the shortest of the three), by the algorithm of the DSP [`rows_i16`]'s
+/// loop with [`smlald_model`] in place of the instruction: rounds of eight
+/// products a row (four words of activations, each multiplied with both
+/// rows' words), then one of four, one of two, and the last product.
+pub fn dot2_i16_pairs_model(w0: &[u8], w1: &[u8], x: &[i16]) -> [i64; 2] {
+    let n = (w0.len() / 2).min(w1.len() / 2).min(x.len());
+    let (w0, w1, x) = (&w0[..2 * n], &w1[..2 * n], &x[..n]);
+    let mut acc = [0i64; 2];
+    let mut at = 0;
+    for len in [8usize, 4, 2] {
+        while n - at >= len {
+            for k in (at..at + len).step_by(2) {
+                let xw = pair_x(&x[k..]);
+                acc[0] = smlald_model(acc[0], pair(&w0[2 * k..]), xw);
+                acc[1] = smlald_model(acc[1], pair(&w1[2 * k..]), xw);
+            }
+            at += len;
+            if len < 8 {
+                break;
+            }
+        }
+    }
+    [
+        acc[0] + dot_i16_portable(&w0[2 * at..], &x[at..]),
+        acc[1] + dot_i16_portable(&w1[2 * at..], &x[at..]),
+    ]
+}
+
+/// The sums of consecutive int16 weight rows of `n_in` weights each (`w`,
+/// little-endian, row-major) times the same activations `x`, one per entry
+/// of `acc` (as many rows as `acc` holds and `w` has). On the DSP path the
+/// rows go by pairs in one assembly loop: each activation word loaded once
+/// for both rows, no call or set-up per row. Each sum is exactly
+/// [`dot_i16_portable`]'s.
+#[inline]
+pub fn rows_i16(w: &[u8], n_in: usize, x: &[i16], acc: &mut [i64]) {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    {
+        rows_i16_dsp(w, n_in, x, acc)
+    }
+    #[cfg(not(all(feature = "dsp", target_arch = "arm")))]
+    {
+        rows_i16_portable(w, n_in, x, acc)
+    }
+}
+
+/// The portable [`rows_i16`]: row by row.
+/// Entries of `acc` past the rows `w` holds are 0.
+pub fn rows_i16_portable(w: &[u8], n_in: usize, x: &[i16], acc: &mut [i64]) {
+    let row_bytes = 2 * n_in;
+    for (o, a) in acc.iter_mut().enumerate() {
+        *a = match w.get(o * row_bytes..(o + 1) * row_bytes) {
+            Some(row) if n_in > 0 => dot_i16_portable(row, x),
+            _ => 0,
+        };
+    }
+}
+
+/// The algorithm of the DSP [`rows_i16`] with the models in place of the
+/// instructions: pairs of rows by [`dot2_i16_pairs_model`], an odd last row
+/// by [`dot_i16_pairs_model`].
+pub fn rows_i16_pairs_model(w: &[u8], n_in: usize, x: &[i16], acc: &mut [i64]) {
+    let row_bytes = 2 * n_in;
+    let rows = if n_in == 0 {
+        0
+    } else {
+        acc.len().min(w.len() / row_bytes)
+    };
+    for (k, a) in acc.chunks_mut(2).enumerate() {
+        let row = |o: usize| w.get(o * row_bytes..(o + 1) * row_bytes);
+        match (row(2 * k), row(2 * k + 1), a.len()) {
+            (Some(r0), Some(r1), 2) if 2 * k + 1 < rows => {
+                a.copy_from_slice(&dot2_i16_pairs_model(r0, r1, x))
+            }
+            (Some(r0), _, _) if 2 * k < rows => {
+                a[0] = dot_i16_pairs_model(r0, x);
+                a[1..].fill(0);
+            }
+            _ => a.fill(0),
+        }
+    }
+}
+
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+fn rows_i16_dsp(w: &[u8], n_in: usize, x: &[i16], acc: &mut [i64]) {
+    let row_bytes = 2 * n_in;
+    let rows = if n_in == 0 {
+        0
+    } else {
+        acc.len().min(w.len() / row_bytes)
+    };
+    let pairs = rows / 2;
+    if n_in == 0 || n_in > x.len() || x.as_ptr() as usize & 3 != 0 || pairs == 0 {
+        // Nothing to pair, or activations whose LDRDs would fault (not on
+        // a word; the forward pass's are): row by row.
+        for (o, a) in acc.iter_mut().enumerate() {
+            *a = match w.get(o * row_bytes..(o + 1) * row_bytes) {
+                Some(row) if n_in > 0 => dot_i16_dsp(row, x),
+                _ => 0,
+            };
+        }
+        return;
+    }
+    // What the loop reads between pairs (every register is taken inside).
+    #[repr(C)]
+    struct Ctx {
+        x: *const i16,
+        rounds: usize,
+        four: usize,
+        two: usize,
+        one: usize,
+        out: *mut i64,
+        row_bytes: usize,
+        pairs: usize,
+    }
+    let mut ctx = Ctx {
+        x: x.as_ptr(),
+        rounds: n_in / 8,
+        four: n_in & 4,
+        two: n_in & 2,
+        one: n_in & 1,
+        out: acc.as_mut_ptr(),
+        row_bytes,
+        pairs,
+    };
+    let p0 = w.as_ptr();
+    // SAFETY: for each of `pairs` pairs of rows (2 * pairs <= rows, so
+    // within `w`: `rows * row_bytes` bytes), reads both rows' `row_bytes`
+    // bytes once (LDR, LDRSH: any address on ARMv7E-M) and the `n_in`
+    // activations of `x` (within it: checked above; its LDRDs start on a
+    // word, checked above, and stay on one: 8 bytes each), then writes two
+    // i64 to `out` (within `acc`: 2 * pairs <= acc.len()). `ctx` is a live
+    // local the block reads and writes; no stack, the flags clobbered.
+    unsafe {
+        core::arch::asm!(
+            "6:",
+            "ldr {px}, [{ctx}, #0]",
+            "ldr {n}, [{ctx}, #4]",
+            "movs {l0}, #0",
+            "movs {h0}, #0",
+            "movs {l1}, #0",
+            "movs {h1}, #0",
+            "cmp {n}, #0",
+            "beq 3f",
+            // Eight products a row a round.
+            "2:",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}], #4",
+            "smlald {l0}, {h0}, {w}, {xa}",
+            "ldr {w}, [{p0}], #4",
+            "smlald {l0}, {h0}, {w}, {xb}",
+            "ldr {w}, [{p1}], #4",
+            "smlald {l1}, {h1}, {w}, {xa}",
+            "ldr {w}, [{p1}], #4",
+            "smlald {l1}, {h1}, {w}, {xb}",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}], #4",
+            "smlald {l0}, {h0}, {w}, {xa}",
+            "ldr {w}, [{p0}], #4",
+            "smlald {l0}, {h0}, {w}, {xb}",
+            "ldr {w}, [{p1}], #4",
+            "smlald {l1}, {h1}, {w}, {xa}",
+            "ldr {w}, [{p1}], #4",
+            "smlald {l1}, {h1}, {w}, {xb}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            // Then four, two and one.
+            "3:",
+            "ldr {n}, [{ctx}, #8]",
+            "cmp {n}, #0",
+            "beq 4f",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}], #4",
+            "smlald {l0}, {h0}, {w}, {xa}",
+            "ldr {w}, [{p0}], #4",
+            "smlald {l0}, {h0}, {w}, {xb}",
+            "ldr {w}, [{p1}], #4",
+            "smlald {l1}, {h1}, {w}, {xa}",
+            "ldr {w}, [{p1}], #4",
+            "smlald {l1}, {h1}, {w}, {xb}",
+            "4:",
+            "ldr {n}, [{ctx}, #12]",
+            "cmp {n}, #0",
+            "beq 5f",
+            "ldr {xa}, [{px}], #4",
+            "ldr {w}, [{p0}], #4",
+            "smlald {l0}, {h0}, {w}, {xa}",
+            "ldr {w}, [{p1}], #4",
+            "smlald {l1}, {h1}, {w}, {xa}",
+            "5:",
+            "ldr {n}, [{ctx}, #16]",
+            "cmp {n}, #0",
+            "beq 7f",
+            "ldrsh {xa}, [{px}]",
+            "ldrsh {w}, [{p0}], #2",
+            "smlalbb {l0}, {h0}, {w}, {xa}",
+            "ldrsh {w}, [{p1}], #2",
+            "smlalbb {l1}, {h1}, {w}, {xa}",
+            // Both sums out; the next pair starts where the second row ended.
+            "7:",
+            "ldr {n}, [{ctx}, #20]",
+            "strd {l0}, {h0}, [{n}], #8",
+            "strd {l1}, {h1}, [{n}], #8",
+            "str {n}, [{ctx}, #20]",
+            "mov {p0}, {p1}",
+            "ldr {n}, [{ctx}, #24]",
+            "add {p1}, {p1}, {n}",
+            "ldr {n}, [{ctx}, #28]",
+            "subs {n}, {n}, #1",
+            "str {n}, [{ctx}, #28]",
+            "bne 6b",
+            ctx = in(reg) &mut ctx as *mut Ctx,
+            p0 = inout(reg) p0 => _,
+            p1 = inout(reg) p0.wrapping_add(row_bytes) => _,
+            px = out(reg) _,
+            n = out(reg) _,
+            l0 = out(reg) _,
+            h0 = out(reg) _,
+            l1 = out(reg) _,
+            h1 = out(reg) _,
+            xa = out(reg) _,
+            xb = out(reg) _,
+            w = out(reg) _,
+            options(nostack),
+        );
+    }
+    // An odd row count: the last row alone.
+    if rows % 2 == 1 {
+        if let (Some(a), Some(row)) = (
+            acc.get_mut(rows - 1),
+            w.get((rows - 1) * row_bytes..rows * row_bytes),
+        ) {
+            *a = dot_i16_dsp(row, x);
+        }
+    }
+    // Rows `acc` has but `w` has not: none (as the portable kernel).
+    for a in acc.iter_mut().skip(rows) {
+        *a = 0;
+    }
 }
 
 /// Sum of int8 weights times Q12 activations, in i32 (wrapping, as the
@@ -284,6 +552,61 @@ mod tests {
         assert_eq!(
             smlald_model(0, 0xffff_8000, 0x7fff_8000),
             (1 << 30) - 0x7fff
+        );
+    }
+
+    #[test]
+    fn the_two_row_kernel_is_the_portable_one_bit_for_bit() {
+        let mut rng = Rng::new(23);
+        for n_in in [
+            0usize, 1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 15, 16, 21, 32, 64, 255, 256,
+        ] {
+            for rows in [1usize, 2, 3, 16] {
+                for scale in [0.3f32, 1.0, 8.0] {
+                    let w: Vec<u8> = (0..n_in * rows)
+                        .flat_map(|_| ((rng.normal() * 12000.0) as i16).to_le_bytes())
+                        .collect();
+                    let x: Vec<i16> = (0..n_in)
+                        .map(|_| (rng.normal() * scale * 4096.0).clamp(-32768.0, 32767.0) as i16)
+                        .collect();
+                    let want: Vec<i64> = w
+                        .chunks(2 * n_in.max(1))
+                        .map(|r| dot_i16_portable(r, &x))
+                        .chain(core::iter::repeat(0))
+                        .take(rows + 1)
+                        .collect();
+                    // One entry more than the rows: 0, as in the portable kernel.
+                    for (kernel, name) in [
+                        (
+                            rows_i16_pairs_model as fn(&[u8], usize, &[i16], &mut [i64]),
+                            "model",
+                        ),
+                        (rows_i16, "kernel"),
+                        (rows_i16_portable, "portable"),
+                    ] {
+                        let mut got = vec![7i64; rows + 1];
+                        kernel(&w, n_in, &x, &mut got);
+                        let want = if n_in == 0 {
+                            vec![0; rows + 1]
+                        } else {
+                            want.clone()
+                        };
+                        assert_eq!(got, want, "{name}: n_in {n_in} rows {rows}");
+                    }
+                }
+            }
+        }
+        // The extremes: every product at its largest magnitude.
+        let w: Vec<u8> = (0..512).flat_map(|_| i16::MIN.to_le_bytes()).collect();
+        let x = [i16::MIN; 512];
+        assert_eq!(
+            dot2_i16_pairs_model(&w, &w, &x),
+            [512 * (1i64 << 30), 512 * (1i64 << 30)]
+        );
+        // Unequal lengths: both over the shortest of the three.
+        assert_eq!(
+            dot2_i16_pairs_model(&w[..10], &w, &x[..7]),
+            [5 * (1i64 << 30), 5 * (1i64 << 30)]
         );
     }
 

@@ -787,7 +787,9 @@ fn place_obstacle(
 /// whose outputs the host computed (`memory::BOOT_CHECK_OUTPUT`).
 fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
     use s3f_core::mlp::{DenseQ, WeightBits};
-    use s3f_core::mlp_dsp::{dot_i16, dot_i16_portable, dot_i8, dot_i8_portable};
+    use s3f_core::mlp_dsp::{
+        dot_i16, dot_i16_portable, dot_i8, dot_i8_portable, rows_i16, rows_i16_portable,
+    };
     let w = &model.header.widths;
     let (n0, n1) = (w[0] as usize, w[1] as usize);
     let bits = WeightBits::from_bits(model.header.q_bits).ok_or(Fault::Kernel)?;
@@ -798,19 +800,37 @@ fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
         .q_weights
         .get(first..first + row_bytes * n1)
         .ok_or(Fault::Kernel)?;
-    let x: [i16; 256] = core::array::from_fn(|i| ((i as i32 * 613) % 8191 - 4095) as i16);
-    let x = x.get(..n1).ok_or(Fault::Kernel)?;
-    for row in rows.chunks_exact(row_bytes) {
-        let same = match bits {
-            WeightBits::I16 => dot_i16(row, x) == dot_i16_portable(row, x),
-            WeightBits::I8 => dot_i8(row, x) == dot_i8_portable(row, x),
-        };
-        if !same {
-            return Err(Fault::Kernel);
+    // Word-aligned activations (as the forward pass keeps them: the
+    // two-row kernel's LDRD path), and one element in (its fallback).
+    #[repr(align(8))]
+    struct Aligned([i16; 258]);
+    let xs = Aligned(core::array::from_fn(|i| {
+        ((i as i32 * 613) % 8191 - 4095) as i16
+    }));
+    for x in [xs.0.get(..n1), xs.0.get(1..n1 + 1)] {
+        let x = x.ok_or(Fault::Kernel)?;
+        for row in rows.chunks_exact(row_bytes) {
+            let same = match bits {
+                WeightBits::I16 => dot_i16(row, x) == dot_i16_portable(row, x),
+                WeightBits::I8 => dot_i8(row, x) == dot_i8_portable(row, x),
+            };
+            if !same {
+                return Err(Fault::Kernel);
+            }
+        }
+        // The layer kernel over every row count up to 16 (pairs and an
+        // odd last row).
+        for k in 1..=16 {
+            let (mut got, mut want) = ([0i64; 16], [0i64; 16]);
+            rows_i16(rows, n1, x, &mut got[..k]);
+            rows_i16_portable(rows, n1, x, &mut want[..k]);
+            if bits == WeightBits::I16 && got != want {
+                return Err(Fault::Kernel);
+            }
         }
     }
     hprintln!(
-        "boot: DSP kernel = portable kernel on {} rows (int{})",
+        "boot: DSP kernels (a row, rows by pairs) = portable kernel on {} rows (int{}), aligned and not",
         n1,
         bits.bits()
     );
