@@ -347,13 +347,17 @@ impl<'a> DenseQ<'a> {
             // A Cortex-M4: the rows' sums by pairs in one loop
             // ([`crate::mlp_dsp::rows_i16`]), sixteen channels at a time.
             let mut acc = [0i64; 16];
+            let (m, _) = self.mult.as_chunks::<4>();
+            let (b, _) = self.bias.as_chunks::<4>();
             let blocks = self.w.chunks(16 * row_bytes).zip(y.chunks_mut(16));
-            let mut ch = self.channels();
-            for (w, y) in blocks {
+            for ((w, y), (m, b)) in blocks.zip(m.chunks(16).zip(b.chunks(16))) {
                 let acc = &mut acc[..y.len()];
                 crate::mlp_dsp::rows_i16(w, self.n_in, x, acc);
-                for (yo, (&a, (m, b))) in y.iter_mut().zip(acc.iter().zip(&mut ch)) {
-                    *yo = requantise(a, m, b, tanh);
+                // The activation chosen once a block, not once a channel.
+                if tanh {
+                    requantise_block::<true>(acc, m, b, y);
+                } else {
+                    requantise_block::<false>(acc, m, b, y);
                 }
             }
             return;
@@ -451,6 +455,20 @@ fn requantise(acc: i64, mult: i32, bias: i32, tanh: bool) -> i16 {
         tanh_q12(z)
     } else {
         z.clamp(i16::MIN as i32, i16::MAX as i32) as i16
+    }
+}
+
+/// [`requantise`] over a block of channels: sums, multipliers and biases
+/// (little-endian words) in order.
+#[inline(always)]
+fn requantise_block<const TANH: bool>(
+    acc: &[i64],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+) {
+    for (((yo, &a), m), b) in y.iter_mut().zip(acc).zip(mult).zip(bias) {
+        *yo = requantise(a, i32::from_le_bytes(*m), i32::from_le_bytes(*b), TANH);
     }
 }
 

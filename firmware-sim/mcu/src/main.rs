@@ -431,6 +431,22 @@ fn run() -> Result<(), Fault> {
     // onboard scratch and gives it back before the loop starts.
     let fwd = speed::forward_pass(ipt, &model.mlp_q);
     hprintln!("speed: forward pass {} instructions", fwd);
+    #[cfg(not(any(feature = "trailer", feature = "quadrotor")))]
+    {
+        // A narrower car network (seeded random int16 weights; its 3.1 KB
+        // in a static, the stack has no room for them).
+        static LAYERS: ConstStaticCell<[u8; 3_200]> = ConstStaticCell::new([0; 3_200]);
+        let buf = LAYERS.take();
+        for widths in [[6usize, 32, 32, 2]] {
+            if let Some(n) = speed::forward_pass_random(ipt, widths, buf) {
+                hprintln!(
+                    "speed: forward pass {:?}, random int16 weights: {} instructions",
+                    widths,
+                    n
+                );
+            }
+        }
+    }
     {
         let scratch = Lent::new(&onboard.steer).map_err(Fault::Policy)?;
         let mut steer = armed

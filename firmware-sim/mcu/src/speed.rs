@@ -35,6 +35,48 @@ pub fn forward_pass(ipt: u64, net: &MlpQ<'_>) -> u64 {
     })
 }
 
+/// Instructions per forward pass of a fixed-point network of three layers
+/// of the given widths with seeded random int16 weights (sums within i32,
+/// as a trained blob's), its layers one byte off a word as the car's
+/// blob's are: what a pass of another width costs before a model of it
+/// exists. `None` when the layers do not fit `buf`.
+pub fn forward_pass_random(ipt: u64, widths: [usize; 4], buf: &mut [u8]) -> Option<u64> {
+    use s3f_core::mlp::{DenseQ, WeightBits};
+    let mut seed = 0x2545_f491u32;
+    let mut spans = [(0usize, 0usize); 3];
+    let mut at = 1;
+    for (k, span) in spans.iter_mut().enumerate() {
+        let (n_in, n_out) = (widths[k], widths[k + 1]);
+        let len = DenseQ::byte_len(n_in, n_out, WeightBits::I16);
+        let bytes = buf.get_mut(at..at + len)?;
+        let (q, rest) = bytes.split_at_mut(2 * n_in * n_out);
+        for pair in q.chunks_exact_mut(2) {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            let v = (seed % 16001) as i16 - 8000;
+            pair.copy_from_slice(&v.to_le_bytes());
+        }
+        // Multipliers scaling a sum of n_in products of 8000 * 4096 to
+        // about one in Q12; biases 0.
+        let (m, b) = rest.split_at_mut(4 * n_out);
+        let mult = (1i32 << 24) / (8000 * n_in as i32).max(1);
+        for c in m.chunks_exact_mut(4) {
+            c.copy_from_slice(&mult.to_le_bytes());
+        }
+        b.fill(0);
+        *span = (at, len);
+        at += len;
+    }
+    let layer = |k: usize| {
+        let (a, len) = spans[k];
+        DenseQ::new(widths[k], widths[k + 1], WeightBits::I16, &buf[a..a + len]).ok()
+    };
+    let layers = [layer(0)?, layer(1)?, layer(2)?];
+    let net = MlpQ::new(&layers).ok()?;
+    Some(forward_pass(ipt, &net))
+}
+
 /// Instructions per steering call from `from` toward each of `targets`,
 /// and the control steps each call returned on average.
 pub fn steer_calls<S: Steer<NX, NU>, const NX: usize, const NU: usize>(
