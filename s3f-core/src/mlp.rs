@@ -467,6 +467,31 @@ fn requantise_block<const TANH: bool>(
     bias: &[[u8; 4]],
     y: &mut [i16],
 ) {
+    if TANH && cfg!(all(feature = "dsp", target_arch = "arm")) {
+        // A Cortex-M4: the assembly loop, which stops at a channel it
+        // cannot do exactly (a sum past i32, a saturating product).
+        let n = acc.len().min(mult.len()).min(bias.len()).min(y.len());
+        let mut k = 0;
+        while k < n {
+            k += crate::mlp_dsp::requantise_tanh(
+                &acc[k..n],
+                &mult[k..n],
+                &bias[k..n],
+                &mut y[k..n],
+                &TANH_TABLE,
+            );
+            if k < n {
+                y[k] = requantise(
+                    acc[k],
+                    i32::from_le_bytes(mult[k]),
+                    i32::from_le_bytes(bias[k]),
+                    true,
+                );
+                k += 1;
+            }
+        }
+        return;
+    }
     for (((yo, &a), m), b) in y.iter_mut().zip(acc).zip(mult).zip(bias) {
         *yo = requantise(a, i32::from_le_bytes(*m), i32::from_le_bytes(*b), TANH);
     }
@@ -923,6 +948,83 @@ mod tests {
         assert!(l.full_range);
         let x = [-(Q12 as i16); 16];
         assert_eq!(l.dot(&bytes[..32], &x, true), 1i64 << 31);
+    }
+
+    /// The DSP requantisation loop's algorithm is `requantise` with tanh,
+    /// bit for bit, wherever it goes (and stops where it cannot).
+    #[test]
+    fn the_requantisation_loop_is_requantise_bit_for_bit() {
+        let mut rng = Rng::new(29);
+        let mut cases: Vec<(i64, i32, i32)> = (0..20000)
+            .map(|k| {
+                let acc = match k % 4 {
+                    0 => (rng.normal() * 3.0e8) as i64,
+                    1 => (rng.normal() * 3.0e9) as i64,
+                    2 => (rng.normal() * 1.0e4) as i64,
+                    _ => (rng.normal() * 9.0e18) as i64,
+                };
+                let mult = match k % 3 {
+                    0 => (rng.normal() * 3000.0) as i32,
+                    1 => (rng.normal() * 3.0e6) as i32,
+                    _ => (rng.normal() * 2.0e9) as i32,
+                };
+                (acc, mult, (rng.normal() * 20000.0) as i32)
+            })
+            .collect();
+        for acc in [
+            0,
+            1,
+            -1,
+            i32::MAX as i64,
+            i32::MIN as i64,
+            i64::MAX,
+            i64::MIN,
+        ] {
+            for mult in [0, 1, -1, i32::MAX, i32::MIN, 1 << 24] {
+                for bias in [0, i32::MAX, i32::MIN, -16384, 16383] {
+                    cases.push((acc, mult, bias));
+                }
+            }
+        }
+        let acc: Vec<i64> = cases.iter().map(|c| c.0).collect();
+        let mult: Vec<[u8; 4]> = cases.iter().map(|c| c.1.to_le_bytes()).collect();
+        let bias: Vec<[u8; 4]> = cases.iter().map(|c| c.2.to_le_bytes()).collect();
+        let want: Vec<i16> = cases
+            .iter()
+            .map(|&(a, m, b)| requantise(a, m, b, true))
+            .collect();
+        let mut got = vec![0i16; cases.len()];
+        let (mut k, mut stops) = (0, 0);
+        while k < cases.len() {
+            k += crate::mlp_dsp::requantise_tanh_model(
+                &acc[k..],
+                &mult[k..],
+                &bias[k..],
+                &mut got[k..],
+                &TANH_TABLE,
+            );
+            if k < cases.len() {
+                // Where it stopped, it had to: a sum past i32 or a
+                // product past (i32 << 24).
+                let (a, m) = (acc[k], i32::from_le_bytes(mult[k]) as i64);
+                let fits = i32::try_from(a).is_ok() && i32::try_from((a * m) >> 24).is_ok();
+                assert!(!fits, "stopped at {a} * {m}");
+                got[k] = requantise(
+                    acc[k],
+                    i32::from_le_bytes(mult[k]),
+                    i32::from_le_bytes(bias[k]),
+                    true,
+                );
+                k += 1;
+                stops += 1;
+            }
+        }
+        assert_eq!(got, want);
+        assert!(stops > 100 && stops < cases.len() / 2, "{stops} stops");
+        // Through a layer too (the firmware's path on a chip).
+        let mut y = vec![0i16; cases.len()];
+        requantise_block::<true>(&acc, &mult, &bias, &mut y);
+        assert_eq!(y, want);
     }
 
     #[test]

@@ -424,6 +424,132 @@ fn rows_i16_dsp(w: &[u8], n_in: usize, x: &[i16], acc: &mut [i64]) {
     }
 }
 
+/// A hidden layer's outputs from its sums (`acc`), per-channel multipliers
+/// and biases (little-endian words) by the tanh table `table` (the
+/// requantisation and `tanh_q12` of [`crate::mlp`]), in order, up to the
+/// first channel whose sum is past i32 or whose scaled sum saturates:
+/// returns how many channels it wrote (the caller does that one the exact
+/// slow way and goes on). On the DSP path one assembly loop of 25
+/// instructions a channel; [`requantise_tanh_model`] states it for the
+/// host tests.
+#[inline]
+pub fn requantise_tanh(
+    acc: &[i64],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+) -> usize {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    {
+        requantise_tanh_dsp(acc, mult, bias, y, table)
+    }
+    #[cfg(not(all(feature = "dsp", target_arch = "arm")))]
+    {
+        requantise_tanh_model(acc, mult, bias, y, table)
+    }
+}
+
+/// The algorithm of the DSP [`requantise_tanh`] in Rust, step for step.
+pub fn requantise_tanh_model(
+    acc: &[i64],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+) -> usize {
+    let n = acc.len().min(mult.len()).min(bias.len()).min(y.len());
+    for k in 0..n {
+        let (lo, hi) = (acc[k] as i32, (acc[k] >> 32) as i32);
+        if hi != lo >> 31 {
+            return k;
+        }
+        let p = lo as i64 * i32::from_le_bytes(mult[k]) as i64;
+        let hi = (p >> 32) as i32;
+        if hi >> 23 != hi >> 31 {
+            return k;
+        }
+        let z = ((p as u32 >> 24) | ((hi as u32) << 8)) as i32;
+        let z = z
+            .saturating_add(i32::from_le_bytes(bias[k]))
+            .clamp(-16384, 16383);
+        let at = ((z + 16384) >> 7) as usize;
+        let (a, b) = (table[at] as i32, table[at + 1] as i32);
+        y[k] = (a + (((b - a) * (z & 127)) >> 7)) as i16;
+    }
+    n
+}
+
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+fn requantise_tanh_dsp(
+    acc: &[i64],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+) -> usize {
+    let n = acc.len().min(mult.len()).min(bias.len()).min(y.len());
+    if n == 0 || acc.as_ptr() as usize & 3 != 0 {
+        // Nothing to do, or sums whose LDRDs would fault (an `[i64]` is
+        // word-aligned: never).
+        return requantise_tanh_model(acc, mult, bias, y, table);
+    }
+    let left: usize;
+    // SAFETY: `n` rounds, each reading one i64 of `acc` (LDRD, aligned:
+    // checked above), one word each of `mult` and `bias` (LDR: any
+    // address), one i16 of `table` at `at` and at `at + 1` (a word LDR at
+    // any address: `at` = (z + 16384) >> 7 <= 255 with z clamped to
+    // [-16384, 16383], so within its 257), writing one i16 of `y`: all
+    // within the slices (n is the shortest length). Registers and flags
+    // otherwise; no stack.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "ldrd {lo}, {hi}, [{pa}], #8",
+            // A sum past i32: leave (the caller's exact path).
+            "cmp {hi}, {lo}, asr #31",
+            "bne 3f",
+            "ldr {m}, [{pm}], #4",
+            "smull {lo}, {hi}, {lo}, {m}",
+            // (p >> 24) past i32: leave.
+            "asr {m}, {hi}, #23",
+            "cmp {m}, {hi}, asr #31",
+            "bne 3f",
+            "lsr {lo}, {lo}, #24",
+            "orr {lo}, {lo}, {hi}, lsl #8",
+            "ldr {m}, [{pb}], #4",
+            "qadd {lo}, {lo}, {m}",
+            // tanh: clamp to [-4, 4) in Q12, the two table entries in one
+            // word, interpolate.
+            "ssat {lo}, #15, {lo}",
+            "add {hi}, {lo}, #16384",
+            "lsr {hi}, {hi}, #7",
+            "ldr {m}, [{tbl}, {hi}, lsl #1]",
+            "and {lo}, {lo}, #127",
+            "sxth {hi}, {m}",
+            "asr {m}, {m}, #16",
+            "sub {m}, {m}, {hi}",
+            "mul {m}, {m}, {lo}",
+            "add {m}, {hi}, {m}, asr #7",
+            "strh {m}, [{py}], #2",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            "3:",
+            n = inout(reg) n => left,
+            pa = inout(reg) acc.as_ptr() => _,
+            pm = inout(reg) mult.as_ptr() => _,
+            pb = inout(reg) bias.as_ptr() => _,
+            py = inout(reg) y.as_mut_ptr() => _,
+            tbl = in(reg) table.as_ptr(),
+            lo = out(reg) _,
+            hi = out(reg) _,
+            m = out(reg) _,
+            options(nostack),
+        );
+    }
+    n - left
+}
+
 /// Sum of int8 weights times Q12 activations, in i32 (wrapping, as the
 /// portable network's int8 layers sum): over the shorter of the two.
 #[inline]
