@@ -230,6 +230,11 @@ fn dot_rows<const R: usize>(row: &[f32], xs: &[&[f32]; R]) -> [f32; R] {
     })
 }
 
+/// Channels a layer's DSP path sums before requantising them (their i64
+/// sums on the stack): a block's set-up is about 150 instructions, so 8
+/// took a 6-64-64-2 pass 9 % more instructions than 16.
+const DSP_BLOCK: usize = 16;
+
 /// Width of a fixed-point layer's weights.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -345,12 +350,16 @@ impl<'a> DenseQ<'a> {
         let row_bytes = self.n_in * self.bits.bytes();
         if cfg!(all(feature = "dsp", target_arch = "arm")) && self.bits == WeightBits::I16 {
             // A Cortex-M4: the rows' sums by pairs in one loop
-            // ([`crate::mlp_dsp::rows_i16`]), sixteen channels at a time.
-            let mut acc = [0i64; 16];
+            // ([`crate::mlp_dsp::rows_i16`]), [`DSP_BLOCK`] channels at a time.
+            let mut acc = [0i64; DSP_BLOCK];
             let (m, _) = self.mult.as_chunks::<4>();
             let (b, _) = self.bias.as_chunks::<4>();
-            let blocks = self.w.chunks(16 * row_bytes).zip(y.chunks_mut(16));
-            for ((w, y), (m, b)) in blocks.zip(m.chunks(16).zip(b.chunks(16))) {
+            let blocks = self
+                .w
+                .chunks(DSP_BLOCK * row_bytes)
+                .zip(y.chunks_mut(DSP_BLOCK));
+            let channels = m.chunks(DSP_BLOCK).zip(b.chunks(DSP_BLOCK));
+            for ((w, y), (m, b)) in blocks.zip(channels) {
                 let acc = &mut acc[..y.len()];
                 crate::mlp_dsp::rows_i16(w, self.n_in, x, acc);
                 // The activation chosen once a block, not once a channel.
@@ -608,10 +617,12 @@ pub struct Network<L> {
     width: usize,
 }
 
-/// Width of [`Network::forward`]'s activation buffers for networks no
+/// Widths of [`Network::forward`]'s activation buffers for networks no
 /// wider: clearing two buffers of [`MAX_WIDTH`] took a 6-64-64-2 fixed-point
-/// pass 770 instructions on a Cortex-M4.
+/// pass 770 instructions on a Cortex-M4, and they are 2 KB of a chip's
+/// stack (the trailer's 256-wide network has a few hundred bytes to spare).
 const SMALL_WIDTH: usize = 64;
+const MID_WIDTH: usize = 256;
 
 /// A forward pass's two activation buffers, word-aligned so that a layer's
 /// inputs start on a word (the DSP kernel's `LDRD`s need it).
@@ -661,6 +672,8 @@ impl<L: Layer> Network<L> {
         }
         if self.width <= SMALL_WIDTH {
             self.forward_in::<SMALL_WIDTH>(x, out);
+        } else if self.width <= MID_WIDTH {
+            self.forward_in::<MID_WIDTH>(x, out);
         } else {
             self.forward_in::<MAX_WIDTH>(x, out);
         }
@@ -668,7 +681,10 @@ impl<L: Layer> Network<L> {
     }
 
     /// [`Network::forward`] in buffers of `W` activations (at least the
-    /// network's width; lengths checked by the caller).
+    /// network's width; lengths checked by the caller). Never inlined: the
+    /// stack frame of a pass is then its own width's, not the widest
+    /// instance's.
+    #[inline(never)]
     fn forward_in<const W: usize>(&self, x: &[L::A], out: &mut [L::A]) {
         let mut bufs = Buffers([[L::A::default(); W]; 2]);
         let [a, b] = &mut bufs.0;

@@ -40,6 +40,7 @@ pub fn forward_pass(ipt: u64, net: &MlpQ<'_>) -> u64 {
 /// as a trained blob's), its layers one byte off a word as the car's
 /// blob's are: what a pass of another width costs before a model of it
 /// exists. `None` when the layers do not fit `buf`.
+#[cfg(not(any(feature = "trailer", feature = "quadrotor")))]
 pub fn forward_pass_random(ipt: u64, widths: [usize; 4], buf: &mut [u8]) -> Option<u64> {
     use s3f_core::mlp::{DenseQ, WeightBits};
     let mut seed = 0x2545_f491u32;
