@@ -231,10 +231,9 @@ fn dot_rows<const R: usize>(row: &[f32], xs: &[&[f32]; R]) -> [f32; R] {
 }
 
 /// Channels a layer's DSP path sums before requantising them (their i64
-/// sums on the stack, 256 B): a block's set-up is about 150 instructions,
-/// so a 6-64-64-2 pass took 9 % more instructions with 8 and 4 % more with
-/// 16 (the trailer's stack high-water stayed under 27.7 KB of its 28 KiB).
-const DSP_BLOCK: usize = 32;
+/// sums on the stack): a block's set-up is about 150 instructions, so 8
+/// took a 6-64-64-2 pass 9 % more instructions than 16.
+const DSP_BLOCK: usize = 16;
 
 /// Width of a fixed-point layer's weights.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
