@@ -232,7 +232,8 @@ fn dot_rows<const R: usize>(row: &[f32], xs: &[&[f32]; R]) -> [f32; R] {
 
 /// Channels a layer's DSP path sums before requantising them (their i64
 /// sums on the stack): a block's set-up is about 150 instructions, so 8
-/// took a 6-64-64-2 pass 9 % more instructions than 16.
+/// took a 6-64-64-2 pass 9 % more instructions than 16, and 32 4 % fewer
+/// (not kept: docs/firmware.md, "The network's kernel on the chip").
 const DSP_BLOCK: usize = 16;
 
 /// Width of a fixed-point layer's weights.
