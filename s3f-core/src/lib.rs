@@ -22,6 +22,8 @@ pub mod integrate;
 pub mod map;
 pub mod mlp;
 pub mod mlp_dsp;
+#[cfg(target_arch = "x86_64")]
+pub mod mlp_x86;
 pub mod model;
 pub mod planner;
 pub mod policy;

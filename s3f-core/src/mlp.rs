@@ -344,6 +344,9 @@ impl<'a> DenseQ<'a> {
         let x = &x[..self.n_in.min(x.len())];
         let row_bytes = self.n_in * self.bits.bytes();
         let small = small_inputs(x);
+        if small && self.apply_small_x86(&[x], y, tanh) {
+            return;
+        }
         for (yo, (row, (m, b))) in y
             .iter_mut()
             .zip(self.w.chunks_exact(row_bytes).zip(self.channels()))
@@ -365,11 +368,41 @@ impl<'a> DenseQ<'a> {
             *s = small_inputs(xr);
         }
         let channels = self.w.chunks_exact(row_bytes).zip(self.channels());
+        if small[..rows].iter().all(|&s| s) {
+            let xs: [&[i16]; MAX_BATCH] =
+                core::array::from_fn(|r| x.get(r * n_in..(r + 1) * n_in).unwrap_or(&[]));
+            if self.apply_small_x86(&xs[..rows], y, tanh) {
+                return;
+            }
+        }
         for (o, (row, (m, b))) in channels.enumerate().take(n_out) {
             for (r, xr) in x.chunks_exact(n_in).enumerate().take(rows) {
                 y[r * n_out + o] = requantise(self.dot(row, xr, small[r]), m, b, tanh);
             }
         }
+    }
+
+    /// The int16 layer over activation rows `xs` all within [-1, 1] into
+    /// `y` (rows of `n_out`) on x86_64's AVX2 kernel ([`crate::mlp_x86`]:
+    /// the same exact sums as [`DenseQ::dot`], one call a layer); `false`,
+    /// with `y` untouched, where it does not apply (another weight width, a
+    /// -32768 weight, no AVX2, another architecture).
+    #[inline(always)]
+    fn apply_small_x86(&self, xs: &[&[i16]], y: &mut [i16], tanh: bool) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if self.bits == WeightBits::I16 && !self.full_range {
+            let (m, _) = self.mult.as_chunks::<4>();
+            let (b, _) = self.bias.as_chunks::<4>();
+            let n_out = self.n_out;
+            return crate::mlp_x86::layer_sums(self.w, self.n_in, n_out, xs, |o, r, acc| {
+                if let (Some(yo), Some(m), Some(b)) = (y.get_mut(r * n_out + o), m.get(o), b.get(o))
+                {
+                    *yo = requantise(acc, i32::from_le_bytes(*m), i32::from_le_bytes(*b), tanh);
+                }
+            });
+        }
+        let _ = (xs, y, tanh);
+        false
     }
 
     /// One weight row times the activations `x`, in i64; `small` when every
@@ -848,6 +881,41 @@ mod tests {
         assert!(l.full_range);
         let x = [-(Q12 as i16); 16];
         assert_eq!(l.dot(&bytes[..32], &x, true), 1i64 << 31);
+    }
+
+    /// A whole int16 layer, one row and batches, is the portable loop's
+    /// (each channel requantised from its i64 sum), bit for bit, whichever
+    /// kernel this CPU runs (on x86_64 with AVX2, [`crate::mlp_x86`]).
+    #[test]
+    fn int16_layers_are_the_portable_loop_bit_for_bit() {
+        let mut rng = Rng::new(41);
+        for (n_in, n_out) in [(256usize, 256usize), (256, 2), (37, 13), (64, 1)] {
+            let f = dense_bytes(&mut rng, n_in, n_out, 0.3);
+            let q = quantise(&f, n_in, n_out, WeightBits::I16);
+            let l = DenseQ::new(n_in, n_out, WeightBits::I16, &q).unwrap();
+            for rows in 1..=MAX_BATCH {
+                let x: Vec<i16> = (0..rows * n_in)
+                    .map(|_| to_q12((rng.normal() * 0.6).clamp(-1.0, 1.0)))
+                    .collect();
+                let mut want = vec![0i16; rows * n_out];
+                for (xr, yr) in x.chunks_exact(n_in).zip(want.chunks_exact_mut(n_out)) {
+                    for (o, (row, (m, b))) in q
+                        .chunks_exact(2 * n_in)
+                        .zip(l.channels())
+                        .take(n_out)
+                        .enumerate()
+                    {
+                        yr[o] = requantise(dot_i16_i64(row, xr), m, b, true);
+                    }
+                }
+                let mut got = vec![0i16; rows * n_out];
+                l.apply_batch(&x, &mut got, rows, true);
+                assert_eq!(got, want, "{n_in}x{n_out} rows {rows}");
+                let mut one = vec![0i16; n_out];
+                l.apply(&x[..n_in], &mut one, true);
+                assert_eq!(one[..], want[..n_out], "{n_in}x{n_out} one row");
+            }
+        }
     }
 
     #[test]
