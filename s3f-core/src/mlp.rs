@@ -14,7 +14,9 @@
 //! int8 rounding) accumulate in i64, which a Cortex-M4 does in one
 //! instruction per two products (`SMLALD`); elsewhere the hidden layers'
 //! sums (inputs within [-1, 1]) go in exact i32 blocks of 16 products,
-//! which vectorise (`pmaddwd` on x86_64). Each channel's requantisation
+//! which vectorise (`pmaddwd` on x86_64), or, on an x86_64 CPU with AVX2,
+//! through [`crate::mlp_x86`] (the same sums, one weight load for every
+//! row of a batch: the planner's lockstep rollouts). Each channel's requantisation
 //! multiplies by `m_o = round(s_o * 2^24)` (i64 product, shift 24) and adds
 //! the bias in Q12; tanh is a 257-entry table over [-4, 4) with linear
 //! interpolation (error below 1e-4).
