@@ -38,9 +38,10 @@ pub fn avx2() -> bool {
 /// CPU has AVX2; `false` (and no call) without it. One call a layer, not
 /// one a channel: the rows are walked two weight rows at a time, each
 /// activation load serving both and each weight load every input of a
-/// pair. The caller guarantees every activation within [-1, 1]
-/// (`|x| <= 4096`), no weight at -32768 (see the module's note on
-/// exactness), and `xs` rows of at least `n_in`.
+/// pair. Too few weights or an activation row shorter than `n_in` also
+/// answer `false`. For the sums to be exact the caller guarantees every
+/// activation within [-1, 1] (`|x| <= 4096`) and no weight at -32768 (see
+/// the module's note on exactness).
 #[inline]
 pub fn layer_sums<F: FnMut(usize, usize, i64)>(
     w: &[u8],
@@ -49,7 +50,10 @@ pub fn layer_sums<F: FnMut(usize, usize, i64)>(
     xs: &[&[i16]],
     f: F,
 ) -> bool {
-    if !avx2() || w.len() < 2 * n_in * n_out || xs.iter().any(|x| x.len() < n_in) {
+    if !avx2()
+        || w.len() < n_in.saturating_mul(n_out).saturating_mul(2)
+        || xs.iter().any(|x| x.len() < n_in)
+    {
         return false;
     }
     // SAFETY: AVX2 is present (checked above), and every weight row and
