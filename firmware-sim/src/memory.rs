@@ -55,7 +55,7 @@ pub const STACK_RESERVE: usize = 28 * 1024;
 pub const STACK_RESERVE_QUADROTOR: usize = 42 * 1024;
 
 /// The forward pass the firmware checks at boot (normalised Q12 inputs)
-/// on the flashed `models/dubins-chip-fixed.s3f`...
+/// on the flashed `models/dubins-plan-fixed.s3f`...
 pub const BOOT_CHECK_INPUT: [i16; 6] = [4096, -2048, 1000, 3000, -4000, 123];
 /// ...and its outputs (Q12), from the portable kernel on the host: the chip
 /// runs the DSP kernel and must agree bit for bit.
@@ -270,7 +270,7 @@ mod tests {
     fn the_boot_check_is_the_portable_kernels_forward_pass() {
         #[repr(C, align(4))]
         struct Flash<T: ?Sized>(T);
-        static BLOB: &Flash<[u8]> = &Flash(*include_bytes!("../../models/dubins-chip-fixed.s3f"));
+        static BLOB: &Flash<[u8]> = &Flash(*include_bytes!("../../models/dubins-plan-fixed.s3f"));
         let m = s3f_core::policy::load_model::<Dubins, 4, 2>(&BLOB.0).unwrap();
         assert!(m.mlp.is_none(), "the firmware's blob is fixed-point only");
         let mut y = [0i16; 2];

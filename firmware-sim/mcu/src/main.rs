@@ -69,11 +69,11 @@ mod robot {
     /// States and controls.
     pub const NX: usize = 4;
     pub const NU: usize = 2;
-    /// The chip's model, stripped to fixed point (`s3f strip`), in flash:
-    /// the 2 x 32 student `dubins-chip.s3f` (its card), about half the
-    /// instructions per steer call of the 2 x 64 one the host plans with.
+    /// The planning model's stripped fixed-point twin (`s3f strip`), in
+    /// flash: the 2 x 32 student the host plans with (`dubins-plan.s3f`),
+    /// about half the instructions per steer call of the 2 x 64 before it.
     pub static BLOB: &super::Aligned<[u8]> =
-        &super::Aligned(*include_bytes!("../../../models/dubins-chip-fixed.s3f"));
+        &super::Aligned(*include_bytes!("../../../models/dubins-plan-fixed.s3f"));
     /// Planner iterations spent improving after the first solution.
     pub const REFINE_STEPS: u32 = 100;
     /// The forward pass checked at boot against the host's.
