@@ -20,6 +20,7 @@ use crate::stop::{at_rest, SafeStop};
 use crate::track::{apply_gain, hold_gain, linearise, nominal_step};
 use crate::trajectory::{GainWork, Point};
 use s3f_core::collision::{propagate_checked, state_valid};
+use s3f_core::map::MapRef;
 use s3f_core::planner::{Problem, Step};
 use s3f_core::robot::DimKind;
 use s3f_core::space::distance;
@@ -233,6 +234,61 @@ where
             advance(c, plan, &self.problem);
             Some(c.x)
         })
+    }
+
+    /// Whether a robot at trajectory step `at` that keeps to the plan for
+    /// `delay` more steps (the ticks until the loop can react to a map
+    /// update: the task's stop search, then the tick that takes its
+    /// answer) and then brakes along it with its brake law comes to rest
+    /// within `max_stop_ticks` steps clear of `map`'s new cells, by the
+    /// model: every state's footprint grown by the loop's margin clear of
+    /// the cells `map` adds to the task's map, and the robot's own
+    /// footprint clear of all of `map`. Why: no firmware stops short of
+    /// an obstacle that appears inside its stopping distance, so a fair
+    /// scenario puts one only where this holds.
+    pub fn stop_clear<const S: usize>(
+        &self,
+        link: &Shared<Link<'a, D, NX, NU, S>>,
+        at: usize,
+        delay: u32,
+        map: &MapRef<'_>,
+    ) -> bool {
+        let p = &self.problem;
+        let s = &self.settings;
+        let (Some(plan), Some(mut c)) = (self.plan(), self.cursor_at(link, at)) else {
+            return false;
+        };
+        let grown = p.robot.inflated(s.margin);
+        let clear = |y: &[Real; NX]| {
+            state_valid(&p.robot, map, y)
+                && (state_valid(&grown, map, y) || !state_valid(&grown, &p.map, y))
+        };
+        if !clear(&c.x) {
+            return false;
+        }
+        for _ in 0..delay {
+            if c.leg >= plan.legs.len() {
+                break;
+            }
+            advance(&mut c, plan, p);
+            if !clear(&c.x) {
+                return false;
+            }
+        }
+        let hold = p.robot.hold_control();
+        let mut last = plan.legs.get(c.leg).map_or(hold, |l| l.u);
+        let (mut y, mut nearest) = (c.x, Some(c));
+        for _ in 0..s.max_stop_ticks {
+            if at_rest::<D, NX, NU>(&y, s.rest_speed, s.rest_rate) {
+                return true;
+            }
+            last = brake_along(p, Some(plan), &mut nearest, &y, &last);
+            y = nominal_step(&p.robot, &p.prop, &y, &last);
+            if !clear(&y) {
+                return false;
+            }
+        }
+        false
     }
 
     /// [`PlannerTask::step`] without planning: answer the latest request,

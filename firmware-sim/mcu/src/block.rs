@@ -2,20 +2,19 @@
 //! perception would report it through a map update.
 //!
 //! Where: the first point of the plan ahead at least `RANGE` from the
-//! robot (and beyond its braking distance at 1 m/s^2 with a metre to
-//! spare) and a metre from the goal; a disc of 0.35 m of cells there,
+//! robot and a metre from the goal; a disc of 0.35 m of cells there,
 //! sparing the cells within a metre of the robot and 0.6 m of the goal,
 //! and only if the robot's cell still reaches the goal's through free
 //! cells (with a cell of margin where there was one before): the host's
-//! mission tests' rule, and one more condition: the disc's nearest cell,
-//! not only its centre, must lie beyond the braking distance with a metre
-//! to spare (`min_gap`). Why: the cells within 0.35 m of the centre reach
-//! up to 0.8 m toward the robot (a cell is a third of a metre), so a disc
-//! placed by its centre alone could leave a car at 2 m/s no room to stop
-//! (measured on 2026-12-22: the car's 2 x 64 student, at 1.99 m/s when the
-//! obstacle appeared 3.07 m ahead, braked at once, 2.08 m to rest against
-//! the model's 1.93 m under the plant's 2 % actuator error and process
-//! noise, and touched it, fault 0x40).
+//! mission tests' rule, and one more condition: the robot must be able to
+//! stop short of it (`fair`, checked by the caller on the map with the
+//! disc: the firmware's reaction delay, then its brake law, by the model).
+//! Why: a real robot cannot avoid an obstacle that appears inside its
+//! stopping distance, and a mission that passes or fails by where the
+//! planner's work lands between ticks proves nothing (measured on
+//! 2026-12-22: with a placement by the disc's centre or its nearest cell
+//! beyond a braking distance, the car and the quadrotor touched it, fault
+//! 0x40, in some builds and not in others).
 
 use s3f_core::map::{cells_connected, MapRef, FULL};
 use s3f_core::Real;
@@ -26,15 +25,16 @@ pub const CELLS: usize = 900;
 /// Metres ahead the obstacle appears at least.
 pub const RANGE: Real = 2.0;
 
-/// Put the disc at `at` into `cells` (a copy of `map`'s), unless one of
-/// its cells lies within `min_gap` of `robot`; whether it was put.
+/// Put the disc at `at` into `cells` (a copy of `map`'s), if the robot's
+/// cell still reaches the goal's and `fair` accepts the map with it;
+/// whether it was put.
 pub fn block(
     map: &MapRef<'_>,
     cells: &mut [u8; CELLS],
     at: (Real, Real),
     robot: (Real, Real),
     goal: (Real, Real),
-    min_gap: Real,
+    fair: impl FnOnce(&MapRef<'_>) -> bool,
 ) -> bool {
     let near = |c: usize, r: usize, p: (Real, Real), d: Real| {
         let (x0, y0, x1, y1) = map.cell_rect(c, r);
@@ -48,9 +48,6 @@ pub fn block(
     for r in 0..w {
         for c in 0..w {
             if near(c, r, at, 0.35) && !near(c, r, robot, 1.0) && !near(c, r, goal, 0.6) {
-                if near(c, r, robot, min_gap) {
-                    return false;
-                }
                 trial[r * w + c] = FULL;
                 put += 1;
             }
@@ -67,7 +64,7 @@ pub fn block(
     let Ok(t) = MapRef::new(w, &trial) else {
         return false;
     };
-    if put == 0 || !connected(&t, inflate) {
+    if put == 0 || !connected(&t, inflate) || !fair(&t) {
         return false;
     }
     *cells = trial;

@@ -40,7 +40,6 @@ use firmware_sim::link::{self as shared, Link, Shared};
 use firmware_sim::memory::{self, Onboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::{Lent, Rebuild};
-use firmware_sim::stop::speed;
 use firmware_sim::trajectory::{GainWork, CHIP_HORIZON};
 use firmware_sim::{Cause, Clock, Control, FirmwareSettings, Phase, PlannerTask};
 use s3f_core::integrate::Propagator;
@@ -50,7 +49,6 @@ use s3f_core::planner::{Planner, Problem, RrtStarSettings};
 use s3f_core::robot::Dynamics;
 use s3f_core::space::GoalRegion;
 use s3f_core::steer::SteerSettings;
-use s3f_core::verify::{Path, MAX_LEGS};
 use s3f_core::Real;
 use static_cell::{ConstStaticCell, StaticCell};
 
@@ -92,9 +90,6 @@ mod robot {
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
         base
     }
-    /// The obstacle's nearest cell, not only its centre, lies beyond the
-    /// braking distance (a fast plan leaves no room to stop otherwise).
-    pub const GAP_TO_NEAREST_CELL: bool = true;
 }
 
 /// The robot flashed: its dynamics and model blob.
@@ -123,9 +118,6 @@ mod robot {
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
         base
     }
-    /// The obstacle's nearest cell, not only its centre, lies beyond the
-    /// braking distance (a fast plan leaves no room to stop otherwise).
-    pub const GAP_TO_NEAREST_CELL: bool = true;
 }
 
 /// The robot flashed: its dynamics and model blob.
@@ -166,20 +158,33 @@ mod robot {
             ..base
         }
     }
-    /// The obstacle's nearest cell is not held to the braking distance:
-    /// the quadrotor stops at a slow point of its plan where it can, and
-    /// on grid 97's crossing the ground robots' rule left the obstacle no
-    /// place on any plan (fault 0x44, 2026-12-22); its disc is placed by
-    /// its centre, beyond the braking distance.
-    pub const GAP_TO_NEAREST_CELL: bool = false;
 }
 
 use robot::{Endpoint, Robot, BLOB, NU, NX, REFINE_STEPS};
 
-/// The onboard plant's noise seed, every robot's (the quadrotor arrives
-/// with it when its obstacle is placed by its centre 20 ticks into a plan;
-/// docs/firmware.md has the seeds and placements tried).
-const NOISE_SEED: u64 = 1;
+/// The onboard plant's noise seed, every robot's: 1, or the build's
+/// `S3F_NOISE_SEED` (read at compile time, for sweeping the missions'
+/// timings; CI builds the default).
+const NOISE_SEED: u64 = build_number(option_env!("S3F_NOISE_SEED"), 1);
+
+/// A decimal number given at build time, or `default` without one (or
+/// with one that is not a number: the build then refuses, below).
+const fn build_number(v: Option<&str>, default: u64) -> u64 {
+    let Some(v) = v else {
+        return default;
+    };
+    let b = v.as_bytes();
+    let (mut i, mut n) = (0, 0u64);
+    if b.is_empty() {
+        panic!("a build-time number is empty");
+    }
+    while i < b.len() {
+        assert!(b[i].is_ascii_digit(), "a build-time number is not decimal");
+        n = n * 10 + (b[i] - b'0') as u64;
+        i += 1;
+    }
+    n
+}
 
 /// Ticks the robot may wait for a first solution: 20 minutes of a 64 MHz
 /// chip, at 0.5 s (the car) to 1.2 s (the trailer) per planner iteration.
@@ -199,13 +204,23 @@ const PERIOD_US: u64 = 50_000;
 /// car and the trailer, 3.2 s for the quadrotor).
 const STEPS: usize = robot::TRAJECTORY_STEPS;
 
-/// Ticks into a plan's execution after which the obstacle appears.
+/// Ticks into a plan's execution after which the obstacle appears: 40 for
+/// the car and the trailer, 20 for the quadrotor (its first plan strays
+/// past the tolerance about 30 ticks in, and the plan after that can be
+/// too short for the obstacle), or the build's `S3F_BLOCK_AFTER`.
 #[cfg(not(feature = "quadrotor"))]
-const BLOCK_AFTER: u32 = 40;
-/// The quadrotor's: its first plan strays past the tolerance about 30
-/// ticks in, and the plan after that can be too short for the obstacle.
+const BLOCK_AFTER: u32 = build_number(option_env!("S3F_BLOCK_AFTER"), 40) as u32;
 #[cfg(feature = "quadrotor")]
-const BLOCK_AFTER: u32 = 20;
+const BLOCK_AFTER: u32 = build_number(option_env!("S3F_BLOCK_AFTER"), 20) as u32;
+
+/// Control ticks from the obstacle's appearance until the loop can first
+/// act on it, at most: the planner task's stop search for the map update
+/// (the car's about 0.1 M instructions, the trailer's 0.8 M, the
+/// quadrotor's 1 to 26 M, with about 3 M of a 64 MHz chip's 50 ms tick
+/// left to the task: up to nine ticks) and the tick that takes its
+/// answer. Every robot's obstacle is placed where braking after this
+/// delay stops clear of it.
+const REACTION_TICKS: u32 = 10;
 
 /// Plan steps ahead searched for the obstacle's place.
 const BLOCK_AHEAD: usize = 300;
@@ -521,6 +536,12 @@ fn run() -> Result<(), Fault> {
         push: 0.0,
     };
     let plant = SimPlant::new(robot, prop, map, problem.start, noise).map_err(Fault::Problem)?;
+    hprintln!(
+        "world: plant noise seed {}; an obstacle {} ticks or more into a plan, where braking {} ticks later stops clear of it",
+        NOISE_SEED,
+        BLOCK_AFTER,
+        REACTION_TICKS
+    );
     critical_section::with(|cs| {
         TICK.borrow_ref_mut(cs).replace(Tick {
             control,
@@ -551,6 +572,7 @@ fn run() -> Result<(), Fault> {
     let (mut planning_iterations, mut expanded, mut answers) = (0u64, 0u64, 0u64);
     let (mut plans, mut last_replan) = (0, None);
     let mut blocked: Option<MapRef<'static>> = None;
+    let mut blocked_at = None;
     let mut tried_at = 0;
     let mut cells = Some(BLOCKED.init(barn::CELLS));
     // Steer calls of the planners built so far, and of the current one.
@@ -562,8 +584,15 @@ fn run() -> Result<(), Fault> {
         }
         if s.replan != last_replan {
             last_replan = s.replan;
-            if let Some((tick, cause)) = s.replan {
-                hprintln!("loop: tick {}: replan ({:?})", tick, cause);
+            match (s.replan, blocked_at) {
+                (Some((tick, Cause::MapChanged)), Some(t0)) => hprintln!(
+                    "loop: tick {}: replan (MapChanged), {} ticks after the obstacle (its placement allowed {})",
+                    tick,
+                    tick.saturating_sub(t0),
+                    REACTION_TICKS
+                ),
+                (Some((tick, cause)), _) => hprintln!("loop: tick {}: replan ({:?})", tick, cause),
+                _ => {}
             }
         }
         if s.plans != plans && s.phase == Phase::Executing {
@@ -589,7 +618,26 @@ fn run() -> Result<(), Fault> {
         {
             tried_at = s.ticks;
             if let Some(c) = cells.take() {
-                if place_obstacle(map, c, &problem, task.plan()) {
+                // The search for a place takes ticks (a simulated stop a
+                // candidate) while the robot moves on: the place found is
+                // checked again from where the robot is on the plan now,
+                // and the map posted at once after that check.
+                let now = seen().ticks;
+                let fair = place_obstacle(map, c, &problem, &task)
+                    && MapRef::new(barn::WIDTH, c).is_ok_and(|m| {
+                        let at = critical_section::with(|cs| {
+                            TICK.borrow_ref(cs)
+                                .as_ref()
+                                .and_then(|t| t.control.cursor())
+                        });
+                        at.is_some_and(|at| task.stop_clear(&LINK, at, REACTION_TICKS, &m))
+                    });
+                if !fair {
+                    *c = barn::CELLS;
+                    cells = Some(c);
+                } else {
+                    let searched = seen().ticks.saturating_sub(now);
+                    let posted_at = seen().ticks;
                     let c: &'static [u8; block::CELLS] = c;
                     let m = MapRef::new(barn::WIDTH, c).map_err(Fault::Problem)?;
                     critical_section::with(|cs| {
@@ -599,13 +647,14 @@ fn run() -> Result<(), Fault> {
                         }
                     });
                     blocked = Some(m);
+                    blocked_at = Some(posted_at);
                     hprintln!(
-                        "world: tick {}: an obstacle appears on the plan ahead ({} obstacle cells); map update posted",
-                        s.ticks,
-                        m.obstacle_count()
+                        "world: tick {}: an obstacle appears on the plan ahead ({} obstacle cells; its place searched from tick {}, {} ticks); map update posted",
+                        posted_at,
+                        m.obstacle_count(),
+                        now,
+                        searched
                     );
-                } else {
-                    cells = Some(c);
                 }
             }
         }
@@ -746,17 +795,25 @@ fn run() -> Result<(), Fault> {
     Ok(())
 }
 
-/// The obstacle on `plan` ahead of the robot now (see [`block`]), put
-/// into `cells`; whether the plan ahead had a place for it. The places
-/// tried are the plan's leg ends within [`BLOCK_AHEAD`] steps (a leg of
-/// S3F's is one control step: the trajectory's states, however far its
-/// ring reaches), beyond the robot's braking distance at 1 m/s^2.
-fn place_obstacle(
+/// The obstacle on the task's plan ahead of the robot now (see
+/// [`block`]), put into `cells`; whether the plan ahead had a fair place
+/// for it. The places tried are the plan's leg ends within
+/// [`BLOCK_AHEAD`] steps (a leg of S3F's is one control step: the
+/// trajectory's states, however far its ring reaches), at least
+/// [`block::RANGE`] from the robot and a metre from the goal, nearest
+/// first; one is taken only if the robot, keeping to the plan for
+/// [`REACTION_TICKS`] and then braking along it, comes to rest clear of
+/// the new cells by the model (`PlannerTask::stop_clear`). Without one,
+/// the loop tries again at the next tick.
+fn place_obstacle<P>(
     map: MapRef<'static>,
     cells: &mut [u8; block::CELLS],
     problem: &Problem<'static, Robot, NX, NU>,
-    plan: Option<&Path<NX, NU, MAX_LEGS>>,
-) -> bool {
+    task: &PlannerTask<'static, P, Robot, NX, NU>,
+) -> bool
+where
+    P: firmware_sim::replan::Replan<'static, Robot, NX, NU>,
+{
     let Some((x, at)) = critical_section::with(|cs| {
         let t = TICK.borrow_ref(cs);
         let t = t.as_ref()?;
@@ -765,24 +822,17 @@ fn place_obstacle(
         return false;
     };
     let leg = shared::with(&LINK, |l| l.trajectory.state_at(at).map(|p| p.leg as usize));
-    let (Some(plan), Some(leg)) = (plan, leg) else {
+    let (Some(plan), Some(leg)) = (task.plan(), leg) else {
         return false;
     };
     let goal = problem.goal.state;
-    let speed = speed::<Robot, NX, NU>(&x);
-    // The braking distance at 1 m/s^2, a metre to spare.
-    let braking = 1.0 + speed * speed / 2.0;
-    let reach = block::RANGE.max(braking);
-    // How far the disc's nearest cell must be from the robot.
-    let stop = if robot::GAP_TO_NEAREST_CELL {
-        braking
-    } else {
-        0.0
-    };
     let far = |a: (Real, Real), b: (Real, Real), d: Real| {
         (a.0 - b.0) * (a.0 - b.0) + (a.1 - b.1) * (a.1 - b.1) >= d * d
     };
     let (xy, goal) = ((x[0], x[1]), (goal[0], goal[1]));
+    // A stop that is clear with the obstacle's cells: from the step the
+    // tick aims at now, REACTION_TICKS along the plan, then the brake.
+    let fair = |m: &MapRef<'_>| task.stop_clear(&LINK, at, REACTION_TICKS, m);
     let mut ahead = 0;
     for l in plan.legs.iter().skip(leg) {
         ahead += l.steps as usize;
@@ -790,7 +840,10 @@ fn place_obstacle(
             break;
         }
         let p = (l.end[0], l.end[1]);
-        if far(p, xy, reach) && far(p, goal, 1.0) && block::block(&map, cells, p, xy, goal, stop) {
+        if far(p, xy, block::RANGE)
+            && far(p, goal, 1.0)
+            && block::block(&map, cells, p, xy, goal, fair)
+        {
             return true;
         }
     }
