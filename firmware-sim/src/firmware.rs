@@ -398,6 +398,16 @@ where
             .flat_map(move |i| self.task.nominal_after(&self.link, i))
     }
 
+    /// Whether the robot, keeping to the plan for `delay` steps from the
+    /// tracker's step and then braking along it, stops clear of `map`'s
+    /// new cells by the model ([`PlannerTask::stop_clear`]; `false`
+    /// unless executing): where a fair scenario may put an obstacle.
+    pub fn stop_clear(&self, delay: u32, map: &MapRef<'_>) -> bool {
+        self.control
+            .cursor()
+            .is_some_and(|at| self.task.stop_clear(&self.link, at, delay, map))
+    }
+
     /// A map update between two ticks ([`Control::post_map`]).
     pub fn post_map(&mut self, map: MapRef<'a>) {
         self.control.post_map(map, &self.link);

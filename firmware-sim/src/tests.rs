@@ -299,3 +299,49 @@ fn faults_end_the_mission() {
     )
     .is_err());
 }
+
+#[test]
+fn an_obstacle_inside_the_stopping_distance_leaves_no_clear_stop() {
+    let g = Grid::<900>::new(30).unwrap();
+    let pr = problem(&g, [-2.0, -1.0, 0.0, 0.0], [2.0, 1.0, 0.0, 0.0]);
+    let rebuild = Rebuild::new(|p, n| sst::<8000>(p, 1 + n));
+    let settings = FirmwareSettings {
+        iterations_per_step: 50,
+        restart_steps: 200,
+        ..FirmwareSettings::default()
+    };
+    let mut fw = Firmware::new(pr, rebuild, settings).unwrap();
+    let mut plant = SimPlant::new(
+        pr.robot,
+        pr.prop,
+        g.view(),
+        pr.start,
+        Disturbance::default(),
+    )
+    .unwrap();
+    let clock = MockClock::new(1000);
+    let mut executing = 0;
+    for _ in 0..5000 {
+        if fw.tick(&mut plant, &clock).phase == Phase::Executing {
+            executing += 1;
+        }
+        if executing == 20 || fw.done() {
+            break;
+        }
+    }
+    assert_eq!(fw.phase(), Phase::Executing, "{:?}", fw.stats());
+    // The map with one cell full at `p`.
+    let with_cell = |p: [f32; 4]| {
+        let mut m = Grid::<900>::from_cells(30, g.cells()).unwrap();
+        let (c, r) = g.view().cell_of(p[0], p[1]);
+        m.set(c as usize, r as usize, FULL).unwrap();
+        m
+    };
+    // A cell on the plan three steps ahead: the robot cannot stop short.
+    let near = with_cell(fw.nominal_ahead(3).unwrap());
+    assert!(!fw.stop_clear(0, &near.view()));
+    // A corner cell far from every state of the plan and its stop.
+    let far = with_cell([-4.8, 4.8, 0.0, 0.0]);
+    assert!(fw.stop_clear(0, &far.view()));
+    assert!(fw.stop_clear(10, &far.view()));
+}
