@@ -21,7 +21,10 @@
 //!   Tracking error beyond `tolerance` or into the margin, or a map update
 //!   that blocks what is left of the plan, asks the task where to stop; the
 //!   robot keeps to the plan meanwhile, and until the point the task
-//!   names. A missed goal brakes at once.
+//!   names (at once when the task finds no stop clear by the model). A
+//!   missed goal brakes at once, and so does a step the tracker aims at
+//!   that the map blocks (the robot's own footprint), whatever the task
+//!   has answered so far.
 //! - [`Phase::Stopping`]: the tracker to rest at that slow point, or the
 //!   robot's brake ([`SafeStop`], along the plan), until at rest; then the
 //!   task plans from there: back to Planning.
@@ -480,6 +483,20 @@ where
         if !finished {
             r.tracking_error = err;
             self.stats.max_tracking_error = self.stats.max_tracking_error.max(err);
+        }
+        if !finished && !state_valid(&p.robot, &p.map, &point.x) {
+            // The step the tracker aims at runs into the map (an update
+            // whose stop search has not answered yet, or a stop named too
+            // late): brake now along the plan, never drive on into it.
+            let cause = match (self.pending, self.awaiting) {
+                (Some(_), _) | (_, Some(Awaiting { counted: true, .. })) => None,
+                (_, Some(a)) => Some(a.cause),
+                (None, None) => Some(Cause::MapChanged),
+            };
+            if cause.is_some_and(|c| !self.count(c, r)) {
+                return None;
+            }
+            return Some(self.begin_stop(x, Stop::Brake, &l.trajectory));
         }
         if finished && p.goal.contains::<D, NU>(x) {
             // Judged on the measurement; what the robot does next is the

@@ -242,8 +242,8 @@ where
     /// answer) and then brakes along it with its brake law comes to rest
     /// within `max_stop_ticks` steps clear of `map`'s new cells, by the
     /// model: every state's footprint grown by the loop's margin clear of
-    /// the cells `map` adds to the task's map, and the robot's own
-    /// footprint clear of all of `map`. Why: no firmware stops short of
+    /// `map`, or already touching the task's map (the old cells). Why: no
+    /// firmware stops short of
     /// an obstacle that appears inside its stopping distance, so a fair
     /// scenario puts one only where this holds.
     pub fn stop_clear<const S: usize>(
@@ -259,10 +259,10 @@ where
             return false;
         };
         let grown = p.robot.inflated(s.margin);
-        let clear = |y: &[Real; NX]| {
-            state_valid(&p.robot, map, y)
-                && (state_valid(&grown, map, y) || !state_valid(&grown, &p.map, y))
-        };
+        // Clear of the new cells: the grown footprint clear of `map`, or
+        // touching the task's map already (a stop that grazes the margin
+        // of the old obstacles is the loop's business, not the scenario's).
+        let clear = |y: &[Real; NX]| state_valid(&grown, map, y) || !state_valid(&grown, &p.map, y);
         if !clear(&c.x) {
             return false;
         }
