@@ -405,7 +405,7 @@ where
     pub fn stop_clear(&self, delay: u32, map: &MapRef<'_>) -> bool {
         self.control
             .cursor()
-            .is_some_and(|at| self.task.stop_clear(&self.link, at, delay, map))
+            .is_some_and(|at| self.task.stop_clear(&self.link, at, delay, map, |_| true))
     }
 
     /// A map update between two ticks ([`Control::post_map`]).

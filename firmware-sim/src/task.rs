@@ -245,13 +245,15 @@ where
     /// `map`, or already touching the task's map (the old cells). Why: no
     /// firmware stops short of
     /// an obstacle that appears inside its stopping distance, so a fair
-    /// scenario puts one only where this holds.
+    /// scenario puts one only where this holds. States for which `near` is
+    /// false are taken as clear of the new cells without a check.
     pub fn stop_clear<const S: usize>(
         &self,
         link: &Shared<Link<'a, D, NX, NU, S>>,
         at: usize,
         delay: u32,
         map: &MapRef<'_>,
+        near: impl Fn(&[Real; NX]) -> bool,
     ) -> bool {
         let p = &self.problem;
         let s = &self.settings;
@@ -262,7 +264,11 @@ where
         // Clear of the new cells: the grown footprint clear of `map`, or
         // touching the task's map already (a stop that grazes the margin
         // of the old obstacles is the loop's business, not the scenario's).
-        let clear = |y: &[Real; NX]| state_valid(&grown, map, y) || !state_valid(&grown, &p.map, y);
+        // `near` says whether a state can touch them at all (the footprint
+        // checks are most of the cost: the caller knows where they are).
+        let clear = |y: &[Real; NX]| {
+            !near(y) || state_valid(&grown, map, y) || !state_valid(&grown, &p.map, y)
+        };
         if !clear(&c.x) {
             return false;
         }

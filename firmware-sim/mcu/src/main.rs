@@ -573,6 +573,7 @@ fn run() -> Result<(), Fault> {
     let (mut plans, mut last_replan) = (0, None);
     let mut blocked: Option<MapRef<'static>> = None;
     let mut blocked_at = None;
+    let mut misses = 0;
     let mut tried_at = 0;
     let mut cells = Some(BLOCKED.init(barn::CELLS));
     // Steer calls of the planners built so far, and of the current one.
@@ -623,18 +624,33 @@ fn run() -> Result<(), Fault> {
                 // checked again from where the robot is on the plan now,
                 // and the map posted at once after that check.
                 let now = seen().ticks;
-                let fair = place_obstacle(map, c, &problem, &task)
+                let placed = place_obstacle(map, c, &problem, &task);
+                let fair = placed.is_ok()
                     && MapRef::new(barn::WIDTH, c).is_ok_and(|m| {
                         let at = critical_section::with(|cs| {
                             TICK.borrow_ref(cs)
                                 .as_ref()
                                 .and_then(|t| t.control.cursor())
                         });
-                        at.is_some_and(|at| task.stop_clear(&LINK, at, REACTION_TICKS, &m))
+                        at.is_some_and(|at| {
+                            task.stop_clear(&LINK, at, REACTION_TICKS, &m, near_disc(placed))
+                        })
                     });
                 if !fair {
                     *c = barn::CELLS;
                     cells = Some(c);
+                    if misses < 5 {
+                        misses += 1;
+                        let t = placed.err().unwrap_or_default();
+                        hprintln!(
+                            "world: tick {}: no fair place for the obstacle yet ({} places tried, {} without a clear stop{}; {} ticks)",
+                            now,
+                            t.places,
+                            t.unfair,
+                            if placed.is_ok() { ", refused when checked again" } else { "" },
+                            seen().ticks.saturating_sub(now)
+                        );
+                    }
                 } else {
                     let searched = seen().ticks.saturating_sub(now);
                     let posted_at = seen().ticks;
@@ -810,29 +826,30 @@ fn place_obstacle<P>(
     cells: &mut [u8; block::CELLS],
     problem: &Problem<'static, Robot, NX, NU>,
     task: &PlannerTask<'static, P, Robot, NX, NU>,
-) -> bool
+) -> Result<(Real, Real), Tried>
 where
     P: firmware_sim::replan::Replan<'static, Robot, NX, NU>,
 {
+    let mut tried = Tried::default();
     let Some((x, at)) = critical_section::with(|cs| {
         let t = TICK.borrow_ref(cs);
         let t = t.as_ref()?;
         Some((t.plant.state(), t.control.cursor()?))
     }) else {
-        return false;
+        return Err(tried);
     };
     let leg = shared::with(&LINK, |l| l.trajectory.state_at(at).map(|p| p.leg as usize));
     let (Some(plan), Some(leg)) = (task.plan(), leg) else {
-        return false;
+        return Err(tried);
     };
     let goal = problem.goal.state;
     let far = |a: (Real, Real), b: (Real, Real), d: Real| {
         (a.0 - b.0) * (a.0 - b.0) + (a.1 - b.1) * (a.1 - b.1) >= d * d
     };
     let (xy, goal) = ((x[0], x[1]), (goal[0], goal[1]));
+    let near = |p| near_disc::<()>(Ok(p));
     // A stop that is clear with the obstacle's cells: from the step the
     // tick aims at now, REACTION_TICKS along the plan, then the brake.
-    let fair = |m: &MapRef<'_>| task.stop_clear(&LINK, at, REACTION_TICKS, m);
     let mut ahead = 0;
     for l in plan.legs.iter().skip(leg) {
         ahead += l.steps as usize;
@@ -840,14 +857,44 @@ where
             break;
         }
         let p = (l.end[0], l.end[1]);
-        if far(p, xy, block::RANGE)
-            && far(p, goal, 1.0)
-            && block::block(&map, cells, p, xy, goal, fair)
-        {
-            return true;
+        if !(far(p, xy, block::RANGE) && far(p, goal, 1.0)) {
+            continue;
         }
+        tried.places += 1;
+        let mut judged = false;
+        let fair = |m: &MapRef<'_>| {
+            judged = true;
+            task.stop_clear(&LINK, at, REACTION_TICKS, m, near(p))
+        };
+        if block::block(&map, cells, p, xy, goal, fair) {
+            return Ok(p);
+        }
+        tried.unfair += judged as u32;
     }
-    false
+    Err(tried)
+}
+
+/// Metres from the disc's centre within which a state's footprint can
+/// touch its cells: its 0.35 m, a cell's half diagonal (0.24 m), and a
+/// metre for the footprint and the margin (every robot's is under 0.5 m).
+const NEAR: Real = 1.6;
+
+/// Whether a state lies within [`NEAR`] of the disc at `at` (every state
+/// does without one).
+fn near_disc<E>(at: Result<(Real, Real), E>) -> impl Fn(&[Real; NX]) -> bool {
+    let at = at.ok();
+    move |y| {
+        at.is_none_or(|p| (y[0] - p.0) * (y[0] - p.0) + (y[1] - p.1) * (y[1] - p.1) < NEAR * NEAR)
+    }
+}
+
+/// What a search for the obstacle's place tried: places far enough from
+/// the robot and the goal, and how many of them the stop check refused
+/// (the others cut the goal off).
+#[derive(Clone, Copy, Default)]
+struct Tried {
+    places: u32,
+    unfair: u32,
 }
 
 /// The DSP kernel against the portable one on the chip, for the blob's
