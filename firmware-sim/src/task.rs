@@ -257,7 +257,11 @@ where
     ) -> bool {
         let p = &self.problem;
         let s = &self.settings;
-        let (Some(plan), Some(mut c)) = (self.plan(), self.cursor_at(link, at)) else {
+        // The trajectory's steps as written (no propagation: on the chip
+        // a quadrotor's RK4 step is 21 000 instructions), the plan past
+        // what the ring holds.
+        let step = |i: usize| link::with(link, |l| l.trajectory.state_at(i).map(|q| (q.x, q.u)));
+        let Some((mut y, mut along)) = step(at) else {
             return false;
         };
         let grown = p.robot.inflated(s.margin);
@@ -269,27 +273,38 @@ where
         let clear = |y: &[Real; NX]| {
             !near(y) || state_valid(&grown, map, y) || !state_valid(&grown, &p.map, y)
         };
-        if !clear(&c.x) {
+        if !clear(&y) {
             return false;
         }
+        let mut i = at;
         for _ in 0..delay {
-            if c.leg >= plan.legs.len() {
-                break;
-            }
-            advance(&mut c, plan, p);
-            if !clear(&c.x) {
+            (y, along) = match step(i + 1) {
+                Some(q) => q,
+                None => (nominal_step(&p.robot, &p.prop, &y, &along), along),
+            };
+            i += 1;
+            if !clear(&y) {
                 return false;
             }
         }
-        let hold = p.robot.hold_control();
-        let mut last = plan.legs.get(c.leg).map_or(hold, |l| l.u);
-        let (mut y, mut nearest) = (c.x, Some(c));
+        // The brake along the plan: the control of the written step
+        // nearest the robot, as the tick's brake takes it.
+        let mut near_step = step(i).map(|q| q.0);
         for _ in 0..s.max_stop_ticks {
             if at_rest::<D, NX, NU>(&y, s.rest_speed, s.rest_rate) {
                 return true;
             }
-            last = brake_along(p, Some(plan), &mut nearest, &y, &last);
-            y = nominal_step(&p.robot, &p.prop, &y, &last);
+            for _ in 0..MAX_SEARCH {
+                let (Some(a), Some(b)) = (near_step, step(i + 1)) else {
+                    break;
+                };
+                if gap::<D, NX, NU>(&b.0, &y) >= gap::<D, NX, NU>(&a, &y) {
+                    break;
+                }
+                (i, near_step, along) = (i + 1, Some(b.0), b.1);
+            }
+            let u = p.robot.brake(&y, &along, &p.prop);
+            y = nominal_step(&p.robot, &p.prop, &y, &u);
             if !clear(&y) {
                 return false;
             }

@@ -624,7 +624,9 @@ fn run() -> Result<(), Fault> {
                 // checked again from where the robot is on the plan now,
                 // and the map posted at once after that check.
                 let now = seen().ticks;
+                let t0 = measure::now();
                 let placed = place_obstacle(map, c, &problem, &task);
+                let t1 = measure::now();
                 let fair = placed.is_ok()
                     && MapRef::new(barn::WIDTH, c).is_ok_and(|m| {
                         let at = critical_section::with(|cs| {
@@ -636,6 +638,11 @@ fn run() -> Result<(), Fault> {
                             task.stop_clear(&LINK, at, REACTION_TICKS, &m, near_disc(placed))
                         })
                     });
+                let t2 = measure::now();
+                // Instructions (thousands) of the search and of the check
+                // again, the ticks' work among them.
+                let k = |a: u64, b: u64| (b - a) * ipt / 1000 / 1000;
+                let (search_k, check_k) = (k(t0, t1), k(t1, t2));
                 if !fair {
                     *c = barn::CELLS;
                     cells = Some(c);
@@ -643,12 +650,14 @@ fn run() -> Result<(), Fault> {
                         misses += 1;
                         let t = placed.err().unwrap_or_default();
                         hprintln!(
-                            "world: tick {}: no fair place for the obstacle yet ({} places tried, {} without a clear stop{}; {} ticks)",
+                            "world: tick {}: no fair place for the obstacle yet ({} places tried, {} without a clear stop{}; {} ticks, {} + {} thousand instructions)",
                             now,
                             t.places,
                             t.unfair,
                             if placed.is_ok() { ", refused when checked again" } else { "" },
-                            seen().ticks.saturating_sub(now)
+                            seen().ticks.saturating_sub(now),
+                            search_k,
+                            check_k
                         );
                     }
                 } else {
@@ -665,11 +674,13 @@ fn run() -> Result<(), Fault> {
                     blocked = Some(m);
                     blocked_at = Some(posted_at);
                     hprintln!(
-                        "world: tick {}: an obstacle appears on the plan ahead ({} obstacle cells; its place searched from tick {}, {} ticks); map update posted",
+                        "world: tick {}: an obstacle appears on the plan ahead ({} obstacle cells; its place searched from tick {}, {} ticks, {} + {} thousand instructions); map update posted",
                         posted_at,
                         m.obstacle_count(),
                         now,
-                        searched
+                        searched,
+                        search_k,
+                        check_k
                     );
                 }
             }
