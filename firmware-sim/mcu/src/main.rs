@@ -537,9 +537,10 @@ fn run() -> Result<(), Fault> {
     };
     let plant = SimPlant::new(robot, prop, map, problem.start, noise).map_err(Fault::Problem)?;
     hprintln!(
-        "world: plant noise seed {}; an obstacle {} ticks or more into a plan, where braking {} ticks later stops clear of it",
+        "world: plant noise seed {}; an obstacle {} ticks or more into a plan, where braking {} ticks later ({} when the search for its place ends) stops clear of it",
         NOISE_SEED,
         BLOCK_AFTER,
+        REACTION_TICKS + SEARCH_TICKS,
         REACTION_TICKS
     );
     critical_section::with(|cs| {
@@ -829,9 +830,10 @@ fn run() -> Result<(), Fault> {
 /// trajectory's states, however far its ring reaches), at least
 /// [`block::RANGE`] from the robot and a metre from the goal, nearest
 /// first; one is taken only if the robot, keeping to the plan for
-/// [`REACTION_TICKS`] and then braking along it, comes to rest clear of
-/// the new cells by the model (`PlannerTask::stop_clear`). Without one,
-/// the loop tries again at the next tick.
+/// [`REACTION_TICKS`] and [`SEARCH_TICKS`] and then braking along it,
+/// comes to rest clear of the new cells by the model
+/// (`PlannerTask::stop_clear`). Without one, the loop tries again at the
+/// next tick.
 fn place_obstacle<P>(
     map: MapRef<'static>,
     cells: &mut [u8; block::CELLS],
@@ -875,7 +877,7 @@ where
         let mut judged = false;
         let fair = |m: &MapRef<'_>| {
             judged = true;
-            task.stop_clear(&LINK, at, REACTION_TICKS, m, near(p))
+            task.stop_clear(&LINK, at, REACTION_TICKS + SEARCH_TICKS, m, near(p))
         };
         if block::block(&map, cells, p, xy, goal, fair) {
             return Ok(p);
@@ -884,6 +886,17 @@ where
     }
     Err(tried)
 }
+
+/// Ticks the search for the obstacle's place may take: its candidates
+/// are judged with the robot keeping to the plan this much longer, so
+/// that the place found is still fair when the search ends (checked again
+/// then with [`REACTION_TICKS`] alone: a search that took longer finds
+/// its place refused and searches again at the next tick). The
+/// quadrotor's searches on BARN grid 97 took 1 to 4 ticks (4 to 14 M
+/// instructions), the ground robots' up to 9; with 20 the quadrotor found
+/// no place on its first plan and the car's obstacle came near the goal
+/// (seed 2 ended `Unsafe` there at the plan's end, 2026-12-22).
+const SEARCH_TICKS: u32 = 5;
 
 /// Metres from the disc's centre within which a state's footprint can
 /// touch its cells: its 0.35 m, a cell's half diagonal (0.24 m), and a
