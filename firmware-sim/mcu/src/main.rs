@@ -86,9 +86,14 @@ mod robot {
     pub const TRAJECTORY_STEPS: usize = firmware_sim::trajectory::CHIP_STEPS;
     /// Its tree's nodes.
     pub const NODES: usize = firmware_sim::memory::NODES;
-    /// The loop's settings for this robot.
+    /// The loop's settings for this robot: a 0.2 m margin (with 0.1 m a
+    /// car at 2 m/s crosses it in a tick: plan 2 of seed 1 strayed into it
+    /// and touched the obstacle the next tick, 2026-12-22).
     pub fn loop_settings(base: firmware_sim::FirmwareSettings) -> firmware_sim::FirmwareSettings {
-        base
+        firmware_sim::FirmwareSettings {
+            margin: 0.2,
+            ..base
+        }
     }
 }
 
