@@ -582,8 +582,19 @@ where
                 let Some(g) = gains.next_gain(&robot, &track, total, lin) else {
                     break true;
                 };
-                link::with(link, |l| l.trajectory.set_gain(gained, g));
+                let ahead = link::with(link, |l| {
+                    l.trajectory.set_gain(gained, g);
+                    l.trajectory.half_gained()
+                });
                 r.expanded += 1;
+                // Once the plan is out and half the ring is ahead of the
+                // tick, one gain a step: the chip's thread mode then runs
+                // between gains (measured: the quadrotor's stayed in this
+                // loop 45 ticks into a plan, its obstacle searched for too
+                // late).
+                if replied && ahead {
+                    break false;
+                }
                 continue;
             }
             if !room {

@@ -123,6 +123,12 @@ impl<const NX: usize, const NU: usize, const S: usize> Trajectory<NX, NU, S> {
         S > 0 && self.written <= self.total && self.written < self.floor + S
     }
 
+    /// Whether the gains reach at least half the ring ahead of the tick's
+    /// floor (or the plan's end).
+    pub fn half_gained(&self) -> bool {
+        self.gained > self.total || self.gained >= self.floor + S / 2
+    }
+
     /// Steps whose state is written.
     pub fn written(&self) -> usize {
         self.written
