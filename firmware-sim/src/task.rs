@@ -20,6 +20,7 @@ use crate::stop::{at_rest, SafeStop};
 use crate::track::{apply_gain, hold_gain, linearise, nominal_step};
 use crate::trajectory::{GainWork, Point};
 use s3f_core::collision::{propagate_checked, state_valid};
+use s3f_core::map::MapRef;
 use s3f_core::planner::{Problem, Step};
 use s3f_core::robot::DimKind;
 use s3f_core::space::distance;
@@ -233,6 +234,82 @@ where
             advance(c, plan, &self.problem);
             Some(c.x)
         })
+    }
+
+    /// Whether a robot at trajectory step `at` that keeps to the plan for
+    /// `delay` more steps (the ticks until the loop can react to a map
+    /// update: the task's stop search, then the tick that takes its
+    /// answer) and then brakes along it with its brake law comes to rest
+    /// within `max_stop_ticks` steps clear of `map`'s new cells, by the
+    /// model: every state's footprint grown by the loop's margin clear of
+    /// `map`, or already touching the task's map (the old cells). Why: no
+    /// firmware stops short of
+    /// an obstacle that appears inside its stopping distance, so a fair
+    /// scenario puts one only where this holds. States for which `near` is
+    /// false are taken as clear of the new cells without a check.
+    pub fn stop_clear<const S: usize>(
+        &self,
+        link: &Shared<Link<'a, D, NX, NU, S>>,
+        at: usize,
+        delay: u32,
+        map: &MapRef<'_>,
+        near: impl Fn(&[Real; NX]) -> bool,
+    ) -> bool {
+        let p = &self.problem;
+        let s = &self.settings;
+        // The trajectory's steps as written (no propagation: on the chip
+        // a quadrotor's RK4 step is 21 000 instructions), the plan past
+        // what the ring holds.
+        let step = |i: usize| link::with(link, |l| l.trajectory.state_at(i).map(|q| (q.x, q.u)));
+        let Some((mut y, mut along)) = step(at) else {
+            return false;
+        };
+        let grown = p.robot.inflated(s.margin);
+        // Clear of the new cells: the grown footprint clear of `map`, or
+        // touching the task's map already (a stop that grazes the margin
+        // of the old obstacles is the loop's business, not the scenario's).
+        // `near` says whether a state can touch them at all (the footprint
+        // checks are most of the cost: the caller knows where they are).
+        let clear = |y: &[Real; NX]| {
+            !near(y) || state_valid(&grown, map, y) || !state_valid(&grown, &p.map, y)
+        };
+        if !clear(&y) {
+            return false;
+        }
+        let mut i = at;
+        for _ in 0..delay {
+            (y, along) = match step(i + 1) {
+                Some(q) => q,
+                None => (nominal_step(&p.robot, &p.prop, &y, &along), along),
+            };
+            i += 1;
+            if !clear(&y) {
+                return false;
+            }
+        }
+        // The brake along the plan: the control of the written step
+        // nearest the robot, as the tick's brake takes it.
+        let mut near_step = step(i).map(|q| q.0);
+        for _ in 0..s.max_stop_ticks {
+            if at_rest::<D, NX, NU>(&y, s.rest_speed, s.rest_rate) {
+                return true;
+            }
+            for _ in 0..MAX_SEARCH {
+                let (Some(a), Some(b)) = (near_step, step(i + 1)) else {
+                    break;
+                };
+                if gap::<D, NX, NU>(&b.0, &y) >= gap::<D, NX, NU>(&a, &y) {
+                    break;
+                }
+                (i, near_step, along) = (i + 1, Some(b.0), b.1);
+            }
+            let u = p.robot.brake(&y, &along, &p.prop);
+            y = nominal_step(&p.robot, &p.prop, &y, &u);
+            if !clear(&y) {
+                return false;
+            }
+        }
+        false
     }
 
     /// [`PlannerTask::step`] without planning: answer the latest request,
@@ -505,8 +582,19 @@ where
                 let Some(g) = gains.next_gain(&robot, &track, total, lin) else {
                     break true;
                 };
-                link::with(link, |l| l.trajectory.set_gain(gained, g));
+                let ahead = link::with(link, |l| {
+                    l.trajectory.set_gain(gained, g);
+                    l.trajectory.half_gained()
+                });
                 r.expanded += 1;
+                // Once the plan is out and half the ring is ahead of the
+                // tick, one gain a step: the chip's thread mode then runs
+                // between gains (measured: the quadrotor's stayed in this
+                // loop 45 ticks into a plan, its obstacle searched for too
+                // late).
+                if replied && ahead {
+                    break false;
+                }
                 continue;
             }
             if !room {
