@@ -35,7 +35,7 @@ use crate::firmware::{Cause, Fault, FirmwareSettings, LoopStats, Phase, TickRepo
 use crate::link::{self, Link, Reply, Request, Shared, Stop};
 use crate::plant::Plant;
 use crate::stop::{at_rest, SafeStop};
-use crate::task::{gap, rest_of};
+use crate::task::{creep, rest_of};
 use crate::track::{apply_gain, hold_gain, nominal_step, Gain};
 use crate::trajectory::Trajectory;
 use s3f_core::collision::state_valid;
@@ -47,9 +47,6 @@ use s3f_core::{Error, Real};
 
 /// Most heading error (rad) the hold aims to correct at once.
 const HOLD_TURN: Real = 0.2;
-
-/// Steps the nearest-point search may move per tick.
-const MAX_SEARCH: usize = 40;
 
 /// A stop search asked of the task: its cause, and whether the replan was
 /// counted already.
@@ -663,21 +660,16 @@ where
     }
 }
 
-/// Move step `i` forward along `t` (at most [`MAX_SEARCH`] steps) while
-/// the next nominal position is closer to the robot's at `x`.
+/// Step `i` of `t` moved forward to the step nearest the robot at `x`
+/// ([`creep`]).
 fn catch_up<D: SafeStop<NX, NU>, const NX: usize, const NU: usize, const S: usize>(
-    mut i: usize,
+    i: usize,
     t: &Trajectory<NX, NU, S>,
     x: &[Real; NX],
 ) -> usize {
-    for _ in 0..MAX_SEARCH {
-        let (Some(a), Some(b)) = (t.get(i), t.get(i + 1)) else {
-            break;
-        };
-        if a.x == b.x || gap::<D, NX, NU>(&b.x, x) >= gap::<D, NX, NU>(&a.x, x) {
-            break;
-        }
-        i += 1;
-    }
-    i
+    let Some(a) = t.get(i) else {
+        return i;
+    };
+    let next = |&(j, _): &(usize, [Real; NX])| t.get(j + 1).map(|b| (j + 1, b.x));
+    creep::<D, _, NX, NU>((i, a.x), x, next, |c| c.1).0
 }

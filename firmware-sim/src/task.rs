@@ -294,14 +294,10 @@ where
             if at_rest::<D, NX, NU>(&y, s.rest_speed, s.rest_rate) {
                 return true;
             }
-            for _ in 0..MAX_SEARCH {
-                let (Some(a), Some(b)) = (near_step, step(i + 1)) else {
-                    break;
-                };
-                if gap::<D, NX, NU>(&b.0, &y) >= gap::<D, NX, NU>(&a, &y) {
-                    break;
-                }
-                (i, near_step, along) = (i + 1, Some(b.0), b.1);
+            if let Some(a) = near_step {
+                let next = |&(j, _, _): &_| step(j + 1).map(|(b, u)| (j + 1, b, u));
+                let (j, b, u) = creep::<D, _, NX, NU>((i, a, along), &y, next, |c| c.1);
+                (i, near_step, along) = (j, Some(b), u);
             }
             let u = p.robot.brake(&y, &along, &p.prop);
             y = nominal_step(&p.robot, &p.prop, &y, &u);
@@ -777,8 +773,9 @@ const HOLD_STRIDE: u32 = 5;
 /// Most slow points tried (each a simulated stop).
 const MAX_HOLD_TRIES: u32 = 12;
 
-/// Nominal steps the brake's nearest-point search may move per step.
-const MAX_SEARCH: usize = 40;
+/// Nominal steps the brake's nearest-point search ([`creep`]) may move
+/// per step.
+pub(crate) const MAX_SEARCH: usize = 40;
 
 /// Most steps the loop keeps to a plan after deciding to replan, waiting
 /// for a point from which braking is safe: 5 s at the default step, longer
@@ -814,18 +811,39 @@ fn brake_along<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
     let (Some(plan), Some(c)) = (plan, nearest.as_mut()) else {
         return p.robot.brake(x, last, &p.prop);
     };
-    for _ in 0..MAX_SEARCH {
-        let mut next = *c;
-        advance(&mut next, plan, p);
-        if next == *c || gap::<D, NX, NU>(&next.x, x) >= gap::<D, NX, NU>(&c.x, x) {
-            break;
-        }
-        *c = next;
-    }
+    let next = |c: &Cursor<NX>| {
+        let mut n = *c;
+        advance(&mut n, plan, p);
+        (n != *c).then_some(n)
+    };
+    *c = creep::<D, _, NX, NU>(*c, x, next, |c| c.x);
     match plan.legs.get(c.leg) {
         Some(leg) => p.robot.brake(x, &leg.u, &p.prop),
         None => p.robot.brake(x, last, &p.prop),
     }
+}
+
+/// The point of a path nearest the robot at `x`, searched forward from
+/// `c`: move to `next(c)` (at most [`MAX_SEARCH`] times) while its
+/// position `pos` is closer to `x`'s. `None` from `next` ends the path.
+/// One rule for the tick's brake, the loop's stop along a trajectory and
+/// the scenario's stop check, so that they brake alike.
+pub(crate) fn creep<D: SafeStop<NX, NU>, C, const NX: usize, const NU: usize>(
+    mut c: C,
+    x: &[Real; NX],
+    mut next: impl FnMut(&C) -> Option<C>,
+    pos: impl Fn(&C) -> [Real; NX],
+) -> C {
+    for _ in 0..MAX_SEARCH {
+        let Some(n) = next(&c) else {
+            break;
+        };
+        if gap::<D, NX, NU>(&pos(&n), x) >= gap::<D, NX, NU>(&pos(&c), x) {
+            break;
+        }
+        c = n;
+    }
+    c
 }
 
 /// Squared distance of the position dimensions of `a` and `b`.

@@ -53,20 +53,18 @@ fn problem(g: &Grid<900>, start: [f32; 4], goal: [f32; 4]) -> Problem<'_, Dubins
     .unwrap()
 }
 
+/// An undisturbed plant on `pr`'s map, at its start.
+fn quiet_plant<'m>(pr: &Problem<'m, Dubins, 4, 2>) -> SimPlant<'m, Dubins, 4, 2> {
+    SimPlant::new(pr.robot, pr.prop, pr.map, pr.start, Disturbance::default()).unwrap()
+}
+
 #[test]
 fn plans_then_tracks_to_the_goal() {
     let g = Grid::<900>::new(30).unwrap();
     let pr = problem(&g, [-1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]);
     let rebuild = Rebuild::new(|p, n| sst::<8000>(p, n));
     let mut fw = Firmware::new(pr, rebuild, FirmwareSettings::default()).unwrap();
-    let mut plant = SimPlant::new(
-        pr.robot,
-        pr.prop,
-        g.view(),
-        pr.start,
-        Disturbance::default(),
-    )
-    .unwrap();
+    let mut plant = quiet_plant(&pr);
     let clock = MockClock::new(1000);
     let mut planning = 0;
     let last = run(
@@ -153,14 +151,7 @@ fn a_missed_deadline_is_reported_not_fatal() {
     let pr = problem(&g, [-1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]);
     let rebuild = Rebuild::new(|p, n| sst::<8000>(p, n));
     let mut fw = Firmware::new(pr, rebuild, FirmwareSettings::default()).unwrap();
-    let mut plant = SimPlant::new(
-        pr.robot,
-        pr.prop,
-        g.view(),
-        pr.start,
-        Disturbance::default(),
-    )
-    .unwrap();
+    let mut plant = quiet_plant(&pr);
     // Every read of the clock costs 45 ms: a tick reads it twice, so each
     // one takes 45 ms of work, over the 40 ms deadline.
     let clock = MockClock::new(45_000);
@@ -198,14 +189,7 @@ fn a_full_tree_is_reported_and_the_planner_starts_over() {
         ..FirmwareSettings::default()
     };
     let mut fw = Firmware::new(pr, rebuild, settings).unwrap();
-    let mut plant = SimPlant::new(
-        pr.robot,
-        pr.prop,
-        g.view(),
-        pr.start,
-        Disturbance::default(),
-    )
-    .unwrap();
+    let mut plant = quiet_plant(&pr);
     let clock = MockClock::new(1000);
     let (mut full, mut reported) = (0, 0);
     let last = run(
@@ -250,14 +234,7 @@ fn faults_end_the_mission() {
         ..FirmwareSettings::default()
     };
     let mut fw = Firmware::new(pr, rebuild, settings).unwrap();
-    let mut plant = SimPlant::new(
-        pr.robot,
-        pr.prop,
-        g.view(),
-        pr.start,
-        Disturbance::default(),
-    )
-    .unwrap();
+    let mut plant = quiet_plant(&pr);
     let clock = MockClock::new(1000);
     let last = run(|| fw.tick(&mut plant, &clock), 60, |_| {});
     assert_eq!(last.phase, Phase::Failed(Fault::NoPlan));
@@ -311,14 +288,7 @@ fn an_obstacle_inside_the_stopping_distance_leaves_no_clear_stop() {
         ..FirmwareSettings::default()
     };
     let mut fw = Firmware::new(pr, rebuild, settings).unwrap();
-    let mut plant = SimPlant::new(
-        pr.robot,
-        pr.prop,
-        g.view(),
-        pr.start,
-        Disturbance::default(),
-    )
-    .unwrap();
+    let mut plant = quiet_plant(&pr);
     let clock = MockClock::new(1000);
     let mut executing = 0;
     for _ in 0..5000 {

@@ -66,6 +66,33 @@ pub trait Steer<const NX: usize, const NU: usize> {
         let _ = (from, to);
         None
     }
+
+    /// Most queries [`Steer::steer_batch`] may steer at once (1, the
+    /// default: one call at a time).
+    fn batch_capacity(&self) -> usize {
+        1
+    }
+
+    /// Steer each query (`from`, `to`) as [`Steer::steer_valid`] would
+    /// alone, together where that is cheaper (S3F: their rollouts in
+    /// lockstep), the results kept for [`Steer::take_batch`] until the next
+    /// steering call; `false` when this batch cannot be steered together
+    /// (the caller then steers one call at a time; the default).
+    fn steer_batch(
+        &mut self,
+        queries: &[([Real; NX], [Real; NX])],
+        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    ) -> bool {
+        let _ = (queries, valid);
+        false
+    }
+
+    /// The last batch's result for query `i` into `out`: what
+    /// [`Steer::steer_valid`] would have given it.
+    fn take_batch(&mut self, i: usize, out: &mut ControlsView<NU>) -> bool {
+        let _ = (i, out);
+        false
+    }
 }
 
 /// A steering function borrowed mutably is a steering function: a planner
@@ -87,6 +114,22 @@ impl<S: Steer<NX, NU> + ?Sized, const NX: usize, const NU: usize> Steer<NX, NU> 
 
     fn time_to(&mut self, from: &[Real; NX], to: &[Real; NX]) -> Option<Real> {
         (**self).time_to(from, to)
+    }
+
+    fn batch_capacity(&self) -> usize {
+        (**self).batch_capacity()
+    }
+
+    fn steer_batch(
+        &mut self,
+        queries: &[([Real; NX], [Real; NX])],
+        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    ) -> bool {
+        (**self).steer_batch(queries, valid)
+    }
+
+    fn take_batch(&mut self, i: usize, out: &mut ControlsView<NU>) -> bool {
+        (**self).take_batch(i, out)
     }
 }
 

@@ -16,6 +16,7 @@ pub mod collision;
 pub mod cost;
 pub mod edge;
 pub mod error;
+pub mod float;
 #[cfg(test)]
 mod fuzz;
 pub mod integrate;

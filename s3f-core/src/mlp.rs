@@ -16,10 +16,13 @@
 //! sums (inputs within [-1, 1]) go in exact i32 blocks of 16 products,
 //! which vectorise (`pmaddwd` on x86_64), or, on an x86_64 CPU with AVX2,
 //! through [`crate::mlp_x86`] (the same sums, one weight load for every
-//! row of a batch: the planner's lockstep rollouts). Each channel's requantisation
-//! multiplies by `m_o = round(s_o * 2^24)` (i64 product, shift 24) and adds
-//! the bias in Q12; tanh is a 257-entry table over [-4, 4) with linear
-//! interpolation (error below 1e-4).
+//! row of a batch: the planner's lockstep rollouts; the first layer's
+//! weights interleaved once when the network is built, any inputs; the
+//! requantisation and tanh eight channels at a time). Each channel's
+//! requantisation multiplies by `m_o = round(s_o * 2^24)` (i64 product,
+//! shift 24) and adds the bias in Q12; tanh is a 257-entry table over
+//! [-4, 4) with linear interpolation (error below 1e-4). `requantise`
+//! and [`tanh_q12`] are the reference every kernel matches bit for bit.
 
 use crate::Error;
 
@@ -234,9 +237,10 @@ fn dot_rows<const R: usize>(row: &[f32], xs: &[&[f32]; R]) -> [f32; R] {
 
 /// Channels a layer's DSP path sums before requantising them (their i64
 /// sums on the stack): a block's set-up is about 150 instructions, so 8
-/// took a 6-64-64-2 pass 9 % more instructions than 16, and 32 4 % fewer
-/// (not kept: docs/firmware.md, "The network's kernel on the chip").
-const DSP_BLOCK: usize = 16;
+/// took a 6-64-64-2 pass 9 % more instructions than 16, and 32 4 % fewer;
+/// a 6-32-32-2 pass 5 546 against 5 658 (docs/firmware.md, "The network's
+/// kernel on the chip" and "A steering step on the chip").
+const DSP_BLOCK: usize = 32;
 
 /// Width of a fixed-point layer's weights.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -295,6 +299,10 @@ pub struct DenseQ<'a> {
     /// whose range is symmetric): such a layer keeps the i64 sums, since
     /// sixteen of its products could reach 2^31 ([`dot_i16_blocks`]).
     full_range: bool,
+    /// Whether the AVX2 kernel's i32 lanes hold whole rows' sums
+    /// ([`crate::mlp_x86::lanes_fit`]; x86_64 only, else `false`).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    lanes_fit: bool,
 }
 
 impl<'a> DenseQ<'a> {
@@ -316,7 +324,12 @@ impl<'a> DenseQ<'a> {
         let full_range = bits == WeightBits::I16
             && w.chunks_exact(2)
                 .any(|b| i16::from_le_bytes([b[0], b[1]]) == i16::MIN);
+        #[cfg(target_arch = "x86_64")]
+        let lanes_fit = bits == WeightBits::I16 && crate::mlp_x86::lanes_fit(w, n_in);
+        #[cfg(not(target_arch = "x86_64"))]
+        let lanes_fit = false;
         Ok(Self {
+            lanes_fit,
             n_in,
             n_out,
             bits,
@@ -415,26 +428,68 @@ impl<'a> DenseQ<'a> {
 
     /// The int16 layer over activation rows `xs` all within [-1, 1] into
     /// `y` (rows of `n_out`) on x86_64's AVX2 kernel ([`crate::mlp_x86`]:
-    /// the same exact sums as [`DenseQ::dot`], one call a layer); `false`,
-    /// with `y` untouched, where it does not apply (another weight width, a
-    /// -32768 weight, no AVX2, another architecture).
+    /// the same exact sums as [`DenseQ::dot`], each output `requantise`'s,
+    /// eight channels at a time); `false`, with `y` untouched, where it
+    /// does not apply (another weight width, a -32768 weight, no AVX2,
+    /// another architecture).
     #[inline(always)]
     fn apply_small_x86(&self, xs: &[&[i16]], y: &mut [i16], tanh: bool) -> bool {
         #[cfg(target_arch = "x86_64")]
         if self.bits == WeightBits::I16 && !self.full_range {
-            let (m, _) = self.mult.as_chunks::<4>();
-            let (b, _) = self.bias.as_chunks::<4>();
-            let n_out = self.n_out;
-            return crate::mlp_x86::layer_sums(self.w, self.n_in, n_out, xs, |o, r, acc| {
-                if let (Some(yo), Some(m), Some(b)) = (y.get_mut(r * n_out + o), m.get(o), b.get(o))
-                {
-                    *yo = requantise(acc, i32::from_le_bytes(*m), i32::from_le_bytes(*b), tanh);
-                }
-            });
+            return crate::mlp_x86::layer(
+                self.w,
+                self.n_in,
+                self.n_out,
+                self.mult,
+                self.bias,
+                xs,
+                y,
+                tanh,
+                self.lanes_fit,
+            );
         }
         let _ = (xs, y, tanh);
         false
     }
+
+    /// [`DenseQ::apply_batch`] as a network's first layer, whose weights
+    /// [`DenseQ::prepare`] interleaved (on x86_64 with AVX2: any inputs,
+    /// eight channels a `vpmaddwd`); elsewhere the layer's own kernel.
+    /// Bit-identical either way.
+    fn apply_first(&self, first: &FirstLayer, x: &[i16], y: &mut [i16], rows: usize, tanh: bool) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let n_in = self.n_in;
+            let rows = rows
+                .min(x.len() / n_in)
+                .min(y.len() / self.n_out)
+                .min(MAX_BATCH);
+            let xs: [&[i16]; MAX_BATCH] =
+                core::array::from_fn(|r| x.get(r * n_in..(r + 1) * n_in).unwrap_or(&[]));
+            if first.apply(self.mult, self.bias, &xs[..rows], y, tanh) {
+                return;
+            }
+        }
+        let _ = first;
+        if rows == 1 {
+            self.apply(x, y, tanh);
+        } else {
+            self.apply_batch(x, y, rows, tanh);
+        }
+    }
+
+    /// What a network keeps of its first layer for [`DenseQ::apply_first`]:
+    /// on x86_64 its int16 weights interleaved by input pairs (when this
+    /// CPU has AVX2 and no weight is -32768), elsewhere nothing.
+    #[cfg(target_arch = "x86_64")]
+    fn prepare(&self) -> FirstLayer {
+        let int16 = self.bits == WeightBits::I16 && !self.full_range;
+        crate::mlp_x86::Packed::new(if int16 { self.w } else { &[] }, self.n_in, self.n_out)
+    }
+
+    /// What a network keeps of its first layer: nothing off x86_64.
+    #[cfg(not(target_arch = "x86_64"))]
+    fn prepare(&self) -> FirstLayer {}
 
     /// One weight row times the activations `x`, in i64; `small` when every
     /// |x| <= 1 (see [`small_inputs`]).
@@ -475,7 +530,7 @@ impl<'a> DenseQ<'a> {
 /// A channel's output from its sum `acc`, multiplier `mult` and bias
 /// `bias`: scaled, biased, activated.
 #[inline(always)]
-fn requantise(acc: i64, mult: i32, bias: i32, tanh: bool) -> i16 {
+pub(crate) fn requantise(acc: i64, mult: i32, bias: i32, tanh: bool) -> i16 {
     // Saturating: the products of a sane blob are far from the i64
     // range, and a pathological one must not wrap around. A sum within
     // i32 (every sum of a sane blob) cannot reach it: |acc * mult| <= 2^62,
@@ -503,7 +558,7 @@ fn requantise(acc: i64, mult: i32, bias: i32, tanh: bool) -> i16 {
     }
 }
 
-/// [`requantise`] over a block of channels: sums, multipliers and biases
+/// `requantise` over a block of channels: sums, multipliers and biases
 /// (little-endian words) in order.
 #[inline(always)]
 fn requantise_block<const TANH: bool>(
@@ -546,7 +601,8 @@ fn requantise_block<const TANH: bool>(
 /// outputs, whose int16 products are summed in i32 blocks
 /// ([`dot_i16_blocks`], which vectorises) before joining the i64 total.
 fn small_inputs(x: &[i16]) -> bool {
-    x.iter().all(|&v| v.unsigned_abs() <= Q12 as u16)
+    // The largest magnitude, not `all` (whose early exit does not vectorise).
+    x.iter().fold(0, |m, &v| m.max(v.unsigned_abs())) <= Q12 as u16
 }
 
 /// Products per i32 block of [`dot_i16_blocks`].
@@ -611,7 +667,36 @@ pub trait Layer: Copy {
             self.apply(xr, yr, tanh);
         }
     }
+    /// What a network keeps of its first layer, made once when it is built
+    /// (a layout of the weights a faster kernel reads).
+    type First: Clone + core::fmt::Debug;
+    /// The first layer's [`Layer::First`].
+    fn prepare(&self) -> Self::First;
+    /// [`Layer::apply_batch`] as the first layer, with what
+    /// [`Layer::prepare`] made of it; bit-identical to it.
+    fn apply_first(
+        &self,
+        first: &Self::First,
+        x: &[Self::A],
+        y: &mut [Self::A],
+        rows: usize,
+        tanh: bool,
+    ) {
+        let _ = first;
+        self.apply_batch(x, y, rows, tanh)
+    }
 }
+
+/// What a fixed-point network keeps of its first layer: on x86_64 its
+/// weights interleaved for the AVX2 kernel ([`crate::mlp_x86::Packed`],
+/// 16 KB), elsewhere nothing (a chip's networks stay their blob's bytes).
+#[cfg(target_arch = "x86_64")]
+pub type FirstLayer = crate::mlp_x86::Packed;
+/// What a fixed-point network keeps of its first layer: on x86_64 its
+/// weights interleaved for the AVX2 kernel, elsewhere nothing (a chip's
+/// networks stay their blob's bytes).
+#[cfg(not(target_arch = "x86_64"))]
+pub type FirstLayer = ();
 
 impl Layer for Dense<'_> {
     type A = f32;
@@ -627,6 +712,8 @@ impl Layer for Dense<'_> {
     fn apply_batch(&self, x: &[f32], y: &mut [f32], rows: usize, tanh: bool) {
         Dense::apply_batch(self, x, y, rows, tanh)
     }
+    type First = ();
+    fn prepare(&self) {}
 }
 
 impl Layer for DenseQ<'_> {
@@ -643,14 +730,27 @@ impl Layer for DenseQ<'_> {
     fn apply_batch(&self, x: &[i16], y: &mut [i16], rows: usize, tanh: bool) {
         DenseQ::apply_batch(self, x, y, rows, tanh)
     }
+    type First = FirstLayer;
+    fn prepare(&self) -> FirstLayer {
+        DenseQ::prepare(self)
+    }
+    fn apply_first(&self, first: &FirstLayer, x: &[i16], y: &mut [i16], rows: usize, tanh: bool) {
+        DenseQ::apply_first(self, first, x, y, rows, tanh)
+    }
 }
 
 /// An MLP: tanh hidden layers, a linear output layer.
+///
+/// `F` is what it keeps of its first layer ([`Layer::First`]), a parameter
+/// rather than the projection so that a network stays covariant in its
+/// layers' lifetime.
 #[derive(Clone, Debug)]
-pub struct Network<L> {
+pub struct Network<L, F = ()> {
     layers: heapless::Vec<L, MAX_LAYERS>,
     /// The widest layer's inputs or outputs: what the pass's buffers hold.
     width: usize,
+    /// The first layer as its faster kernel reads it ([`Layer::prepare`]).
+    first: F,
 }
 
 /// Widths of [`Network::forward`]'s activation buffers for networks no
@@ -668,9 +768,9 @@ struct Buffers<A, const W: usize>([[A; W]; 2]);
 /// The f32 network.
 pub type Mlp<'a> = Network<Dense<'a>>;
 /// The integer-only network (Q12 activations, int8 or int16 weights).
-pub type MlpQ<'a> = Network<DenseQ<'a>>;
+pub type MlpQ<'a> = Network<DenseQ<'a>, FirstLayer>;
 
-impl<L: Layer> Network<L> {
+impl<L: Layer<First = F>, F> Network<L, F> {
     /// Chain layers; each layer's inputs must match the previous outputs.
     pub fn new(layers: &[L]) -> Result<Self, Error> {
         if layers.is_empty() || layers[0].n_in() > MAX_INPUTS {
@@ -686,6 +786,7 @@ impl<L: Layer> Network<L> {
         }
         let width = layers.iter().map(|l| l.n_in().max(l.n_out())).max();
         Ok(Self {
+            first: layers[0].prepare(),
             layers: v,
             width: width.unwrap_or(MAX_WIDTH),
         })
@@ -731,7 +832,12 @@ impl<L: Layer> Network<L> {
         a[..x.len()].copy_from_slice(x);
         let last = self.layers.len() - 1;
         for (k, l) in self.layers.iter().enumerate() {
-            l.apply(&a[..l.n_in()], &mut b[..l.n_out()], k != last);
+            let (x, y) = (&a[..l.n_in()], &mut b[..l.n_out()]);
+            if k == 0 {
+                l.apply_first(&self.first, x, y, 1, k != last);
+            } else {
+                l.apply(x, y, k != last);
+            }
             core::mem::swap(&mut a, &mut b);
         }
         out[..self.outputs()].copy_from_slice(&a[..self.outputs()]);
@@ -742,17 +848,34 @@ impl<L: Layer> Network<L> {
     /// matrix-matrix product per layer instead of `rows` matrix-vector
     /// products. Each row's outputs are bit-identical to [`Network::forward`]'s.
     /// Refuses more than [`MAX_BATCH`] rows.
-    ///
-    /// Never inlined: its two batch buffers (32 KB in f32) then sit in its
-    /// own stack frame, taken only while it runs, not in the frame of every
-    /// caller that merely may call it (a fixed-point rollout on a chip).
-    #[inline(never)]
     pub fn forward_batch(&self, x: &[L::A], rows: usize, out: &mut [L::A]) -> Result<(), Error> {
         let (n_in, n_out) = (self.inputs(), self.outputs());
         if rows > MAX_BATCH || x.len() != rows * n_in || out.len() < rows * n_out {
             return Err(Error::InvalidSetting("mlp batch length"));
         }
-        let mut bufs = [[L::A::default(); MAX_BATCH * MAX_WIDTH]; 2];
+        if self.width <= SMALL_WIDTH {
+            self.forward_batch_in::<{ MAX_BATCH * SMALL_WIDTH }>(x, rows, out);
+        } else if self.width <= MID_WIDTH {
+            self.forward_batch_in::<{ MAX_BATCH * MID_WIDTH }>(x, rows, out);
+        } else {
+            self.forward_batch_in::<{ MAX_BATCH * MAX_WIDTH }>(x, rows, out);
+        }
+        Ok(())
+    }
+
+    /// [`Network::forward_batch`] in two buffers of `B` activations (at
+    /// least [`MAX_BATCH`] rows of the network's width; lengths checked by
+    /// the caller): clearing buffers of the widest network's size took a
+    /// 256-wide fixed-point pair of rows 16 KB of stores.
+    ///
+    /// Never inlined: its two batch buffers (up to 32 KB in f32) then sit
+    /// in its own stack frame, taken only while it runs, not in the frame
+    /// of every caller that merely may call it (a fixed-point rollout on a
+    /// chip).
+    #[inline(never)]
+    fn forward_batch_in<const B: usize>(&self, x: &[L::A], rows: usize, out: &mut [L::A]) {
+        let n_out = self.outputs();
+        let mut bufs = [[L::A::default(); B]; 2];
         let [a, b] = &mut bufs;
         // Swapping the references, not the contents (see `forward`).
         let (mut a, mut b) = (a, b);
@@ -760,11 +883,14 @@ impl<L: Layer> Network<L> {
         let last = self.layers.len() - 1;
         for (k, l) in self.layers.iter().enumerate() {
             let (i, o) = (rows * l.n_in(), rows * l.n_out());
-            l.apply_batch(&a[..i], &mut b[..o], rows, k != last);
+            if k == 0 {
+                l.apply_first(&self.first, &a[..i], &mut b[..o], rows, k != last);
+            } else {
+                l.apply_batch(&a[..i], &mut b[..o], rows, k != last);
+            }
             core::mem::swap(&mut a, &mut b);
         }
         out[..rows * n_out].copy_from_slice(&a[..rows * n_out]);
-        Ok(())
     }
 }
 
@@ -775,7 +901,7 @@ pub fn to_q12(v: f32) -> i16 {
     } else {
         v.clamp(-7.99, 7.99)
     };
-    libm::roundf(v * Q12 as f32) as i16
+    crate::float::round_to_i32(v * Q12 as f32) as i16
 }
 
 /// Q12 to f32.
@@ -784,7 +910,7 @@ pub fn from_q12(v: i16) -> f32 {
 }
 
 /// tanh(k / 64) in Q12 for k = -256..=256, i.e. over [-4, 4].
-const TANH_TABLE: [i16; 257] = {
+pub(crate) const TANH_TABLE: [i16; 257] = {
     // Computed at compile time with a rational approximation accurate to
     // 1e-7 on [-4, 4] (Lambert's continued fraction, 9 terms).
     let mut t = [0i16; 257];
@@ -822,10 +948,33 @@ pub fn tanh_q12(z: i32) -> i16 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::rng::Rng;
     use std::vec::Vec;
+
+    /// `n` (sum, multiplier, bias) triples for the requantisation's tests:
+    /// sums within and past i32 (to the i64 ends), multipliers from small
+    /// to near i32's, biases of either sign.
+    pub(crate) fn requantise_cases(seed: u64, n: usize) -> Vec<(i64, i32, i32)> {
+        let mut rng = Rng::new(seed);
+        (0..n)
+            .map(|k| {
+                let acc = match k % 4 {
+                    0 => (rng.normal() * 3.0e8) as i64,
+                    1 => (rng.normal() * 3.0e9) as i64,
+                    2 => (rng.normal() * 1.0e4) as i64,
+                    _ => (rng.normal() * 9.0e18) as i64,
+                };
+                let mult = match k % 3 {
+                    0 => (rng.normal() * 3000.0) as i32,
+                    1 => (rng.normal() * 3.0e6) as i32,
+                    _ => (rng.normal() * 2.0e9) as i32,
+                };
+                (acc, mult, (rng.normal() * 20000.0) as i32)
+            })
+            .collect()
+    }
 
     fn dense_bytes(rng: &mut Rng, n_in: usize, n_out: usize, scale: f32) -> Vec<u8> {
         (0..n_in * n_out + n_out)
@@ -1006,23 +1155,7 @@ mod tests {
     /// bit for bit, wherever it goes (and stops where it cannot).
     #[test]
     fn the_requantisation_loop_is_requantise_bit_for_bit() {
-        let mut rng = Rng::new(29);
-        let mut cases: Vec<(i64, i32, i32)> = (0..20000)
-            .map(|k| {
-                let acc = match k % 4 {
-                    0 => (rng.normal() * 3.0e8) as i64,
-                    1 => (rng.normal() * 3.0e9) as i64,
-                    2 => (rng.normal() * 1.0e4) as i64,
-                    _ => (rng.normal() * 9.0e18) as i64,
-                };
-                let mult = match k % 3 {
-                    0 => (rng.normal() * 3000.0) as i32,
-                    1 => (rng.normal() * 3.0e6) as i32,
-                    _ => (rng.normal() * 2.0e9) as i32,
-                };
-                (acc, mult, (rng.normal() * 20000.0) as i32)
-            })
-            .collect();
+        let mut cases = requantise_cases(29, 20000);
         for acc in [
             0,
             1,
@@ -1110,6 +1243,116 @@ mod tests {
                 let mut one = vec![0i16; n_out];
                 l.apply(&x[..n_in], &mut one, true);
                 assert_eq!(one[..], want[..n_out], "{n_in}x{n_out} one row");
+            }
+        }
+    }
+
+    /// Whole int16 networks (the robots' shapes and odd ones, widths 2 to
+    /// 512), every batch size, inputs far past [-1, 1] and at the int16
+    /// extremes (the first layer's), multipliers and biases that saturate
+    /// or leave the vector form's range (its scalar lanes): on x86_64 with
+    /// AVX2 (the packed first layer, the fused hidden layers), output for
+    /// output the networks built and run with those kernels switched off.
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn int16_networks_are_the_portable_kernels_bit_for_bit() {
+        use crate::mlp_x86::{avx2, portable};
+        let mut rng = Rng::new(43);
+        for sizes in [
+            &[(10usize, 256usize), (256, 256), (256, 2)][..],
+            &[(18, 256), (256, 256), (256, 256), (256, 4)],
+            &[(6, 64), (64, 64), (64, 2)],
+            &[(7, 37), (37, 13), (13, 3)],
+            &[(3, 512), (512, 9), (9, 2)],
+            &[(64, 64), (64, 2)],
+            &[(2, 2), (2, 1)],
+        ] {
+            let q: Vec<Vec<u8>> = sizes
+                .iter()
+                .map(|&(i, o)| {
+                    let f = dense_bytes(&mut rng, i, o, 0.3);
+                    let mut q = quantise(&f, i, o, WeightBits::I16);
+                    // A few channels' multipliers and biases at extremes.
+                    let words = i * o * 2;
+                    for k in (0..o).step_by(7) {
+                        let m = [i32::MAX, -(1 << 30), 1 << 28][k % 3];
+                        q[words + 4 * k..words + 4 * k + 4].copy_from_slice(&m.to_le_bytes());
+                        let b = [i32::MAX, i32::MIN, 40000][k % 3];
+                        let at = words + 4 * o + 4 * k;
+                        q[at..at + 4].copy_from_slice(&b.to_le_bytes());
+                    }
+                    q
+                })
+                .collect();
+            let layers = || -> Vec<DenseQ> {
+                sizes
+                    .iter()
+                    .zip(&q)
+                    .map(|(&(i, o), b)| DenseQ::new(i, o, WeightBits::I16, b).unwrap())
+                    .collect()
+            };
+            let fast = MlpQ::new(&layers()).unwrap();
+            assert_eq!(fast.first.is_packed(), avx2(), "{sizes:?}");
+            let slow = portable(|| MlpQ::new(&layers()).unwrap());
+            assert!(!slow.first.is_packed());
+            let (n_in, n_out) = (fast.inputs(), fast.outputs());
+            for rows in 1..=MAX_BATCH {
+                let x: Vec<i16> = (0..rows * n_in)
+                    .map(|k| match k % 11 {
+                        0 => i16::MAX,
+                        1 => i16::MIN,
+                        _ => to_q12(3.0 * rng.normal()),
+                    })
+                    .collect();
+                let mut got = vec![0i16; rows * n_out];
+                fast.forward_batch(&x, rows, &mut got).unwrap();
+                let mut want = vec![0i16; rows * n_out];
+                portable(|| slow.forward_batch(&x, rows, &mut want)).unwrap();
+                assert_eq!(got, want, "{sizes:?} rows {rows}");
+                for r in 0..rows {
+                    let (xr, wr) = (
+                        &x[r * n_in..(r + 1) * n_in],
+                        &want[r * n_out..(r + 1) * n_out],
+                    );
+                    let mut one = vec![0i16; n_out];
+                    fast.forward(xr, &mut one).unwrap();
+                    assert_eq!(one, wr, "{sizes:?} row {r} of {rows}");
+                    portable(|| slow.forward(xr, &mut one)).unwrap();
+                    assert_eq!(one, wr, "{sizes:?} row {r} of {rows}, portable");
+                }
+            }
+        }
+    }
+
+    /// The shipped int16 models take the AVX2 kernels' fast forms: the
+    /// first layer interleaved, every hidden layer's lanes holding whole
+    /// rows (the policies and their cost-to-go networks).
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_shipped_models_take_the_fast_kernels() {
+        use crate::robot::{Dubins, Quadrotor, Trailer};
+        #[repr(C, align(4))]
+        struct Blob<T: ?Sized>(T);
+        static TRAILER: &Blob<[u8]> = &Blob(*include_bytes!("../../models/trailer.s3f"));
+        static CAR: &Blob<[u8]> = &Blob(*include_bytes!("../../models/dubins.s3f"));
+        static CAR_PLAN: &Blob<[u8]> = &Blob(*include_bytes!("../../models/dubins-plan.s3f"));
+        static QUAD: &Blob<[u8]> = &Blob(*include_bytes!("../../models/quadrotor.s3f"));
+        if !crate::mlp_x86::avx2() {
+            return;
+        }
+        let models = [
+            crate::policy::load_model::<Trailer, 5, 2>(&TRAILER.0).unwrap(),
+            crate::policy::load_model::<Dubins, 4, 2>(&CAR.0).unwrap(),
+            crate::policy::load_model::<Dubins, 4, 2>(&CAR_PLAN.0).unwrap(),
+            crate::policy::load_model::<Quadrotor, 12, 4>(&QUAD.0).unwrap(),
+        ];
+        for m in &models {
+            assert_eq!(m.header.q_bits, 16, "{}", m.header.robot);
+            let cost = m.cost.as_ref().map(|c| &c.mlp_q);
+            for net in core::iter::once(&m.mlp_q).chain(cost) {
+                assert!(net.first.is_packed(), "{}", m.header.robot);
+                let hidden = &net.layers[1..net.layers.len() - 1];
+                assert!(hidden.iter().all(|l| l.lanes_fit), "{}", m.header.robot);
             }
         }
     }

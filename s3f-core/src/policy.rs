@@ -30,6 +30,12 @@ pub const ENCODING: u8 = 1;
 /// The identifier of [`encode_raw`].
 pub const ENCODING_RAW: u8 = 0;
 
+/// Inputs of every shipped robot's encodings at most (the quadrotor's raw
+/// encoding has 26): a policy step's buffers hold this many when the
+/// model's inputs fit, not [`MAX_INPUTS`] (clearing three 64-entry buffers
+/// took a car's policy step about 300 instructions on the chip).
+pub const STEP_INPUTS: usize = 32;
+
 /// Inputs of [`encode`] for a robot in `frame`.
 pub const fn encoded_len(frame: &Frame) -> usize {
     match frame {
@@ -66,9 +72,20 @@ pub fn encode_as<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     g: &[Real; NX],
     out: &mut [Real; MAX_INPUTS],
 ) -> usize {
+    encode_into::<D, NX, NU>(encoding, x, g, out)
+}
+
+/// [`encode_as`] into a slice of any length: 0 also when the inputs do not
+/// fit `out`.
+fn encode_into<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    encoding: u8,
+    x: &[Real; NX],
+    g: &[Real; NX],
+    out: &mut [Real],
+) -> usize {
     match encoding {
-        ENCODING_RAW => encode_raw::<D, NX, NU>(x, g, out),
-        ENCODING => encode::<D, NX, NU>(x, g, out),
+        ENCODING_RAW => raw_into::<D, NX, NU>(x, g, out),
+        ENCODING => frame_into::<D, NX, NU>(x, g, out),
         _ => 0,
     }
 }
@@ -79,7 +96,16 @@ pub fn encode_raw<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     g: &[Real; NX],
     out: &mut [Real; MAX_INPUTS],
 ) -> usize {
-    let Some(len) = input_len::<D, NX, NU>(ENCODING_RAW) else {
+    raw_into::<D, NX, NU>(x, g, out)
+}
+
+/// [`encode_raw`] into a slice (0 when the inputs do not fit it).
+fn raw_into<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    x: &[Real; NX],
+    g: &[Real; NX],
+    out: &mut [Real],
+) -> usize {
+    let Some(len) = input_len::<D, NX, NU>(ENCODING_RAW).filter(|&n| n <= out.len()) else {
         return 0;
     };
     let mut n = 0;
@@ -106,7 +132,16 @@ pub fn encode<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     g: &[Real; NX],
     out: &mut [Real; MAX_INPUTS],
 ) -> usize {
-    let Some(frame) = D::FRAME.filter(|f| f.fits(NX)) else {
+    frame_into::<D, NX, NU>(x, g, out)
+}
+
+/// [`encode`] into a slice (0 when the inputs do not fit it).
+fn frame_into<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    x: &[Real; NX],
+    g: &[Real; NX],
+    out: &mut [Real],
+) -> usize {
+    let Some(frame) = D::FRAME.filter(|f| f.fits(NX) && encoded_len(f) <= out.len()) else {
         return 0;
     };
     match frame {
@@ -231,8 +266,9 @@ impl<'m, 'a, D> MlpPolicy<'m, 'a, D> {
 }
 
 impl<D> MlpPolicy<'_, '_, D> {
-    /// The network's normalised inputs for (state, goal) into `inp`;
-    /// returns how many.
+    /// The network's normalised inputs for (state, goal) into `inp`,
+    /// encoded there and normalised in place; returns how many (0: they do
+    /// not fit `inp`).
     fn inputs<const NX: usize, const NU: usize>(
         &self,
         x: &[Real; NX],
@@ -242,13 +278,76 @@ impl<D> MlpPolicy<'_, '_, D> {
     where
         D: Dynamics<NX, NU>,
     {
-        let mut raw = [0.0; MAX_INPUTS];
-        let n = encode_as::<D, NX, NU>(self.model.header.encoding, x, goal, &mut raw);
         let h = &self.model.header;
-        for i in 0..n.min(h.input_mean.len()).min(inp.len()) {
-            inp[i] = (raw[i] - h.input_mean[i]) * h.input_scale[i];
+        let n = encode_into::<D, NX, NU>(h.encoding, x, goal, inp);
+        // The loader checked that the model has a mean and a scale per input.
+        let norm = h.input_mean.iter().zip(&h.input_scale);
+        for (v, (m, s)) in inp[..n].iter_mut().zip(norm) {
+            *v = (*v - m) * s;
         }
         n
+    }
+
+    /// The fixed-point network's inputs for (state, goal): encoded,
+    /// normalised and rounded to Q12 into `q`, as a fixed-point policy
+    /// step feeds them to its network; returns how many (0: they do not fit
+    /// `q`, or an unknown encoding).
+    pub fn inputs_q12<const NX: usize, const NU: usize>(
+        &self,
+        x: &[Real; NX],
+        goal: &[Real; NX],
+        q: &mut [i16],
+    ) -> usize
+    where
+        D: Dynamics<NX, NU>,
+    {
+        if q.len() <= STEP_INPUTS {
+            self.inputs_q12_in::<NX, NU, STEP_INPUTS>(x, goal, q)
+        } else {
+            self.inputs_q12_in::<NX, NU, MAX_INPUTS>(x, goal, q)
+        }
+    }
+
+    /// [`MlpPolicy::inputs_q12`] through an f32 buffer of `W`.
+    fn inputs_q12_in<const NX: usize, const NU: usize, const W: usize>(
+        &self,
+        x: &[Real; NX],
+        goal: &[Real; NX],
+        q: &mut [i16],
+    ) -> usize
+    where
+        D: Dynamics<NX, NU>,
+    {
+        let mut inp = [0.0; W];
+        let n = self.inputs::<NX, NU>(x, goal, &mut inp);
+        if n > q.len() {
+            return 0;
+        }
+        for (q, v) in q.iter_mut().zip(&inp[..n]) {
+            *q = to_q12(*v);
+        }
+        n
+    }
+
+    /// The fixed-point network's outputs for (state, goal) into `y` (its
+    /// inputs in `q`, which must hold them); whether the pass ran.
+    fn forward_q12<const NX: usize, const NU: usize>(
+        &self,
+        x: &[Real; NX],
+        goal: &[Real; NX],
+        q: &mut [i16],
+        y: &mut [Real; NU],
+    ) -> bool
+    where
+        D: Dynamics<NX, NU>,
+    {
+        let n = self.inputs_q12::<NX, NU>(x, goal, q);
+        let mut out = [0i16; NU];
+        let r = self.model.mlp_q.forward(&q[..n], &mut out);
+        for k in 0..NU {
+            y[k] = from_q12(out[k]);
+        }
+        r.is_ok()
     }
 
     /// The controls of the network's outputs `y` (`ok`: the pass ran).
@@ -270,21 +369,19 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
     for MlpPolicy<'_, '_, D>
 {
     fn control(&mut self, x: &[Real; NX], goal: &[Real; NX]) -> [Real; NU] {
-        let mut inp = [0.0; MAX_INPUTS];
-        let n = self.inputs::<NX, NU>(x, goal, &mut inp);
         let mut y = [0.0; NU];
         let ok = if self.fixed_point {
-            let mut q = [0i16; MAX_INPUTS];
-            for i in 0..n {
-                q[i] = to_q12(inp[i]);
+            // Buffers of the model's size class (see STEP_INPUTS).
+            if self.model.mlp_q.inputs() <= STEP_INPUTS {
+                let mut q = [0i16; STEP_INPUTS];
+                self.forward_q12::<NX, NU>(x, goal, &mut q, &mut y)
+            } else {
+                let mut q = [0i16; MAX_INPUTS];
+                self.forward_q12::<NX, NU>(x, goal, &mut q, &mut y)
             }
-            let mut out = [0i16; NU];
-            let r = self.model.mlp_q.forward(&q[..n], &mut out);
-            for k in 0..NU {
-                y[k] = from_q12(out[k]);
-            }
-            r.is_ok()
         } else {
+            let mut inp = [0.0; MAX_INPUTS];
+            let n = self.inputs::<NX, NU>(x, goal, &mut inp);
             // `new` refused f32 inference without an f32 network.
             self.model
                 .mlp
@@ -294,17 +391,19 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
         self.squash::<NX, NU>(&y, ok)
     }
 
-    /// In f32, one batched forward pass per [`MAX_BATCH`] pairs
-    /// ([`crate::mlp::Network::forward_batch`]); in fixed point one pass
-    /// per pair: its integer kernel gains nothing from sharing the weights
-    /// (measured: 10 to 15 % slower steer calls batched, the int8 weights
-    /// already stream from the cache). Each control exactly
-    /// [`Policy::control`]'s.
+    /// One batched forward pass per [`MAX_BATCH`] pairs
+    /// ([`crate::mlp::Network::forward_batch`]): in f32, and in fixed point
+    /// on x86_64, whose AVX2 kernel loads each weight once for every row;
+    /// elsewhere fixed point one pass per pair (a chip's kernel gains
+    /// nothing from sharing the weights, measured 10 to 15 % slower steer
+    /// calls batched, and the batch buffers would take its stack). Each
+    /// control exactly [`Policy::control`]'s.
     fn control_batch(&mut self, xs: &[[Real; NX]], goals: &[[Real; NX]], out: &mut [[Real; NU]]) {
         let rows = xs.len().min(goals.len()).min(out.len());
-        if NU > MAX_INPUTS || self.fixed_point {
-            // Fixed point, or wider than the batch buffers below (no robot
-            // is): one by one.
+        let batch_fixed = cfg!(target_arch = "x86_64");
+        if NU > MAX_INPUTS || (self.fixed_point && !batch_fixed) {
+            // Fixed point off x86_64, or wider than the batch buffers below
+            // (no robot is): one by one.
             for r in 0..rows {
                 out[r] = self.control(&xs[r], &goals[r]);
             }
@@ -321,12 +420,24 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
                 inp[r * n..(r + 1) * n].copy_from_slice(&row[..n]);
             }
             let mut y = [0.0; MAX_BATCH * MAX_INPUTS];
-            // `new` refused f32 inference without an f32 network.
-            let ok = self
-                .model
-                .mlp
-                .as_ref()
-                .is_some_and(|m| m.forward_batch(&inp[..b * n], b, &mut y).is_ok());
+            let ok = if self.fixed_point {
+                let mut q = [0i16; MAX_BATCH * MAX_INPUTS];
+                for (q, &v) in q.iter_mut().zip(&inp[..b * n]) {
+                    *q = to_q12(v);
+                }
+                let mut yq = [0i16; MAX_BATCH * MAX_INPUTS];
+                let r = self.model.mlp_q.forward_batch(&q[..b * n], b, &mut yq);
+                for (y, &v) in y.iter_mut().zip(&yq[..b * NU]) {
+                    *y = from_q12(v);
+                }
+                r.is_ok()
+            } else {
+                // `new` refused f32 inference without an f32 network.
+                self.model
+                    .mlp
+                    .as_ref()
+                    .is_some_and(|m| m.forward_batch(&inp[..b * n], b, &mut y).is_ok())
+            };
             for r in 0..b {
                 out[r0 + r] = self.squash::<NX, NU>(&y[r * NU..(r + 1) * NU], ok);
             }

@@ -7,8 +7,14 @@ use core::f32::consts::PI;
 
 /// Wrap an angle to `[-pi, pi)`.
 pub fn wrap_angle(a: Real) -> Real {
+    // Within 3 rad the formula below returns `a` itself (the quotient's
+    // floor is 0): skip it (a steering step wraps several angles, most of
+    // them already in range).
+    if a.abs() < 3.0 {
+        return a;
+    }
     let two_pi = 2.0 * PI;
-    let mut w = a - two_pi * libm::floorf((a + PI) / two_pi);
+    let mut w = a - two_pi * crate::float::floor((a + PI) / two_pi);
     // Rounding can land exactly on +pi; keep the interval half-open.
     if w >= PI {
         w -= two_pi;
@@ -101,7 +107,7 @@ pub fn distance<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     a: &[Real; NX],
     b: &[Real; NX],
 ) -> Real {
-    libm::sqrtf(distance_sq(robot, a, b))
+    crate::float::sqrt(distance_sq(robot, a, b))
 }
 
 /// The square of [`distance`] (cheaper for nearest-neighbour scans).
@@ -237,6 +243,45 @@ mod tests {
         assert!(!g.contains::<Dubins, 2>(&[1.0, 1.0, 0.0, -0.51]));
         let g = GoalRegion::new([1.0, 1.0, PI - 0.05, 0.0]);
         assert!(g.contains::<Dubins, 2>(&[1.0, 1.0, -PI + 0.05, 0.0]));
+    }
+
+    /// The fast path and the cheaper floor return what the formula with
+    /// `libm::floorf` returns, bit for bit.
+    #[test]
+    fn wrapping_is_the_libm_formula_bit_for_bit() {
+        let reference = |a: Real| {
+            let two_pi = 2.0 * PI;
+            let mut w = a - two_pi * libm::floorf((a + PI) / two_pi);
+            if w >= PI {
+                w -= two_pi;
+            }
+            if w < -PI {
+                w = -PI;
+            }
+            w
+        };
+        let mut rng = crate::rng::Rng::new(7);
+        let edges = [3.0f32, -3.0, PI, -PI, 2.0 * PI, -2.0 * PI, 0.0, -0.0];
+        let near = edges.iter().flat_map(|&e| {
+            (0..16u32).flat_map(move |d| {
+                [
+                    f32::from_bits(e.to_bits().wrapping_add(d)),
+                    f32::from_bits(e.to_bits().wrapping_sub(d)),
+                ]
+            })
+        });
+        let random = (0..400_000).map(|i| match i % 3 {
+            0 => rng.uniform(-10.0, 10.0),
+            1 => rng.uniform(-1.0e4, 1.0e4),
+            _ => f32::from_bits(rng.next_u32()),
+        });
+        for a in near.chain(random).chain([f32::NAN, f32::INFINITY]) {
+            let (w, r) = (wrap_angle(a), reference(a));
+            assert!(
+                w.to_bits() == r.to_bits() || (w.is_nan() && r.is_nan()),
+                "{a:e}: {w:e} vs {r:e}"
+            );
+        }
     }
 
     proptest! {

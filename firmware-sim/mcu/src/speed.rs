@@ -97,6 +97,41 @@ pub fn steer_calls<S: Steer<NX, NU>, const NX: usize, const NU: usize>(
     (per, steps / n.max(1))
 }
 
+/// Instructions of one steering call from `from` toward `to`, the control
+/// steps it returned, and how far from `to` they end (the state metric;
+/// infinite when the call returned nothing).
+#[cfg(not(any(feature = "trailer", feature = "quadrotor")))]
+pub fn steer_one<S, D, const NX: usize, const NU: usize>(
+    ipt: u64,
+    steer: &mut S,
+    robot: &D,
+    prop: &s3f_core::integrate::Propagator,
+    from: &[f32; NX],
+    to: &[f32; NX],
+    out: &mut Controls<NU>,
+) -> (u64, u32, f32)
+where
+    S: Steer<NX, NU>,
+    D: s3f_core::robot::Dynamics<NX, NU>,
+{
+    out.clear();
+    let t0 = now();
+    let ok = steer.steer(from, to, out);
+    let per = (now() - t0) * ipt / 1000;
+    let mut x = *from;
+    for s in out.iter() {
+        x = prop.propagate(robot, &x, &s.u, s.steps as u32);
+        s3f_core::space::normalize::<D, NX, NU>(&mut x);
+    }
+    let steps = out.iter().map(|s| s.steps as u32).sum();
+    let d = if ok {
+        s3f_core::space::distance(robot, &x, to)
+    } else {
+        f32::INFINITY
+    };
+    (per, steps, d)
+}
+
 /// libm against micromath: instructions per call of tanh, sin, cos, atan2.
 pub fn transcendentals(ipt: u64) {
     const N: u32 = 200;
@@ -171,8 +206,7 @@ pub fn step_parts<D: s3f_core::robot::Dynamics<NX, NU>, const NX: usize, const N
     from: &[f32; NX],
     to: &[f32; NX],
 ) {
-    use s3f_core::mlp::{to_q12, MAX_INPUTS};
-    use s3f_core::policy::{encode_as, MlpPolicy};
+    use s3f_core::policy::{MlpPolicy, STEP_INPUTS};
     use s3f_core::steer::{bounded_step, may_improve, Policy};
     const N: u32 = 50;
     let x = |i: u32| {
@@ -183,14 +217,14 @@ pub fn step_parts<D: s3f_core::robot::Dynamics<NX, NU>, const NX: usize, const N
         x
     };
     let h = &model.header;
-    let encoding = h.encoding;
+    let mut policy = match MlpPolicy::new(robot, model, true) {
+        Ok(p) => p,
+        Err(_) => return,
+    };
+    // What a fixed-point policy step feeds its network.
     let encode = per_run(ipt, N, |i| {
-        let mut raw = [0.0; MAX_INPUTS];
-        let n = encode_as::<D, NX, NU>(encoding, &black_box(x(i)), to, &mut raw);
-        let mut q = [0i16; MAX_INPUTS];
-        for k in 0..n.min(h.input_mean.len()) {
-            q[k] = to_q12((raw[k] - h.input_mean[k]) * h.input_scale[k]);
-        }
+        let mut q = [0i16; STEP_INPUTS];
+        black_box(policy.inputs_q12::<NX, NU>(&black_box(x(i)), to, &mut q));
         black_box(&q);
     });
     let forward = forward_pass(ipt, &model.mlp_q);
@@ -214,10 +248,6 @@ pub fn step_parts<D: s3f_core::robot::Dynamics<NX, NU>, const NX: usize, const N
         let y = black_box(i as f32 * 0.03 - 0.7);
         black_box([libm::tanhf(y), libm::tanhf(-y)]);
     });
-    let mut policy = match MlpPolicy::new(robot, model, true) {
-        Ok(p) => p,
-        Err(_) => return,
-    };
     let control = per_run(ipt, N, |i| {
         black_box(policy.control(&black_box(x(i)), to));
     });

@@ -366,8 +366,9 @@ pub struct RolloutArgs {
     retarget: u8,
     /// Roll out the policy alone: without its images under the robot's
     /// symmetries (the car's and trailer's mirror, the quadrotor's half
-    /// turn in yaw), which by default are rolled out too and the best
-    /// reward kept (s3f-core's `SteerSettings::symmetric`).
+    /// turn in yaw), which by default are rolled out too when the policy's
+    /// rollout misses the goal, and the best reward kept (s3f-core's
+    /// `SteerSettings::symmetric`).
     #[arg(long)]
     no_symmetric: bool,
     /// Also steer backwards in time through the robot's time-reversing

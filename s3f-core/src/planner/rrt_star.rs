@@ -202,6 +202,9 @@ impl RrtStarSettings {
 /// Upper bound of `max_near`.
 pub const MAX_NEAR: usize = 32;
 
+/// Most NearTo candidates steered in one batch ([`Steer::steer_batch`]).
+const MAX_STEER_BATCH: usize = 8;
+
 /// Where a run's iterations and steer calls went: what explains a search
 /// that stalls (samples pruned or out of reach, steers that miss
 /// `r_error`, edges that collide) without a debugger.
@@ -809,6 +812,35 @@ where
         self.steer.steer_valid(&from, &to, ctl, &mut valid) && !ctl.is_empty()
     }
 
+    /// Steer from each candidate's state toward `to` in one batch
+    /// ([`Steer::steer_batch`], between the store's keys as
+    /// [`Self::steer_into_ctl`] steers); `false` when the steering cannot
+    /// (nothing steered: steer them one at a time).
+    fn steer_batch(&mut self, cands: &[(NodeId, StarNode<NX>, Real)], to: &[Real; NX]) -> bool {
+        let p = &self.problem;
+        let mut queries: heapless::Vec<([Real; NX], [Real; NX]), MAX_STEER_BATCH> =
+            heapless::Vec::new();
+        for (_, n, _) in cands {
+            if queries.push((E::key(&n.state), E::key(to))).is_err() {
+                return false;
+            }
+        }
+        let mut valid = |x: &[Real; NX]| state_valid(&p.robot, &p.map, x);
+        let ok = self.steer.steer_batch(&queries, &mut valid);
+        if ok {
+            self.steer_calls += queries.len() as u64;
+        }
+        ok
+    }
+
+    /// The last batch's controls for its `i`-th query into `ctl`; `false`
+    /// if none came out.
+    fn take_into_ctl(&mut self, i: usize) -> bool {
+        let ctl = &mut self.mem.borrow_mut().ctl;
+        ctl.clear();
+        self.steer.take_batch(i, ctl) && !ctl.is_empty()
+    }
+
     fn iterate(&mut self, improved: &mut Option<Real>) -> bool {
         let p = self.problem;
         // SampleFree.
@@ -866,58 +898,73 @@ where
         } else {
             self.settings.steer_horizon
         };
-        let mut steered = false;
+        // The candidates within the horizon, steered a batch at a time
+        // where the steering can (the same controls as one call each).
+        let mut cands: heapless::Vec<(NodeId, StarNode<NX>, Real), MAX_NEAR> = heapless::Vec::new();
         for &(_, id) in order.iter().take(self.settings.steer_from) {
             let Some(n) = self.m().tree.get(id).copied() else {
                 continue;
             };
             let lb = p.robot.min_time_bound(&n.state, &target, arrive);
-            if lb > horizon {
-                continue;
+            if lb <= horizon {
+                // Cannot fail: at most MAX_NEAR candidates.
+                let _ = cands.push((id, n, lb));
             }
-            // No arrival from here can beat the one kept (exact).
-            if kept.is_some_and(|k| k.miss.is_none() && n.cost + lb >= k.cost) {
-                continue;
-            }
-            steered = true;
-            self.counts.steers_to += 1;
-            if !self.steer_into_ctl(&n.state, &target) {
-                self.counts.steers_empty += 1;
-                continue;
-            }
-            let c = n.cost + self.duration(&self.m().ctl);
-            let arrived = kept.is_some_and(|k| k.miss.is_none());
-            if arrived && kept.is_some_and(|k| c >= k.cost) {
-                continue;
-            }
-            let Some(end) = integrate(&p, &n.state, self.m().ctl.iter().copied()) else {
-                self.counts.collided += 1;
-                continue;
-            };
-            let d = distance(&p.robot, &end, &target);
-            let take = if d < self.settings.r_error {
-                self.counts.arrived += 1;
-                Some(None)
-            } else if partial
-                && !arrived
-                && d < distance(&p.robot, &n.state, &target)
-                && kept.and_then(|k| k.miss).is_none_or(|m| d < m)
-            {
-                Some(Some(d))
-            } else {
-                None
-            };
-            if let Some(miss) = take {
-                kept = Some(Kept {
-                    cost: c,
-                    parent: id,
-                    end,
-                    miss,
-                });
-                let m = self.mm();
-                m.keep.clear();
-                // Cannot fail: both hold SEG.
-                let _ = m.keep.extend_from_slice(&m.ctl);
+        }
+        let width = self.steer.batch_capacity().clamp(1, MAX_STEER_BATCH);
+        let mut steered = false;
+        for chunk in cands.chunks(width) {
+            let batched = chunk.len() > 1 && self.steer_batch(chunk, &target);
+            for (j, &(id, n, lb)) in chunk.iter().enumerate() {
+                // No arrival from here can beat the one kept (exact).
+                if kept.is_some_and(|k| k.miss.is_none() && n.cost + lb >= k.cost) {
+                    continue;
+                }
+                steered = true;
+                self.counts.steers_to += 1;
+                let got = if batched {
+                    self.take_into_ctl(j)
+                } else {
+                    self.steer_into_ctl(&n.state, &target)
+                };
+                if !got {
+                    self.counts.steers_empty += 1;
+                    continue;
+                }
+                let c = n.cost + self.duration(&self.m().ctl);
+                let arrived = kept.is_some_and(|k| k.miss.is_none());
+                if arrived && kept.is_some_and(|k| c >= k.cost) {
+                    continue;
+                }
+                let Some(end) = integrate(&p, &n.state, self.m().ctl.iter().copied()) else {
+                    self.counts.collided += 1;
+                    continue;
+                };
+                let d = distance(&p.robot, &end, &target);
+                let take = if d < self.settings.r_error {
+                    self.counts.arrived += 1;
+                    Some(None)
+                } else if partial
+                    && !arrived
+                    && d < distance(&p.robot, &n.state, &target)
+                    && kept.and_then(|k| k.miss).is_none_or(|m| d < m)
+                {
+                    Some(Some(d))
+                } else {
+                    None
+                };
+                if let Some(miss) = take {
+                    kept = Some(Kept {
+                        cost: c,
+                        parent: id,
+                        end,
+                        miss,
+                    });
+                    let m = self.mm();
+                    m.keep.clear();
+                    // Cannot fail: both hold SEG.
+                    let _ = m.keep.extend_from_slice(&m.ctl);
+                }
             }
         }
         if !steered {

@@ -50,7 +50,7 @@ pub fn double_integrator_time(
         None => {
             let d_peak = (v_max * v_max - v0 * v0) / (2.0 * a_max);
             if d <= d_peak {
-                (libm::sqrtf(v0 * v0 + 2.0 * a_max * d) - v0) / a_max
+                (crate::float::sqrt(v0 * v0 + 2.0 * a_max * d) - v0) / a_max
             } else {
                 (v_max - v0) / a_max + (d - d_peak) / v_max
             }
@@ -58,7 +58,7 @@ pub fn double_integrator_time(
         Some(v1) => {
             let v1 = v1.clamp(-v_max, v_max);
             let change = (v1 - v0).abs() / a_max;
-            let peak = libm::sqrtf(0.5 * (2.0 * a_max * d + v0 * v0 + v1 * v1));
+            let peak = crate::float::sqrt(0.5 * (2.0 * a_max * d + v0 * v0 + v1 * v1));
             let t = if peak <= v_max {
                 (2.0 * peak - v0 - v1) / a_max
             } else {

@@ -77,7 +77,7 @@ impl Dynamics<4, 2> for Dubins {
     fn footprint_accel_bound(&self, x0: &[Real; 4], x1: &[Real; 4], u: &[Real; 2]) -> Real {
         let v = x0[3].abs().max(x1[3].abs());
         let turn = v * v * u[1];
-        libm::sqrtf(u[0] * u[0] + turn * turn)
+        crate::float::sqrt(u[0] * u[0] + turn * turn)
     }
 
     fn metric_weights(&self) -> [Real; 4] {
@@ -90,7 +90,10 @@ impl Dynamics<4, 2> for Dubins {
     fn min_time_bound(&self, a: &[Real; 4], b: &[Real; 4], slack: Slack) -> Real {
         let v_max = self.state_bounds()[3].1;
         let [(_, a_max), (_, k_max)] = self.control_bounds();
-        let dist = libm::hypotf(b[0] - a[0], b[1] - a[1]);
+        // In single precision (libm's `hypotf` sums in double precision,
+        // software on a Cortex-M4F: 452 instructions against 10).
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let dist = crate::float::sqrt(dx * dx + dy * dy);
         let turn = crate::space::wrap_angle(b[2] - a[2]);
         ground_time(
             dist,

@@ -5,6 +5,7 @@
 
 use super::rollout::{rollout_aimed, rollout_lanes, Kept, Lane, Track};
 use super::{Policy, Rollout, SteerWork, Steering};
+use crate::edge::{ControlsView, Segment};
 use crate::mlp::MAX_BATCH;
 use crate::robot::{DimKind, Dynamics, Symmetry};
 use crate::space::{difference, distance, in_bounds, normalize};
@@ -133,6 +134,9 @@ enum Chain {
 
 /// Every candidate of one policy, offered to `kept` in order: the chains'
 /// first rollouts in lockstep, as many at a time as there are `tracks`.
+/// The policy's own chain and the backwards candidates first; its images
+/// only on demand, when the call's best candidate so far does not end
+/// within `mu` of `xb` (see [`SteerSettings::symmetric`](super::SteerSettings::symmetric)).
 fn candidates<D, P, const NX: usize, const NU: usize, const STEPS: usize>(
     steering: &Steering<D>,
     policy: &mut P,
@@ -150,63 +154,270 @@ fn candidates<D, P, const NX: usize, const NU: usize, const STEPS: usize>(
     if !(ds.is_finite() && ds > 0.0) || tracks.is_empty() {
         return;
     }
-    // Backwards-in-time candidates first, then the images.
     let syms = D::SYMMETRIES.iter().enumerate();
     let back = syms
         .clone()
         .filter(|(_, s)| s.reverses_time && settings.reversed)
         .map(|(i, _)| Chain::Reversed(i));
+    let first = core::iter::once(Chain::Own).chain(back);
+    let mut chains = Chains {
+        steering,
+        policy,
+        xa,
+        xb,
+        ds,
+        valid,
+        kept,
+        tracks,
+    };
+    chains.run(first);
+    let kept = &*chains.kept;
+    let end = if kept.has_best {
+        kept.best.states.last().copied()
+    } else {
+        None
+    };
+    let duration = kept.best.duration;
+    if !wants_images(steering, chains.policy, xa, xb, end.as_ref(), duration) {
+        return;
+    }
     let images = syms
-        .filter(|(_, s)| !s.reverses_time && settings.symmetric)
+        .filter(|(_, s)| !s.reverses_time)
         .map(|(i, _)| Chain::Image(i));
-    let mut order = core::iter::once(Chain::Own).chain(back).chain(images);
-    let width = tracks.len().min(MAX_BATCH);
-    loop {
-        let mut chains: heapless::Vec<Chain, MAX_BATCH> = heapless::Vec::new();
-        let mut lanes: heapless::Vec<Lane<NX>, MAX_BATCH> = heapless::Vec::new();
-        for c in order.by_ref().take(width) {
-            let lane = match c {
-                Chain::Own => forward_lane(xa, xb, None),
-                Chain::Image(s) => forward_lane(xa, xb, Some(s)),
-                Chain::Reversed(s) => {
-                    // The policy's rollout from R xb toward R xa; obstacles
-                    // are the original robot's: the replay is checked.
-                    let sym = &D::SYMMETRIES[s];
-                    let (mut ya, mut yb) = (sym.state(xb), sym.state(xa));
-                    normalize::<D, NX, NU>(&mut ya);
-                    normalize::<D, NX, NU>(&mut yb);
-                    Lane {
-                        start: ya,
-                        aim: yb,
-                        target: yb,
-                        image: None,
-                        checked: false,
-                    }
-                }
-            };
-            // Cannot fail: both hold `width` <= MAX_BATCH.
-            let _ = chains.push(c);
-            let _ = lanes.push(lane);
-        }
-        if chains.is_empty() {
-            return;
-        }
-        let mut ok = [false; MAX_BATCH];
-        rollout_lanes(steering, policy, &lanes, valid, tracks, &mut ok);
-        for (i, c) in chains.iter().enumerate() {
-            if !ok[i] {
-                continue;
+    chains.run(images);
+}
+
+/// An arrival slower than this many times the policy's estimate of the
+/// optimal time has its images rolled out too.
+const SLOW_ARRIVAL: Real = 1.25;
+
+/// Whether a call whose best candidate so far ends at `end` (`None`: it
+/// has none) after `duration` seconds rolls out the policy's images (see
+/// [`SteerSettings::symmetric`](super::SteerSettings::symmetric)): when it
+/// does not end within `mu` of `xb`, unless the policy's own estimate of
+/// the optimal time (its cost-to-go) puts `xb` beyond the rollout's steps
+/// (the image would miss too); when it arrived more slowly than
+/// [`SLOW_ARRIVAL`] times that estimate.
+fn wants_images<D, P, const NX: usize, const NU: usize>(
+    steering: &Steering<D>,
+    policy: &mut P,
+    xa: &[Real; NX],
+    xb: &[Real; NX],
+    end: Option<&[Real; NX]>,
+    duration: Real,
+) -> bool
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    let Steering {
+        robot,
+        prop,
+        settings,
+    } = steering;
+    if !settings.symmetric {
+        return false;
+    }
+    let estimate = policy.time_to(xa, xb);
+    let ds = distance(robot, xa, xb);
+    let reach = settings.mu.min(REACHED * ds);
+    if end.is_some_and(|e| distance(robot, e, xb) <= reach) {
+        estimate.is_some_and(|t| duration > SLOW_ARRIVAL * t)
+    } else {
+        // An estimate of "unreachable" is the policy's own miss, where an
+        // image may arrive.
+        !estimate.is_some_and(|t| t.is_finite() && t > settings.steps as Real * prop.tau)
+    }
+}
+
+/// An end within `mu` and within this fraction of the start's distance
+/// from the goal has arrived (the steering evaluation's reach,
+/// `d_f <= 0.1 d_s`): an image could not make the call arrive.
+const REACHED: Real = 0.1;
+
+/// Steer `policy` from each query's start toward its goal, the steering
+/// call of each exactly as [`rollout_lockstep_in`] makes it alone, but the
+/// queries' own rollouts in lockstep (`tracks[i]` for query `i`), then the
+/// images of those that want them ([`wants_images`]) in lockstep, each in a
+/// track of its own. `kept[i]`: the track holding query `i`'s result
+/// (`None`: nothing steered). Only for the settings whose candidates are
+/// the policy's rollout and its images (no corrections, no backwards
+/// candidates) and as many queries as the tracks hold with their images:
+/// `false` (nothing steered) otherwise.
+pub(super) fn steer_batch_in<D, P, const NX: usize, const NU: usize, const STEPS: usize>(
+    steering: &Steering<D>,
+    policy: &mut P,
+    queries: &[([Real; NX], [Real; NX])],
+    valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    tracks: &mut [&mut Track<NX, NU, STEPS>],
+    kept: &mut [Option<usize>],
+) -> bool
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    let settings = &steering.settings;
+    let images = D::SYMMETRIES
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| !s.reverses_time)
+        .map(|(i, _)| i);
+    let per_query = 1 + if settings.symmetric {
+        images.clone().count()
+    } else {
+        0
+    };
+    let n = queries.len();
+    let fits = n * per_query <= tracks.len().min(MAX_BATCH) && n <= kept.len();
+    if n == 0 || !fits || settings.retarget != 0 || settings.reversed {
+        return false;
+    }
+    let mut lanes: heapless::Vec<Lane<NX>, MAX_BATCH> = heapless::Vec::new();
+    for (a, b) in queries {
+        // Cannot fail: n <= MAX_BATCH.
+        let _ = lanes.push(forward_lane(a, b, None));
+    }
+    let mut ok = [false; MAX_BATCH];
+    rollout_lanes(steering, policy, &lanes, valid, tracks, &mut ok);
+    // The images wanted, and whose they are.
+    lanes.clear();
+    let mut owner: heapless::Vec<usize, MAX_BATCH> = heapless::Vec::new();
+    for (i, (a, b)) in queries.iter().enumerate() {
+        kept[i] = ok[i].then_some(i);
+        let (end, duration) = match ok[i] {
+            true => (
+                tracks[i].cut_end(),
+                tracks[i].cut.steps as Real * steering.prop.tau,
+            ),
+            false => (None, 0.0),
+        };
+        if wants_images(steering, policy, a, b, end.as_ref(), duration) {
+            for s in images.clone() {
+                // Cannot fail: n * per_query <= MAX_BATCH.
+                let _ = lanes.push(forward_lane(a, b, Some(s)));
+                let _ = owner.push(i);
             }
-            let track = &mut *tracks[i];
-            match *c {
-                Chain::Own => corrections(steering, policy, None, xa, xb, valid, kept, track),
-                Chain::Image(s) => {
-                    corrections(steering, policy, Some(s), xa, xb, valid, kept, track)
+        }
+    }
+    if lanes.is_empty() {
+        return true;
+    }
+    let mut best = [Real::NEG_INFINITY; MAX_BATCH];
+    for (i, b) in best.iter_mut().enumerate().take(n) {
+        if let Some(t) = kept[i] {
+            *b = tracks[t].cut.reward;
+        }
+    }
+    let (_, rest) = tracks.split_at_mut(n);
+    let mut ok = [false; MAX_BATCH];
+    rollout_lanes(steering, policy, &lanes, valid, rest, &mut ok);
+    // Offered in order, kept only if better (ties keep the earlier), as
+    // one call keeps its candidates.
+    for (j, &i) in owner.iter().enumerate() {
+        let r = rest[j].cut.reward;
+        if ok[j] && (kept[i].is_none() || r > best[i]) {
+            (kept[i], best[i]) = (Some(n + j), r);
+        }
+    }
+    true
+}
+
+/// A track's cut controls into `out` as segments (consecutive equal
+/// controls merged, as a steering call's result is); `false` when there
+/// are none or they do not fit.
+pub(super) fn cut_controls_into<const NX: usize, const NU: usize, const STEPS: usize>(
+    track: &Track<NX, NU, STEPS>,
+    out: &mut ControlsView<NU>,
+) -> bool {
+    out.clear();
+    for u in track.us.iter().take(track.cut.steps) {
+        match out.last_mut() {
+            Some(s) if s.u == *u && s.steps < u16::MAX => s.steps += 1,
+            _ => {
+                if out.push(Segment { u: *u, steps: 1 }).is_err() {
+                    out.clear();
+                    return false;
                 }
-                Chain::Reversed(s) => {
-                    replay_reversed(steering, &D::SYMMETRIES[s], ds, xa, xb, valid, kept, track)
+            }
+        }
+    }
+    !out.is_empty()
+}
+
+/// What rolling out a policy's candidate chains shares ([`candidates`]).
+struct Chains<'s, 't, 'v, D, P, const NX: usize, const NU: usize, const STEPS: usize> {
+    steering: &'s Steering<D>,
+    policy: &'s mut P,
+    xa: &'s [Real; NX],
+    xb: &'s [Real; NX],
+    /// The metric distance from `xa` to `xb`.
+    ds: Real,
+    valid: &'s mut (dyn FnMut(&[Real; NX]) -> bool + 'v),
+    kept: &'s mut Kept<NX, NU, STEPS>,
+    tracks: &'s mut [&'t mut Track<NX, NU, STEPS>],
+}
+
+impl<D, P, const NX: usize, const NU: usize, const STEPS: usize>
+    Chains<'_, '_, '_, D, P, NX, NU, STEPS>
+where
+    D: Dynamics<NX, NU>,
+    P: Policy<NX, NU>,
+{
+    /// Roll out `order`'s chains, their first rollouts in lockstep (as many
+    /// at a time as there are tracks), each chain's candidates offered to
+    /// `kept` in order.
+    fn run(&mut self, mut order: impl Iterator<Item = Chain>) {
+        let (xa, xb) = (self.xa, self.xb);
+        let width = self.tracks.len().min(MAX_BATCH);
+        loop {
+            let mut chains: heapless::Vec<Chain, MAX_BATCH> = heapless::Vec::new();
+            let mut lanes: heapless::Vec<Lane<NX>, MAX_BATCH> = heapless::Vec::new();
+            for c in order.by_ref().take(width) {
+                let lane = match c {
+                    Chain::Own => forward_lane(xa, xb, None),
+                    Chain::Image(s) => forward_lane(xa, xb, Some(s)),
+                    Chain::Reversed(s) => {
+                        // The policy's rollout from R xb toward R xa; obstacles
+                        // are the original robot's: the replay is checked.
+                        let sym = &D::SYMMETRIES[s];
+                        let (mut ya, mut yb) = (sym.state(xb), sym.state(xa));
+                        normalize::<D, NX, NU>(&mut ya);
+                        normalize::<D, NX, NU>(&mut yb);
+                        Lane {
+                            start: ya,
+                            aim: yb,
+                            target: yb,
+                            image: None,
+                            checked: false,
+                        }
+                    }
+                };
+                // Cannot fail: both hold `width` <= MAX_BATCH.
+                let _ = chains.push(c);
+                let _ = lanes.push(lane);
+            }
+            if chains.is_empty() {
+                return;
+            }
+            let mut ok = [false; MAX_BATCH];
+            let (steering, policy, valid) = (self.steering, &mut *self.policy, &mut *self.valid);
+            rollout_lanes(steering, policy, &lanes, valid, self.tracks, &mut ok);
+            for (i, c) in chains.iter().enumerate() {
+                if !ok[i] {
+                    continue;
                 }
-            };
+                let (kept, track) = (&mut *self.kept, &mut *self.tracks[i]);
+                match *c {
+                    Chain::Own => corrections(steering, policy, None, xa, xb, valid, kept, track),
+                    Chain::Image(s) => {
+                        corrections(steering, policy, Some(s), xa, xb, valid, kept, track)
+                    }
+                    Chain::Reversed(s) => {
+                        let sym = &D::SYMMETRIES[s];
+                        replay_reversed(steering, sym, self.ds, xa, xb, valid, kept, track)
+                    }
+                };
+            }
         }
     }
 }

@@ -42,7 +42,7 @@ pub use candidates::{
     rollout, rollout_ensemble_in, rollout_in, rollout_lockstep_in, Conjugate, MAX_ENSEMBLE,
 };
 pub use policy_steer::{
-    steer_policies, PolicySteer, SteerMemory, SteerParts, SteerScratch, LOCKSTEP,
+    steer_policies, PolicySteer, SteerMemory, SteerParts, SteerScratch, LOCKSTEP, STEER_BATCH,
 };
 pub use rollout::{cut, RewardCut, Rollout, SteerWork, Track};
 pub use settings::{SteerSettings, Steering};

@@ -2,7 +2,7 @@
 //! candidate of every policy, the best refined), and a policy (or an
 //! ensemble) behind the planners' [`Steer`] trait ([`PolicySteer`]).
 
-use super::candidates::rollout_lockstep_in;
+use super::candidates::{cut_controls_into, rollout_lockstep_in, steer_batch_in};
 use super::refine::{refine_rollout, RefineSettings, RefineWork};
 use super::{Policy, Rollout, SteerSettings, SteerWork, Steering, Track, MAX_ENSEMBLE};
 use crate::edge::{ControlsView, Steer, MAX_EDGE_SEGMENTS};
@@ -12,9 +12,16 @@ use crate::{Error, Real};
 
 /// Rollouts a [`SteerScratch`] rolls out together (lockstep): the policy
 /// and three more, enough for every candidate of the car with its mirror
-/// image and both backwards candidates, and for the default (the policy and
-/// its one image) of every robot.
+/// image and both backwards candidates, and for a batch of
+/// [`STEER_BATCH`] calls with their images.
 pub const LOCKSTEP: usize = 4;
+
+/// Steering calls a [`PolicySteer`] over a [`SteerScratch`] steers together
+/// ([`Steer::steer_batch`]: the planner's NearTo candidates): their
+/// policies' rollouts in lockstep, then the images of those that want
+/// them, each call's result as it would be alone. Two, so that both calls
+/// and an image each fit the [`LOCKSTEP`] tracks.
+pub const STEER_BATCH: usize = LOCKSTEP / 2;
 
 /// A steering call's scratch memory: the rollouts' (with the lockstep
 /// rollouts' three extra [`Track`]s, about 33 KB each for the quadrotor
@@ -172,6 +179,9 @@ pub struct PolicySteer<
     pub refine_only_toward: Option<[Real; NX]>,
     /// The steering's scratch memory.
     pub scratch: M,
+    /// The last batch's results ([`Steer::steer_batch`]): per call, the
+    /// scratch's track holding it (0: the rollouts', `k`: lane `k - 1`).
+    batch: [Option<usize>; STEER_BATCH],
 }
 
 impl<D, P, const NX: usize, const NU: usize> PolicySteer<D, P, NX, NU> {
@@ -221,6 +231,7 @@ impl<D, P, const NX: usize, const NU: usize, M, const STEPS: usize>
             refine: RefineSettings::default(),
             refine_only_toward: None,
             scratch,
+            batch: [None; STEER_BATCH],
         })
     }
 
@@ -271,6 +282,8 @@ where
         out: &mut ControlsView<NU>,
         valid: &mut dyn FnMut(&[Real; NX]) -> bool,
     ) -> bool {
+        // The tracks are about to be reused: the last batch is gone.
+        self.batch = [None; STEER_BATCH];
         let policies = core::iter::once(&mut self.policy).chain(self.others.iter_mut());
         let refine = self
             .refine_only_toward
@@ -291,6 +304,67 @@ where
             Some(r) if !r.controls.is_empty() => out.extend_from_slice(&r.controls).is_ok(),
             _ => false,
         }
+    }
+
+    /// [`STEER_BATCH`] calls a batch where the int16 kernel batches rows
+    /// (x86_64: one weight load serves every row), one call elsewhere: a
+    /// chip's kernel passes row after row, so a batch saves nothing there
+    /// and holds a second call's rollouts on the stack (7.4 KB more in the
+    /// quadrotor's firmware, past its reserve). Results are the same
+    /// either way: a batch's calls are steered exactly as alone.
+    fn batch_capacity(&self) -> usize {
+        if cfg!(target_arch = "x86_64") {
+            STEER_BATCH
+        } else {
+            1
+        }
+    }
+
+    /// A batch of one policy, unrefined calls (no ensemble, refinement
+    /// off or aimed elsewhere) over a scratch with the lockstep tracks.
+    fn steer_batch(
+        &mut self,
+        queries: &[([Real; NX], [Real; NX])],
+        valid: &mut dyn FnMut(&[Real; NX]) -> bool,
+    ) -> bool {
+        self.batch = [None; STEER_BATCH];
+        let refined = |to: &[Real; NX]| {
+            self.refine.iterations != 0 && self.refine_only_toward.is_none_or(|g| g == *to)
+        };
+        if !self.others.is_empty() || queries.iter().any(|(_, to)| refined(to)) {
+            return false;
+        }
+        let (work, lanes, _) = self.scratch.parts();
+        let mut tracks: heapless::Vec<&mut Track<NX, NU, STEPS>, LOCKSTEP> = heapless::Vec::new();
+        for t in core::iter::once(&mut work.track).chain(lanes.iter_mut()) {
+            if tracks.push(t).is_err() {
+                break;
+            }
+        }
+        steer_batch_in(
+            &self.steering,
+            &mut self.policy,
+            queries,
+            valid,
+            &mut tracks,
+            &mut self.batch,
+        )
+    }
+
+    fn take_batch(&mut self, i: usize, out: &mut ControlsView<NU>) -> bool {
+        out.clear();
+        let Some(&Some(t)) = self.batch.get(i) else {
+            return false;
+        };
+        let (work, lanes, _) = self.scratch.parts();
+        let track = match t {
+            0 => &work.track,
+            k => match lanes.get(k - 1) {
+                Some(l) => l,
+                None => return false,
+            },
+        };
+        cut_controls_into(track, out)
     }
 
     /// The smallest estimate of the policies that have one (the steering

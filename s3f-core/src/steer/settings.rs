@@ -60,16 +60,21 @@ pub struct SteerSettings {
     /// Also roll out the policy conjugated by each of the robot's
     /// time-preserving symmetries ([`Dynamics::SYMMETRIES`](crate::robot::Dynamics::SYMMETRIES): the car's and
     /// the trailer's mirror image, the quadrotor's half turn in yaw) and keep
-    /// the rollout with the best reward (not in the paper). Why: a learned
-    /// policy is not exactly equivariant, so its image under a symmetry is a
-    /// second, different steering function of the same robot, and which of
-    /// the two arrives varies from query to query; the reward, known
-    /// onboard, picks. Costs one more rollout per symmetry, and pays for
-    /// it (on by default): on 1500 queries trailer reach /
-    /// cost 83.3 / 83.0 → 89.9 / 88.7 %, quadrotor 70.3 / 73.4 → 81.1 /
-    /// 76.5 %, dubins 96.3 / 96.0 → 96.7 / 97.4 %; S3F-RRT* solved one more
-    /// of 25 problems for each of the trailer and the quadrotor, at lower
-    /// cost. `false`: the paper's single rollout. A runtime choice, not
+    /// the rollout with the best reward (not in the paper), on demand: after
+    /// the other candidates (the policy's own rollout, its corrections, the
+    /// backwards candidates), only when none arrived (ended within `mu` and
+    /// within a tenth of the start's distance), unless the policy's own
+    /// cost-to-go puts the goal beyond the rollout's steps, and when the
+    /// arrival took more than 1.25 times that estimate. Why the images: a
+    /// learned policy is not exactly equivariant, so its image under a
+    /// symmetry is a second, different steering function of the same
+    /// robot, and which of the two arrives varies from query to query; the
+    /// reward, known onboard, picks (1500 queries, images against none:
+    /// trailer reach / cost 83.3 / 83.0 → 89.9 / 88.7 %, quadrotor 70.3 /
+    /// 73.4 → 81.1 / 76.5 %, dubins 96.3 / 96.0 → 96.7 / 97.4 %). Why on
+    /// demand: rolled out on every call they doubled its cost, while a call
+    /// that arrives, about as fast as estimated, has nothing to gain from
+    /// them. `false`: the paper's single rollout. A runtime choice, not
     /// stored in a model.
     pub symmetric: bool,
     /// Also steer backwards in time through each time-reversing symmetry R

@@ -30,11 +30,16 @@ pub fn metric_slack<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     r: Real,
 ) -> Slack {
     let w = robot.metric_weights();
+    // By comparisons, not `Real::min` (a library call on a Cortex-M4F,
+    // which keeps the compiler from folding the robot's constant weights).
     let smallest = |f: fn(DimKind) -> bool| {
-        (0..NX)
-            .filter(|&i| f(D::KINDS[i]))
-            .map(|i| w[i])
-            .fold(Real::INFINITY, Real::min)
+        let mut m = Real::INFINITY;
+        for i in (0..NX).filter(|&i| f(D::KINDS[i])) {
+            if w[i] < m {
+                m = w[i];
+            }
+        }
+        m
     };
     Slack {
         position: r / smallest(|k| k == DimKind::Position),

@@ -153,6 +153,118 @@ fn symmetric_images_steer_where_the_policy_misses() {
     );
 }
 
+/// The images are rolled out on demand: not when the policy's own rollout
+/// ends within `mu` (the call costs one rollout, the same as without
+/// images), and when it misses.
+#[test]
+fn images_are_rolled_out_only_when_the_policy_misses() {
+    let (d, p) = (Dubins::default(), Propagator::default());
+    let goal = [4.0, 0.001, 0.0, 0.0];
+    let run = |short: Real, symmetric: bool| {
+        let st = SteerSettings {
+            symmetric,
+            ..SteerSettings::default()
+        };
+        let mut pol = Short { short, calls: 0 };
+        let steering = Steering {
+            robot: d,
+            prop: p,
+            settings: st,
+        };
+        let r = rollout(&steering, &mut pol, &[0.0; 4], &goal).unwrap();
+        (r, pol.calls)
+    };
+    let (arrives, calls) = run(0.0, true);
+    assert!(distance(&d, arrives.states.last().unwrap(), &goal) <= 0.2);
+    assert_eq!((arrives, calls), run(0.0, false));
+    // Short of the goal on both sides: the image is rolled out too (and,
+    // no better, not kept).
+    let ((sym, with), (plain, without)) = (run(0.8, true), run(0.8, false));
+    assert!(with > without, "{with} against {without} policy calls");
+    assert_eq!(sym, plain);
+    // Within mu but not within a tenth of the start's distance: not
+    // arrived, the image is rolled out too.
+    let near = [1.0, 0.001, 0.0, 0.0];
+    let st = |symmetric| Steering {
+        robot: d,
+        prop: p,
+        settings: SteerSettings {
+            symmetric,
+            ..SteerSettings::default()
+        },
+    };
+    let mut calls = [0; 2];
+    for (k, sym) in [true, false].into_iter().enumerate() {
+        let mut pol = Short {
+            short: 0.15,
+            calls: 0,
+        };
+        let r = rollout(&st(sym), &mut pol, &[0.0; 4], &near).unwrap();
+        let miss = distance(&d, r.states.last().unwrap(), &near);
+        assert!(miss > 0.1 && miss <= 0.2, "{miss}");
+        calls[k] = pol.calls;
+    }
+    assert!(calls[0] > calls[1], "{calls:?}");
+}
+
+/// A policy with a fixed estimate of the optimal time (a cost-to-go).
+struct Estimated<P> {
+    inner: P,
+    t: Real,
+}
+impl<P: Policy<4, 2>> Policy<4, 2> for Estimated<P> {
+    fn control(&mut self, x: &[Real; 4], g: &[Real; 4]) -> [Real; 2] {
+        self.inner.control(x, g)
+    }
+    fn time_to(&mut self, _: &[Real; 4], _: &[Real; 4]) -> Option<Real> {
+        Some(self.t)
+    }
+}
+
+/// With the policy's estimate of the optimal time: a miss whose target the
+/// estimate puts beyond the rollout's steps rolls no image, nor does an
+/// arrival about as fast as estimated; a slow arrival does.
+#[test]
+fn the_estimate_decides_when_an_image_can_pay() {
+    let (d, p) = (Dubins::default(), Propagator::default());
+    let goal = [4.0, 0.001, 0.0, 0.0];
+    let run = |short: Real, t: Real, symmetric: bool| {
+        let st = SteerSettings {
+            symmetric,
+            ..SteerSettings::default()
+        };
+        let mut pol = Estimated {
+            inner: Short { short, calls: 0 },
+            t,
+        };
+        let steering = Steering {
+            robot: d,
+            prop: p,
+            settings: st,
+        };
+        let r = rollout(&steering, &mut pol, &[0.0; 4], &goal).unwrap();
+        (r, pol.inner.calls)
+    };
+    let horizon = SteerSettings::default().steps as Real * p.tau;
+    let calls = |short, t, sym| run(short, t, sym).1;
+    // A miss: the image within the horizon, none beyond it.
+    assert!(calls(0.8, 3.0, true) > calls(0.8, 3.0, false));
+    assert_eq!(
+        calls(0.8, 1.5 * horizon, true),
+        calls(0.8, 1.5 * horizon, false)
+    );
+    // "Unreachable" (an infinite estimate) is the policy's own miss: the
+    // image may arrive.
+    let inf = Real::INFINITY;
+    assert!(calls(0.8, inf, true) > calls(0.8, inf, false));
+    // An arrival (about 4 s): none when the estimate says so, one when the
+    // arrival took far longer than estimated.
+    let (r, _) = run(0.0, 4.0, false);
+    assert!(distance(&d, r.states.last().unwrap(), &goal) <= 0.2);
+    assert_eq!(calls(0.0, r.duration, true), calls(0.0, r.duration, false));
+    assert!(calls(0.0, 0.5 * r.duration, true) > calls(0.0, 0.5 * r.duration, false));
+}
+
 /// One `SteerWork` reused across queries (corrections, images and the
 /// backwards candidates all on) gives each query's fresh result, and a
 /// query with nothing to steer returns `None`, not the last result.
@@ -913,4 +1025,84 @@ fn early_stops_leave_every_cut_unchanged() {
     assert!(s < f, "trailer: {s} steps against {f}");
     let (s, f) = early_stop_is_exact::<crate::robot::Quadrotor, 12, 4>(12);
     assert!(s <= f, "quadrotor: {s} steps against {f}");
+}
+
+/// A batch of steering calls ([`Steer::steer_batch`] over a
+/// [`SteerScratch`]) gives each call's controls exactly as steering it
+/// alone does: random networks in both arithmetics, queries near and far,
+/// with and without images, an obstacle; settings it cannot batch are
+/// refused, nothing steered.
+fn batch_is_single<D: Dynamics<NX, NU> + Default, const NX: usize, const NU: usize>(
+    batches: usize,
+) {
+    use crate::policy::{load_model, MlpPolicy};
+    let blob = random_blob::<D, NX, NU>(3);
+    let m = load_model::<D, NX, NU>(&blob).unwrap();
+    let robot = D::default();
+    let mut rng = crate::rng::Rng::new(19);
+    let mut steered = 0;
+    for q in 0..batches {
+        let b = robot.state_bounds();
+        let sample = |rng: &mut crate::rng::Rng, spread: Real| -> [Real; NX] {
+            let mut x: [Real; NX] =
+                core::array::from_fn(|i| rng.uniform(spread * b[i].0, spread * b[i].1));
+            normalize::<D, NX, NU>(&mut x);
+            x
+        };
+        let spread = if q % 2 == 0 { 0.1 } else { 0.5 };
+        let to = sample(&mut rng, 0.5);
+        let queries: std::vec::Vec<([Real; NX], [Real; NX])> = (0..1 + q % STEER_BATCH)
+            .map(|_| {
+                let mut from = sample(&mut rng, spread);
+                for (f, t) in from.iter_mut().zip(&to) {
+                    *f += *t;
+                }
+                normalize::<D, NX, NU>(&mut from);
+                (from, to)
+            })
+            .collect();
+        let settings = SteerSettings {
+            steps: 60,
+            mu: 0.6,
+            symmetric: q % 4 != 3,
+            ..SteerSettings::default()
+        }
+        .for_planner(0.4, 60);
+        for fixed in [false, true] {
+            let policy = || MlpPolicy::new(robot, &m, fixed).unwrap();
+            let prop = m.header.propagator();
+            let mut batch = PolicySteer::new(robot, policy(), prop, settings).unwrap();
+            let mut single = PolicySteer::new(robot, policy(), prop, settings).unwrap();
+            let mut valid = |x: &[Real; NX]| x[0] < 1.0;
+            assert!(batch.steer_batch(&queries, &mut valid));
+            for (i, (from, to)) in queries.iter().enumerate() {
+                let (mut a, mut b) = (Controls::<NU>::new(), Controls::<NU>::new());
+                let got = batch.take_batch(i, &mut a);
+                assert_eq!(got, single.steer_valid(from, to, &mut b, &mut valid));
+                assert_eq!(a, b, "batch {q} query {i} fixed {fixed}");
+                steered += got as usize;
+            }
+            // Corrections are not batched: refused, nothing steered.
+            let mut corrected = PolicySteer::new(
+                robot,
+                policy(),
+                prop,
+                SteerSettings {
+                    retarget: 1,
+                    ..settings
+                },
+            )
+            .unwrap();
+            assert!(!corrected.steer_batch(&queries, &mut valid));
+            assert!(!corrected.take_batch(0, &mut Controls::<NU>::new()));
+        }
+    }
+    assert!(steered > 0);
+}
+
+#[test]
+fn batched_steer_calls_are_the_single_ones_bit_for_bit() {
+    batch_is_single::<Dubins, 4, 2>(40);
+    batch_is_single::<crate::robot::Trailer, 5, 2>(16);
+    batch_is_single::<crate::robot::Quadrotor, 12, 4>(8);
 }
