@@ -20,6 +20,9 @@ pub struct NlpResult {
     pub tf: Option<f64>,
     /// Wall time of the solve, seconds.
     pub solve_s: f64,
+    /// The solving thread's CPU time, seconds (what a paired comparison on
+    /// a loaded machine reads; NaN where the platform has no thread clock).
+    pub cpu_s: f64,
     /// SCvx iterations over all of the solve's subproblems.
     pub iterations: usize,
     /// State reached by re-integrating the returned controls.
@@ -46,6 +49,7 @@ fn generic<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             message: format!("expected {NX} values per state"),
             tf: None,
             solve_s: 0.0,
+            cpu_s: 0.0,
             iterations: 0,
             reached: None,
             x: vec![],
@@ -53,13 +57,16 @@ fn generic<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             family: String::new(),
         };
     };
+    let cpu0 = cpu_time::ThreadTime::try_now().ok();
     let (r, secs) = timed(|| solve(&robot, &a, &b, s));
+    let cpu = cpu0.map_or(f64::NAN, |t| t.elapsed().as_secs_f64());
     match r {
         Ok(o) => NlpResult {
             status: "converged",
             message: String::new(),
             tf: Some(o.traj.tf),
             solve_s: secs,
+            cpu_s: cpu,
             iterations: o.total_iterations,
             reached: Some(o.reached.to_vec()),
             x: o.traj.x.iter().map(|v| v.to_vec()).collect(),
@@ -71,6 +78,7 @@ fn generic<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             message: e.to_string(),
             tf: None,
             solve_s: secs,
+            cpu_s: cpu,
             iterations: 0,
             reached: None,
             x: vec![],
@@ -119,13 +127,13 @@ pub fn solve_pairs(
     Ok(out.into_iter().flatten().collect())
 }
 
-/// Write results as `s3f nlp`'s CSV: `index,status,tf,solve_s,iterations`,
+/// Write results as `s3f nlp`'s CSV: `index,status,tf,solve_s,cpu_s,iterations`,
 /// then the reached state and the winning guess family (empty unless
 /// converged).
 pub fn write_csv(path: &Path, robot: RobotKind, results: &[NlpResult]) -> Result<()> {
     let mut w =
         csv::Writer::from_path(path).with_context(|| format!("cannot write {}", path.display()))?;
-    let mut header: Vec<String> = ["index", "status", "tf", "solve_s", "iterations"]
+    let mut header: Vec<String> = ["index", "status", "tf", "solve_s", "cpu_s", "iterations"]
         .map(String::from)
         .to_vec();
     header.extend(robot.state_names().iter().map(|n| n.to_string()));
@@ -137,6 +145,7 @@ pub fn write_csv(path: &Path, robot: RobotKind, results: &[NlpResult]) -> Result
             r.status.to_string(),
             r.tf.map_or(String::new(), |t| format!("{t:.6}")),
             format!("{:.6}", r.solve_s),
+            format!("{:.6}", r.cpu_s),
             r.iterations.to_string(),
         ];
         match &r.reached {
@@ -178,6 +187,14 @@ pub fn describe(robot: RobotKind, results: &[NlpResult]) -> String {
     }
     if let Some((m, p)) = median_p95(&conv) {
         text += &format!("\nsolve time of converged pairs: median {m:.3} s, p95 {p:.3} s");
+    }
+    let cpu: Vec<f64> = results
+        .iter()
+        .map(|r| r.cpu_s)
+        .filter(|t| t.is_finite())
+        .collect();
+    if let Some((m, p)) = median_p95(&cpu) {
+        text += &format!("\nthread CPU time over all pairs: median {m:.3} s, p95 {p:.3} s");
     }
     text
 }

@@ -722,127 +722,38 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         coarse = kept;
     }
     let mut last_err = None;
-    let mut best: Option<Optimum<NX, NU>> = None;
-    for (goal, t, family) in coarse.into_iter().take(s.refine.max(1)) {
-        let fine_settings = s;
-        let fine = match scvx(
-            robot,
-            xa,
-            &goal,
-            t.resample(s.nodes),
-            fine_settings,
-            s.defect_tol,
-        ) {
-            RunEnd::Converged(t, it) => {
-                total += it;
-                (t, it)
-            }
-            RunEnd::Numerical(e) => {
-                last_err = Some(SolveError::NumericalError(e));
-                continue;
-            }
-            RunEnd::MaxIterations(_) => {
-                last_err = Some(SolveError::MaxIterations(s.max_iterations));
-                continue;
-            }
-            RunEnd::Infeasible => {
-                last_err = Some(SolveError::Infeasible(
-                    "the refined solve lost feasibility".into(),
-                ));
-                continue;
-            }
-        };
-        // Without the 2N re-solve, the N-node solution is checked and kept.
-        if !s.refine_check {
-            match check_feasible(robot, &fine.0, &goal) {
-                Ok(reached) => {
-                    let o = Optimum {
-                        traj: fine.0,
-                        iterations: fine.1,
-                        total_iterations: total,
-                        reached,
-                        tf_fine: None,
-                        family,
-                    };
-                    if !keep_best {
-                        return Ok(o);
-                    }
-                    if best.as_ref().is_none_or(|b| o.traj.tf < b.traj.tf) {
-                        best = Some(o);
-                    }
-                    continue;
-                }
-                Err(e) => {
-                    last_err = Some(SolveError::NumericalError(e));
-                    continue;
-                }
+    let candidates = coarse.into_iter().take(s.refine.max(1));
+    if keep_best {
+        // Every candidate at N nodes first, then the 2N check of the
+        // fastest, and of the next only if it fails: the check (twice the
+        // nodes) is the costliest solve, and its tf is within 1 % of the
+        // N-node one, so checking the slower candidates too buys nothing.
+        let mut fine: Vec<([f64; NX], (Trajectory<NX, NU>, usize), String)> = Vec::new();
+        for (goal, t, family) in candidates {
+            match refine_at_nodes(robot, xa, &goal, t, s, &mut total) {
+                Ok(f) => fine.push((goal, f, family)),
+                Err(e) => last_err = Some(e),
             }
         }
-        // The 2N - 1 node grid contains the N-node grid (every other node),
-        // so the finer solution, 16x more accurate (O(h^4)), is what is kept
-        // (on the N nodes) and re-integrated: open-loop unstable motions
-        // (a reversing trailer) amplify the transcription error.
-        let fine2 = match scvx(
-            robot,
-            xa,
-            &goal,
-            fine.0.resample(2 * s.nodes - 1),
-            fine_settings,
-            s.defect_tol,
-        ) {
-            RunEnd::Converged(t2, it) => {
-                total += it;
-                if (t2.tf - fine.0.tf).abs() > 0.01 * fine.0.tf {
-                    last_err = Some(SolveError::NumericalError(format!(
-                        "tf {:.4} s at {} nodes but {:.4} s at {}",
-                        fine.0.tf,
-                        s.nodes,
-                        t2.tf,
-                        2 * s.nodes - 1
-                    )));
-                    continue;
+        fine.sort_by(|a, b| a.1 .0.tf.total_cmp(&b.1 .0.tf));
+        for (goal, f, family) in fine {
+            match finish(robot, xa, &goal, f, family, s, &mut total) {
+                Ok(mut o) => {
+                    o.total_iterations = total;
+                    return Ok(o);
                 }
-                t2
+                Err(e) => last_err = Some(e),
             }
-            _ => {
-                last_err = Some(SolveError::NumericalError(
-                    "the 2N check did not converge".into(),
-                ));
-                continue;
-            }
-        };
-        let reached = match check_feasible(robot, &fine2, &goal) {
-            Ok(r) => r,
-            Err(e) => {
-                last_err = Some(SolveError::NumericalError(e));
-                continue;
-            }
-        };
-        let tf_fine = Some(fine2.tf);
-        let traj = Trajectory {
-            x: fine2.x.iter().step_by(2).copied().collect(),
-            u: fine2.u.iter().step_by(2).copied().collect(),
-            um: fine2.u.iter().skip(1).step_by(2).copied().collect(),
-            tf: fine2.tf,
-        };
-        let o = Optimum {
-            traj,
-            iterations: fine.1,
-            total_iterations: total,
-            reached,
-            tf_fine,
-            family,
-        };
-        if !keep_best {
-            return Ok(o);
         }
-        if best.as_ref().is_none_or(|b| o.traj.tf < b.traj.tf) {
-            best = Some(o);
+    } else {
+        for (goal, t, family) in candidates {
+            let done = refine_at_nodes(robot, xa, &goal, t, s, &mut total)
+                .and_then(|f| finish(robot, xa, &goal, f, family, s, &mut total));
+            match done {
+                Ok(o) => return Ok(o),
+                Err(e) => last_err = Some(e),
+            }
         }
-    }
-    if let Some(mut o) = best {
-        o.total_iterations = total;
-        return Ok(o);
     }
     if let Some(e) = last_err {
         return Err(e);
@@ -853,6 +764,100 @@ pub fn solve<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
         SolveError::NumericalError(last_numerical)
     } else {
         SolveError::Infeasible("every guess converged to an infeasible point".into())
+    })
+}
+
+/// A coarse solution refined at `s.nodes` nodes: the trajectory and its
+/// SCvx iterations (added to `total`).
+fn refine_at_nodes<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    xa: &[f64; NX],
+    goal: &[f64; NX],
+    coarse: Trajectory<NX, NU>,
+    s: &Settings,
+    total: &mut usize,
+) -> Result<(Trajectory<NX, NU>, usize), SolveError> {
+    match scvx(robot, xa, goal, coarse.resample(s.nodes), s, s.defect_tol) {
+        RunEnd::Converged(t, it) => {
+            *total += it;
+            Ok((t, it))
+        }
+        RunEnd::Numerical(e) => Err(SolveError::NumericalError(e)),
+        RunEnd::MaxIterations(_) => Err(SolveError::MaxIterations(s.max_iterations)),
+        RunEnd::Infeasible => Err(SolveError::Infeasible(
+            "the refined solve lost feasibility".into(),
+        )),
+    }
+}
+
+/// The optimum of an N-node solution `fine`: re-integrated and checked
+/// as it is without the 2N check; with it, re-solved at 2N - 1 nodes, its
+/// tf required within 1 % and the finer solution kept.
+fn finish<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    robot: &D,
+    xa: &[f64; NX],
+    goal: &[f64; NX],
+    fine: (Trajectory<NX, NU>, usize),
+    family: String,
+    s: &Settings,
+    total: &mut usize,
+) -> Result<Optimum<NX, NU>, SolveError> {
+    if !s.refine_check {
+        let reached = check_feasible(robot, &fine.0, goal).map_err(SolveError::NumericalError)?;
+        return Ok(Optimum {
+            traj: fine.0,
+            iterations: fine.1,
+            total_iterations: *total,
+            reached,
+            tf_fine: None,
+            family,
+        });
+    }
+    // The 2N - 1 node grid contains the N-node grid (every other node),
+    // so the finer solution, 16x more accurate (O(h^4)), is what is kept
+    // (on the N nodes) and re-integrated: open-loop unstable motions
+    // (a reversing trailer) amplify the transcription error.
+    let fine2 = match scvx(
+        robot,
+        xa,
+        goal,
+        fine.0.resample(2 * s.nodes - 1),
+        s,
+        s.defect_tol,
+    ) {
+        RunEnd::Converged(t2, it) => {
+            *total += it;
+            if (t2.tf - fine.0.tf).abs() > 0.01 * fine.0.tf {
+                return Err(SolveError::NumericalError(format!(
+                    "tf {:.4} s at {} nodes but {:.4} s at {}",
+                    fine.0.tf,
+                    s.nodes,
+                    t2.tf,
+                    2 * s.nodes - 1
+                )));
+            }
+            t2
+        }
+        _ => {
+            return Err(SolveError::NumericalError(
+                "the 2N check did not converge".into(),
+            ))
+        }
+    };
+    let reached = check_feasible(robot, &fine2, goal).map_err(SolveError::NumericalError)?;
+    let traj = Trajectory {
+        x: fine2.x.iter().step_by(2).copied().collect(),
+        u: fine2.u.iter().step_by(2).copied().collect(),
+        um: fine2.u.iter().skip(1).step_by(2).copied().collect(),
+        tf: fine2.tf,
+    };
+    Ok(Optimum {
+        traj,
+        iterations: fine.1,
+        total_iterations: *total,
+        reached,
+        tf_fine: Some(fine2.tf),
+        family,
     })
 }
 
