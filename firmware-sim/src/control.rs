@@ -39,6 +39,7 @@ use crate::task::{creep, rest_of};
 use crate::track::{apply_gain, hold_gain, nominal_step, Gain};
 use crate::trajectory::Trajectory;
 use s3f_core::collision::state_valid;
+use s3f_core::integrate::Propagator;
 use s3f_core::map::MapRef;
 use s3f_core::planner::Problem;
 use s3f_core::robot::DimKind;
@@ -88,13 +89,8 @@ pub struct Control<'a, D, const NX: usize, const NU: usize> {
     asked: Option<usize>,
     /// How the robot stops, while stopping.
     stop: Stop,
-    /// Where the robot comes to rest with [`Stop::Hold`].
-    hold_at: [Real; NX],
-    /// How far (state metric) the robot was from `hold_at` when the hold
-    /// began.
-    hold_from: Real,
-    /// The hold's gain and the rest point it is for.
-    hold_gain: Option<([Real; NX], Option<Gain<NX, NU>>)>,
+    /// The tracker's hold to rest: where, and its gain.
+    hold_law: HoldLaw<NX, NU>,
     last_u: [Real; NU],
     /// Ticks since the robot began to wait for a plan.
     episode_ticks: u32,
@@ -133,9 +129,7 @@ where
             request: 0,
             asked: None,
             stop: Stop::Brake,
-            hold_at: problem.start,
-            hold_from: 0.0,
-            hold_gain: None,
+            hold_law: HoldLaw::new(problem.start, Real::INFINITY),
             last_u: problem.robot.hold_control(),
             episode_ticks: 0,
             found: false,
@@ -312,6 +306,10 @@ where
                 let Some(a) = self.awaiting.take() else {
                     return;
                 };
+                #[cfg(feature = "std")]
+                if std::env::var("S3F_TRACE").is_ok() {
+                    std::eprintln!("DIAG stopping-reply at {at} cursor {} how {how:?}", self.cursor);
+                }
                 if at as usize <= self.cursor {
                     self.stop = how;
                 } else {
@@ -591,58 +589,43 @@ where
         self.stop = how;
         self.nearest = Some(self.cursor);
         let at = t.at(self.cursor).map_or(*x, |p| p.x);
-        self.hold_at = rest_of::<D, NX, NU>(&at);
-        self.hold_from = distance(&self.problem.robot, x, &self.hold_at);
+        let at = rest_of::<D, NX, NU>(&at);
+        self.hold_law = HoldLaw::new(at, distance(&self.problem.robot, x, &at));
+        #[cfg(feature = "std")]
+        if std::env::var("S3F_TRACE").is_ok() {
+            std::eprintln!("DIAG begin-stop {how:?} cursor {} hold_at {:?}", self.cursor, self.hold_law);
+        }
         self.stop_control(x, t)
     }
 
-    /// The stopping control: the brake, or the tracker to rest.
+    /// The stopping control: the brake, or the tracker to rest
+    /// ([`HoldLaw`], which gives way to the brake for the rest of the stop
+    /// when it moves the robot away from its rest point).
     fn stop_control<const S: usize>(
         &mut self,
         x: &[Real; NX],
         t: &Trajectory<NX, NU, S>,
     ) -> [Real; NU] {
-        match self.stop {
-            Stop::Brake => self.brake(x, t),
-            // A hold that moves the robot away from its rest point (the
-            // linearisation far from where it holds: measured, a quadrotor
-            // whose yaw drifted rolled past 1.4 rad) gives way to the
-            // robot's brake for the rest of the stop.
-            Stop::Hold
-                if distance(&self.problem.robot, x, &self.hold_at)
-                    > self.hold_from + 2.0 * self.settings.tolerance =>
-            {
-                self.stop = Stop::Brake;
-                self.brake(x, t)
+        if self.stop == Stop::Hold {
+            let p = &self.problem;
+            if let Some(u) = self.hold_law.control(&p.robot, &p.prop, &self.settings, x) {
+                return u;
             }
-            Stop::Hold => self.hold(x, self.hold_at),
+            self.stop = Stop::Brake;
         }
+        self.brake(x, t)
     }
 
-    /// The tracker to rest at `at` (the hold control there), with each
-    /// heading aimed at most [`HOLD_TURN`] from where it is: a quadrotor's
-    /// yaw, which its small yaw torque corrects slowly, would otherwise
-    /// skew the linearisation of every horizontal correction (measured: a
-    /// yaw 0.6 rad off kept a hold oscillating by 0.3 m/s until it hit an
-    /// obstacle). The gain is computed once per rest point aimed at.
+    /// The tracker to rest at `at` while planning ([`HoldLaw`], which
+    /// never gives way to the brake here: the robot is at rest already).
     fn hold(&mut self, x: &[Real; NX], at: [Real; NX]) -> [Real; NU] {
+        if self.hold_law.at != at || self.hold_law.from.is_finite() {
+            self.hold_law = HoldLaw::new(at, Real::INFINITY);
+        }
         let p = &self.problem;
-        let at: [Real; NX] = core::array::from_fn(|i| match D::KINDS[i] {
-            DimKind::Angle { wrap: true } => {
-                x[i] + wrap_angle(at[i] - x[i]).clamp(-HOLD_TURN, HOLD_TURN)
-            }
-            _ => at[i],
-        });
-        let u = p.robot.hold_control();
-        let gain = match self.hold_gain {
-            Some((a, g)) if a == at => g,
-            _ => {
-                let g = hold_gain(&p.robot, &p.prop, &self.settings.track, &at, &u);
-                self.hold_gain = Some((at, g));
-                g
-            }
-        };
-        gain.map_or(u, |g| apply_gain(&p.robot, &g, &at, &u, x))
+        let (s, law) = (&self.settings, &mut self.hold_law);
+        law.control(&p.robot, &p.prop, s, x)
+            .unwrap_or_else(|| p.robot.hold_control())
     }
 
     /// The brake, along the plan where the robot is on it.
@@ -662,7 +645,7 @@ where
 
 /// Step `i` of `t` moved forward to the step nearest the robot at `x`
 /// ([`creep`]).
-fn catch_up<D: SafeStop<NX, NU>, const NX: usize, const NU: usize, const S: usize>(
+pub(crate) fn catch_up<D: SafeStop<NX, NU>, const NX: usize, const NU: usize, const S: usize>(
     i: usize,
     t: &Trajectory<NX, NU, S>,
     x: &[Real; NX],
@@ -672,4 +655,82 @@ fn catch_up<D: SafeStop<NX, NU>, const NX: usize, const NU: usize, const S: usiz
     };
     let next = |&(j, _): &(usize, [Real; NX])| t.get(j + 1).map(|b| (j + 1, b.x));
     creep::<D, _, NX, NU>((i, a.x), x, next, |c| c.1).0
+}
+
+/// How far (rad) the hold's heading aim moves before its gain is computed
+/// again.
+const HOLD_REAIM: Real = 0.05;
+
+/// The tracker's hold to rest at a point: one law for the tick's stop and
+/// the planner task's simulated ones, so that the stop the task judges is
+/// the stop the tick flies. Each heading is aimed at most [`HOLD_TURN`]
+/// from where it is: a quadrotor's yaw, which its small yaw torque
+/// corrects slowly, would otherwise skew the linearisation of every
+/// horizontal correction (measured: a yaw 0.6 rad off kept a hold
+/// oscillating by 0.3 m/s until it hit an obstacle). The gain is computed
+/// again when the aim moves by more than [`HOLD_REAIM`]. A hold that moves
+/// the robot away from its rest point, more than twice the tolerance
+/// beyond where it began (the linearisation far from where it holds:
+/// measured, a quadrotor whose yaw drifted rolled past 1.4 rad), gives
+/// way to the robot's brake.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct HoldLaw<const NX: usize, const NU: usize> {
+    /// The rest point.
+    pub(crate) at: [Real; NX],
+    /// How far (state metric) the robot was from `at` when the hold began
+    /// (infinite: never give way).
+    from: Real,
+    /// The gain and the aim it was computed for.
+    gain: Option<([Real; NX], Option<Gain<NX, NU>>)>,
+    /// The hold has given way to the brake.
+    braking: bool,
+}
+
+impl<const NX: usize, const NU: usize> HoldLaw<NX, NU> {
+    /// A hold to rest at `at`, begun `from` away from it.
+    pub(crate) fn new(at: [Real; NX], from: Real) -> Self {
+        Self {
+            at,
+            from,
+            gain: None,
+            braking: false,
+        }
+    }
+
+    /// The hold's control at `x`; `None` once it has given way to the
+    /// brake.
+    pub(crate) fn control<D: SafeStop<NX, NU>>(
+        &mut self,
+        robot: &D,
+        prop: &Propagator,
+        s: &FirmwareSettings,
+        x: &[Real; NX],
+    ) -> Option<[Real; NU]> {
+        if self.braking || distance(robot, x, &self.at) > self.from + 2.0 * s.tolerance {
+            self.braking = true;
+            return None;
+        }
+        let aim: [Real; NX] = core::array::from_fn(|i| match D::KINDS[i] {
+            DimKind::Angle { wrap: true } => {
+                x[i] + wrap_angle(self.at[i] - x[i]).clamp(-HOLD_TURN, HOLD_TURN)
+            }
+            _ => self.at[i],
+        });
+        let u = robot.hold_control();
+        let stale = |a: &[Real; NX]| {
+            (0..NX).any(|i| match D::KINDS[i] {
+                DimKind::Angle { wrap: true } => wrap_angle(aim[i] - a[i]).abs() > HOLD_REAIM,
+                _ => aim[i] != a[i],
+            })
+        };
+        let gain = match self.gain {
+            Some((a, g)) if !stale(&a) => g,
+            _ => {
+                let g = hold_gain(robot, prop, &s.track, &aim, &u);
+                self.gain = Some((aim, g));
+                g
+            }
+        };
+        Some(gain.map_or(u, |g| apply_gain(robot, &g, &aim, &u, x)))
+    }
 }

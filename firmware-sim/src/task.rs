@@ -17,7 +17,8 @@ use crate::firmware::{Cause, Fault, FirmwareSettings};
 use crate::link::{self, Link, Reply, Request, Shared, Stop};
 use crate::replan::Replan;
 use crate::stop::{at_rest, SafeStop};
-use crate::track::{apply_gain, hold_gain, linearise, nominal_step};
+use crate::control::{catch_up, HoldLaw};
+use crate::track::{apply_gain, linearise, nominal_step};
 use crate::trajectory::{GainWork, Point};
 use s3f_core::collision::{propagate_checked, state_valid};
 use s3f_core::map::MapRef;
@@ -366,7 +367,11 @@ where
                     self.reply(link, Reply::Clear);
                     return;
                 }
-                let (k, how, clear) = self.stop_plan(&x, &c, &last);
+                let (k, how, clear) = self.stop_plan(link, at as usize, &x, &c, &last);
+                #[cfg(feature = "std")]
+                if std::env::var("S3F_TRACE").is_ok() {
+                    std::eprintln!("DIAG stop-answer at {at} k {k} how {how:?} clear {clear} off {:.3} x {x:?}", distance(&self.problem.robot, &x, &c.x));
+                }
                 self.stats.unsafe_stops += !clear as u32;
                 self.reply(link, Reply::Stop { at: at + k, how });
             }
@@ -647,21 +652,28 @@ where
         max
     }
 
-    /// When and how to stop for a replan decided at cursor `cursor`, with
-    /// the robot measured at `x`: the robot keeps to the part of the plan
-    /// still free (at most [`MAX_BRAKE_DELAY`] steps) up to the first point
-    /// where the plan is slow (within `slow` of rest in the state metric)
-    /// and from which the tracker's hold comes to rest clear of the map
-    /// (with the plan's margin, by the model), and the tracker brings it to
-    /// rest there; without one, it brakes from the first of 0, 2, 4, ...
-    /// steps ahead from which the robot's brake comes to rest clear of the
-    /// map (with the plan's margin, or else half of it; by the model, from
-    /// the measured state now and the nominal later); and without that, it
-    /// stops now. A robot far off the plan stops now where that is clear by
+    /// When and how to stop for a replan decided at cursor `cursor`
+    /// (trajectory step `at`), with the robot measured at `x`: the robot
+    /// keeps to the part of the plan still free (at most
+    /// [`MAX_BRAKE_DELAY`] steps) up to the first point where the plan is
+    /// slow (within `slow` of rest in the state metric) and from which the
+    /// tracker's hold comes to rest clear of the map (with the plan's
+    /// margin, by the model), and the tracker brings it to rest there;
+    /// without one, it brakes from the first of 0, 2, 4, ... steps ahead
+    /// from which the robot's brake comes to rest clear of the map (with
+    /// the plan's margin, or else half of it); and without that, it stops
+    /// now. Every stop is simulated from where the tick's own tracking
+    /// takes the robot from `x` by then (the trajectory's stored gains,
+    /// [`PlannerTask::track_tick`]), with the tick's own stopping laws
+    /// ([`HoldLaw`] to the rest point of the step the tick aims at then,
+    /// the brake along the plan): the stop judged is the stop flown, up to
+    /// the noise. A robot far off the plan stops now where that is clear by
     /// the model, and searches the plan as above where not. The last of the
     /// three says whether the stop is clear of the map by the model.
-    fn stop_plan(
+    fn stop_plan<const S: usize>(
         &self,
+        link: &Shared<Link<'a, D, NX, NU, S>>,
+        at: usize,
         x: &[Real; NX],
         cursor: &Cursor<NX>,
         last: &[Real; NU],
@@ -669,10 +681,12 @@ where
         let p = &self.problem;
         let slow =
             |y: &[Real; NX]| distance(&p.robot, y, &rest_of::<D, NX, NU>(y)) <= self.settings.slow;
-        let Some(plan) = self.planner.best() else {
+        if self.planner.best().is_none() {
             return (0, Stop::Brake, false);
-        };
+        }
         let half = p.robot.inflated(0.5 * self.settings.margin);
+        // The tick holds at the rest point of the step it aims at.
+        let here = rest_of::<D, NX, NU>(&cursor.x);
         // Off the plan by more than half the tolerance (a shove), the
         // nominal says little about where the robot will be: stop now,
         // if stopping from here is clear by the model; if it is not (a
@@ -680,7 +694,7 @@ where
         // is the safer way back, and the search below picks where to stop.
         if distance(&p.robot, x, &cursor.x) > 0.5 * self.settings.tolerance {
             let (how, safe) = if slow(x) {
-                (Stop::Hold, self.hold_is_safe(x, rest_of::<D, NX, NU>(x)))
+                (Stop::Hold, self.hold_is_safe(x, here, *cursor))
             } else {
                 let brake = |robot: &D| self.brake_is_safe(robot, x, *cursor, last);
                 (Stop::Brake, brake(&self.plan_robot) || brake(&half))
@@ -690,44 +704,88 @@ where
             }
         }
         let free = self.free_steps(cursor, MAX_BRAKE_DELAY);
-        let (mut c, mut tries) = (*cursor, 0);
+        let (mut i, mut y, mut c, mut tries) = (at, *x, *cursor, 0);
         for k in 0..=free {
+            let tick = self.track_tick(link, i, &y);
             if k % HOLD_STRIDE == 0 && tries < MAX_HOLD_TRIES && slow(&c.x) {
                 tries += 1;
-                let from = if k == 0 { *x } else { c.x };
-                if self.hold_is_safe(&from, rest_of::<D, NX, NU>(&c.x)) {
+                let to = match (k, tick) {
+                    (0, _) => here,
+                    (_, Some((_, aim, _))) => rest_of::<D, NX, NU>(&aim.x),
+                    (_, None) => break,
+                };
+                if self.hold_is_safe(&y, to, c) {
                     return (k, Stop::Hold, true);
                 }
             }
-            advance(&mut c, plan, p);
+            let Some((j, aim, next)) = tick else {
+                break;
+            };
+            (i, y) = (j + 1, next);
+            c = Cursor {
+                leg: aim.leg as usize,
+                step: aim.step,
+                x: aim.x,
+            };
         }
         for robot in [&self.plan_robot, &half] {
-            let (mut c, mut y) = (*cursor, *x);
+            let (mut i, mut y, mut c) = (at, *x, *cursor);
             let mut k = 0;
-            while k <= free {
+            'ahead: while k <= free {
                 if self.brake_is_safe(robot, &y, c, last) {
                     return (k, Stop::Brake, true);
                 }
-                advance(&mut c, plan, p);
-                advance(&mut c, plan, p);
-                (y, k) = (c.x, k + 2);
+                for _ in 0..2 {
+                    let Some((j, aim, next)) = self.track_tick(link, i, &y) else {
+                        break 'ahead;
+                    };
+                    (i, y) = (j + 1, next);
+                    c = Cursor {
+                        leg: aim.leg as usize,
+                        step: aim.step,
+                        x: aim.x,
+                    };
+                }
+                k += 2;
             }
         }
         (0, if slow(x) { Stop::Hold } else { Stop::Brake }, false)
     }
 
-    /// Whether the tracker's hold at `at` brings the robot from `x` to rest
-    /// within `max_stop_ticks` steps with the plan's margin clear of the
-    /// map, by the model (the gain of the rest point kept for the whole
-    /// stop, heading included).
-    fn hold_is_safe(&self, x: &[Real; NX], at: [Real; NX]) -> bool {
+    /// One tick of the tick's tracking, by the model: from `y`, aiming at
+    /// trajectory step `i` moved forward to the step nearest the robot (as
+    /// the tick does), the stored gain times the error; the step aimed at
+    /// and the state after. `None` where the tick would not track (no gain
+    /// computed there yet, or the plan's end).
+    fn track_tick<const S: usize>(
+        &self,
+        link: &Shared<Link<'a, D, NX, NU, S>>,
+        i: usize,
+        y: &[Real; NX],
+    ) -> Option<(usize, Point<NX, NU>, [Real; NX])> {
+        let p = &self.problem;
+        let (j, aim) = link::with(link, |l| {
+            let t = &l.trajectory;
+            let j = catch_up::<D, NX, NU, S>(i, t, y);
+            (j < t.steps()).then(|| t.at(j).map(|a| (j, *a))).flatten()
+        })?;
+        let u = aim
+            .gain
+            .map_or(aim.u, |g| apply_gain(&p.robot, &g, &aim.x, &aim.u, y));
+        Some((j, aim, nominal_step(&p.robot, &p.prop, y, &u)))
+    }
+
+    /// Whether the tick's hold ([`HoldLaw`]) at `at` brings the robot from
+    /// `x` to rest within `max_stop_ticks` steps with the plan's margin
+    /// clear of the map, by the model; where the hold gives way to the
+    /// brake, the brake along the plan from `c` on.
+    fn hold_is_safe(&self, x: &[Real; NX], at: [Real; NX], c: Cursor<NX>) -> bool {
         let p = &self.problem;
         let s = &self.settings;
-        let u = p.robot.hold_control();
-        let Some(gain) = hold_gain(&p.robot, &p.prop, &s.track, &at, &u) else {
-            return false;
-        };
-        let mut y = *x;
+        let plan = self.planner.best();
+        let mut law = HoldLaw::new(at, distance(&p.robot, x, &at));
+        let mut nearest = Some(c);
+        let (mut y, mut last) = (*x, p.robot.hold_control());
         for _ in 0..s.max_stop_ticks {
             if !state_valid(&self.plan_robot, &p.map, &y) {
                 return false;
@@ -735,8 +793,11 @@ where
             if at_rest::<D, NX, NU>(&y, s.rest_speed, s.rest_rate) {
                 return true;
             }
-            let v = apply_gain(&p.robot, &gain, &at, &u, &y);
-            y = nominal_step(&p.robot, &p.prop, &y, &v);
+            last = match law.control(&p.robot, &p.prop, s, &y) {
+                Some(u) => u,
+                None => brake_along(p, plan, &mut nearest, &y, &last),
+            };
+            y = nominal_step(&p.robot, &p.prop, &y, &last);
         }
         false
     }
