@@ -306,10 +306,6 @@ where
                 let Some(a) = self.awaiting.take() else {
                     return;
                 };
-                #[cfg(feature = "std")]
-                if std::env::var("S3F_TRACE").is_ok() {
-                    std::eprintln!("DIAG stopping-reply at {at} cursor {} how {how:?}", self.cursor);
-                }
                 if at as usize <= self.cursor {
                     self.stop = how;
                 } else {
@@ -591,10 +587,6 @@ where
         let at = t.at(self.cursor).map_or(*x, |p| p.x);
         let at = rest_of::<D, NX, NU>(&at);
         self.hold_law = HoldLaw::new(at, distance(&self.problem.robot, x, &at));
-        #[cfg(feature = "std")]
-        if std::env::var("S3F_TRACE").is_ok() {
-            std::eprintln!("DIAG begin-stop {how:?} cursor {} hold_at {:?}", self.cursor, self.hold_law);
-        }
         self.stop_control(x, t)
     }
 

@@ -13,11 +13,11 @@
 //! On the chip it runs in thread mode and the tick preempts it; on the
 //! host [`crate::Firmware`] interleaves the two.
 
+use crate::control::{catch_up, HoldLaw};
 use crate::firmware::{Cause, Fault, FirmwareSettings};
 use crate::link::{self, Link, Reply, Request, Shared, Stop};
 use crate::replan::Replan;
 use crate::stop::{at_rest, SafeStop};
-use crate::control::{catch_up, HoldLaw};
 use crate::track::{apply_gain, linearise, nominal_step};
 use crate::trajectory::{GainWork, Point};
 use s3f_core::collision::{propagate_checked, state_valid};
@@ -368,10 +368,6 @@ where
                     return;
                 }
                 let (k, how, clear) = self.stop_plan(link, at as usize, &x, &c, &last);
-                #[cfg(feature = "std")]
-                if std::env::var("S3F_TRACE").is_ok() {
-                    std::eprintln!("DIAG stop-answer at {at} k {k} how {how:?} clear {clear} off {:.3} x {x:?}", distance(&self.problem.robot, &x, &c.x));
-                }
                 self.stats.unsafe_stops += !clear as u32;
                 self.reply(link, Reply::Stop { at: at + k, how });
             }
