@@ -506,22 +506,24 @@ fn the_trailer_arrives_on_barn() {
 
 #[test]
 fn the_quadrotor_arrives_on_a_generated_map() {
-    // Not every seed arrives here: with the control tick apart from the
-    // planner task, seed 2 of 0..6 (the single-task loop: 0, 1 and 5;
-    // `sweep` measures it, docs/firmware.md has both).
-    check(&run(Case::QuadrotorGenerated, 2));
+    // Every seed of 0..6 arrives since the stop search simulates the
+    // tick's own tracking and hold (2026-12-22; before, seeds 2 and 5).
+    for seed in 0..6 {
+        check(&run(Case::QuadrotorGenerated, seed));
+    }
 }
 
 #[test]
 fn the_quadrotor_arrives_on_barn() {
     // Not every seed arrives here (the `sweep` below; docs/firmware.md has
-    // the figures of the two-task loop and of the single-task one): the
-    // tracker's hold during a stop diverges (linearised far from hover)
-    // and the quadrotor hits an obstacle before the brake takes over, or
-    // no plan comes in time. With the symmetric images on demand
-    // (2026-12-22) seeds 0, 4 and 5 of 0..6 arrive; seed 1, pinned
-    // before, collides after its tracking replan.
-    check(&run(Case::QuadrotorBarn, 0));
+    // the figures): seeds 1, 4 and 5 of 0..6 arrive. Seeds 0 and 3 stray
+    // where the tracker, 0.5 off a plan that flies at its thrust bounds,
+    // diverges by the model too, so that no stop is clear (the task says
+    // so: `TaskStats::unsafe_stops`) and the brake out of a pitch rate of
+    // 2 rad/s leaves the free space; seed 2 finds no plan in time. Seed 1,
+    // pinned here, collided before the stop search simulated the tick's
+    // own tracking and hold (2026-12-22).
+    check(&run(Case::QuadrotorBarn, 1));
 }
 
 /// How often the missions succeed over seeds 0..`SWEEP_SEEDS` (default
