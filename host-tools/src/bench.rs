@@ -49,7 +49,7 @@ pub struct Outputs {
 /// Columns of the search counts CSV: `problem`, `solved`, then
 /// [`SearchCounts`](s3f_core::planner::SearchCounts)'s fields and the
 /// nodes rewiring moved.
-pub const COUNTS_HEADER: [&str; 16] = [
+pub const COUNTS_HEADER: [&str; 18] = [
     "problem",
     "solved",
     "iterations",
@@ -66,6 +66,8 @@ pub const COUNTS_HEADER: [&str; 16] = [
     "goal_steers",
     "goal_arrivals",
     "goals_lost",
+    "shortcut_steers",
+    "shortcuts",
 ];
 
 /// What a benchmark found.
@@ -236,6 +238,8 @@ pub fn bench(
                 c.goal_steers,
                 c.goal_arrivals,
                 c.goals_lost,
+                c.shortcut_steers,
+                c.shortcuts,
             ];
             let mut rec = vec![i.to_string(), r.solved.to_string()];
             rec.extend(row.iter().map(|v| v.to_string()));

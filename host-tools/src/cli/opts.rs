@@ -153,6 +153,12 @@ pub struct PlannerOpts {
     /// when it is estimated within one steer call's horizon).
     #[arg(long)]
     no_connect_goal: bool,
+    /// RRT*s' best-path shortcuts once a solution exists: every this many
+    /// iterations re-parent a node of the best path, picked at random,
+    /// under an earlier one or a near node when a steer call gets there
+    /// more cheaply (0: never).
+    #[arg(long, default_value_t = RrtStarSettings::default().shortcut_every)]
+    shortcut_every: u32,
     /// S3F-RRT* plans without the model's learned cost-to-go T̂: NearTo in
     /// the metric's order, NearFrom and goal connections by the admissible
     /// time bound (as with a model that has none); for the ablation.
@@ -164,7 +170,7 @@ pub struct PlannerOpts {
     /// default's partial extension every iteration, for every robot); for
     /// the ablation beside the default search. The flags it sets do not
     /// combine with it.
-    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal"])]
+    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal", "shortcut_every"])]
     paper_search: bool,
     #[command(flatten)]
     rollout: RolloutArgs,
@@ -284,6 +290,7 @@ impl PlannerOpts {
         };
         s.rrt_star.prune = !self.no_prune;
         s.rrt_star.connect_goal = !self.no_connect_goal;
+        s.rrt_star.shortcut_every = self.shortcut_every;
         Ok(s)
     }
 }

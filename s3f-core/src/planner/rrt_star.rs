@@ -113,6 +113,12 @@ pub struct RrtStarSettings {
     /// 2026-12-21). A robot that flies keeps `Some(20)`
     /// ([`RrtStarSettings::for_robot`]).
     pub partial_after: Option<u32>,
+    /// Once a solution exists, every this many iterations try to shortcut
+    /// the best path ([`SteerRrtStar::shortcut`]): re-parent one of its
+    /// nodes, picked at random, under an earlier node of the path or a
+    /// node near it, when a steer call arrives there more cheaply and the
+    /// rest of the path still re-integrates into the goal (0: never).
+    pub shortcut_every: u32,
 }
 
 impl Default for RrtStarSettings {
@@ -137,6 +143,7 @@ impl Default for RrtStarSettings {
             goal_bias: 0.05,
             seed: 0,
             partial_after: Some(0),
+            shortcut_every: 0,
         }
     }
 }
@@ -161,7 +168,8 @@ impl RrtStarSettings {
     }
 
     /// The paper's planner: metric NearTo steering from every candidate,
-    /// NearFrom over every near node, no pruning, no goal connection.
+    /// NearFrom over every near node, no pruning, no goal connection, no
+    /// shortcuts.
     pub fn paper() -> Self {
         Self {
             near: Near::Metric,
@@ -170,6 +178,7 @@ impl RrtStarSettings {
             prune: false,
             steer_horizon: Real::INFINITY,
             connect_goal: false,
+            shortcut_every: 0,
             ..Self::default()
         }
     }
@@ -205,6 +214,9 @@ pub const MAX_NEAR: usize = 32;
 /// Most NearTo candidates steered in one batch ([`Steer::steer_batch`]).
 const MAX_STEER_BATCH: usize = 8;
 
+/// Most best-path nodes a shortcut looks at (the goal's end of a longer path).
+const MAX_SHORTCUT_CHAIN: usize = 128;
+
 /// Where a run's iterations and steer calls went: what explains a search
 /// that stalls (samples pruned or out of reach, steers that miss
 /// `r_error`, edges that collide) without a debugger.
@@ -237,6 +249,10 @@ pub struct SearchCounts {
     /// Nodes in the goal cheaper than the best solution whose path could
     /// not be kept (longer than a path holds, or refused by verification).
     pub goals_lost: u64,
+    /// Shortcut steer calls (toward a node of the best path, or the goal).
+    pub shortcut_steers: u64,
+    /// Best-path nodes re-parented by a shortcut.
+    pub shortcuts: u64,
 }
 
 /// Node payload: state, cost from the root, and the incoming edge's
@@ -1055,6 +1071,162 @@ where
         true
     }
 
+    /// Shortcut the best path: pick one of its nodes at random (not the
+    /// root nor the root's child) and steer to it from the candidates that
+    /// could reach it more cheaply, the earlier nodes of the path and the
+    /// nodes near it (not in its own subtree), in the order of cost-to-come
+    /// plus the steering's estimate (the admissible bound where it has
+    /// none); the first `steer_from` are steered. An arrival within
+    /// `r_error` that is cheaper re-parents the node ([`Self::adopt`], its
+    /// subtree re-propagated) if the rest of the best path, re-integrated
+    /// from where the arrival ends, stays collision-free and ends in the
+    /// goal region. The path's goal node is steered to the goal state and
+    /// must end in the goal region. Returns whether a node was re-parented.
+    pub fn shortcut(&mut self, improved: &mut Option<Real>) -> bool {
+        let p = self.problem;
+        let Some(best) = self.best_duration() else {
+            return false;
+        };
+        let best_node = self.m().best_node;
+        if !self.m().tree.contains(best_node) {
+            return false;
+        }
+        // The path's nodes, from its goal end up.
+        let mut chain: heapless::Vec<NodeId, MAX_SHORTCUT_CHAIN> = heapless::Vec::new();
+        let mut at = Some(best_node);
+        while let Some(n) = at {
+            if chain.push(n).is_err() {
+                break;
+            }
+            at = self.m().tree.parent(n);
+        }
+        if chain.len() < 3 {
+            return false;
+        }
+        let j = self.rng.below(chain.len() as u32 - 2) as usize;
+        let id = chain[j];
+        let Some(node) = self.m().tree.get(id).copied() else {
+            return false;
+        };
+        let into_goal = j == 0 && p.goal.contains::<D, NU>(&node.state);
+        let (target, slack) = if into_goal {
+            let g = &p.goal;
+            let slack = Slack {
+                position: g.tol.position,
+                angle: g.tol.angle,
+                free_velocity: true,
+            };
+            (g.state, slack)
+        } else {
+            (node.state, self.arrival_slack())
+        };
+        // The candidates: the path's earlier nodes (not the parent), then
+        // the near nodes outside the node's subtree.
+        let mut pool: heapless::Vec<NodeId, { 2 * MAX_NEAR }> = heapless::Vec::new();
+        for &c in chain.iter().skip(j + 2) {
+            if pool.push(c).is_err() {
+                break;
+            }
+        }
+        for &(_, c) in self.near(&target, false).iter() {
+            if pool.len() == pool.capacity() {
+                break;
+            }
+            if c == id || chain.get(j + 1) == Some(&c) || pool.contains(&c) {
+                continue;
+            }
+            // In the node's subtree: its ancestors reach `id`.
+            let mut up = Some(c);
+            let mut below = false;
+            while let Some(x) = up {
+                if x == id {
+                    below = true;
+                    break;
+                }
+                up = self.m().tree.parent(x);
+            }
+            if !below {
+                let _ = pool.push(c);
+            }
+        }
+        let mut order: heapless::Vec<(Real, NodeId), { 2 * MAX_NEAR }> = heapless::Vec::new();
+        for &c in pool.iter() {
+            let Some(n) = self.m().tree.get(c).copied() else {
+                continue;
+            };
+            let lb = p.robot.min_time_bound(&n.state, &target, slack);
+            if lb > self.settings.steer_horizon || n.cost + lb >= node.cost {
+                continue;
+            }
+            if self.settings.prune && n.cost + self.bound_to_goal(&n.state) >= best {
+                continue;
+            }
+            let key = n.cost + self.estimate(&n.state, &target, slack);
+            if key.is_finite() && key < node.cost {
+                // Cannot fail: at most as many as the pool.
+                let _ = order.push((key, c));
+            }
+        }
+        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for &(_, c) in order.iter().take(self.settings.steer_from) {
+            let Some(from) = self.m().tree.get(c).copied() else {
+                continue;
+            };
+            self.counts.shortcut_steers += 1;
+            if !self.steer_into_ctl(&from.state, &target) {
+                continue;
+            }
+            let cost = from.cost + self.duration(&self.m().ctl);
+            if cost >= node.cost {
+                continue;
+            }
+            let Some(x_new) = integrate(&p, &from.state, self.m().ctl.iter().copied()) else {
+                continue;
+            };
+            let arrived = if into_goal {
+                p.goal.contains::<D, NU>(&x_new)
+            } else {
+                distance(&p.robot, &x_new, &target) < self.settings.r_error
+                    && self.path_holds_from(&chain[..j], x_new)
+            };
+            if arrived && self.adopt(id, c, &target, x_new, cost, improved) {
+                self.counts.shortcuts += 1;
+                return true;
+            }
+        }
+        false
+    }
+
+    /// Whether the edges of `rest` (the path below a node, its goal end
+    /// first) re-integrate collision-free from `x` into the goal region.
+    /// Keeps `ctl` (in `keep` meanwhile).
+    fn path_holds_from(&mut self, rest: &[NodeId], x: [Real; NX]) -> bool {
+        let m = self.mm();
+        m.keep.clear();
+        // Cannot fail: both hold SEG.
+        let _ = m.keep.extend_from_slice(&m.ctl);
+        let mut end = Some(x);
+        for &k in rest.iter().rev() {
+            let Some(head) = self.m().tree.get(k).map(|n| n.head) else {
+                end = None;
+                break;
+            };
+            end = match end {
+                Some(s) if self.load_edge(head) => {
+                    integrate(&self.problem, &s, self.m().ctl.iter().copied())
+                }
+                _ => None,
+            };
+            if end.is_none() {
+                break;
+            }
+        }
+        let m = self.mm();
+        m.ctl.clear();
+        let _ = m.ctl.extend_from_slice(&m.keep);
+        end.is_some_and(|e| self.problem.goal.contains::<D, NU>(&e))
+    }
+
     /// Store the edge in `keep` (steered from `from` toward `to`) and add its
     /// end `end` at `cost` under `parent`; `None` (nothing kept) when the
     /// store or the tree is full.
@@ -1150,6 +1322,10 @@ where
             self.stats.iterations += 1;
             if !self.iterate(&mut improved) {
                 full = true;
+            }
+            let every = self.settings.shortcut_every as u64;
+            if every > 0 && self.stats.iterations % every == 0 && self.m().has_best {
+                self.shortcut(&mut improved);
             }
         }
         self.stats.nodes = self.m().tree.len();
@@ -1380,7 +1556,9 @@ mod tests {
     /// (collision-free) from its parent's state to exactly its state, every
     /// node reaches the root (no cycle), and the spatial index holds
     /// exactly the live nodes, each in the bucket of its state.
-    fn check_tree(p: &Star<'_>) -> Result<(), std::string::String> {
+    fn check_tree<S: Steer<4, 2>>(
+        p: &SteerRrtStar<'_, Dubins, S, 4, 2, 512, 16384>,
+    ) -> Result<(), std::string::String> {
         let m = p.m();
         let tree = &m.tree;
         let root = tree.root().ok_or("no root")?;
@@ -1525,6 +1703,62 @@ mod tests {
         assert_eq!(p.m().tree.depth(tip), Some(302));
     }
 
+    /// A best path of four 1 m rest-to-rest hops (8 s): shortcuts re-parent
+    /// its nodes under earlier ones (one 2 m hop takes 2.83 s, one of 4 m
+    /// 4 s), the best cost drops and verifies, and the tree stays whole.
+    #[test]
+    fn shortcuts_reparent_best_path_nodes_and_keep_the_tree() {
+        let g = obstacle_map(&[]);
+        let pr = Problem::new(
+            Dubins::default(),
+            g.view(),
+            [-2.0, 0.0, 0.0, 0.0],
+            GoalRegion::new([2.0, 0.0, 0.0, 0.0]),
+            Propagator::default(),
+        )
+        .unwrap();
+        let settings = RrtStarSettings {
+            shortcut_every: 0,
+            ..RrtStarSettings::default()
+        };
+        let mut p = std::boxed::Box::new(
+            SteerRrtStar::<_, _, 4, 2, 512, 16384>::new(pr, Greedy, settings).unwrap(),
+        );
+        let mut at = p.m().tree.root().unwrap();
+        for k in 1..=4 {
+            let n = *p.m().tree.get(at).unwrap();
+            let to = [-2.0 + k as Real, 0.0, 0.0, 0.0];
+            assert!(p.steer_into_ctl(&n.state, &to));
+            let m = p.mm();
+            m.keep.clear();
+            let _ = m.keep.extend_from_slice(&m.ctl);
+            let end = integrate(&pr, &n.state, p.m().keep.iter().copied()).unwrap();
+            let cost = n.cost + p.duration(&p.m().keep);
+            at = p.add_child(at, &n.state, &to, end, cost).unwrap();
+        }
+        assert!(p.consider_goal(at).is_some());
+        check_tree(&p).unwrap();
+        let before = p.best().unwrap().duration();
+        assert!((before - 8.0).abs() < 0.05, "{before}");
+        let mut improved = None;
+        let mut moved = 0;
+        for _ in 0..40 {
+            moved += p.shortcut(&mut improved) as u32;
+            check_tree(&p).unwrap();
+        }
+        assert!(moved > 0);
+        assert_eq!(p.counts().shortcuts, moved as u64);
+        let after = p.best().unwrap().duration();
+        assert!(after < before - 1.0, "{before} -> {after}");
+        assert_eq!(improved, Some(after));
+        assert!((pr.verify(p.best().unwrap()).unwrap() - after).abs() < 1e-3);
+        // Without a solution there is nothing to shortcut.
+        let mut q = std::boxed::Box::new(
+            SteerRrtStar::<_, _, 4, 2, 512, 16384>::new(pr, Greedy, settings).unwrap(),
+        );
+        assert!(!q.shortcut(&mut None));
+    }
+
     #[derive(Clone, Debug)]
     enum Op {
         /// Planner iterations (its own inserts and rewires).
@@ -1535,6 +1769,8 @@ mod tests {
         Fan(u16, u8),
         /// Rewire the first node under the second.
         Rewire(u16, u16, i8, i8, u8),
+        /// Best-path shortcut attempts (none without a solution).
+        Shortcut(u8),
     }
 
     fn op() -> impl Strategy<Value = Op> {
@@ -1551,6 +1787,7 @@ mod tests {
                 1u8..40
             )
                 .prop_map(|(a, b, c, d, e)| Op::Rewire(a, b, c, d, e)),
+            (1u8..10).prop_map(Op::Shortcut),
         ]
     }
 
@@ -1599,6 +1836,11 @@ mod tests {
                     Op::Rewire(i, j, a, k, steps) => {
                         if let (Some(id), Some(to)) = (nth(&p, i), nth(&p, j)) {
                             rewire(&mut p, id, to, unit(a), unit(k), steps as u16);
+                        }
+                    }
+                    Op::Shortcut(n) => {
+                        for _ in 0..n {
+                            p.shortcut(&mut None);
                         }
                     }
                 }
