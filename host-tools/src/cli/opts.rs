@@ -156,9 +156,15 @@ pub struct PlannerOpts {
     /// RRT*s' best-path shortcuts once a solution exists: every this many
     /// iterations re-parent a node of the best path, picked at random,
     /// under an earlier one or a near node when a steer call gets there
-    /// more cheaply (0: never).
-    #[arg(long, default_value_t = RrtStarSettings::default().shortcut_every)]
-    shortcut_every: u32,
+    /// more cheaply (0: never). Default: 1 for the car and the trailer, 0
+    /// for the quadrotor.
+    #[arg(long)]
+    shortcut_every: Option<u32>,
+    /// How far (state metric) a shortcut's steer may end from the best-path
+    /// node it re-parents (the rest of the path is re-integrated from there
+    /// and must still reach the goal).
+    #[arg(long, default_value_t = RrtStarSettings::default().shortcut_reach, value_parser = above(0.0f32))]
+    shortcut_reach: Real,
     /// S3F-RRT* plans without the model's learned cost-to-go T̂: NearTo in
     /// the metric's order, NearFrom and goal connections by the admissible
     /// time bound (as with a model that has none); for the ablation.
@@ -170,7 +176,7 @@ pub struct PlannerOpts {
     /// default's partial extension every iteration, for every robot); for
     /// the ablation beside the default search. The flags it sets do not
     /// combine with it.
-    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal", "shortcut_every"])]
+    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal", "shortcut_every", "shortcut_reach"])]
     paper_search: bool,
     #[command(flatten)]
     rollout: RolloutArgs,
@@ -244,6 +250,7 @@ impl PlannerOpts {
             let base = with_robot!(robot, |r| rrt_star_defaults(&r));
             s.rrt_star.partial_after = base.partial_after;
             s.rrt_star.steer_from = self.steer_from.unwrap_or(base.steer_from);
+            s.rrt_star.shortcut_every = self.shortcut_every.unwrap_or(base.shortcut_every);
         }
         if planner == PlannerKind::S3fRrtStar {
             let path = self
@@ -290,7 +297,7 @@ impl PlannerOpts {
         };
         s.rrt_star.prune = !self.no_prune;
         s.rrt_star.connect_goal = !self.no_connect_goal;
-        s.rrt_star.shortcut_every = self.shortcut_every;
+        s.rrt_star.shortcut_reach = self.shortcut_reach;
         Ok(s)
     }
 }

@@ -166,7 +166,7 @@ fn print_report(r: &Report) {
     }
     if let Some((c, rewired)) = r.search {
         println!(
-            "search: {} samples pruned, {} out of reach; {} steers toward samples ({} empty, {} collided, {} arrived); nodes: {} arrivals, {} partial; {} rewiring steers ({rewired} rewired); {} goal steers ({} in the goal)",
+            "search: {} samples pruned, {} out of reach; {} steers toward samples ({} empty, {} collided, {} arrived); nodes: {} arrivals, {} partial; {} rewiring steers ({rewired} rewired); {} goal steers ({} in the goal); {} shortcut steers ({} shortcuts)",
             c.samples_pruned,
             c.unreachable_samples,
             c.steers_to,
@@ -177,7 +177,9 @@ fn print_report(r: &Report) {
             c.partial_nodes,
             c.rewire_steers,
             c.goal_steers,
-            c.goal_arrivals
+            c.goal_arrivals,
+            c.shortcut_steers,
+            c.shortcuts
         );
     }
 }

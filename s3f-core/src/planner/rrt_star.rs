@@ -119,6 +119,11 @@ pub struct RrtStarSettings {
     /// node near it, when a steer call arrives there more cheaply and the
     /// rest of the path still re-integrates into the goal (0: never).
     pub shortcut_every: u32,
+    /// How far (metric) a shortcut's steer may end from the node it
+    /// re-parents: the rest of the best path is re-integrated from where it
+    /// ends and must still reach the goal region, so it need not arrive
+    /// within `r_error`.
+    pub shortcut_reach: Real,
 }
 
 impl Default for RrtStarSettings {
@@ -143,7 +148,11 @@ impl Default for RrtStarSettings {
             goal_bias: 0.05,
             seed: 0,
             partial_after: Some(0),
-            shortcut_every: 0,
+            // On 20 BARN trailer problems (seed 4343, 10 s) best cost over
+            // SST's 0.835 without, 0.806 with a shortcut every iteration
+            // (docs/planning.md, 2026-12-22).
+            shortcut_every: 1,
+            shortcut_reach: 0.25,
         }
     }
 }
@@ -155,12 +164,15 @@ impl RrtStarSettings {
     /// node and steering from the best 3 candidates, the search before
     /// 2026-12-21: on 10 problems (20 s) it failed 1 in each of three runs,
     /// while partial extensions every iteration failed 1, 3 and 3 (steering
-    /// from 3: 2) and steering from 2 failed 3 (docs/planning.md).
+    /// from 3: 2) and steering from 2 failed 3 (docs/planning.md); and no
+    /// best-path shortcuts (measured on the car and the trailer only).
     pub fn for_robot<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> Self {
         match D::FRAME.and_then(|f| f.height()) {
             Some(_) => Self {
                 partial_after: Some(20),
                 steer_from: 3,
+                // Not measured on a robot that flies.
+                shortcut_every: 0,
                 ..Self::default()
             },
             None => Self::default(),
@@ -198,6 +210,9 @@ impl RrtStarSettings {
         if !(0.0..=1.0).contains(&self.goal_bias) {
             return Err(Error::InvalidSetting("goal_bias"));
         }
+        if self.shortcut_reach.is_nan() || self.shortcut_reach <= 0.0 {
+            return Err(Error::InvalidSetting("shortcut_reach"));
+        }
         if self.steer_from == 0 || self.steer_from > MAX_NEAR {
             return Err(Error::InvalidSetting("steer_from"));
         }
@@ -216,6 +231,10 @@ const MAX_STEER_BATCH: usize = 8;
 
 /// Most best-path nodes a shortcut looks at (the goal's end of a longer path).
 const MAX_SHORTCUT_CHAIN: usize = 128;
+
+/// Slots of the table of shortcut steers already made (a steer between the
+/// same two nodes is not repeated while its slot holds it).
+const SHORTCUT_TRIED: usize = 256;
 
 /// Where a run's iterations and steer calls went: what explains a search
 /// that stalls (samples pruned or out of reach, steers that miss
@@ -298,6 +317,9 @@ pub struct StarMemory<
     ctl: Controls<NU, SEG>,
     /// Controls of the best candidate edge of an iteration.
     keep: Controls<NU, SEG>,
+    /// Shortcut steers made, `from << 16 | to` (node ids), by hash slot
+    /// (`u32::MAX`: empty).
+    tried: [u32; SHORTCUT_TRIED],
 }
 
 impl<
@@ -328,6 +350,7 @@ impl<
             best_node: NodeId(0),
             ctl: Controls::new(),
             keep: Controls::new(),
+            tried: [u32::MAX; SHORTCUT_TRIED],
         }
     }
 }
@@ -460,6 +483,7 @@ where
         m.index.clear();
         m.ctl.clear();
         m.keep.clear();
+        m.tried = [u32::MAX; SHORTCUT_TRIED];
         m.best.start = problem.start;
         m.best.tau = problem.prop.tau;
         m.best.legs.clear();
@@ -1172,6 +1196,14 @@ where
             let Some(from) = self.m().tree.get(c).copied() else {
                 continue;
             };
+            // A steer between these two nodes was made: the steering is
+            // deterministic, so it would come out the same.
+            let key = (c.0 as u32) << 16 | id.0 as u32;
+            let slot = (key.wrapping_mul(0x9E37_79B9) >> 24) as usize % SHORTCUT_TRIED;
+            if self.m().tried[slot] == key {
+                continue;
+            }
+            self.mm().tried[slot] = key;
             self.counts.shortcut_steers += 1;
             if !self.steer_into_ctl(&from.state, &target) {
                 continue;
@@ -1186,7 +1218,7 @@ where
             let arrived = if into_goal {
                 p.goal.contains::<D, NU>(&x_new)
             } else {
-                distance(&p.robot, &x_new, &target) < self.settings.r_error
+                distance(&p.robot, &x_new, &target) < self.settings.shortcut_reach
                     && self.path_holds_from(&chain[..j], x_new)
             };
             if arrived && self.adopt(id, c, &target, x_new, cost, improved) {
@@ -1460,7 +1492,10 @@ mod tests {
             RrtStarSettings::default()
         );
         let q = RrtStarSettings::for_robot::<Quadrotor, 12, 4>();
-        assert_eq!((q.partial_after, q.steer_from), (Some(20), 3));
+        assert_eq!(
+            (q.partial_after, q.steer_from, q.shortcut_every),
+            (Some(20), 3, 0)
+        );
         q.validate().unwrap();
     }
 
