@@ -160,11 +160,6 @@ pub struct PlannerOpts {
     /// for the quadrotor.
     #[arg(long)]
     shortcut_every: Option<u32>,
-    /// How far (state metric) a shortcut's steer may end from the best-path
-    /// node it re-parents (the rest of the path is re-integrated from there
-    /// and must still reach the goal).
-    #[arg(long, default_value_t = RrtStarSettings::default().shortcut_reach, value_parser = above(0.0f32))]
-    shortcut_reach: Real,
     /// S3F-RRT* plans without the model's learned cost-to-go T̂: NearTo in
     /// the metric's order, NearFrom and goal connections by the admissible
     /// time bound (as with a model that has none); for the ablation.
@@ -176,7 +171,7 @@ pub struct PlannerOpts {
     /// default's partial extension every iteration, for every robot); for
     /// the ablation beside the default search. The flags it sets do not
     /// combine with it.
-    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal", "shortcut_every", "shortcut_reach"])]
+    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal", "shortcut_every"])]
     paper_search: bool,
     #[command(flatten)]
     rollout: RolloutArgs,
@@ -297,7 +292,6 @@ impl PlannerOpts {
         };
         s.rrt_star.prune = !self.no_prune;
         s.rrt_star.connect_goal = !self.no_connect_goal;
-        s.rrt_star.shortcut_reach = self.shortcut_reach;
         Ok(s)
     }
 }

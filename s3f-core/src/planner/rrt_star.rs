@@ -119,11 +119,6 @@ pub struct RrtStarSettings {
     /// node near it, when a steer call arrives there more cheaply and the
     /// rest of the path still re-integrates into the goal (0: never).
     pub shortcut_every: u32,
-    /// How far (metric) a shortcut's steer may end from the node it
-    /// re-parents: the rest of the best path is re-integrated from where it
-    /// ends and must still reach the goal region, so it need not arrive
-    /// within `r_error`.
-    pub shortcut_reach: Real,
 }
 
 impl Default for RrtStarSettings {
@@ -152,7 +147,6 @@ impl Default for RrtStarSettings {
             // SST's 0.835 without, 0.806 with a shortcut every iteration
             // (docs/planning.md, 2026-12-22).
             shortcut_every: 1,
-            shortcut_reach: 0.25,
         }
     }
 }
@@ -209,9 +203,6 @@ impl RrtStarSettings {
         }
         if !(0.0..=1.0).contains(&self.goal_bias) {
             return Err(Error::InvalidSetting("goal_bias"));
-        }
-        if self.shortcut_reach.is_nan() || self.shortcut_reach <= 0.0 {
-            return Err(Error::InvalidSetting("shortcut_reach"));
         }
         if self.steer_from == 0 || self.steer_from > MAX_NEAR {
             return Err(Error::InvalidSetting("steer_from"));
@@ -1218,7 +1209,7 @@ where
             let arrived = if into_goal {
                 p.goal.contains::<D, NU>(&x_new)
             } else {
-                distance(&p.robot, &x_new, &target) < self.settings.shortcut_reach
+                distance(&p.robot, &x_new, &target) < self.settings.r_error
                     && self.path_holds_from(&chain[..j], x_new)
             };
             if arrived && self.adopt(id, c, &target, x_new, cost, improved) {
@@ -1356,7 +1347,7 @@ where
                 full = true;
             }
             let every = self.settings.shortcut_every as u64;
-            if every > 0 && self.stats.iterations % every == 0 && self.m().has_best {
+            if every > 0 && self.stats.iterations.is_multiple_of(every) && self.m().has_best {
                 self.shortcut(&mut improved);
             }
         }
