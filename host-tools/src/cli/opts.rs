@@ -153,6 +153,13 @@ pub struct PlannerOpts {
     /// when it is estimated within one steer call's horizon).
     #[arg(long)]
     no_connect_goal: bool,
+    /// RRT*s' best-path shortcuts once a solution exists: every this many
+    /// iterations re-parent a node of the best path, picked at random,
+    /// under an earlier one or a near node when a steer call gets there
+    /// more cheaply (0: never). Default: 1 for the car and the trailer, 0
+    /// for the quadrotor.
+    #[arg(long)]
+    shortcut_every: Option<u32>,
     /// S3F-RRT* plans without the model's learned cost-to-go T̂: NearTo in
     /// the metric's order, NearFrom and goal connections by the admissible
     /// time bound (as with a model that has none); for the ablation.
@@ -164,7 +171,7 @@ pub struct PlannerOpts {
     /// default's partial extension every iteration, for every robot); for
     /// the ablation beside the default search. The flags it sets do not
     /// combine with it.
-    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal"])]
+    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal", "shortcut_every"])]
     paper_search: bool,
     #[command(flatten)]
     rollout: RolloutArgs,
@@ -238,6 +245,7 @@ impl PlannerOpts {
             let base = with_robot!(robot, |r| rrt_star_defaults(&r));
             s.rrt_star.partial_after = base.partial_after;
             s.rrt_star.steer_from = self.steer_from.unwrap_or(base.steer_from);
+            s.rrt_star.shortcut_every = self.shortcut_every.unwrap_or(base.shortcut_every);
         }
         if planner == PlannerKind::S3fRrtStar {
             let path = self
