@@ -27,7 +27,7 @@ use crate::edge::{
     Controls, EdgeHandle, EdgeStore, Segment, SegmentPool, Steer, MAX_EDGE_SEGMENTS, NO_EDGE,
 };
 use crate::rng::Rng;
-use crate::robot::{DimKind, Dynamics, Slack};
+use crate::robot::{DimKind, Dynamics, Frame, Slack};
 use crate::space::{distance, distance_sq};
 use crate::spatial::SpatialIndex;
 use crate::tree::{NodeId, Tree};
@@ -143,10 +143,8 @@ impl Default for RrtStarSettings {
             goal_bias: 0.05,
             seed: 0,
             partial_after: Some(0),
-            // On 20 BARN trailer problems (seed 4343, 10 s) best cost over
-            // SST's 0.835 without, 0.806 with a shortcut every iteration
-            // (docs/planning.md, 2026-12-22).
-            shortcut_every: 1,
+            // A robot that tows a trailer shortcuts ([`Self::for_robot`]).
+            shortcut_every: 0,
         }
     }
 }
@@ -158,18 +156,28 @@ impl RrtStarSettings {
     /// node and steering from the best 3 candidates, the search before
     /// 2026-12-21: on 10 problems (20 s) it failed 1 in each of three runs,
     /// while partial extensions every iteration failed 1, 3 and 3 (steering
-    /// from 3: 2) and steering from 2 failed 3 (docs/planning.md); and no
-    /// best-path shortcuts (measured on the car and the trailer only).
+    /// from 3: 2) and steering from 2 failed 3 (docs/planning.md). A robot
+    /// that tows a trailer also tries a best-path shortcut every iteration
+    /// once it has a solution: on 20 BARN trailer problems (seed 4343, 10 s)
+    /// best cost over SST's 0.835 without, 0.806 with, and on the
+    /// evaluation's 25 (seed 2112) 0.89 -> 0.87; the car's paths came out
+    /// no cheaper (0.993 and 1.010 of before's on its two evaluation sets)
+    /// for a fifth fewer iterations, so it does not (docs/planning.md,
+    /// 2026-12-22).
     pub fn for_robot<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> Self {
-        match D::FRAME.and_then(|f| f.height()) {
-            Some(_) => Self {
+        match D::FRAME {
+            Some(f) if f.height().is_some() => Self {
                 partial_after: Some(20),
                 steer_from: 3,
-                // Not measured on a robot that flies.
-                shortcut_every: 0,
                 ..Self::default()
             },
-            None => Self::default(),
+            Some(Frame::Planar {
+                trailer: Some(_), ..
+            }) => Self {
+                shortcut_every: 1,
+                ..Self::default()
+            },
+            _ => Self::default(),
         }
     }
 
@@ -1470,7 +1478,8 @@ mod tests {
         assert!(p.steer_calls() > 0);
     }
 
-    /// A ground robot gets the defaults; one that flies the search it kept.
+    /// The car gets the defaults, the trailer shortcuts, one that flies the
+    /// search it kept.
     #[test]
     fn robots_that_fly_keep_partial_extensions_after_a_stall() {
         use crate::robot::{Quadrotor, Trailer};
@@ -1480,7 +1489,10 @@ mod tests {
         );
         assert_eq!(
             RrtStarSettings::for_robot::<Trailer, 5, 2>(),
-            RrtStarSettings::default()
+            RrtStarSettings {
+                shortcut_every: 1,
+                ..RrtStarSettings::default()
+            }
         );
         let q = RrtStarSettings::for_robot::<Quadrotor, 12, 4>();
         assert_eq!(
