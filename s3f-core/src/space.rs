@@ -6,6 +6,7 @@ use crate::{Error, Real};
 use core::f32::consts::PI;
 
 /// Wrap an angle to `[-pi, pi)`.
+#[inline]
 pub fn wrap_angle(a: Real) -> Real {
     // Within 3 rad the formula below returns `a` itself (the quotient's
     // floor is 0): skip it (a steering step wraps several angles, most of

@@ -166,12 +166,105 @@ impl<const CAP: usize> SpatialIndex<CAP> {
     }
 
     /// Visit every item whose planar position may lie within `radius / lb`
-    /// of (x, y) (a superset: the caller filters by its metric).
+    /// of (x, y) (a superset: the caller filters by its metric), ring by
+    /// ring outward; [`SpatialIndex::for_each_near_bounded`] with a bound
+    /// that stays at `radius`.
     pub fn for_each_near(&self, x: Real, y: Real, radius: Real, lb: Real, mut f: impl FnMut(u16)) {
+        self.for_each_near_bounded(x, y, radius, lb, |id| {
+            f(id);
+            radius * radius
+        });
+    }
+
+    /// Visit the items whose planar position may lie within `radius / lb`
+    /// of (x, y), ring by ring outward (the order of [`SpatialIndex::nearest`]'s
+    /// scan), where `f(id)` returns, after each item, the squared metric
+    /// (at least `(lb * planar distance)^2`) above which the caller rejects
+    /// every item from then on: `radius^2` while it takes any item within
+    /// `radius`, less once it holds enough closer ones (the `k` nearest
+    /// so far). The cells wholly farther than that from (x, y) are skipped
+    /// (a query of radius 3 m visits 23 x 23 cells of 31 cm for a disc of
+    /// about 290, and fewer once the bound shrinks), with a margin far
+    /// above the rounding of the cells and of the metric's sums; the cells
+    /// on the world's border are always visited (they also hold the items
+    /// clamped into them from outside, and those at non-finite positions).
+    /// Skipping drops only items the caller rejects: the others are
+    /// visited in the same order as without it.
+    pub fn for_each_near_bounded(
+        &self,
+        x: Real,
+        y: Real,
+        radius: Real,
+        lb: Real,
+        mut f: impl FnMut(u16) -> Real,
+    ) {
         let (cx, cy) = Self::cell(x, y);
-        let rings = libm::ceilf(radius / (lb * Self::cell_size())) as usize + 1;
-        for r in 0..=rings.min(GRID) {
-            self.scan_ring(cx, cy, r, &mut f);
+        let cs = Self::cell_size();
+        let rings = libm::ceilf(radius / (lb * cs)) as usize + 1;
+        // The planar reach of a bound, squared, widened by a relative 1e-4
+        // and a thousandth of a cell: an item of an interior cell lies in
+        // that cell's square up to the rounding of `cell` (about 1e-6 m),
+        // and the metric's sums round by a few ulp. NaN (a NaN bound, a
+        // non-positive `lb`) skips nothing: the comparison below is false.
+        let reach_sq = |bound: Real| {
+            if !(lb > 0.0) {
+                return Real::NAN;
+            }
+            let r = crate::float::sqrt(bound) / lb * (1.0 + 1.0e-4) + cs * 1.0e-3;
+            r * r
+        };
+        let mut bound = radius * radius;
+        let mut reach = reach_sq(bound);
+        // Distance from the query to cell `c`'s extent along one axis.
+        let gap = |c: isize, q: Real| {
+            let lo = WORLD_MIN + c as Real * cs;
+            let hi = lo + cs;
+            if q < lo {
+                lo - q
+            } else if q > hi {
+                q - hi
+            } else {
+                0.0
+            }
+        };
+        let interior = |c: isize| c > 0 && c < GRID as isize - 1;
+        let (cx, cy) = (cx as isize, cy as isize);
+        let g = GRID as isize;
+        // The rings and cells of `scan_ring`, in its order.
+        for r in 0..=rings.min(GRID) as isize {
+            for yy in (cy - r)..=(cy + r) {
+                if !(0..g).contains(&yy) {
+                    continue;
+                }
+                let on_edge_row = yy == cy - r || yy == cy + r;
+                let gy = gap(yy, y);
+                let mut xx = cx - r;
+                while xx <= cx + r {
+                    if (0..g).contains(&xx) {
+                        let far = interior(xx) && interior(yy) && {
+                            let gx = gap(xx, x);
+                            gx * gx + gy * gy > reach
+                        };
+                        if !far {
+                            let mut c = self.head[(yy * g + xx) as usize];
+                            while c != NONE {
+                                let b = f(c);
+                                if b.to_bits() != bound.to_bits() {
+                                    bound = b;
+                                    reach = reach_sq(b);
+                                }
+                                c = self.next[c as usize];
+                            }
+                        }
+                    }
+                    // Interior rows of the ring only have their two end cells.
+                    xx += if on_edge_row || r == 0 {
+                        1
+                    } else {
+                        2 * r.max(1)
+                    };
+                }
+            }
         }
     }
 }

@@ -535,26 +535,34 @@ where
         let w = self.problem.robot.metric_weights();
         let mut out: heapless::Vec<(Real, NodeId), MAX_NEAR> = heapless::Vec::new();
         let k = self.settings.max_near;
+        // The index skips the cells beyond what the list still takes: within
+        // `r` until it holds `k`, then closer than its worst.
         self.m()
             .index
-            .for_each_near(x[0], x[1], r, w[0].min(w[1]), |id| {
-                let Some(n) = self.m().tree.get(NodeId(id)) else {
-                    return;
-                };
-                let d = distance_sq(&self.problem.robot, &n.state, x);
-                if d > r * r {
-                    return;
-                }
-                if out.len() == k {
-                    match out.last() {
-                        Some(&(worst, _)) if d < worst => {
-                            out.pop();
-                        }
-                        _ => return,
+            .for_each_near_bounded(x[0], x[1], r, w[0].min(w[1]), |id| {
+                'visit: {
+                    let Some(n) = self.m().tree.get(NodeId(id)) else {
+                        break 'visit;
+                    };
+                    let d = distance_sq(&self.problem.robot, &n.state, x);
+                    if d > r * r {
+                        break 'visit;
                     }
+                    if out.len() == k {
+                        match out.last() {
+                            Some(&(worst, _)) if d < worst => {
+                                out.pop();
+                            }
+                            _ => break 'visit,
+                        }
+                    }
+                    let pos = out.iter().position(|&(e, _)| d < e).unwrap_or(out.len());
+                    let _ = out.insert(pos, (d, NodeId(id)));
                 }
-                let pos = out.iter().position(|&(e, _)| d < e).unwrap_or(out.len());
-                let _ = out.insert(pos, (d, NodeId(id)));
+                match out.last() {
+                    Some(&(worst, _)) if out.len() == k => worst,
+                    _ => r * r,
+                }
             });
         if out.is_empty() && fallback {
             let (tree, robot) = (&self.m().tree, &self.problem.robot);
