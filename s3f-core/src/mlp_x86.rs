@@ -551,6 +551,9 @@ pub fn requantise_block(
 #[derive(Clone)]
 pub struct Packed {
     w: [i32; PACK_CAP],
+    /// Per input, the largest weight magnitude over the channels: a row's
+    /// `sum_k wmax[k] |x_k|` bounds every channel's partial sums.
+    wmax: [i32; MAX_INPUTS],
     n_in: usize,
     n_out: usize,
     /// Words per input pair: `n_out` rounded up to eight (0: empty).
@@ -574,6 +577,7 @@ impl Packed {
     pub fn new(w: &[u8], n_in: usize, n_out: usize) -> Self {
         let mut p = Self {
             w: [0; PACK_CAP],
+            wmax: [0; MAX_INPUTS],
             n_in,
             n_out,
             stride: 0,
@@ -593,7 +597,9 @@ impl Packed {
         }
         for (o, row) in q.chunks_exact(n_in).enumerate() {
             for (k, b) in row.iter().enumerate() {
-                let v = i16::from_le_bytes(*b) as u16 as u32;
+                let w = i16::from_le_bytes(*b);
+                p.wmax[k] = p.wmax[k].max(w.unsigned_abs() as i32);
+                let v = w as u16 as u32;
                 let word = &mut p.w[k / 2 * stride + o];
                 *word = (*word as u32 | v << (16 * (k % 2))) as i32;
             }
@@ -650,12 +656,22 @@ impl Packed {
         let pairs = n_in.div_ceil(2);
         // Each row's inputs by pairs, as the words `vpmaddwd` multiplies.
         let mut xp = [[0i32; MAX_INPUTS / 2]; MAX_BATCH];
-        for (row, x) in xp.iter_mut().zip(xs) {
+        // Whether a row's sums stay within i32 all along: every channel's
+        // partial sum is at most sum_k wmax[k] |x_k| in magnitude, so
+        // below 2^31 the i32 lanes add exactly and are widened once.
+        let mut narrow = [false; MAX_BATCH];
+        for ((row, x), fits) in xp.iter_mut().zip(xs).zip(&mut narrow) {
             for (p, v) in row.iter_mut().enumerate().take(pairs) {
                 let a = x[2 * p] as u16 as u32;
                 let b = x.get(2 * p + 1).map_or(0, |&v| v as u16 as u32);
                 *v = (a | b << 16) as i32;
             }
+            let bound: i64 = x[..n_in]
+                .iter()
+                .zip(&self.wmax)
+                .map(|(&v, &w)| w as i64 * (v as i64).abs())
+                .sum();
+            *fits = bound < 1 << 31;
         }
         let mut r = 0;
         while r < xs.len() {
@@ -664,11 +680,17 @@ impl Packed {
             while o < n_out {
                 // SAFETY: AVX2 is present; `o` is below `n_out`.
                 let s = unsafe {
-                    if rows == 2 {
-                        self.sums::<2>([&xp[r], &xp[r + 1]], pairs, o)
-                    } else {
-                        let [s] = self.sums::<1>([&xp[r]], pairs, o);
-                        [s, s]
+                    match (rows == 2, narrow[r] && (rows == 1 || narrow[r + 1])) {
+                        (true, true) => self.sums_i32::<2>([&xp[r], &xp[r + 1]], pairs, o),
+                        (true, false) => self.sums::<2>([&xp[r], &xp[r + 1]], pairs, o),
+                        (false, true) => {
+                            let [s] = self.sums_i32::<1>([&xp[r]], pairs, o);
+                            [s, s]
+                        }
+                        (false, false) => {
+                            let [s] = self.sums::<1>([&xp[r]], pairs, o);
+                            [s, s]
+                        }
                     }
                 };
                 for (i, [lo, hi]) in s.into_iter().enumerate().take(rows) {
@@ -696,6 +718,36 @@ impl Packed {
             }
             r += rows;
         }
+    }
+
+    /// [`Packed::sums`] for rows whose partial sums stay within i32 (see
+    /// `narrow` in [`Packed::apply_avx2`]): the `vpmaddwd` results added
+    /// in i32 lanes, widened once.
+    ///
+    /// # Safety
+    /// AVX2 present; the layer packed and `o` below its `n_out`.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn sums_i32<const R: usize>(
+        &self,
+        xp: [&[i32; MAX_INPUTS / 2]; R],
+        pairs: usize,
+        o: usize,
+    ) -> [[__m256i; 2]; R] {
+        let mut acc = [_mm256_setzero_si256(); R];
+        for p in 0..pairs.min(MAX_INPUTS / 2) {
+            // SAFETY: word p * stride + o + 8 <= pairs * stride <= PACK_CAP.
+            let wv = unsafe { _mm256_loadu_si256(self.w.as_ptr().add(p * self.stride + o).cast()) };
+            for (a, x) in acc.iter_mut().zip(xp) {
+                *a = _mm256_add_epi32(*a, _mm256_madd_epi16(wv, _mm256_set1_epi32(x[p])));
+            }
+        }
+        acc.map(|a| {
+            [
+                _mm256_cvtepi32_epi64(_mm256_castsi256_si128(a)),
+                _mm256_cvtepi32_epi64(_mm256_extracti128_si256::<1>(a)),
+            ]
+        })
     }
 
     /// Channels `o..o + 8`'s exact sums over `R` rows of input pairs `xp`
