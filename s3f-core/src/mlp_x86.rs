@@ -984,6 +984,7 @@ mod tests {
             return;
         }
         let mut rng = Rng::new(31);
+        let mut narrow = [0; 2];
         for n_in in [1usize, 2, 3, 6, 7, 10, 12, 18, 33, 64] {
             for case in 0..6 {
                 let n_out: usize = [256, 8, 13, 64, 2, 37][case];
@@ -999,11 +1000,31 @@ mod tests {
                             .map(|_| match (case, r % 3) {
                                 (0 | 1, 0) => i16::MAX,
                                 (0 | 1, 1) => i16::MIN,
+                                // Small inputs: sums within i32 (the i32 lanes).
+                                (_, 2) => (rng.normal() * 300.0).clamp(-32768.0, 32767.0) as i16,
                                 _ => (rng.normal() * 12000.0).clamp(-32768.0, 32767.0) as i16,
                             })
                             .collect()
                     })
                     .collect();
+                // Rows of either kind: partial sums provably within i32 or not.
+                for x in &rows {
+                    let bound: i64 = x
+                        .iter()
+                        .enumerate()
+                        .map(|(k, &v)| {
+                            let wk = (0..n_out)
+                                .map(|o| {
+                                    let b = &w[2 * (o * n_in + k)..];
+                                    i16::from_le_bytes([b[0], b[1]]).unsigned_abs() as i64
+                                })
+                                .max()
+                                .unwrap_or(0);
+                            wk * (v as i64).abs()
+                        })
+                        .sum();
+                    narrow[(bound < 1 << 31) as usize] += 1;
+                }
                 for tanh in [true, false] {
                     for m in 1..=MAX_BATCH {
                         let xs: Vec<&[i16]> = rows[..m].iter().map(|r| &r[..]).collect();
@@ -1021,6 +1042,7 @@ mod tests {
                 }
             }
         }
+        assert!(narrow[0] > 20 && narrow[1] > 20, "{narrow:?}");
         // Not packed: a -32768 weight, a layer past the capacity, no AVX2.
         let mut w = vec![0u8; 2 * 4 * 8];
         w[6..8].copy_from_slice(&i16::MIN.to_le_bytes());

@@ -299,6 +299,36 @@ mod tests {
                 idx.for_each_near(q.0, q.1, 1.5, 1.0, |i| if d(i) <= 2.25 { within += 1 });
                 let brute_within = (0..n).filter(|&i| alive[i] && d(i as u16) <= 2.25).count();
                 prop_assert_eq!(within, brute_within);
+                // The k nearest within a radius, the bound shrinking to the
+                // k-th so far (as RRT*'s near set keeps them): those of a
+                // brute-force sort.
+                for (k, radius) in [(1usize, 3.0), (8, 3.0), (8, 0.7), (40, 10.0)] {
+                    let mut kept: std::vec::Vec<(Real, u16)> = std::vec::Vec::new();
+                    idx.for_each_near_bounded(q.0, q.1, radius, 1.0, |i| {
+                        let di = d(i);
+                        if di <= radius * radius
+                            && (kept.len() < k || kept.last().is_some_and(|&(w, _)| di < w))
+                        {
+                            if kept.len() == k {
+                                kept.pop();
+                            }
+                            let at = kept.iter().position(|&(e, _)| di < e).unwrap_or(kept.len());
+                            kept.insert(at, (di, i));
+                        }
+                        match kept.last() {
+                            Some(&(w, _)) if kept.len() == k => w,
+                            _ => radius * radius,
+                        }
+                    });
+                    let mut brute: std::vec::Vec<(Real, u16)> = (0..n)
+                        .filter(|&i| alive[i] && d(i as u16) <= radius * radius)
+                        .map(|i| (d(i as u16), i as u16))
+                        .collect();
+                    brute.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                    brute.truncate(k);
+                    let dists = |v: &[(Real, u16)]| v.iter().map(|e| e.0).collect::<std::vec::Vec<_>>();
+                    prop_assert_eq!(dists(&kept), dists(&brute));
+                }
             }
         }
     }
