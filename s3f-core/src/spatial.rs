@@ -207,7 +207,7 @@ impl<const CAP: usize> SpatialIndex<CAP> {
         // and the metric's sums round by a few ulp. NaN (a NaN bound, a
         // non-positive `lb`) skips nothing: the comparison below is false.
         let reach_sq = |bound: Real| {
-            if !(lb > 0.0) {
+            if lb.is_nan() || lb <= 0.0 {
                 return Real::NAN;
             }
             let r = crate::float::sqrt(bound) / lb * (1.0 + 1.0e-4) + cs * 1.0e-3;
