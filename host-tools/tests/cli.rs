@@ -650,13 +650,15 @@ fn nlp_writes_the_documented_columns() {
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(
         lines[0],
-        "index,status,tf,solve_s,iterations,x,y,theta,v,guess"
+        "index,status,tf,solve_s,cpu_s,iterations,x,y,theta,v,guess"
     );
     let row: Vec<&str> = lines[1].split(',').collect();
     assert_eq!(row[1], "converged");
     let tf: f64 = row[2].parse().unwrap();
     assert!((tf - 4.0).abs() < 0.04, "{tf}");
-    let x: f64 = row[5].parse().unwrap();
+    let cpu: f64 = row[4].parse().unwrap();
+    assert!(cpu > 0.0 && cpu.is_finite(), "{cpu}");
+    let x: f64 = row[6].parse().unwrap();
     assert!((x - 4.0).abs() < 0.01);
     assert!(lines[2].starts_with("1,infeasible,,"), "{}", lines[2]);
 }
