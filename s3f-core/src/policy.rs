@@ -65,42 +65,24 @@ pub fn input_len<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 }
 
 /// Encode with the encoding named by `encoding`; returns the inputs
-/// written (0 for an unknown encoding).
+/// written (0 for an unknown encoding, or when the inputs do not fit
+/// `out`: never for a `[Real; MAX_INPUTS]`).
 pub fn encode_as<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
-    encoding: u8,
-    x: &[Real; NX],
-    g: &[Real; NX],
-    out: &mut [Real; MAX_INPUTS],
-) -> usize {
-    encode_into::<D, NX, NU>(encoding, x, g, out)
-}
-
-/// [`encode_as`] into a slice of any length: 0 also when the inputs do not
-/// fit `out`.
-fn encode_into<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     encoding: u8,
     x: &[Real; NX],
     g: &[Real; NX],
     out: &mut [Real],
 ) -> usize {
     match encoding {
-        ENCODING_RAW => raw_into::<D, NX, NU>(x, g, out),
-        ENCODING => frame_into::<D, NX, NU>(x, g, out),
+        ENCODING_RAW => encode_raw::<D, NX, NU>(x, g, out),
+        ENCODING => encode::<D, NX, NU>(x, g, out),
         _ => 0,
     }
 }
 
-/// Encoding 0: state then goal, wrapped angles as sine and cosine.
+/// Encoding 0: state then goal, wrapped angles as sine and cosine (0 when
+/// the inputs do not fit `out`).
 pub fn encode_raw<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
-    x: &[Real; NX],
-    g: &[Real; NX],
-    out: &mut [Real; MAX_INPUTS],
-) -> usize {
-    raw_into::<D, NX, NU>(x, g, out)
-}
-
-/// [`encode_raw`] into a slice (0 when the inputs do not fit it).
-fn raw_into<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     x: &[Real; NX],
     g: &[Real; NX],
     out: &mut [Real],
@@ -126,17 +108,9 @@ fn raw_into<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
 }
 
 /// Encode (state, goal) into `out` in the robot's frame ([`Dynamics::FRAME`]);
-/// returns the number of inputs written (0 for a robot without a frame).
+/// returns the number of inputs written (0 for a robot without a frame, or
+/// when the inputs do not fit `out`).
 pub fn encode<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
-    x: &[Real; NX],
-    g: &[Real; NX],
-    out: &mut [Real; MAX_INPUTS],
-) -> usize {
-    frame_into::<D, NX, NU>(x, g, out)
-}
-
-/// [`encode`] into a slice (0 when the inputs do not fit it).
-fn frame_into<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     x: &[Real; NX],
     g: &[Real; NX],
     out: &mut [Real],
@@ -279,7 +253,7 @@ impl<D> MlpPolicy<'_, '_, D> {
         D: Dynamics<NX, NU>,
     {
         let h = &self.model.header;
-        let n = encode_into::<D, NX, NU>(h.encoding, x, goal, inp);
+        let n = encode_as::<D, NX, NU>(h.encoding, x, goal, inp);
         // The loader checked that the model has a mean and a scale per input.
         let norm = h.input_mean.iter().zip(&h.input_scale);
         for (v, (m, s)) in inp[..n].iter_mut().zip(norm) {
