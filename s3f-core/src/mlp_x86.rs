@@ -853,6 +853,21 @@ mod tests {
             .collect()
     }
 
+    /// Each row of `got` (rows of `n_out`) is [`scalar_layer`] of its input
+    /// row, bit for bit.
+    fn assert_rows_are_scalar(
+        got: &[i16],
+        xs: &[&[i16]],
+        (w, mult, bias, n_in, n_out): (&[u8], &[u8], &[u8], usize, usize),
+        tanh: bool,
+        what: &str,
+    ) {
+        for (r, x) in xs.iter().enumerate() {
+            let want = scalar_layer(w, mult, bias, n_in, n_out, x, tanh);
+            assert_eq!(&got[r * n_out..(r + 1) * n_out], &want[..], "{what}");
+        }
+    }
+
     /// The AVX2 hidden layer is the scalar sums and `requantise`, lane by
     /// lane: one to five input rows (pairs and a single one), channel
     /// counts with and without a tail of fewer than eight, input lengths
@@ -890,14 +905,14 @@ mod tests {
                         assert!(layer(
                             &w, n, n_out, &mult, &bias, &xs, &mut got, tanh, whole
                         ));
-                        for (r, x) in xs.iter().enumerate() {
-                            let want = scalar_layer(&w, &mult, &bias, n, n_out, x, tanh);
-                            assert_eq!(
-                                &got[r * n_out..(r + 1) * n_out],
-                                &want[..],
-                                "n {n} case {case} rows {m}"
-                            );
-                        }
+                        let layer = (&w[..], &mult[..], &bias[..], n, n_out);
+                        assert_rows_are_scalar(
+                            &got,
+                            &xs,
+                            layer,
+                            tanh,
+                            &format!("n {n} case {case} rows {m}"),
+                        );
                     }
                 }
             }
@@ -1030,14 +1045,14 @@ mod tests {
                         let xs: Vec<&[i16]> = rows[..m].iter().map(|r| &r[..]).collect();
                         let mut got = vec![0i16; n_out * m];
                         assert!(p.apply(&mult, &bias, &xs, &mut got, tanh));
-                        for (r, x) in xs.iter().enumerate() {
-                            let want = scalar_layer(&w, &mult, &bias, n_in, n_out, x, tanh);
-                            assert_eq!(
-                                &got[r * n_out..(r + 1) * n_out],
-                                &want[..],
-                                "{n_in} x {n_out} rows {m}"
-                            );
-                        }
+                        let layer = (&w[..], &mult[..], &bias[..], n_in, n_out);
+                        assert_rows_are_scalar(
+                            &got,
+                            &xs,
+                            layer,
+                            tanh,
+                            &format!("{n_in} x {n_out} rows {m}"),
+                        );
                     }
                 }
             }
