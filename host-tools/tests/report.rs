@@ -275,6 +275,23 @@ fn benches_that_do_not_belong_together_are_refused() {
 }
 
 #[test]
+fn search_counts_beside_the_benches_are_not_read_as_results() {
+    let dir = tempfile::tempdir().unwrap();
+    benches(dir.path());
+    let header = format!("{}\n", host_tools::bench::COUNTS_HEADER.join(","));
+    let row = vec!["0"; host_tools::bench::COUNTS_HEADER.len()].join(",");
+    write(
+        &dir.path().join("dubins"),
+        "s3f-rrt-star-counts.csv",
+        &header,
+        &format!("{row}\n"),
+    );
+    let sets = load(dir.path()).unwrap();
+    assert_eq!(sets.len(), 1);
+    assert_eq!(summarise(&sets[0], "sst").len(), 2);
+}
+
+#[test]
 fn a_set_needs_its_time_limit() {
     let dir = tempfile::tempdir().unwrap();
     benches(dir.path());

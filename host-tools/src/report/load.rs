@@ -40,8 +40,9 @@ pub fn trace_beside(results: &Path) -> PathBuf {
 }
 
 /// The problem sets under `dir`: each sub-folder holding results CSVs (any
-/// `NAME.csv` but `NAME-trace.csv` and `NAME-solutions.csv`), with the
-/// results files sorted by name.
+/// `NAME.csv` but `NAME-trace.csv`, `NAME-solutions.csv` and
+/// `NAME-counts.csv`, which `s3f bench --counts` writes beside them), with
+/// the results files sorted by name.
 pub fn sets_in_dir(dir: &Path) -> Result<Vec<(String, Vec<PathBuf>)>, ReportError> {
     let mut sets = Vec::new();
     let entries = std::fs::read_dir(dir).map_err(|e| ReportError::io(dir, e))?;
@@ -76,6 +77,7 @@ fn is_results_name(p: &Path) -> bool {
         && name.ends_with(".csv")
         && !name.ends_with("-trace.csv")
         && !name.ends_with("-solutions.csv")
+        && !name.ends_with("-counts.csv")
 }
 
 fn reader(path: &Path) -> Result<csv::Reader<std::fs::File>, ReportError> {
