@@ -549,7 +549,15 @@ where
         Some(u)
     }
 
-    /// Brake until at rest, then ask for a plan from there.
+    /// Brake until at rest, then ask for a plan from there; at rest inside
+    /// the goal region, the mission has arrived.
+    ///
+    /// Why the goal check: a plan that ends just outside the goal region
+    /// (`MissedGoal`) can brake the robot to rest inside it, and a planner
+    /// started there has its solution at once, the empty path, which never
+    /// improves: the loop waited for a first improvement until
+    /// `max_plan_ticks` (`Fault::NoPlan`, the quadrotor on BARN grid 97
+    /// with seed 2).
     fn stopping<const S: usize>(
         &mut self,
         x: &[Real; NX],
@@ -558,6 +566,11 @@ where
     ) -> Option<[Real; NU]> {
         let s = &self.settings;
         if at_rest::<D, NX, NU>(x, s.rest_speed, s.rest_rate) {
+            if self.problem.goal.contains::<D, NU>(x) {
+                // Judged on the measurement, as at a plan's end.
+                self.phase = Phase::Arrived;
+                return None;
+            }
             self.episode_ticks = 0;
             self.plan_from(*x, true, l);
             return self.planning(x, l, r);

@@ -13,7 +13,7 @@
 use firmware_sim::boot;
 use firmware_sim::plant::{clearance, Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
-use firmware_sim::stop::{speed, SafeStop};
+use firmware_sim::stop::{planner_steering, speed, SafeStop};
 use firmware_sim::{Firmware, FirmwareSettings, LoopStats, Phase, StdClock, TaskStats};
 use host_tools::io::map::load_map;
 use host_tools::io::problems::{generate, GenSettings};
@@ -25,7 +25,6 @@ use s3f_core::map::{cells_connected, CaSettings, FULL};
 use s3f_core::planner::{Planner, Problem, RrtStarSettings, Sst, SstSettings, SteerRrtStar};
 use s3f_core::robot::{Dubins, Quadrotor, Trailer};
 use s3f_core::space::GoalRegion;
-use s3f_core::steer::SteerSettings;
 use s3f_core::{Error, Real};
 
 /// The blob as flashed: a 4-aligned static.
@@ -365,11 +364,16 @@ fn s3f<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
         max_near: 4,
         ..RrtStarSettings::for_robot::<D, NX, NU>()
     };
-    let steer = armed
-        .model
-        .header
-        .steer_settings()
-        .for_planner(rs(0).r_error, SteerSettings::PLANNER_STEPS);
+    let mut steer =
+        planner_steering::<D, NX, NU>(armed.model.header.steer_settings(), rs(0).r_error);
+    // `S3F_PLAN_MARGIN=m` plans with control margin m instead of the
+    // robot's (for measuring margins with `sweep`).
+    if let Some(m) = std::env::var("S3F_PLAN_MARGIN")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        steer.control_margin = m;
+    }
     let make = |p, n: u64| {
         SteerRrtStar::<_, _, NX, NU, 512, { 512 * 48 }>::new(
             p,

@@ -40,6 +40,7 @@ use firmware_sim::link::{self as shared, Link, Shared};
 use firmware_sim::memory::{self, Onboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::{Lent, Rebuild};
+use firmware_sim::stop::planner_steering;
 use firmware_sim::trajectory::{GainWork, CHIP_HORIZON};
 use firmware_sim::{Cause, Clock, Control, FirmwareSettings, Phase, PlannerTask};
 use s3f_core::integrate::Propagator;
@@ -422,10 +423,8 @@ fn run() -> Result<(), Fault> {
         goal_bias: 0.1,
         ..RrtStarSettings::for_robot::<Robot, NX, NU>()
     };
-    let steer_settings = model
-        .header
-        .steer_settings()
-        .for_planner(settings(0).r_error, SteerSettings::PLANNER_STEPS);
+    let steer_settings =
+        planner_steering::<Robot, NX, NU>(model.header.steer_settings(), settings(0).r_error);
     hprintln!(
         "boot: {} model, {} bytes, widths {:?}, int{} weights",
         Robot::NAME,
