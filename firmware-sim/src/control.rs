@@ -42,8 +42,8 @@ use s3f_core::collision::state_valid;
 use s3f_core::integrate::Propagator;
 use s3f_core::map::MapRef;
 use s3f_core::planner::Problem;
-use s3f_core::robot::DimKind;
-use s3f_core::space::{distance, wrap_angle};
+use s3f_core::robot::{DimKind, Dynamics};
+use s3f_core::space::{difference, distance, wrap_angle};
 use s3f_core::{Error, Real};
 
 /// Most heading error (rad) the hold aims to correct at once.
@@ -505,7 +505,9 @@ where
             }
         } else if self.pending.is_none()
             && self.awaiting.is_none()
-            && (err > self.settings.tolerance || !state_valid(&self.plan_robot, &p.map, x))
+            && (err > self.settings.tolerance
+                || heading_error::<D, NX, NU>(x, &point.x) > self.settings.heading_tolerance
+                || !state_valid(&self.plan_robot, &p.map, x))
         {
             // Strayed, or into the margin the plan kept from obstacles.
             if !self.count(Cause::Tracking, r) {
@@ -738,4 +740,16 @@ impl<const NX: usize, const NU: usize> HoldLaw<NX, NU> {
         };
         Some(gain.map_or(u, |g| apply_gain(robot, &g, &aim, &u, x)))
     }
+}
+
+/// The largest error of a wrapped angle of `x` from `nominal`, radians (0
+/// for a robot without one).
+fn heading_error<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
+    x: &[Real; NX],
+    nominal: &[Real; NX],
+) -> Real {
+    let d = difference::<D, NX, NU>(nominal, x);
+    (0..NX)
+        .filter(|&i| D::KINDS[i] == DimKind::Angle { wrap: true })
+        .fold(0.0, |m, i| m.max(d[i].abs()))
 }

@@ -54,6 +54,11 @@ pub struct FirmwareSettings {
     /// Tracking error (state metric, from the nominal) beyond which the loop
     /// stops and replans.
     pub tolerance: Real,
+    /// Error of a wrapped angle (a heading, the quadrotor's yaw), radians,
+    /// beyond which the loop stops and replans as for `tolerance`
+    /// (infinite, the default: off; the quadrotor's missions use
+    /// [`QUADROTOR_HEADING_TOLERANCE`]).
+    pub heading_tolerance: Real,
     /// Ticks after the nominal's end to settle into the goal region before
     /// replanning.
     pub settle_ticks: u32,
@@ -80,6 +85,15 @@ pub struct FirmwareSettings {
     pub track: TrackSettings,
 }
 
+/// The quadrotor's [`FirmwareSettings::heading_tolerance`]: its yaw, whose
+/// torque is small, drifts from the plan's while the tracking error in the
+/// state metric stays small (BARN grid 97, seed 0: 0.04 to 0.32 rad in 75
+/// ticks at an error of 0.13 to 0.17), and a manoeuvre flown with the
+/// thrust turned by that much strays; caught at 0.28 rad, just inside the
+/// goal region's 0.3, the loop stops while the robot is still on its plan
+/// (docs/firmware.md, "The quadrotor's yaw", 2026-12-22).
+pub const QUADROTOR_HEADING_TOLERANCE: Real = 0.28;
+
 impl Default for FirmwareSettings {
     /// Four iterations per planner step, a step per tick, a 40 ms deadline
     /// (of the 50 ms control period) for the tick; replan beyond
@@ -94,6 +108,7 @@ impl Default for FirmwareSettings {
             max_plan_ticks: 2000,
             restart_steps: 0,
             tolerance: 0.5,
+            heading_tolerance: Real::INFINITY,
             settle_ticks: 40,
             max_stop_ticks: 200,
             rest_speed: 0.05,
@@ -120,6 +135,10 @@ impl FirmwareSettings {
         }
         if !(self.margin.is_finite() && self.margin >= 0.0) {
             return Err(Error::InvalidSetting("margin"));
+        }
+        // Positive; infinite turns it off.
+        if !(self.heading_tolerance > 0.0) {
+            return Err(Error::InvalidSetting("heading_tolerance"));
         }
         for (v, name) in [
             (self.tolerance, "tolerance"),

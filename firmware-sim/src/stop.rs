@@ -7,7 +7,6 @@
 
 use s3f_core::integrate::Propagator;
 use s3f_core::robot::{DimKind, Dubins, Dynamics, Quadrotor, Trailer};
-use s3f_core::steer::SteerSettings;
 use s3f_core::Real;
 
 /// A robot the loop can stop.
@@ -22,26 +21,6 @@ pub trait SafeStop<const NX: usize, const NU: usize>: Dynamics<NX, NU> {
     /// loop plans with, so that a tracking error smaller than the margin
     /// never touches an obstacle.
     fn inflated(&self, margin: Real) -> Self;
-
-    /// The part of each control's range the loop's planner leaves free at
-    /// either bound ([`SteerSettings::control_margin`]), so that the
-    /// tracker's feedback about a plan keeps that much authority. 0 unless
-    /// a robot says otherwise.
-    const PLAN_CONTROL_MARGIN: Real = 0.0;
-}
-
-/// The steering the loop's planner rolls the policy out with: the model's
-/// settings as S3F-RRT\* takes them ([`SteerSettings::for_planner`], at most
-/// [`SteerSettings::PLANNER_STEPS`] steps, the bonus within 0.9 `r_error`)
-/// with the robot's [`SafeStop::PLAN_CONTROL_MARGIN`].
-pub fn planner_steering<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
-    model: SteerSettings,
-    r_error: Real,
-) -> SteerSettings {
-    SteerSettings {
-        control_margin: D::PLAN_CONTROL_MARGIN,
-        ..model.for_planner(r_error, SteerSettings::PLANNER_STEPS)
-    }
 }
 
 /// Whether every velocity of `x` is within `speed` (m/s) and every angular

@@ -9,10 +9,10 @@
 //! chip runs the same arithmetic (fixed-point policy, software `libm`).
 
 use firmware_sim::boot;
+use firmware_sim::firmware::QUADROTOR_HEADING_TOLERANCE;
 use firmware_sim::memory::{self, QuadrotorOnboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
-use firmware_sim::stop::planner_steering;
 use firmware_sim::trajectory::QUADROTOR_CHIP_STEPS;
 use firmware_sim::{Firmware, FirmwareSettings, MockClock, Phase};
 use host_tools::io::map::load_map;
@@ -20,6 +20,7 @@ use s3f_core::integrate::Propagator;
 use s3f_core::planner::{Planner, Problem, RrtStarSettings};
 use s3f_core::robot::{Dynamics, Quadrotor};
 use s3f_core::space::GoalRegion;
+use s3f_core::steer::SteerSettings;
 
 /// The blob as flashed: a 4-aligned static.
 #[repr(C, align(4))]
@@ -51,8 +52,11 @@ fn fly() {
         goal_bias: 0.1,
         ..RrtStarSettings::for_robot::<Quadrotor, 12, 4>()
     };
-    let steer =
-        planner_steering::<Quadrotor, 12, 4>(armed.model.header.steer_settings(), rs(0).r_error);
+    let steer = armed
+        .model
+        .header
+        .steer_settings()
+        .for_planner(rs(0).r_error, SteerSettings::PLANNER_STEPS);
     let onboard = Box::new(QuadrotorOnboard::new());
     let make = |p, n: u64| memory::planner(&armed, p, steer, rs(n), &onboard);
     let settings = FirmwareSettings {
@@ -63,6 +67,7 @@ fn fly() {
         restart_steps: 150,
         margin: 0.2,
         slow: 0.5,
+        heading_tolerance: QUADROTOR_HEADING_TOLERANCE,
         ..FirmwareSettings::default()
     };
     let noise = Disturbance {

@@ -11,9 +11,10 @@
 //! the shipped model (random propagation rarely reaches its goal).
 
 use firmware_sim::boot;
+use firmware_sim::firmware::QUADROTOR_HEADING_TOLERANCE;
 use firmware_sim::plant::{clearance, Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
-use firmware_sim::stop::{planner_steering, speed, SafeStop};
+use firmware_sim::stop::{speed, SafeStop};
 use firmware_sim::{Firmware, FirmwareSettings, LoopStats, Phase, StdClock, TaskStats};
 use host_tools::io::map::load_map;
 use host_tools::io::problems::{generate, GenSettings};
@@ -25,6 +26,7 @@ use s3f_core::map::{cells_connected, CaSettings, FULL};
 use s3f_core::planner::{Planner, Problem, RrtStarSettings, Sst, SstSettings, SteerRrtStar};
 use s3f_core::robot::{Dubins, Quadrotor, Trailer};
 use s3f_core::space::GoalRegion;
+use s3f_core::steer::SteerSettings;
 use s3f_core::{Error, Real};
 
 /// The blob as flashed: a 4-aligned static.
@@ -364,16 +366,11 @@ fn s3f<D: SafeStop<NX, NU>, const NX: usize, const NU: usize>(
         max_near: 4,
         ..RrtStarSettings::for_robot::<D, NX, NU>()
     };
-    let mut steer =
-        planner_steering::<D, NX, NU>(armed.model.header.steer_settings(), rs(0).r_error);
-    // `S3F_PLAN_MARGIN=m` plans with control margin m instead of the
-    // robot's (for measuring margins with `sweep`).
-    if let Some(m) = std::env::var("S3F_PLAN_MARGIN")
-        .ok()
-        .and_then(|v| v.parse().ok())
-    {
-        steer.control_margin = m;
-    }
+    let steer = armed
+        .model
+        .header
+        .steer_settings()
+        .for_planner(rs(0).r_error, SteerSettings::PLANNER_STEPS);
     let make = |p, n: u64| {
         SteerRrtStar::<_, _, NX, NU, 512, { 512 * 48 }>::new(
             p,
@@ -410,6 +407,7 @@ fn flight(name: &'static str, start: [Real; 12], goal: [Real; 12], seed: u64) ->
             max_plan_ticks: 1500,
             margin: 0.2,
             slow: 0.5,
+            heading_tolerance: heading_tolerance(),
             ..FirmwareSettings::default()
         },
         // Seen soon after take-off: flying a banked turn at 2.5 m/s, the
@@ -421,6 +419,16 @@ fn flight(name: &'static str, start: [Real; 12], goal: [Real; 12], seed: u64) ->
         shove: (40, 0.8),
         max_ticks: 6000,
     }
+}
+
+/// The quadrotor's heading tolerance: the firmware's
+/// ([`QUADROTOR_HEADING_TOLERANCE`]), or `S3F_HEADING_TOLERANCE` (radians;
+/// `inf`: off), for measuring others with `sweep`.
+fn heading_tolerance() -> Real {
+    std::env::var("S3F_HEADING_TOLERANCE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(QUADROTOR_HEADING_TOLERANCE)
 }
 
 /// The six missions: each robot on a generated map and on a BARN grid.

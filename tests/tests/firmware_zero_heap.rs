@@ -10,13 +10,13 @@ use firmware_sim::boot;
 use firmware_sim::memory::{self, Onboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
-use firmware_sim::stop::planner_steering;
 use firmware_sim::{Firmware, FirmwareSettings, MockClock, Phase};
 use s3f_core::integrate::Propagator;
 use s3f_core::map::{Grid, FULL};
 use s3f_core::planner::{Problem, RrtStarSettings};
 use s3f_core::robot::Dubins;
 use s3f_core::space::GoalRegion;
+use s3f_core::steer::SteerSettings;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -94,8 +94,11 @@ fn fly() {
         max_near: 4,
         ..RrtStarSettings::default()
     };
-    let steer =
-        planner_steering::<Dubins, 4, 2>(armed.model.header.steer_settings(), rs(0).r_error);
+    let steer = armed
+        .model
+        .header
+        .steer_settings()
+        .for_planner(rs(0).r_error, SteerSettings::PLANNER_STEPS);
     // The planner's memory, as the firmware's static.
     let onboard = Box::new(Onboard::<4, 2>::new());
     let make = |p, n: u64| memory::planner(&armed, p, steer, rs(n), &onboard);

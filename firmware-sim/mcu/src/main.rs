@@ -40,7 +40,6 @@ use firmware_sim::link::{self as shared, Link, Shared};
 use firmware_sim::memory::{self, Onboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::{Lent, Rebuild};
-use firmware_sim::stop::planner_steering;
 use firmware_sim::trajectory::{GainWork, CHIP_HORIZON};
 use firmware_sim::{Cause, Clock, Control, FirmwareSettings, Phase, PlannerTask};
 use s3f_core::integrate::Propagator;
@@ -172,6 +171,7 @@ mod robot {
             restart_steps: 150,
             margin: 0.2,
             slow: 0.5,
+            heading_tolerance: firmware_sim::firmware::QUADROTOR_HEADING_TOLERANCE,
             ..base
         }
     }
@@ -423,8 +423,10 @@ fn run() -> Result<(), Fault> {
         goal_bias: 0.1,
         ..RrtStarSettings::for_robot::<Robot, NX, NU>()
     };
-    let steer_settings =
-        planner_steering::<Robot, NX, NU>(model.header.steer_settings(), settings(0).r_error);
+    let steer_settings = model
+        .header
+        .steer_settings()
+        .for_planner(settings(0).r_error, SteerSettings::PLANNER_STEPS);
     hprintln!(
         "boot: {} model, {} bytes, widths {:?}, int{} weights",
         Robot::NAME,

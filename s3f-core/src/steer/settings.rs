@@ -87,14 +87,6 @@ pub struct SteerSettings {
     /// bounds (no projection holds them open loop). One more rollout per
     /// symmetry. A runtime choice, not stored in a model.
     pub reversed: bool,
-    /// The part of each control's range kept free at either bound (0: none,
-    /// the default; below 0.5): the policy's controls are clamped into
-    /// `[lo + m (hi - lo), hi - m (hi - lo)]` before the step filters, which
-    /// may still use the whole range to hold the state bounds. For a plan
-    /// that a feedback law tracks: the tracker keeps the margin's authority
-    /// (the quadrotor's firmware plans with one, `docs/firmware.md`). A
-    /// runtime choice, not stored in a model.
-    pub control_margin: Real,
 }
 
 impl Default for SteerSettings {
@@ -109,7 +101,6 @@ impl Default for SteerSettings {
             retarget: 0,
             symmetric: true,
             reversed: false,
-            control_margin: 0.0,
         }
     }
 }
@@ -150,9 +141,6 @@ impl SteerSettings {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(Error::InvalidSetting(name));
             }
-        }
-        if !(0.0..0.5).contains(&self.control_margin) {
-            return Err(Error::InvalidSetting("control_margin"));
         }
         Ok(())
     }

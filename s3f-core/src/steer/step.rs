@@ -33,8 +33,7 @@ pub trait Policy<const NX: usize, const NU: usize> {
 }
 
 /// One policy step from `x` toward `goal`: the policy's control (NaN to the
-/// lower bound, clamped into the bounds less `settings.control_margin` of
-/// their range at either end) held for one `tau`, angles wrapped;
+/// lower bound, clamped into the bounds) held for one `tau`, angles wrapped;
 /// with `settings.bounded` of `steering`, through [`safe_step`] (the safety
 /// filter when the robot has a recovery controller and `settings.lookahead >
 /// 0`, else [`bounded_step`]). Returns the new state and the control applied.
@@ -66,9 +65,7 @@ where
         prop,
         settings,
     } = steering;
-    let m = settings.control_margin;
     for (ui, (lo, hi)) in u.iter_mut().zip(robot.control_bounds()) {
-        let (lo, hi) = (lo + m * (hi - lo), hi - m * (hi - lo));
         *ui = if ui.is_nan() { lo } else { ui.clamp(lo, hi) };
     }
     if settings.bounded {
