@@ -56,8 +56,12 @@ pub struct FirmwareSettings {
     pub tolerance: Real,
     /// Error of a wrapped angle (a heading, the quadrotor's yaw), radians,
     /// beyond which the loop stops and replans as for `tolerance`
-    /// (infinite, the default: off; the quadrotor's missions use
-    /// [`QUADROTOR_HEADING_TOLERANCE`]).
+    /// (infinite, the default: off). Why: the quadrotor's yaw, whose torque
+    /// is small, drifts from the plan's while the error in the state metric
+    /// stays small, and a manoeuvre flown with the thrust turned that much
+    /// strays. Measured and left off: 0.28 rad lifted the host sweep
+    /// (`docs/firmware.md`, "The quadrotor's yaw", 2026-12-22) and made the
+    /// chip's default mission collide.
     pub heading_tolerance: Real,
     /// Ticks after the nominal's end to settle into the goal region before
     /// replanning.
@@ -84,15 +88,6 @@ pub struct FirmwareSettings {
     /// The tracking law.
     pub track: TrackSettings,
 }
-
-/// The quadrotor's [`FirmwareSettings::heading_tolerance`]: its yaw, whose
-/// torque is small, drifts from the plan's while the tracking error in the
-/// state metric stays small (BARN grid 97, seed 0: 0.04 to 0.32 rad in 75
-/// ticks at an error of 0.13 to 0.17), and a manoeuvre flown with the
-/// thrust turned by that much strays; caught at 0.28 rad, just inside the
-/// goal region's 0.3, the loop stops while the robot is still on its plan
-/// (docs/firmware.md, "The quadrotor's yaw", 2026-12-22).
-pub const QUADROTOR_HEADING_TOLERANCE: Real = 0.28;
 
 impl Default for FirmwareSettings {
     /// Four iterations per planner step, a step per tick, a 40 ms deadline
@@ -137,7 +132,7 @@ impl FirmwareSettings {
             return Err(Error::InvalidSetting("margin"));
         }
         // Positive; infinite turns it off.
-        if !(self.heading_tolerance > 0.0) {
+        if self.heading_tolerance.is_nan() || self.heading_tolerance <= 0.0 {
             return Err(Error::InvalidSetting("heading_tolerance"));
         }
         for (v, name) in [

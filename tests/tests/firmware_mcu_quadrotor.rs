@@ -9,7 +9,6 @@
 //! chip runs the same arithmetic (fixed-point policy, software `libm`).
 
 use firmware_sim::boot;
-use firmware_sim::firmware::QUADROTOR_HEADING_TOLERANCE;
 use firmware_sim::memory::{self, QuadrotorOnboard};
 use firmware_sim::plant::{Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
@@ -67,7 +66,6 @@ fn fly() {
         restart_steps: 150,
         margin: 0.2,
         slow: 0.5,
-        heading_tolerance: QUADROTOR_HEADING_TOLERANCE,
         ..FirmwareSettings::default()
     };
     let noise = Disturbance {

@@ -11,7 +11,6 @@
 //! the shipped model (random propagation rarely reaches its goal).
 
 use firmware_sim::boot;
-use firmware_sim::firmware::QUADROTOR_HEADING_TOLERANCE;
 use firmware_sim::plant::{clearance, Disturbance, Plant, SimPlant};
 use firmware_sim::replan::Rebuild;
 use firmware_sim::stop::{speed, SafeStop};
@@ -421,14 +420,13 @@ fn flight(name: &'static str, start: [Real; 12], goal: [Real; 12], seed: u64) ->
     }
 }
 
-/// The quadrotor's heading tolerance: the firmware's
-/// ([`QUADROTOR_HEADING_TOLERANCE`]), or `S3F_HEADING_TOLERANCE` (radians;
-/// `inf`: off), for measuring others with `sweep`.
+/// The quadrotor's heading tolerance: off, as the firmware's, or
+/// `S3F_HEADING_TOLERANCE` (radians), for measuring one with `sweep`.
 fn heading_tolerance() -> Real {
     std::env::var("S3F_HEADING_TOLERANCE")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(QUADROTOR_HEADING_TOLERANCE)
+        .unwrap_or(Real::INFINITY)
 }
 
 /// The six missions: each robot on a generated map and on a BARN grid.
@@ -528,14 +526,18 @@ fn the_quadrotor_arrives_on_a_generated_map() {
 #[test]
 fn the_quadrotor_arrives_on_barn() {
     // Not every seed arrives here (the `sweep` below; docs/firmware.md has
-    // the figures): seeds 1, 4 and 5 of 0..6 arrive. Seeds 0 and 3 stray
-    // where the tracker, 0.5 off a plan that flies at its thrust bounds,
-    // diverges by the model too, so that no stop is clear (the task says
-    // so: `TaskStats::unsafe_stops`) and the brake out of a pitch rate of
-    // 2 rad/s leaves the free space; seed 2 finds no plan in time. Seed 1,
-    // pinned here, collided before the stop search simulated the tick's
-    // own tracking and hold (2026-12-22).
-    check(&run(Case::QuadrotorBarn, 1));
+    // the figures): seeds 1, 2, 4 and 5 of 0..6 arrive. Seeds 0 and 3
+    // stray where the tracker, 0.5 off a plan that flies at its thrust
+    // bounds, diverges by the model too, so that no stop is clear (the task
+    // says so: `TaskStats::unsafe_stops`) and the brake out of a pitch rate
+    // of 2 rad/s leaves the free space. Seed 1 collided before the stop
+    // search simulated the tick's own tracking and hold; seed 2 braked to
+    // rest inside the goal region after a missed goal and waited for a plan
+    // until `NoPlan`, before a rest there counted as arrival (both
+    // 2026-12-22).
+    for seed in [1, 2] {
+        check(&run(Case::QuadrotorBarn, seed));
+    }
 }
 
 /// How often the missions succeed over seeds 0..`SWEEP_SEEDS` (default

@@ -171,7 +171,6 @@ mod robot {
             restart_steps: 150,
             margin: 0.2,
             slow: 0.5,
-            heading_tolerance: firmware_sim::firmware::QUADROTOR_HEADING_TOLERANCE,
             ..base
         }
     }
