@@ -506,7 +506,8 @@ where
         } else if self.pending.is_none()
             && self.awaiting.is_none()
             && (err > self.settings.tolerance
-                || heading_error::<D, NX, NU>(x, &point.x) > self.settings.heading_tolerance
+                || (self.settings.heading_tolerance.is_finite()
+                    && heading_error::<D, NX, NU>(x, &point.x) > self.settings.heading_tolerance)
                 || !state_valid(&self.plan_robot, &p.map, x))
         {
             // Strayed, or into the margin the plan kept from obstacles.
