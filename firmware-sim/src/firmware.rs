@@ -54,6 +54,15 @@ pub struct FirmwareSettings {
     /// Tracking error (state metric, from the nominal) beyond which the loop
     /// stops and replans.
     pub tolerance: Real,
+    /// Error of a wrapped angle (a heading, the quadrotor's yaw), radians,
+    /// beyond which the loop stops and replans as for `tolerance`
+    /// (infinite, the default: off). Why: the quadrotor's yaw, whose torque
+    /// is small, drifts from the plan's while the error in the state metric
+    /// stays small, and a manoeuvre flown with the thrust turned that much
+    /// strays. Measured and left off: 0.28 rad lifted the host sweep
+    /// (`docs/firmware.md`, "The quadrotor's yaw", 2026-12-22) and made the
+    /// chip's default mission collide.
+    pub heading_tolerance: Real,
     /// Ticks after the nominal's end to settle into the goal region before
     /// replanning.
     pub settle_ticks: u32,
@@ -94,6 +103,7 @@ impl Default for FirmwareSettings {
             max_plan_ticks: 2000,
             restart_steps: 0,
             tolerance: 0.5,
+            heading_tolerance: Real::INFINITY,
             settle_ticks: 40,
             max_stop_ticks: 200,
             rest_speed: 0.05,
@@ -120,6 +130,10 @@ impl FirmwareSettings {
         }
         if !(self.margin.is_finite() && self.margin >= 0.0) {
             return Err(Error::InvalidSetting("margin"));
+        }
+        // Positive; infinite turns it off.
+        if self.heading_tolerance.is_nan() || self.heading_tolerance <= 0.0 {
+            return Err(Error::InvalidSetting("heading_tolerance"));
         }
         for (v, name) in [
             (self.tolerance, "tolerance"),
