@@ -303,6 +303,40 @@ pub struct DenseQ<'a> {
     /// ([`crate::mlp_x86::lanes_fit`]; x86_64 only, else `false`).
     #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     lanes_fit: bool,
+    /// The largest activation magnitude for which every row's sum fits i32
+    /// and every sum times its multiplier fits 55 bits ([`x_limit`]; int16
+    /// layers, 0 for int8): with activations no larger, the DSP path's
+    /// whole-layer kernel ([`crate::mlp_dsp::layer_i16_i32`]) is exact.
+    #[cfg_attr(not(all(feature = "dsp", target_arch = "arm")), allow(dead_code))]
+    x_limit: u32,
+}
+
+/// The largest activation magnitude `X` for which an int16 layer's sums
+/// and scaled sums stay in range whatever its activations within `X`:
+/// every row's `sum |w| * X < 2^31` and `sum |w| * |mult| * X < 2^55`
+/// (then `requantise` takes neither of its saturating paths). Rows of
+/// `n_in` weights (little-endian), multipliers as words.
+fn x_limit(w: &[u8], n_in: usize, mult: &[u8]) -> u32 {
+    const SUM: u64 = (1 << 31) - 1;
+    const SCALED: u64 = (1 << 55) - 1;
+    let mut limit = u32::MAX as u64;
+    if n_in == 0 {
+        return 0;
+    }
+    for (row, m) in w.chunks_exact(2 * n_in).zip(mult.chunks_exact(4)) {
+        let abs: u64 = row
+            .chunks_exact(2)
+            .map(|b| i16::from_le_bytes([b[0], b[1]]).unsigned_abs() as u64)
+            .sum();
+        let m = i32::from_le_bytes([m[0], m[1], m[2], m[3]]).unsigned_abs() as u64;
+        if abs > 0 {
+            limit = limit.min(SUM / abs);
+            if m > 0 {
+                limit = limit.min(SCALED / (abs * m));
+            }
+        }
+    }
+    limit as u32
 }
 
 impl<'a> DenseQ<'a> {
@@ -328,7 +362,12 @@ impl<'a> DenseQ<'a> {
         let lanes_fit = bits == WeightBits::I16 && crate::mlp_x86::lanes_fit(w, n_in);
         #[cfg(not(target_arch = "x86_64"))]
         let lanes_fit = false;
+        let mult = &bytes[nw..nw + 4 * n_out];
         Ok(Self {
+            x_limit: match bits {
+                WeightBits::I16 => x_limit(w, n_in, mult),
+                WeightBits::I8 => 0,
+            },
             lanes_fit,
             n_in,
             n_out,
@@ -362,9 +401,30 @@ impl<'a> DenseQ<'a> {
     }
 
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
+        self.apply_within(x, y, tanh, None)
+    }
+
+    /// [`DenseQ::apply`] to activations no larger than `x_max` in magnitude
+    /// (`None`: unknown, looked at when it matters): a tanh layer's
+    /// outputs are within one (Q12), and a known bound spares the DSP path
+    /// a look at every activation before its whole-layer kernel.
+    fn apply_within(&self, x: &[i16], y: &mut [i16], tanh: bool, x_max: Option<u32>) {
         let x = &x[..self.n_in.min(x.len())];
         let row_bytes = self.n_in * self.bits.bytes();
         if cfg!(all(feature = "dsp", target_arch = "arm")) && self.bits == WeightBits::I16 {
+            // A Cortex-M4 whose layer's sums provably fit i32 for these
+            // activations: the whole layer in one assembly loop.
+            let fits = self.x_limit >= i16::MIN.unsigned_abs() as u32
+                || x_max.unwrap_or_else(|| {
+                    x.iter().fold(0, |m, &v| m.max(v.unsigned_abs())) as u32
+                }) <= self.x_limit;
+            if fits && x.len() == self.n_in {
+                let (m, _) = self.mult.as_chunks::<4>();
+                let (b, _) = self.bias.as_chunks::<4>();
+                let n = self.n_out.min(y.len());
+                crate::mlp_dsp::layer_i16_i32(self.w, self.n_in, x, m, b, &mut y[..n], tanh, &TANH_TABLE);
+                return;
+            }
             // A Cortex-M4: the rows' sums by pairs in one loop
             // ([`crate::mlp_dsp::rows_i16`]), [`DSP_BLOCK`] channels at a time.
             let mut acc = [0i64; DSP_BLOCK];
@@ -654,6 +714,12 @@ pub trait Layer: Copy {
     fn n_out(&self) -> usize;
     /// `y = act(W x + b)`, tanh if `tanh`, else linear.
     fn apply(&self, x: &[Self::A], y: &mut [Self::A], tanh: bool);
+    /// [`Layer::apply`] to a tanh layer's outputs (each within [-1, 1]),
+    /// which a kernel may rely on; bit-identical to it. By default
+    /// [`Layer::apply`].
+    fn apply_after_tanh(&self, x: &[Self::A], y: &mut [Self::A], tanh: bool) {
+        self.apply(x, y, tanh)
+    }
     /// [`Layer::apply`] to `rows` inputs at once (`x` rows of `n_in()`, `y`
     /// rows of `n_out()`), each row's outputs bit-identical to
     /// [`Layer::apply`]'s. By default row by row.
@@ -726,6 +792,11 @@ impl Layer for DenseQ<'_> {
     }
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
         DenseQ::apply(self, x, y, tanh)
+    }
+    fn apply_after_tanh(&self, x: &[i16], y: &mut [i16], tanh: bool) {
+        // `tanh_q12`'s outputs are within one in Q12 (its table's are, and
+        // it interpolates between two of them).
+        DenseQ::apply_within(self, x, y, tanh, Some(Q12 as u32))
     }
     fn apply_batch(&self, x: &[i16], y: &mut [i16], rows: usize, tanh: bool) {
         DenseQ::apply_batch(self, x, y, rows, tanh)
@@ -836,7 +907,8 @@ impl<L: Layer<First = F>, F> Network<L, F> {
             if k == 0 {
                 l.apply_first(&self.first, x, y, 1, k != last);
             } else {
-                l.apply(x, y, k != last);
+                // Every layer before the last is a tanh layer.
+                l.apply_after_tanh(x, y, k != last);
             }
             core::mem::swap(&mut a, &mut b);
         }

@@ -424,6 +424,307 @@ fn rows_i16_dsp(w: &[u8], n_in: usize, x: &[i16], acc: &mut [i64]) {
     }
 }
 
+/// A whole int16 layer, its outputs straight from its weights (`w`, rows
+/// of `n_in` little-endian weights), activations `x`, per-channel
+/// multipliers and biases (little-endian words) into `y` (one per row,
+/// as many rows as `y`, `mult`, `bias` and `w` hold), tanh by `table` when
+/// `tanh`, else clamped to i16: [`crate::mlp::requantise`] of each row's
+/// sum, bit for bit, **provided** every row's sum fits i32 and every
+/// sum times its multiplier fits 55 bits (the caller proves both from
+/// bounds on the weights and the activations: `DenseQ`'s `x_limit`). Then
+/// the sums need no 64-bit accumulator (`SMLAD` sums in 32 bits, exact
+/// modulo 2^32, so exact for a sum that fits) and the requantisation
+/// none of its range checks. On the DSP path rows by pairs in one
+/// assembly loop, each pair's two outputs requantised in registers (no
+/// sums stored, no call per block); [`layer_i16_i32_model`] states the
+/// algorithm for the host tests.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+pub fn layer_i16_i32(
+    w: &[u8],
+    n_in: usize,
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    tanh: bool,
+    table: &[i16; 257],
+) {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    {
+        layer_i16_i32_dsp(w, n_in, x, mult, bias, y, tanh, table)
+    }
+    #[cfg(not(all(feature = "dsp", target_arch = "arm")))]
+    {
+        layer_i16_i32_model(w, n_in, x, mult, bias, y, tanh, table)
+    }
+}
+
+/// The algorithm of the DSP [`layer_i16_i32`] in Rust, step for step: a
+/// row's sum in wrapping i32, its product with the multiplier in i64, the
+/// low word of that shifted right by 24, the bias added saturating, then
+/// tanh (clamped to [-4, 4) in Q12, the table interpolated) or the clamp
+/// to i16.
+#[allow(clippy::too_many_arguments)]
+pub fn layer_i16_i32_model(
+    w: &[u8],
+    n_in: usize,
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    tanh: bool,
+    table: &[i16; 257],
+) {
+    if n_in == 0 || x.len() < n_in {
+        return;
+    }
+    let rows = w.chunks_exact(2 * n_in).zip(mult).zip(bias);
+    for (yo, ((row, m), b)) in y.iter_mut().zip(rows) {
+        let acc = row
+            .chunks_exact(2)
+            .zip(x)
+            .fold(0i32, |a, (w, &xi)| {
+                a.wrapping_add((i16::from_le_bytes([w[0], w[1]]) as i32).wrapping_mul(xi as i32))
+            });
+        let p = acc as i64 * i32::from_le_bytes(*m) as i64;
+        let z = (p >> 24) as i32;
+        let z = z.saturating_add(i32::from_le_bytes(*b));
+        *yo = if tanh {
+            let z = z.clamp(-16384, 16383);
+            let at = ((z + 16384) >> 7) as usize;
+            let (a, b) = (table[at] as i32, table[at + 1] as i32);
+            (a + (((b - a) * (z & 127)) >> 7)) as i16
+        } else {
+            z.clamp(i16::MIN as i32, i16::MAX as i32) as i16
+        };
+    }
+}
+
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+#[allow(clippy::too_many_arguments)]
+fn layer_i16_i32_dsp(
+    w: &[u8],
+    n_in: usize,
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    tanh: bool,
+    table: &[i16; 257],
+) {
+    let row_bytes = 2 * n_in;
+    let rows = if n_in == 0 {
+        0
+    } else {
+        y.len()
+            .min(mult.len())
+            .min(bias.len())
+            .min(w.len() / row_bytes)
+    };
+    let pairs = rows / 2;
+    if n_in == 0 || n_in > x.len() || x.as_ptr() as usize & 3 != 0 || pairs == 0 {
+        // Nothing to pair, or activations whose LDRDs would fault (not on
+        // a word; the forward pass's are): the same arithmetic in Rust.
+        layer_i16_i32_model(w, n_in, x, mult, bias, y, tanh, table);
+        return;
+    }
+    // What the loop reads between pairs (every register is taken inside).
+    #[repr(C)]
+    struct Ctx {
+        x: *const i16,
+        rounds: usize,
+        four: usize,
+        two: usize,
+        one: usize,
+        mult: *const [u8; 4],
+        bias: *const [u8; 4],
+        out: *mut i16,
+        table: *const i16,
+        row_bytes: usize,
+        pairs: usize,
+        tanh: usize,
+    }
+    let mut ctx = Ctx {
+        x: x.as_ptr(),
+        rounds: n_in / 8,
+        four: n_in & 4,
+        two: n_in & 2,
+        one: n_in & 1,
+        mult: mult.as_ptr(),
+        bias: bias.as_ptr(),
+        out: y.as_mut_ptr(),
+        table: table.as_ptr(),
+        row_bytes,
+        pairs,
+        tanh: tanh as usize,
+    };
+    let p0 = w.as_ptr();
+    // SAFETY: for each of `pairs` pairs of rows (2 * pairs <= rows, so
+    // within `w`: `rows * row_bytes` bytes), reads both rows' `row_bytes`
+    // bytes once (LDR, LDRSH: any address on ARMv7E-M) and the `n_in`
+    // activations of `x` (within it: checked above; its LDRDs start on a
+    // word, checked above, and stay on one: 8 bytes each), two words each
+    // of `mult` and `bias` (LDR: any address; 2 * pairs <= their lengths),
+    // one word of `table` at an index `at` <= 255 (z clamped to [-16384,
+    // 16383] by SSAT before `at` = (z + 16384) >> 7: within its 257
+    // entries), then writes two i16 to `out` (within `y`: 2 * pairs <=
+    // y.len()). `ctx` is a live local the block reads and writes; no
+    // stack, the flags clobbered.
+    unsafe {
+        core::arch::asm!(
+            "6:",
+            "ldr {px}, [{ctx}, #0]",
+            "ldr {n}, [{ctx}, #4]",
+            "movs {a0}, #0",
+            "movs {a1}, #0",
+            "cmp {n}, #0",
+            "beq 3f",
+            // Eight products a row a round, summed in 32 bits.
+            "2:",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xb}, {a0}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xb}, {a1}",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xb}, {a0}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xb}, {a1}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            // Then four, two and one.
+            "3:",
+            "ldr {n}, [{ctx}, #8]",
+            "cmp {n}, #0",
+            "beq 4f",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xb}, {a0}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xb}, {a1}",
+            "4:",
+            "ldr {n}, [{ctx}, #12]",
+            "cmp {n}, #0",
+            "beq 5f",
+            "ldr {xa}, [{px}], #4",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "5:",
+            "ldr {n}, [{ctx}, #16]",
+            "cmp {n}, #0",
+            "beq 7f",
+            "ldrsh {xa}, [{px}]",
+            "ldrsh {w}, [{p0}], #2",
+            "smlabb {a0}, {w}, {xa}, {a0}",
+            "ldrsh {w}, [{p1}], #2",
+            "smlabb {a1}, {w}, {xa}, {a1}",
+            // Both sums scaled: the low word of (sum * mult) >> 24 (it
+            // fits: the caller's bound), the bias added saturating.
+            "7:",
+            "ldr {px}, [{ctx}, #20]",
+            "ldr {xa}, [{px}], #4",
+            "ldr {xb}, [{px}], #4",
+            "str {px}, [{ctx}, #20]",
+            "smull {a0}, {w}, {a0}, {xa}",
+            "lsr {a0}, {a0}, #24",
+            "orr {a0}, {a0}, {w}, lsl #8",
+            "smull {a1}, {w}, {a1}, {xb}",
+            "lsr {a1}, {a1}, #24",
+            "orr {a1}, {a1}, {w}, lsl #8",
+            "ldr {px}, [{ctx}, #24]",
+            "ldr {xa}, [{px}], #4",
+            "ldr {xb}, [{px}], #4",
+            "str {px}, [{ctx}, #24]",
+            "qadd {a0}, {a0}, {xa}",
+            "qadd {a1}, {a1}, {xb}",
+            "ldr {n}, [{ctx}, #44]",
+            "cmp {n}, #0",
+            "beq 8f",
+            // tanh: clamp to [-4, 4) in Q12, the two table entries in one
+            // word, interpolate; both channels.
+            "ldr {n}, [{ctx}, #32]",
+            "ssat {a0}, #15, {a0}",
+            "add {xa}, {a0}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a0}, {a0}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a0}",
+            "add {a0}, {xa}, {w}, asr #7",
+            "ssat {a1}, #15, {a1}",
+            "add {xa}, {a1}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a1}, {a1}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a1}",
+            "add {a1}, {xa}, {w}, asr #7",
+            "b 9f",
+            // Linear: clamped to i16.
+            "8:",
+            "ssat {a0}, #16, {a0}",
+            "ssat {a1}, #16, {a1}",
+            // Both outputs out; the next pair starts where the second row
+            // ended.
+            "9:",
+            "ldr {px}, [{ctx}, #28]",
+            "strh {a0}, [{px}], #2",
+            "strh {a1}, [{px}], #2",
+            "str {px}, [{ctx}, #28]",
+            "mov {p0}, {p1}",
+            "ldr {n}, [{ctx}, #36]",
+            "add {p1}, {p1}, {n}",
+            "ldr {n}, [{ctx}, #40]",
+            "subs {n}, {n}, #1",
+            "str {n}, [{ctx}, #40]",
+            "bne 6b",
+            ctx = in(reg) &mut ctx as *mut Ctx,
+            p0 = inout(reg) p0 => _,
+            p1 = inout(reg) p0.wrapping_add(row_bytes) => _,
+            px = out(reg) _,
+            n = out(reg) _,
+            a0 = out(reg) _,
+            a1 = out(reg) _,
+            xa = out(reg) _,
+            xb = out(reg) _,
+            w = out(reg) _,
+            options(nostack),
+        );
+    }
+    // An odd row count: the last row alone, the same arithmetic.
+    if rows % 2 == 1 {
+        let k = rows - 1;
+        if let (Some(row), Some(m), Some(b), Some(yo)) = (
+            w.get(k * row_bytes..rows * row_bytes),
+            mult.get(k..rows),
+            bias.get(k..rows),
+            y.get_mut(k..rows),
+        ) {
+            layer_i16_i32_model(row, n_in, x, m, b, yo, tanh, table);
+        }
+    }
+}
+
 /// A hidden layer's outputs from its sums (`acc`), per-channel multipliers
 /// and biases (little-endian words) by the tanh table `table` (the
 /// requantisation and `tanh_q12` of [`crate::mlp`]), in order, up to the

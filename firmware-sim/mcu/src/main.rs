@@ -403,8 +403,16 @@ fn main() -> ! {
     }
 }
 
+/// Whether the build profiles (`S3F_PROFILE=1` at build time): the car's
+/// firmware then boots, runs one steer call of each kind the speed section
+/// times (beyond reach, arriving, the mirror image rolled out too) and
+/// exits, so that QEMU's `-d exec,nochain -singlestep` log holds little
+/// else (a histogram of its program counters says where a call's
+/// instructions go).
+const PROFILE: bool = build_number(option_env!("S3F_PROFILE"), 0) != 0;
+
 fn run() -> Result<(), Fault> {
-    let ipt = measure::calibrate();
+    let ipt = if PROFILE { 40_000 } else { measure::calibrate() };
     hprintln!(
         "s3f-mcu: nRF52840 budget (1 MiB flash, 256 KiB RAM); {} instructions per 1000 SysTick ticks (meaningful under -icount shift=0)",
         ipt
@@ -525,6 +533,9 @@ fn run() -> Result<(), Fault> {
                 settings(0).r_error
             );
         }
+    }
+    if PROFILE {
+        return Ok(());
     }
     speed::transcendentals(ipt);
     {
