@@ -415,14 +415,23 @@ impl<'a> DenseQ<'a> {
             // A Cortex-M4 whose layer's sums provably fit i32 for these
             // activations: the whole layer in one assembly loop.
             let fits = self.x_limit >= i16::MIN.unsigned_abs() as u32
-                || x_max.unwrap_or_else(|| {
-                    x.iter().fold(0, |m, &v| m.max(v.unsigned_abs())) as u32
-                }) <= self.x_limit;
+                || x_max
+                    .unwrap_or_else(|| x.iter().fold(0, |m, &v| m.max(v.unsigned_abs())) as u32)
+                    <= self.x_limit;
             if fits && x.len() == self.n_in {
                 let (m, _) = self.mult.as_chunks::<4>();
                 let (b, _) = self.bias.as_chunks::<4>();
                 let n = self.n_out.min(y.len());
-                crate::mlp_dsp::layer_i16_i32(self.w, self.n_in, x, m, b, &mut y[..n], tanh, &TANH_TABLE);
+                crate::mlp_dsp::layer_i16_i32(
+                    self.w,
+                    self.n_in,
+                    x,
+                    m,
+                    b,
+                    &mut y[..n],
+                    tanh,
+                    &TANH_TABLE,
+                );
                 return;
             }
             // A Cortex-M4: the rows' sums by pairs in one loop
@@ -829,6 +838,9 @@ pub struct Network<L, F = ()> {
 /// pass 770 instructions on a Cortex-M4, and they are 2 KB of a chip's
 /// stack (the trailer's 256-wide network has a few hundred bytes to spare).
 const SMALL_WIDTH: usize = 64;
+/// The narrowest class: the car's 2 x 32 planning student (clearing
+/// 64-wide buffers was about 60 instructions of its 4 500 a pass).
+const TINY_WIDTH: usize = 32;
 const MID_WIDTH: usize = 256;
 
 /// A forward pass's two activation buffers, word-aligned so that a layer's
@@ -878,7 +890,9 @@ impl<L: Layer<First = F>, F> Network<L, F> {
         if x.len() != self.inputs() || out.len() < self.outputs() {
             return Err(Error::InvalidSetting("mlp input/output length"));
         }
-        if self.width <= SMALL_WIDTH {
+        if self.width <= TINY_WIDTH {
+            self.forward_in::<TINY_WIDTH>(x, out);
+        } else if self.width <= SMALL_WIDTH {
             self.forward_in::<SMALL_WIDTH>(x, out);
         } else if self.width <= MID_WIDTH {
             self.forward_in::<MID_WIDTH>(x, out);

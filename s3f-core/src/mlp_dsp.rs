@@ -481,12 +481,9 @@ pub fn layer_i16_i32_model(
     }
     let rows = w.chunks_exact(2 * n_in).zip(mult).zip(bias);
     for (yo, ((row, m), b)) in y.iter_mut().zip(rows) {
-        let acc = row
-            .chunks_exact(2)
-            .zip(x)
-            .fold(0i32, |a, (w, &xi)| {
-                a.wrapping_add((i16::from_le_bytes([w[0], w[1]]) as i32).wrapping_mul(xi as i32))
-            });
+        let acc = row.chunks_exact(2).zip(x).fold(0i32, |a, (w, &xi)| {
+            a.wrapping_add((i16::from_le_bytes([w[0], w[1]]) as i32).wrapping_mul(xi as i32))
+        });
         let p = acc as i64 * i32::from_le_bytes(*m) as i64;
         let z = (p >> 24) as i32;
         let z = z.saturating_add(i32::from_le_bytes(*b));
@@ -537,9 +534,7 @@ fn layer_i16_i32_dsp(
         four: usize,
         two: usize,
         one: usize,
-        mult: *const [u8; 4],
-        bias: *const [u8; 4],
-        out: *mut i16,
+        bias_offset: usize,
         table: *const i16,
         row_bytes: usize,
         pairs: usize,
@@ -551,9 +546,9 @@ fn layer_i16_i32_dsp(
         four: n_in & 4,
         two: n_in & 2,
         one: n_in & 1,
-        mult: mult.as_ptr(),
-        bias: bias.as_ptr(),
-        out: y.as_mut_ptr(),
+        // The biases' distance from the multipliers, in bytes (two slices
+        // of one blob or not: wrapping arithmetic, added back per pair).
+        bias_offset: (bias.as_ptr() as usize).wrapping_sub(mult.as_ptr() as usize),
         table: table.as_ptr(),
         row_bytes,
         pairs,
@@ -637,28 +632,26 @@ fn layer_i16_i32_dsp(
             // Both sums scaled: the low word of (sum * mult) >> 24 (it
             // fits: the caller's bound), the bias added saturating.
             "7:",
-            "ldr {px}, [{ctx}, #20]",
-            "ldr {xa}, [{px}], #4",
-            "ldr {xb}, [{px}], #4",
-            "str {px}, [{ctx}, #20]",
+            "ldr {n}, [{ctx}, #20]",
+            "add {n}, {n}, {pm}",
+            "ldr {xa}, [{pm}], #4",
+            "ldr {xb}, [{pm}], #4",
             "smull {a0}, {w}, {a0}, {xa}",
             "lsr {a0}, {a0}, #24",
             "orr {a0}, {a0}, {w}, lsl #8",
             "smull {a1}, {w}, {a1}, {xb}",
             "lsr {a1}, {a1}, #24",
             "orr {a1}, {a1}, {w}, lsl #8",
-            "ldr {px}, [{ctx}, #24]",
-            "ldr {xa}, [{px}], #4",
-            "ldr {xb}, [{px}], #4",
-            "str {px}, [{ctx}, #24]",
+            "ldr {xa}, [{n}]",
+            "ldr {xb}, [{n}, #4]",
             "qadd {a0}, {a0}, {xa}",
             "qadd {a1}, {a1}, {xb}",
-            "ldr {n}, [{ctx}, #44]",
+            "ldr {n}, [{ctx}, #36]",
             "cmp {n}, #0",
             "beq 8f",
             // tanh: clamp to [-4, 4) in Q12, the two table entries in one
             // word, interpolate; both channels.
-            "ldr {n}, [{ctx}, #32]",
+            "ldr {n}, [{ctx}, #24]",
             "ssat {a0}, #15, {a0}",
             "add {xa}, {a0}, #16384",
             "lsr {xa}, {xa}, #7",
@@ -687,20 +680,20 @@ fn layer_i16_i32_dsp(
             // Both outputs out; the next pair starts where the second row
             // ended.
             "9:",
-            "ldr {px}, [{ctx}, #28]",
-            "strh {a0}, [{px}], #2",
-            "strh {a1}, [{px}], #2",
-            "str {px}, [{ctx}, #28]",
+            "strh {a0}, [{py}], #2",
+            "strh {a1}, [{py}], #2",
             "mov {p0}, {p1}",
-            "ldr {n}, [{ctx}, #36]",
+            "ldr {n}, [{ctx}, #28]",
             "add {p1}, {p1}, {n}",
-            "ldr {n}, [{ctx}, #40]",
+            "ldr {n}, [{ctx}, #32]",
             "subs {n}, {n}, #1",
-            "str {n}, [{ctx}, #40]",
+            "str {n}, [{ctx}, #32]",
             "bne 6b",
             ctx = in(reg) &mut ctx as *mut Ctx,
             p0 = inout(reg) p0 => _,
             p1 = inout(reg) p0.wrapping_add(row_bytes) => _,
+            pm = inout(reg) mult.as_ptr() => _,
+            py = inout(reg) y.as_mut_ptr() => _,
             px = out(reg) _,
             n = out(reg) _,
             a0 = out(reg) _,

@@ -189,16 +189,20 @@ pub fn bounded_step<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
     };
     let (sb, cb) = (robot.state_bounds(), robot.control_bounds());
     let held = |i: usize| matches!(D::KINDS[i], DimKind::Velocity | DimKind::Rate);
-    // The largest relative excess over a held bound (0: admissible).
+    // The largest relative excess over a held bound (0: admissible). By
+    // comparisons, not `Real::max` (a library call on the M4F): no operand
+    // is NaN (a NaN state is an infinite excess), and the result is only
+    // compared, so a zero's sign does not matter.
+    let larger = |a: Real, b: Real| if b > a { b } else { a };
     let excess = |y: &[Real; NX]| -> Real {
         (0..NX).filter(|&i| held(i)).fold(0.0, |m, i| {
             let (lo, hi) = sb[i];
             let e = if y[i].is_nan() {
                 Real::INFINITY
             } else {
-                (y[i] - hi).max(lo - y[i]) / (hi - lo)
+                larger(y[i] - hi, lo - y[i]) / (hi - lo)
             };
-            m.max(e)
+            larger(m, e)
         })
     };
     let y0 = step(&u);
