@@ -520,6 +520,12 @@ fn layer_i16_i32_dsp(
             .min(w.len() / row_bytes)
     };
     let pairs = rows / 2;
+    if n_in == 6 && tanh && x.len() >= 6 && rows > 0 {
+        // Six inputs (the car's encoding) into tanh: the activations in
+        // three registers, a row at a time.
+        layer6_tanh_dsp(w, x, mult, bias, &mut y[..rows], table);
+        return;
+    }
     if n_in == 0 || n_in > x.len() || x.as_ptr() as usize & 3 != 0 || pairs == 0 {
         // Nothing to pair, or activations whose LDRDs would fault (not on
         // a word; the forward pass's are): the same arithmetic in Rust.
@@ -715,6 +721,82 @@ fn layer_i16_i32_dsp(
         ) {
             layer_i16_i32_model(row, n_in, x, m, b, yo, tanh, table);
         }
+    }
+}
+
+/// [`layer_i16_i32`] of a tanh layer of six inputs, one output per entry
+/// of `y` (the caller bounds it by the rows `w`, `mult` and `bias` hold):
+/// the three activation words stay in registers, and each row is three
+/// word loads of weights and three `SMLAD`s, then the requantisation and
+/// tanh of [`layer_i16_i32`]'s loop (27 instructions a channel against
+/// about 37 by pairs of rows, whose tails and set-up dominate six
+/// products).
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+fn layer6_tanh_dsp(
+    w: &[u8],
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+) {
+    let rows = y.len();
+    if rows == 0 || x.len() < 6 || w.len() < 12 * rows || mult.len() < rows || bias.len() < rows {
+        return;
+    }
+    // SAFETY: reads the six activations of `x` (three unaligned word LDRs:
+    // any address on ARMv7E-M), then for each of `rows` rows its 12 bytes
+    // of `w` (three LDRs; `12 * rows <= w.len()`), one word each of
+    // `mult` and `bias` and one word of `table` at an index <= 255 (z
+    // clamped to [-16384, 16383] by SSAT before `at` = (z + 16384) >> 7),
+    // and writes one i16 of `y`: all within the slices (checked above).
+    // Registers and flags otherwise; no stack.
+    unsafe {
+        core::arch::asm!(
+            "ldr {x0}, [{px}]",
+            "ldr {x1}, [{px}, #4]",
+            "ldr {x2}, [{px}, #8]",
+            "2:",
+            "ldr {w}, [{p}], #4",
+            "smuad {a}, {w}, {x0}",
+            "ldr {w}, [{p}], #4",
+            "smlad {a}, {w}, {x1}, {a}",
+            "ldr {w}, [{p}], #4",
+            "smlad {a}, {w}, {x2}, {a}",
+            "ldr {t}, [{pm}], #4",
+            "smull {a}, {w}, {a}, {t}",
+            "lsr {a}, {a}, #24",
+            "orr {a}, {a}, {w}, lsl #8",
+            "ldr {t}, [{pb}], #4",
+            "qadd {a}, {a}, {t}",
+            "ssat {a}, #15, {a}",
+            "add {t}, {a}, #16384",
+            "lsr {t}, {t}, #7",
+            "ldr {w}, [{tbl}, {t}, lsl #1]",
+            "and {a}, {a}, #127",
+            "sxth {t}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {t}",
+            "mul {w}, {w}, {a}",
+            "add {a}, {t}, {w}, asr #7",
+            "strh {a}, [{py}], #2",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            px = in(reg) x.as_ptr(),
+            p = inout(reg) w.as_ptr() => _,
+            pm = inout(reg) mult.as_ptr() => _,
+            pb = inout(reg) bias.as_ptr() => _,
+            py = inout(reg) y.as_mut_ptr() => _,
+            tbl = in(reg) table.as_ptr(),
+            n = inout(reg) rows => _,
+            x0 = out(reg) _,
+            x1 = out(reg) _,
+            x2 = out(reg) _,
+            a = out(reg) _,
+            w = out(reg) _,
+            t = out(reg) _,
+            options(nostack),
+        );
     }
 }
 
