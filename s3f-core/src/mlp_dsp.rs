@@ -532,6 +532,16 @@ fn layer_i16_i32_dsp(
         layer_i16_i32_model(w, n_in, x, mult, bias, y, tanh, table);
         return;
     }
+    if n_in % 8 == 0 && rows >= 4 {
+        // Whole rounds of eight products: four rows at a time, the rest
+        // by pairs (and alone).
+        let done = layer_quads_dsp(w, n_in, x, mult, bias, &mut y[..rows], tanh, table);
+        if done < rows {
+            let (w, m, b) = (&w[done * row_bytes..], &mult[done..], &bias[done..]);
+            layer_i16_i32_dsp(w, n_in, x, m, b, &mut y[done..rows], tanh, table);
+        }
+        return;
+    }
     // What the loop reads between pairs (every register is taken inside).
     #[repr(C)]
     struct Ctx {
@@ -722,6 +732,234 @@ fn layer_i16_i32_dsp(
             layer_i16_i32_model(row, n_in, x, m, b, yo, tanh, table);
         }
     }
+}
+
+/// The first `4 * (y.len() / 4)` rows of [`layer_i16_i32`] (returned) for
+/// a layer of a multiple of eight inputs (at least eight; `x` on a word),
+/// four rows at a time: each pair of activation words (one `LDRD`)
+/// serves four rows, 36 instructions per 32 products against 40 by pairs
+/// of rows, and the per-row work (set-up, requantisation, stores, the
+/// next rows) is shared by four. The caller checks the inputs' count and
+/// alignment and bounds `y` by the rows `w`, `mult` and `bias` hold.
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+#[allow(clippy::too_many_arguments)]
+fn layer_quads_dsp(
+    w: &[u8],
+    n_in: usize,
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    tanh: bool,
+    table: &[i16; 257],
+) -> usize {
+    let quads = y.len() / 4;
+    let row_bytes = 2 * n_in;
+    let ok = n_in >= 8
+        && n_in % 8 == 0
+        && x.len() >= n_in
+        && x.as_ptr() as usize & 3 == 0
+        && w.len() >= 4 * quads * row_bytes
+        && mult.len() >= 4 * quads
+        && bias.len() >= 4 * quads;
+    if quads == 0 || !ok {
+        return 0;
+    }
+    // What the loop reads between quads (every register is taken inside).
+    #[repr(C)]
+    struct Ctx {
+        x: *const i16,
+        rounds: usize,
+        mult: *const [u8; 4],
+        bias: *const [u8; 4],
+        out: *mut i16,
+        table: *const i16,
+        quads: usize,
+        tanh: usize,
+    }
+    let mut ctx = Ctx {
+        x: x.as_ptr(),
+        rounds: n_in / 8,
+        mult: mult.as_ptr(),
+        bias: bias.as_ptr(),
+        out: y.as_mut_ptr(),
+        table: table.as_ptr(),
+        quads,
+        tanh: tanh as usize,
+    };
+    let p0 = w.as_ptr();
+    // SAFETY: for each of `quads` groups of four rows (within `w`:
+    // `4 * quads * row_bytes` bytes, checked above), reads each row's
+    // `row_bytes` bytes once (LDR: any address on ARMv7E-M; rows 1 and 3
+    // at `rb` past rows 0 and 2) and the `n_in` activations of `x` (LDRD
+    // from a word, 8 bytes each, `n_in / 8` rounds of two), four words
+    // each of `mult` and `bias` (LDR), one word of `table` at an index <=
+    // 255 per tanh (z clamped to [-16384, 16383] by SSAT first), and writes
+    // four i16 to `out` (within `y`: 4 * quads <= y.len()). `ctx` is a
+    // live local the block reads and writes; no stack, the flags
+    // clobbered.
+    unsafe {
+        core::arch::asm!(
+            "6:",
+            "ldr {px}, [{ctx}, #0]",
+            "ldr {n}, [{ctx}, #4]",
+            "movs {a0}, #0",
+            "movs {a1}, #0",
+            "movs {a2}, #0",
+            "movs {a3}, #0",
+            // Eight products a row a round, four rows, summed in 32 bits.
+            "2:",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}, {rb}]",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "ldr {w}, [{p2}, {rb}]",
+            "smlad {a3}, {w}, {xa}, {a3}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p2}], #4",
+            "smlad {a2}, {w}, {xa}, {a2}",
+            "ldr {w}, [{p0}, {rb}]",
+            "smlad {a1}, {w}, {xb}, {a1}",
+            "ldr {w}, [{p2}, {rb}]",
+            "smlad {a3}, {w}, {xb}, {a3}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xb}, {a0}",
+            "ldr {w}, [{p2}], #4",
+            "smlad {a2}, {w}, {xb}, {a2}",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}, {rb}]",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "ldr {w}, [{p2}, {rb}]",
+            "smlad {a3}, {w}, {xa}, {a3}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p2}], #4",
+            "smlad {a2}, {w}, {xa}, {a2}",
+            "ldr {w}, [{p0}, {rb}]",
+            "smlad {a1}, {w}, {xb}, {a1}",
+            "ldr {w}, [{p2}, {rb}]",
+            "smlad {a3}, {w}, {xb}, {a3}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xb}, {a0}",
+            "ldr {w}, [{p2}], #4",
+            "smlad {a2}, {w}, {xb}, {a2}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            // The four sums scaled (the low word of (sum * mult) >> 24:
+            // it fits, the caller's bound), the biases added saturating.
+            "ldr {px}, [{ctx}, #8]",
+            "ldr {xa}, [{px}], #4",
+            "smull {a0}, {w}, {a0}, {xa}",
+            "lsr {a0}, {a0}, #24",
+            "orr {a0}, {a0}, {w}, lsl #8",
+            "ldr {xa}, [{px}], #4",
+            "smull {a1}, {w}, {a1}, {xa}",
+            "lsr {a1}, {a1}, #24",
+            "orr {a1}, {a1}, {w}, lsl #8",
+            "ldr {xa}, [{px}], #4",
+            "smull {a2}, {w}, {a2}, {xa}",
+            "lsr {a2}, {a2}, #24",
+            "orr {a2}, {a2}, {w}, lsl #8",
+            "ldr {xa}, [{px}], #4",
+            "smull {a3}, {w}, {a3}, {xa}",
+            "lsr {a3}, {a3}, #24",
+            "orr {a3}, {a3}, {w}, lsl #8",
+            "str {px}, [{ctx}, #8]",
+            "ldr {px}, [{ctx}, #12]",
+            "ldr {xa}, [{px}], #4",
+            "qadd {a0}, {a0}, {xa}",
+            "ldr {xa}, [{px}], #4",
+            "qadd {a1}, {a1}, {xa}",
+            "ldr {xa}, [{px}], #4",
+            "qadd {a2}, {a2}, {xa}",
+            "ldr {xa}, [{px}], #4",
+            "qadd {a3}, {a3}, {xa}",
+            "str {px}, [{ctx}, #12]",
+            "ldr {n}, [{ctx}, #28]",
+            "cmp {n}, #0",
+            "beq 8f",
+            // tanh: clamp to [-4, 4) in Q12, the two table entries in one
+            // word, interpolate; four channels.
+            "ldr {n}, [{ctx}, #20]",
+            "ssat {a0}, #15, {a0}",
+            "add {xa}, {a0}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a0}, {a0}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a0}",
+            "add {a0}, {xa}, {w}, asr #7",
+            "ssat {a1}, #15, {a1}",
+            "add {xa}, {a1}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a1}, {a1}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a1}",
+            "add {a1}, {xa}, {w}, asr #7",
+            "ssat {a2}, #15, {a2}",
+            "add {xa}, {a2}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a2}, {a2}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a2}",
+            "add {a2}, {xa}, {w}, asr #7",
+            "ssat {a3}, #15, {a3}",
+            "add {xa}, {a3}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a3}, {a3}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a3}",
+            "add {a3}, {xa}, {w}, asr #7",
+            "b 9f",
+            // Linear: clamped to i16.
+            "8:",
+            "ssat {a0}, #16, {a0}",
+            "ssat {a1}, #16, {a1}",
+            "ssat {a2}, #16, {a2}",
+            "ssat {a3}, #16, {a3}",
+            // The four outputs out; the next four rows start a row past
+            // where row 2 ended (row 3's end).
+            "9:",
+            "ldr {px}, [{ctx}, #16]",
+            "strh {a0}, [{px}], #2",
+            "strh {a1}, [{px}], #2",
+            "strh {a2}, [{px}], #2",
+            "strh {a3}, [{px}], #2",
+            "str {px}, [{ctx}, #16]",
+            "add {p0}, {p2}, {rb}",
+            "add {p2}, {p0}, {rb}, lsl #1",
+            "ldr {n}, [{ctx}, #24]",
+            "subs {n}, {n}, #1",
+            "str {n}, [{ctx}, #24]",
+            "bne 6b",
+            ctx = in(reg) &mut ctx as *mut Ctx,
+            rb = in(reg) row_bytes,
+            p0 = inout(reg) p0 => _,
+            p2 = inout(reg) p0.wrapping_add(2 * row_bytes) => _,
+            px = out(reg) _,
+            n = out(reg) _,
+            a0 = out(reg) _,
+            a1 = out(reg) _,
+            a2 = out(reg) _,
+            a3 = out(reg) _,
+            xa = out(reg) _,
+            xb = out(reg) _,
+            w = out(reg) _,
+            options(nostack),
+        );
+    }
+    4 * quads
 }
 
 /// [`layer_i16_i32`] of a tanh layer of six inputs, one output per entry
