@@ -307,7 +307,6 @@ pub struct DenseQ<'a> {
     /// and every sum times its multiplier fits 55 bits ([`x_limit`]; int16
     /// layers, 0 for int8): with activations no larger, the DSP path's
     /// whole-layer kernel ([`crate::mlp_dsp::layer_i16_i32`]) is exact.
-    #[cfg_attr(not(all(feature = "dsp", target_arch = "arm")), allow(dead_code))]
     x_limit: u32,
 }
 
@@ -377,6 +376,13 @@ impl<'a> DenseQ<'a> {
             bias: &bytes[nw + 4 * n_out..],
             full_range,
         })
+    }
+
+    /// The largest activation magnitude for which this layer's sums and
+    /// scaled sums stay in range ([`crate::mlp_dsp::layer_i16_i32`]'s
+    /// condition; 0 for int8 layers).
+    pub fn x_limit(&self) -> u32 {
+        self.x_limit
     }
 
     /// Bytes a layer of this size occupies.
@@ -1021,6 +1027,12 @@ pub(crate) const TANH_TABLE: [i16; 257] = {
     t
 };
 
+/// The table [`tanh_q12`] interpolates, as the DSP kernels take it
+/// ([`crate::mlp_dsp::requantise_tanh`], [`crate::mlp_dsp::layer_i16_i32`]).
+pub fn tanh_table() -> &'static [i16; 257] {
+    &TANH_TABLE
+}
+
 /// tanh of a Q12 value, in Q12, by table and linear interpolation.
 pub fn tanh_q12(z: i32) -> i16 {
     // Table step: 4 / 128 = 1/32 of a unit = 128 in Q12.
@@ -1441,6 +1453,110 @@ pub(crate) mod tests {
                 assert!(hidden.iter().all(|l| l.lanes_fit), "{}", m.header.robot);
             }
         }
+    }
+
+    /// The whole-layer i32 kernel ([`crate::mlp_dsp::layer_i16_i32`], its
+    /// algorithm on the host) is `requantise` of the exact sums, bit for
+    /// bit, for activations within the layer's `x_limit`; layers of many
+    /// shapes (the car's six inputs, multiples of eight, odd row counts),
+    /// tanh and linear, weights up to full scale so that the limit is
+    /// sometimes below one in Q12 and the network's own path must take the
+    /// exact one.
+    #[test]
+    fn the_i32_layer_kernel_is_requantise_within_its_limit() {
+        use crate::mlp_dsp::{layer_i16_i32, layer_i16_i32_model};
+        let mut rng = Rng::new(59);
+        let mut tight = 0;
+        for (n_in, n_out) in [
+            (6usize, 32usize),
+            (32, 32),
+            (32, 2),
+            (6, 7),
+            (16, 5),
+            (24, 9),
+            (37, 13),
+            (64, 4),
+            (1, 3),
+        ] {
+            for scale in [0.3f32, 3.0, 40.0] {
+                let f = dense_bytes(&mut rng, n_in, n_out, scale);
+                let q = quantise(&f, n_in, n_out, WeightBits::I16);
+                let l = DenseQ::new(n_in, n_out, WeightBits::I16, &q).unwrap();
+                let limit = l.x_limit.min(i16::MAX as u32 + 1);
+                if limit < Q12 as u32 {
+                    tight += 1;
+                }
+                let (m, _) = l.mult.as_chunks::<4>();
+                let (b, _) = l.bias.as_chunks::<4>();
+                for round in 0..20 {
+                    // Activations at the limit's edge and inside it.
+                    let x: Vec<i16> = (0..n_in)
+                        .map(|k| {
+                            let v = if round % 2 == 0 && k % 3 == 0 {
+                                limit as f32
+                            } else {
+                                rng.uniform(-1.0, 1.0) * limit as f32
+                            };
+                            let v = if rng.uniform(0.0, 1.0) < 0.5 { -v } else { v };
+                            // Within the limit, and within i16 (-32768 only
+                            // where the limit allows it).
+                            let lo = -(limit.min(32768) as f32);
+                            v.clamp(lo, limit.min(32767) as f32) as i16
+                        })
+                        .collect();
+                    for tanh in [true, false] {
+                        let want: Vec<i16> = q
+                            .chunks_exact(2 * n_in)
+                            .zip(l.channels())
+                            .map(|(row, (mm, bb))| requantise(dot_i16_i64(row, &x), mm, bb, tanh))
+                            .collect();
+                        let mut got = vec![0i16; n_out];
+                        layer_i16_i32_model(&q, n_in, &x, m, b, &mut got, tanh, &TANH_TABLE);
+                        assert_eq!(got, want, "{n_in}x{n_out} scale {scale} tanh {tanh}: model");
+                        let mut got = vec![0i16; n_out];
+                        layer_i16_i32(&q, n_in, &x, m, b, &mut got, tanh, &TANH_TABLE);
+                        assert_eq!(got, want, "{n_in}x{n_out} scale {scale} tanh {tanh}");
+                        // And the layer itself, whichever path it takes.
+                        let mut got = vec![0i16; n_out];
+                        l.apply(&x, &mut got, tanh);
+                        assert_eq!(got, want, "{n_in}x{n_out} scale {scale} tanh {tanh}: layer");
+                    }
+                }
+            }
+        }
+        assert!(tight > 0, "no layer had a limit below one");
+        // The limit itself: one row of 2 x 32767 with multiplier 2^24
+        // keeps its sum in i32 up to (2^31 - 1) / 65534 and its scaled sum
+        // in 55 bits up to (2^55 - 1) / (65534 * 2^24).
+        let mut bytes = Vec::new();
+        bytes.extend(i16::MAX.to_le_bytes());
+        bytes.extend(i16::MIN.to_le_bytes());
+        bytes.extend((1i32 << 24).to_le_bytes());
+        bytes.extend(0i32.to_le_bytes());
+        let l = DenseQ::new(2, 1, WeightBits::I16, &bytes).unwrap();
+        let sum = ((1u64 << 31) - 1) / 65535;
+        let scaled = ((1u64 << 55) - 1) / (65535 << 24);
+        assert_eq!(l.x_limit as u64, sum.min(scaled));
+    }
+
+    /// The car's planning student, which the firmware flashes: its hidden
+    /// and output layers take the DSP path's whole-layer kernel for any
+    /// tanh outputs (a limit of at least one in Q12), its first layer for
+    /// inputs within 13 708 (3.35 in Q12; beyond, the exact i64 path).
+    #[test]
+    fn the_car_students_layers_fit_the_i32_kernel() {
+        use crate::robot::Dubins;
+        #[repr(C, align(4))]
+        struct Blob<T: ?Sized>(T);
+        static CAR_PLAN: &Blob<[u8]> = &Blob(*include_bytes!("../../models/dubins-plan-fixed.s3f"));
+        let m = crate::policy::load_model::<Dubins, 4, 2>(&CAR_PLAN.0).unwrap();
+        let layers = &m.mlp_q.layers;
+        std::println!(
+            "dubins-plan-fixed x_limit: {:?}",
+            layers.iter().map(|l| l.x_limit).collect::<Vec<_>>()
+        );
+        assert_eq!(layers[0].x_limit, 13_708);
+        assert!(layers[1..].iter().all(|l| l.x_limit >= Q12 as u32));
     }
 
     #[test]

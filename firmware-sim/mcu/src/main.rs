@@ -1032,6 +1032,50 @@ fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
         n1,
         bits.bits()
     );
+    // The whole-layer kernel (sums in i32, requantised in registers) on
+    // the first two layers, within each one's limit: every row count up
+    // to 16 (fours, pairs, an odd last row; the first layer's six-input
+    // loop), tanh and linear.
+    if bits == WeightBits::I16 {
+        use s3f_core::mlp_dsp::{layer_i16_i32, layer_i16_i32_model};
+        let tanh_table = s3f_core::mlp::tanh_table();
+        let q = model.header.q_weights;
+        for (at, n_in, n_out) in [(0, n0, n1), (first, n1, n1)] {
+            let bytes = q
+                .get(at..at + DenseQ::byte_len(n_in, n_out, bits))
+                .ok_or(Fault::Kernel)?;
+            let layer = DenseQ::new(n_in, n_out, bits, bytes).map_err(Fault::Policy)?;
+            let limit = layer.x_limit().min(i16::MAX as u32) as i32;
+            let x: [i16; 258] = core::array::from_fn(|i| {
+                ((xs.0[i] as i32 * limit) / 4096).clamp(-limit, limit) as i16
+            });
+            let x = Aligned(x);
+            let (w, rest) = bytes.split_at(2 * n_in * n_out);
+            let (m, b) = rest.split_at(4 * n_out);
+            let (m, _) = m.as_chunks::<4>();
+            let (b, _) = b.as_chunks::<4>();
+            for k in 1..=n_out.min(16) {
+                for tanh in [true, false] {
+                    let (mut got, mut want) = ([0i16; 16], [0i16; 16]);
+                    let x = x.0.get(..n_in).ok_or(Fault::Kernel)?;
+                    layer_i16_i32(w, n_in, x, m, b, &mut got[..k], tanh, tanh_table);
+                    layer_i16_i32_model(w, n_in, x, m, b, &mut want[..k], tanh, tanh_table);
+                    if got != want {
+                        return Err(Fault::Kernel);
+                    }
+                }
+            }
+        }
+        hprintln!(
+            "boot: DSP whole-layer kernel = its model on the first two layers (limits {} and {})",
+            DenseQ::new(n0, n1, bits, q.get(..first).ok_or(Fault::Kernel)?)
+                .map_err(Fault::Policy)?
+                .x_limit(),
+            DenseQ::new(n1, n1, bits, q.get(first..first + DenseQ::byte_len(n1, n1, bits)).ok_or(Fault::Kernel)?)
+                .map_err(Fault::Policy)?
+                .x_limit()
+        );
+    }
     if let Some((input, want)) = robot::BOOT_CHECK {
         let mut y = [0i16; 8];
         let y = y.get_mut(..want.len()).ok_or(Fault::Kernel)?;
