@@ -918,21 +918,32 @@ impl<L: Layer<First = F>, F> Network<L, F> {
         let [a, b] = &mut bufs.0;
         // The layers ping-pong between the two buffers: the references are
         // swapped, not the contents (swapping 1 KB arrays after every layer
-        // took an eighth of a small network's pass on a Cortex-M4).
+        // took an eighth of a small network's pass on a Cortex-M4). The
+        // first layer reads `x` where it lies on a word (as the buffers do,
+        // for the DSP kernels' LDRDs), and the last writes `out`: two
+        // copies fewer (about 100 instructions of a 2 x 32 pass on the
+        // chip, in library calls).
         let (mut a, mut b) = (a, b);
-        a[..x.len()].copy_from_slice(x);
+        let direct = x.as_ptr() as usize % 4 == 0;
+        if !direct {
+            a[..x.len()].copy_from_slice(x);
+        }
         let last = self.layers.len() - 1;
         for (k, l) in self.layers.iter().enumerate() {
-            let (x, y) = (&a[..l.n_in()], &mut b[..l.n_out()]);
+            let input = if k == 0 && direct { x } else { &a[..l.n_in()] };
+            let y = if k == last {
+                &mut out[..l.n_out()]
+            } else {
+                &mut b[..l.n_out()]
+            };
             if k == 0 {
-                l.apply_first(&self.first, x, y, 1, k != last);
+                l.apply_first(&self.first, input, y, 1, k != last);
             } else {
                 // Every layer before the last is a tanh layer.
-                l.apply_after_tanh(x, y, k != last);
+                l.apply_after_tanh(input, y, k != last);
             }
             core::mem::swap(&mut a, &mut b);
         }
-        out[..self.outputs()].copy_from_slice(&a[..self.outputs()]);
     }
 
     /// [`Network::forward`] of `rows` inputs at once (`x`: `rows` rows of
@@ -986,14 +997,18 @@ impl<L: Layer<First = F>, F> Network<L, F> {
     }
 }
 
-/// An f32 to Q12 conversion clamped to [-7.99, 7.99].
+/// An f32 to Q12 conversion clamped to [-7.99, 7.99], rounded half away
+/// from zero (NaN: 0).
 pub fn to_q12(v: f32) -> i16 {
-    let v = if v.is_nan() {
-        0.0
-    } else {
-        v.clamp(-7.99, 7.99)
-    };
-    crate::float::round_to_i32(v * Q12 as f32) as i16
+    // NaN stays NaN through the clamp and converts to 0 (`as` saturates,
+    // NaN to 0). Within the clamp |y| < 2^15, so the fraction `y - t` is
+    // exact, doubled it is exact, and truncated it is +-1 exactly when it
+    // is at least a half: `round_to_i32`'s value without its range test
+    // and two comparisons (an encoding's six conversions took about 200
+    // instructions of a car's policy step on the chip).
+    let y = v.clamp(-7.99, 7.99) * Q12 as f32;
+    let t = y as i32;
+    (t + ((y - t as f32) * 2.0) as i32) as i16
 }
 
 /// Q12 to f32.
@@ -1106,6 +1121,56 @@ pub(crate) mod tests {
             q.extend((libm::roundf(v * Q12 as f32) as i32).to_le_bytes());
         }
         q
+    }
+
+    /// [`to_q12`] is the clamp, `round_to_i32` and NaN to 0 it replaced,
+    /// bit for bit: around every half step of Q12 in the clamp's range,
+    /// the clamp's edges, signed zeros, infinities, NaNs and random bit
+    /// patterns.
+    #[test]
+    fn to_q12_is_the_clamped_rounding() {
+        let reference = |v: f32| -> i16 {
+            let v = if v.is_nan() {
+                0.0
+            } else {
+                v.clamp(-7.99, 7.99)
+            };
+            crate::float::round_to_i32(v * Q12 as f32) as i16
+        };
+        let mut vals = std::vec![
+            0.0f32,
+            -0.0,
+            7.99,
+            -7.99,
+            8.0,
+            -8.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -f32::NAN,
+            f32::MIN_POSITIVE,
+            1e-30,
+            -1e-30,
+            f32::MAX,
+            f32::MIN,
+        ];
+        for k in -65456i32..=65456 {
+            // Every half step of Q12 and its neighbours.
+            let h = k as f32 / 8192.0;
+            vals.extend([
+                h,
+                f32::from_bits(h.to_bits() + 1),
+                f32::from_bits(h.to_bits().wrapping_sub(1)),
+            ]);
+        }
+        let mut rng = Rng::new(61);
+        for _ in 0..1_000_000 {
+            vals.push(f32::from_bits(rng.next_u32()));
+            vals.push(rng.uniform(-9.0, 9.0));
+        }
+        for v in vals {
+            assert_eq!(to_q12(v), reference(v), "{v:e} ({:#x})", v.to_bits());
+        }
     }
 
     #[test]

@@ -36,6 +36,10 @@ pub const ENCODING_RAW: u8 = 0;
 /// took a car's policy step about 300 instructions on the chip).
 pub const STEP_INPUTS: usize = 32;
 
+/// The smallest class of a policy step's buffers: the car's six inputs
+/// (clearing 32-entry ones was about 50 instructions of its step).
+const STEP_INPUTS_SMALL: usize = 8;
+
 /// Inputs of [`encode`] for a robot in `frame`.
 pub const fn encoded_len(frame: &Frame) -> usize {
     match frame {
@@ -275,7 +279,9 @@ impl<D> MlpPolicy<'_, '_, D> {
     where
         D: Dynamics<NX, NU>,
     {
-        if q.len() <= STEP_INPUTS {
+        if q.len() <= STEP_INPUTS_SMALL {
+            self.inputs_q12_in::<NX, NU, STEP_INPUTS_SMALL>(x, goal, q)
+        } else if q.len() <= STEP_INPUTS {
             self.inputs_q12_in::<NX, NU, STEP_INPUTS>(x, goal, q)
         } else {
             self.inputs_q12_in::<NX, NU, MAX_INPUTS>(x, goal, q)
@@ -346,7 +352,13 @@ impl<D: Dynamics<NX, NU>, const NX: usize, const NU: usize> Policy<NX, NU>
         let mut y = [0.0; NU];
         let ok = if self.fixed_point {
             // Buffers of the model's size class (see STEP_INPUTS).
-            if self.model.mlp_q.inputs() <= STEP_INPUTS {
+            if self.model.mlp_q.inputs() <= STEP_INPUTS_SMALL {
+                // On a word: the network's first layer reads it in place.
+                #[repr(align(4))]
+                struct Words([i16; STEP_INPUTS_SMALL]);
+                let mut q = Words([0; STEP_INPUTS_SMALL]);
+                self.forward_q12::<NX, NU>(x, goal, &mut q.0, &mut y)
+            } else if self.model.mlp_q.inputs() <= STEP_INPUTS {
                 let mut q = [0i16; STEP_INPUTS];
                 self.forward_q12::<NX, NU>(x, goal, &mut q, &mut y)
             } else {
