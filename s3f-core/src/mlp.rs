@@ -328,11 +328,11 @@ fn x_limit(w: &[u8], n_in: usize, mult: &[u8]) -> u32 {
             .map(|b| i16::from_le_bytes([b[0], b[1]]).unsigned_abs() as u64)
             .sum();
         let m = i32::from_le_bytes([m[0], m[1], m[2], m[3]]).unsigned_abs() as u64;
-        if abs > 0 {
-            limit = limit.min(SUM / abs);
-            if m > 0 {
-                limit = limit.min(SCALED / (abs * m));
-            }
+        if let Some(l) = SUM.checked_div(abs) {
+            limit = limit.min(l);
+        }
+        if let Some(l) = SCALED.checked_div(abs * m) {
+            limit = limit.min(l);
         }
     }
     limit as u32
@@ -924,7 +924,7 @@ impl<L: Layer<First = F>, F> Network<L, F> {
         // copies fewer (about 100 instructions of a 2 x 32 pass on the
         // chip, in library calls).
         let (mut a, mut b) = (a, b);
-        let direct = x.as_ptr() as usize % 4 == 0;
+        let direct = (x.as_ptr() as usize).is_multiple_of(4);
         if !direct {
             a[..x.len()].copy_from_slice(x);
         }

@@ -532,7 +532,7 @@ fn layer_i16_i32_dsp(
         layer_i16_i32_model(w, n_in, x, mult, bias, y, tanh, table);
         return;
     }
-    if n_in % 8 == 0 && rows >= 4 {
+    if n_in.is_multiple_of(8) && rows >= 4 {
         // Whole rounds of eight products: four rows at a time, the rest
         // by pairs (and alone).
         let done = layer_quads_dsp(w, n_in, x, mult, bias, &mut y[..rows], tanh, table);
@@ -756,7 +756,7 @@ fn layer_quads_dsp(
     let quads = y.len() / 4;
     let row_bytes = 2 * n_in;
     let ok = n_in >= 8
-        && n_in % 8 == 0
+        && n_in.is_multiple_of(8)
         && x.len() >= n_in
         && x.as_ptr() as usize & 3 == 0
         && w.len() >= 4 * quads * row_bytes
