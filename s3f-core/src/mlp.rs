@@ -440,6 +440,27 @@ impl<'a> DenseQ<'a> {
                 );
                 return;
             }
+            if self.n_in == 6 && tanh && x.len() == 6 {
+                // The car's first layer past its limit: 64-bit sums, each
+                // channel checked in the loop, the exact path for a channel
+                // whose check fails.
+                let (m, _) = self.mult.as_chunks::<4>();
+                let (b, _) = self.bias.as_chunks::<4>();
+                let n = self.n_out.min(y.len()).min(m.len()).min(b.len());
+                let mut k = 0;
+                while k < n {
+                    let w = self.w.get(12 * k..).unwrap_or(&[]);
+                    let (mk, bk) = (&m[k..n], &b[k..n]);
+                    k += crate::mlp_dsp::layer6_tanh_i64(w, x, mk, bk, &mut y[k..n], &TANH_TABLE);
+                    let Some(row) = self.w.get(12 * k..12 * k + 12).filter(|_| k < n) else {
+                        break;
+                    };
+                    let (mk, bk) = (i32::from_le_bytes(m[k]), i32::from_le_bytes(b[k]));
+                    y[k] = requantise(dot_i16_i64(row, x), mk, bk, true);
+                    k += 1;
+                }
+                return;
+            }
             // A Cortex-M4: the rows' sums by pairs in one loop
             // ([`crate::mlp_dsp::rows_i16`]), [`DSP_BLOCK`] channels at a time.
             let mut acc = [0i64; DSP_BLOCK];
@@ -1602,6 +1623,75 @@ pub(crate) mod tests {
         let sum = ((1u64 << 31) - 1) / 65535;
         let scaled = ((1u64 << 55) - 1) / (65535 << 24);
         assert_eq!(l.x_limit as u64, sum.min(scaled));
+    }
+
+    /// The six-input kernel for any activations ([`crate::mlp_dsp::layer6_tanh_i64`],
+    /// its algorithm on the host) stops exactly where `requantise` would
+    /// leave its fast path, and with the exact path for that channel, as
+    /// the layer runs it past its limit, gives `requantise` of the exact
+    /// sums bit for bit: weights and activations up to full scale, huge
+    /// multipliers.
+    #[test]
+    fn the_six_input_kernel_is_requantise_for_any_input() {
+        use crate::mlp_dsp::layer6_tanh_i64;
+        let mut rng = Rng::new(67);
+        let mut stops = 0;
+        for round in 0..400 {
+            let n_out = 1 + round % 9;
+            let full = round % 3 == 0;
+            let mut q = Vec::new();
+            for _ in 0..6 * n_out {
+                let v = if full {
+                    rng.uniform(-32768.0, 32767.0)
+                } else {
+                    rng.normal() * 3000.0
+                };
+                q.extend((v.clamp(-32768.0, 32767.0) as i16).to_le_bytes());
+            }
+            for _ in 0..n_out {
+                let m = if round % 4 == 0 {
+                    rng.uniform(-2.0e9, 2.0e9)
+                } else {
+                    rng.uniform(1e5, 3e7)
+                };
+                q.extend((m as i32).to_le_bytes());
+            }
+            for _ in 0..n_out {
+                q.extend(((rng.normal() * 3000.0) as i32).to_le_bytes());
+            }
+            let l = DenseQ::new(6, n_out, WeightBits::I16, &q).unwrap();
+            let (m, _) = l.mult.as_chunks::<4>();
+            let (b, _) = l.bias.as_chunks::<4>();
+            let x: Vec<i16> = (0..6)
+                .map(|_| rng.uniform(-32768.0, 32767.0).clamp(-32768.0, 32767.0) as i16)
+                .collect();
+            let want: Vec<i16> = q
+                .chunks_exact(12)
+                .take(n_out)
+                .zip(l.channels())
+                .map(|(row, (mm, bb))| requantise(dot_i16_i64(row, &x), mm, bb, true))
+                .collect();
+            let mut got = vec![0i16; n_out];
+            let mut k = 0;
+            while k < n_out {
+                k += layer6_tanh_i64(
+                    &q[12 * k..],
+                    &x,
+                    &m[k..],
+                    &b[k..],
+                    &mut got[k..],
+                    &TANH_TABLE,
+                );
+                if k < n_out {
+                    let (mm, bb) = (i32::from_le_bytes(m[k]), i32::from_le_bytes(b[k]));
+                    got[k] = requantise(dot_i16_i64(&q[12 * k..12 * k + 12], &x), mm, bb, true);
+                    k += 1;
+                    stops += 1;
+                }
+            }
+            assert_eq!(got, want, "round {round}");
+        }
+        assert!(stops > 0, "no channel left the fast path");
     }
 
     /// The car's planning student, which the firmware flashes: its hidden

@@ -1038,6 +1038,156 @@ fn layer6_tanh_dsp(
     }
 }
 
+/// A tanh layer of six inputs for any activations: each row's sum in 64
+/// bits, requantised and activated as [`crate::mlp::requantise`] does, up
+/// to the first row whose sum is past i32 or whose scaled sum is past
+/// i32 after the shift (returns how many rows it wrote; the caller does
+/// that one the exact slow way and goes on), one output per entry of `y`
+/// (bounded by the rows `w`, `mult` and `bias` hold). On the DSP path one
+/// assembly loop with the activations in registers (34 instructions a
+/// channel); where [`layer_i16_i32`]'s bound does not hold (the car's
+/// first layer beyond 13 708 in Q12), in place of the pairs of rows and
+/// their stored sums.
+pub fn layer6_tanh_i64(
+    w: &[u8],
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+) -> usize {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    {
+        layer6_tanh_i64_dsp(w, x, mult, bias, y, table)
+    }
+    #[cfg(not(all(feature = "dsp", target_arch = "arm")))]
+    {
+        layer6_tanh_i64_model(w, x, mult, bias, y, table)
+    }
+}
+
+/// The algorithm of the DSP [`layer6_tanh_i64`] in Rust, step for step.
+pub fn layer6_tanh_i64_model(
+    w: &[u8],
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+) -> usize {
+    let Some(x) = x.get(..6) else {
+        return 0;
+    };
+    let rows = w.chunks_exact(12).zip(mult).zip(bias);
+    let mut done = 0;
+    for (yo, ((row, m), b)) in y.iter_mut().zip(rows) {
+        let acc = dot_i16_pairs_model(row, x);
+        let Ok(a) = i32::try_from(acc) else {
+            return done;
+        };
+        let p = a as i64 * i32::from_le_bytes(*m) as i64;
+        let hi = (p >> 32) as i32;
+        if hi >> 23 != hi >> 31 {
+            return done;
+        }
+        let z = ((p as u32 >> 24) | ((hi as u32) << 8)) as i32;
+        let z = z
+            .saturating_add(i32::from_le_bytes(*b))
+            .clamp(-16384, 16383);
+        let at = ((z + 16384) >> 7) as usize;
+        let (t0, t1) = (table[at] as i32, table[at + 1] as i32);
+        *yo = (t0 + (((t1 - t0) * (z & 127)) >> 7)) as i16;
+        done += 1;
+    }
+    done
+}
+
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+fn layer6_tanh_i64_dsp(
+    w: &[u8],
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+) -> usize {
+    let rows = y.len().min(mult.len()).min(bias.len()).min(w.len() / 12);
+    if rows == 0 || x.len() < 6 {
+        return layer6_tanh_i64_model(w, x, mult, bias, y, table);
+    }
+    // SAFETY: `x` holds six i16 (checked): three unaligned word reads.
+    let (x0, x1, x2) = unsafe {
+        let p = x.as_ptr() as *const u32;
+        (
+            p.read_unaligned(),
+            p.add(1).read_unaligned(),
+            p.add(2).read_unaligned(),
+        )
+    };
+    let left: usize;
+    // SAFETY: for each of at most `rows` rows, reads its 12 bytes of `w`
+    // (three LDRs, any address; 12 * rows <= w.len()), one word each of
+    // `mult` and `bias` (LDR) and one word of `table` at an index <= 255
+    // (z clamped to [-16384, 16383] by SSAT first), and writes one i16 of
+    // `y`: all within the slices (`rows` is the shortest). Registers and
+    // flags otherwise; no stack.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "movs {lo}, #0",
+            "movs {hi}, #0",
+            "ldr {w}, [{p}], #4",
+            "smlald {lo}, {hi}, {w}, {x0}",
+            "ldr {w}, [{p}], #4",
+            "smlald {lo}, {hi}, {w}, {x1}",
+            "ldr {w}, [{p}], #4",
+            "smlald {lo}, {hi}, {w}, {x2}",
+            // A sum past i32: leave (the caller's exact path).
+            "cmp {hi}, {lo}, asr #31",
+            "bne 3f",
+            "ldr {w}, [{pm}]",
+            "smull {lo}, {hi}, {lo}, {w}",
+            // (p >> 24) past i32: leave.
+            "asr {w}, {hi}, #23",
+            "cmp {w}, {hi}, asr #31",
+            "bne 3f",
+            "adds {pm}, {pm}, #4",
+            "lsr {lo}, {lo}, #24",
+            "orr {lo}, {lo}, {hi}, lsl #8",
+            "ldr {w}, [{pb}], #4",
+            "qadd {lo}, {lo}, {w}",
+            "ssat {lo}, #15, {lo}",
+            "add {hi}, {lo}, #16384",
+            "lsr {hi}, {hi}, #7",
+            "ldr {w}, [{tbl}, {hi}, lsl #1]",
+            "and {lo}, {lo}, #127",
+            "sxth {hi}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {hi}",
+            "mul {w}, {w}, {lo}",
+            "add {lo}, {hi}, {w}, asr #7",
+            "strh {lo}, [{py}], #2",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            "3:",
+            n = inout(reg) rows => left,
+            p = inout(reg) w.as_ptr() => _,
+            pm = inout(reg) mult.as_ptr() => _,
+            pb = inout(reg) bias.as_ptr() => _,
+            py = inout(reg) y.as_mut_ptr() => _,
+            tbl = in(reg) table.as_ptr(),
+            x0 = in(reg) x0,
+            x1 = in(reg) x1,
+            x2 = in(reg) x2,
+            lo = out(reg) _,
+            hi = out(reg) _,
+            w = out(reg) _,
+            options(nostack),
+        );
+    }
+    rows - left
+}
+
 /// A hidden layer's outputs from its sums (`acc`), per-channel multipliers
 /// and biases (little-endian words) by the tanh table `table` (the
 /// requantisation and `tanh_q12` of [`crate::mlp`]), in order, up to the

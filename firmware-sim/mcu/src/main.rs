@@ -1066,6 +1066,26 @@ fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
                 }
             }
         }
+        // The six-input layer for any inputs (64-bit sums, checked), on
+        // inputs up to full scale.
+        if n0 == 6 {
+            use s3f_core::mlp_dsp::{layer6_tanh_i64, layer6_tanh_i64_model};
+            let bytes = q.get(..first).ok_or(Fault::Kernel)?;
+            let (w, rest) = bytes.split_at(12 * n1);
+            let (m, b) = rest.split_at(4 * n1);
+            let (m, _) = m.as_chunks::<4>();
+            let (b, _) = b.as_chunks::<4>();
+            for s in 0..8 {
+                let x: [i16; 6] = core::array::from_fn(|i| xs.0[7 * s + i].saturating_mul(8));
+                let k = n1.min(16);
+                let (mut got, mut want) = ([0i16; 16], [0i16; 16]);
+                let a = layer6_tanh_i64(w, &x, m, b, &mut got[..k], tanh_table);
+                let c = layer6_tanh_i64_model(w, &x, m, b, &mut want[..k], tanh_table);
+                if a != c || got != want {
+                    return Err(Fault::Kernel);
+                }
+            }
+        }
         hprintln!(
             "boot: DSP whole-layer kernel = its model on the first two layers (limits {} and {})",
             DenseQ::new(n0, n1, bits, q.get(..first).ok_or(Fault::Kernel)?)
