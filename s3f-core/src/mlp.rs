@@ -418,6 +418,31 @@ impl<'a> DenseQ<'a> {
         let x = &x[..self.n_in.min(x.len())];
         let row_bytes = self.n_in * self.bits.bytes();
         if cfg!(all(feature = "dsp", target_arch = "arm")) && self.bits == WeightBits::I16 {
+            if self.n_in == 6 && tanh && x.len() == 6 {
+                // The car's first layer: within its limit (the kernel checks)
+                // the i32 loop; past it 64-bit sums, each channel checked in
+                // the loop, the exact path for a channel whose check fails.
+                let (m, _) = self.mult.as_chunks::<4>();
+                let (b, _) = self.bias.as_chunks::<4>();
+                let n = self.n_out.min(y.len()).min(m.len()).min(b.len());
+                let (w, t, limit) = (self.w, &TANH_TABLE, self.x_limit);
+                if crate::mlp_dsp::layer6_tanh_within(w, x, m, b, &mut y[..n], t, limit) {
+                    return;
+                }
+                let mut k = 0;
+                while k < n {
+                    let w = self.w.get(12 * k..).unwrap_or(&[]);
+                    let (mk, bk) = (&m[k..n], &b[k..n]);
+                    k += crate::mlp_dsp::layer6_tanh_i64(w, x, mk, bk, &mut y[k..n], &TANH_TABLE);
+                    let Some(row) = self.w.get(12 * k..12 * k + 12).filter(|_| k < n) else {
+                        break;
+                    };
+                    let (mk, bk) = (i32::from_le_bytes(m[k]), i32::from_le_bytes(b[k]));
+                    y[k] = requantise(dot_i16_i64(row, x), mk, bk, true);
+                    k += 1;
+                }
+                return;
+            }
             // A Cortex-M4 whose layer's sums provably fit i32 for these
             // activations: the whole layer in one assembly loop.
             let fits = self.x_limit >= i16::MIN.unsigned_abs() as u32
@@ -438,27 +463,6 @@ impl<'a> DenseQ<'a> {
                     tanh,
                     &TANH_TABLE,
                 );
-                return;
-            }
-            if self.n_in == 6 && tanh && x.len() == 6 {
-                // The car's first layer past its limit: 64-bit sums, each
-                // channel checked in the loop, the exact path for a channel
-                // whose check fails.
-                let (m, _) = self.mult.as_chunks::<4>();
-                let (b, _) = self.bias.as_chunks::<4>();
-                let n = self.n_out.min(y.len()).min(m.len()).min(b.len());
-                let mut k = 0;
-                while k < n {
-                    let w = self.w.get(12 * k..).unwrap_or(&[]);
-                    let (mk, bk) = (&m[k..n], &b[k..n]);
-                    k += crate::mlp_dsp::layer6_tanh_i64(w, x, mk, bk, &mut y[k..n], &TANH_TABLE);
-                    let Some(row) = self.w.get(12 * k..12 * k + 12).filter(|_| k < n) else {
-                        break;
-                    };
-                    let (mk, bk) = (i32::from_le_bytes(m[k]), i32::from_le_bytes(b[k]));
-                    y[k] = requantise(dot_i16_i64(row, x), mk, bk, true);
-                    k += 1;
-                }
                 return;
             }
             // A Cortex-M4: the rows' sums by pairs in one loop
@@ -1635,7 +1639,7 @@ pub(crate) mod tests {
     fn the_six_input_kernel_is_requantise_for_any_input() {
         use crate::mlp_dsp::layer6_tanh_i64;
         let mut rng = Rng::new(67);
-        let mut stops = 0;
+        let (mut stops, mut within) = (0, 0);
         for round in 0..400 {
             let n_out = 1 + round % 9;
             let full = round % 3 == 0;
@@ -1690,8 +1694,22 @@ pub(crate) mod tests {
                 }
             }
             assert_eq!(got, want, "round {round}");
+            // Within the layer's limit, the i32 loop, which checks it.
+            let mut fast = vec![7i16; n_out];
+            let limit = l.x_limit().min(i16::MAX as u32);
+            let inside = x.iter().all(|v| v.unsigned_abs() as u32 <= limit);
+            let ran =
+                crate::mlp_dsp::layer6_tanh_within(&q, &x, m, b, &mut fast, &TANH_TABLE, limit);
+            assert_eq!(ran, inside, "round {round}");
+            if ran {
+                assert_eq!(fast, want, "round {round}: within the limit");
+                within += 1;
+            } else {
+                assert!(fast.iter().all(|&v| v == 7), "round {round}: touched");
+            }
         }
         assert!(stops > 0, "no channel left the fast path");
+        assert!(within > 0, "no activations within a limit");
     }
 
     /// The car's planning student, which the firmware flashes: its hidden

@@ -523,7 +523,12 @@ fn layer_i16_i32_dsp(
     if n_in == 6 && tanh && x.len() >= 6 && rows > 0 {
         // Six inputs (the car's encoding) into tanh: the activations in
         // three registers, a row at a time.
-        layer6_tanh_dsp(w, x, mult, bias, &mut y[..rows], table);
+        // The caller proved the bound; -32768 alone fails the kernel's own
+        // check (its limit is at most 32767): then the same arithmetic in
+        // Rust.
+        if !layer6_tanh_dsp(w, x, mult, bias, &mut y[..rows], table, u32::MAX) {
+            layer_i16_i32_model(w, n_in, x, mult, bias, y, tanh, table);
+        }
         return;
     }
     if n_in == 0 || n_in > x.len() || x.as_ptr() as usize & 3 != 0 || pairs == 0 {
@@ -962,13 +967,17 @@ fn layer_quads_dsp(
     4 * quads
 }
 
-/// [`layer_i16_i32`] of a tanh layer of six inputs, one output per entry
-/// of `y` (the caller bounds it by the rows `w`, `mult` and `bias` hold):
-/// the three activation words stay in registers, and each row is three
-/// word loads of weights and three `SMLAD`s, then the requantisation and
-/// tanh of [`layer_i16_i32`]'s loop (27 instructions a channel against
-/// about 37 by pairs of rows, whose tails and set-up dominate six
-/// products).
+/// [`layer_i16_i32`] of a tanh layer of six inputs whose activations are
+/// all within `limit` in magnitude (at most 32767 is checked: beyond, as
+/// 32767), one output per entry of `y` (the caller bounds it by the rows
+/// `w`, `mult` and `bias` hold); `false`, with `y` untouched, when an
+/// activation is past it. The check is three pairs of `SADD16` and
+/// `UQSUB16` (a half `v` within `[-L, L]` is `v + L` within `[0, 2L]` as an
+/// unsigned half), then the three activation words stay in registers, and
+/// each row is three word loads of weights and three `SMLAD`s, then the
+/// requantisation and tanh of [`layer_i16_i32`]'s loop (27 instructions a
+/// channel against about 37 by pairs of rows, whose tails and set-up
+/// dominate six products).
 #[cfg(all(feature = "dsp", target_arch = "arm"))]
 fn layer6_tanh_dsp(
     w: &[u8],
@@ -977,11 +986,15 @@ fn layer6_tanh_dsp(
     bias: &[[u8; 4]],
     y: &mut [i16],
     table: &[i16; 257],
-) {
+    limit: u32,
+) -> bool {
     let rows = y.len();
     if rows == 0 || x.len() < 6 || w.len() < 12 * rows || mult.len() < rows || bias.len() < rows {
-        return;
+        return false;
     }
+    let l = limit.min(i16::MAX as u32);
+    let halves = l | (l << 16);
+    let left: usize;
     // SAFETY: reads the six activations of `x` (three unaligned word LDRs:
     // any address on ARMv7E-M), then for each of `rows` rows its 12 bytes
     // of `w` (three LDRs; `12 * rows <= w.len()`), one word each of
@@ -994,6 +1007,18 @@ fn layer6_tanh_dsp(
             "ldr {x0}, [{px}]",
             "ldr {x1}, [{px}, #4]",
             "ldr {x2}, [{px}, #8]",
+            // Every half within [-L, L] (L in both halves of `a` until the
+            // loop's first product): v + L within [0, 2L] unsigned.
+            "uadd16 {px}, {a}, {a}",
+            "sadd16 {t}, {x0}, {a}",
+            "uqsub16 {t}, {t}, {px}",
+            "sadd16 {w}, {x1}, {a}",
+            "uqsub16 {w}, {w}, {px}",
+            "orr {t}, {t}, {w}",
+            "sadd16 {w}, {x2}, {a}",
+            "uqsub16 {w}, {w}, {px}",
+            "orrs {t}, {t}, {w}",
+            "bne 3f",
             "2:",
             "ldr {w}, [{p}], #4",
             "smuad {a}, {w}, {x0}",
@@ -1020,21 +1045,57 @@ fn layer6_tanh_dsp(
             "strh {a}, [{py}], #2",
             "subs {n}, {n}, #1",
             "bne 2b",
-            px = in(reg) x.as_ptr(),
+            "3:",
+            px = inout(reg) x.as_ptr() => _,
             p = inout(reg) w.as_ptr() => _,
             pm = inout(reg) mult.as_ptr() => _,
             pb = inout(reg) bias.as_ptr() => _,
             py = inout(reg) y.as_mut_ptr() => _,
             tbl = in(reg) table.as_ptr(),
-            n = inout(reg) rows => _,
+            n = inout(reg) rows => left,
             x0 = out(reg) _,
             x1 = out(reg) _,
             x2 = out(reg) _,
-            a = out(reg) _,
+            a = inout(reg) halves => _,
             w = out(reg) _,
             t = out(reg) _,
             options(nostack),
         );
+    }
+    // All rows done, or none (an activation past the limit).
+    left == 0
+}
+
+/// [`layer_i16_i32`] of a tanh layer of six inputs (the car's first),
+/// provided its activations are all within `limit` in magnitude (the
+/// layer's bound, `DenseQ`'s `x_limit`), which it checks itself: `false`,
+/// with `y` untouched, when one is past it (then
+/// [`layer6_tanh_i64`]). On the DSP path the check is six instructions of
+/// the kernel's loop's prologue, not a scan in Rust.
+pub fn layer6_tanh_within(
+    w: &[u8],
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+    limit: u32,
+) -> bool {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    {
+        layer6_tanh_dsp(w, x, mult, bias, y, table, limit)
+    }
+    #[cfg(not(all(feature = "dsp", target_arch = "arm")))]
+    {
+        let l = limit.min(i16::MAX as u32);
+        let Some(x) = x
+            .get(..6)
+            .filter(|x| x.iter().all(|v| v.unsigned_abs() as u32 <= l))
+        else {
+            return false;
+        };
+        layer_i16_i32_model(w, 6, x, mult, bias, y, true, table);
+        true
     }
 }
 
