@@ -1084,6 +1084,32 @@ fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
                 if a != c || got != want {
                     return Err(Fault::Kernel);
                 }
+                // The i32 loop's own check of its limit: it runs exactly
+                // when every input is within it (inputs at an eighth, at a
+                // half and at full scale).
+                let limit = DenseQ::new(n0, n1, bits, bytes)
+                    .map_err(Fault::Policy)?
+                    .x_limit()
+                    .min(i16::MAX as u32);
+                let x: [i16; 6] = core::array::from_fn(|i| x[i] >> (s % 4));
+                let inside = x.iter().all(|v| v.unsigned_abs() as u32 <= limit);
+                let mut fast = [7i16; 16];
+                let ran = s3f_core::mlp_dsp::layer6_tanh_within(
+                    w,
+                    &x,
+                    m,
+                    b,
+                    &mut fast[..k],
+                    tanh_table,
+                    limit,
+                );
+                let mut want = [7i16; 16];
+                if inside {
+                    layer_i16_i32_model(w, 6, &x, m, b, &mut want[..k], true, tanh_table);
+                }
+                if ran != inside || fast != want {
+                    return Err(Fault::Kernel);
+                }
             }
         }
         hprintln!(
