@@ -303,6 +303,39 @@ pub struct DenseQ<'a> {
     /// ([`crate::mlp_x86::lanes_fit`]; x86_64 only, else `false`).
     #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     lanes_fit: bool,
+    /// The largest activation magnitude for which every row's sum fits i32
+    /// and every sum times its multiplier fits 55 bits ([`x_limit`]; int16
+    /// layers, 0 for int8): with activations no larger, the DSP path's
+    /// whole-layer kernel ([`crate::mlp_dsp::layer_i16_i32`]) is exact.
+    x_limit: u32,
+}
+
+/// The largest activation magnitude `X` for which an int16 layer's sums
+/// and scaled sums stay in range whatever its activations within `X`:
+/// every row's `sum |w| * X < 2^31` and `sum |w| * |mult| * X < 2^55`
+/// (then `requantise` takes neither of its saturating paths). Rows of
+/// `n_in` weights (little-endian), multipliers as words.
+fn x_limit(w: &[u8], n_in: usize, mult: &[u8]) -> u32 {
+    const SUM: u64 = (1 << 31) - 1;
+    const SCALED: u64 = (1 << 55) - 1;
+    let mut limit = u32::MAX as u64;
+    if n_in == 0 {
+        return 0;
+    }
+    for (row, m) in w.chunks_exact(2 * n_in).zip(mult.chunks_exact(4)) {
+        let abs: u64 = row
+            .chunks_exact(2)
+            .map(|b| i16::from_le_bytes([b[0], b[1]]).unsigned_abs() as u64)
+            .sum();
+        let m = i32::from_le_bytes([m[0], m[1], m[2], m[3]]).unsigned_abs() as u64;
+        if let Some(l) = SUM.checked_div(abs) {
+            limit = limit.min(l);
+        }
+        if let Some(l) = SCALED.checked_div(abs * m) {
+            limit = limit.min(l);
+        }
+    }
+    limit as u32
 }
 
 impl<'a> DenseQ<'a> {
@@ -328,7 +361,12 @@ impl<'a> DenseQ<'a> {
         let lanes_fit = bits == WeightBits::I16 && crate::mlp_x86::lanes_fit(w, n_in);
         #[cfg(not(target_arch = "x86_64"))]
         let lanes_fit = false;
+        let mult = &bytes[nw..nw + 4 * n_out];
         Ok(Self {
+            x_limit: match bits {
+                WeightBits::I16 => x_limit(w, n_in, mult),
+                WeightBits::I8 => 0,
+            },
             lanes_fit,
             n_in,
             n_out,
@@ -338,6 +376,13 @@ impl<'a> DenseQ<'a> {
             bias: &bytes[nw + 4 * n_out..],
             full_range,
         })
+    }
+
+    /// The largest activation magnitude for which this layer's sums and
+    /// scaled sums stay in range ([`crate::mlp_dsp::layer_i16_i32`]'s
+    /// condition; 0 for int8 layers).
+    pub fn x_limit(&self) -> u32 {
+        self.x_limit
     }
 
     /// Bytes a layer of this size occupies.
@@ -362,9 +407,64 @@ impl<'a> DenseQ<'a> {
     }
 
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
+        self.apply_within(x, y, tanh, None)
+    }
+
+    /// [`DenseQ::apply`] to activations no larger than `x_max` in magnitude
+    /// (`None`: unknown, looked at when it matters): a tanh layer's
+    /// outputs are within one (Q12), and a known bound spares the DSP path
+    /// a look at every activation before its whole-layer kernel.
+    fn apply_within(&self, x: &[i16], y: &mut [i16], tanh: bool, x_max: Option<u32>) {
         let x = &x[..self.n_in.min(x.len())];
         let row_bytes = self.n_in * self.bits.bytes();
         if cfg!(all(feature = "dsp", target_arch = "arm")) && self.bits == WeightBits::I16 {
+            if self.n_in == 6 && tanh && x.len() == 6 {
+                // The car's first layer: within its limit (the kernel checks)
+                // the i32 loop; past it 64-bit sums, each channel checked in
+                // the loop, the exact path for a channel whose check fails.
+                let (m, _) = self.mult.as_chunks::<4>();
+                let (b, _) = self.bias.as_chunks::<4>();
+                let n = self.n_out.min(y.len()).min(m.len()).min(b.len());
+                let (w, t, limit) = (self.w, &TANH_TABLE, self.x_limit);
+                if crate::mlp_dsp::layer6_tanh_within(w, x, m, b, &mut y[..n], t, limit) {
+                    return;
+                }
+                let mut k = 0;
+                while k < n {
+                    let w = self.w.get(12 * k..).unwrap_or(&[]);
+                    let (mk, bk) = (&m[k..n], &b[k..n]);
+                    k += crate::mlp_dsp::layer6_tanh_i64(w, x, mk, bk, &mut y[k..n], &TANH_TABLE);
+                    let Some(row) = self.w.get(12 * k..12 * k + 12).filter(|_| k < n) else {
+                        break;
+                    };
+                    let (mk, bk) = (i32::from_le_bytes(m[k]), i32::from_le_bytes(b[k]));
+                    y[k] = requantise(dot_i16_i64(row, x), mk, bk, true);
+                    k += 1;
+                }
+                return;
+            }
+            // A Cortex-M4 whose layer's sums provably fit i32 for these
+            // activations: the whole layer in one assembly loop.
+            let fits = self.x_limit >= i16::MIN.unsigned_abs() as u32
+                || x_max
+                    .unwrap_or_else(|| x.iter().fold(0, |m, &v| m.max(v.unsigned_abs())) as u32)
+                    <= self.x_limit;
+            if fits && x.len() == self.n_in {
+                let (m, _) = self.mult.as_chunks::<4>();
+                let (b, _) = self.bias.as_chunks::<4>();
+                let n = self.n_out.min(y.len());
+                crate::mlp_dsp::layer_i16_i32(
+                    self.w,
+                    self.n_in,
+                    x,
+                    m,
+                    b,
+                    &mut y[..n],
+                    tanh,
+                    &TANH_TABLE,
+                );
+                return;
+            }
             // A Cortex-M4: the rows' sums by pairs in one loop
             // ([`crate::mlp_dsp::rows_i16`]), [`DSP_BLOCK`] channels at a time.
             let mut acc = [0i64; DSP_BLOCK];
@@ -654,6 +754,12 @@ pub trait Layer: Copy {
     fn n_out(&self) -> usize;
     /// `y = act(W x + b)`, tanh if `tanh`, else linear.
     fn apply(&self, x: &[Self::A], y: &mut [Self::A], tanh: bool);
+    /// [`Layer::apply`] to a tanh layer's outputs (each within [-1, 1]),
+    /// which a kernel may rely on; bit-identical to it. By default
+    /// [`Layer::apply`].
+    fn apply_after_tanh(&self, x: &[Self::A], y: &mut [Self::A], tanh: bool) {
+        self.apply(x, y, tanh)
+    }
     /// [`Layer::apply`] to `rows` inputs at once (`x` rows of `n_in()`, `y`
     /// rows of `n_out()`), each row's outputs bit-identical to
     /// [`Layer::apply`]'s. By default row by row.
@@ -727,6 +833,11 @@ impl Layer for DenseQ<'_> {
     fn apply(&self, x: &[i16], y: &mut [i16], tanh: bool) {
         DenseQ::apply(self, x, y, tanh)
     }
+    fn apply_after_tanh(&self, x: &[i16], y: &mut [i16], tanh: bool) {
+        // `tanh_q12`'s outputs are within one in Q12 (its table's are, and
+        // it interpolates between two of them).
+        DenseQ::apply_within(self, x, y, tanh, Some(Q12 as u32))
+    }
     fn apply_batch(&self, x: &[i16], y: &mut [i16], rows: usize, tanh: bool) {
         DenseQ::apply_batch(self, x, y, rows, tanh)
     }
@@ -758,6 +869,9 @@ pub struct Network<L, F = ()> {
 /// pass 770 instructions on a Cortex-M4, and they are 2 KB of a chip's
 /// stack (the trailer's 256-wide network has a few hundred bytes to spare).
 const SMALL_WIDTH: usize = 64;
+/// The narrowest class: the car's 2 x 32 planning student (clearing
+/// 64-wide buffers was about 60 instructions of its 4 500 a pass).
+const TINY_WIDTH: usize = 32;
 const MID_WIDTH: usize = 256;
 
 /// A forward pass's two activation buffers, word-aligned so that a layer's
@@ -807,7 +921,9 @@ impl<L: Layer<First = F>, F> Network<L, F> {
         if x.len() != self.inputs() || out.len() < self.outputs() {
             return Err(Error::InvalidSetting("mlp input/output length"));
         }
-        if self.width <= SMALL_WIDTH {
+        if self.width <= TINY_WIDTH {
+            self.forward_in::<TINY_WIDTH>(x, out);
+        } else if self.width <= SMALL_WIDTH {
             self.forward_in::<SMALL_WIDTH>(x, out);
         } else if self.width <= MID_WIDTH {
             self.forward_in::<MID_WIDTH>(x, out);
@@ -827,20 +943,32 @@ impl<L: Layer<First = F>, F> Network<L, F> {
         let [a, b] = &mut bufs.0;
         // The layers ping-pong between the two buffers: the references are
         // swapped, not the contents (swapping 1 KB arrays after every layer
-        // took an eighth of a small network's pass on a Cortex-M4).
+        // took an eighth of a small network's pass on a Cortex-M4). The
+        // first layer reads `x` where it lies on a word (as the buffers do,
+        // for the DSP kernels' LDRDs), and the last writes `out`: two
+        // copies fewer (about 100 instructions of a 2 x 32 pass on the
+        // chip, in library calls).
         let (mut a, mut b) = (a, b);
-        a[..x.len()].copy_from_slice(x);
+        let direct = (x.as_ptr() as usize).is_multiple_of(4);
+        if !direct {
+            a[..x.len()].copy_from_slice(x);
+        }
         let last = self.layers.len() - 1;
         for (k, l) in self.layers.iter().enumerate() {
-            let (x, y) = (&a[..l.n_in()], &mut b[..l.n_out()]);
-            if k == 0 {
-                l.apply_first(&self.first, x, y, 1, k != last);
+            let input = if k == 0 && direct { x } else { &a[..l.n_in()] };
+            let y = if k == last {
+                &mut out[..l.n_out()]
             } else {
-                l.apply(x, y, k != last);
+                &mut b[..l.n_out()]
+            };
+            if k == 0 {
+                l.apply_first(&self.first, input, y, 1, k != last);
+            } else {
+                // Every layer before the last is a tanh layer.
+                l.apply_after_tanh(input, y, k != last);
             }
             core::mem::swap(&mut a, &mut b);
         }
-        out[..self.outputs()].copy_from_slice(&a[..self.outputs()]);
     }
 
     /// [`Network::forward`] of `rows` inputs at once (`x`: `rows` rows of
@@ -894,14 +1022,18 @@ impl<L: Layer<First = F>, F> Network<L, F> {
     }
 }
 
-/// An f32 to Q12 conversion clamped to [-7.99, 7.99].
+/// An f32 to Q12 conversion clamped to [-7.99, 7.99], rounded half away
+/// from zero (NaN: 0).
 pub fn to_q12(v: f32) -> i16 {
-    let v = if v.is_nan() {
-        0.0
-    } else {
-        v.clamp(-7.99, 7.99)
-    };
-    crate::float::round_to_i32(v * Q12 as f32) as i16
+    // NaN stays NaN through the clamp and converts to 0 (`as` saturates,
+    // NaN to 0). Within the clamp |y| < 2^15, so the fraction `y - t` is
+    // exact, doubled it is exact, and truncated it is +-1 exactly when it
+    // is at least a half: `round_to_i32`'s value without its range test
+    // and two comparisons (an encoding's six conversions took about 200
+    // instructions of a car's policy step on the chip).
+    let y = v.clamp(-7.99, 7.99) * Q12 as f32;
+    let t = y as i32;
+    (t + ((y - t as f32) * 2.0) as i32) as i16
 }
 
 /// Q12 to f32.
@@ -934,6 +1066,12 @@ pub(crate) const TANH_TABLE: [i16; 257] = {
     }
     t
 };
+
+/// The table [`tanh_q12`] interpolates, as the DSP kernels take it
+/// ([`crate::mlp_dsp::requantise_tanh`], [`crate::mlp_dsp::layer_i16_i32`]).
+pub fn tanh_table() -> &'static [i16; 257] {
+    &TANH_TABLE
+}
 
 /// tanh of a Q12 value, in Q12, by table and linear interpolation.
 pub fn tanh_q12(z: i32) -> i16 {
@@ -1008,6 +1146,56 @@ pub(crate) mod tests {
             q.extend((libm::roundf(v * Q12 as f32) as i32).to_le_bytes());
         }
         q
+    }
+
+    /// [`to_q12`] is the clamp, `round_to_i32` and NaN to 0 it replaced,
+    /// bit for bit: around every half step of Q12 in the clamp's range,
+    /// the clamp's edges, signed zeros, infinities, NaNs and random bit
+    /// patterns.
+    #[test]
+    fn to_q12_is_the_clamped_rounding() {
+        let reference = |v: f32| -> i16 {
+            let v = if v.is_nan() {
+                0.0
+            } else {
+                v.clamp(-7.99, 7.99)
+            };
+            crate::float::round_to_i32(v * Q12 as f32) as i16
+        };
+        let mut vals = std::vec![
+            0.0f32,
+            -0.0,
+            7.99,
+            -7.99,
+            8.0,
+            -8.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -f32::NAN,
+            f32::MIN_POSITIVE,
+            1e-30,
+            -1e-30,
+            f32::MAX,
+            f32::MIN,
+        ];
+        for k in -65456i32..=65456 {
+            // Every half step of Q12 and its neighbours.
+            let h = k as f32 / 8192.0;
+            vals.extend([
+                h,
+                f32::from_bits(h.to_bits() + 1),
+                f32::from_bits(h.to_bits().wrapping_sub(1)),
+            ]);
+        }
+        let mut rng = Rng::new(61);
+        for _ in 0..1_000_000 {
+            vals.push(f32::from_bits(rng.next_u32()));
+            vals.push(rng.uniform(-9.0, 9.0));
+        }
+        for v in vals {
+            assert_eq!(to_q12(v), reference(v), "{v:e} ({:#x})", v.to_bits());
+        }
     }
 
     #[test]
@@ -1355,6 +1543,193 @@ pub(crate) mod tests {
                 assert!(hidden.iter().all(|l| l.lanes_fit), "{}", m.header.robot);
             }
         }
+    }
+
+    /// The whole-layer i32 kernel ([`crate::mlp_dsp::layer_i16_i32`], its
+    /// algorithm on the host) is `requantise` of the exact sums, bit for
+    /// bit, for activations within the layer's `x_limit`; layers of many
+    /// shapes (the car's six inputs, multiples of eight, odd row counts),
+    /// tanh and linear, weights up to full scale so that the limit is
+    /// sometimes below one in Q12 and the network's own path must take the
+    /// exact one.
+    #[test]
+    fn the_i32_layer_kernel_is_requantise_within_its_limit() {
+        use crate::mlp_dsp::{layer_i16_i32, layer_i16_i32_model};
+        let mut rng = Rng::new(59);
+        let mut tight = 0;
+        for (n_in, n_out) in [
+            (6usize, 32usize),
+            (32, 32),
+            (32, 2),
+            (6, 7),
+            (16, 5),
+            (24, 9),
+            (37, 13),
+            (64, 4),
+            (1, 3),
+        ] {
+            for scale in [0.3f32, 3.0, 40.0] {
+                let f = dense_bytes(&mut rng, n_in, n_out, scale);
+                let q = quantise(&f, n_in, n_out, WeightBits::I16);
+                let l = DenseQ::new(n_in, n_out, WeightBits::I16, &q).unwrap();
+                let limit = l.x_limit.min(i16::MAX as u32 + 1);
+                if limit < Q12 as u32 {
+                    tight += 1;
+                }
+                let (m, _) = l.mult.as_chunks::<4>();
+                let (b, _) = l.bias.as_chunks::<4>();
+                for round in 0..20 {
+                    // Activations at the limit's edge and inside it.
+                    let x: Vec<i16> = (0..n_in)
+                        .map(|k| {
+                            let v = if round % 2 == 0 && k % 3 == 0 {
+                                limit as f32
+                            } else {
+                                rng.uniform(-1.0, 1.0) * limit as f32
+                            };
+                            let v = if rng.uniform(0.0, 1.0) < 0.5 { -v } else { v };
+                            // Within the limit, and within i16 (-32768 only
+                            // where the limit allows it).
+                            let lo = -(limit.min(32768) as f32);
+                            v.clamp(lo, limit.min(32767) as f32) as i16
+                        })
+                        .collect();
+                    for tanh in [true, false] {
+                        let want: Vec<i16> = q
+                            .chunks_exact(2 * n_in)
+                            .zip(l.channels())
+                            .map(|(row, (mm, bb))| requantise(dot_i16_i64(row, &x), mm, bb, tanh))
+                            .collect();
+                        let mut got = vec![0i16; n_out];
+                        layer_i16_i32_model(&q, n_in, &x, m, b, &mut got, tanh, &TANH_TABLE);
+                        assert_eq!(got, want, "{n_in}x{n_out} scale {scale} tanh {tanh}: model");
+                        let mut got = vec![0i16; n_out];
+                        layer_i16_i32(&q, n_in, &x, m, b, &mut got, tanh, &TANH_TABLE);
+                        assert_eq!(got, want, "{n_in}x{n_out} scale {scale} tanh {tanh}");
+                        // And the layer itself, whichever path it takes.
+                        let mut got = vec![0i16; n_out];
+                        l.apply(&x, &mut got, tanh);
+                        assert_eq!(got, want, "{n_in}x{n_out} scale {scale} tanh {tanh}: layer");
+                    }
+                }
+            }
+        }
+        assert!(tight > 0, "no layer had a limit below one");
+        // The limit itself: one row of 2 x 32767 with multiplier 2^24
+        // keeps its sum in i32 up to (2^31 - 1) / 65534 and its scaled sum
+        // in 55 bits up to (2^55 - 1) / (65534 * 2^24).
+        let mut bytes = Vec::new();
+        bytes.extend(i16::MAX.to_le_bytes());
+        bytes.extend(i16::MIN.to_le_bytes());
+        bytes.extend((1i32 << 24).to_le_bytes());
+        bytes.extend(0i32.to_le_bytes());
+        let l = DenseQ::new(2, 1, WeightBits::I16, &bytes).unwrap();
+        let sum = ((1u64 << 31) - 1) / 65535;
+        let scaled = ((1u64 << 55) - 1) / (65535 << 24);
+        assert_eq!(l.x_limit as u64, sum.min(scaled));
+    }
+
+    /// The six-input kernel for any activations ([`crate::mlp_dsp::layer6_tanh_i64`],
+    /// its algorithm on the host) stops exactly where `requantise` would
+    /// leave its fast path, and with the exact path for that channel, as
+    /// the layer runs it past its limit, gives `requantise` of the exact
+    /// sums bit for bit: weights and activations up to full scale, huge
+    /// multipliers.
+    #[test]
+    fn the_six_input_kernel_is_requantise_for_any_input() {
+        use crate::mlp_dsp::layer6_tanh_i64;
+        let mut rng = Rng::new(67);
+        let (mut stops, mut within) = (0, 0);
+        for round in 0..400 {
+            let n_out = 1 + round % 9;
+            let full = round % 3 == 0;
+            let mut q = Vec::new();
+            for _ in 0..6 * n_out {
+                let v = if full {
+                    rng.uniform(-32768.0, 32767.0)
+                } else {
+                    rng.normal() * 3000.0
+                };
+                q.extend((v.clamp(-32768.0, 32767.0) as i16).to_le_bytes());
+            }
+            for _ in 0..n_out {
+                let m = if round % 4 == 0 {
+                    rng.uniform(-2.0e9, 2.0e9)
+                } else {
+                    rng.uniform(1e5, 3e7)
+                };
+                q.extend((m as i32).to_le_bytes());
+            }
+            for _ in 0..n_out {
+                q.extend(((rng.normal() * 3000.0) as i32).to_le_bytes());
+            }
+            let l = DenseQ::new(6, n_out, WeightBits::I16, &q).unwrap();
+            let (m, _) = l.mult.as_chunks::<4>();
+            let (b, _) = l.bias.as_chunks::<4>();
+            let x: Vec<i16> = (0..6)
+                .map(|_| rng.uniform(-32768.0, 32767.0).clamp(-32768.0, 32767.0) as i16)
+                .collect();
+            let want: Vec<i16> = q
+                .chunks_exact(12)
+                .take(n_out)
+                .zip(l.channels())
+                .map(|(row, (mm, bb))| requantise(dot_i16_i64(row, &x), mm, bb, true))
+                .collect();
+            let mut got = vec![0i16; n_out];
+            let mut k = 0;
+            while k < n_out {
+                k += layer6_tanh_i64(
+                    &q[12 * k..],
+                    &x,
+                    &m[k..],
+                    &b[k..],
+                    &mut got[k..],
+                    &TANH_TABLE,
+                );
+                if k < n_out {
+                    let (mm, bb) = (i32::from_le_bytes(m[k]), i32::from_le_bytes(b[k]));
+                    got[k] = requantise(dot_i16_i64(&q[12 * k..12 * k + 12], &x), mm, bb, true);
+                    k += 1;
+                    stops += 1;
+                }
+            }
+            assert_eq!(got, want, "round {round}");
+            // Within the layer's limit, the i32 loop, which checks it.
+            let mut fast = vec![7i16; n_out];
+            let limit = l.x_limit().min(i16::MAX as u32);
+            let inside = x.iter().all(|v| v.unsigned_abs() as u32 <= limit);
+            let ran =
+                crate::mlp_dsp::layer6_tanh_within(&q, &x, m, b, &mut fast, &TANH_TABLE, limit);
+            assert_eq!(ran, inside, "round {round}");
+            if ran {
+                assert_eq!(fast, want, "round {round}: within the limit");
+                within += 1;
+            } else {
+                assert!(fast.iter().all(|&v| v == 7), "round {round}: touched");
+            }
+        }
+        assert!(stops > 0, "no channel left the fast path");
+        assert!(within > 0, "no activations within a limit");
+    }
+
+    /// The car's planning student, which the firmware flashes: its hidden
+    /// and output layers take the DSP path's whole-layer kernel for any
+    /// tanh outputs (a limit of at least one in Q12), its first layer for
+    /// inputs within 13 708 (3.35 in Q12; beyond, the exact i64 path).
+    #[test]
+    fn the_car_students_layers_fit_the_i32_kernel() {
+        use crate::robot::Dubins;
+        #[repr(C, align(4))]
+        struct Blob<T: ?Sized>(T);
+        static CAR_PLAN: &Blob<[u8]> = &Blob(*include_bytes!("../../models/dubins-plan-fixed.s3f"));
+        let m = crate::policy::load_model::<Dubins, 4, 2>(&CAR_PLAN.0).unwrap();
+        let layers = &m.mlp_q.layers;
+        std::println!(
+            "dubins-plan-fixed x_limit: {:?}",
+            layers.iter().map(|l| l.x_limit).collect::<Vec<_>>()
+        );
+        assert_eq!(layers[0].x_limit, 13_708);
+        assert!(layers[1..].iter().all(|l| l.x_limit >= Q12 as u32));
     }
 
     #[test]

@@ -424,6 +424,831 @@ fn rows_i16_dsp(w: &[u8], n_in: usize, x: &[i16], acc: &mut [i64]) {
     }
 }
 
+/// A whole int16 layer, its outputs straight from its weights (`w`, rows
+/// of `n_in` little-endian weights), activations `x`, per-channel
+/// multipliers and biases (little-endian words) into `y` (one per row,
+/// as many rows as `y`, `mult`, `bias` and `w` hold), tanh by `table` when
+/// `tanh`, else clamped to i16: [`crate::mlp::requantise`] of each row's
+/// sum, bit for bit, **provided** every row's sum fits i32 and every
+/// sum times its multiplier fits 55 bits (the caller proves both from
+/// bounds on the weights and the activations: `DenseQ`'s `x_limit`). Then
+/// the sums need no 64-bit accumulator (`SMLAD` sums in 32 bits, exact
+/// modulo 2^32, so exact for a sum that fits) and the requantisation
+/// none of its range checks. On the DSP path rows by pairs in one
+/// assembly loop, each pair's two outputs requantised in registers (no
+/// sums stored, no call per block); [`layer_i16_i32_model`] states the
+/// algorithm for the host tests.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+pub fn layer_i16_i32(
+    w: &[u8],
+    n_in: usize,
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    tanh: bool,
+    table: &[i16; 257],
+) {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    {
+        layer_i16_i32_dsp(w, n_in, x, mult, bias, y, tanh, table)
+    }
+    #[cfg(not(all(feature = "dsp", target_arch = "arm")))]
+    {
+        layer_i16_i32_model(w, n_in, x, mult, bias, y, tanh, table)
+    }
+}
+
+/// The algorithm of the DSP [`layer_i16_i32`] in Rust, step for step: a
+/// row's sum in wrapping i32, its product with the multiplier in i64, the
+/// low word of that shifted right by 24, the bias added saturating, then
+/// tanh (clamped to [-4, 4) in Q12, the table interpolated) or the clamp
+/// to i16.
+#[allow(clippy::too_many_arguments)]
+pub fn layer_i16_i32_model(
+    w: &[u8],
+    n_in: usize,
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    tanh: bool,
+    table: &[i16; 257],
+) {
+    if n_in == 0 || x.len() < n_in {
+        return;
+    }
+    let rows = w.chunks_exact(2 * n_in).zip(mult).zip(bias);
+    for (yo, ((row, m), b)) in y.iter_mut().zip(rows) {
+        let acc = row.chunks_exact(2).zip(x).fold(0i32, |a, (w, &xi)| {
+            a.wrapping_add((i16::from_le_bytes([w[0], w[1]]) as i32).wrapping_mul(xi as i32))
+        });
+        let p = acc as i64 * i32::from_le_bytes(*m) as i64;
+        let z = (p >> 24) as i32;
+        let z = z.saturating_add(i32::from_le_bytes(*b));
+        *yo = if tanh {
+            let z = z.clamp(-16384, 16383);
+            let at = ((z + 16384) >> 7) as usize;
+            let (a, b) = (table[at] as i32, table[at + 1] as i32);
+            (a + (((b - a) * (z & 127)) >> 7)) as i16
+        } else {
+            z.clamp(i16::MIN as i32, i16::MAX as i32) as i16
+        };
+    }
+}
+
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+#[allow(clippy::too_many_arguments)]
+fn layer_i16_i32_dsp(
+    w: &[u8],
+    n_in: usize,
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    tanh: bool,
+    table: &[i16; 257],
+) {
+    let row_bytes = 2 * n_in;
+    let rows = if n_in == 0 {
+        0
+    } else {
+        y.len()
+            .min(mult.len())
+            .min(bias.len())
+            .min(w.len() / row_bytes)
+    };
+    let pairs = rows / 2;
+    if n_in == 6 && tanh && x.len() >= 6 && rows > 0 {
+        // Six inputs (the car's encoding) into tanh: the activations in
+        // three registers, a row at a time.
+        // The caller proved the bound; -32768 alone fails the kernel's own
+        // check (its limit is at most 32767): then the same arithmetic in
+        // Rust.
+        if !layer6_tanh_dsp(w, x, mult, bias, &mut y[..rows], table, u32::MAX) {
+            layer_i16_i32_model(w, n_in, x, mult, bias, y, tanh, table);
+        }
+        return;
+    }
+    if n_in == 0 || n_in > x.len() || x.as_ptr() as usize & 3 != 0 || pairs == 0 {
+        // Nothing to pair, or activations whose LDRDs would fault (not on
+        // a word; the forward pass's are): the same arithmetic in Rust.
+        layer_i16_i32_model(w, n_in, x, mult, bias, y, tanh, table);
+        return;
+    }
+    if n_in.is_multiple_of(8) && rows >= 4 {
+        // Whole rounds of eight products: four rows at a time, the rest
+        // by pairs (and alone).
+        let done = layer_quads_dsp(w, n_in, x, mult, bias, &mut y[..rows], tanh, table);
+        if done < rows {
+            let (w, m, b) = (&w[done * row_bytes..], &mult[done..], &bias[done..]);
+            layer_i16_i32_dsp(w, n_in, x, m, b, &mut y[done..rows], tanh, table);
+        }
+        return;
+    }
+    // What the loop reads between pairs (every register is taken inside).
+    #[repr(C)]
+    struct Ctx {
+        x: *const i16,
+        rounds: usize,
+        four: usize,
+        two: usize,
+        one: usize,
+        bias_offset: usize,
+        table: *const i16,
+        row_bytes: usize,
+        pairs: usize,
+        tanh: usize,
+    }
+    let mut ctx = Ctx {
+        x: x.as_ptr(),
+        rounds: n_in / 8,
+        four: n_in & 4,
+        two: n_in & 2,
+        one: n_in & 1,
+        // The biases' distance from the multipliers, in bytes (two slices
+        // of one blob or not: wrapping arithmetic, added back per pair).
+        bias_offset: (bias.as_ptr() as usize).wrapping_sub(mult.as_ptr() as usize),
+        table: table.as_ptr(),
+        row_bytes,
+        pairs,
+        tanh: tanh as usize,
+    };
+    let p0 = w.as_ptr();
+    // SAFETY: for each of `pairs` pairs of rows (2 * pairs <= rows, so
+    // within `w`: `rows * row_bytes` bytes), reads both rows' `row_bytes`
+    // bytes once (LDR, LDRSH: any address on ARMv7E-M) and the `n_in`
+    // activations of `x` (within it: checked above; its LDRDs start on a
+    // word, checked above, and stay on one: 8 bytes each), two words each
+    // of `mult` and `bias` (LDR: any address; 2 * pairs <= their lengths),
+    // one word of `table` at an index `at` <= 255 (z clamped to [-16384,
+    // 16383] by SSAT before `at` = (z + 16384) >> 7: within its 257
+    // entries), then writes two i16 to `out` (within `y`: 2 * pairs <=
+    // y.len()). `ctx` is a live local the block reads and writes; no
+    // stack, the flags clobbered.
+    unsafe {
+        core::arch::asm!(
+            "6:",
+            "ldr {px}, [{ctx}, #0]",
+            "ldr {n}, [{ctx}, #4]",
+            "movs {a0}, #0",
+            "movs {a1}, #0",
+            "cmp {n}, #0",
+            "beq 3f",
+            // Eight products a row a round, summed in 32 bits.
+            "2:",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xb}, {a0}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xb}, {a1}",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xb}, {a0}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xb}, {a1}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            // Then four, two and one.
+            "3:",
+            "ldr {n}, [{ctx}, #8]",
+            "cmp {n}, #0",
+            "beq 4f",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xb}, {a0}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xb}, {a1}",
+            "4:",
+            "ldr {n}, [{ctx}, #12]",
+            "cmp {n}, #0",
+            "beq 5f",
+            "ldr {xa}, [{px}], #4",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p1}], #4",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "5:",
+            "ldr {n}, [{ctx}, #16]",
+            "cmp {n}, #0",
+            "beq 7f",
+            "ldrsh {xa}, [{px}]",
+            "ldrsh {w}, [{p0}], #2",
+            "smlabb {a0}, {w}, {xa}, {a0}",
+            "ldrsh {w}, [{p1}], #2",
+            "smlabb {a1}, {w}, {xa}, {a1}",
+            // Both sums scaled: the low word of (sum * mult) >> 24 (it
+            // fits: the caller's bound), the bias added saturating.
+            "7:",
+            "ldr {n}, [{ctx}, #20]",
+            "add {n}, {n}, {pm}",
+            "ldr {xa}, [{pm}], #4",
+            "ldr {xb}, [{pm}], #4",
+            "smull {a0}, {w}, {a0}, {xa}",
+            "lsr {a0}, {a0}, #24",
+            "orr {a0}, {a0}, {w}, lsl #8",
+            "smull {a1}, {w}, {a1}, {xb}",
+            "lsr {a1}, {a1}, #24",
+            "orr {a1}, {a1}, {w}, lsl #8",
+            "ldr {xa}, [{n}]",
+            "ldr {xb}, [{n}, #4]",
+            "qadd {a0}, {a0}, {xa}",
+            "qadd {a1}, {a1}, {xb}",
+            "ldr {n}, [{ctx}, #36]",
+            "cmp {n}, #0",
+            "beq 8f",
+            // tanh: clamp to [-4, 4) in Q12, the two table entries in one
+            // word, interpolate; both channels.
+            "ldr {n}, [{ctx}, #24]",
+            "ssat {a0}, #15, {a0}",
+            "add {xa}, {a0}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a0}, {a0}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a0}",
+            "add {a0}, {xa}, {w}, asr #7",
+            "ssat {a1}, #15, {a1}",
+            "add {xa}, {a1}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a1}, {a1}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a1}",
+            "add {a1}, {xa}, {w}, asr #7",
+            "b 9f",
+            // Linear: clamped to i16.
+            "8:",
+            "ssat {a0}, #16, {a0}",
+            "ssat {a1}, #16, {a1}",
+            // Both outputs out; the next pair starts where the second row
+            // ended.
+            "9:",
+            "strh {a0}, [{py}], #2",
+            "strh {a1}, [{py}], #2",
+            "mov {p0}, {p1}",
+            "ldr {n}, [{ctx}, #28]",
+            "add {p1}, {p1}, {n}",
+            "ldr {n}, [{ctx}, #32]",
+            "subs {n}, {n}, #1",
+            "str {n}, [{ctx}, #32]",
+            "bne 6b",
+            ctx = in(reg) &mut ctx as *mut Ctx,
+            p0 = inout(reg) p0 => _,
+            p1 = inout(reg) p0.wrapping_add(row_bytes) => _,
+            pm = inout(reg) mult.as_ptr() => _,
+            py = inout(reg) y.as_mut_ptr() => _,
+            px = out(reg) _,
+            n = out(reg) _,
+            a0 = out(reg) _,
+            a1 = out(reg) _,
+            xa = out(reg) _,
+            xb = out(reg) _,
+            w = out(reg) _,
+            options(nostack),
+        );
+    }
+    // An odd row count: the last row alone, the same arithmetic.
+    if rows % 2 == 1 {
+        let k = rows - 1;
+        if let (Some(row), Some(m), Some(b), Some(yo)) = (
+            w.get(k * row_bytes..rows * row_bytes),
+            mult.get(k..rows),
+            bias.get(k..rows),
+            y.get_mut(k..rows),
+        ) {
+            layer_i16_i32_model(row, n_in, x, m, b, yo, tanh, table);
+        }
+    }
+}
+
+/// The first `4 * (y.len() / 4)` rows of [`layer_i16_i32`] (returned) for
+/// a layer of a multiple of eight inputs (at least eight; `x` on a word),
+/// four rows at a time: each pair of activation words (one `LDRD`)
+/// serves four rows, 36 instructions per 32 products against 40 by pairs
+/// of rows, and the per-row work (set-up, requantisation, stores, the
+/// next rows) is shared by four. The caller checks the inputs' count and
+/// alignment and bounds `y` by the rows `w`, `mult` and `bias` hold.
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+#[allow(clippy::too_many_arguments)]
+fn layer_quads_dsp(
+    w: &[u8],
+    n_in: usize,
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    tanh: bool,
+    table: &[i16; 257],
+) -> usize {
+    let quads = y.len() / 4;
+    let row_bytes = 2 * n_in;
+    let ok = n_in >= 8
+        && n_in.is_multiple_of(8)
+        && x.len() >= n_in
+        && x.as_ptr() as usize & 3 == 0
+        && w.len() >= 4 * quads * row_bytes
+        && mult.len() >= 4 * quads
+        && bias.len() >= 4 * quads;
+    if quads == 0 || !ok {
+        return 0;
+    }
+    // What the loop reads between quads (every register is taken inside).
+    #[repr(C)]
+    struct Ctx {
+        x: *const i16,
+        rounds: usize,
+        mult: *const [u8; 4],
+        bias: *const [u8; 4],
+        out: *mut i16,
+        table: *const i16,
+        quads: usize,
+        tanh: usize,
+    }
+    let mut ctx = Ctx {
+        x: x.as_ptr(),
+        rounds: n_in / 8,
+        mult: mult.as_ptr(),
+        bias: bias.as_ptr(),
+        out: y.as_mut_ptr(),
+        table: table.as_ptr(),
+        quads,
+        tanh: tanh as usize,
+    };
+    let p0 = w.as_ptr();
+    // SAFETY: for each of `quads` groups of four rows (within `w`:
+    // `4 * quads * row_bytes` bytes, checked above), reads each row's
+    // `row_bytes` bytes once (LDR: any address on ARMv7E-M; rows 1 and 3
+    // at `rb` past rows 0 and 2) and the `n_in` activations of `x` (LDRD
+    // from a word, 8 bytes each, `n_in / 8` rounds of two), four words
+    // each of `mult` and `bias` (LDR), one word of `table` at an index <=
+    // 255 per tanh (z clamped to [-16384, 16383] by SSAT first), and writes
+    // four i16 to `out` (within `y`: 4 * quads <= y.len()). `ctx` is a
+    // live local the block reads and writes; no stack, the flags
+    // clobbered.
+    unsafe {
+        core::arch::asm!(
+            "6:",
+            "ldr {px}, [{ctx}, #0]",
+            "ldr {n}, [{ctx}, #4]",
+            "movs {a0}, #0",
+            "movs {a1}, #0",
+            "movs {a2}, #0",
+            "movs {a3}, #0",
+            // Eight products a row a round, four rows, summed in 32 bits.
+            "2:",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}, {rb}]",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "ldr {w}, [{p2}, {rb}]",
+            "smlad {a3}, {w}, {xa}, {a3}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p2}], #4",
+            "smlad {a2}, {w}, {xa}, {a2}",
+            "ldr {w}, [{p0}, {rb}]",
+            "smlad {a1}, {w}, {xb}, {a1}",
+            "ldr {w}, [{p2}, {rb}]",
+            "smlad {a3}, {w}, {xb}, {a3}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xb}, {a0}",
+            "ldr {w}, [{p2}], #4",
+            "smlad {a2}, {w}, {xb}, {a2}",
+            "ldrd {xa}, {xb}, [{px}], #8",
+            "ldr {w}, [{p0}, {rb}]",
+            "smlad {a1}, {w}, {xa}, {a1}",
+            "ldr {w}, [{p2}, {rb}]",
+            "smlad {a3}, {w}, {xa}, {a3}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xa}, {a0}",
+            "ldr {w}, [{p2}], #4",
+            "smlad {a2}, {w}, {xa}, {a2}",
+            "ldr {w}, [{p0}, {rb}]",
+            "smlad {a1}, {w}, {xb}, {a1}",
+            "ldr {w}, [{p2}, {rb}]",
+            "smlad {a3}, {w}, {xb}, {a3}",
+            "ldr {w}, [{p0}], #4",
+            "smlad {a0}, {w}, {xb}, {a0}",
+            "ldr {w}, [{p2}], #4",
+            "smlad {a2}, {w}, {xb}, {a2}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            // The four sums scaled (the low word of (sum * mult) >> 24:
+            // it fits, the caller's bound), the biases added saturating.
+            "ldr {px}, [{ctx}, #8]",
+            "ldr {xa}, [{px}], #4",
+            "smull {a0}, {w}, {a0}, {xa}",
+            "lsr {a0}, {a0}, #24",
+            "orr {a0}, {a0}, {w}, lsl #8",
+            "ldr {xa}, [{px}], #4",
+            "smull {a1}, {w}, {a1}, {xa}",
+            "lsr {a1}, {a1}, #24",
+            "orr {a1}, {a1}, {w}, lsl #8",
+            "ldr {xa}, [{px}], #4",
+            "smull {a2}, {w}, {a2}, {xa}",
+            "lsr {a2}, {a2}, #24",
+            "orr {a2}, {a2}, {w}, lsl #8",
+            "ldr {xa}, [{px}], #4",
+            "smull {a3}, {w}, {a3}, {xa}",
+            "lsr {a3}, {a3}, #24",
+            "orr {a3}, {a3}, {w}, lsl #8",
+            "str {px}, [{ctx}, #8]",
+            "ldr {px}, [{ctx}, #12]",
+            "ldr {xa}, [{px}], #4",
+            "qadd {a0}, {a0}, {xa}",
+            "ldr {xa}, [{px}], #4",
+            "qadd {a1}, {a1}, {xa}",
+            "ldr {xa}, [{px}], #4",
+            "qadd {a2}, {a2}, {xa}",
+            "ldr {xa}, [{px}], #4",
+            "qadd {a3}, {a3}, {xa}",
+            "str {px}, [{ctx}, #12]",
+            "ldr {n}, [{ctx}, #28]",
+            "cmp {n}, #0",
+            "beq 8f",
+            // tanh: clamp to [-4, 4) in Q12, the two table entries in one
+            // word, interpolate; four channels.
+            "ldr {n}, [{ctx}, #20]",
+            "ssat {a0}, #15, {a0}",
+            "add {xa}, {a0}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a0}, {a0}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a0}",
+            "add {a0}, {xa}, {w}, asr #7",
+            "ssat {a1}, #15, {a1}",
+            "add {xa}, {a1}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a1}, {a1}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a1}",
+            "add {a1}, {xa}, {w}, asr #7",
+            "ssat {a2}, #15, {a2}",
+            "add {xa}, {a2}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a2}, {a2}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a2}",
+            "add {a2}, {xa}, {w}, asr #7",
+            "ssat {a3}, #15, {a3}",
+            "add {xa}, {a3}, #16384",
+            "lsr {xa}, {xa}, #7",
+            "ldr {w}, [{n}, {xa}, lsl #1]",
+            "and {a3}, {a3}, #127",
+            "sxth {xa}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {xa}",
+            "mul {w}, {w}, {a3}",
+            "add {a3}, {xa}, {w}, asr #7",
+            "b 9f",
+            // Linear: clamped to i16.
+            "8:",
+            "ssat {a0}, #16, {a0}",
+            "ssat {a1}, #16, {a1}",
+            "ssat {a2}, #16, {a2}",
+            "ssat {a3}, #16, {a3}",
+            // The four outputs out; the next four rows start a row past
+            // where row 2 ended (row 3's end).
+            "9:",
+            "ldr {px}, [{ctx}, #16]",
+            "strh {a0}, [{px}], #2",
+            "strh {a1}, [{px}], #2",
+            "strh {a2}, [{px}], #2",
+            "strh {a3}, [{px}], #2",
+            "str {px}, [{ctx}, #16]",
+            "add {p0}, {p2}, {rb}",
+            "add {p2}, {p0}, {rb}, lsl #1",
+            "ldr {n}, [{ctx}, #24]",
+            "subs {n}, {n}, #1",
+            "str {n}, [{ctx}, #24]",
+            "bne 6b",
+            ctx = in(reg) &mut ctx as *mut Ctx,
+            rb = in(reg) row_bytes,
+            p0 = inout(reg) p0 => _,
+            p2 = inout(reg) p0.wrapping_add(2 * row_bytes) => _,
+            px = out(reg) _,
+            n = out(reg) _,
+            a0 = out(reg) _,
+            a1 = out(reg) _,
+            a2 = out(reg) _,
+            a3 = out(reg) _,
+            xa = out(reg) _,
+            xb = out(reg) _,
+            w = out(reg) _,
+            options(nostack),
+        );
+    }
+    4 * quads
+}
+
+/// [`layer_i16_i32`] of a tanh layer of six inputs whose activations are
+/// all within `limit` in magnitude (at most 32767 is checked: beyond, as
+/// 32767), one output per entry of `y` (the caller bounds it by the rows
+/// `w`, `mult` and `bias` hold); `false`, with `y` untouched, when an
+/// activation is past it. The check is three pairs of `SADD16` and
+/// `UQSUB16` (a half `v` within `[-L, L]` is `v + L` within `[0, 2L]` as an
+/// unsigned half), then the three activation words stay in registers, and
+/// each row is three word loads of weights and three `SMLAD`s, then the
+/// requantisation and tanh of [`layer_i16_i32`]'s loop (27 instructions a
+/// channel against about 37 by pairs of rows, whose tails and set-up
+/// dominate six products).
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+fn layer6_tanh_dsp(
+    w: &[u8],
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+    limit: u32,
+) -> bool {
+    let rows = y.len();
+    if rows == 0 || x.len() < 6 || w.len() < 12 * rows || mult.len() < rows || bias.len() < rows {
+        return false;
+    }
+    let l = limit.min(i16::MAX as u32);
+    let halves = l | (l << 16);
+    let left: usize;
+    // SAFETY: reads the six activations of `x` (three unaligned word LDRs:
+    // any address on ARMv7E-M), then for each of `rows` rows its 12 bytes
+    // of `w` (three LDRs; `12 * rows <= w.len()`), one word each of
+    // `mult` and `bias` and one word of `table` at an index <= 255 (z
+    // clamped to [-16384, 16383] by SSAT before `at` = (z + 16384) >> 7),
+    // and writes one i16 of `y`: all within the slices (checked above).
+    // Registers and flags otherwise; no stack.
+    unsafe {
+        core::arch::asm!(
+            "ldr {x0}, [{px}]",
+            "ldr {x1}, [{px}, #4]",
+            "ldr {x2}, [{px}, #8]",
+            // Every half within [-L, L] (L in both halves of `a` until the
+            // loop's first product): v + L within [0, 2L] unsigned.
+            "uadd16 {px}, {a}, {a}",
+            "sadd16 {t}, {x0}, {a}",
+            "uqsub16 {t}, {t}, {px}",
+            "sadd16 {w}, {x1}, {a}",
+            "uqsub16 {w}, {w}, {px}",
+            "orr {t}, {t}, {w}",
+            "sadd16 {w}, {x2}, {a}",
+            "uqsub16 {w}, {w}, {px}",
+            "orrs {t}, {t}, {w}",
+            "bne 3f",
+            "2:",
+            "ldr {w}, [{p}], #4",
+            "smuad {a}, {w}, {x0}",
+            "ldr {w}, [{p}], #4",
+            "smlad {a}, {w}, {x1}, {a}",
+            "ldr {w}, [{p}], #4",
+            "smlad {a}, {w}, {x2}, {a}",
+            "ldr {t}, [{pm}], #4",
+            "smull {a}, {w}, {a}, {t}",
+            "lsr {a}, {a}, #24",
+            "orr {a}, {a}, {w}, lsl #8",
+            "ldr {t}, [{pb}], #4",
+            "qadd {a}, {a}, {t}",
+            "ssat {a}, #15, {a}",
+            "add {t}, {a}, #16384",
+            "lsr {t}, {t}, #7",
+            "ldr {w}, [{tbl}, {t}, lsl #1]",
+            "and {a}, {a}, #127",
+            "sxth {t}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {t}",
+            "mul {w}, {w}, {a}",
+            "add {a}, {t}, {w}, asr #7",
+            "strh {a}, [{py}], #2",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            "3:",
+            px = inout(reg) x.as_ptr() => _,
+            p = inout(reg) w.as_ptr() => _,
+            pm = inout(reg) mult.as_ptr() => _,
+            pb = inout(reg) bias.as_ptr() => _,
+            py = inout(reg) y.as_mut_ptr() => _,
+            tbl = in(reg) table.as_ptr(),
+            n = inout(reg) rows => left,
+            x0 = out(reg) _,
+            x1 = out(reg) _,
+            x2 = out(reg) _,
+            a = inout(reg) halves => _,
+            w = out(reg) _,
+            t = out(reg) _,
+            options(nostack),
+        );
+    }
+    // All rows done, or none (an activation past the limit).
+    left == 0
+}
+
+/// [`layer_i16_i32`] of a tanh layer of six inputs (the car's first),
+/// provided its activations are all within `limit` in magnitude (the
+/// layer's bound, `DenseQ`'s `x_limit`), which it checks itself: `false`,
+/// with `y` untouched, when one is past it (then
+/// [`layer6_tanh_i64`]). On the DSP path the check is six instructions of
+/// the kernel's loop's prologue, not a scan in Rust.
+pub fn layer6_tanh_within(
+    w: &[u8],
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+    limit: u32,
+) -> bool {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    {
+        layer6_tanh_dsp(w, x, mult, bias, y, table, limit)
+    }
+    #[cfg(not(all(feature = "dsp", target_arch = "arm")))]
+    {
+        let l = limit.min(i16::MAX as u32);
+        let Some(x) = x
+            .get(..6)
+            .filter(|x| x.iter().all(|v| v.unsigned_abs() as u32 <= l))
+        else {
+            return false;
+        };
+        layer_i16_i32_model(w, 6, x, mult, bias, y, true, table);
+        true
+    }
+}
+
+/// A tanh layer of six inputs for any activations: each row's sum in 64
+/// bits, requantised and activated as [`crate::mlp::requantise`] does, up
+/// to the first row whose sum is past i32 or whose scaled sum is past
+/// i32 after the shift (returns how many rows it wrote; the caller does
+/// that one the exact slow way and goes on), one output per entry of `y`
+/// (bounded by the rows `w`, `mult` and `bias` hold). On the DSP path one
+/// assembly loop with the activations in registers (34 instructions a
+/// channel); where [`layer_i16_i32`]'s bound does not hold (the car's
+/// first layer beyond 13 708 in Q12), in place of the pairs of rows and
+/// their stored sums.
+pub fn layer6_tanh_i64(
+    w: &[u8],
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+) -> usize {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    {
+        layer6_tanh_i64_dsp(w, x, mult, bias, y, table)
+    }
+    #[cfg(not(all(feature = "dsp", target_arch = "arm")))]
+    {
+        layer6_tanh_i64_model(w, x, mult, bias, y, table)
+    }
+}
+
+/// The algorithm of the DSP [`layer6_tanh_i64`] in Rust, step for step.
+pub fn layer6_tanh_i64_model(
+    w: &[u8],
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+) -> usize {
+    let Some(x) = x.get(..6) else {
+        return 0;
+    };
+    let rows = w.chunks_exact(12).zip(mult).zip(bias);
+    let mut done = 0;
+    for (yo, ((row, m), b)) in y.iter_mut().zip(rows) {
+        let acc = dot_i16_pairs_model(row, x);
+        let Ok(a) = i32::try_from(acc) else {
+            return done;
+        };
+        let p = a as i64 * i32::from_le_bytes(*m) as i64;
+        let hi = (p >> 32) as i32;
+        if hi >> 23 != hi >> 31 {
+            return done;
+        }
+        let z = ((p as u32 >> 24) | ((hi as u32) << 8)) as i32;
+        let z = z
+            .saturating_add(i32::from_le_bytes(*b))
+            .clamp(-16384, 16383);
+        let at = ((z + 16384) >> 7) as usize;
+        let (t0, t1) = (table[at] as i32, table[at + 1] as i32);
+        *yo = (t0 + (((t1 - t0) * (z & 127)) >> 7)) as i16;
+        done += 1;
+    }
+    done
+}
+
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+fn layer6_tanh_i64_dsp(
+    w: &[u8],
+    x: &[i16],
+    mult: &[[u8; 4]],
+    bias: &[[u8; 4]],
+    y: &mut [i16],
+    table: &[i16; 257],
+) -> usize {
+    let rows = y.len().min(mult.len()).min(bias.len()).min(w.len() / 12);
+    if rows == 0 || x.len() < 6 {
+        return layer6_tanh_i64_model(w, x, mult, bias, y, table);
+    }
+    // SAFETY: `x` holds six i16 (checked): three unaligned word reads.
+    let (x0, x1, x2) = unsafe {
+        let p = x.as_ptr() as *const u32;
+        (
+            p.read_unaligned(),
+            p.add(1).read_unaligned(),
+            p.add(2).read_unaligned(),
+        )
+    };
+    let left: usize;
+    // SAFETY: for each of at most `rows` rows, reads its 12 bytes of `w`
+    // (three LDRs, any address; 12 * rows <= w.len()), one word each of
+    // `mult` and `bias` (LDR) and one word of `table` at an index <= 255
+    // (z clamped to [-16384, 16383] by SSAT first), and writes one i16 of
+    // `y`: all within the slices (`rows` is the shortest). Registers and
+    // flags otherwise; no stack.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "movs {lo}, #0",
+            "movs {hi}, #0",
+            "ldr {w}, [{p}], #4",
+            "smlald {lo}, {hi}, {w}, {x0}",
+            "ldr {w}, [{p}], #4",
+            "smlald {lo}, {hi}, {w}, {x1}",
+            "ldr {w}, [{p}], #4",
+            "smlald {lo}, {hi}, {w}, {x2}",
+            // A sum past i32: leave (the caller's exact path).
+            "cmp {hi}, {lo}, asr #31",
+            "bne 3f",
+            "ldr {w}, [{pm}]",
+            "smull {lo}, {hi}, {lo}, {w}",
+            // (p >> 24) past i32: leave.
+            "asr {w}, {hi}, #23",
+            "cmp {w}, {hi}, asr #31",
+            "bne 3f",
+            "adds {pm}, {pm}, #4",
+            "lsr {lo}, {lo}, #24",
+            "orr {lo}, {lo}, {hi}, lsl #8",
+            "ldr {w}, [{pb}], #4",
+            "qadd {lo}, {lo}, {w}",
+            "ssat {lo}, #15, {lo}",
+            "add {hi}, {lo}, #16384",
+            "lsr {hi}, {hi}, #7",
+            "ldr {w}, [{tbl}, {hi}, lsl #1]",
+            "and {lo}, {lo}, #127",
+            "sxth {hi}, {w}",
+            "asr {w}, {w}, #16",
+            "sub {w}, {w}, {hi}",
+            "mul {w}, {w}, {lo}",
+            "add {lo}, {hi}, {w}, asr #7",
+            "strh {lo}, [{py}], #2",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            "3:",
+            n = inout(reg) rows => left,
+            p = inout(reg) w.as_ptr() => _,
+            pm = inout(reg) mult.as_ptr() => _,
+            pb = inout(reg) bias.as_ptr() => _,
+            py = inout(reg) y.as_mut_ptr() => _,
+            tbl = in(reg) table.as_ptr(),
+            x0 = in(reg) x0,
+            x1 = in(reg) x1,
+            x2 = in(reg) x2,
+            lo = out(reg) _,
+            hi = out(reg) _,
+            w = out(reg) _,
+            options(nostack),
+        );
+    }
+    rows - left
+}
+
 /// A hidden layer's outputs from its sums (`acc`), per-channel multipliers
 /// and biases (little-endian words) by the tanh table `table` (the
 /// requantisation and `tanh_q12` of [`crate::mlp`]), in order, up to the

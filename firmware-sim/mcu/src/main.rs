@@ -403,8 +403,16 @@ fn main() -> ! {
     }
 }
 
+/// Whether the build profiles (`S3F_PROFILE=1` at build time): the car's
+/// firmware then boots, runs one steer call of each kind the speed section
+/// times (beyond reach, arriving, the mirror image rolled out too) and
+/// exits, so that QEMU's `-d exec,nochain -singlestep` log holds little
+/// else (a histogram of its program counters says where a call's
+/// instructions go).
+const PROFILE: bool = build_number(option_env!("S3F_PROFILE"), 0) != 0;
+
 fn run() -> Result<(), Fault> {
-    let ipt = measure::calibrate();
+    let ipt = if PROFILE { 40_000 } else { measure::calibrate() };
     hprintln!(
         "s3f-mcu: nRF52840 budget (1 MiB flash, 256 KiB RAM); {} instructions per 1000 SysTick ticks (meaningful under -icount shift=0)",
         ipt
@@ -525,6 +533,9 @@ fn run() -> Result<(), Fault> {
                 settings(0).r_error
             );
         }
+    }
+    if PROFILE {
+        return Ok(());
     }
     speed::transcendentals(ipt);
     {
@@ -1021,6 +1032,96 @@ fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
         n1,
         bits.bits()
     );
+    // The whole-layer kernel (sums in i32, requantised in registers) on
+    // the first two layers, within each one's limit: every row count up
+    // to 16 (fours, pairs, an odd last row; the first layer's six-input
+    // loop), tanh and linear.
+    if bits == WeightBits::I16 {
+        use s3f_core::mlp_dsp::{layer_i16_i32, layer_i16_i32_model};
+        let tanh_table = s3f_core::mlp::tanh_table();
+        let q = model.header.q_weights;
+        for (at, n_in, n_out) in [(0, n0, n1), (first, n1, n1)] {
+            let bytes = q
+                .get(at..at + DenseQ::byte_len(n_in, n_out, bits))
+                .ok_or(Fault::Kernel)?;
+            let layer = DenseQ::new(n_in, n_out, bits, bytes).map_err(Fault::Policy)?;
+            let limit = layer.x_limit().min(i16::MAX as u32) as i32;
+            let x: [i16; 258] = core::array::from_fn(|i| {
+                ((xs.0[i] as i32 * limit) / 4096).clamp(-limit, limit) as i16
+            });
+            let x = Aligned(x);
+            let (w, rest) = bytes.split_at(2 * n_in * n_out);
+            let (m, b) = rest.split_at(4 * n_out);
+            let (m, _) = m.as_chunks::<4>();
+            let (b, _) = b.as_chunks::<4>();
+            for k in 1..=n_out.min(16) {
+                for tanh in [true, false] {
+                    let (mut got, mut want) = ([0i16; 16], [0i16; 16]);
+                    let x = x.0.get(..n_in).ok_or(Fault::Kernel)?;
+                    layer_i16_i32(w, n_in, x, m, b, &mut got[..k], tanh, tanh_table);
+                    layer_i16_i32_model(w, n_in, x, m, b, &mut want[..k], tanh, tanh_table);
+                    if got != want {
+                        return Err(Fault::Kernel);
+                    }
+                }
+            }
+        }
+        // The six-input layer for any inputs (64-bit sums, checked), on
+        // inputs up to full scale.
+        if n0 == 6 {
+            use s3f_core::mlp_dsp::{layer6_tanh_i64, layer6_tanh_i64_model};
+            let bytes = q.get(..first).ok_or(Fault::Kernel)?;
+            let (w, rest) = bytes.split_at(12 * n1);
+            let (m, b) = rest.split_at(4 * n1);
+            let (m, _) = m.as_chunks::<4>();
+            let (b, _) = b.as_chunks::<4>();
+            for s in 0..8 {
+                let x: [i16; 6] = core::array::from_fn(|i| xs.0[7 * s + i].saturating_mul(8));
+                let k = n1.min(16);
+                let (mut got, mut want) = ([0i16; 16], [0i16; 16]);
+                let a = layer6_tanh_i64(w, &x, m, b, &mut got[..k], tanh_table);
+                let c = layer6_tanh_i64_model(w, &x, m, b, &mut want[..k], tanh_table);
+                if a != c || got != want {
+                    return Err(Fault::Kernel);
+                }
+                // The i32 loop's own check of its limit: it runs exactly
+                // when every input is within it (inputs at an eighth, at a
+                // half and at full scale).
+                let limit = DenseQ::new(n0, n1, bits, bytes)
+                    .map_err(Fault::Policy)?
+                    .x_limit()
+                    .min(i16::MAX as u32);
+                let x: [i16; 6] = core::array::from_fn(|i| x[i] >> (s % 4));
+                let inside = x.iter().all(|v| v.unsigned_abs() as u32 <= limit);
+                let mut fast = [7i16; 16];
+                let ran = s3f_core::mlp_dsp::layer6_tanh_within(
+                    w,
+                    &x,
+                    m,
+                    b,
+                    &mut fast[..k],
+                    tanh_table,
+                    limit,
+                );
+                let mut want = [7i16; 16];
+                if inside {
+                    layer_i16_i32_model(w, 6, &x, m, b, &mut want[..k], true, tanh_table);
+                }
+                if ran != inside || fast != want {
+                    return Err(Fault::Kernel);
+                }
+            }
+        }
+        hprintln!(
+            "boot: DSP whole-layer kernel = its model on the first two layers (limits {} and {})",
+            DenseQ::new(n0, n1, bits, q.get(..first).ok_or(Fault::Kernel)?)
+                .map_err(Fault::Policy)?
+                .x_limit(),
+            DenseQ::new(n1, n1, bits, q.get(first..first + DenseQ::byte_len(n1, n1, bits)).ok_or(Fault::Kernel)?)
+                .map_err(Fault::Policy)?
+                .x_limit()
+        );
+    }
     if let Some((input, want)) = robot::BOOT_CHECK {
         let mut y = [0i16; 8];
         let y = y.get_mut(..want.len()).ok_or(Fault::Kernel)?;
