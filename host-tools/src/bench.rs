@@ -49,7 +49,7 @@ pub struct Outputs {
 /// Columns of the search counts CSV: `problem`, `solved`, then
 /// [`SearchCounts`](s3f_core::planner::SearchCounts)'s fields and the
 /// nodes rewiring moved.
-pub const COUNTS_HEADER: [&str; 18] = [
+pub const COUNTS_HEADER: [&str; 26] = [
     "problem",
     "solved",
     "iterations",
@@ -68,6 +68,14 @@ pub const COUNTS_HEADER: [&str; 18] = [
     "goals_lost",
     "shortcut_steers",
     "shortcuts",
+    "shortcut_idle",
+    "shortcut_empty",
+    "shortcut_dearer",
+    "shortcut_collided",
+    "shortcut_missed",
+    "shortcut_tail",
+    "smooth_steers",
+    "smooths",
 ];
 
 /// What a benchmark found.
@@ -240,6 +248,14 @@ pub fn bench(
                 c.goals_lost,
                 c.shortcut_steers,
                 c.shortcuts,
+                c.shortcut_idle,
+                c.shortcut_empty,
+                c.shortcut_dearer,
+                c.shortcut_collided,
+                c.shortcut_missed,
+                c.shortcut_tail,
+                c.smooth_steers,
+                c.smooths,
             ];
             let mut rec = vec![i.to_string(), r.solved.to_string()];
             rec.extend(row.iter().map(|v| v.to_string()));

@@ -119,6 +119,17 @@ pub struct RrtStarSettings {
     /// node near it, when a steer call arrives there more cheaply and the
     /// rest of the path still re-integrates into the goal (0: never).
     pub shortcut_every: u32,
+    /// A shortcut steers from at most this many candidates (0: `steer_from`).
+    pub shortcut_from: usize,
+    /// Once a solution exists, rewiring steers to at most this many near
+    /// nodes (0: `max_near`).
+    pub rewire_near: usize,
+    /// Once a solution exists, every this many iterations try to move a
+    /// waypoint of the best path ([`SteerRrtStar::smooth`]) (0: never).
+    pub smooth_every: u32,
+    /// How far a moved waypoint is drawn from the one it replaces: a normal
+    /// of this metric distance over the metric's weight in each dimension.
+    pub smooth_sigma: Real,
 }
 
 impl Default for RrtStarSettings {
@@ -145,6 +156,10 @@ impl Default for RrtStarSettings {
             partial_after: Some(0),
             // A robot that tows a trailer shortcuts ([`Self::for_robot`]).
             shortcut_every: 0,
+            shortcut_from: 0,
+            rewire_near: 0,
+            smooth_every: 0,
+            smooth_sigma: 0.5,
         }
     }
 }
@@ -193,6 +208,7 @@ impl RrtStarSettings {
             steer_horizon: Real::INFINITY,
             connect_goal: false,
             shortcut_every: 0,
+            smooth_every: 0,
             ..Self::default()
         }
     }
@@ -217,6 +233,15 @@ impl RrtStarSettings {
         }
         if self.steer_horizon.is_nan() || self.steer_horizon <= 0.0 {
             return Err(Error::InvalidSetting("steer_horizon"));
+        }
+        if self.shortcut_from > MAX_NEAR {
+            return Err(Error::InvalidSetting("shortcut_from"));
+        }
+        if self.rewire_near > MAX_NEAR {
+            return Err(Error::InvalidSetting("rewire_near"));
+        }
+        if !(self.smooth_sigma.is_finite() && self.smooth_sigma > 0.0) {
+            return Err(Error::InvalidSetting("smooth_sigma"));
         }
         Ok(())
     }
@@ -271,6 +296,25 @@ pub struct SearchCounts {
     pub shortcut_steers: u64,
     /// Best-path nodes re-parented by a shortcut.
     pub shortcuts: u64,
+    /// Shortcut calls that steered nothing (no candidate left: every one
+    /// dearer by the bounds or the estimate, beyond the horizon, or steered
+    /// before).
+    pub shortcut_idle: u64,
+    /// Shortcut steers that returned no edge.
+    pub shortcut_empty: u64,
+    /// ...whose edge was not cheaper than the node's cost.
+    pub shortcut_dearer: u64,
+    /// ...whose edge collided when re-integrated.
+    pub shortcut_collided: u64,
+    /// ...that ended beyond `r_error` of the node (or outside the goal region).
+    pub shortcut_missed: u64,
+    /// ...that arrived, but the rest of the path did not re-integrate into
+    /// the goal region collision-free.
+    pub shortcut_tail: u64,
+    /// Waypoint moves tried ([`SteerRrtStar::smooth`]) that steered.
+    pub smooth_steers: u64,
+    /// Waypoint moves kept.
+    pub smooths: u64,
 }
 
 /// Node payload: state, cost from the root, and the incoming edge's
@@ -570,10 +614,20 @@ where
     /// Up to `max_near` nodes within `near_radius` of `x`, closest first;
     /// with `fallback`, the nearest node when none is that close.
     fn near(&self, x: &[Real; NX], fallback: bool) -> heapless::Vec<(Real, NodeId), MAX_NEAR> {
+        self.near_k(x, fallback, self.settings.max_near)
+    }
+
+    /// [`Self::near`] keeping up to `k` nodes (at most [`MAX_NEAR`]).
+    fn near_k(
+        &self,
+        x: &[Real; NX],
+        fallback: bool,
+        k: usize,
+    ) -> heapless::Vec<(Real, NodeId), MAX_NEAR> {
         let r = self.settings.near_radius;
         let w = self.problem.robot.metric_weights();
         let mut out: heapless::Vec<(Real, NodeId), MAX_NEAR> = heapless::Vec::new();
-        let k = self.settings.max_near;
+        let k = k.clamp(1, MAX_NEAR);
         // The index skips the cells beyond what the list still takes: within
         // `r` until it holds `k`, then closer than its worst.
         self.m()
@@ -1045,7 +1099,11 @@ where
             *improved = Some(c);
         }
         // Rewire: try to reach each near node more cheaply through `new`.
-        for &(_, id) in self.near(&end, false).iter() {
+        let k = match self.settings.rewire_near {
+            r if r > 0 && best.is_some() => r,
+            _ => self.settings.max_near,
+        };
+        for &(_, id) in self.near_k(&end, false, k).iter() {
             if id == new || !self.m().tree.contains(id) || self.m().tree.root() == Some(id) {
                 continue;
             }
@@ -1199,7 +1257,12 @@ where
             }
         }
         order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        for &(_, c) in order.iter().take(self.settings.steer_from) {
+        let from_max = match self.settings.shortcut_from {
+            0 => self.settings.steer_from,
+            n => n,
+        };
+        let mut steered = false;
+        for &(_, c) in order.iter().take(from_max) {
             let Some(from) = self.m().tree.get(c).copied() else {
                 continue;
             };
@@ -1212,28 +1275,157 @@ where
             }
             self.mm().tried[slot] = key;
             self.counts.shortcut_steers += 1;
+            steered = true;
             if !self.steer_into_ctl(&from.state, &target) {
+                self.counts.shortcut_empty += 1;
                 continue;
             }
             let cost = from.cost + self.duration(&self.m().ctl);
             if cost >= node.cost {
+                self.counts.shortcut_dearer += 1;
                 continue;
             }
             let Some(x_new) = integrate(&p, &from.state, self.m().ctl.iter().copied()) else {
+                self.counts.shortcut_collided += 1;
                 continue;
             };
             let arrived = if into_goal {
                 p.goal.contains::<D, NU>(&x_new)
             } else {
                 distance(&p.robot, &x_new, &target) < self.settings.r_error
-                    && self.path_holds_from(&chain[..j], x_new)
             };
-            if arrived && self.adopt(id, c, &target, x_new, cost, improved) {
+            if !arrived {
+                self.counts.shortcut_missed += 1;
+                continue;
+            }
+            if !into_goal && !self.path_holds_from(&chain[..j], x_new) {
+                self.counts.shortcut_tail += 1;
+                continue;
+            }
+            if self.adopt(id, c, &target, x_new, cost, improved) {
                 self.counts.shortcuts += 1;
                 return true;
             }
         }
+        if !steered {
+            self.counts.shortcut_idle += 1;
+        }
         false
+    }
+
+    /// Move a waypoint of the best path: for three of its nodes in a row,
+    /// `a`, `b` and `c` (`b` not the root; `c` may be the path's goal node),
+    /// draw a state `w` near `b` ([`RrtStarSettings::smooth_sigma`]) and,
+    /// when the steering's estimates say `a` to `w` to `c` may be cheaper
+    /// than through `b`, steer from `a` toward `w` (a collision-free edge,
+    /// wherever it ends: a new node `w'`) and from `w'` to `c` (an arrival
+    /// within `r_error`, or in the goal region for the goal node). When that
+    /// is cheaper and the rest of the path re-integrates into the goal
+    /// region, `c` is re-parented under `w'` ([`Self::adopt`]); else `w'` is
+    /// removed. `b` stays in the tree. Returns whether `c` moved.
+    pub fn smooth(&mut self, improved: &mut Option<Real>) -> bool {
+        let p = self.problem;
+        if self.best_duration().is_none() {
+            return false;
+        }
+        let best_node = self.m().best_node;
+        if !self.m().tree.contains(best_node) {
+            return false;
+        }
+        let mut chain: heapless::Vec<NodeId, MAX_SHORTCUT_CHAIN> = heapless::Vec::new();
+        let mut at = Some(best_node);
+        while let Some(n) = at {
+            if chain.push(n).is_err() {
+                break;
+            }
+            at = self.m().tree.parent(n);
+        }
+        if chain.len() < 3 {
+            return false;
+        }
+        let j = self.rng.below(chain.len() as u32 - 2) as usize;
+        let tree = &self.m().tree;
+        let (Some(c), Some(b), Some(a)) = (
+            tree.get(chain[j]).copied(),
+            tree.get(chain[j + 1]).copied(),
+            tree.get(chain[j + 2]).copied(),
+        ) else {
+            return false;
+        };
+        let (ida, idc) = (chain[j + 2], chain[j]);
+        // The waypoint: `b` moved by a normal in each dimension.
+        let weights = p.robot.metric_weights();
+        let bounds = p.robot.state_bounds();
+        let mut w = b.state;
+        for i in 0..NX {
+            let v = w[i] + self.settings.smooth_sigma / weights[i] * self.rng.normal();
+            w[i] = match D::KINDS[i] {
+                DimKind::Angle { wrap: true } => crate::space::wrap_angle(v),
+                _ => v.clamp(bounds[i].0, bounds[i].1),
+            };
+        }
+        if !state_valid(&p.robot, &p.map, &w) {
+            return false;
+        }
+        let into_goal = j == 0 && p.goal.contains::<D, NU>(&c.state);
+        let (target, slack) = if into_goal {
+            let g = &p.goal;
+            let slack = Slack {
+                position: g.tol.position,
+                angle: g.tol.angle,
+                free_velocity: true,
+            };
+            (g.state, slack)
+        } else {
+            (c.state, self.arrival_slack())
+        };
+        let via = a.cost
+            + self.estimate(&a.state, &w, Slack::EXACT)
+            + self.estimate(&w, &target, slack);
+        if via.is_nan() || via >= c.cost {
+            return false;
+        }
+        self.counts.smooth_steers += 1;
+        if !self.steer_into_ctl(&a.state, &w) {
+            return false;
+        }
+        let cost_w = a.cost + self.duration(&self.m().ctl);
+        let Some(xw) = integrate(&p, &a.state, self.m().ctl.iter().copied()) else {
+            return false;
+        };
+        if cost_w + p.robot.min_time_bound(&xw, &target, slack) >= c.cost {
+            return false;
+        }
+        let m = self.mm();
+        m.keep.clear();
+        // Cannot fail: both hold SEG.
+        let _ = m.keep.extend_from_slice(&m.ctl);
+        let Some(wid) = self.add_child(ida, &a.state, &w, xw, cost_w) else {
+            self.stats.full_events += 1;
+            return false;
+        };
+        let moved = self.steer_into_ctl(&xw, &target) && {
+            let cost = cost_w + self.duration(&self.m().ctl);
+            cost < c.cost
+                && match integrate(&p, &xw, self.m().ctl.iter().copied()) {
+                    Some(x_new) => {
+                        let arrived = if into_goal {
+                            p.goal.contains::<D, NU>(&x_new)
+                        } else {
+                            distance(&p.robot, &x_new, &target) < self.settings.r_error
+                                && self.path_holds_from(&chain[..j], x_new)
+                        };
+                        arrived && self.adopt(idc, wid, &target, x_new, cost, improved)
+                    }
+                    None => false,
+                }
+        };
+        if moved {
+            self.counts.smooths += 1;
+        } else {
+            self.remove_subtree(wid);
+        }
+        moved
     }
 
     /// Whether the edges of `rest` (the path below a node, its goal end
@@ -1365,6 +1557,10 @@ where
             let every = self.settings.shortcut_every as u64;
             if every > 0 && self.stats.iterations.is_multiple_of(every) && self.m().has_best {
                 self.shortcut(&mut improved);
+            }
+            let every = self.settings.smooth_every as u64;
+            if every > 0 && self.stats.iterations.is_multiple_of(every) && self.m().has_best {
+                self.smooth(&mut improved);
             }
         }
         self.stats.nodes = self.m().tree.len();
@@ -1817,6 +2013,8 @@ mod tests {
         Rewire(u16, u16, i8, i8, u8),
         /// Best-path shortcut attempts (none without a solution).
         Shortcut(u8),
+        /// Best-path waypoint moves (none without a solution).
+        Smooth(u8),
     }
 
     fn op() -> impl Strategy<Value = Op> {
@@ -1834,6 +2032,7 @@ mod tests {
             )
                 .prop_map(|(a, b, c, d, e)| Op::Rewire(a, b, c, d, e)),
             (1u8..10).prop_map(Op::Shortcut),
+            (1u8..10).prop_map(Op::Smooth),
         ]
     }
 
@@ -1887,6 +2086,11 @@ mod tests {
                     Op::Shortcut(n) => {
                         for _ in 0..n {
                             p.shortcut(&mut None);
+                        }
+                    }
+                    Op::Smooth(n) => {
+                        for _ in 0..n {
+                            p.smooth(&mut None);
                         }
                     }
                 }
