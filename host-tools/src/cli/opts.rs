@@ -160,20 +160,15 @@ pub struct PlannerOpts {
     /// for the quadrotor.
     #[arg(long)]
     shortcut_every: Option<u32>,
-    /// A best-path shortcut steers from at most this many candidates
-    /// (default: `--steer-from`'s).
-    #[arg(long, value_parser = in_range(1usize, MAX_NEAR))]
-    shortcut_from: Option<usize>,
-    /// Once a solution exists, RRT*s' rewiring steers to at most this many
-    /// near nodes (default: as before one, `max_near`).
-    #[arg(long, value_parser = in_range(1usize, MAX_NEAR))]
-    rewire_near: Option<usize>,
     /// RRT*s' best-path waypoint moves once a solution exists: every this
     /// many iterations a node of the best path is replaced by a state drawn
-    /// near it when the two steers through it are cheaper (0: never).
+    /// near it when the two steers through it are cheaper and the rest of
+    /// the path still reaches the goal (0: never). Default: 1 for the
+    /// trailer, 0 for the car and the quadrotor.
     #[arg(long)]
     smooth_every: Option<u32>,
-    /// How far a moved waypoint is drawn (a metric distance).
+    /// How far a moved waypoint is drawn from the node it replaces (a
+    /// metric distance, the standard deviation of a normal).
     #[arg(long, value_parser = above(0.0f32))]
     smooth_sigma: Option<Real>,
     /// S3F-RRT* plans without the model's learned cost-to-go T̂: NearTo in
@@ -187,7 +182,7 @@ pub struct PlannerOpts {
     /// default's partial extension every iteration, for every robot); for
     /// the ablation beside the default search. The flags it sets do not
     /// combine with it.
-    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal", "shortcut_every"])]
+    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal", "shortcut_every", "smooth_every", "smooth_sigma"])]
     paper_search: bool,
     #[command(flatten)]
     rollout: RolloutArgs,
@@ -262,8 +257,6 @@ impl PlannerOpts {
             s.rrt_star.partial_after = base.partial_after;
             s.rrt_star.steer_from = self.steer_from.unwrap_or(base.steer_from);
             s.rrt_star.shortcut_every = self.shortcut_every.unwrap_or(base.shortcut_every);
-            s.rrt_star.shortcut_from = self.shortcut_from.unwrap_or(base.shortcut_from);
-            s.rrt_star.rewire_near = self.rewire_near.unwrap_or(base.rewire_near);
             s.rrt_star.smooth_every = self.smooth_every.unwrap_or(base.smooth_every);
             s.rrt_star.smooth_sigma = self.smooth_sigma.unwrap_or(base.smooth_sigma);
         }

@@ -166,7 +166,7 @@ fn print_report(r: &Report) {
     }
     if let Some((c, rewired)) = r.search {
         println!(
-            "search: {} samples pruned, {} out of reach; {} steers toward samples ({} empty, {} collided, {} arrived); nodes: {} arrivals, {} partial; {} rewiring steers ({rewired} rewired); {} goal steers ({} in the goal); {} shortcut steers ({} shortcuts)",
+            "search: {} samples pruned, {} out of reach; {} steers toward samples ({} empty, {} collided, {} arrived); nodes: {} arrivals, {} partial; {} rewiring steers ({rewired} rewired); {} goal steers ({} in the goal); {} shortcut steers ({} shortcuts; of the calls {} steered nothing; of the steers {} empty, {} dearer, {} collided, {} missed, {} with a tail that failed); {} waypoint moves steered ({} kept)",
             c.samples_pruned,
             c.unreachable_samples,
             c.steers_to,
@@ -179,7 +179,15 @@ fn print_report(r: &Report) {
             c.goal_steers,
             c.goal_arrivals,
             c.shortcut_steers,
-            c.shortcuts
+            c.shortcuts,
+            c.shortcut_idle,
+            c.shortcut_empty,
+            c.shortcut_dearer,
+            c.shortcut_collided,
+            c.shortcut_missed,
+            c.shortcut_tail,
+            c.smooth_steers,
+            c.smooths
         );
     }
 }

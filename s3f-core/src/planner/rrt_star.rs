@@ -119,13 +119,11 @@ pub struct RrtStarSettings {
     /// node near it, when a steer call arrives there more cheaply and the
     /// rest of the path still re-integrates into the goal (0: never).
     pub shortcut_every: u32,
-    /// A shortcut steers from at most this many candidates (0: `steer_from`).
-    pub shortcut_from: usize,
-    /// Once a solution exists, rewiring steers to at most this many near
-    /// nodes (0: `max_near`).
-    pub rewire_near: usize,
     /// Once a solution exists, every this many iterations try to move a
-    /// waypoint of the best path ([`SteerRrtStar::smooth`]) (0: never).
+    /// waypoint of the best path ([`SteerRrtStar::smooth`]): replace one
+    /// of its nodes by a state drawn near it when the two steers through
+    /// that state are cheaper and the rest of the path still re-integrates
+    /// into the goal (0: never).
     pub smooth_every: u32,
     /// How far a moved waypoint is drawn from the one it replaces: a normal
     /// of this metric distance over the metric's weight in each dimension.
@@ -154,10 +152,9 @@ impl Default for RrtStarSettings {
             goal_bias: 0.05,
             seed: 0,
             partial_after: Some(0),
-            // A robot that tows a trailer shortcuts ([`Self::for_robot`]).
+            // A robot that tows a trailer shortcuts and moves waypoints
+            // ([`Self::for_robot`]).
             shortcut_every: 0,
-            shortcut_from: 0,
-            rewire_near: 0,
             smooth_every: 0,
             smooth_sigma: 0.5,
         }
@@ -178,7 +175,11 @@ impl RrtStarSettings {
     /// evaluation's 25 (seed 2112) 0.89 -> 0.87; the car's paths came out
     /// no cheaper (0.993 and 1.010 of before's on its two evaluation sets)
     /// for a fifth fewer iterations, so it does not (docs/planning.md,
-    /// 2026-12-22).
+    /// 2026-12-22). The trailer also moves a best-path waypoint every
+    /// iteration ([`RrtStarSettings::smooth_every`]): on the same 20 BARN
+    /// problems best cost over SST's 0.806 -> SMOOTH_DEV (docs/planning.md,
+    /// 2026-12-22, the trailer's best cost); the car does not (its
+    /// firmware mission was measured without it).
     pub fn for_robot<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> Self {
         match D::FRAME {
             Some(f) if f.height().is_some() => Self {
@@ -190,6 +191,7 @@ impl RrtStarSettings {
                 trailer: Some(_), ..
             }) => Self {
                 shortcut_every: 1,
+                smooth_every: 1,
                 ..Self::default()
             },
             _ => Self::default(),
@@ -233,12 +235,6 @@ impl RrtStarSettings {
         }
         if self.steer_horizon.is_nan() || self.steer_horizon <= 0.0 {
             return Err(Error::InvalidSetting("steer_horizon"));
-        }
-        if self.shortcut_from > MAX_NEAR {
-            return Err(Error::InvalidSetting("shortcut_from"));
-        }
-        if self.rewire_near > MAX_NEAR {
-            return Err(Error::InvalidSetting("rewire_near"));
         }
         if !(self.smooth_sigma.is_finite() && self.smooth_sigma > 0.0) {
             return Err(Error::InvalidSetting("smooth_sigma"));
@@ -614,20 +610,10 @@ where
     /// Up to `max_near` nodes within `near_radius` of `x`, closest first;
     /// with `fallback`, the nearest node when none is that close.
     fn near(&self, x: &[Real; NX], fallback: bool) -> heapless::Vec<(Real, NodeId), MAX_NEAR> {
-        self.near_k(x, fallback, self.settings.max_near)
-    }
-
-    /// [`Self::near`] keeping up to `k` nodes (at most [`MAX_NEAR`]).
-    fn near_k(
-        &self,
-        x: &[Real; NX],
-        fallback: bool,
-        k: usize,
-    ) -> heapless::Vec<(Real, NodeId), MAX_NEAR> {
         let r = self.settings.near_radius;
         let w = self.problem.robot.metric_weights();
         let mut out: heapless::Vec<(Real, NodeId), MAX_NEAR> = heapless::Vec::new();
-        let k = k.clamp(1, MAX_NEAR);
+        let k = self.settings.max_near;
         // The index skips the cells beyond what the list still takes: within
         // `r` until it holds `k`, then closer than its worst.
         self.m()
@@ -1099,11 +1085,7 @@ where
             *improved = Some(c);
         }
         // Rewire: try to reach each near node more cheaply through `new`.
-        let k = match self.settings.rewire_near {
-            r if r > 0 && best.is_some() => r,
-            _ => self.settings.max_near,
-        };
-        for &(_, id) in self.near_k(&end, false, k).iter() {
+        for &(_, id) in self.near(&end, false).iter() {
             if id == new || !self.m().tree.contains(id) || self.m().tree.root() == Some(id) {
                 continue;
             }
@@ -1257,12 +1239,8 @@ where
             }
         }
         order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let from_max = match self.settings.shortcut_from {
-            0 => self.settings.steer_from,
-            n => n,
-        };
         let mut steered = false;
-        for &(_, c) in order.iter().take(from_max) {
+        for &(_, c) in order.iter().take(self.settings.steer_from) {
             let Some(from) = self.m().tree.get(c).copied() else {
                 continue;
             };
@@ -1379,9 +1357,8 @@ where
         } else {
             (c.state, self.arrival_slack())
         };
-        let via = a.cost
-            + self.estimate(&a.state, &w, Slack::EXACT)
-            + self.estimate(&w, &target, slack);
+        let via =
+            a.cost + self.estimate(&a.state, &w, Slack::EXACT) + self.estimate(&w, &target, slack);
         if via.is_nan() || via >= c.cost {
             return false;
         }
@@ -1695,13 +1672,19 @@ mod tests {
             RrtStarSettings::for_robot::<Trailer, 5, 2>(),
             RrtStarSettings {
                 shortcut_every: 1,
+                smooth_every: 1,
                 ..RrtStarSettings::default()
             }
         );
         let q = RrtStarSettings::for_robot::<Quadrotor, 12, 4>();
         assert_eq!(
-            (q.partial_after, q.steer_from, q.shortcut_every),
-            (Some(20), 3, 0)
+            (
+                q.partial_after,
+                q.steer_from,
+                q.shortcut_every,
+                q.smooth_every
+            ),
+            (Some(20), 3, 0, 0)
         );
         q.validate().unwrap();
     }
@@ -1999,6 +1982,63 @@ mod tests {
             SteerRrtStar::<_, _, 4, 2, 512, 16384>::new(pr, Greedy, settings).unwrap(),
         );
         assert!(!q.shortcut(&mut None));
+    }
+
+    /// Waypoint moves on a solved tree: every kept move lowers the best
+    /// cost, which verifies, a move that is not kept leaves no node behind,
+    /// and the tree stays whole; without a solution nothing moves.
+    #[test]
+    fn waypoint_moves_lower_the_best_cost_and_keep_the_tree() {
+        let g = obstacle_map(&[]);
+        // A wide goal region, so that the crude steering gets there.
+        let mut pr = problem(&g);
+        pr.goal.tol.position = 1.5;
+        pr.goal.tol.velocity = 2.0;
+        pr.goal.tol.angle = core::f32::consts::PI;
+        let settings = RrtStarSettings {
+            smooth_sigma: 1.0,
+            ..accept_all(7, true)
+        };
+        let mut p = std::boxed::Box::new(Star::new(pr, Drift, settings).unwrap());
+        assert!(!p.smooth(&mut None), "no solution yet");
+        // A zigzag best path: Drift's edges get dearer with the distance.
+        let mut at = p.m().tree.root().unwrap();
+        let zigzag = [[-2.0, 2.0], [-1.0, -2.0], [0.0, 2.0], [1.0, -2.0]];
+        for to in zigzag.into_iter().chain([[3.0, 0.0]; 6]) {
+            let n = *p.m().tree.get(at).unwrap();
+            if pr.goal.contains::<Dubins, 2>(&n.state) {
+                break;
+            }
+            let to = [to[0], to[1], 0.0, 0.0];
+            assert!(p.steer_into_ctl(&n.state, &to));
+            let m = p.mm();
+            m.keep.clear();
+            let _ = m.keep.extend_from_slice(&m.ctl);
+            let end = integrate(&pr, &n.state, p.m().keep.iter().copied()).unwrap();
+            let cost = n.cost + p.duration(&p.m().keep);
+            at = p.add_child(at, &n.state, &to, end, cost).unwrap();
+        }
+        assert!(p.consider_goal(at).is_some());
+        check_tree(&p).unwrap();
+        let mut cost = p.best().unwrap().duration();
+        let before = cost;
+        let (mut moved, mut improved) = (0, None);
+        for _ in 0..400 {
+            let nodes = p.m().tree.len();
+            if p.smooth(&mut improved) {
+                moved += 1;
+                let now = p.best().unwrap().duration();
+                assert!(now < cost, "{cost} -> {now}");
+                cost = now;
+            } else {
+                assert_eq!(p.m().tree.len(), nodes, "a move not kept adds no node");
+            }
+            check_tree(&p).unwrap();
+        }
+        assert!(moved > 0, "{:?}", p.counts());
+        assert_eq!(p.counts().smooths, moved);
+        assert!(cost < before);
+        assert!((pr.verify(p.best().unwrap()).unwrap() - cost).abs() < 1e-3);
     }
 
     #[derive(Clone, Debug)]
