@@ -171,10 +171,6 @@ pub struct PlannerOpts {
     /// metric distance, the standard deviation of a normal).
     #[arg(long, value_parser = above(0.0f32))]
     smooth_sigma: Option<Real>,
-    /// A waypoint move draws up to this many states until the estimate
-    /// through one is cheaper.
-    #[arg(long, value_parser = in_range(1u32, 64))]
-    smooth_tries: Option<u32>,
     /// S3F-RRT* plans without the model's learned cost-to-go T̂: NearTo in
     /// the metric's order, NearFrom and goal connections by the admissible
     /// time bound (as with a model that has none); for the ablation.
@@ -186,7 +182,7 @@ pub struct PlannerOpts {
     /// default's partial extension every iteration, for every robot); for
     /// the ablation beside the default search. The flags it sets do not
     /// combine with it.
-    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal", "shortcut_every", "smooth_every", "smooth_sigma", "smooth_tries"])]
+    #[arg(long, conflicts_with_all = ["near", "steer_from", "near_from", "no_prune", "no_connect_goal", "shortcut_every", "smooth_every", "smooth_sigma"])]
     paper_search: bool,
     #[command(flatten)]
     rollout: RolloutArgs,
@@ -263,7 +259,6 @@ impl PlannerOpts {
             s.rrt_star.shortcut_every = self.shortcut_every.unwrap_or(base.shortcut_every);
             s.rrt_star.smooth_every = self.smooth_every.unwrap_or(base.smooth_every);
             s.rrt_star.smooth_sigma = self.smooth_sigma.unwrap_or(base.smooth_sigma);
-            s.rrt_star.smooth_tries = self.smooth_tries.unwrap_or(base.smooth_tries);
         }
         if planner == PlannerKind::S3fRrtStar {
             let path = self

@@ -128,9 +128,6 @@ pub struct RrtStarSettings {
     /// How far a moved waypoint is drawn from the one it replaces: a normal
     /// of this metric distance over the metric's weight in each dimension.
     pub smooth_sigma: Real,
-    /// A waypoint move draws up to this many states until the steering's
-    /// estimate through one is cheaper (0 counts as 1).
-    pub smooth_tries: u32,
 }
 
 impl Default for RrtStarSettings {
@@ -160,7 +157,6 @@ impl Default for RrtStarSettings {
             shortcut_every: 0,
             smooth_every: 0,
             smooth_sigma: 0.5,
-            smooth_tries: 1,
         }
     }
 }
@@ -181,8 +177,8 @@ impl RrtStarSettings {
     /// for a fifth fewer iterations, so it does not (docs/planning.md,
     /// 2026-12-22). The trailer also moves a best-path waypoint every
     /// iteration ([`RrtStarSettings::smooth_every`]): on the same 20 BARN
-    /// problems best cost over SST's 0.806 -> SMOOTH_DEV (docs/planning.md,
-    /// 2026-12-22, the trailer's best cost); the car does not (its
+    /// problems best cost over SST's 0.806 -> 0.708 (docs/planning.md,
+    /// 2026-12-22, waypoint moves); the car does not (its
     /// firmware mission was measured without it).
     pub fn for_robot<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> Self {
         match D::FRAME {
@@ -1335,7 +1331,6 @@ where
             return false;
         };
         let (ida, idc) = (chain[j + 2], chain[j]);
-        // The waypoint: `b` moved by a normal in each dimension.
         let into_goal = j == 0 && p.goal.contains::<D, NU>(&c.state);
         let (target, slack) = if into_goal {
             let g = &p.goal;
@@ -1348,34 +1343,25 @@ where
         } else {
             (c.state, self.arrival_slack())
         };
-        // The waypoint: `b` moved by a normal in each dimension, drawn up to
-        // `smooth_tries` times until the estimate through it is cheaper.
+        // The waypoint: `b` moved by a normal in each dimension.
         let weights = p.robot.metric_weights();
         let bounds = p.robot.state_bounds();
-        let mut found = None;
-        for _ in 0..self.settings.smooth_tries.max(1) {
-            let mut w = b.state;
-            for i in 0..NX {
-                let v = w[i] + self.settings.smooth_sigma / weights[i] * self.rng.normal();
-                w[i] = match D::KINDS[i] {
-                    DimKind::Angle { wrap: true } => crate::space::wrap_angle(v),
-                    _ => v.clamp(bounds[i].0, bounds[i].1),
-                };
-            }
-            if !state_valid(&p.robot, &p.map, &w) {
-                continue;
-            }
-            let via = a.cost
-                + self.estimate(&a.state, &w, Slack::EXACT)
-                + self.estimate(&w, &target, slack);
-            if via < c.cost {
-                found = Some(w);
-                break;
-            }
+        let mut w = b.state;
+        for i in 0..NX {
+            let v = w[i] + self.settings.smooth_sigma / weights[i] * self.rng.normal();
+            w[i] = match D::KINDS[i] {
+                DimKind::Angle { wrap: true } => crate::space::wrap_angle(v),
+                _ => v.clamp(bounds[i].0, bounds[i].1),
+            };
         }
-        let Some(w) = found else {
+        if !state_valid(&p.robot, &p.map, &w) {
             return false;
-        };
+        }
+        let via =
+            a.cost + self.estimate(&a.state, &w, Slack::EXACT) + self.estimate(&w, &target, slack);
+        if via.is_nan() || via >= c.cost {
+            return false;
+        }
         self.counts.smooth_steers += 1;
         if !self.steer_into_ctl(&a.state, &w) {
             return false;
