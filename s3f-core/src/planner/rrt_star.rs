@@ -119,6 +119,15 @@ pub struct RrtStarSettings {
     /// node near it, when a steer call arrives there more cheaply and the
     /// rest of the path still re-integrates into the goal (0: never).
     pub shortcut_every: u32,
+    /// Once a solution exists, every this many iterations try to move a
+    /// waypoint of the best path ([`SteerRrtStar::smooth`]): replace one
+    /// of its nodes by a state drawn near it when the two steers through
+    /// that state are cheaper and the rest of the path still re-integrates
+    /// into the goal (0: never).
+    pub smooth_every: u32,
+    /// How far a moved waypoint is drawn from the one it replaces: a normal
+    /// of this metric distance over the metric's weight in each dimension.
+    pub smooth_sigma: Real,
 }
 
 impl Default for RrtStarSettings {
@@ -143,8 +152,11 @@ impl Default for RrtStarSettings {
             goal_bias: 0.05,
             seed: 0,
             partial_after: Some(0),
-            // A robot that tows a trailer shortcuts ([`Self::for_robot`]).
+            // A robot that tows a trailer shortcuts and moves waypoints
+            // ([`Self::for_robot`]).
             shortcut_every: 0,
+            smooth_every: 0,
+            smooth_sigma: 0.5,
         }
     }
 }
@@ -163,7 +175,11 @@ impl RrtStarSettings {
     /// evaluation's 25 (seed 2112) 0.89 -> 0.87; the car's paths came out
     /// no cheaper (0.993 and 1.010 of before's on its two evaluation sets)
     /// for a fifth fewer iterations, so it does not (docs/planning.md,
-    /// 2026-12-22).
+    /// 2026-12-22). The trailer also moves a best-path waypoint every
+    /// iteration ([`RrtStarSettings::smooth_every`]): on the same 20 BARN
+    /// problems best cost over SST's 0.806 -> 0.708 (docs/planning.md,
+    /// 2026-12-22, waypoint moves); the car does not (its
+    /// firmware mission was measured without it).
     pub fn for_robot<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>() -> Self {
         match D::FRAME {
             Some(f) if f.height().is_some() => Self {
@@ -175,6 +191,7 @@ impl RrtStarSettings {
                 trailer: Some(_), ..
             }) => Self {
                 shortcut_every: 1,
+                smooth_every: 1,
                 ..Self::default()
             },
             _ => Self::default(),
@@ -193,6 +210,7 @@ impl RrtStarSettings {
             steer_horizon: Real::INFINITY,
             connect_goal: false,
             shortcut_every: 0,
+            smooth_every: 0,
             ..Self::default()
         }
     }
@@ -217,6 +235,9 @@ impl RrtStarSettings {
         }
         if self.steer_horizon.is_nan() || self.steer_horizon <= 0.0 {
             return Err(Error::InvalidSetting("steer_horizon"));
+        }
+        if !(self.smooth_sigma.is_finite() && self.smooth_sigma > 0.0) {
+            return Err(Error::InvalidSetting("smooth_sigma"));
         }
         Ok(())
     }
@@ -271,6 +292,25 @@ pub struct SearchCounts {
     pub shortcut_steers: u64,
     /// Best-path nodes re-parented by a shortcut.
     pub shortcuts: u64,
+    /// Shortcut calls that steered nothing (no candidate left: every one
+    /// dearer by the bounds or the estimate, beyond the horizon, or steered
+    /// before).
+    pub shortcut_idle: u64,
+    /// Shortcut steers that returned no edge.
+    pub shortcut_empty: u64,
+    /// ...whose edge was not cheaper than the node's cost.
+    pub shortcut_dearer: u64,
+    /// ...whose edge collided when re-integrated.
+    pub shortcut_collided: u64,
+    /// ...that ended beyond `r_error` of the node (or outside the goal region).
+    pub shortcut_missed: u64,
+    /// ...that arrived, but the rest of the path did not re-integrate into
+    /// the goal region collision-free.
+    pub shortcut_tail: u64,
+    /// Waypoint moves tried ([`SteerRrtStar::smooth`]) that steered.
+    pub smooth_steers: u64,
+    /// Waypoint moves kept.
+    pub smooths: u64,
 }
 
 /// Node payload: state, cost from the root, and the incoming edge's
@@ -1199,6 +1239,7 @@ where
             }
         }
         order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut steered = false;
         for &(_, c) in order.iter().take(self.settings.steer_from) {
             let Some(from) = self.m().tree.get(c).copied() else {
                 continue;
@@ -1212,28 +1253,156 @@ where
             }
             self.mm().tried[slot] = key;
             self.counts.shortcut_steers += 1;
+            steered = true;
             if !self.steer_into_ctl(&from.state, &target) {
+                self.counts.shortcut_empty += 1;
                 continue;
             }
             let cost = from.cost + self.duration(&self.m().ctl);
             if cost >= node.cost {
+                self.counts.shortcut_dearer += 1;
                 continue;
             }
             let Some(x_new) = integrate(&p, &from.state, self.m().ctl.iter().copied()) else {
+                self.counts.shortcut_collided += 1;
                 continue;
             };
             let arrived = if into_goal {
                 p.goal.contains::<D, NU>(&x_new)
             } else {
                 distance(&p.robot, &x_new, &target) < self.settings.r_error
-                    && self.path_holds_from(&chain[..j], x_new)
             };
-            if arrived && self.adopt(id, c, &target, x_new, cost, improved) {
+            if !arrived {
+                self.counts.shortcut_missed += 1;
+                continue;
+            }
+            if !into_goal && !self.path_holds_from(&chain[..j], x_new) {
+                self.counts.shortcut_tail += 1;
+                continue;
+            }
+            if self.adopt(id, c, &target, x_new, cost, improved) {
                 self.counts.shortcuts += 1;
                 return true;
             }
         }
+        if !steered {
+            self.counts.shortcut_idle += 1;
+        }
         false
+    }
+
+    /// Move a waypoint of the best path: for three of its nodes in a row,
+    /// `a`, `b` and `c` (`b` not the root; `c` may be the path's goal node),
+    /// draw a state `w` near `b` ([`RrtStarSettings::smooth_sigma`]) and,
+    /// when the steering's estimates say `a` to `w` to `c` may be cheaper
+    /// than through `b`, steer from `a` toward `w` (a collision-free edge,
+    /// wherever it ends: a new node `w'`) and from `w'` to `c` (an arrival
+    /// within `r_error`, or in the goal region for the goal node). When that
+    /// is cheaper and the rest of the path re-integrates into the goal
+    /// region, `c` is re-parented under `w'` ([`Self::adopt`]); else `w'` is
+    /// removed. `b` stays in the tree. Returns whether `c` moved.
+    pub fn smooth(&mut self, improved: &mut Option<Real>) -> bool {
+        let p = self.problem;
+        if self.best_duration().is_none() {
+            return false;
+        }
+        let best_node = self.m().best_node;
+        if !self.m().tree.contains(best_node) {
+            return false;
+        }
+        let mut chain: heapless::Vec<NodeId, MAX_SHORTCUT_CHAIN> = heapless::Vec::new();
+        let mut at = Some(best_node);
+        while let Some(n) = at {
+            if chain.push(n).is_err() {
+                break;
+            }
+            at = self.m().tree.parent(n);
+        }
+        if chain.len() < 3 {
+            return false;
+        }
+        let j = self.rng.below(chain.len() as u32 - 2) as usize;
+        let tree = &self.m().tree;
+        let (Some(c), Some(b), Some(a)) = (
+            tree.get(chain[j]).copied(),
+            tree.get(chain[j + 1]).copied(),
+            tree.get(chain[j + 2]).copied(),
+        ) else {
+            return false;
+        };
+        let (ida, idc) = (chain[j + 2], chain[j]);
+        let into_goal = j == 0 && p.goal.contains::<D, NU>(&c.state);
+        let (target, slack) = if into_goal {
+            let g = &p.goal;
+            let slack = Slack {
+                position: g.tol.position,
+                angle: g.tol.angle,
+                free_velocity: true,
+            };
+            (g.state, slack)
+        } else {
+            (c.state, self.arrival_slack())
+        };
+        // The waypoint: `b` moved by a normal in each dimension.
+        let weights = p.robot.metric_weights();
+        let bounds = p.robot.state_bounds();
+        let mut w = b.state;
+        for i in 0..NX {
+            let v = w[i] + self.settings.smooth_sigma / weights[i] * self.rng.normal();
+            w[i] = match D::KINDS[i] {
+                DimKind::Angle { wrap: true } => crate::space::wrap_angle(v),
+                _ => v.clamp(bounds[i].0, bounds[i].1),
+            };
+        }
+        if !state_valid(&p.robot, &p.map, &w) {
+            return false;
+        }
+        let via =
+            a.cost + self.estimate(&a.state, &w, Slack::EXACT) + self.estimate(&w, &target, slack);
+        if via.is_nan() || via >= c.cost {
+            return false;
+        }
+        self.counts.smooth_steers += 1;
+        if !self.steer_into_ctl(&a.state, &w) {
+            return false;
+        }
+        let cost_w = a.cost + self.duration(&self.m().ctl);
+        let Some(xw) = integrate(&p, &a.state, self.m().ctl.iter().copied()) else {
+            return false;
+        };
+        if cost_w + p.robot.min_time_bound(&xw, &target, slack) >= c.cost {
+            return false;
+        }
+        let m = self.mm();
+        m.keep.clear();
+        // Cannot fail: both hold SEG.
+        let _ = m.keep.extend_from_slice(&m.ctl);
+        let Some(wid) = self.add_child(ida, &a.state, &w, xw, cost_w) else {
+            self.stats.full_events += 1;
+            return false;
+        };
+        let moved = self.steer_into_ctl(&xw, &target) && {
+            let cost = cost_w + self.duration(&self.m().ctl);
+            cost < c.cost
+                && match integrate(&p, &xw, self.m().ctl.iter().copied()) {
+                    Some(x_new) => {
+                        let arrived = if into_goal {
+                            p.goal.contains::<D, NU>(&x_new)
+                        } else {
+                            distance(&p.robot, &x_new, &target) < self.settings.r_error
+                                && self.path_holds_from(&chain[..j], x_new)
+                        };
+                        arrived && self.adopt(idc, wid, &target, x_new, cost, improved)
+                    }
+                    None => false,
+                }
+        };
+        if moved {
+            self.counts.smooths += 1;
+        } else {
+            self.remove_subtree(wid);
+        }
+        moved
     }
 
     /// Whether the edges of `rest` (the path below a node, its goal end
@@ -1365,6 +1534,10 @@ where
             let every = self.settings.shortcut_every as u64;
             if every > 0 && self.stats.iterations.is_multiple_of(every) && self.m().has_best {
                 self.shortcut(&mut improved);
+            }
+            let every = self.settings.smooth_every as u64;
+            if every > 0 && self.stats.iterations.is_multiple_of(every) && self.m().has_best {
+                self.smooth(&mut improved);
             }
         }
         self.stats.nodes = self.m().tree.len();
@@ -1499,13 +1672,19 @@ mod tests {
             RrtStarSettings::for_robot::<Trailer, 5, 2>(),
             RrtStarSettings {
                 shortcut_every: 1,
+                smooth_every: 1,
                 ..RrtStarSettings::default()
             }
         );
         let q = RrtStarSettings::for_robot::<Quadrotor, 12, 4>();
         assert_eq!(
-            (q.partial_after, q.steer_from, q.shortcut_every),
-            (Some(20), 3, 0)
+            (
+                q.partial_after,
+                q.steer_from,
+                q.shortcut_every,
+                q.smooth_every
+            ),
+            (Some(20), 3, 0, 0)
         );
         q.validate().unwrap();
     }
@@ -1805,6 +1984,63 @@ mod tests {
         assert!(!q.shortcut(&mut None));
     }
 
+    /// Waypoint moves on a solved tree: every kept move lowers the best
+    /// cost, which verifies, a move that is not kept leaves no node behind,
+    /// and the tree stays whole; without a solution nothing moves.
+    #[test]
+    fn waypoint_moves_lower_the_best_cost_and_keep_the_tree() {
+        let g = obstacle_map(&[]);
+        // A wide goal region, so that the crude steering gets there.
+        let mut pr = problem(&g);
+        pr.goal.tol.position = 1.5;
+        pr.goal.tol.velocity = 2.0;
+        pr.goal.tol.angle = core::f32::consts::PI;
+        let settings = RrtStarSettings {
+            smooth_sigma: 1.0,
+            ..accept_all(7, true)
+        };
+        let mut p = std::boxed::Box::new(Star::new(pr, Drift, settings).unwrap());
+        assert!(!p.smooth(&mut None), "no solution yet");
+        // A zigzag best path: Drift's edges get dearer with the distance.
+        let mut at = p.m().tree.root().unwrap();
+        let zigzag = [[-2.0, 2.0], [-1.0, -2.0], [0.0, 2.0], [1.0, -2.0]];
+        for to in zigzag.into_iter().chain([[3.0, 0.0]; 6]) {
+            let n = *p.m().tree.get(at).unwrap();
+            if pr.goal.contains::<Dubins, 2>(&n.state) {
+                break;
+            }
+            let to = [to[0], to[1], 0.0, 0.0];
+            assert!(p.steer_into_ctl(&n.state, &to));
+            let m = p.mm();
+            m.keep.clear();
+            let _ = m.keep.extend_from_slice(&m.ctl);
+            let end = integrate(&pr, &n.state, p.m().keep.iter().copied()).unwrap();
+            let cost = n.cost + p.duration(&p.m().keep);
+            at = p.add_child(at, &n.state, &to, end, cost).unwrap();
+        }
+        assert!(p.consider_goal(at).is_some());
+        check_tree(&p).unwrap();
+        let mut cost = p.best().unwrap().duration();
+        let before = cost;
+        let (mut moved, mut improved) = (0, None);
+        for _ in 0..400 {
+            let nodes = p.m().tree.len();
+            if p.smooth(&mut improved) {
+                moved += 1;
+                let now = p.best().unwrap().duration();
+                assert!(now < cost, "{cost} -> {now}");
+                cost = now;
+            } else {
+                assert_eq!(p.m().tree.len(), nodes, "a move not kept adds no node");
+            }
+            check_tree(&p).unwrap();
+        }
+        assert!(moved > 0, "{:?}", p.counts());
+        assert_eq!(p.counts().smooths, moved);
+        assert!(cost < before);
+        assert!((pr.verify(p.best().unwrap()).unwrap() - cost).abs() < 1e-3);
+    }
+
     #[derive(Clone, Debug)]
     enum Op {
         /// Planner iterations (its own inserts and rewires).
@@ -1817,6 +2053,8 @@ mod tests {
         Rewire(u16, u16, i8, i8, u8),
         /// Best-path shortcut attempts (none without a solution).
         Shortcut(u8),
+        /// Best-path waypoint moves (none without a solution).
+        Smooth(u8),
     }
 
     fn op() -> impl Strategy<Value = Op> {
@@ -1834,6 +2072,7 @@ mod tests {
             )
                 .prop_map(|(a, b, c, d, e)| Op::Rewire(a, b, c, d, e)),
             (1u8..10).prop_map(Op::Shortcut),
+            (1u8..10).prop_map(Op::Smooth),
         ]
     }
 
@@ -1887,6 +2126,11 @@ mod tests {
                     Op::Shortcut(n) => {
                         for _ in 0..n {
                             p.shortcut(&mut None);
+                        }
+                    }
+                    Op::Smooth(n) => {
+                        for _ in 0..n {
+                            p.smooth(&mut None);
                         }
                     }
                 }
