@@ -110,6 +110,10 @@ pub struct Options {
     pub refine: RefineSettings,
     /// In a planner, refine only the steer calls toward the goal.
     pub refine_goal_only: bool,
+    /// The largest heading error the policy is shown ([`SteerSettings::carrot`]).
+    pub carrot: f32,
+    /// Steps rolled out in place of the model's `n` (`None`: the model's).
+    pub steps: Option<u16>,
 }
 
 impl Default for Options {
@@ -124,6 +128,8 @@ impl Default for Options {
             reversed: SteerSettings::default().reversed,
             refine: RefineSettings::default(),
             refine_goal_only: false,
+            carrot: SteerSettings::default().carrot,
+            steps: None,
         }
     }
 }
@@ -138,6 +144,8 @@ impl Options {
             retarget: self.retarget,
             symmetric: self.symmetric,
             reversed: self.reversed,
+            carrot: self.carrot,
+            steps: self.steps.unwrap_or(model.steps),
             ..model
         }
     }

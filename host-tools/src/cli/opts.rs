@@ -385,6 +385,21 @@ pub struct RolloutArgs {
     /// start (s3f-core's `SteerSettings::reversed`).
     #[arg(long)]
     reversed: bool,
+    /// The largest heading error, in radians, the policy is shown (the
+    /// carrot, s3f-core's `SteerSettings::carrot`): the quadrotor's policy
+    /// aims at the goal with its yaw error clamped to this, the reward
+    /// and the arrival measured against the goal itself; the other robots
+    /// ignore it.
+    #[arg(long, default_value_t = s3f_core::steer::SteerSettings::default().carrot,
+          value_parser = above(0.0f32))]
+    carrot: f32,
+    /// Show the policy the goal itself (no carrot; the paper).
+    #[arg(long, conflicts_with = "carrot")]
+    no_carrot: bool,
+    /// Steps rolled out per steer call in place of the model's stored n
+    /// (at most 512; the planners cap them at --steer-steps anyway).
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=512))]
+    rollout_steps: Option<u16>,
     /// Iterative-LQR iterations on the rollout's controls (0: the paper's
     /// steering function, unrefined).
     #[arg(long, default_value_t = 0)]
@@ -458,6 +473,12 @@ impl RolloutArgs {
             reversed: self.reversed,
             refine: self.refine_settings()?,
             refine_goal_only: self.refine_goal_only,
+            carrot: if self.no_carrot {
+                f32::INFINITY
+            } else {
+                self.carrot
+            },
+            steps: self.rollout_steps,
         })
     }
 }

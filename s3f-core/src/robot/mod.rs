@@ -216,6 +216,19 @@ pub trait Dynamics<const NX: usize, const NU: usize>: Copy {
         None
     }
 
+    /// The goal the policy is shown at `x` when steering toward `g` (the
+    /// reward and the arrival are always measured against `g` itself): a
+    /// robot whose policy learned only part of its errors shows an
+    /// intermediate goal that moves with the robot, a "carrot", whose
+    /// error is limited to what it learned. `limit` is the steering's
+    /// [`SteerSettings::carrot`](crate::steer::SteerSettings::carrot), in
+    /// radians of heading error (infinite: no limit). `g` itself (the
+    /// default): no limit known. The quadrotor limits its yaw error
+    /// (its data turns by at most pi/2).
+    fn limit_goal(&self, _x: &[Real; NX], g: &[Real; NX], _limit: Real) -> [Real; NX] {
+        *g
+    }
+
     /// A lower bound, in seconds, on the time of any trajectory from `a` to
     /// within `slack` of `b` under the dynamics and the state and control
     /// bounds: admissible, so a planner may prune with it and never lose

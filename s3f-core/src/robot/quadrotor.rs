@@ -2,6 +2,7 @@ use super::bound::{double_integrator_time, Slack};
 use super::symmetry::identity;
 use super::{c, DimKind, Dynamics, Footprint, Frame, Scalar, Symmetry};
 use crate::rng::Rng;
+use crate::space::wrap_angle;
 use crate::Real;
 use core::f32::consts::{FRAC_PI_2, PI};
 
@@ -63,6 +64,9 @@ impl Quadrotor {
     }
 }
 
+/// The index of the yaw in the state.
+const YAW: usize = 8;
+
 /// Yaw plus half a turn.
 const HALF_TURN: [Real; 12] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, PI, 0.0, 0.0, 0.0];
 
@@ -89,7 +93,7 @@ impl Dynamics<12, 4> for Quadrotor {
     const FRAME: Option<Frame> = Some(Frame::Spatial {
         position: [0, 1, 2],
         velocity: [3, 4, 5],
-        yaw: 8,
+        yaw: YAW,
         tilt: [6, 7],
         rates: [9, 10, 11],
     });
@@ -204,6 +208,28 @@ impl Dynamics<12, 4> for Quadrotor {
         [
             1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.25, 0.25, 0.25,
         ]
+    }
+
+    /// The goal with its yaw error from `x` limited to `limit` radians
+    /// (the yaw carrot): the yaw `x`'s plus the wrapped error clamped to
+    /// ±`limit`, the rest of the goal as it is. The policy's data turns by
+    /// at most pi/2 (yaw within pi/4 at each end), so beyond that it is
+    /// shown a goal it learned to turn toward, which moves with the robot
+    /// and meets the real goal once the error falls within `limit`.
+    fn limit_goal(&self, x: &[Real; 12], g: &[Real; 12], limit: Real) -> [Real; 12] {
+        let e = wrap_angle(g[YAW] - x[YAW]);
+        // Comparisons, not `clamp`: a NaN limit or error leaves the goal
+        // as it is instead of panicking.
+        let limited = if e > limit {
+            limit
+        } else if e < -limit {
+            -limit
+        } else {
+            return *g;
+        };
+        let mut seen = *g;
+        seen[YAW] = wrap_angle(x[YAW] + limited);
+        seen
     }
 
     /// Each axis on its own, a double integrator: the thrust tilts the
@@ -344,6 +370,34 @@ mod tests {
     use super::*;
     use crate::integrate::Propagator;
     use crate::space::in_bounds;
+
+    #[test]
+    fn the_yaw_carrot_limits_only_the_yaw_error() {
+        let q = Quadrotor::default();
+        let mut x = [0.0; 12];
+        (x[0], x[8], x[11]) = (1.0, 3.0, 0.4);
+        let mut g = [0.5; 12];
+        // Within the limit (2.9 - 3.0, and across the circle 3.0 + 0.5
+        // wraps to -2.78): the goal itself.
+        for yaw in [2.9, -2.78] {
+            g[8] = yaw;
+            assert_eq!(q.limit_goal(&x, &g, 0.6), g);
+        }
+        // Beyond it, either way round the circle: the yaw moves to within
+        // the limit of the robot's, the short way; nothing else changes.
+        for (yaw, seen) in [(-1.0, -2.683_185), (1.0, 2.4)] {
+            g[8] = yaw;
+            let l = q.limit_goal(&x, &g, 0.6);
+            assert!((l[8] - seen).abs() < 1e-5, "{yaw}: {}", l[8]);
+            let e = wrap_angle(l[8] - x[8]);
+            assert!((e.abs() - 0.6).abs() < 1e-5, "{e}");
+            assert!((0..12).filter(|&i| i != 8).all(|i| l[i] == g[i]));
+        }
+        // No limit, or a NaN one: the goal, without a panic.
+        for limit in [Real::INFINITY, Real::NAN] {
+            assert_eq!(q.limit_goal(&x, &g, limit), g);
+        }
+    }
 
     /// Run the recovery controller for `steps` steps of tau; the largest
     /// |value| seen per dimension and the final state.

@@ -304,14 +304,17 @@ pub(super) fn rollout_lanes<D, P, const NX: usize, const NU: usize, const STEPS:
         let mut m = 0;
         for i in (0..n).filter(|&i| running[i]) {
             at[m] = i;
+            // The goal the policy is shown (the carrot), limited in the
+            // robot's own frame before any image maps it.
+            let aim = robot.limit_goal(&x[i], &lanes[i].aim, settings.carrot);
             (bx[m], bg[m]) = match image(i) {
                 Some(sym) => {
-                    let (mut mx, mut mg) = (sym.state(&x[i]), sym.state(&lanes[i].aim));
+                    let (mut mx, mut mg) = (sym.state(&x[i]), sym.state(&aim));
                     normalize::<D, NX, NU>(&mut mx);
                     normalize::<D, NX, NU>(&mut mg);
                     (mx, mg)
                 }
-                None => (x[i], lanes[i].aim),
+                None => (x[i], aim),
             };
             m += 1;
         }

@@ -87,6 +87,18 @@ pub struct SteerSettings {
     /// bounds (no projection holds them open loop). One more rollout per
     /// symmetry. A runtime choice, not stored in a model.
     pub reversed: bool,
+    /// The largest heading error, in radians, the policy is shown (the
+    /// carrot; not in the paper): at each step the policy aims at the goal
+    /// limited by [`Dynamics::limit_goal`](crate::robot::Dynamics::limit_goal)
+    /// (the quadrotor: the yaw error clamped to ±`carrot`, the rest of the
+    /// goal as it is), while the reward, the cut and every arrival are
+    /// measured against the goal itself. A policy whose data turned by at
+    /// most pi/2 then turns to any heading at the rate it learned, and the
+    /// carrot meets the goal once the error falls within `carrot`.
+    /// Infinite: the policy sees the goal (the paper). Used only by robots
+    /// that limit their goal (the quadrotor); a runtime choice, not stored
+    /// in a model.
+    pub carrot: Real,
 }
 
 impl Default for SteerSettings {
@@ -101,6 +113,7 @@ impl Default for SteerSettings {
             retarget: 0,
             symmetric: true,
             reversed: false,
+            carrot: core::f32::consts::FRAC_PI_2,
         }
     }
 }
@@ -141,6 +154,10 @@ impl SteerSettings {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(Error::InvalidSetting(name));
             }
+        }
+        // Infinite is allowed (no carrot); NaN and 0 or less are not.
+        if !(self.carrot > 0.0) {
+            return Err(Error::InvalidSetting("carrot"));
         }
         Ok(())
     }

@@ -629,6 +629,85 @@ fn safety_filter_keeps_a_reckless_quadrotor_within_bounds() {
     assert!(untouched > 5, "{untouched}");
 }
 
+/// Holds hover and turns toward the goal's yaw with a PD law, but only
+/// when the yaw error it is shown is within pi/2 (beyond, it has learned
+/// nothing and only hovers), recording the largest error it was shown.
+struct SmallTurns {
+    largest: Real,
+}
+impl Policy<12, 4> for SmallTurns {
+    fn control(&mut self, x: &[Real; 12], g: &[Real; 12]) -> [Real; 4] {
+        let e = crate::space::wrap_angle(g[8] - x[8]);
+        self.largest = self.largest.max(e.abs());
+        let h = crate::robot::Quadrotor::default().hover_thrust();
+        let d = if e.abs() <= core::f32::consts::FRAC_PI_2 {
+            (4.0 * e - 6.0 * x[11]).clamp(-0.9, 0.9)
+        } else {
+            0.0
+        };
+        [h + d, h - d, h + d, h - d]
+    }
+}
+
+/// The carrot: a policy that turns only by what it learned reaches a half
+/// turn when it is shown the goal's yaw error limited to `carrot`, never
+/// more, while the reward is measured against the goal itself; without
+/// the carrot it is shown the whole error and never turns.
+#[test]
+fn the_carrot_turns_a_small_turn_policy_to_any_heading() {
+    use crate::robot::Quadrotor;
+    let (q, p) = (Quadrotor::default(), Propagator::default());
+    let mut xa = [0.0; 12];
+    xa[2] = 2.5;
+    let mut xb = xa;
+    xb[8] = 3.0;
+    let run = |carrot: Real| {
+        let steering = Steering {
+            robot: q,
+            prop: p,
+            settings: SteerSettings {
+                steps: 400,
+                carrot,
+                symmetric: false,
+                ..SteerSettings::default()
+            },
+        };
+        let mut pol = SmallTurns { largest: 0.0 };
+        let r = rollout(&steering, &mut pol, &xa, &xb).unwrap();
+        let end = *r.states.last().unwrap();
+        let (ds, df) = (distance(&q, &xa, &xb), distance(&q, &end, &xb));
+        // The cut's reward is the true goal's.
+        let want = steering.settings.reward(ds, df, r.duration);
+        assert!((r.reward - want).abs() < 1e-4, "{} {want}", r.reward);
+        (df / ds, pol.largest)
+    };
+    let (miss, largest) = run(core::f32::consts::FRAC_PI_4);
+    assert!(miss < 0.1, "{miss}");
+    assert!(largest <= core::f32::consts::FRAC_PI_4 + 1e-5, "{largest}");
+    let (miss, largest) = run(Real::INFINITY);
+    assert!(miss > 0.9, "{miss}");
+    assert!((largest - 3.0).abs() < 1e-3, "{largest}");
+}
+
+/// A robot without a goal limit (the car) rolls out the same whatever
+/// the carrot.
+#[test]
+fn the_carrot_changes_nothing_for_a_robot_without_a_goal_limit() {
+    let (d, p) = (Dubins::default(), Propagator::default());
+    let run = |carrot: Real| {
+        let steering = Steering {
+            robot: d,
+            prop: p,
+            settings: SteerSettings {
+                carrot,
+                ..SteerSettings::default()
+            },
+        };
+        rollout(&steering, &mut BangBang, &[0.0; 4], &[4.0, 0.0, 3.0, 0.0]).unwrap()
+    };
+    assert_eq!(run(0.1), run(Real::INFINITY));
+}
+
 #[test]
 fn safety_filter_is_the_projection_without_a_recovery_or_danger() {
     use crate::robot::{Quadrotor, Trailer};
@@ -676,6 +755,18 @@ fn degenerate_queries_and_settings() {
         ..SteerSettings::default()
     };
     assert!(bad.validate().is_err());
+    for carrot in [0.0, -1.0, f32::NAN] {
+        let bad = SteerSettings {
+            carrot,
+            ..SteerSettings::default()
+        };
+        assert!(bad.validate().is_err(), "{carrot}");
+    }
+    let no_carrot = SteerSettings {
+        carrot: f32::INFINITY,
+        ..SteerSettings::default()
+    };
+    assert!(no_carrot.validate().is_ok());
 }
 
 /// `refining_only_toward` refines the steer calls toward its state (the
