@@ -97,7 +97,12 @@ pub struct SteerSettings {
     /// carrot meets the goal once the error falls within `carrot`.
     /// Infinite: the policy sees the goal (the paper). Used only by robots
     /// that limit their goal (the quadrotor); a runtime choice, not stored
-    /// in a model.
+    /// in a model. 0.7 rad measured best for the shipped quadrotor model
+    /// (0.3 to 1.57 and none, on its 1500 near-hover queries of seed 9001
+    /// and 108 at any yaw of seed 9101): reach 85.5 → 88.1 % and 48.1 →
+    /// 61.1 % (f32); smaller limits steer near hover a little better and
+    /// turn far more slowly, larger ones turn faster but leave what the
+    /// policy learned.
     pub carrot: Real,
 }
 
@@ -113,7 +118,7 @@ impl Default for SteerSettings {
             retarget: 0,
             symmetric: true,
             reversed: false,
-            carrot: core::f32::consts::FRAC_PI_2,
+            carrot: 0.7,
         }
     }
 }
