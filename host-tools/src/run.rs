@@ -388,9 +388,12 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             }
             let m = &ms.main;
             let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
+            // The runtime choices first, then the planner's cap, so that a
+            // `--rollout-steps` is capped at `--steer-steps` too.
             let steer_settings = s
                 .steering
-                .apply(model_steer.for_planner(s.rrt_star.r_error, s.steer_steps));
+                .apply(model_steer)
+                .for_planner(s.rrt_star.r_error, s.steer_steps);
             anyhow::ensure!(
                 mprop == s.prop,
                 "the model steps tau = {} s in {} sub-steps; plan with the same (--tau, --substeps)",
