@@ -382,10 +382,16 @@ fn val_candidates<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: 
         .par_iter()
         .map(|q| {
             let mut p = MlpPolicy::new(robot, &m, false).map_err(|e| anyhow::anyhow!("{e}"))?;
+            // The policy as trained, without the carrot: it is judged on
+            // its own turns (and the training's choices, the epoch and the
+            // reward, are those of before the carrot).
             let st = Steering {
                 robot,
                 prop: *prop,
-                settings: SteerSettings::default(),
+                settings: SteerSettings {
+                    carrot: f32::INFINITY,
+                    ..SteerSettings::default()
+                },
             };
             let mut out = vec![steering::distances(&st, &mut p, steps, &q.start, &q.goal)];
             let images = D::SYMMETRIES

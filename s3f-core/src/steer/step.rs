@@ -32,11 +32,14 @@ pub trait Policy<const NX: usize, const NU: usize> {
     }
 }
 
-/// One policy step from `x` toward `goal`: the policy's control (NaN to the
-/// lower bound, clamped into the bounds) held for one `tau`, angles wrapped;
-/// with `settings.bounded` of `steering`, through [`safe_step`] (the safety
-/// filter when the robot has a recovery controller and `settings.lookahead >
-/// 0`, else [`bounded_step`]). Returns the new state and the control applied.
+/// One policy step from `x` toward `goal`: the policy's control toward the
+/// goal it is shown (`goal` limited by the settings' carrot,
+/// [`Dynamics::limit_goal`]; NaN to the lower bound, clamped into the
+/// bounds) held for one `tau`, angles wrapped; with `settings.bounded` of
+/// `steering`, through [`safe_step`] (the safety filter when the robot has
+/// a recovery controller and `settings.lookahead > 0`, else
+/// [`bounded_step`]). Returns the new state and the control applied: the
+/// step every rollout takes.
 pub fn policy_step<D, P, const NX: usize, const NU: usize>(
     steering: &Steering<D>,
     policy: &mut P,
@@ -47,7 +50,8 @@ where
     D: Dynamics<NX, NU>,
     P: Policy<NX, NU>,
 {
-    let u = policy.control(x, goal);
+    let seen = steering.robot.limit_goal(x, goal, steering.settings.carrot);
+    let u = policy.control(x, &seen);
     control_step(steering, x, u)
 }
 
