@@ -389,11 +389,15 @@ pub fn run<D: Dynamics<NX, NU>, const NX: usize, const NU: usize>(
             let m = &ms.main;
             let (mprop, model_steer) = (m.header.propagator(), m.header.steer_settings());
             // The runtime choices first, then the planner's cap, so that a
-            // `--rollout-steps` is capped at `--steer-steps` too.
-            let steer_settings = s
+            // `--rollout-steps` is capped at `--steer-steps` too; the
+            // planner steers without the carrot unless one is asked for.
+            let mut steer_settings = s
                 .steering
                 .apply(model_steer)
                 .for_planner(s.rrt_star.r_error, s.steer_steps);
+            if let Some(c) = s.steering.carrot {
+                steer_settings.carrot = c;
+            }
             anyhow::ensure!(
                 mprop == s.prop,
                 "the model steps tau = {} s in {} sub-steps; plan with the same (--tau, --substeps)",

@@ -110,8 +110,10 @@ pub struct Options {
     pub refine: RefineSettings,
     /// In a planner, refine only the steer calls toward the goal.
     pub refine_goal_only: bool,
-    /// The largest heading error the policy is shown ([`SteerSettings::carrot`]).
-    pub carrot: f32,
+    /// The largest heading error the policy is shown
+    /// ([`SteerSettings::carrot`]; `None`: the settings' own, the default's
+    /// 0.7 rad outside a planner, none inside).
+    pub carrot: Option<f32>,
     /// Steps rolled out in place of the model's `n` (`None`: the model's).
     pub steps: Option<u16>,
 }
@@ -128,7 +130,7 @@ impl Default for Options {
             reversed: SteerSettings::default().reversed,
             refine: RefineSettings::default(),
             refine_goal_only: false,
-            carrot: SteerSettings::default().carrot,
+            carrot: None,
             steps: None,
         }
     }
@@ -144,7 +146,7 @@ impl Options {
             retarget: self.retarget,
             symmetric: self.symmetric,
             reversed: self.reversed,
-            carrot: self.carrot,
+            carrot: self.carrot.unwrap_or(model.carrot),
             steps: self.steps.unwrap_or(model.steps),
             ..model
         }

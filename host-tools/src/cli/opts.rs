@@ -389,10 +389,10 @@ pub struct RolloutArgs {
     /// carrot, s3f-core's `SteerSettings::carrot`): the quadrotor's policy
     /// aims at the goal with its yaw error clamped to this, the reward
     /// and the arrival measured against the goal itself; the other robots
-    /// ignore it.
-    #[arg(long, default_value_t = s3f_core::steer::SteerSettings::default().carrot,
-          value_parser = above(0.0f32))]
-    carrot: f32,
+    /// ignore it. Default: 0.7 rad, but none inside the planners (`plan`,
+    /// `bench`: `SteerSettings::for_planner`).
+    #[arg(long, value_parser = above(0.0f32))]
+    carrot: Option<f32>,
     /// Show the policy the goal itself (no carrot; the paper).
     #[arg(long, conflicts_with = "carrot")]
     no_carrot: bool,
@@ -474,7 +474,7 @@ impl RolloutArgs {
             refine: self.refine_settings()?,
             refine_goal_only: self.refine_goal_only,
             carrot: if self.no_carrot {
-                f32::INFINITY
+                Some(f32::INFINITY)
             } else {
                 self.carrot
             },

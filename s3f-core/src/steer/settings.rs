@@ -95,9 +95,10 @@ pub struct SteerSettings {
     /// measured against the goal itself. A policy whose data turned by at
     /// most pi/2 then turns to any heading at the rate it learned, and the
     /// carrot meets the goal once the error falls within `carrot`.
-    /// Infinite: the policy sees the goal (the paper). Used only by robots
-    /// that limit their goal (the quadrotor); a runtime choice, not stored
-    /// in a model. 0.7 rad measured best for the shipped quadrotor model
+    /// Infinite: the policy sees the goal (the paper), as inside the
+    /// planners ([`SteerSettings::for_planner`]). Used only by robots that
+    /// limit their goal (the quadrotor); a runtime choice, not stored in a
+    /// model. 0.7 rad measured best for the shipped quadrotor model
     /// (0.3 to 1.57 and none, on its 1500 near-hover queries of seed 9001
     /// and 108 at any yaw of seed 9101): reach 85.5 → 88.1 % and 48.1 →
     /// 61.1 % (f32); smaller limits steer near hover a little better and
@@ -139,13 +140,18 @@ impl SteerSettings {
     /// `max_steps` steps per call, the reward's bonus paid inside 0.9
     /// `r_error` (the planner keeps an edge only if it ends within `r_error`
     /// of its target) and large enough (at least 10) that the rollout is cut
-    /// there, not before. In s3f-core so that a firmware plans with exactly
-    /// what the host's benchmarks measure.
+    /// there, not before; without the carrot (the policy shown the goal
+    /// itself: a planner's steer calls last at most a few seconds, and on
+    /// the quadrotor's 25 evaluation problems S3F-RRT\* found its first
+    /// solutions sooner and its paths cheaper without it). In s3f-core so
+    /// that a firmware plans with exactly what the host's benchmarks
+    /// measure.
     pub fn for_planner(self, r_error: Real, max_steps: u16) -> SteerSettings {
         SteerSettings {
             steps: self.steps.min(max_steps.max(1)),
             mu: 0.9 * r_error,
             beta: self.beta.max(10.0),
+            carrot: Real::INFINITY,
             ..self
         }
     }

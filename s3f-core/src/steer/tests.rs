@@ -687,6 +687,9 @@ fn the_carrot_turns_a_small_turn_policy_to_any_heading() {
     let (miss, largest) = run(Real::INFINITY);
     assert!(miss > 0.9, "{miss}");
     assert!((largest - 3.0).abs() < 1e-3, "{largest}");
+    // Inside a planner, no carrot.
+    let planner = SteerSettings::default().for_planner(0.25, 80);
+    assert_eq!(planner.carrot, Real::INFINITY);
 }
 
 /// A robot without a goal limit (the car) rolls out the same whatever
