@@ -167,7 +167,7 @@ impl SteerSettings {
             }
         }
         // Infinite is allowed (no carrot); NaN and 0 or less are not.
-        if !(self.carrot > 0.0) {
+        if self.carrot.is_nan() || self.carrot <= 0.0 {
             return Err(Error::InvalidSetting("carrot"));
         }
         Ok(())
