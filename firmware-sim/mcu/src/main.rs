@@ -412,7 +412,11 @@ fn main() -> ! {
 const PROFILE: bool = build_number(option_env!("S3F_PROFILE"), 0) != 0;
 
 fn run() -> Result<(), Fault> {
-    let ipt = if PROFILE { 40_000 } else { measure::calibrate() };
+    let ipt = if PROFILE {
+        40_000
+    } else {
+        measure::calibrate()
+    };
     hprintln!(
         "s3f-mcu: nRF52840 budget (1 MiB flash, 256 KiB RAM); {} instructions per 1000 SysTick ticks (meaningful under -icount shift=0)",
         ipt
@@ -1117,9 +1121,15 @@ fn boot_check(model: &Model<'_>) -> Result<(), Fault> {
             DenseQ::new(n0, n1, bits, q.get(..first).ok_or(Fault::Kernel)?)
                 .map_err(Fault::Policy)?
                 .x_limit(),
-            DenseQ::new(n1, n1, bits, q.get(first..first + DenseQ::byte_len(n1, n1, bits)).ok_or(Fault::Kernel)?)
-                .map_err(Fault::Policy)?
-                .x_limit()
+            DenseQ::new(
+                n1,
+                n1,
+                bits,
+                q.get(first..first + DenseQ::byte_len(n1, n1, bits))
+                    .ok_or(Fault::Kernel)?
+            )
+            .map_err(Fault::Policy)?
+            .x_limit()
         );
     }
     if let Some((input, want)) = robot::BOOT_CHECK {
