@@ -1142,6 +1142,25 @@ where
         true
     }
 
+    /// The best path's nodes from its goal end up (at most
+    /// `MAX_SHORTCUT_CHAIN` of them), for the best-path operations; `None`
+    /// without a best node in the tree or with fewer than three nodes.
+    fn best_chain(&self) -> Option<heapless::Vec<NodeId, MAX_SHORTCUT_CHAIN>> {
+        let best_node = self.m().best_node;
+        if !self.m().tree.contains(best_node) {
+            return None;
+        }
+        let mut chain: heapless::Vec<NodeId, MAX_SHORTCUT_CHAIN> = heapless::Vec::new();
+        let mut at = Some(best_node);
+        while let Some(n) = at {
+            if chain.push(n).is_err() {
+                break;
+            }
+            at = self.m().tree.parent(n);
+        }
+        (chain.len() >= 3).then_some(chain)
+    }
+
     /// Shortcut the best path: pick one of its nodes at random (not the
     /// root nor the root's child) and steer to it from the candidates that
     /// could reach it more cheaply, the earlier nodes of the path and the
@@ -1158,22 +1177,9 @@ where
         let Some(best) = self.best_duration() else {
             return false;
         };
-        let best_node = self.m().best_node;
-        if !self.m().tree.contains(best_node) {
+        let Some(chain) = self.best_chain() else {
             return false;
-        }
-        // The path's nodes, from its goal end up.
-        let mut chain: heapless::Vec<NodeId, MAX_SHORTCUT_CHAIN> = heapless::Vec::new();
-        let mut at = Some(best_node);
-        while let Some(n) = at {
-            if chain.push(n).is_err() {
-                break;
-            }
-            at = self.m().tree.parent(n);
-        }
-        if chain.len() < 3 {
-            return false;
-        }
+        };
         let j = self.rng.below(chain.len() as u32 - 2) as usize;
         let id = chain[j];
         let Some(node) = self.m().tree.get(id).copied() else {
@@ -1306,21 +1312,9 @@ where
         if self.best_duration().is_none() {
             return false;
         }
-        let best_node = self.m().best_node;
-        if !self.m().tree.contains(best_node) {
+        let Some(chain) = self.best_chain() else {
             return false;
-        }
-        let mut chain: heapless::Vec<NodeId, MAX_SHORTCUT_CHAIN> = heapless::Vec::new();
-        let mut at = Some(best_node);
-        while let Some(n) = at {
-            if chain.push(n).is_err() {
-                break;
-            }
-            at = self.m().tree.parent(n);
-        }
-        if chain.len() < 3 {
-            return false;
-        }
+        };
         let j = self.rng.below(chain.len() as u32 - 2) as usize;
         let tree = &self.m().tree;
         let (Some(c), Some(b), Some(a)) = (
