@@ -392,6 +392,20 @@ impl<
             tried: [u32::MAX; SHORTCUT_TRIED],
         }
     }
+
+    /// The steered edge's controls (`ctl`) kept as the candidate's (`keep`).
+    fn keep_ctl(&mut self) {
+        self.keep.clear();
+        // Cannot fail: both hold SEG.
+        let _ = self.keep.extend_from_slice(&self.ctl);
+    }
+
+    /// The kept controls (`keep`) back into `ctl`.
+    fn restore_ctl(&mut self) {
+        self.ctl.clear();
+        // Cannot fail: both hold SEG.
+        let _ = self.ctl.extend_from_slice(&self.keep);
+    }
 }
 
 impl<
@@ -680,15 +694,47 @@ where
         }
     }
 
-    /// The admissible bound from `x` into the goal region.
-    fn bound_to_goal(&self, x: &[Real; NX]) -> Real {
+    /// How far from the goal state an arrival in the goal region may end:
+    /// the region's tolerances, at any speed.
+    fn goal_slack(&self) -> Slack {
         let g = &self.problem.goal;
-        let slack = Slack {
+        Slack {
             position: g.tol.position,
             angle: g.tol.angle,
             free_velocity: true,
-        };
-        self.problem.robot.min_time_bound(x, &g.state, slack)
+        }
+    }
+
+    /// The admissible bound from `x` into the goal region.
+    fn bound_to_goal(&self, x: &[Real; NX]) -> Real {
+        let g = &self.problem.goal;
+        self.problem
+            .robot
+            .min_time_bound(x, &g.state, self.goal_slack())
+    }
+
+    /// What a best-path operation steers toward to re-reach the path's
+    /// node `j` (counted from the goal end) at state `x`: the goal state
+    /// with the goal's slack when that node is the path's end inside the
+    /// goal region, else `x` with the arrival slack; and whether it is the
+    /// goal.
+    fn path_target(&self, j: usize, x: &[Real; NX]) -> ([Real; NX], Slack, bool) {
+        let g = &self.problem.goal;
+        if j == 0 && g.contains::<D, NU>(x) {
+            (g.state, self.goal_slack(), true)
+        } else {
+            (*x, self.arrival_slack(), false)
+        }
+    }
+
+    /// Whether `x_new` re-reaches a [`Self::path_target`]: inside the goal
+    /// region for the goal, within `r_error` of `target` otherwise.
+    fn reaches_target(&self, into_goal: bool, target: &[Real; NX], x_new: &[Real; NX]) -> bool {
+        if into_goal {
+            self.problem.goal.contains::<D, NU>(x_new)
+        } else {
+            distance(&self.problem.robot, x_new, target) < self.settings.r_error
+        }
     }
 
     /// The steering's estimate from `a` to `b` where it has one, else the
@@ -748,10 +794,7 @@ where
             return;
         }
         self.counts.goal_arrivals += 1;
-        let m = self.mm();
-        m.keep.clear();
-        // Cannot fail: both hold SEG.
-        let _ = m.keep.extend_from_slice(&m.ctl);
+        self.mm().keep_ctl();
         match self.add_child(node, &n.state, &p.goal.state, end, cost) {
             Some(id) => {
                 if let Some(c) = self.consider_goal(id) {
@@ -1047,10 +1090,7 @@ where
                         end,
                         miss,
                     });
-                    let m = self.mm();
-                    m.keep.clear();
-                    // Cannot fail: both hold SEG.
-                    let _ = m.keep.extend_from_slice(&m.ctl);
+                    self.mm().keep_ctl();
                 }
             }
         }
@@ -1185,18 +1225,7 @@ where
         let Some(node) = self.m().tree.get(id).copied() else {
             return false;
         };
-        let into_goal = j == 0 && p.goal.contains::<D, NU>(&node.state);
-        let (target, slack) = if into_goal {
-            let g = &p.goal;
-            let slack = Slack {
-                position: g.tol.position,
-                angle: g.tol.angle,
-                free_velocity: true,
-            };
-            (g.state, slack)
-        } else {
-            (node.state, self.arrival_slack())
-        };
+        let (target, slack, into_goal) = self.path_target(j, &node.state);
         // The candidates: the path's earlier nodes (not the parent), then
         // the near nodes outside the node's subtree.
         let mut pool: heapless::Vec<NodeId, { 2 * MAX_NEAR }> = heapless::Vec::new();
@@ -1273,12 +1302,7 @@ where
                 self.counts.shortcut_collided += 1;
                 continue;
             };
-            let arrived = if into_goal {
-                p.goal.contains::<D, NU>(&x_new)
-            } else {
-                distance(&p.robot, &x_new, &target) < self.settings.r_error
-            };
-            if !arrived {
+            if !self.reaches_target(into_goal, &target, &x_new) {
                 self.counts.shortcut_missed += 1;
                 continue;
             }
@@ -1325,18 +1349,7 @@ where
             return false;
         };
         let (ida, idc) = (chain[j + 2], chain[j]);
-        let into_goal = j == 0 && p.goal.contains::<D, NU>(&c.state);
-        let (target, slack) = if into_goal {
-            let g = &p.goal;
-            let slack = Slack {
-                position: g.tol.position,
-                angle: g.tol.angle,
-                free_velocity: true,
-            };
-            (g.state, slack)
-        } else {
-            (c.state, self.arrival_slack())
-        };
+        let (target, slack, into_goal) = self.path_target(j, &c.state);
         // The waypoint: `b` moved by a normal in each dimension.
         let weights = p.robot.metric_weights();
         let bounds = p.robot.state_bounds();
@@ -1367,10 +1380,7 @@ where
         if cost_w + p.robot.min_time_bound(&xw, &target, slack) >= c.cost {
             return false;
         }
-        let m = self.mm();
-        m.keep.clear();
-        // Cannot fail: both hold SEG.
-        let _ = m.keep.extend_from_slice(&m.ctl);
+        self.mm().keep_ctl();
         let Some(wid) = self.add_child(ida, &a.state, &w, xw, cost_w) else {
             self.stats.full_events += 1;
             return false;
@@ -1380,12 +1390,8 @@ where
             cost < c.cost
                 && match integrate(&p, &xw, self.m().ctl.iter().copied()) {
                     Some(x_new) => {
-                        let arrived = if into_goal {
-                            p.goal.contains::<D, NU>(&x_new)
-                        } else {
-                            distance(&p.robot, &x_new, &target) < self.settings.r_error
-                                && self.path_holds_from(&chain[..j], x_new)
-                        };
+                        let arrived = self.reaches_target(into_goal, &target, &x_new)
+                            && (into_goal || self.path_holds_from(&chain[..j], x_new));
                         arrived && self.adopt(idc, wid, &target, x_new, cost, improved)
                     }
                     None => false,
@@ -1403,10 +1409,7 @@ where
     /// first) re-integrate collision-free from `x` into the goal region.
     /// Keeps `ctl` (in `keep` meanwhile).
     fn path_holds_from(&mut self, rest: &[NodeId], x: [Real; NX]) -> bool {
-        let m = self.mm();
-        m.keep.clear();
-        // Cannot fail: both hold SEG.
-        let _ = m.keep.extend_from_slice(&m.ctl);
+        self.mm().keep_ctl();
         let mut end = Some(x);
         for &k in rest.iter().rev() {
             let Some(head) = self.m().tree.get(k).map(|n| n.head) else {
@@ -1423,9 +1426,7 @@ where
                 break;
             }
         }
-        let m = self.mm();
-        m.ctl.clear();
-        let _ = m.ctl.extend_from_slice(&m.keep);
+        self.mm().restore_ctl();
         end.is_some_and(|e| self.problem.goal.contains::<D, NU>(&e))
     }
 
@@ -1948,9 +1949,7 @@ mod tests {
             let n = *p.m().tree.get(at).unwrap();
             let to = [-2.0 + k as Real, 0.0, 0.0, 0.0];
             assert!(p.steer_into_ctl(&n.state, &to));
-            let m = p.mm();
-            m.keep.clear();
-            let _ = m.keep.extend_from_slice(&m.ctl);
+            p.mm().keep_ctl();
             let end = integrate(&pr, &n.state, p.m().keep.iter().copied()).unwrap();
             let cost = n.cost + p.duration(&p.m().keep);
             at = p.add_child(at, &n.state, &to, end, cost).unwrap();
@@ -2005,9 +2004,7 @@ mod tests {
             }
             let to = [to[0], to[1], 0.0, 0.0];
             assert!(p.steer_into_ctl(&n.state, &to));
-            let m = p.mm();
-            m.keep.clear();
-            let _ = m.keep.extend_from_slice(&m.ctl);
+            p.mm().keep_ctl();
             let end = integrate(&pr, &n.state, p.m().keep.iter().copied()).unwrap();
             let cost = n.cost + p.duration(&p.m().keep);
             at = p.add_child(at, &n.state, &to, end, cost).unwrap();
