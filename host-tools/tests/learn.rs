@@ -176,6 +176,40 @@ fn dataset_train_steer_and_evaluate() {
             .f32_weights
             .to_vec();
     assert_eq!(rm, m.header.f32_weights, "retune changed the network");
+    // --reward writes the settings given (the network kept) and says so;
+    // two values are refused.
+    let given = |vals: &str| {
+        s3f()
+            .args(["retune", "--robot", "dubins", "--model"])
+            .arg(&a)
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(&r)
+            .args(["--reward", vals])
+            .output()
+            .unwrap()
+    };
+    let said = ok(given("20,2,0.5"));
+    assert!(said.contains("after (alpha 20, beta 2, mu 0.5)"), "{said}");
+    let rb = std::fs::read(&r).unwrap();
+    let rh = s3f_core::policy::load_model::<s3f_core::robot::Dubins, 4, 2>(&rb)
+        .unwrap()
+        .header;
+    assert_eq!((rh.alpha, rh.beta, rh.mu), (20.0, 2.0, 0.5));
+    assert_eq!(
+        rh.f32_weights, m.header.f32_weights,
+        "--reward changed the network"
+    );
+    let out = given("20,2");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("three values"),
+        "{err}"
+    );
+    let out = given("20,-2,0.5");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("below 0"), "{err}");
     let out = retune("trailer");
     assert!(!out.status.success());
     assert!(

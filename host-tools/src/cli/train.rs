@@ -2,7 +2,7 @@
 //! reward settings chosen anew (`host_tools::train`).
 
 use crate::opts::parse_weight_bits;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use host_tools::args::{above, at_least, count, fraction, in_range};
 use host_tools::robot::RobotKind;
@@ -187,6 +187,13 @@ pub struct RetuneArgs {
     /// `--ensemble` of `eval-steer`); the reward is written to --out alone.
     #[arg(long)]
     ensemble: Vec<PathBuf>,
+    /// Write these reward settings instead of choosing them on a grid:
+    /// alpha, beta, mu (each finite and at least 0), e.g. an earlier
+    /// model's reward on a retrained network; both the model's own and these
+    /// are scored on --data.
+    #[arg(long, value_name = "ALPHA,BETA,MU", value_delimiter = ',', num_args = 1,
+          value_parser = at_least(0.0f32))]
+    reward: Vec<f32>,
     /// Worker threads (default: all cores).
     #[arg(long, value_parser = host_tools::args::threads)]
     threads: Option<usize>,
@@ -202,6 +209,14 @@ pub fn retune(a: RetuneArgs) -> Result<()> {
         .iter()
         .map(|p| std::fs::read(p).with_context(|| format!("cannot read model {}", p.display())))
         .collect::<Result<Vec<_>>>()?;
+    let reward = match a.reward[..] {
+        [] => None,
+        [alpha, beta, mu] => Some((alpha, beta, mu)),
+        _ => bail!(
+            "--reward takes three values, alpha,beta,mu (got {})",
+            a.reward.len()
+        ),
+    };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.threads.unwrap_or(0))
         .build()?;
@@ -212,7 +227,8 @@ pub fn retune(a: RetuneArgs) -> Result<()> {
             &ensemble,
             &a.data,
             a.queries,
-            !a.no_symmetric
+            !a.no_symmetric,
+            reward
         ))
     })?;
     host_tools::steering::check_blob(a.robot, &t.blob)?;

@@ -516,6 +516,9 @@ pub struct Retuned {
 /// best reward kept; with `ensemble`, those models' candidates after its
 /// own, all cut by its reward). For a model whose checkpoint is gone, or
 /// whose reward was tuned on another steering; the network is untouched.
+/// With `reward` (alpha, beta, mu) those settings are written instead of
+/// the grid's choice (e.g. an earlier model's reward on a retrained
+/// network), and scored on the same queries beside the model's own.
 pub fn retune<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usize>(
     robot: D,
     blob: &[u8],
@@ -523,6 +526,7 @@ pub fn retune<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usiz
     data: &Path,
     max_queries: usize,
     symmetric: bool,
+    reward: Option<(f32, f32, f32)>,
 ) -> Result<Retuned> {
     // The members are checked against the model (robot, integration step).
     let ms = steering::load_models::<D, NX, NU>(blob, ensemble)?;
@@ -552,7 +556,19 @@ pub fn retune<D: Dynamics<NX, NU> + Send + Sync, const NX: usize, const NU: usiz
         }
     }
     let before = score_candidates(&c, &queries, &ds, prop.tau, &base);
-    let (steer, after) = tune_grid(&c, &queries, &ds, prop.tau, base);
+    let (steer, after) = match reward {
+        Some((alpha, beta, mu)) => {
+            let st = SteerSettings {
+                alpha,
+                beta,
+                mu,
+                ..base
+            };
+            st.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+            (st, score_candidates(&c, &queries, &ds, prop.tau, &st))
+        }
+        None => tune_grid(&c, &queries, &ds, prop.tau, base),
+    };
     Ok(Retuned {
         blob: export::with_reward(blob, &steer)?,
         base,
