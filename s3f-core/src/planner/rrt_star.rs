@@ -1771,6 +1771,21 @@ mod tests {
         }
     }
 
+    /// Steer from node `at` toward `to` and add the edge's end as its child
+    /// (a hand-built path for the shortcut and waypoint-move tests).
+    fn grow<S: Steer<4, 2>>(
+        p: &mut SteerRrtStar<'_, Dubins, S, 4, 2, 512, 16384>,
+        at: NodeId,
+        to: [Real; 4],
+    ) -> NodeId {
+        let n = *p.m().tree.get(at).unwrap();
+        assert!(p.steer_into_ctl(&n.state, &to));
+        p.mm().keep_ctl();
+        let end = integrate(&p.problem, &n.state, p.m().keep.iter().copied()).unwrap();
+        let cost = n.cost + p.duration(&p.m().keep);
+        p.add_child(at, &n.state, &to, end, cost).unwrap()
+    }
+
     /// What every edit of the tree must keep: each node's cost is its
     /// parent's plus its edge's duration, its stored edge re-integrates
     /// (collision-free) from its parent's state to exactly its state, every
@@ -1946,13 +1961,7 @@ mod tests {
         );
         let mut at = p.m().tree.root().unwrap();
         for k in 1..=4 {
-            let n = *p.m().tree.get(at).unwrap();
-            let to = [-2.0 + k as Real, 0.0, 0.0, 0.0];
-            assert!(p.steer_into_ctl(&n.state, &to));
-            p.mm().keep_ctl();
-            let end = integrate(&pr, &n.state, p.m().keep.iter().copied()).unwrap();
-            let cost = n.cost + p.duration(&p.m().keep);
-            at = p.add_child(at, &n.state, &to, end, cost).unwrap();
+            at = grow(&mut p, at, [-2.0 + k as Real, 0.0, 0.0, 0.0]);
         }
         assert!(p.consider_goal(at).is_some());
         check_tree(&p).unwrap();
@@ -2002,12 +2011,7 @@ mod tests {
             if pr.goal.contains::<Dubins, 2>(&n.state) {
                 break;
             }
-            let to = [to[0], to[1], 0.0, 0.0];
-            assert!(p.steer_into_ctl(&n.state, &to));
-            p.mm().keep_ctl();
-            let end = integrate(&pr, &n.state, p.m().keep.iter().copied()).unwrap();
-            let cost = n.cost + p.duration(&p.m().keep);
-            at = p.add_child(at, &n.state, &to, end, cost).unwrap();
+            at = grow(&mut p, at, [to[0], to[1], 0.0, 0.0]);
         }
         assert!(p.consider_goal(at).is_some());
         check_tree(&p).unwrap();
