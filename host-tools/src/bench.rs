@@ -41,42 +41,57 @@ pub struct Outputs {
     /// variants of one planner (other settings, another model) then sit
     /// side by side in one `s3f report`.
     pub label: Option<String>,
-    /// Search counts CSV ([`COUNTS_HEADER`]), a row per problem, for a
+    /// Search counts CSV ([`counts_header`]), a row per problem, for a
     /// steering RRT* (other planners write none).
     pub counts: Option<PathBuf>,
 }
 
+/// The search counts CSV's columns after `problem` and `solved`, named:
+/// the iterations, [`SearchCounts`](s3f_core::planner::SearchCounts)'s
+/// fields and the nodes rewiring moved. One list, so that the header and
+/// every row keep one order.
+fn count_columns(
+    iterations: u64,
+    c: &s3f_core::planner::SearchCounts,
+    rewired: u64,
+) -> [(&'static str, u64); 24] {
+    [
+        ("iterations", iterations),
+        ("samples_pruned", c.samples_pruned),
+        ("unreachable_samples", c.unreachable_samples),
+        ("steers_to", c.steers_to),
+        ("steers_empty", c.steers_empty),
+        ("collided", c.collided),
+        ("arrived", c.arrived),
+        ("arrival_nodes", c.arrival_nodes),
+        ("partial_nodes", c.partial_nodes),
+        ("rewire_steers", c.rewire_steers),
+        ("rewired", rewired),
+        ("goal_steers", c.goal_steers),
+        ("goal_arrivals", c.goal_arrivals),
+        ("goals_lost", c.goals_lost),
+        ("shortcut_steers", c.shortcut_steers),
+        ("shortcuts", c.shortcuts),
+        ("shortcut_idle", c.shortcut_idle),
+        ("shortcut_empty", c.shortcut_empty),
+        ("shortcut_dearer", c.shortcut_dearer),
+        ("shortcut_collided", c.shortcut_collided),
+        ("shortcut_missed", c.shortcut_missed),
+        ("shortcut_tail", c.shortcut_tail),
+        ("smooth_steers", c.smooth_steers),
+        ("smooths", c.smooths),
+    ]
+}
+
 /// Columns of the search counts CSV: `problem`, `solved`, then
-/// [`SearchCounts`](s3f_core::planner::SearchCounts)'s fields and the
-/// nodes rewiring moved.
-pub const COUNTS_HEADER: [&str; 26] = [
-    "problem",
-    "solved",
-    "iterations",
-    "samples_pruned",
-    "unreachable_samples",
-    "steers_to",
-    "steers_empty",
-    "collided",
-    "arrived",
-    "arrival_nodes",
-    "partial_nodes",
-    "rewire_steers",
-    "rewired",
-    "goal_steers",
-    "goal_arrivals",
-    "goals_lost",
-    "shortcut_steers",
-    "shortcuts",
-    "shortcut_idle",
-    "shortcut_empty",
-    "shortcut_dearer",
-    "shortcut_collided",
-    "shortcut_missed",
-    "shortcut_tail",
-    "smooth_steers",
-    "smooths",
-];
+/// [`count_columns`]'s.
+pub fn counts_header() -> Vec<&'static str> {
+    let cols = count_columns(0, &Default::default(), 0);
+    ["problem", "solved"]
+        .into_iter()
+        .chain(cols.iter().map(|(name, _)| *name))
+        .collect()
+}
 
 /// What a benchmark found.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -177,7 +192,7 @@ pub fn bench(
         .map(csv::Writer::from_path)
         .transpose()?;
     if let Some(w) = counts.as_mut() {
-        w.write_record(COUNTS_HEADER)?;
+        w.write_record(counts_header())?;
     }
     let mut maps: HashMap<PathBuf, HostMap> = HashMap::new();
     let mut summary = Summary {
@@ -231,34 +246,9 @@ pub fn bench(
             w.flush()?;
         }
         if let (Some(w), Some((c, rewired))) = (counts.as_mut(), r.search) {
-            let row = [
-                r.iterations,
-                c.samples_pruned,
-                c.unreachable_samples,
-                c.steers_to,
-                c.steers_empty,
-                c.collided,
-                c.arrived,
-                c.arrival_nodes,
-                c.partial_nodes,
-                c.rewire_steers,
-                rewired,
-                c.goal_steers,
-                c.goal_arrivals,
-                c.goals_lost,
-                c.shortcut_steers,
-                c.shortcuts,
-                c.shortcut_idle,
-                c.shortcut_empty,
-                c.shortcut_dearer,
-                c.shortcut_collided,
-                c.shortcut_missed,
-                c.shortcut_tail,
-                c.smooth_steers,
-                c.smooths,
-            ];
+            let cols = count_columns(r.iterations, &c, rewired);
             let mut rec = vec![i.to_string(), r.solved.to_string()];
-            rec.extend(row.iter().map(|v| v.to_string()));
+            rec.extend(cols.iter().map(|(_, v)| v.to_string()));
             w.write_record(&rec)?;
             w.flush()?;
         }

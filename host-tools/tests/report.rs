@@ -278,8 +278,8 @@ fn benches_that_do_not_belong_together_are_refused() {
 fn search_counts_beside_the_benches_are_not_read_as_results() {
     let dir = tempfile::tempdir().unwrap();
     benches(dir.path());
-    let header = format!("{}\n", host_tools::bench::COUNTS_HEADER.join(","));
-    let row = vec!["0"; host_tools::bench::COUNTS_HEADER.len()].join(",");
+    let header = format!("{}\n", host_tools::bench::counts_header().join(","));
+    let row = vec!["0"; host_tools::bench::counts_header().len()].join(",");
     write(
         &dir.path().join("dubins"),
         "s3f-rrt-star-counts.csv",
